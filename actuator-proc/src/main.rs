@@ -3,40 +3,47 @@
 //! sample, once; adds the friction compensation, saturates, writes the DAC, publishes an
 //! `ActuatorStatus`. Its own watchdog: no valid command within `deployment.command_deadline_s`
 //! of a sample → hold the joint by a local PD on the newest encoder sample; 0 V when the sensor
-//! data are stale too. Never beyond the voltage limit. Keeps the sensor→DAC latency histogram.
-//! Must not run the estimator.
+//! data are stale too. Under a supervisor, the mode (OFF → 0 V, SAFE_HOLD → the local hold)
+//! and the active instance come from its state, switching at a sample boundary.
+//! Never beyond the voltage limit. Keeps the sensor→DAC latency histogram, reported in its
+//! heartbeat. Must not run the estimator.
 
 use anyhow::Result;
 use clap::Parser;
 use iceoryx2::prelude::*;
+use shared::health::{with_latency, HeartbeatClock};
 use shared::ipc::{attach, listener, names, notifier, publisher, subscriber, waitset};
-use shared::msg::{ActuatorStatus, ControlCommand, SensorSample};
+use shared::msg::{
+    process_kind, ActuatorStatus, ControlCommand, Heartbeat, SensorSample, SupervisorState,
+};
 use shared::pipeline::{ActuatorStage, Decision};
-use shared::process::ProcessContext;
+use shared::process::{CommonArgs, ProcessContext};
 use shared::rig_io::RigIo;
 use shared::rt::now_ns;
 use shared::sim_io::SimRigIo;
-use std::path::PathBuf;
 use std::time::Duration;
 
 #[derive(Parser)]
 #[command(about = "Saturation, friction compensation and the last-line watchdog")]
 struct Args {
-    #[arg(long)]
-    config: Option<PathBuf>,
-    /// The controller instance to accept (default: deployment.active_instance).
+    #[command(flatten)]
+    common: CommonArgs,
+    /// The controller instance to accept when not supervised (default:
+    /// deployment.active_instance).
     #[arg(long)]
     active: Option<u64>,
 }
 
 fn main() -> Result<()> {
     let args = Args::parse();
-    let ctx = ProcessContext::start("actuator-proc", args.config.as_deref())?;
+    let ctx = ProcessContext::start("actuator-proc", args.common.config.as_deref())?;
     let cfg = &ctx.cfg;
     let node = &ctx.node;
     let samples = subscriber::<SensorSample>(node, names::SENSOR)?;
     let commands = subscriber::<ControlCommand>(node, names::COMMAND)?;
+    let states = subscriber::<SupervisorState>(node, names::SUPERVISOR_STATE)?;
     let status = publisher::<ActuatorStatus>(node, names::ACTUATOR)?;
+    let heartbeats = publisher::<Heartbeat>(node, names::HEARTBEAT)?;
     let status_event = notifier(node, names::ACTUATOR)?;
     let sensor_listener = listener(node, names::SENSOR)?;
     let command_listener = listener(node, names::COMMAND)?;
@@ -44,13 +51,23 @@ fn main() -> Result<()> {
     let _g1 = attach(&waitset, &sensor_listener)?;
     let _g2 = attach(&waitset, &command_listener)?;
     let mut io = SimRigIo::new(node)?;
-    let mut stage = ActuatorStage::new(cfg, args.active.unwrap_or(cfg.deployment.active_instance));
+    let mut stage = if args.common.supervised {
+        ActuatorStage::supervised(cfg)
+    } else {
+        ActuatorStage::new(cfg, args.active.unwrap_or(cfg.deployment.active_instance))
+    };
     let mut hist = hdrhistogram::Histogram::<u64>::new_with_bounds(1, 10_000_000_000, 3)?;
-    ctx.enter_realtime();
+    let mut beat = HeartbeatClock::new(process_kind::ACTUATOR, 0);
+    ctx.enter_realtime_from(&args.common);
     let period_ns = (1e9 / cfg.model.sample_rate_hz) as u64;
     let mut last_write_ns = now_ns();
     let mut writes = 0u64;
-    let mut write = |d: Decision, t_sample: u64, t_rx: u64, io: &mut SimRigIo| {
+    let mut last_seq = 0u64;
+    let write = |d: Decision,
+                 t_sample: u64,
+                 t_rx: u64,
+                 io: &mut SimRigIo,
+                 hist: &mut hdrhistogram::Histogram<u64>| {
         io.tag(d.seq, d.source);
         io.write_dac(d.dac_code);
         let t = now_ns();
@@ -71,6 +88,7 @@ fn main() -> Result<()> {
         t
     };
     tracing::info!(
+        supervised = args.common.supervised,
         active_instance = stage.active_instance,
         "actuator-proc running"
     );
@@ -90,36 +108,68 @@ fn main() -> Result<()> {
             },
             Duration::from_nanos(timeout),
         );
+        while let Ok(Some(st)) = states.receive() {
+            stage.on_state(&st);
+        }
         let now = now_ns();
         while let Ok(Some(s)) = samples.receive() {
             // The previous sample, if unanswered, gets the safe action before the new one.
             let (t_prev, rx_prev) = (newest_sample_t, newest_rx);
             newest_sample_t = s.t_sample_ns;
             newest_rx = now;
+            last_seq = s.seq;
             if let Some(dec) = stage.on_sample(&s, now) {
-                last_write_ns = write(dec, t_prev, rx_prev, &mut io);
+                last_write_ns = write(dec, t_prev, rx_prev, &mut io, &mut hist);
+                writes += 1;
+            }
+            // OFF and SAFE_HOLD answer at once: no command is awaited.
+            if let Some(dec) = stage.immediate(now) {
+                last_write_ns = write(dec, newest_sample_t, newest_rx, &mut io, &mut hist);
                 writes += 1;
             }
         }
         while let Ok(Some(c)) = commands.receive() {
             if let Some(dec) = stage.on_command(&c) {
-                last_write_ns = write(dec, c.t_sample_ns, newest_rx, &mut io);
+                last_write_ns = write(dec, c.t_sample_ns, newest_rx, &mut io, &mut hist);
                 writes += 1;
             }
         }
         let now = now_ns();
         if let Some(dec) = stage.on_timeout(now) {
-            last_write_ns = write(dec, newest_sample_t, newest_rx, &mut io);
+            last_write_ns = write(dec, newest_sample_t, newest_rx, &mut io, &mut hist);
             writes += 1;
         } else if stage.sensor_stale(now) && now.saturating_sub(last_write_ns) >= period_ns {
             // No sensor data: keep the amplifier at 0 V rather than leave the last value.
             let dec = stage.keepalive_zero();
-            last_write_ns = write(dec, 0, 0, &mut io);
+            last_write_ns = write(dec, 0, 0, &mut io, &mut hist);
             writes += 1;
+        }
+        if let Some(hb) = beat.due(now) {
+            let _ = heartbeats.send_copy(with_latency(
+                Heartbeat {
+                    loops: writes,
+                    missed: stage.safe_actions,
+                    refused: stage.refused,
+                    last_seq,
+                    instance_id: stage.active_instance,
+                    ..hb
+                },
+                &hist,
+            ));
         }
     }
     io.tag(0, shared::msg::source::ZERO);
     io.write_dac(stage.zero());
+    let _ = heartbeats.send_copy(with_latency(
+        Heartbeat {
+            loops: writes,
+            missed: stage.safe_actions,
+            refused: stage.refused,
+            last_seq,
+            ..beat.now(now_ns())
+        },
+        &hist,
+    ));
     tracing::info!(
         writes,
         safe_actions = stage.safe_actions,

@@ -2,15 +2,19 @@
 //! the sensor event): for each sample it runs the controller (PD or damping; the estimator runs
 //! in every mode, fed the applied voltage actuator-proc reports) and publishes a
 //! `ControlCommand` with its instance id, the sample's sequence number and timestamps.
+//! Under a supervisor (`--supervised`) the mode and the moves come from its state, and a
+//! heartbeat reports progress, mode and the torque tare.
 //! Must not touch the rig's hardware.
 
 use anyhow::{bail, Context, Result};
 use clap::Parser;
 use iceoryx2::prelude::*;
+use shared::health::HeartbeatClock;
 use shared::ipc::{attach, listener, names, notifier, publisher, subscriber, waitset};
-use shared::msg::{ActuatorStatus, ControlCommand, SensorSample};
+use shared::msg::{process_kind, ActuatorStatus, ControlCommand, Heartbeat, SensorSample};
+use shared::msg::{RigMode, SupervisorState};
 use shared::pipeline::EstimatorStage;
-use shared::process::ProcessContext;
+use shared::process::{CommonArgs, ProcessContext};
 use shared::rt::now_ns;
 use shared::synthesis::ControllerDesign;
 use std::path::PathBuf;
@@ -19,8 +23,8 @@ use std::time::Duration;
 #[derive(Parser)]
 #[command(about = "Estimator and controller")]
 struct Args {
-    #[arg(long)]
-    config: Option<PathBuf>,
+    #[command(flatten)]
+    common: CommonArgs,
     /// This instance's id (actuator-proc applies only the active instance's commands).
     #[arg(long, default_value_t = 1)]
     instance: u64,
@@ -34,11 +38,7 @@ struct Args {
 
 fn load_design(args: &Args, cfg: &shared::config::RigConfig) -> Result<Option<ControllerDesign>> {
     if let Some(path) = &args.design {
-        let bytes =
-            std::fs::read(path).with_context(|| format!("reading design {}", path.display()))?;
-        let d: ControllerDesign = bincode::deserialize(&bytes)
-            .with_context(|| format!("design {} is not a design file", path.display()))?;
-        return Ok(Some(d));
+        return Ok(Some(shared::synthesis::ControllerDesign::load(path)?));
     }
     if args.controller == "pd" {
         return Ok(None);
@@ -53,7 +53,7 @@ fn main() -> Result<()> {
     let args = Args::parse();
     let ctx = ProcessContext::start(
         &format!("estimator-{}", args.instance),
-        args.config.as_deref(),
+        args.common.config.as_deref(),
     )?;
     let cfg = &ctx.cfg;
     if args.instance == 0 {
@@ -62,23 +62,49 @@ fn main() -> Result<()> {
     let design = load_design(&args, cfg)?;
     // Validation happens here: shapes, finiteness, closed-loop stability. A bad design never
     // reaches the loop.
-    let mut stage =
-        EstimatorStage::new(cfg, design.as_ref(), args.instance).context("refusing to start")?;
+    let mut stage = if args.common.supervised {
+        EstimatorStage::supervised(cfg, design.as_ref(), args.instance)
+    } else {
+        EstimatorStage::new(cfg, design.as_ref(), args.instance)
+    }
+    .context("refusing to start")?;
     let node = &ctx.node;
     let samples = subscriber::<SensorSample>(node, names::SENSOR)?;
     let statuses = subscriber::<ActuatorStatus>(node, names::ACTUATOR)?;
+    let states = subscriber::<SupervisorState>(node, names::SUPERVISOR_STATE)?;
     let commands = publisher::<ControlCommand>(node, names::COMMAND)?;
+    let heartbeats = publisher::<Heartbeat>(node, names::HEARTBEAT)?;
     let notifier = notifier(node, names::COMMAND)?;
     let listener = listener(node, names::SENSOR)?;
     let waitset = waitset()?;
     let _guard = attach(&waitset, &listener)?;
-    ctx.enter_realtime();
+    let mut beat = HeartbeatClock::new(process_kind::ESTIMATOR, args.instance);
+    ctx.enter_realtime_from(&args.common);
     tracing::info!(
         instance = args.instance,
         controller = design.as_ref().map_or("pd", |d| d.name.as_str()),
+        supervised = args.common.supervised,
         "estimator-proc running"
     );
     let mut published = 0u64;
+    let mut last_seq = 0u64;
+    let mut last_mode = stage.mode();
+    let heartbeat = |hb: Heartbeat, stage: &EstimatorStage, published: u64, last_seq: u64| {
+        let (tare, valid) = stage.tare();
+        let innovation = stage.controller().damping().map_or(0.0, |d| {
+            let i = d.innovation();
+            (i[0] * i[0] + i[1] * i[1]).sqrt()
+        });
+        let _ = heartbeats.send_copy(Heartbeat {
+            mode: stage.mode() as u32,
+            loops: published,
+            last_seq,
+            torque_tare_nm: tare,
+            tare_valid: u32::from(valid),
+            innovation,
+            ..hb
+        });
+    };
     while !ctx.terminating() {
         let _ = waitset.wait_and_process_once_with_timeout(
             |_| {
@@ -86,8 +112,11 @@ fn main() -> Result<()> {
                 let _ = listener.try_wait(|_| {});
                 CallbackProgression::Continue
             },
-            Duration::from_millis(100),
+            Duration::from_millis(50),
         );
+        while let Ok(Some(st)) = states.receive() {
+            stage.on_state(&st);
+        }
         while let Ok(Some(st)) = statuses.receive() {
             stage.on_status(&st);
         }
@@ -100,12 +129,23 @@ fn main() -> Result<()> {
             if commands.send_copy(cmd).is_ok() {
                 published += 1;
             }
+            last_seq = cmd.seq;
             let _ = notifier.notify();
         }
+        if let Some(hb) = beat.due(now_ns()) {
+            heartbeat(hb, &stage, published, last_seq);
+        }
+        if stage.mode() != last_mode {
+            // Rare (a mode change): the heartbeat says it at once.
+            last_mode = stage.mode();
+            heartbeat(beat.now(now_ns()), &stage, published, last_seq);
+        }
     }
+    heartbeat(beat.now(now_ns()), &stage, published, last_seq);
     tracing::info!(
         instance = args.instance,
         published,
+        mode = RigMode::name(stage.mode()),
         "estimator-proc stopped"
     );
     Ok(())

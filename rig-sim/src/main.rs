@@ -10,20 +10,21 @@
 use anyhow::{Context, Result};
 use clap::Parser;
 use iceoryx2::prelude::*;
+use shared::health::HeartbeatClock;
 use shared::ipc::{attach, listener, names, notifier, publisher, subscriber, waitset};
+use shared::msg::{process_kind, Heartbeat};
 use shared::msg::{sim_command, DacWrite, LatchRequest, RawHardware, SimCommand, SimTruth};
 use shared::plant::TruthPlant;
-use shared::process::ProcessContext;
+use shared::process::{CommonArgs, ProcessContext};
 use shared::rig_io::{IoScaling, RawReading, RigIo};
 use shared::rt::now_ns;
-use std::path::PathBuf;
 use std::time::Duration;
 
 #[derive(Parser)]
 #[command(about = "The simulated rig (truth plant in real time)")]
 struct Args {
-    #[arg(long)]
-    config: Option<PathBuf>,
+    #[command(flatten)]
+    common: CommonArgs,
     /// Added mass at truth.added_mass_position (g).
     #[arg(long, default_value_t = 0.0)]
     added_mass_g: f64,
@@ -64,7 +65,7 @@ fn interpolate(history: &[(u64, RawReading)], t: u64) -> Option<RawReading> {
 
 fn main() -> Result<()> {
     let args = Args::parse();
-    let ctx = ProcessContext::start("rig-sim", args.config.as_deref())?;
+    let ctx = ProcessContext::start("rig-sim", args.common.config.as_deref())?;
     let cfg = &ctx.cfg;
     let node = &ctx.node;
     let raw_pub = publisher::<RawHardware>(node, names::HW_RAW)?;
@@ -73,6 +74,8 @@ fn main() -> Result<()> {
     let cmd_sub = subscriber::<SimCommand>(node, names::SIM_COMMAND)?;
     let latch_sub = subscriber::<LatchRequest>(node, names::HW_LATCH)?;
     let raw_event = notifier(node, names::HW_RAW)?;
+    let heartbeats = publisher::<Heartbeat>(node, names::HEARTBEAT)?;
+    let mut beat = HeartbeatClock::new(process_kind::RIG_SIM, 0);
     let dac_listener = listener(node, names::HW_DAC)?;
     let latch_listener = listener(node, names::HW_LATCH)?;
     let waitset = waitset()?;
@@ -81,7 +84,7 @@ fn main() -> Result<()> {
     let mut plant = TruthPlant::new(cfg, args.added_mass_g * 1e-3, args.seed)
         .context("building the truth plant")?;
     let scaling = IoScaling::from_config(cfg);
-    ctx.enter_realtime();
+    ctx.enter_realtime_from(&args.common);
     let period_ns = (1e9 / cfg.deployment.sim_rate_hz) as u64;
     let watchdog_ns = (cfg.deployment.dac_watchdog_s * 1e9) as u64;
     let mut plant_ns = now_ns(); // the wall time the plant's state belongs to
@@ -210,6 +213,13 @@ fn main() -> Result<()> {
                 watchdog_trips: trips,
                 watchdog_active: u32::from(watchdog_active),
                 _reserved: 0,
+            });
+        }
+        if let Some(hb) = beat.due(now) {
+            let _ = heartbeats.send_copy(Heartbeat {
+                loops: writes,
+                refused: trips,
+                ..hb
             });
         }
     }

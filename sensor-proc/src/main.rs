@@ -1,54 +1,73 @@
 //! `sensor-proc`: the loop clock. On absolute deadlines (CLOCK_MONOTONIC, TIMER_ABSTIME) at
-//! `model.sample_rate_hz` it reads the rig through `RigIo`, converts to SI, validates (flagged
-//! values are never passed on as data), timestamps, publishes a `SensorSample` and notifies.
+//! `model.sample_rate_hz`, on the global grid of the period (so a sample's sequence number is
+//! its deadline divided by the period, continuous across a restart), it reads the rig through
+//! `RigIo`, converts to SI, validates (flagged values are never passed on as data),
+//! timestamps, publishes a `SensorSample` and notifies; a heartbeat ten times a second.
 //! Must not run a controller or touch the DAC.
 
 use anyhow::Result;
 use clap::Parser;
+use shared::health::HeartbeatClock;
 use shared::ipc::{names, notifier, publisher};
-use shared::msg::SensorSample;
+use shared::msg::{process_kind, Heartbeat, SensorSample};
 use shared::pipeline::SensorStage;
-use shared::process::ProcessContext;
+use shared::process::{CommonArgs, ProcessContext};
 use shared::rig_io::RigIo;
-use shared::rt::{now_ns, PeriodicClock};
-
+use shared::rt::PeriodicClock;
 use shared::sim_io::SimRigIo;
-use std::path::PathBuf;
 
 #[derive(Parser)]
 #[command(about = "Acquisition and the loop clock")]
 struct Args {
-    #[arg(long)]
-    config: Option<PathBuf>,
+    #[command(flatten)]
+    common: CommonArgs,
 }
 
 fn main() -> Result<()> {
     let args = Args::parse();
-    let ctx = ProcessContext::start("sensor-proc", args.config.as_deref())?;
+    let ctx = ProcessContext::start("sensor-proc", args.common.config.as_deref())?;
     let cfg = &ctx.cfg;
-    let publisher = publisher::<SensorSample>(&ctx.node, names::SENSOR)?;
+    let samples = publisher::<SensorSample>(&ctx.node, names::SENSOR)?;
+    let heartbeats = publisher::<Heartbeat>(&ctx.node, names::HEARTBEAT)?;
     let notifier = notifier(&ctx.node, names::SENSOR)?;
     let mut io = SimRigIo::new(&ctx.node)?;
     let mut stage = SensorStage::new(cfg);
-    ctx.enter_realtime();
+    let mut beat = HeartbeatClock::new(process_kind::SENSOR, 0);
+    ctx.enter_realtime_from(&args.common);
     let period_ns = (1e9 / cfg.model.sample_rate_hz).round() as u64;
-    let start = now_ns();
-    let mut clock = PeriodicClock::new(period_ns);
+    let mut clock = PeriodicClock::aligned(period_ns);
     tracing::info!(rate_hz = cfg.model.sample_rate_hz, "sensor-proc running");
     let mut published = 0u64;
+    let mut last_seq = 0u64;
     while !ctx.terminating() {
-        let tick = clock.wait(start);
+        // The index from time zero: the sample's number on the global grid.
+        let tick = clock.wait(0);
         // One timestamp per cycle: the deadline, the instant the DAQ converts at.
         io.convert_at(tick.deadline_ns);
         let raw = io.read();
         let t = io.last_update_ns().max(1);
         let mut sample = stage.sample(raw, t, tick.index);
         sample.t_woke_ns = tick.woke_ns;
-        if publisher.send_copy(sample).is_ok() {
+        if samples.send_copy(sample).is_ok() {
             published += 1;
+            last_seq = tick.index;
         }
         let _ = notifier.notify();
+        if let Some(hb) = beat.due(tick.woke_ns) {
+            let _ = heartbeats.send_copy(Heartbeat {
+                loops: published,
+                missed: clock.missed,
+                last_seq,
+                ..hb
+            });
+        }
     }
+    let _ = heartbeats.send_copy(Heartbeat {
+        loops: published,
+        missed: clock.missed,
+        last_seq,
+        ..beat.now(shared::rt::now_ns())
+    });
     tracing::info!(
         published,
         missed_periods = clock.missed,

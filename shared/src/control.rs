@@ -181,6 +181,14 @@ impl DampingController {
         self.xhat.fill(0.0);
     }
 
+    /// Starts the angle estimate at a measured offset from the setpoint (the other states at
+    /// rest), so a controller that starts with the joint away from its setpoint — a restarted
+    /// estimator, say — does not begin by estimating a phantom motion. Real-time: yes.
+    pub fn start_at_angle(&mut self, angle_from_setpoint_rad: f64) {
+        self.xhat.fill(0.0);
+        self.xhat[0] = angle_from_setpoint_rad;
+    }
+
     /// Shifts the angle coordinate when the setpoint moves by `delta_rad` (θ is a pure
     /// integrator in the model, so the shift is exact). Real-time: yes.
     pub fn shift_setpoint(&mut self, delta_rad: f64) {
@@ -266,6 +274,7 @@ pub struct JointController {
     /// Switch to damping by itself when the move ends.
     pub auto_damping: bool,
     mode: ControlMode,
+    started: bool,
 }
 
 impl JointController {
@@ -292,7 +301,23 @@ impl JointController {
             ts_s,
             auto_damping: design.is_some(),
             mode: ControlMode::Pd,
+            started: false,
         })
+    }
+
+    /// The move being followed (or whose end is held).
+    pub fn motion(&self) -> &CubicMove {
+        &self.motion
+    }
+
+    /// Follows a new move from its `t0_s`; the damping estimate is shifted to the new
+    /// setpoint (the move's end). Real-time: yes.
+    pub fn set_motion(&mut self, motion: CubicMove) {
+        let delta = motion.end_rad - self.motion.end_rad;
+        if let Some(d) = self.damping.as_mut() {
+            d.shift_setpoint(delta);
+        }
+        self.motion = motion;
     }
 
     pub fn mode(&self) -> ControlMode {
@@ -343,6 +368,12 @@ impl JointController {
     ) -> ControlOutput {
         let setpoint = self.motion.end_rad;
         if let Some(d) = self.damping.as_mut() {
+            if !self.started {
+                if let Some(y) = y {
+                    d.start_at_angle(y[0] - setpoint);
+                    self.started = true;
+                }
+            }
             for _ in 1..periods.clamp(1, 100) {
                 d.predict(u_applied_v);
             }

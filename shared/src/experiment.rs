@@ -137,12 +137,18 @@ pub fn run(
     Ok(RunResult {
         controller: design.map_or("pd".into(), |d| d.name.clone()),
         added_mass_g,
-        settling: settling_time(&trace.t_s, &trace.tip_deflection_m, 0.25, 0.05),
+        settling: tip_settling(&trace.t_s, &trace.tip_deflection_m),
         settling_torque: settling_time(&trace.t_s, &torque_vib, 0.25, 0.05),
         peak_voltage_v: trace.voltage_v.iter().fold(0.0_f64, |m, v| m.max(v.abs())),
         saturation_share: saturated as f64 / samples as f64,
         trace,
     })
+}
+
+/// The paper's settling time (Section 4.1) of the tip deflection, `t_s` from the move's start:
+/// the same measure for the offline runs and for a recording of the real-time pipeline.
+pub fn tip_settling(t_s: &[f64], tip_m: &[f64]) -> Option<Settling> {
+    settling_time(t_s, tip_m, 0.25, 0.05)
 }
 
 fn tail_mean(v: &[f64], n: f64) -> f64 {

@@ -30,7 +30,22 @@ pub mod names {
     pub const SIM_TRUTH: &str = "rig/sim/truth";
     /// anyone → rig-sim: [`crate::msg::SimCommand`].
     pub const SIM_COMMAND: &str = "rig/sim/command";
+    /// supervisor → every process: [`crate::msg::SupervisorState`] (history 1) + event.
+    pub const SUPERVISOR_STATE: &str = "rig/supervisor/state";
+    /// supervisor → recorder: [`crate::msg::SupervisorEvent`].
+    pub const SUPERVISOR_EVENT: &str = "rig/supervisor/event";
+    /// every process → supervisor, recorder: [`crate::msg::Heartbeat`], ~10 Hz each.
+    pub const HEARTBEAT: &str = "rig/heartbeat";
+    /// `rig status|mode|move|…` → supervisor: request-response
+    /// [`crate::msg::OperatorRequest`] → [`crate::msg::OperatorResponse`].
+    pub const OPERATOR: &str = "rig/operator";
 }
+
+/// A subscriber's buffer on the loop's services: a loop process uses the newest sample only,
+/// so a deep buffer would only hold stale data.
+pub const LOOP_BUFFER: usize = 64;
+/// The recorder's buffer: deep enough to ride out a stall of a second at 1 kHz.
+pub const RECORDER_BUFFER: usize = 2048;
 
 /// Why an IPC resource could not be had.
 #[derive(Debug, Error)]
@@ -105,6 +120,21 @@ impl Deployment {
             .map_err(|e| err(format!("creating node {name}"), e))
     }
 
+    /// Removes the deployment's global management segment (`/dev/shm/<prefix>…global_mgmt`,
+    /// iceoryx2's node counter), which iceoryx2 keeps by design after the last node has gone.
+    /// Only for the one who stopped every process of the deployment (the supervisor at the end
+    /// of its shutdown, a test after its processes): a process still running would lose its
+    /// node counter. Returns whether a segment was removed.
+    pub fn remove_global_segment_after_shutdown(&self) -> bool {
+        // SAFETY: the caller has stopped every process of this deployment (see above); the
+        // segment holds only a counter for naming new nodes, so a concurrent late starter
+        // would at worst recreate it.
+        unsafe {
+            iceoryx2::testing::remove_global_mgmt_segment::<ipc::Service>(&self.config)
+                .unwrap_or(false)
+        }
+    }
+
     /// Removes what dead nodes of this deployment left behind (a SIGKILLed process, say).
     /// Returns how many dead nodes were cleaned.
     pub fn clean_dead_nodes(&self) -> usize {
@@ -136,9 +166,9 @@ pub fn pubsub<T: ZeroCopySend + Debug + Copy + 'static>(
         .publish_subscribe::<T>()
         .enable_safe_overflow(true)
         .history_size(1)
-        .subscriber_max_buffer_size(64)
+        .subscriber_max_buffer_size(RECORDER_BUFFER)
         .subscriber_max_borrowed_samples(4)
-        .max_publishers(4)
+        .max_publishers(8)
         .max_subscribers(8)
         .max_nodes(16)
         .open_or_create()
@@ -161,13 +191,23 @@ pub fn port_err(what: &'static str) -> impl Fn(&dyn Debug) -> IpcError {
     move |e| err(what, e)
 }
 
-/// A subscriber of `name`. Not real-time.
+/// A subscriber of `name` with the loop's buffer. Not real-time.
 pub fn subscriber<T: ZeroCopySend + Debug + Copy + 'static>(
     node: &IpcNode,
     name: &str,
 ) -> Result<iceoryx2::port::subscriber::Subscriber<ipc::Service, T, ()>, IpcError> {
+    subscriber_with_buffer(node, name, LOOP_BUFFER)
+}
+
+/// A subscriber of `name` holding up to `buffer` samples. Not real-time.
+pub fn subscriber_with_buffer<T: ZeroCopySend + Debug + Copy + 'static>(
+    node: &IpcNode,
+    name: &str,
+    buffer: usize,
+) -> Result<iceoryx2::port::subscriber::Subscriber<ipc::Service, T, ()>, IpcError> {
     pubsub::<T>(node, name)?
         .subscriber_builder()
+        .buffer_size(buffer)
         .create()
         .map_err(|e| err(format!("subscriber of {name}"), e))
 }
@@ -221,4 +261,77 @@ pub fn attach<'a>(
 ) -> Result<WaitSetGuard<'a, 'a, ipc::Service>, IpcError> {
     ws.attach_notification(listener)
         .map_err(|e| err("attaching a listener to a waitset", e))
+}
+
+pub type OperatorService = iceoryx2::service::port_factory::request_response::PortFactory<
+    ipc::Service,
+    crate::msg::OperatorRequest,
+    (),
+    crate::msg::OperatorResponse,
+    (),
+>;
+
+fn operator_builder(
+    node: &IpcNode,
+) -> Result<
+    iceoryx2::service::builder::request_response::Builder<
+        crate::msg::OperatorRequest,
+        (),
+        crate::msg::OperatorResponse,
+        (),
+        ipc::Service,
+    >,
+    IpcError,
+> {
+    Ok(node
+        .service_builder(&service_name(names::OPERATOR)?)
+        .request_response::<crate::msg::OperatorRequest, crate::msg::OperatorResponse>()
+        .max_servers(1)
+        .max_clients(8)
+        .max_nodes(16)
+        .max_active_requests_per_client(2)
+        .max_response_buffer_size(2))
+}
+
+/// The operator service, created by the supervisor (one server). Not real-time.
+pub fn operator_server(
+    node: &IpcNode,
+) -> Result<
+    iceoryx2::port::server::Server<
+        ipc::Service,
+        crate::msg::OperatorRequest,
+        (),
+        crate::msg::OperatorResponse,
+        (),
+    >,
+    IpcError,
+> {
+    operator_builder(node)?
+        .open_or_create()
+        .map_err(|e| err("opening the operator service", e))?
+        .server_builder()
+        .create()
+        .map_err(|e| err("operator server (is another supervisor running?)", e))
+}
+
+/// The operator service as a client sees it: opened, never created, so that a command with no
+/// supervisor running fails instead of waiting. Not real-time.
+pub fn operator_client(
+    node: &IpcNode,
+) -> Result<
+    iceoryx2::port::client::Client<
+        ipc::Service,
+        crate::msg::OperatorRequest,
+        (),
+        crate::msg::OperatorResponse,
+        (),
+    >,
+    IpcError,
+> {
+    operator_builder(node)?
+        .open()
+        .map_err(|e| err("opening the operator service", e))?
+        .client_builder()
+        .create()
+        .map_err(|e| err("operator client", e))
 }

@@ -12,6 +12,7 @@ pub mod config;
 pub mod control;
 pub mod design;
 pub mod experiment;
+pub mod health;
 pub mod ipc;
 pub mod metrics;
 pub mod model;

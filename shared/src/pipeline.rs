@@ -6,7 +6,9 @@ use crate::config::RigConfig;
 use crate::control::{
     ActuatorLaw, ControlMode, ControlOutput, ControllerError, CubicMove, JointController,
 };
-use crate::msg::{flags, source, ActuatorStatus, ControlCommand, SensorSample};
+use crate::msg::{
+    flags, source, ActuatorStatus, ControlCommand, RigMode, SensorSample, SupervisorState,
+};
 use crate::rig_io::{IoScaling, RawReading};
 use crate::synthesis::ControllerDesign;
 
@@ -110,6 +112,14 @@ pub struct EstimatorStage {
     predicted_applied_v: f64,
     status_seq: Option<u64>,
     period_ns: u64,
+    /// Under a supervisor: time is the sample clock itself, moves and modes come from its
+    /// [`SupervisorState`], and nothing moves before the first state arrives.
+    supervised: bool,
+    state: Option<SupervisorState>,
+    move_id: u64,
+    /// No more tare samples (the first move began).
+    tare_locked: bool,
+    mode: RigMode,
 }
 
 impl EstimatorStage {
@@ -142,7 +152,80 @@ impl EstimatorStage {
             predicted_applied_v: 0.0,
             status_seq: None,
             period_ns: (1e9 / cfg.model.sample_rate_hz) as u64,
+            supervised: false,
+            state: None,
+            move_id: 0,
+            tare_locked: false,
+            mode: RigMode::Pd,
         })
+    }
+
+    /// The stage under a supervisor (see [`EstimatorStage::on_state`]). Not real-time.
+    pub fn supervised(
+        cfg: &RigConfig,
+        design: Option<&ControllerDesign>,
+        instance_id: u64,
+    ) -> Result<Self, ControllerError> {
+        let mut st = EstimatorStage::new(cfg, design, instance_id)?;
+        st.supervised = true;
+        st.ctl.auto_damping = false;
+        st.mode = RigMode::Off;
+        st.hold_s = 0.0;
+        // Nothing planned yet: hold where the joint is found (set at the first sample).
+        st.ctl.set_motion(CubicMove {
+            start_rad: 0.0,
+            end_rad: 0.0,
+            t0_s: 0.0,
+            duration_s: cfg.pd.move_duration_s,
+        });
+        st.setpoint_rad = f64::NAN;
+        Ok(st)
+    }
+
+    /// The supervisor's state: a new move starts when its id changes; the tare it hands on
+    /// replaces ours. Real-time: yes.
+    pub fn on_state(&mut self, st: &SupervisorState) {
+        if !self.supervised {
+            return;
+        }
+        if st.move_id != self.move_id && st.move_id != 0 {
+            self.move_id = st.move_id;
+            let motion = CubicMove {
+                start_rad: st.move_from_rad,
+                end_rad: st.move_to_rad,
+                t0_s: st.move_t0_ns as f64 * 1e-9,
+                duration_s: st.move_duration_s.max(1e-3),
+            };
+            if motion.start_rad.is_finite() && motion.end_rad.is_finite() {
+                self.ctl.set_motion(motion);
+                self.setpoint_rad = motion.end_rad;
+            }
+        }
+        if st.tare_valid != 0 && st.torque_tare_nm.is_finite() {
+            self.tare_sum = st.torque_tare_nm;
+            self.tare_n = 1;
+            self.tare_locked = true;
+        }
+        self.state = Some(*st);
+    }
+
+    /// The wrist-torque tare and whether it is final (the rest before the first move is over).
+    pub fn tare(&self) -> (f64, bool) {
+        let tare = if self.tare_n > 0 {
+            self.tare_sum / self.tare_n as f64
+        } else {
+            0.0
+        };
+        (tare, self.tare_locked && self.tare_n > 0)
+    }
+
+    /// The mode the last sample ran in.
+    pub fn mode(&self) -> RigMode {
+        self.mode
+    }
+
+    pub fn instance_id(&self) -> u64 {
+        self.instance_id
     }
 
     pub fn controller(&self) -> &JointController {
@@ -179,11 +262,46 @@ impl EstimatorStage {
     /// controller runs on the last good values. Real-time: yes.
     pub fn on_sample(&mut self, s: &SensorSample, t_received_ns: u64) -> ControlCommand {
         let t0 = *self.first_t_ns.get_or_insert(s.t_sample_ns);
-        // Time relative to the move's start: the rest (tare) lasts hold_s.
-        let t = (s.t_sample_ns.saturating_sub(t0)) as f64 * 1e-9 - self.hold_s;
+        // Standalone: time from the move's start, the rest (tare) lasting hold_s. Supervised:
+        // the sample clock, the rest lasting until the first move's start.
+        let t = if self.supervised {
+            s.t_sample_ns as f64 * 1e-9
+        } else {
+            (s.t_sample_ns.saturating_sub(t0)) as f64 * 1e-9 - self.hold_s
+        };
+        if self.supervised {
+            if self.setpoint_rad.is_nan() && usable(s) {
+                // First sight of the joint, no move yet: hold it there.
+                self.ctl.set_motion(CubicMove {
+                    start_rad: s.angle_rad,
+                    end_rad: s.angle_rad,
+                    ..*self.ctl.motion()
+                });
+                self.setpoint_rad = s.angle_rad;
+            }
+            self.mode = self
+                .state
+                .map_or(RigMode::Off, |st| st.mode_at(s.t_sample_ns));
+            self.ctl.set_mode(if self.mode == RigMode::Damping {
+                ControlMode::Damping
+            } else {
+                ControlMode::Pd
+            });
+            let moving = self
+                .state
+                .is_some_and(|st| st.move_id != 0 && s.t_sample_ns >= st.move_t0_ns);
+            if moving && !self.tare_locked {
+                self.tare_locked = true;
+            }
+        }
+        let in_rest = if self.supervised {
+            !self.tare_locked
+        } else {
+            t < 0.0
+        };
         if usable(s) {
             self.last_angle = s.angle_rad;
-            if t < 0.0 {
+            if in_rest {
                 self.tare_sum += s.torque_nm;
                 self.tare_n += 1;
             }
@@ -203,6 +321,12 @@ impl EstimatorStage {
         let u_prev = self.applied_since_last();
         let y = usable(s).then_some([self.last_angle, self.last_torque]);
         let out: ControlOutput = self.ctl.step_with(t, y, u_prev, periods);
+        if !self.supervised {
+            self.mode = match out.mode {
+                ControlMode::Pd => RigMode::Pd,
+                ControlMode::Damping => RigMode::Damping,
+            };
+        }
         self.predicted_applied_v = self.law.apply(&out).applied_v;
         self.last_seq = Some(s.seq);
         self.last_t_ns = s.t_sample_ns;
@@ -260,6 +384,10 @@ pub struct ActuatorStage {
     pub safe_actions: u64,
     /// Commands refused (wrong instance, stale sample, or duplicate).
     pub refused: u64,
+    /// Under a supervisor: mode and active instance from its [`SupervisorState`]; OFF until
+    /// the first state arrives.
+    supervised: bool,
+    state: Option<SupervisorState>,
 }
 
 impl ActuatorStage {
@@ -280,6 +408,61 @@ impl ActuatorStage {
             stale_ns: (cfg.deployment.sensor_stale_s * 1e9) as u64,
             safe_actions: 0,
             refused: 0,
+            supervised: false,
+            state: None,
+        }
+    }
+
+    /// The stage under a supervisor. Not real-time.
+    pub fn supervised(cfg: &RigConfig) -> Self {
+        let mut st = ActuatorStage::new(cfg, 0);
+        st.supervised = true;
+        st
+    }
+
+    /// The supervisor's state. Real-time: yes.
+    pub fn on_state(&mut self, st: &SupervisorState) {
+        if self.supervised {
+            self.state = Some(*st);
+        }
+    }
+
+    /// The mode a sample is handled in: the supervisor's, OFF under a supervisor not yet
+    /// heard, and always "apply the active instance" standalone. Real-time: yes.
+    pub fn mode_for(&self, s: &SensorSample) -> RigMode {
+        match (self.supervised, self.state) {
+            (false, _) => RigMode::Damping,
+            (true, None) => RigMode::Off,
+            (true, Some(st)) => st.mode_at(s.t_sample_ns),
+        }
+    }
+
+    fn active_for(&self, seq: u64) -> u64 {
+        match (self.supervised, self.state) {
+            (true, Some(st)) => st.instance_at(seq),
+            (true, None) => 0,
+            (false, _) => self.active_instance,
+        }
+    }
+
+    /// The newest sample's answer when its mode applies no command (OFF: 0 V; SAFE_HOLD: the
+    /// local hold), at once rather than at the deadline. Real-time: yes.
+    pub fn immediate(&mut self, now_ns: u64) -> Option<Decision> {
+        let s = self.newest?;
+        if self.written_seq == Some(s.seq) {
+            return None;
+        }
+        match self.mode_for(&s) {
+            RigMode::Off => {
+                self.written_seq = Some(s.seq);
+                self.hold_target = None;
+                Some(Decision {
+                    seq: s.seq,
+                    ..self.keepalive_zero()
+                })
+            }
+            RigMode::SafeHold => Some(self.safe_action(now_ns)),
+            RigMode::Pd | RigMode::Damping => None,
         }
     }
 
@@ -314,7 +497,9 @@ impl ActuatorStage {
     /// not yet answered. Real-time: yes.
     pub fn on_command(&mut self, c: &ControlCommand) -> Option<Decision> {
         let newest = self.newest?;
+        self.active_instance = self.active_for(newest.seq);
         if c.instance_id != self.active_instance
+            || !self.mode_for(&newest).applies_commands()
             || c.seq != newest.seq
             || self.written_seq == Some(c.seq)
         {

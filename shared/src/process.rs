@@ -84,8 +84,16 @@ impl ProcessContext {
     /// Memory locking, scheduling and pinning as the deployment says; each refusal one
     /// warning. Not real-time (call once, before the loop).
     pub fn enter_realtime(&self) {
+        self.enter_realtime_with(None, None);
+    }
+
+    /// [`ProcessContext::enter_realtime`] with this process's own priority and CPU (the
+    /// supervisor's per-process settings) in place of the deployment's. Not real-time.
+    pub fn enter_realtime_with(&self, priority: Option<i32>, cpu: Option<i32>) {
         let d = &self.cfg.deployment;
-        for w in crate::rt::apply_realtime(d.lock_memory, d.realtime_priority, d.cpu).warnings {
+        let priority = priority.unwrap_or(d.realtime_priority);
+        let cpu = cpu.unwrap_or(d.cpu);
+        for w in crate::rt::apply_realtime(d.lock_memory, priority, cpu).warnings {
             tracing::warn!("{w}");
         }
     }
@@ -93,5 +101,31 @@ impl ProcessContext {
     /// Whether SIGTERM or SIGINT arrived. Real-time: yes.
     pub fn terminating(&self) -> bool {
         self.term.load(std::sync::atomic::Ordering::Relaxed)
+    }
+}
+
+/// The command-line options every loop process takes from the supervisor.
+#[derive(Debug, Clone, Default, clap::Args)]
+pub struct CommonArgs {
+    /// The rig configuration (TOML); the embedded paper rig without it.
+    #[arg(long)]
+    pub config: Option<std::path::PathBuf>,
+    /// Run under a supervisor: mode, moves and the active instance come from its state, and
+    /// nothing is driven before it is heard.
+    #[arg(long)]
+    pub supervised: bool,
+    /// SCHED_FIFO priority (1–99; 0 = default scheduler), overriding
+    /// deployment.realtime_priority.
+    #[arg(long)]
+    pub priority: Option<i32>,
+    /// CPU to pin to (−1 = none), overriding deployment.cpu.
+    #[arg(long, allow_hyphen_values = true)]
+    pub cpu: Option<i32>,
+}
+
+impl ProcessContext {
+    /// Real-time settings from the common options. Not real-time.
+    pub fn enter_realtime_from(&self, args: &CommonArgs) {
+        self.enter_realtime_with(args.priority, args.cpu);
     }
 }

@@ -51,6 +51,19 @@ impl PeriodicClock {
         }
     }
 
+    /// A clock on the global grid of its period: every deadline is a whole multiple of the
+    /// period on CLOCK_MONOTONIC, so `deadline / period` numbers the samples the same way
+    /// across a restart of the process (a restarted loop clock continues the numbering).
+    pub fn aligned(period_ns: u64) -> Self {
+        let period_ns = period_ns.max(1);
+        let now = now_ns();
+        PeriodicClock {
+            period_ns,
+            next_ns: (now / period_ns + 2) * period_ns,
+            missed: 0,
+        }
+    }
+
     pub fn period_ns(&self) -> u64 {
         self.period_ns
     }

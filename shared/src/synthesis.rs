@@ -204,7 +204,31 @@ pub fn h2_design(
     })
 }
 
+/// Why a design file cannot be read.
+#[derive(Debug, thiserror::Error)]
+pub enum DesignFileError {
+    #[error("reading design file {path}: {source}")]
+    Read {
+        path: String,
+        source: std::io::Error,
+    },
+    #[error("{path} is not a design file (written by `rig design --out FILE`): {detail}")]
+    Format { path: String, detail: String },
+}
+
 impl ControllerDesign {
+    /// Reads a design file written by `rig design --out FILE`. Not real-time.
+    pub fn load(path: &std::path::Path) -> Result<Self, DesignFileError> {
+        let bytes = std::fs::read(path).map_err(|source| DesignFileError::Read {
+            path: path.display().to_string(),
+            source,
+        })?;
+        bincode::deserialize(&bytes).map_err(|e| DesignFileError::Format {
+            path: path.display().to_string(),
+            detail: e.to_string(),
+        })
+    }
+
     /// Poles, spectral radius and H2 norm on the discretized generalized plant `plant`.
     pub fn report(&self, plant: &GeneralizedPlant) -> Result<DesignReport, DesignError> {
         let [a, ..] = closed_loop(plant, &self.k, &self.l)?;

@@ -1,13 +1,20 @@
-//! `rig`: the operator's command-line program.
+//! `rig`: the operator's command-line program and the supervisor (`rig up`).
 //!
-//! Owns argument parsing and presentation (tables, JSON); the numbers come from `shared`.
-//! Must not compute anything itself that a process of the pipeline also computes.
+//! Owns argument parsing and presentation (tables, JSON), the deployment description, and the
+//! supervisor: launching, watching and restarting the processes, the rig's mode, the operator
+//! commands. The numbers come from `shared`. Must not compute anything itself that a process
+//! of the pipeline also computes, and never sits on the real-time path.
 
 mod bench;
+mod cleanup;
+mod deploy;
 mod design_cmd;
 mod experiment_cmd;
 mod launch;
+mod operate;
 mod plots;
+mod recording_cmd;
+mod up;
 
 use clap::{Parser, Subcommand};
 use std::path::PathBuf;
@@ -58,6 +65,87 @@ enum Command {
         #[arg(long, default_value_t = 1)]
         seed: u64,
     },
+    /// Run the deployment (supervisor in the foreground). With no arguments: the paper's
+    /// experiment on the simulated rig — PD move, automatic switch to damping — then the
+    /// settling time beside a PD-alone run, the recording's path, and exit.
+    Up {
+        /// The deployment (TOML; `rig deployment` prints the embedded default).
+        #[arg(long)]
+        config: Option<PathBuf>,
+        /// Seconds from the move's start until shutdown (default: experiment.duration_s).
+        #[arg(long)]
+        duration: Option<f64>,
+        /// Stay up for the operator's commands until `rig down`, SIGTERM or Ctrl-C.
+        #[arg(long)]
+        keep_running: bool,
+        #[arg(long)]
+        json: bool,
+        /// The rig configuration (overrides the deployment's rig_config).
+        #[arg(long)]
+        rig_config: Option<PathBuf>,
+        /// Where the run folder is made (overrides the deployment's runs_dir).
+        #[arg(long)]
+        runs_dir: Option<PathBuf>,
+        /// Logs of the supervisor and every process as JSON lines.
+        #[arg(long)]
+        log_json: bool,
+    },
+    /// Print the embedded default deployment (TOML).
+    Deployment,
+    /// The running supervisor's view: processes, pids, restarts, mode, active controller,
+    /// loop rate, latency percentiles, deadline misses.
+    Status {
+        #[arg(long)]
+        config: Option<PathBuf>,
+        #[arg(long)]
+        json: bool,
+    },
+    /// Switch the mode: off, pd (hold the setpoint), damping, hold (actuator's safe hold).
+    Mode {
+        mode: String,
+        #[arg(long)]
+        config: Option<PathBuf>,
+    },
+    /// Move the joint to an angle (degrees) by PD, then damp.
+    Move {
+        #[arg(long, allow_hyphen_values = true)]
+        to: f64,
+        #[arg(long, default_value_t = 0.3)]
+        time: f64,
+        #[arg(long)]
+        config: Option<PathBuf>,
+    },
+    /// Strike the simulated beam's tip.
+    Impulse {
+        /// Impulse (N·s).
+        #[arg(long, default_value_t = 0.02, allow_hyphen_values = true)]
+        impulse: f64,
+        #[arg(long)]
+        config: Option<PathBuf>,
+    },
+    /// Fault injection: SIGKILL a process of the deployment.
+    Kill {
+        process: String,
+        #[arg(long)]
+        config: Option<PathBuf>,
+    },
+    /// Shut the running deployment down in order.
+    Down {
+        #[arg(long)]
+        config: Option<PathBuf>,
+    },
+    /// Figures like Figures 8–15 from a recording: the live run beside the offline PD-alone run.
+    Plot {
+        file: PathBuf,
+        #[arg(long)]
+        out: PathBuf,
+    },
+    /// A recording as CSV, one file per topic.
+    Export {
+        file: PathBuf,
+        #[arg(long)]
+        csv: PathBuf,
+    },
     /// Benchmarks.
     Bench {
         #[command(subcommand)]
@@ -94,7 +182,64 @@ enum BenchCommand {
 
 fn main() -> ExitCode {
     let cli = Cli::parse();
+    if let Command::Up { log_json: true, .. } = cli.command {
+        // The processes inherit it.
+        std::env::set_var("RIG_LOG_JSON", "1");
+    }
+    shared::process::init_logging();
     let result = match cli.command {
+        Command::Up {
+            config,
+            duration,
+            keep_running,
+            json,
+            rig_config,
+            runs_dir,
+            log_json: _,
+        } => operate::up(&up::UpOptions {
+            config,
+            duration_s: duration,
+            keep_running,
+            json,
+            rig_config,
+            runs_dir,
+        }),
+        Command::Deployment => {
+            print!("{}", deploy::DEFAULT_DEPLOYMENT);
+            Ok(())
+        }
+        Command::Status { config, json } => operate::status(config.as_deref(), json),
+        Command::Mode { mode, config } => operate::mode(config.as_deref(), &mode),
+        Command::Move { to, time, config } => operate::simple(
+            config.as_deref(),
+            shared::msg::request_kind::MOVE,
+            to.to_radians(),
+            time,
+            "",
+        ),
+        Command::Impulse { impulse, config } => operate::simple(
+            config.as_deref(),
+            shared::msg::request_kind::IMPULSE,
+            impulse,
+            0.0,
+            "",
+        ),
+        Command::Kill { process, config } => operate::simple(
+            config.as_deref(),
+            shared::msg::request_kind::KILL,
+            0.0,
+            0.0,
+            &process,
+        ),
+        Command::Down { config } => operate::simple(
+            config.as_deref(),
+            shared::msg::request_kind::DOWN,
+            0.0,
+            0.0,
+            "",
+        ),
+        Command::Plot { file, out } => recording_cmd::plot(&file, &out),
+        Command::Export { file, csv } => recording_cmd::export_csv(&file, &csv),
         Command::Config { config } => design_cmd::config(config.as_deref()),
         Command::Design {
             config,

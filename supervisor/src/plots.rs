@@ -122,6 +122,12 @@ fn panel(
     Ok(())
 }
 
+/// One comparison figure (tip, wrist torque, voltage): `d` beside the PD-alone run.
+pub fn comparison_figure(path: &Path, pd: &RunResult, d: &RunResult, limit_v: f64) -> Result<()> {
+    register_font()?;
+    comparison(path, pd, d, limit_v)
+}
+
 fn comparison(path: &Path, pd: &RunResult, d: &RunResult, limit_v: f64) -> Result<()> {
     let root = BitMapBackend::new(path, (1000, 900)).into_drawing_area();
     root.fill(&WHITE).map_err(|e| anyhow!("plot: {e}"))?;

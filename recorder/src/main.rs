@@ -1,0 +1,270 @@
+//! `recorder`: writes everything the deployment's services carry — samples, commands, actuator
+//! statuses, supervisor state and events, heartbeats, the simulated truth — into one MCAP file.
+//! A process of its own, at normal priority, with deep subscriber buffers: it is off the
+//! real-time path and a stall here costs the loop nothing. Holes in the sample and actuator
+//! sequences are written into the recording as annotations and counted; a record that cannot
+//! be written is counted; the counts go into the file's last message, the log and the
+//! heartbeat. Must not publish anything the loop consumes.
+
+use anyhow::Result;
+use clap::Parser;
+use recorder::{flat_schema, schema, topics, RecordingWriter};
+use serde::Serialize;
+use shared::health::HeartbeatClock;
+use shared::ipc::{names, publisher, subscriber_with_buffer, RECORDER_BUFFER};
+use shared::msg::{
+    event_kind, process_kind, ActuatorStatus, ControlCommand, Heartbeat, SensorSample, SimTruth,
+    SupervisorEvent, SupervisorState,
+};
+use shared::process::{CommonArgs, ProcessContext};
+use shared::rt::now_ns;
+use std::path::PathBuf;
+use std::time::Duration;
+
+#[derive(Parser)]
+#[command(about = "Records the deployment's services into an MCAP file")]
+struct Args {
+    #[command(flatten)]
+    common: CommonArgs,
+    /// The MCAP file to write.
+    #[arg(long)]
+    out: PathBuf,
+}
+
+#[derive(Serialize)]
+struct EventJson<'a> {
+    t_ns: u64,
+    kind: &'static str,
+    text: &'a str,
+}
+
+#[derive(Serialize)]
+struct GapJson<'a> {
+    topic: &'a str,
+    after_seq: u64,
+    next_seq: u64,
+    missing: u64,
+}
+
+#[derive(Serialize, Default, Clone, Copy)]
+struct Summary {
+    records_written: u64,
+    write_errors: u64,
+    sample_gaps: u64,
+    samples_missing: u64,
+    /// Periods sensor-proc itself reported missed (its last heartbeat): holes that are the
+    /// loop's, not the recorder's.
+    sensor_missed_periods: u64,
+    actuator_gaps: u64,
+    actuator_missing: u64,
+}
+
+/// Holes in a sequence that should increase by one.
+#[derive(Default)]
+struct SeqTracker {
+    last: Option<u64>,
+    gaps: u64,
+    missing: u64,
+}
+
+impl SeqTracker {
+    fn see(&mut self, seq: u64) -> Option<(u64, u64)> {
+        let gap = match self.last {
+            Some(last) if seq > last + 1 => {
+                self.gaps += 1;
+                self.missing += seq - last - 1;
+                Some((last, seq))
+            }
+            _ => None,
+        };
+        if self.last.is_none_or(|l| seq > l) {
+            self.last = Some(seq);
+        }
+        gap
+    }
+}
+
+fn main() -> Result<()> {
+    let args = Args::parse();
+    let ctx = ProcessContext::start("recorder", args.common.config.as_deref())?;
+    let node = &ctx.node;
+    let buf = RECORDER_BUFFER;
+    let samples = subscriber_with_buffer::<SensorSample>(node, names::SENSOR, buf)?;
+    let commands = subscriber_with_buffer::<ControlCommand>(node, names::COMMAND, buf)?;
+    let statuses = subscriber_with_buffer::<ActuatorStatus>(node, names::ACTUATOR, buf)?;
+    let states = subscriber_with_buffer::<SupervisorState>(node, names::SUPERVISOR_STATE, buf)?;
+    let events = subscriber_with_buffer::<SupervisorEvent>(node, names::SUPERVISOR_EVENT, buf)?;
+    let heartbeats_in = subscriber_with_buffer::<Heartbeat>(node, names::HEARTBEAT, buf)?;
+    let truth = subscriber_with_buffer::<SimTruth>(node, names::SIM_TRUTH, buf)?;
+    let heartbeats_out = publisher::<Heartbeat>(node, names::HEARTBEAT)?;
+    let mut beat = HeartbeatClock::new(process_kind::RECORDER, 0);
+    if let Some(dir) = args.out.parent() {
+        std::fs::create_dir_all(dir)?;
+    }
+    let mut rec = RecordingWriter::create(&args.out)?;
+    rec.channel(
+        topics::SENSOR,
+        "rig.SensorSample",
+        &flat_schema::<SensorSample>("SensorSample"),
+    )?;
+    rec.channel(
+        topics::COMMAND,
+        "rig.ControlCommand",
+        &flat_schema::<ControlCommand>("ControlCommand"),
+    )?;
+    rec.channel(
+        topics::ACTUATOR,
+        "rig.ActuatorStatus",
+        &flat_schema::<ActuatorStatus>("ActuatorStatus"),
+    )?;
+    rec.channel(
+        topics::STATE,
+        "rig.SupervisorState",
+        &flat_schema::<SupervisorState>("SupervisorState"),
+    )?;
+    rec.channel(
+        topics::HEARTBEAT,
+        "rig.Heartbeat",
+        &flat_schema::<Heartbeat>("Heartbeat"),
+    )?;
+    rec.channel(
+        topics::TRUTH,
+        "rig.SimTruth",
+        &flat_schema::<SimTruth>("SimTruth"),
+    )?;
+    rec.channel(
+        topics::EVENT,
+        "rig.SupervisorEvent",
+        &schema(
+            "SupervisorEvent",
+            &[("t_ns", "integer"), ("kind", "string"), ("text", "string")],
+        ),
+    )?;
+    rec.channel(
+        topics::GAP,
+        "rig.Gap",
+        &schema(
+            "Gap",
+            &[
+                ("topic", "string"),
+                ("after_seq", "integer"),
+                ("next_seq", "integer"),
+                ("missing", "integer"),
+            ],
+        ),
+    )?;
+    rec.channel(
+        topics::SUMMARY,
+        "rig.RecorderSummary",
+        &flat_schema::<Summary>("RecorderSummary"),
+    )?;
+    tracing::info!(out = %args.out.display(), "recorder running");
+    let mut sample_seq = SeqTracker::default();
+    let mut actuator_seq = SeqTracker::default();
+    let mut summary = Summary::default();
+    let mut draining_last = false;
+    loop {
+        let stop = ctx.terminating();
+        while let Ok(Some(s)) = samples.receive() {
+            if let Some((a, b)) = sample_seq.see(s.seq) {
+                rec.write(
+                    topics::GAP,
+                    s.t_sample_ns,
+                    &GapJson {
+                        topic: topics::SENSOR,
+                        after_seq: a,
+                        next_seq: b,
+                        missing: b - a - 1,
+                    },
+                );
+            }
+            rec.write(topics::SENSOR, s.t_sample_ns, &*s);
+        }
+        while let Ok(Some(c)) = commands.receive() {
+            rec.write(topics::COMMAND, c.t_published_ns, &*c);
+        }
+        while let Ok(Some(st)) = statuses.receive() {
+            if st.seq != 0 {
+                if let Some((a, b)) = actuator_seq.see(st.seq) {
+                    rec.write(
+                        topics::GAP,
+                        st.t_dac_written_ns,
+                        &GapJson {
+                            topic: topics::ACTUATOR,
+                            after_seq: a,
+                            next_seq: b,
+                            missing: b - a - 1,
+                        },
+                    );
+                }
+            }
+            rec.write(topics::ACTUATOR, st.t_dac_written_ns, &*st);
+        }
+        while let Ok(Some(st)) = states.receive() {
+            rec.write(topics::STATE, st.t_published_ns, &*st);
+        }
+        while let Ok(Some(e)) = events.receive() {
+            rec.write(
+                topics::EVENT,
+                e.t_ns,
+                &EventJson {
+                    t_ns: e.t_ns,
+                    kind: event_kind::name(e.kind),
+                    text: e.text(),
+                },
+            );
+        }
+        while let Ok(Some(h)) = heartbeats_in.receive() {
+            if h.process == process_kind::SENSOR {
+                summary.sensor_missed_periods = h.missed;
+            }
+            rec.write(topics::HEARTBEAT, h.t_ns, &*h);
+        }
+        while let Ok(Some(t)) = truth.receive() {
+            rec.write(topics::TRUTH, t.t_ns, &*t);
+        }
+        summary.records_written = rec.written;
+        summary.write_errors = rec.write_errors;
+        summary.sample_gaps = sample_seq.gaps;
+        summary.samples_missing = sample_seq.missing;
+        summary.actuator_gaps = actuator_seq.gaps;
+        summary.actuator_missing = actuator_seq.missing;
+        let now = now_ns();
+        if let Some(hb) = beat.due(now) {
+            let _ = heartbeats_out.send_copy(Heartbeat {
+                loops: rec.written,
+                missed: rec.write_errors
+                    + sample_seq
+                        .missing
+                        .saturating_sub(summary.sensor_missed_periods),
+                last_seq: sample_seq.last.unwrap_or(0),
+                ..hb
+            });
+        }
+        if draining_last {
+            break;
+        }
+        if stop {
+            // One more pass for what the others sent on their way out.
+            draining_last = true;
+            std::thread::sleep(Duration::from_millis(20));
+            continue;
+        }
+        std::thread::sleep(Duration::from_millis(10));
+    }
+    rec.write(topics::SUMMARY, now_ns(), &summary);
+    summary.records_written = rec.written;
+    let written = rec.written;
+    let errors = rec.write_errors;
+    rec.finish()?;
+    tracing::info!(
+        out = %args.out.display(),
+        records = written,
+        write_errors = errors,
+        sample_gaps = summary.sample_gaps,
+        samples_missing = summary.samples_missing,
+        sensor_missed_periods = summary.sensor_missed_periods,
+        "recorder stopped"
+    );
+    Ok(())
+}

@@ -1,0 +1,293 @@
+//! The deployment description of `rig up`: which processes run, how (binary, configuration,
+//! rate, priority, CPU) and how they are restarted. TOML; a file given with `--config` is laid
+//! over the embedded default (`assets/deployment.toml`) key by key, so a file names only what
+//! it changes, and an unknown key is an error that names it.
+
+use anyhow::{Context, Result};
+use serde::{Deserialize, Serialize};
+use shared::config::{ConfigError, RigConfig};
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
+
+/// The embedded default deployment.
+pub const DEFAULT_DEPLOYMENT: &str = include_str!("../assets/deployment.toml");
+
+/// The processes of a deployment, in launch order (the loop clock last, so that every
+/// subscriber is there for its first sample).
+pub const PROCESSES: [&str; 5] = [
+    "recorder",
+    "rig-sim",
+    "actuator-proc",
+    "estimator-proc",
+    "sensor-proc",
+];
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Restart {
+    Always,
+    Never,
+}
+
+/// One process's settings.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ProcessSpec {
+    /// A binary name (looked up next to `rig`) or a path.
+    pub binary: String,
+    /// This process's own rig configuration; "" = the deployment's.
+    pub config: String,
+    /// rig-sim: its step rate; sensor-proc: the loop rate. Not accepted for the others.
+    pub rate_hz: Option<f64>,
+    pub priority: i32,
+    pub cpu: i32,
+    pub restart: Restart,
+    pub max_restarts: u32,
+    pub backoff_initial_s: f64,
+    pub backoff_max_s: f64,
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Deployment {
+    pub rig_config: String,
+    pub controller: String,
+    pub design: String,
+    pub added_mass_g: f64,
+    pub seed: u64,
+    pub runs_dir: String,
+    pub heartbeat_timeout_s: f64,
+    pub start_timeout_s: f64,
+    pub ready_samples: u64,
+    pub process: BTreeMap<String, ProcessSpec>,
+}
+
+fn merge(base: &mut toml::Value, over: toml::Value) {
+    match (base, over) {
+        (toml::Value::Table(b), toml::Value::Table(o)) => {
+            for (k, v) in o {
+                match b.get_mut(&k) {
+                    Some(slot) => merge(slot, v),
+                    None => {
+                        b.insert(k, v);
+                    }
+                }
+            }
+        }
+        (slot, v) => *slot = v,
+    }
+}
+
+fn invalid(key: impl Into<String>, value: impl std::fmt::Debug, expected: &str) -> ConfigError {
+    ConfigError::Invalid {
+        key: key.into(),
+        value: format!("{value:?}"),
+        expected: expected.into(),
+    }
+}
+
+impl Deployment {
+    /// The embedded default.
+    pub fn embedded() -> Result<Self> {
+        Self::from_toml_str("", "the embedded deployment")
+    }
+
+    /// `text` laid over the embedded default, then validated.
+    pub fn from_toml_str(text: &str, origin: &str) -> Result<Self> {
+        let mut base: toml::Value =
+            toml::from_str(DEFAULT_DEPLOYMENT).context("the embedded deployment is not TOML")?;
+        let over: toml::Value = toml::from_str(text).map_err(|e| ConfigError::Parse {
+            origin: format!("{origin}: "),
+            message: e.to_string(),
+        })?;
+        merge(&mut base, over);
+        let d: Deployment = base
+            .try_into()
+            .map_err(|e: toml::de::Error| ConfigError::Parse {
+                origin: format!("{origin}: "),
+                message: e.to_string(),
+            })?;
+        d.validate()?;
+        Ok(d)
+    }
+
+    pub fn load(path: Option<&Path>) -> Result<Self> {
+        match path {
+            None => Self::embedded(),
+            Some(p) => {
+                let text = std::fs::read_to_string(p)
+                    .with_context(|| format!("reading the deployment {}", p.display()))?;
+                Self::from_toml_str(&text, &p.display().to_string())
+            }
+        }
+    }
+
+    pub fn validate(&self) -> Result<(), ConfigError> {
+        for name in self.process.keys() {
+            if !PROCESSES.contains(&name.as_str()) {
+                return Err(invalid(
+                    format!("process.{name}"),
+                    name,
+                    &format!("one of {}", PROCESSES.join(", ")),
+                ));
+            }
+        }
+        for name in PROCESSES {
+            let Some(p) = self.process.get(name) else {
+                return Err(invalid(format!("process.{name}"), "missing", "a table"));
+            };
+            let key = |k: &str| format!("process.{name}.{k}");
+            if p.binary.trim().is_empty() {
+                return Err(invalid(key("binary"), &p.binary, "a binary name or path"));
+            }
+            if !(0..=99).contains(&p.priority) {
+                return Err(invalid(
+                    key("priority"),
+                    p.priority,
+                    "0 (default scheduler) to 99",
+                ));
+            }
+            if p.cpu < -1 {
+                return Err(invalid(key("cpu"), p.cpu, "a CPU index, or -1 for none"));
+            }
+            for (k, v) in [
+                ("backoff_initial_s", p.backoff_initial_s),
+                ("backoff_max_s", p.backoff_max_s),
+            ] {
+                if !(v.is_finite() && v > 0.0 && v <= 600.0) {
+                    return Err(invalid(key(k), v, "a time in (0, 600] s"));
+                }
+            }
+            if p.backoff_max_s < p.backoff_initial_s {
+                return Err(invalid(
+                    key("backoff_max_s"),
+                    p.backoff_max_s,
+                    "at least backoff_initial_s",
+                ));
+            }
+            match (name, p.rate_hz) {
+                ("rig-sim", Some(r)) if !(r.is_finite() && (1000.0..=100_000.0).contains(&r)) => {
+                    return Err(invalid(key("rate_hz"), r, "1000 to 100000 Hz"));
+                }
+                ("sensor-proc", Some(r)) if !(r.is_finite() && (10.0..=10_000.0).contains(&r)) => {
+                    return Err(invalid(key("rate_hz"), r, "10 to 10000 Hz"));
+                }
+                ("rig-sim" | "sensor-proc", _) | (_, None) => {}
+                (_, Some(r)) => {
+                    return Err(invalid(
+                        key("rate_hz"),
+                        r,
+                        "no rate: only rig-sim and sensor-proc have one (the others follow the loop)",
+                    ));
+                }
+            }
+        }
+        for (k, v) in [
+            ("heartbeat_timeout_s", self.heartbeat_timeout_s),
+            ("start_timeout_s", self.start_timeout_s),
+        ] {
+            if !(v.is_finite() && (0.05..=600.0).contains(&v)) {
+                return Err(invalid(k, v, "a time in [0.05, 600] s"));
+            }
+        }
+        if !(self.added_mass_g.is_finite() && (0.0..=2000.0).contains(&self.added_mass_g)) {
+            return Err(invalid("added_mass_g", self.added_mass_g, "0 to 2000 g"));
+        }
+        if self.ready_samples == 0 || self.ready_samples > 10_000 {
+            return Err(invalid("ready_samples", self.ready_samples, "1 to 10000"));
+        }
+        let known = self.controller == "pd"
+            || shared::experiment::PRESETS.contains(&self.controller.as_str());
+        if self.design.is_empty() && !known {
+            return Err(invalid(
+                "controller",
+                &self.controller,
+                &format!("pd or one of {}", shared::experiment::PRESETS.join(", ")),
+            ));
+        }
+        Ok(())
+    }
+
+    pub fn spec(&self, name: &str) -> &ProcessSpec {
+        &self.process[name]
+    }
+
+    /// The rig configuration every process gets: `rig_config` (or the paper's rig) with the
+    /// rates of rig-sim and sensor-proc applied.
+    pub fn rig_config(&self, base_dir: &Path) -> Result<RigConfig> {
+        let mut cfg = if self.rig_config.is_empty() {
+            RigConfig::paper()
+        } else {
+            RigConfig::load(&resolve(base_dir, &self.rig_config))?
+        };
+        if let Some(r) = self.spec("rig-sim").rate_hz {
+            cfg.deployment.sim_rate_hz = r;
+        }
+        if let Some(r) = self.spec("sensor-proc").rate_hz {
+            cfg.model.sample_rate_hz = r;
+        }
+        cfg.validate()?;
+        Ok(cfg)
+    }
+}
+
+/// A path of the deployment file, relative to the folder the file is in.
+pub fn resolve(base_dir: &Path, p: &str) -> PathBuf {
+    let p = PathBuf::from(p);
+    if p.is_absolute() {
+        p
+    } else {
+        base_dir.join(p)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn embedded_default_is_valid_and_complete() {
+        let d = Deployment::embedded().unwrap();
+        assert_eq!(d.process.len(), PROCESSES.len());
+        assert_eq!(d.spec("sensor-proc").rate_hz, Some(200.0));
+        assert_eq!(d.controller, "h2-tuned");
+    }
+
+    #[test]
+    fn a_file_overrides_only_what_it_names() {
+        let d = Deployment::from_toml_str(
+            "controller = \"lqr-tuned\"\n[process.estimator-proc]\npriority = 40\n",
+            "test",
+        )
+        .unwrap();
+        assert_eq!(d.controller, "lqr-tuned");
+        assert_eq!(d.spec("estimator-proc").priority, 40);
+        assert_eq!(d.spec("estimator-proc").max_restarts, 5);
+    }
+
+    #[test]
+    fn bad_input_names_the_field() {
+        for (text, needle) in [
+            (
+                "[process.estimator-proc]\npriority = 140\n",
+                "process.estimator-proc.priority",
+            ),
+            (
+                "[process.actuator-proc]\nrate_hz = 500.0\n",
+                "process.actuator-proc.rate_hz",
+            ),
+            ("[process.nonsense]\nbinary = \"x\"\n", "process.nonsense"),
+            ("controller = \"fast\"\n", "controller"),
+            ("heartbeat_timeout_s = -1.0\n", "heartbeat_timeout_s"),
+            ("heartbeat_timeout_s = \"soon\"\n", "heartbeat_timeout_s"),
+            ("[process.rig-sim]\nrestart = \"sometimes\"\n", "sometimes"),
+            ("[process.rig-sim]\nbogus = 1\n", "bogus"),
+        ] {
+            let e = Deployment::from_toml_str(text, "test").unwrap_err();
+            assert!(
+                format!("{e:#}").contains(needle),
+                "{text:?} gave {e:#}, which does not name {needle}"
+            );
+        }
+    }
+}

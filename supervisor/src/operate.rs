@@ -1,0 +1,210 @@
+//! `rig up` (the supervisor in the foreground, with its report) and the operator's commands
+//! that talk to a running supervisor over iceoryx2 request-response: `rig status`, `rig mode`,
+//! `rig move`, `rig impulse`, `rig kill`, `rig down`.
+
+use crate::up::{Supervisor, UpOptions};
+use anyhow::{anyhow, bail, Result};
+use shared::msg::{request_kind, OperatorRequest, RigMode};
+use std::path::Path;
+use std::time::Duration;
+
+/// `rig up`.
+pub fn up(opts: &UpOptions) -> Result<()> {
+    let term = shared::process::termination_flag()?;
+    let mut sup = Supervisor::new(opts, term)?;
+    if !opts.json {
+        println!(
+            "rig up: deployment {:?}, {} Hz, run folder {}",
+            sup.config().deployment.prefix,
+            sup.config().model.sample_rate_hz,
+            sup.run_dir().display()
+        );
+    }
+    let outcome = sup.launch().and_then(|()| sup.run(opts));
+    let leftovers = sup.shutdown();
+    outcome?;
+    let report = sup.report(leftovers);
+    let recording = report
+        .recordings
+        .first()
+        .cloned()
+        .ok_or_else(|| anyhow!("no recording was made"))?;
+    let rec = recorder::Recording::read(Path::new(&recording))?;
+    let summary = rec
+        .topic(recorder::topics::SUMMARY)
+        .last()
+        .map(|m| m.value.clone())
+        .unwrap_or(serde_json::Value::Null);
+    let cfg = sup.config().clone();
+    let dep = sup.deployment().clone();
+    let live = crate::recording_cmd::live_run(&rec, &report.controller, dep.added_mass_g).ok();
+    let pd = shared::experiment::run(&cfg, None, dep.added_mass_g, dep.seed)
+        .map_err(|e| anyhow!("the offline PD-alone run: {e}"))?;
+    let settling = |r: &shared::experiment::RunResult| {
+        r.settling
+            .map(|s| serde_json::json!({"seconds": s.seconds, "settled": s.settled}))
+    };
+    let doc = serde_json::json!({
+        "run": report,
+        "settling_s": live.as_ref().and_then(|r| r.settling).filter(|s| s.settled).map(|s| s.seconds),
+        "settling": live.as_ref().map(settling),
+        "pd_alone_settling_s": pd.settling.filter(|s| s.settled).map(|s| s.seconds),
+        "pd_alone": settling(&pd),
+        "peak_voltage": live.as_ref().map(|r| r.peak_voltage_v),
+        "recording": recording,
+        "recorder": summary,
+    });
+    if opts.json {
+        println!("{}", serde_json::to_string_pretty(&doc)?);
+    } else {
+        let fmt = |s: Option<shared::metrics::Settling>| match s {
+            Some(s) if s.settled => format!("{:.2} s", s.seconds),
+            Some(s) => format!("> {:.1} s (not settled)", s.seconds),
+            None => "-".into(),
+        };
+        for t in &report.transitions {
+            println!("  {t}");
+        }
+        println!(
+            "  tip settling: {} (live, {}) | PD alone {} (offline, same rig)",
+            fmt(live.as_ref().and_then(|r| r.settling)),
+            report.controller,
+            fmt(pd.settling)
+        );
+        println!(
+            "  recording: {} ({} records, {} write errors, {} samples missing)",
+            recording,
+            summary
+                .get("records_written")
+                .unwrap_or(&serde_json::Value::Null),
+            summary
+                .get("write_errors")
+                .unwrap_or(&serde_json::Value::Null),
+            summary
+                .get("samples_missing")
+                .unwrap_or(&serde_json::Value::Null),
+        );
+        if !report.leftover_files.is_empty() {
+            println!("  left behind: {:?}", report.leftover_files);
+        }
+    }
+    if !report.leftover_files.is_empty() {
+        bail!(
+            "{} files of the deployment were left behind",
+            report.leftover_files.len()
+        );
+    }
+    Ok(())
+}
+
+/// Sends one request to the running supervisor and returns its answer. Errors in one line:
+/// no supervisor, or no answer.
+pub fn request(config: Option<&Path>, req: OperatorRequest) -> Result<String> {
+    let dep = crate::deploy::Deployment::load(config)?;
+    let base = config
+        .and_then(Path::parent)
+        .map(Path::to_path_buf)
+        .unwrap_or_else(|| ".".into());
+    let cfg = dep.rig_config(&base)?;
+    let d = shared::ipc::Deployment::new(&cfg.deployment)?;
+    let node = d.node(&format!("rig-cli-{}", std::process::id()))?;
+    let client = shared::ipc::operator_client(&node).map_err(|_| {
+        anyhow!(
+            "no supervisor is running for deployment {:?} (start one with `rig up --keep-running`)",
+            cfg.deployment.prefix
+        )
+    })?;
+    let pending = client
+        .send_copy(req)
+        .map_err(|e| anyhow!("the request could not be sent: {e:?}"))?;
+    let deadline = std::time::Instant::now() + Duration::from_secs(3);
+    while std::time::Instant::now() < deadline {
+        if let Ok(Some(r)) = pending.receive() {
+            let text = r.text().to_string();
+            if r.ok == 0 {
+                bail!("{text}");
+            }
+            return Ok(text);
+        }
+        std::thread::sleep(Duration::from_millis(1));
+    }
+    bail!(
+        "the supervisor of deployment {:?} did not answer within 3 s",
+        cfg.deployment.prefix
+    )
+}
+
+/// `rig status [--json]`.
+pub fn status(config: Option<&Path>, json: bool) -> Result<()> {
+    let text = request(
+        config,
+        OperatorRequest::new(request_kind::STATUS, 0.0, 0.0, ""),
+    )?;
+    let v: serde_json::Value = serde_json::from_str(&text)?;
+    if json {
+        println!("{}", serde_json::to_string_pretty(&v)?);
+        return Ok(());
+    }
+    println!(
+        "mode {}  active instance {} ({})  loop {:.1} Hz (nominal {})  uptime {:.1} s",
+        v["mode"].as_str().unwrap_or("?"),
+        v["active_controller"]["instance_id"],
+        v["active_controller"]["controller"].as_str().unwrap_or("?"),
+        v["loop_rate_hz"].as_f64().unwrap_or(0.0),
+        v["nominal_rate_hz"],
+        v["uptime_s"].as_f64().unwrap_or(0.0),
+    );
+    println!(
+        "latency sensor→DAC p50 {:.0} µs  p99 {:.0} µs  max {:.0} µs;  missed periods {}, safe actions {}, refused commands {}",
+        v["latency_us"]["p50"].as_f64().unwrap_or(0.0),
+        v["latency_us"]["p99"].as_f64().unwrap_or(0.0),
+        v["latency_us"]["max"].as_f64().unwrap_or(0.0),
+        v["deadline_misses"]["sensor_missed_periods"],
+        v["deadline_misses"]["actuator_safe_actions"],
+        v["deadline_misses"]["refused_commands"],
+    );
+    println!(
+        "{:<16} {:>8} {:>11} {:>9} {:>9} {:>10}",
+        "process", "pid", "state", "restarts", "instance", "beat (ms)"
+    );
+    for p in v["processes"].as_array().into_iter().flatten() {
+        println!(
+            "{:<16} {:>8} {:>11} {:>9} {:>9} {:>10}",
+            p["name"].as_str().unwrap_or("?"),
+            p["pid"],
+            p["state"].as_str().unwrap_or("?"),
+            p["restarts"],
+            p["instance_id"],
+            p["heartbeat_age_ms"]
+                .as_f64()
+                .map_or("-".into(), |a| format!("{a:.0}")),
+        );
+    }
+    Ok(())
+}
+
+pub fn mode(config: Option<&Path>, mode: &str) -> Result<()> {
+    let m = match mode {
+        "off" => RigMode::Off,
+        "pd" => RigMode::Pd,
+        "damping" => RigMode::Damping,
+        "hold" => RigMode::SafeHold,
+        other => bail!("mode {other:?}: expected off, pd, damping or hold"),
+    };
+    println!(
+        "{}",
+        request(
+            config,
+            OperatorRequest::new(request_kind::MODE, m as u32 as f64, 0.0, "")
+        )?
+    );
+    Ok(())
+}
+
+pub fn simple(config: Option<&Path>, kind: u32, value: f64, value2: f64, text: &str) -> Result<()> {
+    println!(
+        "{}",
+        request(config, OperatorRequest::new(kind, value, value2, text))?
+    );
+    Ok(())
+}

@@ -1,0 +1,153 @@
+//! Reading a recording back: the run it holds, on the offline experiment's time base (from the
+//! move's start, one entry per sample), for `rig up`'s report and `rig plot`; and
+//! `rig export --csv`.
+
+use anyhow::{anyhow, bail, Context, Result};
+use recorder::{int, num, topics, Recording};
+use shared::config::RigConfig;
+use shared::experiment::{tip_settling, RunResult, Trace};
+use std::collections::BTreeMap;
+use std::path::Path;
+
+/// The first move of a recording and the run from its start: tip (the simulated truth), wrist
+/// torque (tared as the controller tared it), applied voltage, damping or not, per sample.
+pub fn live_run(rec: &Recording, controller: &str, added_mass_g: f64) -> Result<RunResult> {
+    let state = rec
+        .topic(topics::STATE)
+        .find(|m| int(&m.value, "move_id") >= 1)
+        .ok_or_else(|| anyhow!("the recording holds no move (no supervisor state with a move)"))?;
+    let t0 = int(&state.value, "move_t0_ns");
+    let tare = rec
+        .topic(topics::STATE)
+        .filter(|m| int(&m.value, "tare_valid") == 1)
+        .map(|m| num(&m.value, "torque_tare_nm"))
+        .next()
+        .unwrap_or(0.0);
+    let truth: Vec<(u64, f64)> = rec
+        .topic(topics::TRUTH)
+        .map(|m| (int(&m.value, "t_ns"), num(&m.value, "tip_deflection_m")))
+        .collect();
+    if truth.is_empty() {
+        bail!("the recording holds no simulated truth (tip deflection)");
+    }
+    let mut applied: BTreeMap<u64, f64> = BTreeMap::new();
+    for m in rec.topic(topics::ACTUATOR) {
+        let seq = int(&m.value, "seq");
+        if seq != 0 {
+            applied.insert(seq, num(&m.value, "applied_v"));
+        }
+    }
+    let mut damping: BTreeMap<u64, bool> = BTreeMap::new();
+    for m in rec.topic(topics::COMMAND) {
+        damping.insert(int(&m.value, "seq"), int(&m.value, "mode") == 1);
+    }
+    let mut trace = Trace::default();
+    let mut k = 0usize;
+    let mut peak = 0.0_f64;
+    for m in rec.topic(topics::SENSOR) {
+        let t_ns = int(&m.value, "t_sample_ns");
+        if t_ns < t0 {
+            continue;
+        }
+        while k + 1 < truth.len() && truth[k + 1].0 <= t_ns {
+            k += 1;
+        }
+        let seq = int(&m.value, "seq");
+        let v = applied.get(&seq).copied().unwrap_or(f64::NAN);
+        peak = peak.max(v.abs());
+        trace.t_s.push((t_ns - t0) as f64 * 1e-9);
+        trace.joint_angle_rad.push(num(&m.value, "angle_rad"));
+        trace.tip_deflection_m.push(truth[k].1);
+        trace
+            .wrist_torque_nm
+            .push(num(&m.value, "torque_nm") - tare);
+        trace.voltage_v.push(v);
+        trace
+            .damping
+            .push(damping.get(&seq).copied().unwrap_or(false));
+    }
+    if trace.t_s.len() < 10 {
+        bail!(
+            "the recording holds {} samples after the move's start",
+            trace.t_s.len()
+        );
+    }
+    Ok(RunResult {
+        controller: controller.to_string(),
+        added_mass_g,
+        settling: tip_settling(&trace.t_s, &trace.tip_deflection_m),
+        settling_torque: None,
+        peak_voltage_v: peak,
+        saturation_share: 0.0,
+        trace,
+    })
+}
+
+/// The rig configuration a recording was made with: `rig.toml` beside it, or the paper's rig.
+pub fn config_beside(file: &Path) -> Result<RigConfig> {
+    let p = file.with_file_name("rig.toml");
+    if p.exists() {
+        Ok(RigConfig::load(&p)?)
+    } else {
+        Ok(RigConfig::paper())
+    }
+}
+
+/// `rig plot FILE --out DIR`: the live run beside the offline PD-alone run of its rig.
+pub fn plot(file: &Path, out: &Path) -> Result<()> {
+    let rec = Recording::read(file)?;
+    let cfg = config_beside(file)?;
+    let live = live_run(&rec, "live", 0.0)?;
+    let pd = shared::experiment::run(&cfg, None, 0.0, 1)
+        .map_err(|e| anyhow!("the offline PD-alone run: {e}"))?;
+    std::fs::create_dir_all(out).with_context(|| format!("creating {}", out.display()))?;
+    let path = out.join("live_vs_pd.png");
+    crate::plots::comparison_figure(&path, &pd, &live, cfg.voltage_limit_v())?;
+    println!("{}", path.display());
+    Ok(())
+}
+
+fn cell(v: &serde_json::Value) -> String {
+    match v {
+        serde_json::Value::String(s) => format!("\"{}\"", s.replace('"', "\"\"")),
+        serde_json::Value::Null => String::new(),
+        other => other.to_string(),
+    }
+}
+
+/// `rig export FILE --csv DIR`: one CSV per topic, a column per field, `log_time_ns` first.
+pub fn export_csv(file: &Path, dir: &Path) -> Result<()> {
+    let rec = Recording::read(file)?;
+    std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
+    for (topic, count) in rec.topics() {
+        let mut columns: Vec<String> = Vec::new();
+        for m in rec.topic(&topic) {
+            if let serde_json::Value::Object(o) = &m.value {
+                for k in o.keys() {
+                    if !columns.contains(k) {
+                        columns.push(k.clone());
+                    }
+                }
+            }
+        }
+        let mut text = String::from("log_time_ns");
+        for c in &columns {
+            text.push(',');
+            text.push_str(c);
+        }
+        text.push('\n');
+        for m in rec.topic(&topic) {
+            text.push_str(&m.log_time_ns.to_string());
+            for c in &columns {
+                text.push(',');
+                text.push_str(&m.value.get(c).map(cell).unwrap_or_default());
+            }
+            text.push('\n');
+        }
+        let name = topic.trim_start_matches('/').replace('/', "_");
+        let path = dir.join(format!("{name}.csv"));
+        std::fs::write(&path, text).with_context(|| format!("writing {}", path.display()))?;
+        println!("{} ({count} rows)", path.display());
+    }
+    Ok(())
+}
