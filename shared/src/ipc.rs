@@ -314,6 +314,21 @@ pub fn operator_server(
         .map_err(|e| err("operator server (is another supervisor running?)", e))
 }
 
+/// Whether a supervisor's operator service exists in the deployment, asked without creating a
+/// node (a node would leave the deployment's management segment behind). Not real-time.
+pub fn operator_service_exists(d: &Deployment) -> bool {
+    use iceoryx2::service::Service as _;
+    let Ok(name) = service_name(names::OPERATOR) else {
+        return false;
+    };
+    ipc::Service::does_exist(
+        &name,
+        &d.config,
+        iceoryx2::service::messaging_pattern::MessagingPattern::RequestResponse,
+    )
+    .unwrap_or(false)
+}
+
 /// The operator service as a client sees it: opened, never created, so that a command with no
 /// supervisor running fails instead of waiting. Not real-time.
 pub fn operator_client(

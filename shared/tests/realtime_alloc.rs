@@ -148,3 +148,106 @@ fn one_loop_iteration_allocates_nothing() {
     drop(v);
     assert_eq!(ALLOCATIONS.load(Ordering::SeqCst), 1);
 }
+
+/// The same steps under a supervisor — its state read every sample, the scheduled PD →
+/// DAMPING switch, SAFE_HOLD and OFF answered at once, an instance switch — and each
+/// process's heartbeat (the actuator's with its latency percentiles).
+#[test]
+fn supervised_steps_and_heartbeats_allocate_nothing() {
+    let _turn = TURN.lock().unwrap_or_else(|e| e.into_inner());
+    ALLOCATIONS.store(0, Ordering::SeqCst);
+    use shared::health::{with_latency, HeartbeatClock};
+    use shared::msg::{process_kind, ActuatorStatus, RigMode, SupervisorState};
+    use shared::pipeline::{ActuatorStage, EstimatorStage, SensorStage};
+    let cfg = RigConfig::paper();
+    let design = preset_design(&cfg, "h2-tuned").unwrap();
+    let mut sensor = SensorStage::new(&cfg);
+    let mut est = EstimatorStage::supervised(&cfg, Some(&design), 1).unwrap();
+    let mut act = ActuatorStage::supervised(&cfg);
+    let mut plant = TruthPlant::new(&cfg, 0.0, 3).unwrap();
+    let mut hist = hdrhistogram::Histogram::<u64>::new_with_bounds(1, 10_000_000_000, 3).unwrap();
+    let mut beats = [
+        HeartbeatClock::new(process_kind::SENSOR, 0),
+        HeartbeatClock::new(process_kind::ESTIMATOR, 1),
+        HeartbeatClock::new(process_kind::ACTUATOR, 0),
+    ];
+    let period = 5_000_000u64;
+    let mut st = SupervisorState {
+        mode: RigMode::Pd as u32,
+        next_mode: RigMode::Damping as u32,
+        mode_switch_ns: 340 * period,
+        active_instance: 1,
+        move_id: 1,
+        move_from_rad: 0.0,
+        move_to_rad: 0.7,
+        move_t0_ns: 280 * period,
+        move_duration_s: 0.3,
+        ..Default::default()
+    };
+    let (mut writes, mut sent, mut damping) = (0u64, 0u64, 0u64);
+    ARMED.with(|a| a.set(true));
+    for n in 1..3000u64 {
+        let t = n * period;
+        match n {
+            1500 => {
+                st.mode = RigMode::SafeHold as u32;
+                st.next_mode = RigMode::SafeHold as u32;
+                st.mode_switch_ns = 0;
+            }
+            1700 => {
+                st.mode = RigMode::Damping as u32;
+                st.next_mode = RigMode::Damping as u32;
+                st.next_instance = 1;
+                st.instance_switch_seq = 1800;
+            }
+            2900 => {
+                st.mode = RigMode::Off as u32;
+                st.next_mode = RigMode::Off as u32;
+            }
+            _ => {}
+        }
+        est.on_state(&st);
+        act.on_state(&st);
+        let sample = sensor.sample(plant.read(), t, n);
+        for d in [act.on_sample(&sample, t), act.immediate(t)]
+            .into_iter()
+            .flatten()
+        {
+            plant.write_dac(d.dac_code);
+            writes += 1;
+        }
+        let cmd = est.on_sample(&sample, t + 20_000);
+        damping += u64::from(est.mode() == RigMode::Damping);
+        if let Some(d) = act
+            .on_command(&cmd)
+            .or_else(|| act.on_timeout(t + 10_000_000))
+        {
+            plant.write_dac(d.dac_code);
+            writes += 1;
+            let _ = hist.record(30_000 + n);
+            est.on_status(&ActuatorStatus {
+                seq: d.seq,
+                applied_v: d.applied_v,
+                source: d.source,
+                ..Default::default()
+            });
+        }
+        for b in &mut beats {
+            if let Some(hb) = b.due(t) {
+                let hb = with_latency(hb, &hist);
+                sent += 1;
+                std::hint::black_box(hb);
+            }
+        }
+        plant.advance(0.005);
+    }
+    ARMED.with(|a| a.set(false));
+    assert!(writes >= 2990, "one write per sample: {writes}");
+    assert!(damping > 1000, "the damping path ran: {damping}");
+    assert!(sent > 200, "heartbeats sent: {sent}");
+    assert_eq!(
+        ALLOCATIONS.load(Ordering::SeqCst),
+        0,
+        "allocations in a supervised step or a heartbeat"
+    );
+}

@@ -107,13 +107,17 @@ pub fn request(config: Option<&Path>, req: OperatorRequest) -> Result<String> {
         .unwrap_or_else(|| ".".into());
     let cfg = dep.rig_config(&base)?;
     let d = shared::ipc::Deployment::new(&cfg.deployment)?;
-    let node = d.node(&format!("rig-cli-{}", std::process::id()))?;
-    let client = shared::ipc::operator_client(&node).map_err(|_| {
+    let none = || {
         anyhow!(
             "no supervisor is running for deployment {:?} (start one with `rig up --keep-running`)",
             cfg.deployment.prefix
         )
-    })?;
+    };
+    if !shared::ipc::operator_service_exists(&d) {
+        return Err(none());
+    }
+    let node = d.node(&format!("rig-cli-{}", std::process::id()))?;
+    let client = shared::ipc::operator_client(&node).map_err(|_| none())?;
     let pending = client
         .send_copy(req)
         .map_err(|e| anyhow!("the request could not be sent: {e:?}"))?;

@@ -386,6 +386,20 @@ impl Supervisor {
         // Its own process group: a Ctrl-C at the terminal reaches the supervisor only, which
         // then stops the processes in order (actuator first).
         std::os::unix::process::CommandExt::process_group(&mut cmd, 0);
+        let supervisor_pid = std::process::id() as libc::pid_t;
+        // SAFETY: between fork and exec only async-signal-safe calls (prctl, getppid).
+        unsafe {
+            std::os::unix::process::CommandExt::pre_exec(&mut cmd, move || {
+                // If the supervisor dies (SIGKILL included), the process gets SIGTERM and
+                // stops the way it stops on Ctrl-C: actuator-proc writes 0 V on its way out,
+                // and the amplifier's watchdog covers the rest. No orphan drives the rig.
+                libc::prctl(libc::PR_SET_PDEATHSIG, libc::SIGTERM);
+                if libc::getppid() != supervisor_pid {
+                    libc::raise(libc::SIGTERM);
+                }
+                Ok(())
+            });
+        }
         let child = cmd.spawn().with_context(|| format!("starting {name}"))?;
         p.pid = child.id();
         p.child = Some(child);
@@ -489,11 +503,11 @@ impl Supervisor {
         }
         let mode = self.state.mode_at(now);
         match name {
-            "estimator-proc" if instance == self.state.active_instance => {
-                if mode.applies_commands() {
-                    self.resume_mode = Some(mode);
-                    self.set_mode(RigMode::SafeHold, "the active estimator is lost");
-                }
+            "estimator-proc"
+                if instance == self.state.active_instance && mode.applies_commands() =>
+            {
+                self.resume_mode = Some(mode);
+                self.set_mode(RigMode::SafeHold, "the active estimator is lost");
             }
             "rig-sim" => {
                 // The rig itself went away: whatever comes back is not where the controllers

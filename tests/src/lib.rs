@@ -52,6 +52,8 @@ pub fn binary(name: &str) -> PathBuf {
                 "actuator-proc",
                 "-p",
                 "supervisor",
+                "-p",
+                "recorder",
             ])
             .status()
             .expect("running cargo build for the process binaries");
@@ -139,6 +141,95 @@ impl TestDeployment {
         out
     }
 
+    /// A deployment file for `rig up --config`: this deployment's rig configuration, its runs
+    /// folder, and `extra` TOML lines.
+    pub fn deployment_file(&self, extra: &str) -> PathBuf {
+        let path = self.dir.join("deployment.toml");
+        let text = format!(
+            "rig_config = {:?}\nruns_dir = {:?}\n{extra}\n",
+            self.config_path.display().to_string(),
+            self.dir.join("runs").display().to_string()
+        );
+        std::fs::write(&path, text).expect("write deployment file");
+        path
+    }
+
+    /// Runs `rig` to completion.
+    pub fn rig(&self, args: &[&str]) -> std::process::Output {
+        Command::new(binary("rig"))
+            .args(args)
+            .output()
+            .unwrap_or_else(|e| panic!("running rig {args:?}: {e}"))
+    }
+
+    /// Starts `rig` in the background (`rig up --keep-running`, say); stderr to a log file.
+    pub fn spawn_rig(&mut self, args: &[&str]) -> u32 {
+        let log = std::fs::File::create(self.dir.join(format!("rig-{}.log", self.children.len())))
+            .expect("log file");
+        let child = Command::new(binary("rig"))
+            .args(args)
+            .stdout(Stdio::piped())
+            .stderr(log)
+            .spawn()
+            .unwrap_or_else(|e| panic!("spawning rig: {e}"));
+        let pid = child.id();
+        self.children.push(("rig".to_string(), child));
+        pid
+    }
+
+    /// Waits for the newest child of that name to exit (up to `timeout`) and returns its
+    /// stdout; None if it did not exit in time.
+    pub fn wait_output(&mut self, name: &str, timeout: std::time::Duration) -> Option<String> {
+        let i = self.children.iter().rposition(|(n, _)| n == name)?;
+        let start = std::time::Instant::now();
+        loop {
+            if let Ok(Some(_)) = self.children[i].1.try_wait() {
+                break;
+            }
+            if start.elapsed() > timeout {
+                return None;
+            }
+            std::thread::sleep(std::time::Duration::from_millis(20));
+        }
+        let (_, mut child) = self.children.remove(i);
+        let mut out = String::new();
+        if let Some(mut s) = child.stdout.take() {
+            use std::io::Read;
+            let _ = s.read_to_string(&mut out);
+        }
+        let _ = child.wait();
+        Some(out)
+    }
+
+    /// The files of this deployment's prefix in /dev/shm and under its root path.
+    pub fn leftovers(&self) -> Vec<String> {
+        let mut out = Vec::new();
+        if let Ok(rd) = std::fs::read_dir("/dev/shm") {
+            for e in rd.flatten() {
+                if e.file_name()
+                    .to_string_lossy()
+                    .starts_with(&self.cfg.deployment.prefix)
+                {
+                    out.push(e.path().display().to_string());
+                }
+            }
+        }
+        fn walk(dir: &Path, out: &mut Vec<String>) {
+            if let Ok(rd) = std::fs::read_dir(dir) {
+                for e in rd.flatten() {
+                    let p = e.path();
+                    if p.is_dir() {
+                        walk(&p, out);
+                    } else {
+                        out.push(p.display().to_string());
+                    }
+                }
+            }
+        }
+        walk(Path::new(&self.cfg.deployment.root_path), &mut out);
+        out
+    }
+
     /// SIGTERM to every child, actuator first, then wait for them.
     pub fn stop(&mut self) {
         self.children
@@ -153,14 +244,39 @@ impl TestDeployment {
             let _ = c.wait();
         }
         self.children.clear();
+        self.remove_global_segment();
+    }
+
+    /// iceoryx2 keeps a deployment's node counter segment after its last node; with every
+    /// process of the test's deployment stopped, it goes too.
+    fn remove_global_segment(&self) {
+        if let Ok(d) = shared::ipc::Deployment::new(&self.cfg.deployment) {
+            d.remove_global_segment_after_shutdown();
+        }
     }
 }
 
 impl Drop for TestDeployment {
     fn drop(&mut self) {
-        for (_, c) in self.children.iter_mut() {
+        for (name, c) in self.children.iter_mut() {
+            if name == "rig" {
+                // A supervisor gets to stop its processes in order first.
+                // SAFETY: kill(2) on our own child's pid.
+                unsafe {
+                    libc::kill(c.id() as i32, libc::SIGTERM);
+                }
+                for _ in 0..250 {
+                    if let Ok(Some(_)) = c.try_wait() {
+                        break;
+                    }
+                    std::thread::sleep(std::time::Duration::from_millis(20));
+                }
+            }
             let _ = c.kill();
             let _ = c.wait();
+        }
+        if !self.children.is_empty() {
+            self.remove_global_segment();
         }
     }
 }

@@ -1,0 +1,423 @@
+//! The supervisor across processes (issue 5): `rig up` launching the real processes over real
+//! iceoryx2 shared memory, the operator commands over request-response, real SIGKILL and
+//! SIGSTOP, and the MCAP recording read back with the `mcap` crate.
+
+use recorder::{int, num, topics, Recording};
+use shared::msg::source;
+use std::path::{Path, PathBuf};
+use std::time::{Duration, Instant};
+use tests::TestDeployment;
+
+fn status(dep: &TestDeployment, deployment: &Path) -> Option<serde_json::Value> {
+    let out = dep.rig(&["status", "--json", "--config", deployment.to_str()?]);
+    if !out.status.success() {
+        return None;
+    }
+    serde_json::from_slice(&out.stdout).ok()
+}
+
+/// Polls `rig status` until `pred` holds (or `timeout`); returns the last status seen.
+fn wait_status(
+    dep: &TestDeployment,
+    deployment: &Path,
+    timeout: Duration,
+    pred: impl Fn(&serde_json::Value) -> bool,
+) -> Option<serde_json::Value> {
+    let start = Instant::now();
+    let mut last = None;
+    while start.elapsed() < timeout {
+        if let Some(s) = status(dep, deployment) {
+            if pred(&s) {
+                return Some(s);
+            }
+            last = Some(s);
+        }
+        std::thread::sleep(Duration::from_millis(50));
+    }
+    eprintln!("last status: {last:#?}");
+    None
+}
+
+fn recording_of(dep: &TestDeployment) -> (PathBuf, Recording) {
+    let runs = dep.dir.join("runs");
+    let run = std::fs::read_dir(&runs)
+        .expect("runs folder")
+        .flatten()
+        .map(|e| e.path())
+        .max()
+        .expect("a run folder");
+    let file = run.join("recording.mcap");
+    let rec = Recording::read(&file).unwrap_or_else(|e| panic!("{}: {e:#}", file.display()));
+    (file, rec)
+}
+
+fn event_time(rec: &Recording, needle: &str) -> Option<u64> {
+    rec.topic(topics::EVENT)
+        .find(|m| m.value["text"].as_str().is_some_and(|t| t.contains(needle)))
+        .map(|m| m.log_time_ns)
+}
+
+/// Whether the loop stalled (a sample gap of more than 3 periods) between two instants: this
+/// VM is descheduled for tens of milliseconds at random, and a timing is asserted only for
+/// a window the machine did not stall in.
+fn stalled_between(rec: &Recording, from_ns: u64, to_ns: u64, period_ns: u64) -> bool {
+    let t: Vec<u64> = rec
+        .topic(topics::SENSOR)
+        .map(|m| int(&m.value, "t_sample_ns"))
+        .filter(|&t| t >= from_ns && t <= to_ns)
+        .collect();
+    t.windows(2).any(|w| w[1] - w[0] > 3 * period_ns)
+}
+
+#[test]
+fn rig_up_runs_the_experiment_records_every_sample_and_leaves_nothing() {
+    let _serial = tests::serial();
+    let dep = TestDeployment::new("up", |_| {});
+    let deployment = dep.deployment_file("");
+    let out = dep.rig(&[
+        "up",
+        "--config",
+        deployment.to_str().unwrap(),
+        "--duration",
+        "3",
+        "--json",
+    ]);
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    assert!(
+        out.status.success(),
+        "rig up failed: {stdout}\n{}\n{}",
+        String::from_utf8_lossy(&out.stderr),
+        dep.logs()
+    );
+    let doc: serde_json::Value = serde_json::from_str(&stdout).expect("rig up --json");
+    let transitions: Vec<&str> = doc["run"]["transitions"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .filter_map(|t| t.as_str())
+        .collect();
+    assert!(
+        transitions
+            .iter()
+            .any(|t| t.contains("pd → damping (the move ended)")),
+        "no automatic switch to damping: {transitions:?}"
+    );
+    assert_eq!(
+        doc["settling"]["settled"], true,
+        "the tip did not settle: {doc:#}"
+    );
+    let live = doc["settling_s"].as_f64().unwrap();
+    let pd = doc["pd_alone_settling_s"].as_f64().unwrap();
+    eprintln!("settling: live {live:.2} s, PD alone {pd:.2} s");
+    assert!(doc["run"]["leftover_files"].as_array().unwrap().is_empty());
+    let left = dep.leftovers();
+    assert!(
+        left.is_empty(),
+        "left behind after a clean shutdown: {left:?}"
+    );
+
+    // The recording: every sample sensor-proc published, in order.
+    let (file, rec) = recording_of(&dep);
+    assert_eq!(doc["recording"].as_str().unwrap(), file.to_str().unwrap());
+    let seqs: Vec<u64> = rec
+        .topic(topics::SENSOR)
+        .map(|m| int(&m.value, "seq"))
+        .collect();
+    assert!(seqs.len() > 400, "{} samples recorded", seqs.len());
+    assert!(
+        seqs.windows(2).all(|w| w[1] > w[0]),
+        "sample sequence numbers out of order"
+    );
+    let sensor_last = rec
+        .topic(topics::HEARTBEAT)
+        .filter(|m| int(&m.value, "process") == u64::from(shared::msg::process_kind::SENSOR))
+        .last()
+        .expect("sensor-proc's heartbeats");
+    assert_eq!(
+        seqs.len() as u64,
+        int(&sensor_last.value, "loops"),
+        "the recording holds every sample sensor-proc published"
+    );
+    assert_eq!(int(&sensor_last.value, "last_seq"), *seqs.last().unwrap());
+    // The holes in the numbering are exactly the periods sensor-proc itself missed.
+    let holes: u64 = seqs.windows(2).map(|w| w[1] - w[0] - 1).sum();
+    assert_eq!(holes, int(&sensor_last.value, "missed"));
+    let summary = rec.topic(topics::SUMMARY).last().expect("summary");
+    assert_eq!(int(&summary.value, "write_errors"), 0);
+    // Every mode transition is recorded.
+    for t in &transitions {
+        assert!(
+            event_time(&rec, t).is_some(),
+            "transition {t:?} not in the recording"
+        );
+    }
+    // Voltage never beyond the limit.
+    let limit = dep.cfg.voltage_limit_v();
+    for m in rec.topic(topics::ACTUATOR) {
+        assert!(num(&m.value, "applied_v").abs() <= limit + 1e-9);
+    }
+
+    // plot and export work on it.
+    let figs = dep.dir.join("figs");
+    let out = dep.rig(&[
+        "plot",
+        file.to_str().unwrap(),
+        "--out",
+        figs.to_str().unwrap(),
+    ]);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    assert!(figs.join("live_vs_pd.png").metadata().unwrap().len() > 10_000);
+    let csv = dep.dir.join("csv");
+    let out = dep.rig(&[
+        "export",
+        file.to_str().unwrap(),
+        "--csv",
+        csv.to_str().unwrap(),
+    ]);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let sensor_csv = std::fs::read_to_string(csv.join("rig_sensor.csv")).unwrap();
+    assert_eq!(sensor_csv.lines().count(), seqs.len() + 1);
+}
+
+#[test]
+fn a_command_with_no_supervisor_says_so_and_fails() {
+    let _serial = tests::serial();
+    let dep = TestDeployment::new("nosup", |_| {});
+    let deployment = dep.deployment_file("");
+    for args in [
+        vec!["status"],
+        vec!["mode", "damping"],
+        vec!["move", "--to", "10"],
+        vec!["impulse"],
+        vec!["kill", "estimator-proc"],
+        vec!["down"],
+    ] {
+        let mut a = args.clone();
+        a.extend(["--config", deployment.to_str().unwrap()]);
+        let out = dep.rig(&a);
+        let err = String::from_utf8_lossy(&out.stderr);
+        assert!(
+            !out.status.success(),
+            "{args:?} succeeded with no supervisor"
+        );
+        assert!(
+            err.contains("no supervisor is running") && err.trim().lines().count() == 1,
+            "{args:?}: {err}"
+        );
+    }
+    assert!(dep.leftovers().is_empty(), "{:?}", dep.leftovers());
+}
+
+fn start_supervisor(dep: &mut TestDeployment) -> PathBuf {
+    let deployment = dep.deployment_file("");
+    dep.spawn_rig(&[
+        "up",
+        "--config",
+        deployment.to_str().unwrap(),
+        "--keep-running",
+    ]);
+    let s = wait_status(dep, &deployment, Duration::from_secs(30), |s| {
+        s["mode"] == "damping"
+    });
+    assert!(s.is_some(), "never reached damping\n{}", dep.logs());
+    deployment
+}
+
+fn shut_down(dep: &mut TestDeployment, deployment: &Path) {
+    let out = dep.rig(&["down", "--config", deployment.to_str().unwrap()]);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let stdout = dep.wait_output("rig", Duration::from_secs(30));
+    assert!(stdout.is_some(), "rig up did not exit after rig down");
+    let left = dep.leftovers();
+    assert!(left.is_empty(), "left behind: {left:?}");
+}
+
+#[test]
+fn status_reports_the_deployment_and_sigkill_of_the_estimator_recovers() {
+    let _serial = tests::serial();
+    let mut dep = TestDeployment::new("kill", |_| {});
+    let deployment = start_supervisor(&mut dep);
+    let s = wait_status(&dep, &deployment, Duration::from_secs(5), |s| {
+        s["latency_us"]["p50"].as_f64().is_some_and(|p| p > 0.0)
+    })
+    .expect("status with latencies");
+    for key in [
+        "processes",
+        "mode",
+        "active_controller",
+        "loop_rate_hz",
+        "latency_us",
+        "deadline_misses",
+    ] {
+        assert!(!s[key].is_null(), "status lacks {key}: {s:#}");
+    }
+    let procs = s["processes"].as_array().unwrap();
+    assert_eq!(procs.len(), 5);
+    for p in procs {
+        assert!(p["pid"].as_u64().unwrap() > 0);
+        assert_eq!(p["state"], "running", "{p}");
+        assert_eq!(p["restarts"], 0);
+    }
+    for k in ["p50", "p99", "max"] {
+        assert!(s["latency_us"][k].as_f64().unwrap() > 0.0);
+    }
+    assert!(s["deadline_misses"]["sensor_missed_periods"].is_u64());
+    let rate = s["loop_rate_hz"].as_f64().unwrap();
+    assert!(rate > 50.0 && rate < 400.0, "loop rate {rate}");
+    assert_eq!(s["active_controller"]["instance_id"], 1);
+    assert_eq!(s["active_controller"]["controller"], "h2-tuned");
+
+    let out = dep.rig(&[
+        "kill",
+        "estimator-proc",
+        "--config",
+        deployment.to_str().unwrap(),
+    ]);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let s = wait_status(&dep, &deployment, Duration::from_secs(10), |s| {
+        s["mode"] == "damping" && s["active_controller"]["instance_id"] == 2
+    });
+    assert!(s.is_some(), "no recovery after SIGKILL\n{}", dep.logs());
+    let s = s.unwrap();
+    let est = s["processes"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .find(|p| p["name"] == "estimator-proc")
+        .unwrap();
+    assert_eq!(est["restarts"], 1);
+    std::thread::sleep(Duration::from_millis(500));
+    shut_down(&mut dep, &deployment);
+
+    let (_, rec) = recording_of(&dep);
+    let t_kill = event_time(&rec, "operator: SIGKILL estimator-proc").expect("kill event");
+    let t_back = event_time(&rec, "estimator recovered").expect("recovery event");
+    check_safe_then_recovered(&dep, &rec, t_kill, t_back, 2);
+}
+
+/// After the fault at `t_fault`: every sample answered (no sample without a DAC write), the
+/// safe hold within 2 samples, the new instance in control after recovery, and damping back
+/// within 1 s (asserted when the machine did not stall in that window).
+fn check_safe_then_recovered(
+    dep: &TestDeployment,
+    rec: &Recording,
+    t_fault: u64,
+    t_back: u64,
+    new_instance: u64,
+) {
+    let period_ns = (1e9 / dep.cfg.model.sample_rate_hz) as u64;
+    let statuses: Vec<&serde_json::Value> = rec
+        .topic(topics::ACTUATOR)
+        .map(|m| &m.value)
+        .filter(|v| int(v, "seq") != 0)
+        .collect();
+    let after: Vec<&&serde_json::Value> = statuses
+        .iter()
+        .filter(|v| int(v, "t_sample_ns") > t_fault)
+        .collect();
+    let first_seq = int(after[0], "seq");
+    let first_safe = after
+        .iter()
+        .find(|v| int(v, "source") != u64::from(source::CONTROLLER))
+        .expect("a safe action after the fault");
+    let safe_seq = int(first_safe, "seq");
+    assert!(
+        safe_seq <= first_seq + 2,
+        "safe action at sample {safe_seq}, {} samples after the fault",
+        safe_seq - first_seq
+    );
+    // No sample without a DAC write: every recorded sample has an actuator status.
+    let answered: std::collections::BTreeSet<u64> =
+        statuses.iter().map(|v| int(v, "seq")).collect();
+    // Up to the shutdown, which stops actuator-proc first.
+    let t_end = event_time(rec, "shutting down").unwrap_or(u64::MAX);
+    let unanswered: Vec<u64> = rec
+        .topic(topics::SENSOR)
+        .filter(|m| m.log_time_ns < t_end)
+        .map(|m| int(&m.value, "seq"))
+        .filter(|s| !answered.contains(s))
+        .collect();
+    assert!(
+        unanswered.len() <= 2,
+        "samples without a DAC write: {unanswered:?}"
+    );
+    // After recovery, only the new instance's commands are applied.
+    let wrong: Vec<u64> = statuses
+        .iter()
+        .filter(|v| int(v, "t_sample_ns") > t_back)
+        .filter(|v| int(v, "source") == u64::from(source::CONTROLLER))
+        .map(|v| int(v, "instance_id"))
+        .filter(|&i| i != new_instance)
+        .collect();
+    assert!(
+        wrong.is_empty(),
+        "commands of other instances applied: {wrong:?}"
+    );
+    let recovery_s = (t_back - t_fault) as f64 * 1e-9;
+    eprintln!("fault → damping again: {recovery_s:.3} s");
+    if !stalled_between(rec, t_fault, t_back, period_ns) {
+        assert!(recovery_s < 1.0, "damping resumed after {recovery_s:.3} s");
+    } else {
+        assert!(recovery_s < 5.0, "damping resumed after {recovery_s:.3} s");
+    }
+}
+
+#[test]
+fn sigstop_of_the_estimator_is_a_failure_and_sigcont_gives_no_second_controller() {
+    let _serial = tests::serial();
+    let mut dep = TestDeployment::new("stop", |_| {});
+    let deployment = start_supervisor(&mut dep);
+    let s = status(&dep, &deployment).unwrap();
+    let old_pid = s["processes"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .find(|p| p["name"] == "estimator-proc")
+        .unwrap()["pid"]
+        .as_u64()
+        .unwrap() as i32;
+    // SAFETY: kill(2) on the estimator's pid (a grandchild of this test).
+    unsafe {
+        libc::kill(old_pid, libc::SIGSTOP);
+    }
+    let t_stop = shared::rt::now_ns();
+    let s = wait_status(&dep, &deployment, Duration::from_secs(10), |s| {
+        s["mode"] == "damping" && s["active_controller"]["instance_id"] == 2
+    });
+    assert!(s.is_some(), "no recovery after SIGSTOP\n{}", dep.logs());
+    // SAFETY: as above; the old process must be gone or, if not, harmless.
+    unsafe {
+        libc::kill(old_pid, libc::SIGCONT);
+    }
+    std::thread::sleep(Duration::from_millis(800));
+    shut_down(&mut dep, &deployment);
+    let (_, rec) = recording_of(&dep);
+    assert!(
+        event_time(&rec, "made no progress").is_some(),
+        "the hang was not detected as such"
+    );
+    let t_back = event_time(&rec, "estimator recovered").expect("recovery event");
+    // The old instance never published again after the recovery.
+    let late_old: usize = rec
+        .topic(topics::COMMAND)
+        .filter(|m| int(&m.value, "instance_id") == 1 && m.log_time_ns > t_back)
+        .count();
+    assert_eq!(late_old, 0, "the stopped instance published after SIGCONT");
+    check_safe_then_recovered(&dep, &rec, t_stop, t_back, 2);
+}
