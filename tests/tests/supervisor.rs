@@ -231,17 +231,30 @@ fn start_supervisor(dep: &mut TestDeployment) -> PathBuf {
     deployment
 }
 
-fn shut_down(dep: &mut TestDeployment, deployment: &Path) {
-    let out = dep.rig(&["down", "--config", deployment.to_str().unwrap()]);
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
+/// `rig down`, or SIGTERM to `rig up` (as Ctrl-C would be): the supervisor exits, in order
+/// (the DAC at 0 V before rig-sim stops), leaving no file of the deployment.
+fn shut_down(dep: &mut TestDeployment, deployment: &Path, by_signal: bool) {
+    if by_signal {
+        dep.signal("rig", libc::SIGTERM);
+    } else {
+        let out = dep.rig(&["down", "--config", deployment.to_str().unwrap()]);
+        assert!(
+            out.status.success(),
+            "{}",
+            String::from_utf8_lossy(&out.stderr)
+        );
+    }
     let stdout = dep.wait_output("rig", Duration::from_secs(30));
-    assert!(stdout.is_some(), "rig up did not exit after rig down");
+    assert!(stdout.is_some(), "rig up did not exit");
     let left = dep.leftovers();
     assert!(left.is_empty(), "left behind: {left:?}");
+    let (_, rec) = recording_of(dep);
+    let last_truth = rec.topic(topics::TRUTH).last().expect("truth");
+    assert_eq!(
+        num(&last_truth.value, "dac_v"),
+        0.0,
+        "the amplifier was not at 0 V when the rig stopped"
+    );
 }
 
 #[test]
@@ -303,7 +316,7 @@ fn status_reports_the_deployment_and_sigkill_of_the_estimator_recovers() {
         .unwrap();
     assert_eq!(est["restarts"], 1);
     std::thread::sleep(Duration::from_millis(500));
-    shut_down(&mut dep, &deployment);
+    shut_down(&mut dep, &deployment, false);
 
     let (_, rec) = recording_of(&dep);
     let t_kill = event_time(&rec, "operator: SIGKILL estimator-proc").expect("kill event");
@@ -406,7 +419,7 @@ fn sigstop_of_the_estimator_is_a_failure_and_sigcont_gives_no_second_controller(
         libc::kill(old_pid, libc::SIGCONT);
     }
     std::thread::sleep(Duration::from_millis(800));
-    shut_down(&mut dep, &deployment);
+    shut_down(&mut dep, &deployment, true);
     let (_, rec) = recording_of(&dep);
     assert!(
         event_time(&rec, "made no progress").is_some(),
@@ -420,4 +433,78 @@ fn sigstop_of_the_estimator_is_a_failure_and_sigcont_gives_no_second_controller(
         .count();
     assert_eq!(late_old, 0, "the stopped instance published after SIGCONT");
     check_safe_then_recovered(&dep, &rec, t_stop, t_back, 2);
+}
+
+#[test]
+fn operator_commands_move_strike_and_switch_modes() {
+    let _serial = tests::serial();
+    let mut dep = TestDeployment::new("ops", |_| {});
+    let deployment = start_supervisor(&mut dep);
+    let cfg = deployment.to_str().unwrap().to_string();
+    let ok = |dep: &TestDeployment, args: &[&str]| {
+        let mut a: Vec<&str> = args.to_vec();
+        a.extend(["--config", &cfg]);
+        let out = dep.rig(&a);
+        assert!(
+            out.status.success(),
+            "rig {args:?}: {}",
+            String::from_utf8_lossy(&out.stderr)
+        );
+    };
+    ok(&dep, &["move", "--to", "10", "--time", "0.4"]);
+    let s = wait_status(&dep, &deployment, Duration::from_secs(5), |s| {
+        s["mode"] == "damping" && (s["setpoint_deg"].as_f64().unwrap_or(0.0) - 10.0).abs() < 1e-9
+    });
+    assert!(s.is_some(), "the move to 10° did not end in damping");
+    // Let the damping settle the move's vibration, so the strike's own is seen.
+    std::thread::sleep(Duration::from_millis(1500));
+    ok(&dep, &["impulse", "--impulse", "0.05"]);
+    std::thread::sleep(Duration::from_millis(300));
+    ok(&dep, &["mode", "hold"]);
+    let held = wait_status(&dep, &deployment, Duration::from_secs(2), |s| {
+        s["mode"] == "safe_hold"
+    });
+    assert!(held.is_some());
+    ok(&dep, &["mode", "damping"]);
+    let damping = wait_status(&dep, &deployment, Duration::from_secs(2), |s| {
+        s["mode"] == "damping"
+    });
+    assert!(damping.is_some());
+    // Bad operator input is refused with the reason, and changes nothing.
+    let out = dep.rig(&["mode", "fast", "--config", &cfg]);
+    assert!(!out.status.success());
+    assert!(String::from_utf8_lossy(&out.stderr).contains("expected off, pd, damping or hold"));
+    let out = dep.rig(&["move", "--to", "500", "--config", &cfg]);
+    assert!(!out.status.success());
+    assert!(String::from_utf8_lossy(&out.stderr).contains("expected within ±180°"));
+    let out = dep.rig(&["kill", "nonsense", "--config", &cfg]);
+    assert!(!out.status.success());
+    std::thread::sleep(Duration::from_millis(300));
+    shut_down(&mut dep, &deployment, false);
+    let (_, rec) = recording_of(&dep);
+    for needle in [
+        "operator: move to 10.00°",
+        "operator: impulse 0.05",
+        "mode damping → safe_hold (operator)",
+        "mode safe_hold → damping (operator)",
+    ] {
+        assert!(
+            event_time(&rec, needle).is_some(),
+            "{needle:?} not recorded"
+        );
+    }
+    // The strike reached the beam: the tip moves more after it than just before.
+    let t_hit = event_time(&rec, "operator: impulse").unwrap();
+    let peak = |from: u64, to: u64| {
+        rec.topic(topics::TRUTH)
+            .filter(|m| m.log_time_ns >= from && m.log_time_ns < to)
+            .map(|m| num(&m.value, "tip_deflection_m").abs())
+            .fold(0.0_f64, f64::max)
+    };
+    let before = peak(t_hit - 250_000_000, t_hit);
+    let after = peak(t_hit, t_hit + 250_000_000);
+    assert!(
+        after > 2.0 * before.max(1e-4),
+        "tip {before} m before, {after} m after the strike"
+    );
 }
