@@ -102,6 +102,7 @@ fn main() -> Result<()> {
             torque_tare_nm: tare,
             tare_valid: u32::from(valid),
             innovation,
+            state_revision: stage.state_revision(),
             ..hb
         });
     };

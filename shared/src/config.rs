@@ -234,6 +234,11 @@ pub struct DampingConfig {
     /// Below this estimated speed no compensation is added (rad/s), so that noise at rest
     /// does not chatter the joint.
     pub friction_deadband_rad_s: f64,
+    /// Bumpless transfer: when a controller instance's commands start being applied (a swap,
+    /// a recovered estimator, the end of a safe hold), the difference between the voltage
+    /// applied just before and its own command is added to its command and fades out with
+    /// this time constant (s).
+    pub bumpless_tau_s: f64,
 }
 
 /// The offline experiment of Section 4 (`rig experiment`).
@@ -413,6 +418,7 @@ impl RigConfig {
             damping: DampingConfig {
                 friction_compensation_motor_v: 0.5,
                 friction_deadband_rad_s: 0.02,
+                bumpless_tau_s: 0.1,
             },
             experiment: ExperimentConfig {
                 hold_before_s: 0.2,
@@ -739,6 +745,13 @@ impl RigConfig {
             "damping.friction_deadband_rad_s",
             self.damping.friction_deadband_rad_s,
             "a finite speed ≥ 0 rad/s",
+        )?;
+        within(
+            "damping.bumpless_tau_s",
+            self.damping.bumpless_tau_s,
+            1e-3,
+            10.0,
+            "a time constant of 1 ms to 10 s",
         )?;
         let e = &self.experiment;
         non_negative(

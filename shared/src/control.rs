@@ -271,6 +271,9 @@ pub struct JointController {
     damping: Option<DampingController>,
     motion: CubicMove,
     ts_s: f64,
+    /// Whole periods after the last DAC write at which the amplifier's watchdog drops the
+    /// output to 0 V (`deployment.dac_watchdog_s`).
+    watchdog_periods: u32,
     /// Switch to damping by itself when the move ends.
     pub auto_damping: bool,
     mode: ControlMode,
@@ -299,6 +302,7 @@ impl JointController {
             damping: design.map(DampingController::new).transpose()?,
             motion,
             ts_s,
+            watchdog_periods: ((cfg.deployment.dac_watchdog_s / ts_s).ceil() as u32).max(1),
             auto_damping: design.is_some(),
             mode: ControlMode::Pd,
             started: false,
@@ -374,12 +378,22 @@ impl JointController {
                     self.started = true;
                 }
             }
-            for _ in 1..periods.clamp(1, 100) {
-                d.predict(u_applied_v);
+            // Through a gap (the loop missed periods: the machine stalled) the voltage held
+            // only until the amplifier's watchdog dropped it to 0 V, as the hardware does.
+            let periods = periods.clamp(1, 100);
+            let held = |k: u32| {
+                if k <= self.watchdog_periods {
+                    u_applied_v
+                } else {
+                    0.0
+                }
+            };
+            for k in 1..periods {
+                d.predict(held(k));
             }
             match y {
-                Some(y) => d.update([y[0] - setpoint, y[1]], u_applied_v),
-                None => d.predict(u_applied_v),
+                Some(y) => d.update([y[0] - setpoint, y[1]], held(periods)),
+                None => d.predict(held(periods)),
             }
         }
         let y = y.unwrap_or([self.pd.last_angle(), 0.0]);

@@ -286,7 +286,7 @@ pub mod process_kind {
 /// The counters' meaning per process is in their doc.
 #[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend, serde::Serialize)]
 #[repr(C)]
-#[type_name("rig_Heartbeat_v1")]
+#[type_name("rig_Heartbeat_v2")]
 pub struct Heartbeat {
     /// [`process_kind`].
     pub process: u32,
@@ -318,6 +318,8 @@ pub struct Heartbeat {
     pub _reserved: u32,
     /// Norm of the estimator's innovation.
     pub innovation: f64,
+    /// The revision of the newest supervisor state the process has seen (0 = none yet).
+    pub state_revision: u64,
 }
 
 /// Kinds of [`SupervisorEvent`].
@@ -394,6 +396,8 @@ pub mod request_kind {
     /// text = process name.
     pub const KILL: u32 = 5;
     pub const DOWN: u32 = 6;
+    /// text = `preset:NAME` or `design:/absolute/path`.
+    pub const SWAP: u32 = 7;
 }
 
 pub const REQUEST_TEXT_LEN: usize = 256;

@@ -120,6 +120,11 @@ pub struct EstimatorStage {
     /// No more tare samples (the first move began).
     tare_locked: bool,
     mode: RigMode,
+    /// Whether our command was the one applied for the previous sample (standalone: always).
+    was_applied: bool,
+    /// The bumpless transfer's offset (V), fading by `bumpless_decay` per sample.
+    bumpless_offset: f64,
+    bumpless_decay: f64,
 }
 
 impl EstimatorStage {
@@ -157,6 +162,9 @@ impl EstimatorStage {
             move_id: 0,
             tare_locked: false,
             mode: RigMode::Pd,
+            was_applied: true,
+            bumpless_offset: 0.0,
+            bumpless_decay: (-1.0 / (cfg.model.sample_rate_hz * cfg.damping.bumpless_tau_s)).exp(),
         })
     }
 
@@ -170,6 +178,7 @@ impl EstimatorStage {
         st.supervised = true;
         st.ctl.auto_damping = false;
         st.mode = RigMode::Off;
+        st.was_applied = false;
         st.hold_s = 0.0;
         // Nothing planned yet: hold where the joint is found (set at the first sample).
         st.ctl.set_motion(CubicMove {
@@ -219,6 +228,11 @@ impl EstimatorStage {
         (tare, self.tare_locked && self.tare_n > 0)
     }
 
+    /// The revision of the newest supervisor state seen (0 = none).
+    pub fn state_revision(&self) -> u64 {
+        self.state.map_or(0, |s| s.revision)
+    }
+
     /// The mode the last sample ran in.
     pub fn mode(&self) -> RigMode {
         self.mode
@@ -253,9 +267,17 @@ impl EstimatorStage {
     fn applied_since_last(&self) -> f64 {
         match (self.last_seq, self.status_seq) {
             (Some(last), Some(st)) if st == last => self.applied_v,
-            (Some(_), _) => self.predicted_applied_v,
-            (None, _) => self.applied_v,
+            // Our own command drove the DAC: the law's answer to it. Someone else's (a shadow
+            // instance, a safe hold): the newest report is all there is.
+            (Some(_), _) if self.was_applied => self.predicted_applied_v,
+            _ => self.applied_v,
         }
+    }
+
+    /// The bumpless transfer's offset now (V): nonzero only just after this instance's
+    /// commands started being applied.
+    pub fn bumpless_offset(&self) -> f64 {
+        self.bumpless_offset
     }
 
     /// One sample → one command. An unusable sample (flagged) is not used as data: the
@@ -320,7 +342,25 @@ impl EstimatorStage {
         };
         let u_prev = self.applied_since_last();
         let y = usable(s).then_some([self.last_angle, self.last_torque]);
-        let out: ControlOutput = self.ctl.step_with(t, y, u_prev, periods);
+        let mut out: ControlOutput = self.ctl.step_with(t, y, u_prev, periods);
+        if self.supervised {
+            let applied_now = self.mode.applies_commands()
+                && self
+                    .state
+                    .is_some_and(|st| st.instance_at(s.seq) == self.instance_id);
+            if applied_now && !self.was_applied {
+                // Taking over (swap, recovery, end of a hold): start from the voltage that
+                // was applied, not from a jump to our own command.
+                let offset = self.applied_v - self.law.apply(&out).applied_v;
+                self.bumpless_offset = if offset.is_finite() { offset } else { 0.0 };
+            } else if applied_now {
+                self.bumpless_offset *= self.bumpless_decay;
+            } else {
+                self.bumpless_offset = 0.0;
+            }
+            self.was_applied = applied_now;
+            out.u_request_v += self.bumpless_offset;
+        }
         if !self.supervised {
             self.mode = match out.mode {
                 ControlMode::Pd => RigMode::Pd,

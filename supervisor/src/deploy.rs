@@ -59,6 +59,11 @@ pub struct Deployment {
     pub heartbeat_timeout_s: f64,
     pub start_timeout_s: f64,
     pub ready_samples: u64,
+    pub swap_ready_samples: u64,
+    pub swap_innovation_ratio: f64,
+    pub swap_innovation_floor: f64,
+    pub swap_request_limit_factor: f64,
+    pub swap_timeout_s: f64,
     pub process: BTreeMap<String, ProcessSpec>,
 }
 
@@ -97,14 +102,14 @@ impl Deployment {
         let mut base: toml::Value =
             toml::from_str(DEFAULT_DEPLOYMENT).context("the embedded deployment is not TOML")?;
         let over: toml::Value = toml::from_str(text).map_err(|e| ConfigError::Parse {
-            origin: format!("{origin}: "),
+            origin: format!(" in {origin}"),
             message: e.to_string(),
         })?;
         merge(&mut base, over);
         let d: Deployment = base
             .try_into()
             .map_err(|e: toml::de::Error| ConfigError::Parse {
-                origin: format!("{origin}: "),
+                origin: format!(" in {origin}"),
                 message: e.to_string(),
             })?;
         d.validate()?;
@@ -193,8 +198,38 @@ impl Deployment {
         if !(self.added_mass_g.is_finite() && (0.0..=2000.0).contains(&self.added_mass_g)) {
             return Err(invalid("added_mass_g", self.added_mass_g, "0 to 2000 g"));
         }
-        if self.ready_samples == 0 || self.ready_samples > 10_000 {
-            return Err(invalid("ready_samples", self.ready_samples, "1 to 10000"));
+        for (k, v) in [
+            ("ready_samples", self.ready_samples),
+            ("swap_ready_samples", self.swap_ready_samples),
+        ] {
+            if v == 0 || v > 10_000 {
+                return Err(invalid(k, v, "1 to 10000"));
+            }
+        }
+        for (k, v, lo, hi) in [
+            (
+                "swap_innovation_ratio",
+                self.swap_innovation_ratio,
+                0.0,
+                1e6,
+            ),
+            (
+                "swap_innovation_floor",
+                self.swap_innovation_floor,
+                0.0,
+                1e6,
+            ),
+            (
+                "swap_request_limit_factor",
+                self.swap_request_limit_factor,
+                0.1,
+                100.0,
+            ),
+            ("swap_timeout_s", self.swap_timeout_s, 0.05, 600.0),
+        ] {
+            if !(v.is_finite() && v >= lo && v <= hi) {
+                return Err(invalid(k, v, &format!("a number from {lo} to {hi}")));
+            }
         }
         let known = self.controller == "pd"
             || shared::experiment::PRESETS.contains(&self.controller.as_str());

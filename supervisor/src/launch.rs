@@ -83,6 +83,11 @@ impl Launched {
             let _ = c.wait();
         }
         self.children.clear();
+        if let Ok(cfg) = shared::config::RigConfig::load(&self.config_path) {
+            if let Ok(d) = shared::ipc::Deployment::new(&cfg.deployment) {
+                d.remove_global_segment_after_shutdown();
+            }
+        }
     }
 }
 

@@ -14,6 +14,8 @@ mod launch;
 mod operate;
 mod plots;
 mod recording_cmd;
+mod swap;
+mod swap_bench;
 mod up;
 
 use clap::{Parser, Subcommand};
@@ -129,6 +131,18 @@ enum Command {
         #[arg(long)]
         config: Option<PathBuf>,
     },
+    /// Swap the damping controller live: a new estimator-proc instance runs in shadow until
+    /// ready, then takes over at a sample boundary (bumpless); the old one stops.
+    Swap {
+        /// A preset: lqr-paper, h2-paper, lqr-tuned, h2-tuned.
+        #[arg(long)]
+        controller: Option<String>,
+        /// A design file written by `rig design --out FILE`.
+        #[arg(long)]
+        design: Option<PathBuf>,
+        #[arg(long)]
+        config: Option<PathBuf>,
+    },
     /// Shut the running deployment down in order.
     Down {
         #[arg(long)]
@@ -168,6 +182,19 @@ enum BenchCommand {
         /// Run one problem only (n4_m1, n8_m1, n20_m2, n50_m5, n100_m10).
         #[arg(long)]
         only: Option<String>,
+    },
+    /// Live swaps on a deployment of its own: request → switch time and the voltage jump at
+    /// the switch (p50, max), samples without a DAC write, leaks.
+    Swap {
+        #[arg(long, default_value_t = 20)]
+        swaps: usize,
+        /// The two presets swapped between (the first runs at the start).
+        #[arg(long, default_value = "lqr-tuned")]
+        from: String,
+        #[arg(long, default_value = "h2-tuned")]
+        to: String,
+        #[arg(long)]
+        json: bool,
     },
     /// Sensor→DAC latency of the pipeline beside a single-process baseline and the wake jitter.
     Latency {
@@ -231,6 +258,11 @@ fn main() -> ExitCode {
             0.0,
             &process,
         ),
+        Command::Swap {
+            controller,
+            design,
+            config,
+        } => operate::swap(config.as_deref(), controller.as_deref(), design.as_deref()),
         Command::Down { config } => operate::simple(
             config.as_deref(),
             shared::msg::request_kind::DOWN,
@@ -268,6 +300,12 @@ fn main() -> ExitCode {
                 seconds,
                 json,
             } => bench::latency(rate, seconds, json),
+            BenchCommand::Swap {
+                swaps,
+                from,
+                to,
+                json,
+            } => swap_bench::bench(swaps, (&from, &to), json),
         },
     };
     match result {

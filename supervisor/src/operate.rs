@@ -97,45 +97,80 @@ pub fn up(opts: &UpOptions) -> Result<()> {
     Ok(())
 }
 
-/// Sends one request to the running supervisor and returns its answer. Errors in one line:
-/// no supervisor, or no answer.
-pub fn request(config: Option<&Path>, req: OperatorRequest) -> Result<String> {
-    let dep = crate::deploy::Deployment::load(config)?;
-    let base = config
-        .and_then(Path::parent)
-        .map(Path::to_path_buf)
-        .unwrap_or_else(|| ".".into());
-    let cfg = dep.rig_config(&base)?;
-    let d = shared::ipc::Deployment::new(&cfg.deployment)?;
-    let none = || {
-        anyhow!(
-            "no supervisor is running for deployment {:?} (start one with `rig up --keep-running`)",
-            cfg.deployment.prefix
-        )
-    };
-    if !shared::ipc::operator_service_exists(&d) {
-        return Err(none());
-    }
-    let node = d.node(&format!("rig-cli-{}", std::process::id()))?;
-    let client = shared::ipc::operator_client(&node).map_err(|_| none())?;
-    let pending = client
-        .send_copy(req)
-        .map_err(|e| anyhow!("the request could not be sent: {e:?}"))?;
-    let deadline = std::time::Instant::now() + Duration::from_secs(3);
-    while std::time::Instant::now() < deadline {
-        if let Ok(Some(r)) = pending.receive() {
-            let text = r.text().to_string();
-            if r.ok == 0 {
-                bail!("{text}");
-            }
-            return Ok(text);
+/// A connection to the running supervisor's operator service.
+pub struct OperatorClient {
+    prefix: String,
+    client: iceoryx2::port::client::Client<
+        iceoryx2::service::ipc::Service,
+        OperatorRequest,
+        (),
+        shared::msg::OperatorResponse,
+        (),
+    >,
+    _node: shared::ipc::IpcNode,
+}
+
+impl OperatorClient {
+    /// Connects to the supervisor of the deployment `config` names. Errors in one line: no
+    /// supervisor.
+    pub fn connect(config: Option<&Path>) -> Result<Self> {
+        let dep = crate::deploy::Deployment::load(config)?;
+        let base = config
+            .and_then(Path::parent)
+            .map(Path::to_path_buf)
+            .unwrap_or_else(|| ".".into());
+        let cfg = dep.rig_config(&base)?;
+        let d = shared::ipc::Deployment::new(&cfg.deployment)?;
+        let prefix = cfg.deployment.prefix.clone();
+        let none = || {
+            anyhow!(
+                "no supervisor is running for deployment {prefix:?} (start one with `rig up --keep-running`)"
+            )
+        };
+        if !shared::ipc::operator_service_exists(&d) {
+            return Err(none());
         }
-        std::thread::sleep(Duration::from_millis(1));
+        let node = d.node(&format!("rig-cli-{}", std::process::id()))?;
+        let client = shared::ipc::operator_client(&node).map_err(|_| none())?;
+        Ok(OperatorClient {
+            prefix,
+            client,
+            _node: node,
+        })
     }
-    bail!(
-        "the supervisor of deployment {:?} did not answer within 3 s",
-        cfg.deployment.prefix
-    )
+
+    /// One request, its answer; an answer that says "not ok" is an error with its text.
+    pub fn call(&self, req: OperatorRequest) -> Result<String> {
+        let pending = self
+            .client
+            .send_copy(req)
+            .map_err(|e| anyhow!("the request could not be sent: {e:?}"))?;
+        let deadline = std::time::Instant::now() + Duration::from_secs(3);
+        while std::time::Instant::now() < deadline {
+            if let Ok(Some(r)) = pending.receive() {
+                let text = r.text().to_string();
+                if r.ok == 0 {
+                    bail!("{text}");
+                }
+                return Ok(text);
+            }
+            std::thread::sleep(Duration::from_millis(1));
+        }
+        bail!(
+            "the supervisor of deployment {:?} did not answer within 3 s",
+            self.prefix
+        )
+    }
+
+    pub fn status(&self) -> Result<serde_json::Value> {
+        let text = self.call(OperatorRequest::new(request_kind::STATUS, 0.0, 0.0, ""))?;
+        Ok(serde_json::from_str(&text)?)
+    }
+}
+
+/// Sends one request to the running supervisor and returns its answer.
+pub fn request(config: Option<&Path>, req: OperatorRequest) -> Result<String> {
+    OperatorClient::connect(config)?.call(req)
 }
 
 /// `rig status [--json]`.
@@ -175,10 +210,10 @@ pub fn status(config: Option<&Path>, json: bool) -> Result<()> {
         println!(
             "{:<16} {:>8} {:>11} {:>9} {:>9} {:>10}",
             p["name"].as_str().unwrap_or("?"),
-            p["pid"],
+            p["pid"].to_string(),
             p["state"].as_str().unwrap_or("?"),
-            p["restarts"],
-            p["instance_id"],
+            p["restarts"].to_string(),
+            p["instance_id"].to_string(),
             p["heartbeat_age_ms"]
                 .as_f64()
                 .map_or("-".into(), |a| format!("{a:.0}")),
@@ -211,4 +246,66 @@ pub fn simple(config: Option<&Path>, kind: u32, value: f64, value2: f64, text: &
         request(config, OperatorRequest::new(kind, value, value2, text))?
     );
     Ok(())
+}
+
+/// `rig swap --controller PRESET | --design FILE`: starts the swap and waits for its outcome
+/// (switched, or abandoned and why).
+pub fn swap(config: Option<&Path>, controller: Option<&str>, design: Option<&Path>) -> Result<()> {
+    let text = match (controller, design) {
+        (Some(c), None) => format!("preset:{c}"),
+        (None, Some(d)) => {
+            let abs = std::fs::canonicalize(d)
+                .map_err(|e| anyhow!("design file {}: {e}", d.display()))?;
+            format!("design:{}", abs.display())
+        }
+        _ => bail!("rig swap: give exactly one of --controller PRESET or --design FILE"),
+    };
+    let rec = swap_and_wait(config, &text, |started| println!("{started}"))?;
+    println!(
+        "swap {}: switched to instance {} ({}) at sample {}, {:.1} ms after the request",
+        rec["id"],
+        rec["to_instance"],
+        rec["to_controller"].as_str().unwrap_or("?"),
+        rec["switch_seq"],
+        rec["request_to_switch_ms"].as_f64().unwrap_or(f64::NAN)
+    );
+    Ok(())
+}
+
+/// Sends a swap request (`preset:NAME` or `design:PATH`) and waits for its record in the
+/// supervisor's swap history; an abandoned swap is an error with its reason.
+pub fn swap_and_wait(
+    config: Option<&Path>,
+    text: &str,
+    on_start: impl FnOnce(&str),
+) -> Result<serde_json::Value> {
+    let client = OperatorClient::connect(config)?;
+    let started = client.call(OperatorRequest::new(request_kind::SWAP, 0.0, 0.0, text))?;
+    on_start(&started);
+    let id: u64 = started
+        .strip_prefix("swap ")
+        .and_then(|r| r.split_whitespace().next())
+        .and_then(|n| n.parse().ok())
+        .ok_or_else(|| anyhow!("unexpected answer: {started}"))?;
+    let deadline = std::time::Instant::now() + Duration::from_secs(60);
+    while std::time::Instant::now() < deadline {
+        let v = client.status()?;
+        let done = v["swaps"]
+            .as_array()
+            .into_iter()
+            .flatten()
+            .find(|s| s["id"].as_u64() == Some(id))
+            .cloned();
+        if let Some(rec) = done {
+            if rec["switched"] == true {
+                return Ok(rec);
+            }
+            bail!(
+                "swap {id}: {}",
+                rec["outcome"].as_str().unwrap_or("abandoned")
+            );
+        }
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    bail!("swap {id}: no outcome within 60 s")
 }

@@ -151,3 +151,67 @@ pub fn export_csv(file: &Path, dir: &Path) -> Result<()> {
     }
     Ok(())
 }
+
+/// The voltage at one controller switch of a recording.
+#[derive(Debug, Clone, Copy, serde::Serialize)]
+pub struct SwitchJump {
+    /// The first sample the new instance answered.
+    pub seq: u64,
+    pub from_instance: u64,
+    pub to_instance: u64,
+    /// |u(seq) − u(seq − 1)| (V).
+    pub jump_v: f64,
+    /// |u(seq − 1) − u(seq − 2)|: the step-to-step change just before (V).
+    pub before_v: f64,
+    /// The instance whose command the actuator applied at `seq`.
+    pub applied_instance: u64,
+}
+
+/// Every instance switch the supervisor scheduled and committed in a recording, with the
+/// applied voltage around it; and how many switches could not be measured (a sample next to
+/// the switch is missing: the loop itself missed that period).
+pub fn switch_jumps(rec: &Recording) -> (Vec<SwitchJump>, usize) {
+    let mut applied: BTreeMap<u64, f64> = BTreeMap::new();
+    let mut by: BTreeMap<u64, u64> = BTreeMap::new();
+    for m in rec.topic(topics::ACTUATOR) {
+        let seq = int(&m.value, "seq");
+        if seq != 0 {
+            applied.insert(seq, num(&m.value, "applied_v"));
+            by.insert(seq, int(&m.value, "instance_id"));
+        }
+    }
+    let states: Vec<&serde_json::Value> = rec.topic(topics::STATE).map(|m| &m.value).collect();
+    let mut out = Vec::new();
+    let mut unmeasured = 0;
+    for (i, st) in states.iter().enumerate() {
+        let at = int(st, "instance_switch_seq");
+        let to = int(st, "next_instance");
+        if at == 0 || to == 0 {
+            continue;
+        }
+        let committed = states[i + 1..]
+            .iter()
+            .find(|s| int(s, "instance_switch_seq") != at)
+            .is_some_and(|s| int(s, "active_instance") == to);
+        if !committed {
+            continue;
+        }
+        let (Some(&u0), Some(&u1), Some(&u2)) = (
+            applied.get(&at),
+            applied.get(&(at - 1)),
+            applied.get(&(at - 2)),
+        ) else {
+            unmeasured += 1;
+            continue;
+        };
+        out.push(SwitchJump {
+            seq: at,
+            from_instance: int(st, "active_instance"),
+            to_instance: to,
+            jump_v: (u0 - u1).abs(),
+            before_v: (u1 - u2).abs(),
+            applied_instance: by.get(&at).copied().unwrap_or(0),
+        });
+    }
+    (out, unmeasured)
+}

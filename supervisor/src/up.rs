@@ -10,12 +10,13 @@
 //! stalled supervisor delays a restart, never a sample.
 
 use crate::deploy::{resolve, Deployment, ProcessSpec, Restart, PROCESSES};
+use crate::swap::{Criteria, Swap, SwapRecord};
 use anyhow::{bail, Context, Result};
 use shared::config::RigConfig;
 use shared::ipc::{self, names, publisher, subscriber};
 use shared::msg::{
-    event_kind, process_kind, request_kind, Heartbeat, OperatorRequest, OperatorResponse, RigMode,
-    SensorSample, SimCommand, SupervisorEvent, SupervisorState,
+    event_kind, process_kind, request_kind, ControlCommand, Heartbeat, OperatorRequest,
+    OperatorResponse, RigMode, SensorSample, SimCommand, SupervisorEvent, SupervisorState,
 };
 use shared::rt::now_ns;
 use std::path::{Path, PathBuf};
@@ -37,6 +38,8 @@ pub struct UpOptions {
 }
 
 const TICK: std::time::Duration = std::time::Duration::from_millis(2);
+/// The state is sent at least this often (ns), changed or not.
+const STATE_EVERY_NS: u64 = 100_000_000;
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 enum ProcState {
@@ -74,6 +77,13 @@ struct Proc {
     spawned: u32,
     state: ProcState,
     exit: String,
+    /// estimator-proc: its controller (`--controller X` or `--design F`), name, and whether
+    /// it has a damping design.
+    controller_args: Vec<String>,
+    controller_name: String,
+    has_design: bool,
+    /// Stopped on purpose (replaced by a swap): its exit is not a failure.
+    retired: bool,
 }
 
 /// What `rig up` measured, for its report.
@@ -100,6 +110,8 @@ struct Ipc {
         iceoryx2::port::subscriber::Subscriber<iceoryx2::service::ipc::Service, Heartbeat, ()>,
     samples:
         iceoryx2::port::subscriber::Subscriber<iceoryx2::service::ipc::Service, SensorSample, ()>,
+    commands:
+        iceoryx2::port::subscriber::Subscriber<iceoryx2::service::ipc::Service, ControlCommand, ()>,
     server: iceoryx2::port::server::Server<
         iceoryx2::service::ipc::Service,
         OperatorRequest,
@@ -113,10 +125,13 @@ pub struct Supervisor {
     dep: Deployment,
     cfg: RigConfig,
     run_dir: PathBuf,
-    controller_args: Vec<String>,
     controller_name: String,
     has_design: bool,
     ipc: Option<Ipc>,
+    swap: Option<Swap>,
+    swaps: Vec<SwapRecord>,
+    next_swap_id: u64,
+    criteria: Criteria,
     state: SupervisorState,
     procs: Vec<Proc>,
     next_instance: u64,
@@ -233,6 +248,10 @@ impl Supervisor {
                 spawned: 0,
                 state: ProcState::Stopped,
                 exit: String::new(),
+                controller_args: controller_args.clone(),
+                controller_name: controller_name.clone(),
+                has_design,
+                retired: false,
             });
         }
         let deployment = ipc::Deployment::new(&cfg.deployment)?;
@@ -254,6 +273,11 @@ impl Supervisor {
                 ipc::RECORDER_BUFFER,
             )?,
             samples: subscriber::<SensorSample>(&node, names::SENSOR)?,
+            commands: ipc::subscriber_with_buffer::<ControlCommand>(
+                &node,
+                names::COMMAND,
+                ipc::RECORDER_BUFFER,
+            )?,
             server,
             deployment,
             _node: node,
@@ -265,14 +289,24 @@ impl Supervisor {
             active_instance: 1,
             ..SupervisorState::default()
         };
+        let criteria = Criteria {
+            ready_samples: dep.swap_ready_samples,
+            innovation_ratio: dep.swap_innovation_ratio,
+            innovation_floor: dep.swap_innovation_floor,
+            max_request_v: dep.swap_request_limit_factor * cfg.voltage_limit_v(),
+            timeout_ns: (dep.swap_timeout_s * 1e9) as u64,
+        };
         Ok(Supervisor {
+            criteria,
             dep,
             cfg,
             run_dir,
-            controller_args,
             controller_name,
             has_design,
             ipc: Some(ipc),
+            swap: None,
+            swaps: Vec::new(),
+            next_swap_id: 1,
             state,
             procs,
             next_instance: 1,
@@ -312,6 +346,17 @@ impl Supervisor {
             let _ = ipc
                 .event_pub
                 .send_copy(SupervisorEvent::new(now_ns(), kind, &text));
+        }
+    }
+
+    /// Sends the current state again, unchanged: a process that started since the last
+    /// change gets it now (iceoryx2 delivers the history to a new subscriber on the next
+    /// send), and every process hears that the supervisor is alive.
+    fn republish(&mut self) {
+        self.state.t_published_ns = now_ns();
+        let st = self.state;
+        if let Some(ipc) = &self.ipc {
+            let _ = ipc.state_pub.send_copy(st);
         }
     }
 
@@ -355,7 +400,7 @@ impl Supervisor {
                 instance = self.next_instance;
                 self.next_instance += 1;
                 args.extend(["--instance".into(), instance.to_string()]);
-                args.extend(self.controller_args.iter().cloned());
+                args.extend(self.procs[i].controller_args.iter().cloned());
             }
             "rig-sim" => {
                 args.extend([
@@ -482,6 +527,41 @@ impl Supervisor {
 
     fn on_failure(&mut self, i: usize, why: String, hung: bool) {
         let now = now_ns();
+        if self.procs[i].retired {
+            // Replaced by a swap (or a swap abandoned) and stopped on purpose.
+            let p = self.procs.remove(i);
+            tracing::info!(
+                "{} instance {} (pid {}) stopped: {why}",
+                p.name,
+                p.instance,
+                p.pid
+            );
+            return;
+        }
+        let instance = self.procs[i].instance;
+        if let Some(sw) = &self.swap {
+            if instance == sw.new_instance && instance != self.state.active_instance {
+                let what = if hung { "hung" } else { "exited" };
+                let text = format!("the new instance {what} before the switch ({why})");
+                self.event(
+                    if hung {
+                        event_kind::HUNG
+                    } else {
+                        event_kind::EXITED
+                    },
+                    format!(
+                        "estimator-proc instance {instance} (pid {}) {why}",
+                        self.procs[i].pid
+                    ),
+                );
+                self.procs.remove(i);
+                self.abort_swap(text);
+                return;
+            }
+            if instance == sw.old_instance {
+                self.abort_swap("the active instance failed during the swap".into());
+            }
+        }
         let (name, instance, spec) = {
             let p = &mut self.procs[i];
             p.exit = why.clone();
@@ -531,14 +611,24 @@ impl Supervisor {
     }
 
     fn reap(&mut self) {
-        for i in 0..self.procs.len() {
+        let mut i = 0;
+        while i < self.procs.len() {
             let status = match self.procs[i].child.as_mut() {
                 Some(c) => c.try_wait(),
-                None => continue,
+                None => {
+                    i += 1;
+                    continue;
+                }
             };
             if let Ok(Some(st)) = status {
+                let n = self.procs.len();
                 self.on_failure(i, format!("exited: {st}"), false);
+                if self.procs.len() < n {
+                    // That entry is gone; the next one is at i now.
+                    continue;
+                }
             }
+            i += 1;
         }
     }
 
@@ -555,9 +645,11 @@ impl Supervisor {
             }
             return;
         }
-        for i in 0..self.procs.len() {
+        let mut i = 0;
+        while i < self.procs.len() {
             let p = &self.procs[i];
             if p.state != ProcState::Running || p.child.is_none() {
+                i += 1;
                 continue;
             }
             let silent = if p.last_beat_ns == 0 {
@@ -571,12 +663,17 @@ impl Supervisor {
                     let _ = c.kill();
                     let _ = c.wait();
                 }
+                let n = self.procs.len();
                 self.on_failure(
                     i,
                     format!("made no progress for {age_ms} ms (no heartbeat): killed"),
                     true,
                 );
+                if self.procs.len() < n {
+                    continue;
+                }
             }
+            i += 1;
         }
     }
 
@@ -610,12 +707,24 @@ impl Supervisor {
             .find(|p| p.name == "estimator-proc" && p.instance == instance)
     }
 
+    fn active_has_design(&self) -> bool {
+        self.estimator(self.state.active_instance)
+            .map_or(self.has_design, |p| p.has_design)
+    }
+
+    fn active_controller_name(&self) -> String {
+        self.estimator(self.state.active_instance)
+            .map_or(self.controller_name.clone(), |p| p.controller_name.clone())
+    }
+
     fn ready(&self, instance: u64) -> bool {
         self.estimator(instance).is_some_and(|p| {
             p.state == ProcState::Running
                 && p.last_beat_ns > 0
                 && p.last_hb.loops >= self.dep.ready_samples
                 && p.last_hb.innovation.is_finite()
+                // It has the supervisor's state: it knows the mode, the move, the tare.
+                && p.last_hb.state_revision != 0
         })
     }
 
@@ -685,7 +794,7 @@ impl Supervisor {
         self.state.move_duration_s = duration_s;
         let before = self.state.mode_at(now_ns());
         self.state.mode = RigMode::Pd as u32;
-        if self.has_design {
+        if self.active_has_design() {
             // PD → DAMPING at the first sample at or after the reference's end.
             self.state.next_mode = RigMode::Damping as u32;
             self.state.mode_switch_ns = t0 + (duration_s * 1e9) as u64;
@@ -735,6 +844,213 @@ impl Supervisor {
         );
     }
 
+    /// Validates the controller of a swap request before any process starts: the preset
+    /// designs, or the design file loads, and either runs on this loop (shapes, finite, stable
+    /// closed loop, sample rate).
+    fn swap_controller(&self, text: &str) -> Result<(Vec<String>, String), String> {
+        let (args, design) = if let Some(name) = text.strip_prefix("preset:") {
+            if name == "pd" {
+                return Err("a swap installs a damping controller; pd has none".into());
+            }
+            let d = shared::experiment::preset_design(&self.cfg, name)
+                .map_err(|e| format!("preset {name:?}: {e}"))?;
+            (vec!["--controller".to_string(), name.to_string()], d)
+        } else if let Some(path) = text.strip_prefix("design:") {
+            let d = shared::synthesis::ControllerDesign::load(Path::new(path))
+                .map_err(|e| e.to_string())?;
+            (vec!["--design".to_string(), path.to_string()], d)
+        } else {
+            return Err(format!(
+                "swap {text:?}: expected preset:NAME or design:PATH"
+            ));
+        };
+        shared::control::JointController::new(&self.cfg, Some(&design), dummy_move())
+            .map_err(|e| format!("refused: {e}"))?;
+        Ok((args, design.name.clone()))
+    }
+
+    fn start_swap(&mut self, text: &str) -> (bool, String) {
+        if let Some(sw) = &self.swap {
+            return (
+                false,
+                format!(
+                    "swap {} is in progress (to instance {})",
+                    sw.id, sw.new_instance
+                ),
+            );
+        }
+        let (args, name) = match self.swap_controller(text) {
+            Ok(v) => v,
+            Err(why) => {
+                self.event(event_kind::SWAP, format!("swap refused: {why}"));
+                return (false, why);
+            }
+        };
+        let old = self.state.active_instance;
+        if !self.ready(old) || self.pending_instance.is_some() {
+            return (
+                false,
+                format!("the active instance {old} is not running and ready"),
+            );
+        }
+        let Some((spec, config_path)) = self
+            .estimator(old)
+            .map(|p| (p.spec.clone(), p.config_path.clone()))
+        else {
+            return (false, "no active estimator".into());
+        };
+        let id = self.next_swap_id;
+        self.procs.push(Proc {
+            name: "estimator-proc",
+            spec,
+            config_path,
+            child: None,
+            pid: 0,
+            instance: 0,
+            started_ns: 0,
+            last_beat_ns: 0,
+            last_hb: Heartbeat::default(),
+            restarts: 0,
+            // Its log file must not overwrite another instance's.
+            spawned: 100 * id as u32,
+            state: ProcState::Stopped,
+            exit: String::new(),
+            controller_args: args,
+            controller_name: name.clone(),
+            has_design: true,
+            retired: false,
+        });
+        let i = self.procs.len() - 1;
+        if let Err(e) = self.spawn(i) {
+            self.procs.remove(i);
+            return (false, format!("starting the new instance: {e:#}"));
+        }
+        self.next_swap_id += 1;
+        let new = self.procs[i].instance;
+        let from = self.active_controller_name();
+        self.swap = Some(Swap::new(
+            id,
+            old,
+            new,
+            from.clone(),
+            name.clone(),
+            now_ns(),
+        ));
+        self.event(
+            event_kind::SWAP,
+            format!(
+                "swap {id} started: {from} (instance {old}) → {name} (instance {new}), in shadow"
+            ),
+        );
+        (
+            true,
+            format!("swap {id} started: instance {new} ({name}) in shadow"),
+        )
+    }
+
+    fn abort_swap(&mut self, why: String) {
+        let Some(sw) = self.swap.take() else {
+            return;
+        };
+        if self.state.instance_switch_seq != 0 {
+            self.state.next_instance = 0;
+            self.state.instance_switch_seq = 0;
+            self.publish();
+        }
+        if let Some(p) = self
+            .procs
+            .iter_mut()
+            .find(|p| p.name == "estimator-proc" && p.instance == sw.new_instance)
+        {
+            p.retired = true;
+            if let Some(c) = p.child.as_mut() {
+                let _ = c.kill();
+            }
+        }
+        self.event(
+            event_kind::SWAP,
+            format!("swap {} abandoned, nothing changed: {why}", sw.id),
+        );
+        self.swaps
+            .push(sw.record(format!("abandoned: {why}"), None));
+    }
+
+    /// Feeds the swap's readiness from the command stream, schedules the switch at a sample
+    /// boundary when ready, commits it when that sample has passed, and gives up on time.
+    fn swap_tick(&mut self) {
+        let mut cmds = Vec::new();
+        if let Some(ipc) = &self.ipc {
+            while let Ok(Some(c)) = ipc.commands.receive() {
+                cmds.push(*c);
+            }
+        }
+        let crit = self.criteria;
+        let newest_seq = self.last_sample.map(|s| s.seq);
+        let period_ns = (1e9 / self.cfg.model.sample_rate_hz) as u64;
+        let Some(sw) = self.swap.as_mut() else {
+            return;
+        };
+        for c in &cmds {
+            sw.on_command(c, &crit);
+        }
+        match (sw.switch_seq, newest_seq) {
+            (None, Some(seq)) if sw.ready(&crit) => {
+                // Far enough ahead that the state reaches every process before that sample.
+                let at = seq + 3;
+                sw.switch_seq = Some(at);
+                let (id, new) = (sw.id, sw.new_instance);
+                self.state.next_instance = new;
+                self.state.instance_switch_seq = at;
+                self.publish();
+                self.event(
+                    event_kind::SWAP,
+                    format!("swap {id}: ready; instance {new} answers from sample {at} on"),
+                );
+            }
+            (Some(at), Some(seq)) if seq >= at => {
+                let sw = self.swap.take().expect("swap in progress");
+                self.state.active_instance = sw.new_instance;
+                self.state.next_instance = 0;
+                self.state.instance_switch_seq = 0;
+                self.publish();
+                // The sample grid is global: sample `at` was taken at at × period.
+                self.swaps
+                    .push(sw.record("switched".into(), Some(at * period_ns)));
+                self.event(
+                    event_kind::SWAP,
+                    format!(
+                        "swap {}: switched to instance {} ({}) at sample {at}; instance {} stops",
+                        sw.id, sw.new_instance, sw.to_controller, sw.old_instance
+                    ),
+                );
+                if let Some(p) = self
+                    .procs
+                    .iter_mut()
+                    .find(|p| p.name == "estimator-proc" && p.instance == sw.old_instance)
+                {
+                    p.retired = true;
+                    let pid = p
+                        .child
+                        .as_ref()
+                        .and_then(|c| rustix::process::Pid::from_raw(c.id() as i32));
+                    if let Some(pid) = pid {
+                        let _ = rustix::process::kill_process(pid, rustix::process::Signal::TERM);
+                    }
+                }
+            }
+            (None, _) if now_ns().saturating_sub(sw.requested_ns) > crit.timeout_ns => {
+                let why = format!(
+                    "not ready within {:.1} s ({} good samples in a row; last: {})",
+                    crit.timeout_ns as f64 * 1e-9,
+                    sw.good,
+                    sw.last_reason
+                );
+                self.abort_swap(why);
+            }
+            _ => {}
+        }
+    }
+
     fn status_json(&self) -> serde_json::Value {
         let now = now_ns();
         let procs: Vec<_> = self
@@ -781,7 +1097,7 @@ impl Supervisor {
             },
             "active_controller": {
                 "instance_id": self.state.active_instance,
-                "controller": self.controller_name,
+                "controller": self.active_controller_name(),
             },
             "pending_instance": self.pending_instance,
             "loop_rate_hz": self.sensor_rate.2,
@@ -799,6 +1115,17 @@ impl Supervisor {
             "setpoint_deg": self.state.move_to_rad.to_degrees(),
             "processes": procs,
             "transitions": self.transitions,
+            "swap": self.swap.as_ref().map(|sw| serde_json::json!({
+                "id": sw.id,
+                "from_instance": sw.old_instance,
+                "to_instance": sw.new_instance,
+                "to_controller": sw.to_controller,
+                "phase": if sw.switch_seq.is_some() { "switching" } else { "shadow" },
+                "good_samples": sw.good,
+                "last_reason": sw.last_reason,
+                "elapsed_ms": now.saturating_sub(sw.requested_ns) as f64 / 1e6,
+            })),
+            "swaps": self.swaps,
             "recording": self.recordings.last().map(|p| p.display().to_string()),
             "run_dir": self.run_dir.display().to_string(),
         })
@@ -810,7 +1137,7 @@ impl Supervisor {
             request_kind::MODE => {
                 let mode = RigMode::from_wire(req.value as u32);
                 if mode == RigMode::Damping {
-                    if !self.has_design {
+                    if !self.active_has_design() {
                         return (
                             false,
                             "no damping controller in this deployment (controller = \"pd\")".into(),
@@ -879,11 +1206,17 @@ impl Supervisor {
             }
             request_kind::KILL => {
                 let name = req.text().to_string();
-                let Some(i) = self
-                    .procs
-                    .iter()
-                    .rposition(|p| p.name == name && p.child.is_some())
-                else {
+                // estimator-proc = the active instance; estimator-proc#N = instance N.
+                let (base, instance) = match name.split_once('#') {
+                    Some((b, n)) => (b.to_string(), n.parse::<u64>().ok()),
+                    None if name == "estimator-proc" => {
+                        (name.clone(), Some(self.state.active_instance))
+                    }
+                    None => (name.clone(), None),
+                };
+                let Some(i) = self.procs.iter().rposition(|p| {
+                    p.name == base && p.child.is_some() && instance.is_none_or(|n| p.instance == n)
+                }) else {
                     return (
                         false,
                         format!(
@@ -901,6 +1234,11 @@ impl Supervisor {
                     let _ = c.kill();
                 }
                 (true, format!("SIGKILL sent to {name} (pid {pid})"))
+            }
+            request_kind::SWAP => {
+                let text = req.text().to_string();
+                self.event(event_kind::OPERATOR, format!("operator: swap {text}"));
+                self.start_swap(&text)
             }
             request_kind::DOWN => {
                 self.event(event_kind::OPERATOR, "operator: down".into());
@@ -951,6 +1289,10 @@ impl Supervisor {
             self.reap();
             self.check_hangs(stalled);
             self.restarts_due()?;
+            self.swap_tick();
+            if now.saturating_sub(self.state.t_published_ns) > STATE_EVERY_NS {
+                self.republish();
+            }
             self.take_over();
             self.commit_scheduled_switch();
             self.hand_on_tare();
@@ -1010,6 +1352,10 @@ impl Supervisor {
         if self.state.mode_at(now_ns()) != RigMode::Off {
             self.set_mode(RigMode::Off, "shutdown");
         }
+        // OFF puts the DAC at 0 V from the next sample; meanwhile the recorder takes in what
+        // the actuator published so far (what a stopping publisher has not yet delivered is
+        // lost with it).
+        std::thread::sleep(std::time::Duration::from_millis(50));
         for name in ["actuator-proc", "estimator-proc", "sensor-proc", "rig-sim"] {
             self.stop(name, 2000);
         }

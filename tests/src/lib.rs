@@ -275,8 +275,26 @@ impl Drop for TestDeployment {
             let _ = c.kill();
             let _ = c.wait();
         }
-        if !self.children.is_empty() {
-            self.remove_global_segment();
-        }
+        // Processes spawned directly (not through `spawn`) count too: whatever ran in this
+        // deployment has stopped by now.
+        self.remove_global_segment();
     }
+}
+
+/// Whether the loop stalled — a gap of more than 3 periods between recorded samples — between
+/// two instants. This VM is descheduled for tens of milliseconds at random; a test asserts a
+/// timing, or a settling that such a stall disturbs, only for a window the machine did not
+/// stall in.
+pub fn stalled_between(
+    rec: &recorder::Recording,
+    from_ns: u64,
+    to_ns: u64,
+    period_ns: u64,
+) -> bool {
+    let t: Vec<u64> = rec
+        .topic(recorder::topics::SENSOR)
+        .map(|m| recorder::int(&m.value, "t_sample_ns"))
+        .filter(|&t| t + 3 * period_ns >= from_ns && t <= to_ns + 3 * period_ns)
+        .collect();
+    t.len() < 2 || t.windows(2).any(|w| w[1] - w[0] > 3 * period_ns)
 }

@@ -6,7 +6,7 @@ use recorder::{int, num, topics, Recording};
 use shared::msg::source;
 use std::path::{Path, PathBuf};
 use std::time::{Duration, Instant};
-use tests::TestDeployment;
+use tests::{stalled_between, TestDeployment};
 
 fn status(dep: &TestDeployment, deployment: &Path) -> Option<serde_json::Value> {
     let out = dep.rig(&["status", "--json", "--config", deployment.to_str()?]);
@@ -32,7 +32,8 @@ fn wait_status(
             }
             last = Some(s);
         }
-        std::thread::sleep(Duration::from_millis(50));
+        // Each `rig status` is a process of its own: poll gently.
+        std::thread::sleep(Duration::from_millis(100));
     }
     eprintln!("last status: {last:#?}");
     None
@@ -55,18 +56,6 @@ fn event_time(rec: &Recording, needle: &str) -> Option<u64> {
     rec.topic(topics::EVENT)
         .find(|m| m.value["text"].as_str().is_some_and(|t| t.contains(needle)))
         .map(|m| m.log_time_ns)
-}
-
-/// Whether the loop stalled (a sample gap of more than 3 periods) between two instants: this
-/// VM is descheduled for tens of milliseconds at random, and a timing is asserted only for
-/// a window the machine did not stall in.
-fn stalled_between(rec: &Recording, from_ns: u64, to_ns: u64, period_ns: u64) -> bool {
-    let t: Vec<u64> = rec
-        .topic(topics::SENSOR)
-        .map(|m| int(&m.value, "t_sample_ns"))
-        .filter(|&t| t >= from_ns && t <= to_ns)
-        .collect();
-    t.windows(2).any(|w| w[1] - w[0] > 3 * period_ns)
 }
 
 #[test]

@@ -1,0 +1,227 @@
+//! `rig bench swap`: a deployment of its own (`rig up --keep-running` as a child process, its
+//! own prefix and folder), N live swaps in a row alternating two presets during damping, then
+//! an orderly shutdown. Reports, per swap and as p50 / max: the time from the request to the
+//! switch, the voltage jump at the switch beside the step-to-step change just before it; and
+//! over the run: samples without a DAC write, estimator processes left running, files left
+//! behind.
+
+use anyhow::{anyhow, bail, Context, Result};
+use std::path::Path;
+use std::time::{Duration, Instant};
+
+fn pct(v: &[f64], q: f64) -> f64 {
+    if v.is_empty() {
+        return f64::NAN;
+    }
+    let mut s = v.to_vec();
+    s.sort_by(|a, b| a.total_cmp(b));
+    s[((s.len() - 1) as f64 * q).round() as usize]
+}
+
+fn status(dep: &Path) -> Option<serde_json::Value> {
+    let text = crate::operate::request(
+        Some(dep),
+        shared::msg::OperatorRequest::new(shared::msg::request_kind::STATUS, 0.0, 0.0, ""),
+    )
+    .ok()?;
+    serde_json::from_str(&text).ok()
+}
+
+pub fn bench(swaps: usize, presets: (&str, &str), json: bool) -> Result<()> {
+    let tag = format!("swapbench{}_", std::process::id());
+    let dir = std::env::temp_dir().join(format!("rig-{tag}"));
+    let _ = std::fs::remove_dir_all(&dir);
+    std::fs::create_dir_all(&dir)?;
+    let mut cfg = shared::config::RigConfig::paper();
+    cfg.deployment.prefix = tag.clone();
+    cfg.deployment.root_path = format!("{}/iox/", dir.display());
+    cfg.validate()?;
+    let rig_toml = dir.join("rig.toml");
+    std::fs::write(&rig_toml, cfg.to_toml())?;
+    let dep = dir.join("deployment.toml");
+    std::fs::write(
+        &dep,
+        format!(
+            "rig_config = {:?}\nruns_dir = {:?}\ncontroller = {:?}\n",
+            rig_toml.display().to_string(),
+            dir.join("runs").display().to_string(),
+            presets.0
+        ),
+    )?;
+    let log = std::fs::File::create(dir.join("rig-up.log"))?;
+    let mut child = std::process::Command::new(std::env::current_exe()?)
+        .args(["up", "--keep-running", "--config"])
+        .arg(&dep)
+        .stdout(std::process::Stdio::null())
+        .stderr(log)
+        .spawn()
+        .context("starting rig up")?;
+    let result = run(&dep, swaps, presets, &mut child);
+    // Whatever happened: down, and wait.
+    let _ = crate::operate::request(
+        Some(&dep),
+        shared::msg::OperatorRequest::new(shared::msg::request_kind::DOWN, 0.0, 0.0, ""),
+    );
+    let t = Instant::now();
+    while t.elapsed() < Duration::from_secs(30) {
+        if let Ok(Some(_)) = child.try_wait() {
+            break;
+        }
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    let _ = child.kill();
+    let _ = child.wait();
+    let (records, pids) = result?;
+    let leftovers = crate::cleanup::leftovers(&tag, Path::new(&cfg.deployment.root_path));
+    let alive: Vec<u64> = pids
+        .iter()
+        .copied()
+        .filter(|&p| {
+            rustix::process::Pid::from_raw(p as i32)
+                .is_some_and(|pid| rustix::process::test_kill_process(pid).is_ok())
+        })
+        .collect();
+    let run_dir = std::fs::read_dir(dir.join("runs"))?
+        .flatten()
+        .map(|e| e.path())
+        .max()
+        .ok_or_else(|| anyhow!("no run folder"))?;
+    report(&cfg, &run_dir, &records, &leftovers, &alive, json)
+}
+
+type RunOutcome = (Vec<serde_json::Value>, Vec<u64>);
+
+fn run(
+    dep: &Path,
+    swaps: usize,
+    presets: (&str, &str),
+    child: &mut std::process::Child,
+) -> Result<RunOutcome> {
+    let t = Instant::now();
+    loop {
+        if let Some(s) = status(dep) {
+            if s["mode"] == "damping" {
+                break;
+            }
+        }
+        if let Ok(Some(st)) = child.try_wait() {
+            bail!("rig up exited early: {st}");
+        }
+        if t.elapsed() > Duration::from_secs(30) {
+            bail!("the deployment never reached damping");
+        }
+        std::thread::sleep(Duration::from_millis(50));
+    }
+    let mut pids = Vec::new();
+    let mut records = Vec::new();
+    for i in 0..swaps {
+        let to = if i % 2 == 0 { presets.1 } else { presets.0 };
+        let rec = crate::operate::swap_and_wait(Some(dep), &format!("preset:{to}"), |_| {})?;
+        records.push(rec);
+        if let Some(s) = status(dep) {
+            for p in s["processes"].as_array().into_iter().flatten() {
+                if let Some(pid) = p["pid"].as_u64() {
+                    if !pids.contains(&pid) {
+                        pids.push(pid);
+                    }
+                }
+            }
+        }
+    }
+    let s = status(dep).ok_or_else(|| anyhow!("no status after the swaps"))?;
+    let estimators = s["processes"]
+        .as_array()
+        .into_iter()
+        .flatten()
+        .filter(|p| p["name"] == "estimator-proc")
+        .count();
+    if estimators != 1 {
+        bail!("{estimators} estimator-proc instances after the swaps, expected 1");
+    }
+    Ok((records, pids))
+}
+
+fn report(
+    cfg: &shared::config::RigConfig,
+    run_dir: &Path,
+    records: &[serde_json::Value],
+    leftovers: &[String],
+    alive: &[u64],
+    json: bool,
+) -> Result<()> {
+    let rec = recorder::Recording::read(&run_dir.join("recording.mcap"))?;
+    let (jumps, unmeasured) = crate::recording_cmd::switch_jumps(&rec);
+    let limit = cfg.voltage_limit_v();
+    let t_end = rec
+        .topic(recorder::topics::EVENT)
+        .find(|m| {
+            m.value["text"]
+                .as_str()
+                .is_some_and(|t| t.contains("shutting down"))
+        })
+        .map_or(u64::MAX, |m| m.log_time_ns);
+    let answered: std::collections::BTreeSet<u64> = rec
+        .topic(recorder::topics::ACTUATOR)
+        .map(|m| recorder::int(&m.value, "seq"))
+        .collect();
+    let missed_updates = rec
+        .topic(recorder::topics::SENSOR)
+        .filter(|m| m.log_time_ns < t_end)
+        .filter(|m| !answered.contains(&recorder::int(&m.value, "seq")))
+        .count();
+    let to_switch: Vec<f64> = records
+        .iter()
+        .filter_map(|r| r["request_to_switch_ms"].as_f64())
+        .collect();
+    let jump: Vec<f64> = jumps.iter().map(|j| j.jump_v).collect();
+    let excess: Vec<f64> = jumps.iter().map(|j| j.jump_v - j.before_v).collect();
+    let doc = serde_json::json!({
+        "swaps": records.len(),
+        "switched": records.iter().filter(|r| r["switched"] == true).count(),
+        "request_to_switch_ms": {"p50": pct(&to_switch, 0.5), "max": pct(&to_switch, 1.0)},
+        "jump_v": {"p50": pct(&jump, 0.5), "max": pct(&jump, 1.0)},
+        "jump_over_previous_step_v": {"p50": pct(&excess, 0.5), "max": pct(&excess, 1.0)},
+        "voltage_limit_v": limit,
+        "jump_over_previous_step_max_pct_of_limit": 100.0 * pct(&excess, 1.0) / limit,
+        "missed_updates": missed_updates,
+        "processes_left_running": alive,
+        "leftover_files": leftovers,
+        "switches_applied_by_the_new_instance": jumps.iter().filter(|j| j.applied_instance == j.to_instance).count(),
+        "switches_unmeasured": unmeasured,
+        "switches": jumps,
+        "recording": run_dir.join("recording.mcap").display().to_string(),
+    });
+    if json {
+        println!("{}", serde_json::to_string_pretty(&doc)?);
+    } else {
+        println!(
+            "{} swaps, {} switched; voltage limit {limit:.2} V",
+            records.len(),
+            doc["switched"]
+        );
+        println!("                                   p50        max");
+        println!(
+            "request → switch (ms)        {:>9.1}  {:>9.1}",
+            pct(&to_switch, 0.5),
+            pct(&to_switch, 1.0)
+        );
+        println!(
+            "jump at the switch (V)       {:>9.4}  {:>9.4}",
+            pct(&jump, 0.5),
+            pct(&jump, 1.0)
+        );
+        println!(
+            "jump − step before (V)       {:>9.4}  {:>9.4}   (max {:.2} % of the limit)",
+            pct(&excess, 0.5),
+            pct(&excess, 1.0),
+            100.0 * pct(&excess, 1.0) / limit
+        );
+        println!(
+            "samples without a DAC write: {missed_updates}; processes left running: {}; files left: {}",
+            alive.len(),
+            leftovers.len()
+        );
+        println!("recording: {}", doc["recording"].as_str().unwrap_or(""));
+    }
+    Ok(())
+}

@@ -1,0 +1,399 @@
+//! Live controller swap across processes (issue 6): a new estimator-proc instance in shadow,
+//! the switch at a sample boundary, real SIGKILL of the shadow, 20 swaps in a row.
+
+use recorder::{int, num, topics, Recording};
+use shared::experiment::preset_design;
+use shared::msg::source;
+use std::path::{Path, PathBuf};
+use std::process::Command;
+use std::time::{Duration, Instant};
+use tests::{stalled_between, TestDeployment};
+
+fn status(dep: &TestDeployment, deployment: &Path) -> Option<serde_json::Value> {
+    let out = dep.rig(&["status", "--json", "--config", deployment.to_str()?]);
+    if !out.status.success() {
+        return None;
+    }
+    serde_json::from_slice(&out.stdout).ok()
+}
+
+fn wait_status(
+    dep: &TestDeployment,
+    deployment: &Path,
+    timeout: Duration,
+    pred: impl Fn(&serde_json::Value) -> bool,
+) -> Option<serde_json::Value> {
+    let start = Instant::now();
+    while start.elapsed() < timeout {
+        if let Some(s) = status(dep, deployment) {
+            if pred(&s) {
+                return Some(s);
+            }
+        }
+        // Each `rig status` is a process of its own: poll gently.
+        std::thread::sleep(Duration::from_millis(100));
+    }
+    None
+}
+
+fn start(dep: &mut TestDeployment, extra: &str) -> PathBuf {
+    let deployment = dep.deployment_file(extra);
+    dep.spawn_rig(&[
+        "up",
+        "--config",
+        deployment.to_str().unwrap(),
+        "--keep-running",
+    ]);
+    let s = wait_status(dep, &deployment, Duration::from_secs(30), |s| {
+        s["mode"] == "damping"
+    });
+    assert!(s.is_some(), "never reached damping\n{}", dep.logs());
+    deployment
+}
+
+fn down(dep: &mut TestDeployment, deployment: &Path) -> Recording {
+    let out = dep.rig(&["down", "--config", deployment.to_str().unwrap()]);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    assert!(
+        dep.wait_output("rig", Duration::from_secs(30)).is_some(),
+        "rig up did not exit"
+    );
+    let left = dep.leftovers();
+    assert!(left.is_empty(), "left behind: {left:?}");
+    let run = std::fs::read_dir(dep.dir.join("runs"))
+        .unwrap()
+        .flatten()
+        .map(|e| e.path())
+        .max()
+        .unwrap();
+    Recording::read(&run.join("recording.mcap")).unwrap()
+}
+
+/// Samples recorded before the shutdown that no DAC write answered.
+fn unanswered(rec: &Recording) -> Vec<u64> {
+    let t_end = rec
+        .topic(topics::EVENT)
+        .find(|m| {
+            m.value["text"]
+                .as_str()
+                .is_some_and(|t| t.contains("shutting down"))
+        })
+        .map_or(u64::MAX, |m| m.log_time_ns);
+    let answered: std::collections::BTreeSet<u64> = rec
+        .topic(topics::ACTUATOR)
+        .map(|m| int(&m.value, "seq"))
+        .collect();
+    rec.topic(topics::SENSOR)
+        .filter(|m| m.log_time_ns < t_end)
+        .map(|m| int(&m.value, "seq"))
+        .filter(|s| !answered.contains(s))
+        .collect()
+}
+
+#[test]
+fn swap_during_damping_is_bumpless_and_the_vibration_keeps_settling() {
+    let _serial = tests::serial();
+    // A VM stall after the switch disturbs the settling (the amplifier's watchdog drops the
+    // output, the estimator coasts): such a run is repeated, up to 3 runs.
+    for attempt in 1..=4 {
+        if swap_once(attempt, attempt == 4) {
+            return;
+        }
+        eprintln!("run {attempt}: the machine stalled around the switch; again");
+    }
+}
+
+/// One run; returns false if a stall made a check meaningless (and `last` is not set).
+fn swap_once(attempt: u32, last: bool) -> bool {
+    let mut dep = TestDeployment::new(&format!("swp{attempt}x"), |_| {});
+    let deployment = start(&mut dep, "controller = \"lqr-tuned\"");
+    let cfg = deployment.to_str().unwrap().to_string();
+    let out = dep.rig(&["impulse", "--impulse", "0.05", "--config", &cfg]);
+    assert!(out.status.success());
+    let out = dep.rig(&["swap", "--controller", "h2-tuned", "--config", &cfg]);
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    assert!(
+        out.status.success(),
+        "swap failed: {stdout}{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    assert!(
+        stdout.contains("switched to instance 2 (h2-tuned)"),
+        "{stdout}"
+    );
+    let s = status(&dep, &deployment).unwrap();
+    assert_eq!(s["active_controller"]["instance_id"], 2);
+    assert_eq!(s["active_controller"]["controller"], "h2-tuned");
+    assert_eq!(
+        s["swaps"].as_array().unwrap().len(),
+        1,
+        "swap history: {s:#}"
+    );
+    assert!(s["swap"].is_null());
+    std::thread::sleep(Duration::from_millis(2500));
+    let rec = down(&mut dep, &deployment);
+
+    let limit = dep.cfg.voltage_limit_v();
+    let states: Vec<&serde_json::Value> = rec.topic(topics::STATE).map(|m| &m.value).collect();
+    let at = states
+        .iter()
+        .map(|s| int(s, "instance_switch_seq"))
+        .find(|&s| s != 0)
+        .expect("a scheduled switch");
+    let applied: std::collections::BTreeMap<u64, (f64, u64, u64)> = rec
+        .topic(topics::ACTUATOR)
+        .map(|m| {
+            (
+                int(&m.value, "seq"),
+                (
+                    num(&m.value, "applied_v"),
+                    int(&m.value, "instance_id"),
+                    int(&m.value, "source"),
+                ),
+            )
+        })
+        .collect();
+    let period_ns = (1e9 / dep.cfg.model.sample_rate_hz) as u64;
+    let t_switch = at * period_ns;
+    let stalled = stalled_between(
+        &rec,
+        t_switch - 3 * period_ns,
+        t_switch + 1_100_000_000,
+        period_ns,
+    );
+    let measurable = [at, at - 1, at - 2].iter().all(|s| applied.contains_key(s));
+    if !measurable && !last {
+        // The loop missed a period next to the switch: nothing to measure.
+        return false;
+    }
+    let (u0, by, src) = applied[&at];
+    assert_eq!((by, src), (2, u64::from(source::CONTROLLER)), "sample {at}");
+    let (u1, by1, _) = applied[&(at - 1)];
+    assert_eq!(
+        by1, 1,
+        "the old instance answered the sample before the switch"
+    );
+    let (u2, _, _) = applied[&(at - 2)];
+    let (jump, before) = ((u0 - u1).abs(), (u1 - u2).abs());
+    eprintln!("switch at sample {at}: jump {jump:.4} V, step before {before:.4} V");
+    assert!(
+        jump - before <= 0.05 * limit,
+        "jump {jump} V exceeds the step before ({before} V) by more than 5 % of {limit} V"
+    );
+    assert!(unanswered(&rec).is_empty(), "{:?}", unanswered(&rec));
+    // After the switch only instance 2 drives the DAC.
+    let late_old = applied
+        .range(at..)
+        .filter(|(_, (_, i, s))| *s == u64::from(source::CONTROLLER) && *i != 2)
+        .count();
+    assert_eq!(late_old, 0);
+    // The vibration keeps settling: the tip's amplitude in the last half second is well below
+    // its amplitude just after the switch.
+    let tip: Vec<(u64, f64)> = rec
+        .topic(topics::TRUTH)
+        .map(|m| (m.log_time_ns, num(&m.value, "tip_deflection_m").abs()))
+        .collect();
+    let peak = |a: u64, b: u64| {
+        tip.iter()
+            .filter(|(t, _)| *t >= a && *t < b)
+            .map(|p| p.1)
+            .fold(0.0_f64, f64::max)
+    };
+    let after = peak(t_switch, t_switch + 300_000_000);
+    let later = peak(t_switch + 800_000_000, t_switch + 1_100_000_000);
+    eprintln!("tip after the switch {after:.4} m, 0.8 s later {later:.4} m");
+    let settling = later < 0.5 * after.max(2e-3);
+    if !settling && stalled && !last {
+        // A stall re-excites the beam (the amplifier's watchdog drops the output mid-swing).
+        return false;
+    }
+    assert!(
+        settling,
+        "tip {after} m after the switch, {later} m 0.8 s later (stalled: {stalled})"
+    );
+    true
+}
+
+#[test]
+fn a_swap_to_an_invalid_design_is_refused_before_any_process_starts() {
+    let _serial = tests::serial();
+    let mut dep = TestDeployment::new("swbad", |_| {});
+    let good = preset_design(&dep.cfg, "h2-tuned").unwrap();
+    let mut unstable = good.clone();
+    unstable.k *= -50.0;
+    let mut nan = good.clone();
+    nan.l[(1, 0)] = f64::NAN;
+    let mut wrong = good.clone();
+    wrong.k = nalgebra::DMatrix::zeros(1, 3);
+    let mut files = Vec::new();
+    for (name, d, expect) in [
+        ("unstable", &unstable, "unstable"),
+        ("nan", &nan, "non-finite"),
+        ("wrong", &wrong, "shape"),
+    ] {
+        let p = dep.dir.join(format!("{name}.design"));
+        std::fs::write(&p, bincode::serialize(d).unwrap()).unwrap();
+        files.push((p, expect));
+    }
+    let garbage = dep.dir.join("garbage.design");
+    std::fs::write(&garbage, b"not a design").unwrap();
+    files.push((garbage, "not a design file"));
+    let deployment = start(&mut dep, "");
+    let cfg = deployment.to_str().unwrap().to_string();
+    for (path, expect) in &files {
+        let out = dep.rig(&["swap", "--design", path.to_str().unwrap(), "--config", &cfg]);
+        let err = String::from_utf8_lossy(&out.stderr);
+        assert!(!out.status.success(), "accepted {}", path.display());
+        assert!(err.contains(expect), "{}: {err}", path.display());
+    }
+    let out = dep.rig(&["swap", "--controller", "fastest", "--config", &cfg]);
+    assert!(!out.status.success());
+    assert!(String::from_utf8_lossy(&out.stderr).contains("fastest"));
+    let s = status(&dep, &deployment).unwrap();
+    let estimators: Vec<&serde_json::Value> = s["processes"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .filter(|p| p["name"] == "estimator-proc")
+        .collect();
+    assert_eq!(estimators.len(), 1, "a process was started: {s:#}");
+    assert_eq!(estimators[0]["instance_id"], 1);
+    assert_eq!(s["active_controller"]["instance_id"], 1);
+    assert!(s["swaps"].as_array().unwrap().is_empty());
+    let rec = down(&mut dep, &deployment);
+    let started = rec
+        .topic(topics::EVENT)
+        .filter(|m| {
+            m.value["text"]
+                .as_str()
+                .is_some_and(|t| t.starts_with("estimator-proc started"))
+        })
+        .count();
+    assert_eq!(started, 1, "an estimator was started for a refused swap");
+}
+
+#[test]
+fn sigkill_of_the_new_instance_in_shadow_leaves_the_old_one_in_control() {
+    let _serial = tests::serial();
+    let mut dep = TestDeployment::new("swkill", |_| {});
+    // A long shadow phase (5 s of samples before ready), so the test can kill it in shadow.
+    let deployment = start(&mut dep, "swap_ready_samples = 1000\nswap_timeout_s = 30.0");
+    let cfg = deployment.to_str().unwrap().to_string();
+    let rig = tests::binary("rig");
+    let cfg2 = cfg.clone();
+    let swap = std::thread::spawn(move || {
+        Command::new(rig)
+            .args(["swap", "--controller", "lqr-tuned", "--config", &cfg2])
+            .output()
+            .unwrap()
+    });
+    let s = wait_status(&dep, &deployment, Duration::from_secs(10), |s| {
+        s["swap"]["phase"] == "shadow"
+            && s["processes"]
+                .as_array()
+                .unwrap()
+                .iter()
+                .any(|p| p["instance_id"] == 2 && p["heartbeat_age_ms"].as_f64().is_some())
+    })
+    .expect("a swap in its shadow phase");
+    let shadow_pid = s["processes"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .find(|p| p["instance_id"] == 2)
+        .unwrap()["pid"]
+        .as_u64()
+        .unwrap() as i32;
+    // SAFETY: kill(2) on the shadow estimator (a grandchild of this test).
+    unsafe {
+        libc::kill(shadow_pid, libc::SIGKILL);
+    }
+    let t_kill = shared::rt::now_ns();
+    let out = swap.join().unwrap();
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(!out.status.success(), "the swap reported success");
+    assert!(
+        err.contains("abandoned") && err.contains("before the switch"),
+        "{err}"
+    );
+    let s = status(&dep, &deployment).unwrap();
+    assert_eq!(s["active_controller"]["instance_id"], 1);
+    assert_eq!(s["mode"], "damping");
+    let est = s["processes"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .filter(|p| p["name"] == "estimator-proc")
+        .count();
+    assert_eq!(
+        est, 1,
+        "the dead shadow is still listed or restarted: {s:#}"
+    );
+    std::thread::sleep(Duration::from_millis(500));
+    let rec = down(&mut dep, &deployment);
+    assert!(unanswered(&rec).is_empty(), "{:?}", unanswered(&rec));
+    // Instance 1 answered every sample around the kill: no safe action, nothing from 2.
+    let around: Vec<(u64, u64)> = rec
+        .topic(topics::ACTUATOR)
+        .map(|m| &m.value)
+        .filter(|v| {
+            let t = int(v, "t_sample_ns");
+            t > t_kill - 500_000_000 && t < t_kill + 500_000_000
+        })
+        .map(|v| (int(v, "instance_id"), int(v, "source")))
+        .collect();
+    assert!(!around.is_empty());
+    let others = around
+        .iter()
+        .filter(|(i, s)| *s == u64::from(source::CONTROLLER) && *i != 1)
+        .count();
+    assert_eq!(others, 0, "the shadow's commands were applied");
+    let safe = around
+        .iter()
+        .filter(|(_, s)| *s != u64::from(source::CONTROLLER))
+        .count();
+    // A VM stall can make the actuator's own deadline run out; the kill itself must not.
+    let period_ns = (1e9 / dep.cfg.model.sample_rate_hz) as u64;
+    if !stalled_between(&rec, t_kill - 500_000_000, t_kill + 500_000_000, period_ns) {
+        assert_eq!(safe, 0, "safe actions around the kill");
+    }
+}
+
+#[test]
+fn twenty_swaps_in_a_row_miss_no_update_and_leak_nothing() {
+    let _serial = tests::serial();
+    let dep = TestDeployment::new("sw20", |_| {});
+    let out = dep.rig(&["bench", "swap", "--swaps", "20", "--json"]);
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    assert!(
+        out.status.success(),
+        "{stdout}{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let v: serde_json::Value = serde_json::from_str(&stdout).unwrap();
+    eprintln!(
+        "request → switch p50 {} max {} ms; jump over the step before: max {} V",
+        v["request_to_switch_ms"]["p50"],
+        v["request_to_switch_ms"]["max"],
+        v["jump_over_previous_step_v"]["max"]
+    );
+    assert_eq!(v["switched"], 20);
+    // A switch next to a period the loop itself missed (a VM stall) cannot be measured.
+    let measured = v["switches"].as_array().unwrap().len() as u64;
+    assert_eq!(measured + v["switches_unmeasured"].as_u64().unwrap(), 20);
+    assert!(measured >= 15, "{measured} switches measured");
+    assert_eq!(v["switches_applied_by_the_new_instance"], measured);
+    assert_eq!(v["missed_updates"], 0);
+    assert!(v["processes_left_running"].as_array().unwrap().is_empty());
+    assert!(v["leftover_files"].as_array().unwrap().is_empty());
+    assert!(
+        v["jump_over_previous_step_max_pct_of_limit"]
+            .as_f64()
+            .unwrap()
+            <= 5.0
+    );
+}
