@@ -175,11 +175,13 @@ fn report(
         .collect();
     let jump: Vec<f64> = jumps.iter().map(|j| j.jump_v).collect();
     let excess: Vec<f64> = jumps.iter().map(|j| j.jump_v - j.before_v).collect();
+    let before: Vec<f64> = jumps.iter().map(|j| j.before_v).collect();
     let doc = serde_json::json!({
         "swaps": records.len(),
         "switched": records.iter().filter(|r| r["switched"] == true).count(),
         "request_to_switch_ms": {"p50": pct(&to_switch, 0.5), "max": pct(&to_switch, 1.0)},
         "jump_v": {"p50": pct(&jump, 0.5), "max": pct(&jump, 1.0)},
+        "step_before_v": {"p50": pct(&before, 0.5), "max": pct(&before, 1.0)},
         "jump_over_previous_step_v": {"p50": pct(&excess, 0.5), "max": pct(&excess, 1.0)},
         "voltage_limit_v": limit,
         "jump_over_previous_step_max_pct_of_limit": 100.0 * pct(&excess, 1.0) / limit,
@@ -209,6 +211,11 @@ fn report(
             "jump at the switch (V)       {:>9.4}  {:>9.4}",
             pct(&jump, 0.5),
             pct(&jump, 1.0)
+        );
+        println!(
+            "step-to-step before it (V)   {:>9.4}  {:>9.4}   (the baseline)",
+            pct(&before, 0.5),
+            pct(&before, 1.0)
         );
         println!(
             "jump − step before (V)       {:>9.4}  {:>9.4}   (max {:.2} % of the limit)",
