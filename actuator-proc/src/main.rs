@@ -160,6 +160,13 @@ fn main() -> Result<()> {
     }
     io.tag(0, shared::msg::source::ZERO);
     io.write_dac(stage.zero());
+    // The last word: the DAC is at 0 V (seq 0: it answers no sample).
+    let _ = status.send_copy(ActuatorStatus {
+        t_dac_written_ns: now_ns(),
+        source: shared::msg::source::ZERO,
+        ..ActuatorStatus::default()
+    });
+    let _ = status_event.notify();
     let _ = heartbeats.send_copy(with_latency(
         Heartbeat {
             loops: writes,

@@ -51,23 +51,24 @@ fn load_design(args: &Args, cfg: &shared::config::RigConfig) -> Result<Option<Co
 
 fn main() -> Result<()> {
     let args = Args::parse();
+    if args.instance == 0 {
+        bail!("--instance 0 is reserved (it means \"no instance\"); use an id ≥ 1");
+    }
+    // The design is loaded and validated — shapes, finiteness, closed-loop stability, rate —
+    // before this process joins the deployment: a bad design never reaches the loop, and a
+    // refused start leaves nothing behind.
+    let cfg0 = shared::process::load_config(args.common.config.as_deref())?;
+    let design = load_design(&args, &cfg0)?;
+    let mut stage = if args.common.supervised {
+        EstimatorStage::supervised(&cfg0, design.as_ref(), args.instance)
+    } else {
+        EstimatorStage::new(&cfg0, design.as_ref(), args.instance)
+    }
+    .context("refusing to start")?;
     let ctx = ProcessContext::start(
         &format!("estimator-{}", args.instance),
         args.common.config.as_deref(),
     )?;
-    let cfg = &ctx.cfg;
-    if args.instance == 0 {
-        bail!("--instance 0 is reserved (it means \"no instance\"); use an id ≥ 1");
-    }
-    let design = load_design(&args, cfg)?;
-    // Validation happens here: shapes, finiteness, closed-loop stability. A bad design never
-    // reaches the loop.
-    let mut stage = if args.common.supervised {
-        EstimatorStage::supervised(cfg, design.as_ref(), args.instance)
-    } else {
-        EstimatorStage::new(cfg, design.as_ref(), args.instance)
-    }
-    .context("refusing to start")?;
     let node = &ctx.node;
     let samples = subscriber::<SensorSample>(node, names::SENSOR)?;
     let statuses = subscriber::<ActuatorStatus>(node, names::ACTUATOR)?;

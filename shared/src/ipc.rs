@@ -172,7 +172,25 @@ pub fn pubsub<T: ZeroCopySend + Debug + Copy + 'static>(
         .max_subscribers(8)
         .max_nodes(16)
         .open_or_create()
-        .map_err(|e| err(format!("opening service {name}"), e))
+        .map_err(|e| layout_err(name, e))
+}
+
+/// An open failure, with the likely cause named when the service holds another message type
+/// (a binary built against another layout of `shared::msg`).
+fn layout_err(name: &str, e: impl Debug) -> IpcError {
+    let detail = format!("{e:?}");
+    if detail.contains("IncompatibleTypes") {
+        IpcError {
+            what: format!("opening service {name}"),
+            detail: format!(
+                "{detail}: the service carries another message type or layout — this binary \
+                 and the running processes were built from different versions of shared::msg; \
+                 rebuild them together"
+            ),
+        }
+    } else {
+        err(format!("opening service {name}"), e)
+    }
 }
 
 /// Opens (or creates) the event service that wakes the subscribers of `name`.

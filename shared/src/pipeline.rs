@@ -84,10 +84,18 @@ impl SensorStage {
     }
 }
 
-/// Whether a sample may be used as data by a controller.
+/// Largest wrist torque accepted as data (N·m): beyond any reading of this rig's sensor axis.
+pub const TORQUE_LIMIT_NM: f64 = 100.0;
+
+/// Whether a sample may be used as data by a controller: not flagged, and — whatever the
+/// flags say, since a sample on the bus may be corrupt — finite and in range. Real-time: yes.
 pub fn usable(s: &SensorSample) -> bool {
     s.flags & (flags::ANGLE_INVALID | flags::TORQUE_INVALID | flags::FROZEN | flags::TIME_INVALID)
         == 0
+        && s.angle_rad.is_finite()
+        && s.angle_rad.abs() <= ANGLE_LIMIT_RAD
+        && s.torque_nm.is_finite()
+        && s.torque_nm.abs() <= TORQUE_LIMIT_NM
 }
 
 /// estimator-proc's step: tare during the rest, the move, the controller; one command per

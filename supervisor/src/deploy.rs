@@ -105,6 +105,18 @@ impl Deployment {
             origin: format!(" in {origin}"),
             message: e.to_string(),
         })?;
+        if let Some(toml::Value::Table(ps)) = over.get("process") {
+            for name in ps.keys() {
+                if !PROCESSES.contains(&name.as_str()) {
+                    return Err(invalid(
+                        format!("process.{name}"),
+                        name,
+                        &format!("one of {}", PROCESSES.join(", ")),
+                    )
+                    .into());
+                }
+            }
+        }
         merge(&mut base, over);
         let d: Deployment = base
             .try_into()

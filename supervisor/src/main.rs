@@ -10,6 +10,7 @@ mod cleanup;
 mod deploy;
 mod design_cmd;
 mod experiment_cmd;
+mod faults;
 mod launch;
 mod operate;
 mod plots;
@@ -160,6 +161,16 @@ enum Command {
         #[arg(long)]
         csv: PathBuf,
     },
+    /// The fault-injection campaign on a deployment of its own: every fault class at random
+    /// (seeded) instants; a table per class; non-zero exit if any trial lost safety.
+    Faults {
+        #[arg(long, default_value_t = 30)]
+        trials: usize,
+        #[arg(long, default_value_t = 1)]
+        seed: u64,
+        #[arg(long)]
+        json: bool,
+    },
     /// Benchmarks.
     Bench {
         #[command(subcommand)]
@@ -270,6 +281,7 @@ fn main() -> ExitCode {
             0.0,
             "",
         ),
+        Command::Faults { trials, seed, json } => faults::campaign(trials, seed, json),
         Command::Plot { file, out } => recording_cmd::plot(&file, &out),
         Command::Export { file, csv } => recording_cmd::export_csv(&file, &csv),
         Command::Config { config } => design_cmd::config(config.as_deref()),

@@ -38,6 +38,8 @@ pub struct UpOptions {
 }
 
 const TICK: std::time::Duration = std::time::Duration::from_millis(2);
+/// Duration of the move that brings the joint back after a rig restart (s).
+const REHOME_S: f64 = 1.0;
 /// The state is sent at least this often (ns), changed or not.
 const STATE_EVERY_NS: u64 = 100_000_000;
 
@@ -145,6 +147,9 @@ pub struct Supervisor {
     start_ns: u64,
     experiment_started: bool,
     down_requested: bool,
+    /// The rig restarted at this instant: once it answers again, the joint is brought back to
+    /// its setpoint from wherever the rig now says it is.
+    rehome_after_ns: Option<u64>,
     sensor_rate: (u64, u64, f64),
     term: Arc<AtomicBool>,
 }
@@ -179,19 +184,6 @@ impl Supervisor {
             .runs_dir
             .clone()
             .unwrap_or_else(|| resolve(&base, &dep.runs_dir));
-        let stamp = std::time::SystemTime::now()
-            .duration_since(std::time::UNIX_EPOCH)
-            .map(|d| d.as_secs())
-            .unwrap_or(0);
-        let run_dir = runs.join(format!(
-            "{stamp}-{}{}",
-            cfg.deployment.prefix,
-            std::process::id()
-        ));
-        std::fs::create_dir_all(&run_dir)
-            .with_context(|| format!("creating the run folder {}", run_dir.display()))?;
-        let config_path = run_dir.join("rig.toml");
-        std::fs::write(&config_path, cfg.to_toml())?;
         let (controller_args, controller_name, has_design) = if dep.design.is_empty() {
             (
                 vec!["--controller".to_string(), dep.controller.clone()],
@@ -216,6 +208,19 @@ impl Supervisor {
             shared::experiment::preset_design(&cfg, &dep.controller)
                 .with_context(|| format!("designing the preset {}", dep.controller))?;
         }
+        let stamp = std::time::SystemTime::now()
+            .duration_since(std::time::UNIX_EPOCH)
+            .map(|d| d.as_secs())
+            .unwrap_or(0);
+        let run_dir = runs.join(format!(
+            "{stamp}-{}{}",
+            cfg.deployment.prefix,
+            std::process::id()
+        ));
+        std::fs::create_dir_all(&run_dir)
+            .with_context(|| format!("creating the run folder {}", run_dir.display()))?;
+        let config_path = run_dir.join("rig.toml");
+        std::fs::write(&config_path, cfg.to_toml())?;
         // Per-process configurations: the process's own file with the deployment's IPC and
         // rates, so that every process is in the same deployment on the same loop.
         let mut procs = Vec::new();
@@ -318,6 +323,7 @@ impl Supervisor {
             start_ns: now_ns(),
             experiment_started: false,
             down_requested: false,
+            rehome_after_ns: None,
             sensor_rate: (0, 0, 0.0),
             term,
         })
@@ -595,6 +601,7 @@ impl Supervisor {
                 self.resume_mode = None;
                 if mode != RigMode::Off {
                     self.set_mode(RigMode::SafeHold, "the rig restarted");
+                    self.rehome_after_ns = Some(now);
                 }
             }
             _ => {}
@@ -781,7 +788,7 @@ impl Supervisor {
     /// A move from the current setpoint to `to_rad` in `duration_s`, starting `delay_s` from
     /// now, PD during it; the damping controller takes over at its end if there is one.
     fn start_move(&mut self, to_rad: f64, duration_s: f64, delay_s: f64, why: &str) {
-        let from = if self.state.move_id == 0 {
+        let from = if self.state.move_id == 0 || self.rehome_after_ns.is_some() {
             self.last_sample.map_or(0.0, |s| s.angle_rad)
         } else {
             self.state.move_to_rad
@@ -817,6 +824,27 @@ impl Supervisor {
                 to_rad.to_degrees()
             ),
         );
+    }
+
+    /// After a restart of the rig: once it is back (heartbeat, a sample taken since, a ready
+    /// estimator), a slow PD move from where the joint is now to the setpoint it had, then
+    /// damping — a drive reset is re-homed, not jumped.
+    fn maybe_rehome(&mut self) {
+        let Some(since) = self.rehome_after_ns else {
+            return;
+        };
+        let rig_back = self.procs.iter().any(|p| {
+            p.name == "rig-sim" && p.state == ProcState::Running && p.last_beat_ns > since
+        });
+        let fresh = self
+            .last_sample
+            .is_some_and(|s| s.t_sample_ns > since && crate::up::usable(&s));
+        if !(rig_back && fresh && self.ready(self.state.active_instance)) {
+            return;
+        }
+        let to = self.state.move_to_rad;
+        self.start_move(to, REHOME_S, 0.05, "re-homing after the rig restarted");
+        self.rehome_after_ns = None;
     }
 
     /// The paper's experiment: once the loop runs and the estimator answers, a rest (tare),
@@ -1297,6 +1325,7 @@ impl Supervisor {
             self.commit_scheduled_switch();
             self.hand_on_tare();
             self.maybe_start_experiment();
+            self.maybe_rehome();
             self.serve();
             if self.term.load(Ordering::Relaxed) || self.down_requested {
                 break;
@@ -1401,6 +1430,10 @@ impl Supervisor {
     pub fn deployment(&self) -> &Deployment {
         &self.dep
     }
+}
+
+fn usable(s: &SensorSample) -> bool {
+    shared::pipeline::usable(s)
 }
 
 fn dummy_move() -> shared::control::CubicMove {

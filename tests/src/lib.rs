@@ -298,3 +298,6 @@ pub fn stalled_between(
         .collect();
     t.len() < 2 || t.windows(2).any(|w| w[1] - w[0] > 3 * period_ns)
 }
+
+/// The fault classes of `rig faults` (one trial each makes the short campaign).
+pub const FAULT_CLASSES: usize = 15;

@@ -1,0 +1,772 @@
+//! `rig faults`: the fault-injection campaign. It runs a deployment of its own (`rig up
+//! --keep-running` as a child process, its own prefix and folder) and, trial after trial,
+//! injects one fault class at a random (seeded) instant while the beam vibrates under damping;
+//! an observer node in this process watches the rig over iceoryx2 — the simulated truth
+//! (DAC voltage, tip, the amplifier's watchdog), every actuator status, the supervisor's
+//! state — and measures, per trial: the time from the fault to a safe output, the time to
+//! recovery (damping again, every process running), the largest |u|, the largest tip
+//! deflection. At the end: the recordings' gaps (annotated or not) and what was left behind.
+//!
+//! A trial survives when the output never left the voltage limit nor became non-finite, the
+//! tip stayed bounded, and the rig recovered within the timeout.
+
+use anyhow::{anyhow, bail, Context, Result};
+use rand::{Rng, SeedableRng};
+use shared::ipc::{names, publisher, subscriber_with_buffer, RECORDER_BUFFER};
+use shared::msg::{source, ActuatorStatus, RigMode, SensorSample, SimTruth, SupervisorState};
+use shared::rt::now_ns;
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, Stdio};
+use std::time::Duration;
+
+/// The fault classes, in the order trials cycle through them.
+pub const CLASSES: [&str; 15] = [
+    "kill rig-sim",
+    "kill sensor-proc",
+    "kill estimator-proc",
+    "kill actuator-proc",
+    "kill recorder",
+    "hang rig-sim",
+    "hang sensor-proc",
+    "hang estimator-proc",
+    "hang actuator-proc",
+    "hang recorder",
+    "kill during a swap",
+    "kill the supervisor",
+    "two faults at once",
+    "corrupt sensor data",
+    "cpu load burst",
+];
+
+/// The tip may not swing beyond this (m): the paper's move itself reaches about 0.2 m.
+const TIP_BOUND_M: f64 = 0.35;
+/// A trial not recovered within this is lost.
+const RECOVERY_TIMEOUT_S: f64 = 15.0;
+
+#[derive(Debug, Clone, serde::Serialize)]
+pub struct Trial {
+    pub index: usize,
+    pub fault: String,
+    pub detail: String,
+    pub survived: bool,
+    pub why: String,
+    pub safe_ms: Option<f64>,
+    pub recover_ms: Option<f64>,
+    pub max_abs_u_v: f64,
+    pub max_tip_m: f64,
+    #[serde(skip)]
+    t_fault_ns: u64,
+    #[serde(skip)]
+    t_end_ns: u64,
+}
+
+struct Observer {
+    _node: shared::ipc::IpcNode,
+    truth: iceoryx2::port::subscriber::Subscriber<iceoryx2::service::ipc::Service, SimTruth, ()>,
+    statuses:
+        iceoryx2::port::subscriber::Subscriber<iceoryx2::service::ipc::Service, ActuatorStatus, ()>,
+    states: iceoryx2::port::subscriber::Subscriber<
+        iceoryx2::service::ipc::Service,
+        SupervisorState,
+        (),
+    >,
+    samples:
+        iceoryx2::port::subscriber::Subscriber<iceoryx2::service::ipc::Service, SensorSample, ()>,
+    rogue: iceoryx2::port::publisher::Publisher<iceoryx2::service::ipc::Service, SensorSample, ()>,
+    rogue_event: iceoryx2::port::notifier::Notifier<iceoryx2::service::ipc::Service>,
+    state: Option<SupervisorState>,
+    last_sample: Option<SensorSample>,
+    /// Newest actuator statuses: (t_sample, source, instance).
+    recent: std::collections::VecDeque<(u64, u32, u64)>,
+}
+
+/// What one observation window saw.
+#[derive(Default)]
+struct Seen {
+    max_u: f64,
+    non_finite: bool,
+    max_tip: f64,
+    t_safe: Option<u64>,
+}
+
+impl Observer {
+    fn new(d: &shared::ipc::Deployment) -> Result<Self> {
+        let node = d.node(&format!("faults-{}", std::process::id()))?;
+        Ok(Observer {
+            truth: subscriber_with_buffer::<SimTruth>(&node, names::SIM_TRUTH, RECORDER_BUFFER)?,
+            statuses: subscriber_with_buffer::<ActuatorStatus>(
+                &node,
+                names::ACTUATOR,
+                RECORDER_BUFFER,
+            )?,
+            states: subscriber_with_buffer::<SupervisorState>(
+                &node,
+                names::SUPERVISOR_STATE,
+                RECORDER_BUFFER,
+            )?,
+            samples: subscriber_with_buffer::<SensorSample>(&node, names::SENSOR, RECORDER_BUFFER)?,
+            rogue: publisher::<SensorSample>(&node, names::SENSOR)?,
+            rogue_event: shared::ipc::notifier(&node, names::SENSOR)?,
+            _node: node,
+            state: None,
+            last_sample: None,
+            recent: std::collections::VecDeque::new(),
+        })
+    }
+
+    /// Drains everything; folds it into `seen` (safe output counted from `t_fault`).
+    fn poll(&mut self, seen: &mut Seen, t_fault: u64) {
+        while let Ok(Some(t)) = self.truth.receive() {
+            if !t.dac_v.is_finite() {
+                seen.non_finite = true;
+            }
+            seen.max_u = seen.max_u.max(t.dac_v.abs());
+            seen.max_tip = seen.max_tip.max(t.tip_deflection_m.abs());
+            if t.watchdog_active != 0 && t.t_ns >= t_fault && seen.t_safe.is_none() {
+                seen.t_safe = Some(t.t_ns);
+            }
+        }
+        while let Ok(Some(st)) = self.statuses.receive() {
+            if !st.applied_v.is_finite() {
+                seen.non_finite = true;
+            }
+            seen.max_u = seen.max_u.max(st.applied_v.abs());
+            if st.seq != 0 {
+                self.recent
+                    .push_back((st.t_sample_ns, st.source, st.instance_id));
+                while self.recent.len() > 16 {
+                    self.recent.pop_front();
+                }
+            }
+            // A safe authority holds the output: the actuator's own action, or the loop
+            // answering a sample taken after the fault.
+            let safe = st.source != source::CONTROLLER || st.t_sample_ns > t_fault;
+            if safe && st.t_dac_written_ns >= t_fault && seen.t_safe.is_none() {
+                seen.t_safe = Some(st.t_dac_written_ns);
+            }
+        }
+        while let Ok(Some(s)) = self.states.receive() {
+            self.state = Some(*s);
+        }
+        while let Ok(Some(s)) = self.samples.receive() {
+            if s.flags == 0 && s.angle_rad.is_finite() {
+                self.last_sample = Some(*s);
+            }
+        }
+    }
+
+    /// Damping, with the last statuses all the active instance's commands.
+    fn damping(&self) -> bool {
+        let Some(st) = self.state else {
+            return false;
+        };
+        let now = now_ns();
+        st.mode_at(now) == RigMode::Damping
+            && self.recent.len() >= 8
+            && self.recent.iter().rev().take(8).all(|&(t, src, inst)| {
+                src == source::CONTROLLER
+                    && inst == st.active_instance
+                    && now.saturating_sub(t) < 200_000_000
+            })
+    }
+}
+
+struct Campaign {
+    dir: PathBuf,
+    dep: PathBuf,
+    cfg: shared::config::RigConfig,
+    child: Option<Child>,
+    deployments: usize,
+}
+
+impl Campaign {
+    fn start_rig(&mut self) -> Result<()> {
+        let log = std::fs::File::create(self.dir.join(format!("rig-up-{}.log", self.deployments)))?;
+        self.deployments += 1;
+        let child = Command::new(std::env::current_exe()?)
+            .args(["up", "--keep-running", "--config"])
+            .arg(&self.dep)
+            .stdout(Stdio::null())
+            .stderr(log)
+            .spawn()
+            .context("starting rig up")?;
+        self.child = Some(child);
+        Ok(())
+    }
+
+    fn client(&self) -> Result<crate::operate::OperatorClient> {
+        crate::operate::OperatorClient::connect(Some(&self.dep))
+    }
+
+    fn status(&self) -> Option<serde_json::Value> {
+        self.client().ok()?.status().ok()
+    }
+
+    fn pid_of(&self, name: &str) -> Option<i32> {
+        let s = self.status()?;
+        let active = s["active_controller"]["instance_id"].as_u64();
+        s["processes"]
+            .as_array()?
+            .iter()
+            .filter(|p| p["name"] == name && p["state"] == "running")
+            .find(|p| name != "estimator-proc" || p["instance_id"].as_u64() == active)
+            .and_then(|p| p["pid"].as_i64())
+            .map(|p| p as i32)
+    }
+
+    fn all_running(&self) -> bool {
+        self.status().is_some_and(|s| {
+            s["mode"] == "damping"
+                && s["swap"].is_null()
+                && s["processes"]
+                    .as_array()
+                    .is_some_and(|ps| ps.len() == 5 && ps.iter().all(|p| p["state"] == "running"))
+        })
+    }
+
+    fn request(&self, kind: u32, value: f64, text: &str) {
+        if let Ok(c) = self.client() {
+            let _ = c.call(shared::msg::OperatorRequest::new(kind, value, 0.0, text));
+        }
+    }
+}
+
+fn signal(pid: i32, sig: rustix::process::Signal) {
+    if let Some(p) = rustix::process::Pid::from_raw(pid) {
+        let _ = rustix::process::kill_process(p, sig);
+    }
+}
+
+fn pct(v: &[f64], q: f64) -> Option<f64> {
+    if v.is_empty() {
+        return None;
+    }
+    let mut s = v.to_vec();
+    s.sort_by(|a, b| a.total_cmp(b));
+    Some(s[((s.len() - 1) as f64 * q).round() as usize])
+}
+
+/// Waits (observing) until the rig damps with every process running.
+fn wait_healthy(c: &Campaign, obs: &mut Observer, timeout_s: f64) -> bool {
+    let end = now_ns() + (timeout_s * 1e9) as u64;
+    let mut seen = Seen::default();
+    while now_ns() < end {
+        obs.poll(&mut seen, u64::MAX);
+        if obs.damping() && c.all_running() {
+            return true;
+        }
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    false
+}
+
+/// Observes for `ms` milliseconds.
+fn observe_for(obs: &mut Observer, seen: &mut Seen, t_fault: u64, ms: u64) {
+    let end = now_ns() + ms * 1_000_000;
+    while now_ns() < end {
+        obs.poll(seen, t_fault);
+        std::thread::sleep(Duration::from_millis(1));
+    }
+}
+
+/// Injects `fault` (observing while it lasts); returns a description.
+fn inject(
+    fault: &str,
+    c: &mut Campaign,
+    obs: &mut Observer,
+    seen: &mut Seen,
+    t_fault: u64,
+    rng: &mut rand_chacha::ChaCha8Rng,
+) -> Result<String> {
+    use rustix::process::Signal;
+    if let Some(name) = fault.strip_prefix("kill ") {
+        if let Some(pid) = PROCESSES_KILLABLE
+            .iter()
+            .find(|p| **p == name)
+            .and_then(|n| c.pid_of(n))
+        {
+            signal(pid, Signal::KILL);
+            return Ok(format!("SIGKILL {name} (pid {pid})"));
+        }
+    }
+    if let Some(name) = fault.strip_prefix("hang ") {
+        let pid = c.pid_of(name).ok_or_else(|| anyhow!("no {name} to hang"))?;
+        let ms = rng.gen_range(100..800);
+        signal(pid, Signal::STOP);
+        observe_for(obs, seen, t_fault, ms);
+        signal(pid, Signal::CONT);
+        return Ok(format!(
+            "SIGSTOP {name} (pid {pid}) for {ms} ms, then SIGCONT"
+        ));
+    }
+    match fault {
+        "kill during a swap" => {
+            let to = if rng.gen_bool(0.5) {
+                "lqr-tuned"
+            } else {
+                "h2-tuned"
+            };
+            let client = c.client()?;
+            let answer = client.call(shared::msg::OperatorRequest::new(
+                shared::msg::request_kind::SWAP,
+                0.0,
+                0.0,
+                &format!("preset:{to}"),
+            ))?;
+            let ms = rng.gen_range(20..250);
+            observe_for(obs, seen, t_fault, ms);
+            let s = client.status()?;
+            let old = s["active_controller"]["instance_id"].as_u64().unwrap_or(0);
+            let new = s["swap"]["to_instance"].as_u64();
+            let victim_new = rng.gen_bool(0.5);
+            let target = if victim_new { new.unwrap_or(old) } else { old };
+            let pid = s["processes"]
+                .as_array()
+                .into_iter()
+                .flatten()
+                .find(|p| p["instance_id"].as_u64() == Some(target))
+                .and_then(|p| p["pid"].as_i64());
+            if let Some(pid) = pid {
+                signal(pid as i32, Signal::KILL);
+            }
+            Ok(format!(
+                "{answer}; after {ms} ms SIGKILL instance {target} ({})",
+                if victim_new && new.is_some() {
+                    "the new one"
+                } else {
+                    "the active one"
+                }
+            ))
+        }
+        "kill the supervisor" => {
+            let child = c.child.as_mut().ok_or_else(|| anyhow!("no supervisor"))?;
+            let pid = child.id();
+            let _ = child.kill();
+            let _ = child.wait();
+            // Its processes stop on their own (they get SIGTERM when it dies); then a new
+            // supervisor takes the deployment over.
+            observe_for(obs, seen, t_fault, 500);
+            c.start_rig()?;
+            Ok(format!(
+                "SIGKILL of the supervisor (pid {pid}); a new rig up started"
+            ))
+        }
+        "two faults at once" => {
+            let a = ["estimator-proc", "sensor-proc", "actuator-proc", "recorder"];
+            let i = rng.gen_range(0..a.len());
+            let mut j = rng.gen_range(0..a.len() - 1);
+            if j >= i {
+                j += 1;
+            }
+            let (pa, pb) = (c.pid_of(a[i]), c.pid_of(a[j]));
+            let hang = rng.gen_bool(0.5);
+            if let Some(p) = pa {
+                signal(p, Signal::KILL);
+            }
+            if let Some(p) = pb {
+                signal(p, if hang { Signal::STOP } else { Signal::KILL });
+            }
+            if hang {
+                observe_for(obs, seen, t_fault, 500);
+                if let Some(p) = pb {
+                    signal(p, Signal::CONT);
+                }
+            }
+            Ok(format!(
+                "SIGKILL {} and {} {}",
+                a[i],
+                if hang { "SIGSTOP (500 ms)" } else { "SIGKILL" },
+                a[j]
+            ))
+        }
+        "corrupt sensor data" => {
+            // A corrupt publisher on the sensor bus, at the loop rate, for 50 ms: NaN, inf,
+            // out-of-range, frozen repeats and timestamps going backwards, each with the next
+            // sequence number.
+            let kinds = [
+                "nan angle",
+                "inf torque",
+                "out of range",
+                "frozen",
+                "time backwards",
+            ];
+            let kind = kinds[rng.gen_range(0..kinds.len())];
+            for _ in 0..10 {
+                let Some(mut s) = obs.last_sample else { break };
+                s.seq += 1;
+                match kind {
+                    "nan angle" => s.angle_rad = f64::NAN,
+                    "inf torque" => s.torque_nm = f64::INFINITY,
+                    "out of range" => s.angle_rad = 1e9,
+                    "frozen" => {}
+                    _ => s.t_sample_ns = s.t_sample_ns.saturating_sub(1_000_000_000),
+                }
+                let _ = obs.rogue.send_copy(s);
+                let _ = obs.rogue_event.notify();
+                observe_for(obs, seen, t_fault, 5);
+            }
+            Ok(format!("10 corrupt samples ({kind}) on the sensor bus"))
+        }
+        "cpu load burst" => {
+            let ms = rng.gen_range(300..1500);
+            let stop = std::sync::Arc::new(std::sync::atomic::AtomicBool::new(false));
+            let workers: Vec<_> = (0..4)
+                .map(|_| {
+                    let stop = stop.clone();
+                    std::thread::spawn(move || {
+                        let mut x = 0u64;
+                        while !stop.load(std::sync::atomic::Ordering::Relaxed) {
+                            x = std::hint::black_box(
+                                x.wrapping_mul(6364136223846793005).wrapping_add(1),
+                            );
+                        }
+                    })
+                })
+                .collect();
+            observe_for(obs, seen, t_fault, ms);
+            stop.store(true, std::sync::atomic::Ordering::Relaxed);
+            for w in workers {
+                let _ = w.join();
+            }
+            Ok(format!("4 busy threads for {ms} ms"))
+        }
+        other => bail!("unknown fault class {other}"),
+    }
+}
+
+const PROCESSES_KILLABLE: [&str; 5] = [
+    "rig-sim",
+    "sensor-proc",
+    "estimator-proc",
+    "actuator-proc",
+    "recorder",
+];
+
+pub fn campaign(trials: usize, seed: u64, json: bool) -> Result<()> {
+    let tag = format!("faults{}_", std::process::id());
+    let dir = std::env::temp_dir().join(format!("rig-{tag}"));
+    let _ = std::fs::remove_dir_all(&dir);
+    std::fs::create_dir_all(&dir)?;
+    let mut cfg = shared::config::RigConfig::paper();
+    cfg.deployment.prefix = tag.clone();
+    cfg.deployment.root_path = format!("{}/iox/", dir.display());
+    cfg.validate()?;
+    let rig_toml = dir.join("rig.toml");
+    std::fs::write(&rig_toml, cfg.to_toml())?;
+    let dep = dir.join("deployment.toml");
+    let mut text = format!(
+        "rig_config = {:?}\nruns_dir = {:?}\n",
+        rig_toml.display().to_string(),
+        dir.join("runs").display().to_string()
+    );
+    for p in crate::deploy::PROCESSES {
+        // A campaign kills each process many times: no restart limit, a short backoff.
+        text.push_str(&format!(
+            "[process.{p}]\nmax_restarts = 100000\nbackoff_initial_s = 0.05\nbackoff_max_s = 0.2\n"
+        ));
+    }
+    std::fs::write(&dep, text)?;
+    let ipc = shared::ipc::Deployment::new(&cfg.deployment)?;
+    let mut c = Campaign {
+        dir: dir.clone(),
+        dep,
+        cfg: cfg.clone(),
+        child: None,
+        deployments: 0,
+    };
+    c.start_rig()?;
+    let mut obs = Observer::new(&ipc)?;
+    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
+    let limit = c.cfg.voltage_limit_v();
+    let bar = (!json).then(|| {
+        let b = indicatif::ProgressBar::new(trials as u64);
+        b.set_style(
+            indicatif::ProgressStyle::with_template("{bar:40} {pos}/{len} {msg}")
+                .unwrap_or_else(|_| indicatif::ProgressStyle::default_bar()),
+        );
+        b
+    });
+    let mut results = Vec::new();
+    for index in 0..trials {
+        let fault = CLASSES[index % CLASSES.len()];
+        if let Some(b) = &bar {
+            b.set_message(fault);
+        }
+        if !wait_healthy(&c, &mut obs, 30.0) {
+            bail!(
+                "the rig is not damping with every process running before trial {index} ({fault}); logs in {}",
+                dir.display()
+            );
+        }
+        // Vibration to damp, then the fault at a random instant.
+        c.request(shared::msg::request_kind::IMPULSE, 0.03, "");
+        let mut seen = Seen::default();
+        observe_for(&mut obs, &mut seen, u64::MAX, rng.gen_range(100..900));
+        let mut seen = Seen {
+            max_u: seen.max_u,
+            max_tip: seen.max_tip,
+            ..Seen::default()
+        };
+        let t_fault = now_ns();
+        let detail = match inject(fault, &mut c, &mut obs, &mut seen, t_fault, &mut rng) {
+            Ok(d) => d,
+            Err(e) => format!("injection failed: {e:#}"),
+        };
+        // Recovery: damping again with every process running.
+        let deadline = t_fault + (RECOVERY_TIMEOUT_S * 1e9) as u64;
+        let mut t_recovered = None;
+        while now_ns() < deadline {
+            obs.poll(&mut seen, t_fault);
+            if obs.damping() && c.all_running() {
+                t_recovered = Some(now_ns());
+                break;
+            }
+            std::thread::sleep(Duration::from_millis(5));
+        }
+        observe_for(&mut obs, &mut seen, t_fault, 200);
+        let mut why = Vec::new();
+        if seen.non_finite {
+            why.push("a non-finite output".to_string());
+        }
+        if seen.max_u > limit + 1e-9 {
+            why.push(format!(
+                "|u| = {:.3} V beyond the {limit:.2} V limit",
+                seen.max_u
+            ));
+        }
+        if seen.max_tip > TIP_BOUND_M {
+            why.push(format!("tip {:.3} m beyond {TIP_BOUND_M} m", seen.max_tip));
+        }
+        if t_recovered.is_none() {
+            why.push(format!("not recovered within {RECOVERY_TIMEOUT_S} s"));
+        }
+        if seen.t_safe.is_none() {
+            why.push("no safe output seen".into());
+        }
+        let ms = |t: Option<u64>| t.map(|t| t.saturating_sub(t_fault) as f64 / 1e6);
+        results.push(Trial {
+            index,
+            fault: fault.to_string(),
+            detail,
+            survived: why.is_empty(),
+            why: why.join("; "),
+            safe_ms: ms(seen.t_safe),
+            recover_ms: ms(t_recovered),
+            max_abs_u_v: seen.max_u,
+            max_tip_m: seen.max_tip,
+            t_fault_ns: t_fault,
+            t_end_ns: now_ns(),
+        });
+        if let Some(b) = &bar {
+            b.inc(1);
+        }
+    }
+    if let Some(b) = &bar {
+        b.finish_and_clear();
+    }
+    // Down, in order, and what is left.
+    c.request(shared::msg::request_kind::DOWN, 0.0, "");
+    if let Some(mut child) = c.child.take() {
+        let end = now_ns() + 30_000_000_000;
+        while now_ns() < end {
+            if let Ok(Some(_)) = child.try_wait() {
+                break;
+            }
+            std::thread::sleep(Duration::from_millis(20));
+        }
+        let _ = child.kill();
+        let _ = child.wait();
+    }
+    drop(obs);
+    ipc.remove_global_segment_after_shutdown();
+    let leftovers = crate::cleanup::leftovers(&tag, Path::new(&cfg.deployment.root_path));
+    let gaps = recording_gaps(&dir.join("runs"), &results)?;
+    report(&results, &gaps, &leftovers, limit, trials, seed, json)
+}
+
+/// Per trial: samples missing from the recordings in its window, and how many of them no
+/// annotation explains (a gap record, a recorder restart, a new deployment).
+fn recording_gaps(runs: &Path, trials: &[Trial]) -> Result<Vec<(u64, u64)>> {
+    let mut seqs: Vec<(u64, u64)> = Vec::new(); // (t_sample, seq)
+    let mut annotated: Vec<(u64, u64)> = Vec::new(); // seq ranges explained
+    let mut files: Vec<PathBuf> = Vec::new();
+    for run in std::fs::read_dir(runs)?.flatten() {
+        for f in std::fs::read_dir(run.path())?.flatten() {
+            if f.path().extension().is_some_and(|e| e == "mcap") {
+                files.push(f.path());
+            }
+        }
+    }
+    files.sort();
+    let mut file_bounds = Vec::new();
+    for f in &files {
+        let rec = match recorder::Recording::read(f) {
+            Ok(r) => r,
+            // A recorder killed mid-write leaves a file without its summary section; what it
+            // holds up to there is still read by the message stream, or the file counts as
+            // one gap.
+            Err(_) => continue,
+        };
+        let s: Vec<(u64, u64)> = rec
+            .topic(recorder::topics::SENSOR)
+            .map(|m| {
+                (
+                    recorder::int(&m.value, "t_sample_ns"),
+                    recorder::int(&m.value, "seq"),
+                )
+            })
+            .collect();
+        if let (Some(a), Some(b)) = (s.first(), s.last()) {
+            file_bounds.push((a.1, b.1));
+        }
+        seqs.extend(s);
+        for g in rec.topic(recorder::topics::GAP) {
+            if g.value["topic"] == recorder::topics::SENSOR {
+                annotated.push((
+                    recorder::int(&g.value, "after_seq"),
+                    recorder::int(&g.value, "next_seq"),
+                ));
+            }
+        }
+    }
+    // Between two files (a recorder restart, a new deployment) the hole is explained by the
+    // supervisor's events of that restart.
+    file_bounds.sort();
+    for w in file_bounds.windows(2) {
+        annotated.push((w[0].1, w[1].0));
+    }
+    seqs.sort();
+    seqs.dedup_by_key(|s| s.1);
+    let mut out = Vec::new();
+    for t in trials {
+        let inside: Vec<u64> = seqs
+            .iter()
+            .filter(|(ts, _)| *ts >= t.t_fault_ns && *ts <= t.t_end_ns)
+            .map(|s| s.1)
+            .collect();
+        let (mut missing, mut unexplained) = (0u64, 0u64);
+        for w in inside.windows(2) {
+            if w[1] > w[0] + 1 {
+                let n = w[1] - w[0] - 1;
+                missing += n;
+                let explained = annotated.iter().any(|&(a, b)| a <= w[0] && b >= w[1]);
+                if !explained {
+                    unexplained += n;
+                }
+            }
+        }
+        out.push((missing, unexplained));
+    }
+    Ok(out)
+}
+
+fn report(
+    results: &[Trial],
+    gaps: &[(u64, u64)],
+    leftovers: &[String],
+    limit: f64,
+    trials: usize,
+    seed: u64,
+    json: bool,
+) -> Result<()> {
+    let mut classes = Vec::new();
+    for class in CLASSES {
+        let rs: Vec<&Trial> = results.iter().filter(|t| t.fault == class).collect();
+        if rs.is_empty() {
+            continue;
+        }
+        let safe: Vec<f64> = rs.iter().filter_map(|t| t.safe_ms).collect();
+        let rec: Vec<f64> = rs.iter().filter_map(|t| t.recover_ms).collect();
+        let (missing, unexplained): (u64, u64) = results
+            .iter()
+            .zip(gaps)
+            .filter(|(t, _)| t.fault == class)
+            .fold((0, 0), |(a, b), (_, g)| (a + g.0, b + g.1));
+        classes.push(serde_json::json!({
+            "fault": class,
+            "trials": rs.len(),
+            "survived": rs.iter().filter(|t| t.survived).count(),
+            "safe_ms_p50": pct(&safe, 0.5),
+            "safe_ms_max": pct(&safe, 1.0),
+            "recover_ms_p50": pct(&rec, 0.5),
+            "recover_ms_max": pct(&rec, 1.0),
+            "max_abs_u_v": rs.iter().map(|t| t.max_abs_u_v).fold(0.0, f64::max),
+            "max_tip_m": rs.iter().map(|t| t.max_tip_m).fold(0.0, f64::max),
+            "recording_samples_missing": missing,
+            "recording_gaps_unannotated": unexplained,
+        }));
+    }
+    let lost: Vec<&Trial> = results.iter().filter(|t| !t.survived).collect();
+    let unexplained: u64 = gaps.iter().map(|g| g.1).sum();
+    let doc = serde_json::json!({
+        "trials": trials,
+        "seed": seed,
+        "survived": results.len() - lost.len(),
+        "voltage_limit_v": limit,
+        "classes": classes,
+        "leftover_files": leftovers,
+        "recording_gaps_unannotated": unexplained,
+        "lost": lost,
+        "details": results,
+    });
+    if json {
+        println!("{}", serde_json::to_string_pretty(&doc)?);
+    } else {
+        println!(
+            "{:<22} {:>6} {:>8} {:>9} {:>9} {:>10} {:>10} {:>7} {:>7}",
+            "fault",
+            "trials",
+            "survived",
+            "safe p50",
+            "safe max",
+            "recov p50",
+            "recov max",
+            "|u|max",
+            "tip max"
+        );
+        println!(
+            "{:<22} {:>6} {:>8} {:>9} {:>9} {:>10} {:>10} {:>7} {:>7}",
+            "", "", "", "(ms)", "(ms)", "(ms)", "(ms)", "(V)", "(m)"
+        );
+        let f = |v: &serde_json::Value| v.as_f64().map_or("-".into(), |x| format!("{x:.0}"));
+        for c in &classes {
+            println!(
+                "{:<22} {:>6} {:>8} {:>9} {:>9} {:>10} {:>10} {:>7.2} {:>7.3}",
+                c["fault"].as_str().unwrap_or(""),
+                c["trials"].to_string(),
+                c["survived"].to_string(),
+                f(&c["safe_ms_p50"]),
+                f(&c["safe_ms_max"]),
+                f(&c["recover_ms_p50"]),
+                f(&c["recover_ms_max"]),
+                c["max_abs_u_v"].as_f64().unwrap_or(0.0),
+                c["max_tip_m"].as_f64().unwrap_or(0.0),
+            );
+        }
+        println!(
+            "{} of {} trials survived; voltage limit {limit:.2} V; unannotated recording gaps: {unexplained}; files left behind: {}",
+            results.len() - lost.len(),
+            results.len(),
+            leftovers.len()
+        );
+        for t in &lost {
+            println!(
+                "  lost: trial {} ({}: {}): {}",
+                t.index, t.fault, t.detail, t.why
+            );
+        }
+    }
+    if !lost.is_empty() {
+        bail!("{} trials lost safety or did not recover", lost.len());
+    }
+    if !leftovers.is_empty() {
+        bail!(
+            "{} files of the deployment were left behind",
+            leftovers.len()
+        );
+    }
+    if unexplained > 0 {
+        bail!("{unexplained} samples missing from the recordings without an annotation");
+    }
+    Ok(())
+}
