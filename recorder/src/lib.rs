@@ -141,18 +141,42 @@ pub struct Message {
 #[derive(Debug, Clone, Default)]
 pub struct Recording {
     pub messages: Vec<Message>,
+    /// The file ended before its summary: its recorder was killed (what it had written to
+    /// complete chunks is here; the rest went with it).
+    pub truncated: bool,
 }
 
 impl Recording {
     /// Reads and parses an MCAP file written by the recorder (or any MCAP file with JSON
     /// messages; others are skipped).
     pub fn read(path: &Path) -> Result<Self> {
+        Self::read_impl(path, false)
+    }
+
+    /// [`Recording::read`], but a file cut short (its recorder killed) gives the messages up
+    /// to the cut, with `truncated` set, instead of an error.
+    pub fn read_partial(path: &Path) -> Result<Self> {
+        Self::read_impl(path, true)
+    }
+
+    fn read_impl(path: &Path, partial: bool) -> Result<Self> {
         let bytes = std::fs::read(path).with_context(|| format!("reading {}", path.display()))?;
         let stream = mcap::MessageStream::new(&bytes)
             .with_context(|| format!("{} is not an MCAP file", path.display()))?;
         let mut messages = Vec::new();
+        let mut truncated = false;
         for m in stream {
-            let m = m.with_context(|| format!("reading a message of {}", path.display()))?;
+            let m = match m {
+                Ok(m) => m,
+                Err(_) if partial => {
+                    truncated = true;
+                    break;
+                }
+                Err(e) => {
+                    return Err(anyhow::Error::from(e)
+                        .context(format!("reading a message of {}", path.display())))
+                }
+            };
             if m.channel.message_encoding != "json" {
                 continue;
             }
@@ -169,7 +193,10 @@ impl Recording {
                 value,
             });
         }
-        Ok(Recording { messages })
+        Ok(Recording {
+            messages,
+            truncated,
+        })
     }
 
     /// The messages of one topic, in order.

@@ -600,12 +600,10 @@ fn recording_gaps(runs: &Path, trials: &[Trial]) -> Result<Vec<(u64, u64)>> {
     files.sort();
     let mut file_bounds = Vec::new();
     for f in &files {
-        let rec = match recorder::Recording::read(f) {
-            Ok(r) => r,
-            // A recorder killed mid-write leaves a file without its summary section; what it
-            // holds up to there is still read by the message stream, or the file counts as
-            // one gap.
-            Err(_) => continue,
+        // A recorder killed mid-write leaves a file cut short: what it holds up to the cut
+        // counts; the rest is the hole its restart (a supervisor event) explains.
+        let Ok(rec) = recorder::Recording::read_partial(f) else {
+            continue;
         };
         let s: Vec<(u64, u64)> = rec
             .topic(recorder::topics::SENSOR)

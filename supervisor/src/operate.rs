@@ -29,7 +29,7 @@ pub fn up(opts: &UpOptions) -> Result<()> {
         .first()
         .cloned()
         .ok_or_else(|| anyhow!("no recording was made"))?;
-    let rec = recorder::Recording::read(Path::new(&recording))?;
+    let rec = recorder::Recording::read_partial(Path::new(&recording))?;
     let summary = rec
         .topic(recorder::topics::SUMMARY)
         .last()

@@ -94,8 +94,20 @@ pub fn config_beside(file: &Path) -> Result<RigConfig> {
 }
 
 /// `rig plot FILE --out DIR`: the live run beside the offline PD-alone run of its rig.
+fn read_noting_truncation(file: &Path) -> Result<Recording> {
+    let rec = Recording::read_partial(file)?;
+    if rec.truncated {
+        eprintln!(
+            "rig: {} was cut short (its recorder was killed): using the {} messages before the cut",
+            file.display(),
+            rec.messages.len()
+        );
+    }
+    Ok(rec)
+}
+
 pub fn plot(file: &Path, out: &Path) -> Result<()> {
-    let rec = Recording::read(file)?;
+    let rec = read_noting_truncation(file)?;
     let cfg = config_beside(file)?;
     let live = live_run(&rec, "live", 0.0)?;
     let pd = shared::experiment::run(&cfg, None, 0.0, 1)
@@ -117,7 +129,7 @@ fn cell(v: &serde_json::Value) -> String {
 
 /// `rig export FILE --csv DIR`: one CSV per topic, a column per field, `log_time_ns` first.
 pub fn export_csv(file: &Path, dir: &Path) -> Result<()> {
-    let rec = Recording::read(file)?;
+    let rec = read_noting_truncation(file)?;
     std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
     for (topic, count) in rec.topics() {
         let mut columns: Vec<String> = Vec::new();
