@@ -97,7 +97,14 @@ impl PdController {
         self.last_theta.unwrap_or(0.0)
     }
 
-    /// Real-time: yes.
+    /// The command on the last angle and speed, without a new measurement (the sample was
+    /// unusable): the speed estimate holds. Real-time: yes.
+    pub fn hold(&self, reference: (f64, f64)) -> f64 {
+        let theta = self.last_angle();
+        self.kp * (reference.0 - theta) + self.kd * (reference.1 - self.speed)
+    }
+
+    /// `ts_s`: the time since the previous measurement it was given. Real-time: yes.
     pub fn step(&mut self, theta: f64, reference: (f64, f64), ts_s: f64) -> f64 {
         if let Some(last) = self.last_theta {
             let raw = (theta - last) / ts_s;
@@ -274,6 +281,8 @@ pub struct JointController {
     /// Whole periods after the last DAC write at which the amplifier's watchdog drops the
     /// output to 0 V (`deployment.dac_watchdog_s`).
     watchdog_periods: u32,
+    /// Periods since PD's last usable measurement (the speed's finite difference spans them).
+    pd_periods: u32,
     /// Switch to damping by itself when the move ends.
     pub auto_damping: bool,
     mode: ControlMode,
@@ -303,6 +312,7 @@ impl JointController {
             motion,
             ts_s,
             watchdog_periods: ((cfg.deployment.dac_watchdog_s / ts_s).ceil() as u32).max(1),
+            pd_periods: 0,
             auto_damping: design.is_some(),
             mode: ControlMode::Pd,
             started: false,
@@ -361,8 +371,9 @@ impl JointController {
     }
 
     /// The general step: `y` is `None` when the sample was flagged unusable, and then the
-    /// estimator only predicts (a bogus innovation would corrupt x̂) and PD holds its last
-    /// speed estimate. Real-time: yes.
+    /// estimator only predicts (a bogus innovation would corrupt x̂) and PD acts on its last
+    /// angle and speed, updating neither; its next speed estimate spans the whole gap.
+    /// Real-time: yes.
     pub fn step_with(
         &mut self,
         t_s: f64,
@@ -396,16 +407,19 @@ impl JointController {
                 None => d.predict(held(periods)),
             }
         }
-        let y = y.unwrap_or([self.pd.last_angle(), 0.0]);
         if self.auto_damping && self.mode == ControlMode::Pd && self.motion.finished(t_s) {
             self.set_mode(ControlMode::Damping);
         }
         let reference = self.motion.reference(t_s);
-        let u_pd = self.pd.step(
-            y[0],
-            reference,
-            self.ts_s * f64::from(periods.clamp(1, 100)),
-        );
+        self.pd_periods = self.pd_periods.saturating_add(periods.clamp(1, 100));
+        let u_pd = match y {
+            Some(y) => {
+                let dt = self.ts_s * f64::from(self.pd_periods.min(100));
+                self.pd_periods = 0;
+                self.pd.step(y[0], reference, dt)
+            }
+            None => self.pd.hold(reference),
+        };
         match (self.mode, self.damping.as_ref()) {
             (ControlMode::Damping, Some(d)) => ControlOutput {
                 u_request_v: d.command(),

@@ -14,6 +14,9 @@ use crate::synthesis::ControllerDesign;
 
 /// Largest joint angle accepted as data (rad): beyond it the encoder reading is garbage.
 pub const ANGLE_LIMIT_RAD: f64 = 4.0 * std::f64::consts::PI;
+/// A change of the joint angle between two samples beyond this (rad) is not motion but a
+/// reset of the rig (40 rad/s at 200 Hz; the wrist's move peaks near 3.5 rad/s).
+pub const ANGLE_JUMP_RAD: f64 = 0.2;
 /// Identical raw readings in a row after which the DAQ counts as frozen.
 pub const FROZEN_AFTER: u32 = 50;
 
@@ -522,7 +525,12 @@ impl ActuatorStage {
         if usable(s) {
             if let Some((a, t)) = self.last_angle {
                 let dt = (s.t_sample_ns.saturating_sub(t)) as f64 * 1e-9;
-                if dt > 0.0 {
+                if (s.angle_rad - a).abs() > ANGLE_JUMP_RAD {
+                    // No joint moves that far in a period: the rig was reset (restarted)
+                    // under us. The hold starts over from where the joint is now.
+                    self.hold_target = None;
+                    self.speed = 0.0;
+                } else if dt > 0.0 {
                     self.speed = (s.angle_rad - a) / dt;
                 }
             }
@@ -618,6 +626,9 @@ impl ActuatorStage {
         self.safe_actions += 1;
         let usable_now = self.newest.is_some_and(|s| usable(&s));
         if self.sensor_stale(now_ns) || !usable_now {
+            // When data come back, the hold holds where the joint is then, not where it was
+            // (after a rig restart that may be far away).
+            self.hold_target = None;
             return Decision {
                 seq,
                 dac_code: self.law.scaling.dac_code(0.0),

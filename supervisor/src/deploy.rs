@@ -199,12 +199,13 @@ impl Deployment {
                 }
             }
         }
-        for (k, v) in [
-            ("heartbeat_timeout_s", self.heartbeat_timeout_s),
-            ("start_timeout_s", self.start_timeout_s),
+        // Heartbeats come every 0.1 s: a deadline must cover a few of them.
+        for (k, v, lo) in [
+            ("heartbeat_timeout_s", self.heartbeat_timeout_s, 0.25),
+            ("start_timeout_s", self.start_timeout_s, 0.25),
         ] {
-            if !(v.is_finite() && (0.05..=600.0).contains(&v)) {
-                return Err(invalid(k, v, "a time in [0.05, 600] s"));
+            if !(v.is_finite() && v >= lo && v <= 600.0) {
+                return Err(invalid(k, v, &format!("a time in [{lo}, 600] s")));
             }
         }
         if !(self.added_mass_g.is_finite() && (0.0..=2000.0).contains(&self.added_mass_g)) {

@@ -179,6 +179,24 @@ struct Campaign {
     deployments: usize,
 }
 
+impl Drop for Campaign {
+    /// Whatever ended the campaign early: its deployment goes down in order, never orphaned.
+    fn drop(&mut self) {
+        if let Some(mut child) = self.child.take() {
+            self.request(shared::msg::request_kind::DOWN, 0.0, "");
+            let end = now_ns() + 20_000_000_000;
+            while now_ns() < end {
+                if let Ok(Some(_)) = child.try_wait() {
+                    return;
+                }
+                std::thread::sleep(Duration::from_millis(20));
+            }
+            let _ = child.kill();
+            let _ = child.wait();
+        }
+    }
+}
+
 impl Campaign {
     fn start_rig(&mut self) -> Result<()> {
         let log = std::fs::File::create(self.dir.join(format!("rig-up-{}.log", self.deployments)))?;

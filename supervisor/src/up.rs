@@ -38,6 +38,8 @@ pub struct UpOptions {
 }
 
 const TICK: std::time::Duration = std::time::Duration::from_millis(2);
+/// How many of the newest transitions and swaps `rig status` carries.
+const STATUS_TAIL: usize = 20;
 /// Duration of the move that brings the joint back after a rig restart (s).
 const REHOME_S: f64 = 1.0;
 /// The state is sent at least this often (ns), changed or not.
@@ -138,7 +140,7 @@ pub struct Supervisor {
     procs: Vec<Proc>,
     next_instance: u64,
     /// The mode to resume when a restarted estimator is ready.
-    resume_mode: Option<RigMode>,
+    resume_mode: Option<(u32, u32, u64)>,
     /// An estimator instance started to take over, not yet ready.
     pending_instance: Option<u64>,
     last_sample: Option<SensorSample>,
@@ -150,6 +152,8 @@ pub struct Supervisor {
     /// The rig restarted at this instant: once it answers again, the joint is brought back to
     /// its setpoint from wherever the rig now says it is.
     rehome_after_ns: Option<u64>,
+    /// When the experiment's move starts (its run ends `--duration` later).
+    experiment_t0_ns: Option<u64>,
     sensor_rate: (u64, u64, f64),
     term: Arc<AtomicBool>,
 }
@@ -291,7 +295,7 @@ impl Supervisor {
             supervisor_pid: u64::from(std::process::id()),
             mode: RigMode::Off as u32,
             next_mode: RigMode::Off as u32,
-            active_instance: 1,
+            active_instance: instance_base(),
             ..SupervisorState::default()
         };
         let criteria = Criteria {
@@ -314,7 +318,7 @@ impl Supervisor {
             next_swap_id: 1,
             state,
             procs,
-            next_instance: 1,
+            next_instance: instance_base(),
             resume_mode: None,
             pending_instance: None,
             last_sample: None,
@@ -324,6 +328,7 @@ impl Supervisor {
             experiment_started: false,
             down_requested: false,
             rehome_after_ns: None,
+            experiment_t0_ns: None,
             sensor_rate: (0, 0, 0.0),
             term,
         })
@@ -536,6 +541,7 @@ impl Supervisor {
         if self.procs[i].retired {
             // Replaced by a swap (or a swap abandoned) and stopped on purpose.
             let p = self.procs.remove(i);
+            self.ipc().deployment.clean_dead_nodes();
             tracing::info!(
                 "{} instance {} (pid {}) stopped: {why}",
                 p.name,
@@ -561,6 +567,7 @@ impl Supervisor {
                     ),
                 );
                 self.procs.remove(i);
+                self.ipc().deployment.clean_dead_nodes();
                 self.abort_swap(text);
                 return;
             }
@@ -592,12 +599,18 @@ impl Supervisor {
             "estimator-proc"
                 if instance == self.state.active_instance && mode.applies_commands() =>
             {
-                self.resume_mode = Some(mode);
+                // The whole schedule (a move's PD → DAMPING switch included) resumes.
+                self.resume_mode = Some((
+                    self.state.mode,
+                    self.state.next_mode,
+                    self.state.mode_switch_ns,
+                ));
                 self.set_mode(RigMode::SafeHold, "the active estimator is lost");
             }
             "rig-sim" => {
                 // The rig itself went away: whatever comes back is not where the controllers
-                // think it is. The operator decides when to drive it again.
+                // think it is. SAFE_HOLD until it answers again, then a re-homing move
+                // (unless the operator has decided otherwise meanwhile).
                 self.resume_mode = None;
                 if mode != RigMode::Off {
                     self.set_mode(RigMode::SafeHold, "the rig restarted");
@@ -690,7 +703,21 @@ impl Supervisor {
             if let ProcState::Backoff(at) = self.procs[i].state {
                 if now >= at {
                     self.procs[i].restarts += 1;
-                    self.spawn(i)?;
+                    if let Err(e) = self.spawn(i) {
+                        // This process only: try again later, the rig runs on.
+                        let name = self.procs[i].name;
+                        self.event(
+                            event_kind::EXITED,
+                            format!("{name} could not be restarted: {e:#}"),
+                        );
+                        let p = &mut self.procs[i];
+                        p.state = if p.restarts >= p.spec.max_restarts {
+                            ProcState::Failed
+                        } else {
+                            ProcState::Backoff(now + (p.spec.backoff_max_s * 1e9) as u64)
+                        };
+                        continue;
+                    }
                     let (name, restarts, instance) = {
                         let p = &self.procs[i];
                         (p.name, p.restarts, p.instance)
@@ -748,7 +775,19 @@ impl Supervisor {
         self.state.instance_switch_seq = 0;
         let text = format!("instance {id} is active");
         match self.resume_mode.take() {
-            Some(mode) => self.set_mode(mode, &format!("estimator recovered: {text}")),
+            Some((mode, next, at)) => {
+                let resumed = if at != 0 && now_ns() >= at {
+                    RigMode::from_wire(next)
+                } else {
+                    RigMode::from_wire(mode)
+                };
+                self.set_mode(resumed, &format!("estimator recovered: {text}"));
+                if at != 0 && now_ns() < at {
+                    self.state.next_mode = next;
+                    self.state.mode_switch_ns = at;
+                    self.publish();
+                }
+            }
             None => {
                 self.publish();
                 self.event(event_kind::MODE, text);
@@ -791,7 +830,16 @@ impl Supervisor {
         let from = if self.state.move_id == 0 || self.rehome_after_ns.is_some() {
             self.last_sample.map_or(0.0, |s| s.angle_rad)
         } else {
-            self.state.move_to_rad
+            // Where the current move's reference is now (its end once it is over): a new
+            // move issued during the rest or mid-move starts there, not with a step.
+            shared::control::CubicMove {
+                start_rad: self.state.move_from_rad,
+                end_rad: self.state.move_to_rad,
+                t0_s: self.state.move_t0_ns as f64 * 1e-9,
+                duration_s: self.state.move_duration_s.max(1e-3),
+            }
+            .reference(now_ns() as f64 * 1e-9)
+            .0
         };
         let t0 = now_ns() + (delay_s * 1e9) as u64;
         self.state.move_id += 1;
@@ -870,6 +918,7 @@ impl Supervisor {
             self.cfg.experiment.hold_before_s,
             "the paper's experiment",
         );
+        self.experiment_t0_ns = Some(self.state.move_t0_ns);
     }
 
     /// Validates the controller of a swap request before any process starts: the preset
@@ -1142,7 +1191,9 @@ impl Supervisor {
             },
             "setpoint_deg": self.state.move_to_rad.to_degrees(),
             "processes": procs,
-            "transitions": self.transitions,
+            // The newest entries only: the answer has a fixed size.
+            "transitions_total": self.transitions.len(),
+            "transitions": &self.transitions[self.transitions.len().saturating_sub(STATUS_TAIL)..],
             "swap": self.swap.as_ref().map(|sw| serde_json::json!({
                 "id": sw.id,
                 "from_instance": sw.old_instance,
@@ -1153,7 +1204,8 @@ impl Supervisor {
                 "last_reason": sw.last_reason,
                 "elapsed_ms": now.saturating_sub(sw.requested_ns) as f64 / 1e6,
             })),
-            "swaps": self.swaps,
+            "swaps_total": self.swaps.len(),
+            "swaps": &self.swaps[self.swaps.len().saturating_sub(STATUS_TAIL)..],
             "recording": self.recordings.last().map(|p| p.display().to_string()),
             "run_dir": self.run_dir.display().to_string(),
         })
@@ -1161,7 +1213,21 @@ impl Supervisor {
 
     fn handle(&mut self, req: &OperatorRequest) -> (bool, String) {
         match req.kind {
-            request_kind::STATUS => (true, self.status_json().to_string()),
+            request_kind::STATUS => {
+                let text = self.status_json().to_string();
+                if text.len() > shared::msg::RESPONSE_TEXT_LEN {
+                    (
+                        false,
+                        format!(
+                            "the status ({} bytes) does not fit the {}-byte answer",
+                            text.len(),
+                            shared::msg::RESPONSE_TEXT_LEN
+                        ),
+                    )
+                } else {
+                    (true, text)
+                }
+            }
             request_kind::MODE => {
                 let mode = RigMode::from_wire(req.value as u32);
                 if mode == RigMode::Damping {
@@ -1182,6 +1248,7 @@ impl Supervisor {
                     }
                 }
                 self.resume_mode = None;
+                self.rehome_after_ns = None;
                 self.event(
                     event_kind::OPERATOR,
                     format!("operator: mode {}", mode.name()),
@@ -1204,6 +1271,7 @@ impl Supervisor {
                     return (false, "no ready estimator to follow the move".into());
                 }
                 self.resume_mode = None;
+                self.rehome_after_ns = None;
                 self.event(
                     event_kind::OPERATOR,
                     format!("operator: move to {:.2}°", to.to_degrees()),
@@ -1331,8 +1399,10 @@ impl Supervisor {
                 break;
             }
             if !opts.keep_running && self.experiment_started {
-                let end = self.state.move_t0_ns.saturating_sub(0) + duration_ns;
-                if self.state.move_id == 1 && now >= end {
+                if self
+                    .experiment_t0_ns
+                    .is_some_and(|t0| now >= t0 + duration_ns)
+                {
                     break;
                 }
             }
@@ -1430,6 +1500,13 @@ impl Supervisor {
     pub fn deployment(&self) -> &Deployment {
         &self.dep
     }
+}
+
+/// The first instance id of this supervisor: its pid in the high bits, so that an estimator
+/// left over from an earlier supervisor of the deployment can never carry an id this one
+/// makes active.
+fn instance_base() -> u64 {
+    (u64::from(std::process::id()) << 16) + 1
 }
 
 fn usable(s: &SensorSample) -> bool {

@@ -278,7 +278,9 @@ fn status_reports_the_deployment_and_sigkill_of_the_estimator_recovers() {
     assert!(s["deadline_misses"]["sensor_missed_periods"].is_u64());
     let rate = s["loop_rate_hz"].as_f64().unwrap();
     assert!(rate > 50.0 && rate < 400.0, "loop rate {rate}");
-    assert_eq!(s["active_controller"]["instance_id"], 1);
+    // Instance ids start at a base of this supervisor's own (its pid in the high bits).
+    let first = s["active_controller"]["instance_id"].as_u64().unwrap();
+    assert!(first >= 1);
     assert_eq!(s["active_controller"]["controller"], "h2-tuned");
 
     let out = dep.rig(&[
@@ -293,7 +295,7 @@ fn status_reports_the_deployment_and_sigkill_of_the_estimator_recovers() {
         String::from_utf8_lossy(&out.stderr)
     );
     let s = wait_status(&dep, &deployment, Duration::from_secs(10), |s| {
-        s["mode"] == "damping" && s["active_controller"]["instance_id"] == 2
+        s["mode"] == "damping" && s["active_controller"]["instance_id"] == first + 1
     });
     assert!(s.is_some(), "no recovery after SIGKILL\n{}", dep.logs());
     let s = s.unwrap();
@@ -310,7 +312,7 @@ fn status_reports_the_deployment_and_sigkill_of_the_estimator_recovers() {
     let (_, rec) = recording_of(&dep);
     let t_kill = event_time(&rec, "operator: SIGKILL estimator-proc").expect("kill event");
     let t_back = event_time(&rec, "estimator recovered").expect("recovery event");
-    check_safe_then_recovered(&dep, &rec, t_kill, t_back, 2);
+    check_safe_then_recovered(&dep, &rec, t_kill, t_back, first + 1);
 }
 
 /// After the fault at `t_fault`: every sample answered (no sample without a DAC write), the
@@ -386,6 +388,7 @@ fn sigstop_of_the_estimator_is_a_failure_and_sigcont_gives_no_second_controller(
     let mut dep = TestDeployment::new("stop", |_| {});
     let deployment = start_supervisor(&mut dep);
     let s = status(&dep, &deployment).unwrap();
+    let first = s["active_controller"]["instance_id"].as_u64().unwrap();
     let old_pid = s["processes"]
         .as_array()
         .unwrap()
@@ -400,7 +403,7 @@ fn sigstop_of_the_estimator_is_a_failure_and_sigcont_gives_no_second_controller(
     }
     let t_stop = shared::rt::now_ns();
     let s = wait_status(&dep, &deployment, Duration::from_secs(10), |s| {
-        s["mode"] == "damping" && s["active_controller"]["instance_id"] == 2
+        s["mode"] == "damping" && s["active_controller"]["instance_id"] == first + 1
     });
     assert!(s.is_some(), "no recovery after SIGSTOP\n{}", dep.logs());
     // SAFETY: as above; the old process must be gone or, if not, harmless.
@@ -418,10 +421,10 @@ fn sigstop_of_the_estimator_is_a_failure_and_sigcont_gives_no_second_controller(
     // The old instance never published again after the recovery.
     let late_old: usize = rec
         .topic(topics::COMMAND)
-        .filter(|m| int(&m.value, "instance_id") == 1 && m.log_time_ns > t_back)
+        .filter(|m| int(&m.value, "instance_id") == first && m.log_time_ns > t_back)
         .count();
     assert_eq!(late_old, 0, "the stopped instance published after SIGCONT");
-    check_safe_then_recovered(&dep, &rec, t_stop, t_back, 2);
+    check_safe_then_recovered(&dep, &rec, t_stop, t_back, first + 1);
 }
 
 #[test]

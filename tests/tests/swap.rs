@@ -36,6 +36,13 @@ fn wait_status(
     None
 }
 
+/// The active instance id (ids start at a base of the supervisor's own).
+fn active(dep: &TestDeployment, deployment: &Path) -> u64 {
+    status(dep, deployment).unwrap()["active_controller"]["instance_id"]
+        .as_u64()
+        .unwrap()
+}
+
 fn start(dep: &mut TestDeployment, extra: &str) -> PathBuf {
     let deployment = dep.deployment_file(extra);
     dep.spawn_rig(&[
@@ -112,6 +119,8 @@ fn swap_once(attempt: u32, last: bool) -> bool {
     let mut dep = TestDeployment::new(&format!("swp{attempt}x"), |_| {});
     let deployment = start(&mut dep, "controller = \"lqr-tuned\"");
     let cfg = deployment.to_str().unwrap().to_string();
+    let first = active(&dep, &deployment);
+    let second = first + 1;
     let out = dep.rig(&["impulse", "--impulse", "0.05", "--config", &cfg]);
     assert!(out.status.success());
     let out = dep.rig(&["swap", "--controller", "h2-tuned", "--config", &cfg]);
@@ -122,11 +131,11 @@ fn swap_once(attempt: u32, last: bool) -> bool {
         String::from_utf8_lossy(&out.stderr)
     );
     assert!(
-        stdout.contains("switched to instance 2 (h2-tuned)"),
+        stdout.contains(&format!("switched to instance {second} (h2-tuned)")),
         "{stdout}"
     );
     let s = status(&dep, &deployment).unwrap();
-    assert_eq!(s["active_controller"]["instance_id"], 2);
+    assert_eq!(s["active_controller"]["instance_id"], second);
     assert_eq!(s["active_controller"]["controller"], "h2-tuned");
     assert_eq!(
         s["swaps"].as_array().unwrap().len(),
@@ -171,10 +180,14 @@ fn swap_once(attempt: u32, last: bool) -> bool {
         return false;
     }
     let (u0, by, src) = applied[&at];
-    assert_eq!((by, src), (2, u64::from(source::CONTROLLER)), "sample {at}");
+    assert_eq!(
+        (by, src),
+        (second, u64::from(source::CONTROLLER)),
+        "sample {at}"
+    );
     let (u1, by1, _) = applied[&(at - 1)];
     assert_eq!(
-        by1, 1,
+        by1, first,
         "the old instance answered the sample before the switch"
     );
     let (u2, _, _) = applied[&(at - 2)];
@@ -185,10 +198,10 @@ fn swap_once(attempt: u32, last: bool) -> bool {
         "jump {jump} V exceeds the step before ({before} V) by more than 5 % of {limit} V"
     );
     assert!(unanswered(&rec).is_empty(), "{:?}", unanswered(&rec));
-    // After the switch only instance 2 drives the DAC.
+    // After the switch only the new instance drives the DAC.
     let late_old = applied
         .range(at..)
-        .filter(|(_, (_, i, s))| *s == u64::from(source::CONTROLLER) && *i != 2)
+        .filter(|(_, (_, i, s))| *s == u64::from(source::CONTROLLER) && *i != second)
         .count();
     assert_eq!(late_old, 0);
     // The vibration keeps settling: the tip's amplitude in the last half second is well below
@@ -244,6 +257,7 @@ fn a_swap_to_an_invalid_design_is_refused_before_any_process_starts() {
     files.push((garbage, "not a design file"));
     let deployment = start(&mut dep, "");
     let cfg = deployment.to_str().unwrap().to_string();
+    let first = active(&dep, &deployment);
     for (path, expect) in &files {
         let out = dep.rig(&["swap", "--design", path.to_str().unwrap(), "--config", &cfg]);
         let err = String::from_utf8_lossy(&out.stderr);
@@ -261,8 +275,8 @@ fn a_swap_to_an_invalid_design_is_refused_before_any_process_starts() {
         .filter(|p| p["name"] == "estimator-proc")
         .collect();
     assert_eq!(estimators.len(), 1, "a process was started: {s:#}");
-    assert_eq!(estimators[0]["instance_id"], 1);
-    assert_eq!(s["active_controller"]["instance_id"], 1);
+    assert_eq!(estimators[0]["instance_id"], first);
+    assert_eq!(s["active_controller"]["instance_id"], first);
     assert!(s["swaps"].as_array().unwrap().is_empty());
     let rec = down(&mut dep, &deployment);
     let started = rec
@@ -283,6 +297,7 @@ fn sigkill_of_the_new_instance_in_shadow_leaves_the_old_one_in_control() {
     // A long shadow phase (5 s of samples before ready), so the test can kill it in shadow.
     let deployment = start(&mut dep, "swap_ready_samples = 1000\nswap_timeout_s = 30.0");
     let cfg = deployment.to_str().unwrap().to_string();
+    let first = active(&dep, &deployment);
     let rig = tests::binary("rig");
     let cfg2 = cfg.clone();
     let swap = std::thread::spawn(move || {
@@ -291,20 +306,19 @@ fn sigkill_of_the_new_instance_in_shadow_leaves_the_old_one_in_control() {
             .output()
             .unwrap()
     });
-    let s = wait_status(&dep, &deployment, Duration::from_secs(10), |s| {
-        s["swap"]["phase"] == "shadow"
-            && s["processes"]
-                .as_array()
-                .unwrap()
-                .iter()
-                .any(|p| p["instance_id"] == 2 && p["heartbeat_age_ms"].as_f64().is_some())
-    })
-    .expect("a swap in its shadow phase");
+    let s =
+        wait_status(&dep, &deployment, Duration::from_secs(10), |s| {
+            s["swap"]["phase"] == "shadow"
+                && s["processes"].as_array().unwrap().iter().any(|p| {
+                    p["instance_id"] == first + 1 && p["heartbeat_age_ms"].as_f64().is_some()
+                })
+        })
+        .expect("a swap in its shadow phase");
     let shadow_pid = s["processes"]
         .as_array()
         .unwrap()
         .iter()
-        .find(|p| p["instance_id"] == 2)
+        .find(|p| p["instance_id"] == first + 1)
         .unwrap()["pid"]
         .as_u64()
         .unwrap() as i32;
@@ -321,7 +335,7 @@ fn sigkill_of_the_new_instance_in_shadow_leaves_the_old_one_in_control() {
         "{err}"
     );
     let s = status(&dep, &deployment).unwrap();
-    assert_eq!(s["active_controller"]["instance_id"], 1);
+    assert_eq!(s["active_controller"]["instance_id"], first);
     assert_eq!(s["mode"], "damping");
     let est = s["processes"]
         .as_array()
@@ -349,7 +363,7 @@ fn sigkill_of_the_new_instance_in_shadow_leaves_the_old_one_in_control() {
     assert!(!around.is_empty());
     let others = around
         .iter()
-        .filter(|(i, s)| *s == u64::from(source::CONTROLLER) && *i != 1)
+        .filter(|(i, s)| *s == u64::from(source::CONTROLLER) && *i != first)
         .count();
     assert_eq!(others, 0, "the shadow's commands were applied");
     let safe = around
