@@ -1398,13 +1398,12 @@ impl Supervisor {
             if self.term.load(Ordering::Relaxed) || self.down_requested {
                 break;
             }
-            if !opts.keep_running && self.experiment_started {
-                if self
+            if !opts.keep_running
+                && self
                     .experiment_t0_ns
                     .is_some_and(|t0| now >= t0 + duration_ns)
-                {
-                    break;
-                }
+            {
+                break;
             }
             if !self.experiment_started && now.saturating_sub(self.start_ns) > 20_000_000_000 {
                 bail!(
