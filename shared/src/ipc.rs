@@ -135,18 +135,96 @@ impl Deployment {
         }
     }
 
-    /// Removes what dead nodes of this deployment left behind (a SIGKILLed process, say).
-    /// Returns how many dead nodes were cleaned.
-    pub fn clean_dead_nodes(&self) -> usize {
-        let mut cleaned = 0;
+    /// Whether any node of this deployment other than `own` is alive.
+    pub fn others_alive(&self, own: &IpcNode) -> bool {
+        let mine = own.id().value();
+        let mut others = false;
         let _ = Node::<ipc::Service>::list(&self.config, |state| {
-            if let NodeState::Dead(view) = state {
-                if view.try_remove_stale_resources().is_ok() {
-                    cleaned += 1;
+            if let NodeState::Alive(view) = state {
+                use iceoryx2::node::NodeView;
+                if view.id().value() != mine {
+                    others = true;
                 }
             }
             CallbackProgression::Continue
         });
+        others
+    }
+
+    /// Removes every service of this deployment that still exists although no process uses
+    /// it: what a process killed in the middle of its cleanup can leave. Only for the last
+    /// node of the deployment (`node`, with its own ports already dropped), after every
+    /// process has stopped. Returns how many services were removed.
+    pub fn sweep_stale_services(&self, node: &IpcNode) -> usize {
+        use iceoryx2::service::messaging_pattern::MessagingPattern;
+        use iceoryx2::service::Service as _;
+        if self.others_alive(node) {
+            return 0;
+        }
+        let all = [
+            names::SENSOR,
+            names::COMMAND,
+            names::ACTUATOR,
+            names::HW_RAW,
+            names::HW_DAC,
+            names::HW_LATCH,
+            names::SIM_TRUTH,
+            names::SIM_COMMAND,
+            names::SUPERVISOR_STATE,
+            names::SUPERVISOR_EVENT,
+            names::HEARTBEAT,
+            names::OPERATOR,
+        ];
+        let mut removed = 0;
+        for name in all {
+            let Ok(sn) = service_name(name) else { continue };
+            for pattern in [
+                MessagingPattern::PublishSubscribe,
+                MessagingPattern::Event,
+                MessagingPattern::RequestResponse,
+            ] {
+                if ipc::Service::does_exist(&sn, &self.config, pattern).unwrap_or(false) {
+                    // SAFETY: no other node of the deployment is alive (checked above) and
+                    // the caller holds no port of it.
+                    if unsafe { node.force_remove_service(&sn, pattern) }.unwrap_or(false) {
+                        removed += 1;
+                    }
+                }
+            }
+        }
+        removed
+    }
+
+    /// Removes what dead nodes of this deployment left behind (a SIGKILLed process, say).
+    /// Returns how many dead nodes were cleaned.
+    pub fn clean_dead_nodes(&self) -> usize {
+        use iceoryx2::node::NodeView;
+        let mut cleaned = 0;
+        let mut half_cleaned = Vec::new();
+        let _ = Node::<ipc::Service>::list(&self.config, |state| {
+            if let NodeState::Dead(view) = state {
+                let id = view.id().value();
+                match view.try_remove_stale_resources() {
+                    Ok(_) => cleaned += 1,
+                    // Seen after a process was killed while a cleanup of it was under way:
+                    // iceoryx2 counts the node as cleaned, yet its monitor files remain.
+                    Err(e) if format!("{e:?}").contains("AlreadyCleanedUp") => {
+                        half_cleaned.push(id);
+                    }
+                    Err(_) => {}
+                }
+            }
+            CallbackProgression::Continue
+        });
+        for id in half_cleaned {
+            let nodes = std::path::Path::new(&self.root_path).join("nodes");
+            let _ = std::fs::remove_dir_all(nodes.join(id.to_string()));
+            let stem = format!("{}{id}.node_monitor", self.prefix);
+            for suffix in ["", "_context", "_owner_lock"] {
+                let _ = std::fs::remove_file(nodes.join(format!("{stem}{suffix}")));
+            }
+            cleaned += 1;
+        }
         cleaned
     }
 }

@@ -596,15 +596,22 @@ pub fn campaign(trials: usize, seed: u64, json: bool) -> Result<()> {
         let _ = child.wait();
     }
     drop(obs);
+    // The last node out sweeps what processes killed mid-cleanup left (the supervisor could
+    // not: this campaign's observer was still there).
+    if let Ok(node) = ipc.node("faults-sweep") {
+        ipc.clean_dead_nodes();
+        ipc.sweep_stale_services(&node);
+    }
     ipc.remove_global_segment_after_shutdown();
     let leftovers = crate::cleanup::leftovers(&tag, Path::new(&cfg.deployment.root_path));
-    let gaps = recording_gaps(&dir.join("runs"), &results)?;
+    let period_ns = (1e9 / cfg.model.sample_rate_hz).round() as u64;
+    let gaps = recording_gaps(&dir.join("runs"), &results, period_ns)?;
     report(&results, &gaps, &leftovers, limit, trials, seed, json)
 }
 
 /// Per trial: samples missing from the recordings in its window, and how many of them no
 /// annotation explains (a gap record, a recorder restart, a new deployment).
-fn recording_gaps(runs: &Path, trials: &[Trial]) -> Result<Vec<(u64, u64)>> {
+fn recording_gaps(runs: &Path, trials: &[Trial], period_ns: u64) -> Result<Vec<(u64, u64)>> {
     let mut seqs: Vec<(u64, u64)> = Vec::new(); // (t_sample, seq)
     let mut annotated: Vec<(u64, u64)> = Vec::new(); // seq ranges explained
     let mut files: Vec<PathBuf> = Vec::new();
@@ -623,15 +630,20 @@ fn recording_gaps(runs: &Path, trials: &[Trial]) -> Result<Vec<(u64, u64)>> {
         let Ok(rec) = recorder::Recording::read_partial(f) else {
             continue;
         };
-        let s: Vec<(u64, u64)> = rec
-            .topic(recorder::topics::SENSOR)
-            .map(|m| {
-                (
-                    recorder::int(&m.value, "t_sample_ns"),
-                    recorder::int(&m.value, "seq"),
-                )
-            })
-            .collect();
+        // sensor-proc's samples only: the campaign's own corrupt samples (on the same bus,
+        // recorded too) repeat a sequence number; their times may be anything.
+        let mut s: Vec<(u64, u64)> = Vec::new();
+        for m in rec.topic(recorder::topics::SENSOR) {
+            let (t, q) = (
+                recorder::int(&m.value, "t_sample_ns"),
+                recorder::int(&m.value, "seq"),
+            );
+            let _ = t;
+            if s.last().is_none_or(|&(_, lq)| q > lq) {
+                // The sample's time on the global grid (a stale conversion repeats its time).
+                s.push((q * period_ns, q));
+            }
+        }
         if let (Some(a), Some(b)) = (s.first(), s.last()) {
             file_bounds.push((a.1, b.1));
         }
@@ -765,6 +777,9 @@ fn report(
             results.len(),
             leftovers.len()
         );
+        for f in leftovers {
+            println!("  left behind: {f}");
+        }
         for t in &lost {
             println!(
                 "  lost: trial {} ({}: {}): {}",

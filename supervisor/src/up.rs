@@ -1465,13 +1465,22 @@ impl Supervisor {
         std::thread::sleep(std::time::Duration::from_millis(30));
         self.stop("recorder", 10_000);
         let ipc = self.ipc.take();
-        let deployment = ipc.as_ref().map(|i| {
+        let deployment = ipc.map(|i| {
+            let Ipc {
+                deployment, _node, ..
+            } = i;
             // While our own node still exists: listing nodes with none left would create the
             // deployment's management files again.
-            i.deployment.clean_dead_nodes();
-            i.deployment.clone()
+            deployment.clean_dead_nodes();
+            let swept = deployment.sweep_stale_services(&_node);
+            if swept > 0 {
+                tracing::info!(
+                    swept,
+                    "removed services that processes killed mid-cleanup left"
+                );
+            }
+            deployment
         });
-        drop(ipc);
         deployment
             .map(|d| {
                 d.remove_global_segment_after_shutdown();

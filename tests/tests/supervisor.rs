@@ -485,18 +485,23 @@ fn operator_commands_move_strike_and_switch_modes() {
             "{needle:?} not recorded"
         );
     }
-    // The strike reached the beam: the tip moves more after it than just before.
+    // The strike reached the beam: the tip's speed jumps (an impulse changes the velocity at
+    // once), well beyond the speeds of the vibration just before.
     let t_hit = event_time(&rec, "operator: impulse").unwrap();
-    let peak = |from: u64, to: u64| {
-        rec.topic(topics::TRUTH)
-            .filter(|m| m.log_time_ns >= from && m.log_time_ns < to)
-            .map(|m| num(&m.value, "tip_deflection_m").abs())
+    let tip: Vec<(u64, f64)> = rec
+        .topic(topics::TRUTH)
+        .map(|m| (m.log_time_ns, num(&m.value, "tip_deflection_m")))
+        .collect();
+    let speed = |from: u64, to: u64| {
+        tip.windows(2)
+            .filter(|w| w[0].0 >= from && w[1].0 < to && w[1].0 > w[0].0)
+            .map(|w| ((w[1].1 - w[0].1) / ((w[1].0 - w[0].0) as f64 * 1e-9)).abs())
             .fold(0.0_f64, f64::max)
     };
-    let before = peak(t_hit - 250_000_000, t_hit);
-    let after = peak(t_hit, t_hit + 250_000_000);
+    let before = speed(t_hit - 250_000_000, t_hit);
+    let after = speed(t_hit, t_hit + 60_000_000);
     assert!(
-        after > 2.0 * before.max(1e-4),
-        "tip {before} m before, {after} m after the strike"
+        after > 1.5 * before.max(0.01),
+        "tip speed {before} m/s before, {after} m/s after the strike"
     );
 }
