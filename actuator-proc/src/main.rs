@@ -34,6 +34,28 @@ struct Args {
     active: Option<u64>,
 }
 
+/// The actuator's heartbeat: DAC writes, safe actions, refused commands, the newest sample,
+/// the active instance, the latency percentiles. Real-time: yes.
+fn heartbeat(
+    hb: Heartbeat,
+    stage: &ActuatorStage,
+    writes: u64,
+    last_seq: u64,
+    hist: &hdrhistogram::Histogram<u64>,
+) -> Heartbeat {
+    with_latency(
+        Heartbeat {
+            loops: writes,
+            missed: stage.safe_actions,
+            refused: stage.refused,
+            last_seq,
+            instance_id: stage.active_instance,
+            ..hb
+        },
+        hist,
+    )
+}
+
 fn main() -> Result<()> {
     let args = Args::parse();
     let ctx = ProcessContext::start("actuator-proc", args.common.config.as_deref())?;
@@ -145,17 +167,7 @@ fn main() -> Result<()> {
             writes += 1;
         }
         if let Some(hb) = beat.due(now) {
-            let _ = heartbeats.send_copy(with_latency(
-                Heartbeat {
-                    loops: writes,
-                    missed: stage.safe_actions,
-                    refused: stage.refused,
-                    last_seq,
-                    instance_id: stage.active_instance,
-                    ..hb
-                },
-                &hist,
-            ));
+            let _ = heartbeats.send_copy(heartbeat(hb, &stage, writes, last_seq, &hist));
         }
     }
     io.tag(0, shared::msg::source::ZERO);
@@ -167,14 +179,11 @@ fn main() -> Result<()> {
         ..ActuatorStatus::default()
     });
     let _ = status_event.notify();
-    let _ = heartbeats.send_copy(with_latency(
-        Heartbeat {
-            loops: writes,
-            missed: stage.safe_actions,
-            refused: stage.refused,
-            last_seq,
-            ..beat.now(now_ns())
-        },
+    let _ = heartbeats.send_copy(heartbeat(
+        beat.now(now_ns()),
+        &stage,
+        writes,
+        last_seq,
         &hist,
     ));
     tracing::info!(

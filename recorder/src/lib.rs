@@ -204,6 +204,28 @@ impl Recording {
         self.messages.iter().filter(move |m| m.topic == topic)
     }
 
+    /// When the first supervisor event whose text contains `needle` was recorded.
+    pub fn event_time(&self, needle: &str) -> Option<u64> {
+        self.topic(topics::EVENT)
+            .find(|m| m.value["text"].as_str().is_some_and(|t| t.contains(needle)))
+            .map(|m| m.log_time_ns)
+    }
+
+    /// Samples recorded before the shutdown began (which stops actuator-proc first) that no
+    /// DAC write answered.
+    pub fn samples_without_dac_write(&self) -> Vec<u64> {
+        let t_end = self.event_time("shutting down").unwrap_or(u64::MAX);
+        let answered: std::collections::BTreeSet<u64> = self
+            .topic(topics::ACTUATOR)
+            .map(|m| int(&m.value, "seq"))
+            .collect();
+        self.topic(topics::SENSOR)
+            .filter(|m| m.log_time_ns < t_end)
+            .map(|m| int(&m.value, "seq"))
+            .filter(|s| !answered.contains(s))
+            .collect()
+    }
+
     /// The topics present, with their message counts.
     pub fn topics(&self) -> BTreeMap<String, usize> {
         let mut out = BTreeMap::new();

@@ -291,7 +291,7 @@ pub fn port_err(what: &'static str) -> impl Fn(&dyn Debug) -> IpcError {
 pub fn subscriber<T: ZeroCopySend + Debug + Copy + 'static>(
     node: &IpcNode,
     name: &str,
-) -> Result<iceoryx2::port::subscriber::Subscriber<ipc::Service, T, ()>, IpcError> {
+) -> Result<Subscriber<T>, IpcError> {
     subscriber_with_buffer(node, name, LOOP_BUFFER)
 }
 
@@ -300,7 +300,7 @@ pub fn subscriber_with_buffer<T: ZeroCopySend + Debug + Copy + 'static>(
     node: &IpcNode,
     name: &str,
     buffer: usize,
-) -> Result<iceoryx2::port::subscriber::Subscriber<ipc::Service, T, ()>, IpcError> {
+) -> Result<Subscriber<T>, IpcError> {
     pubsub::<T>(node, name)?
         .subscriber_builder()
         .buffer_size(buffer)
@@ -312,7 +312,7 @@ pub fn subscriber_with_buffer<T: ZeroCopySend + Debug + Copy + 'static>(
 pub fn publisher<T: ZeroCopySend + Debug + Copy + 'static>(
     node: &IpcNode,
     name: &str,
-) -> Result<iceoryx2::port::publisher::Publisher<ipc::Service, T, ()>, IpcError> {
+) -> Result<Publisher<T>, IpcError> {
     pubsub::<T>(node, name)?
         .publisher_builder()
         .create()
@@ -359,7 +359,20 @@ pub fn attach<'a>(
         .map_err(|e| err("attaching a listener to a waitset", e))
 }
 
-pub type OperatorService = iceoryx2::service::port_factory::request_response::PortFactory<
+/// A publisher of a deployment's service.
+pub type Publisher<T> = iceoryx2::port::publisher::Publisher<ipc::Service, T, ()>;
+/// A subscriber of a deployment's service.
+pub type Subscriber<T> = iceoryx2::port::subscriber::Subscriber<ipc::Service, T, ()>;
+/// The supervisor's end of the operator service.
+pub type OperatorServer = iceoryx2::port::server::Server<
+    ipc::Service,
+    crate::msg::OperatorRequest,
+    (),
+    crate::msg::OperatorResponse,
+    (),
+>;
+/// A command's end of the operator service.
+pub type OperatorClient = iceoryx2::port::client::Client<
     ipc::Service,
     crate::msg::OperatorRequest,
     (),
@@ -390,18 +403,7 @@ fn operator_builder(
 }
 
 /// The operator service, created by the supervisor (one server). Not real-time.
-pub fn operator_server(
-    node: &IpcNode,
-) -> Result<
-    iceoryx2::port::server::Server<
-        ipc::Service,
-        crate::msg::OperatorRequest,
-        (),
-        crate::msg::OperatorResponse,
-        (),
-    >,
-    IpcError,
-> {
+pub fn operator_server(node: &IpcNode) -> Result<OperatorServer, IpcError> {
     operator_builder(node)?
         .open_or_create()
         .map_err(|e| err("opening the operator service", e))?
@@ -427,18 +429,7 @@ pub fn operator_service_exists(d: &Deployment) -> bool {
 
 /// The operator service as a client sees it: opened, never created, so that a command with no
 /// supervisor running fails instead of waiting. Not real-time.
-pub fn operator_client(
-    node: &IpcNode,
-) -> Result<
-    iceoryx2::port::client::Client<
-        ipc::Service,
-        crate::msg::OperatorRequest,
-        (),
-        crate::msg::OperatorResponse,
-        (),
-    >,
-    IpcError,
-> {
+pub fn operator_client(node: &IpcNode) -> Result<OperatorClient, IpcError> {
     operator_builder(node)?
         .open()
         .map_err(|e| err("opening the operator service", e))?

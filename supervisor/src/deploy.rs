@@ -289,6 +289,72 @@ pub fn resolve(base_dir: &Path, p: &str) -> PathBuf {
     }
 }
 
+/// A deployment of its own, for a benchmark or a campaign: a fresh folder under the temp
+/// dir, the paper's rig under a prefix and root path of its own, and a deployment file (the
+/// embedded default with `extra` TOML laid over it).
+pub struct Scratch {
+    pub dir: PathBuf,
+    pub cfg: RigConfig,
+    /// The deployment file.
+    pub file: PathBuf,
+}
+
+impl Scratch {
+    pub fn new(tag: &str, extra: &str) -> Result<Self> {
+        let prefix = format!("{tag}{}_", std::process::id());
+        let dir = std::env::temp_dir().join(format!("rig-{prefix}"));
+        let _ = std::fs::remove_dir_all(&dir);
+        std::fs::create_dir_all(&dir)?;
+        let mut cfg = RigConfig::paper();
+        cfg.deployment.prefix = prefix;
+        cfg.deployment.root_path = format!("{}/iox/", dir.display());
+        cfg.validate()?;
+        let rig_toml = dir.join("rig.toml");
+        std::fs::write(&rig_toml, cfg.to_toml())?;
+        let file = dir.join("deployment.toml");
+        std::fs::write(
+            &file,
+            format!(
+                "rig_config = {:?}\nruns_dir = {:?}\n{extra}",
+                rig_toml.display().to_string(),
+                dir.join("runs").display().to_string()
+            ),
+        )?;
+        Ok(Scratch { dir, cfg, file })
+    }
+
+    /// Starts `rig up --keep-running` on it, logging into `log`.
+    pub fn spawn_up(&self, log: &str) -> Result<std::process::Child> {
+        let log = std::fs::File::create(self.dir.join(log))?;
+        std::process::Command::new(std::env::current_exe()?)
+            .args(["up", "--keep-running", "--config"])
+            .arg(&self.file)
+            .stdout(std::process::Stdio::null())
+            .stderr(log)
+            .spawn()
+            .context("starting rig up")
+    }
+
+    /// The newest run folder.
+    pub fn latest_run(&self) -> Result<PathBuf> {
+        std::fs::read_dir(self.dir.join("runs"))?
+            .flatten()
+            .map(|e| e.path())
+            .max()
+            .ok_or_else(|| anyhow::anyhow!("no run folder in {}", self.dir.display()))
+    }
+}
+
+/// The `q` quantile of `v` (nearest rank), None for no values.
+pub fn percentile(v: &[f64], q: f64) -> Option<f64> {
+    if v.is_empty() {
+        return None;
+    }
+    let mut s = v.to_vec();
+    s.sort_by(|a, b| a.total_cmp(b));
+    Some(s[((s.len() - 1) as f64 * q).round() as usize])
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

@@ -10,13 +10,13 @@
 //! A trial survives when the output never left the voltage limit nor became non-finite, the
 //! tip stayed bounded, and the rig recovered within the timeout.
 
-use anyhow::{anyhow, bail, Context, Result};
+use anyhow::{anyhow, bail, Result};
 use rand::{Rng, SeedableRng};
-use shared::ipc::{names, publisher, subscriber_with_buffer, RECORDER_BUFFER};
+use shared::ipc::{self, names, publisher, subscriber_with_buffer, RECORDER_BUFFER};
 use shared::msg::{source, ActuatorStatus, RigMode, SensorSample, SimTruth, SupervisorState};
 use shared::rt::now_ns;
 use std::path::{Path, PathBuf};
-use std::process::{Child, Command, Stdio};
+use std::process::Child;
 use std::time::Duration;
 
 /// The fault classes, in the order trials cycle through them.
@@ -62,17 +62,11 @@ pub struct Trial {
 
 struct Observer {
     _node: shared::ipc::IpcNode,
-    truth: iceoryx2::port::subscriber::Subscriber<iceoryx2::service::ipc::Service, SimTruth, ()>,
-    statuses:
-        iceoryx2::port::subscriber::Subscriber<iceoryx2::service::ipc::Service, ActuatorStatus, ()>,
-    states: iceoryx2::port::subscriber::Subscriber<
-        iceoryx2::service::ipc::Service,
-        SupervisorState,
-        (),
-    >,
-    samples:
-        iceoryx2::port::subscriber::Subscriber<iceoryx2::service::ipc::Service, SensorSample, ()>,
-    rogue: iceoryx2::port::publisher::Publisher<iceoryx2::service::ipc::Service, SensorSample, ()>,
+    truth: ipc::Subscriber<SimTruth>,
+    statuses: ipc::Subscriber<ActuatorStatus>,
+    states: ipc::Subscriber<SupervisorState>,
+    samples: ipc::Subscriber<SensorSample>,
+    rogue: ipc::Publisher<SensorSample>,
     rogue_event: iceoryx2::port::notifier::Notifier<iceoryx2::service::ipc::Service>,
     state: Option<SupervisorState>,
     last_sample: Option<SensorSample>,
@@ -172,9 +166,7 @@ impl Observer {
 }
 
 struct Campaign {
-    dir: PathBuf,
-    dep: PathBuf,
-    cfg: shared::config::RigConfig,
+    scratch: crate::deploy::Scratch,
     child: Option<Child>,
     deployments: usize,
 }
@@ -199,21 +191,14 @@ impl Drop for Campaign {
 
 impl Campaign {
     fn start_rig(&mut self) -> Result<()> {
-        let log = std::fs::File::create(self.dir.join(format!("rig-up-{}.log", self.deployments)))?;
+        let log = format!("rig-up-{}.log", self.deployments);
         self.deployments += 1;
-        let child = Command::new(std::env::current_exe()?)
-            .args(["up", "--keep-running", "--config"])
-            .arg(&self.dep)
-            .stdout(Stdio::null())
-            .stderr(log)
-            .spawn()
-            .context("starting rig up")?;
-        self.child = Some(child);
+        self.child = Some(self.scratch.spawn_up(&log)?);
         Ok(())
     }
 
     fn client(&self) -> Result<crate::operate::OperatorClient> {
-        crate::operate::OperatorClient::connect(Some(&self.dep))
+        crate::operate::OperatorClient::connect(Some(&self.scratch.file))
     }
 
     fn status(&self) -> Option<serde_json::Value> {
@@ -253,15 +238,6 @@ fn signal(pid: i32, sig: rustix::process::Signal) {
     if let Some(p) = rustix::process::Pid::from_raw(pid) {
         let _ = rustix::process::kill_process(p, sig);
     }
-}
-
-fn pct(v: &[f64], q: f64) -> Option<f64> {
-    if v.is_empty() {
-        return None;
-    }
-    let mut s = v.to_vec();
-    s.sort_by(|a, b| a.total_cmp(b));
-    Some(s[((s.len() - 1) as f64 * q).round() as usize])
 }
 
 /// Waits (observing) until the rig damps with every process running.
@@ -461,41 +437,31 @@ const PROCESSES_KILLABLE: [&str; 5] = [
 ];
 
 pub fn campaign(trials: usize, seed: u64, json: bool) -> Result<()> {
-    let tag = format!("faults{}_", std::process::id());
-    let dir = std::env::temp_dir().join(format!("rig-{tag}"));
-    let _ = std::fs::remove_dir_all(&dir);
-    std::fs::create_dir_all(&dir)?;
-    let mut cfg = shared::config::RigConfig::paper();
-    cfg.deployment.prefix = tag.clone();
-    cfg.deployment.root_path = format!("{}/iox/", dir.display());
-    cfg.validate()?;
-    let rig_toml = dir.join("rig.toml");
-    std::fs::write(&rig_toml, cfg.to_toml())?;
-    let dep = dir.join("deployment.toml");
-    let mut text = format!(
-        "rig_config = {:?}\nruns_dir = {:?}\n",
-        rig_toml.display().to_string(),
-        dir.join("runs").display().to_string()
+    // A campaign kills each process many times: no restart limit, a short backoff.
+    let extra: String = crate::deploy::PROCESSES
+        .iter()
+        .map(|p| {
+            format!(
+                "[process.{p}]\nmax_restarts = 100000\nbackoff_initial_s = 0.05\nbackoff_max_s = 0.2\n"
+            )
+        })
+        .collect();
+    let scratch = crate::deploy::Scratch::new("faults", &extra)?;
+    let (dir, cfg, tag) = (
+        scratch.dir.clone(),
+        scratch.cfg.clone(),
+        scratch.cfg.deployment.prefix.clone(),
     );
-    for p in crate::deploy::PROCESSES {
-        // A campaign kills each process many times: no restart limit, a short backoff.
-        text.push_str(&format!(
-            "[process.{p}]\nmax_restarts = 100000\nbackoff_initial_s = 0.05\nbackoff_max_s = 0.2\n"
-        ));
-    }
-    std::fs::write(&dep, text)?;
     let ipc = shared::ipc::Deployment::new(&cfg.deployment)?;
     let mut c = Campaign {
-        dir: dir.clone(),
-        dep,
-        cfg: cfg.clone(),
+        scratch,
         child: None,
         deployments: 0,
     };
     c.start_rig()?;
     let mut obs = Observer::new(&ipc)?;
     let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
-    let limit = c.cfg.voltage_limit_v();
+    let limit = cfg.voltage_limit_v();
     let bar = (!json).then(|| {
         let b = indicatif::ProgressBar::new(trials as u64);
         b.set_style(
@@ -714,10 +680,10 @@ fn report(
             "fault": class,
             "trials": rs.len(),
             "survived": rs.iter().filter(|t| t.survived).count(),
-            "safe_ms_p50": pct(&safe, 0.5),
-            "safe_ms_max": pct(&safe, 1.0),
-            "recover_ms_p50": pct(&rec, 0.5),
-            "recover_ms_max": pct(&rec, 1.0),
+            "safe_ms_p50": crate::deploy::percentile(&safe, 0.5),
+            "safe_ms_max": crate::deploy::percentile(&safe, 1.0),
+            "recover_ms_p50": crate::deploy::percentile(&rec, 0.5),
+            "recover_ms_max": crate::deploy::percentile(&rec, 1.0),
             "max_abs_u_v": rs.iter().map(|t| t.max_abs_u_v).fold(0.0, f64::max),
             "max_tip_m": rs.iter().map(|t| t.max_tip_m).fold(0.0, f64::max),
             "recording_samples_missing": missing,

@@ -100,13 +100,7 @@ pub fn up(opts: &UpOptions) -> Result<()> {
 /// A connection to the running supervisor's operator service.
 pub struct OperatorClient {
     prefix: String,
-    client: iceoryx2::port::client::Client<
-        iceoryx2::service::ipc::Service,
-        OperatorRequest,
-        (),
-        shared::msg::OperatorResponse,
-        (),
-    >,
+    client: shared::ipc::OperatorClient,
     _node: shared::ipc::IpcNode,
 }
 

@@ -5,17 +5,12 @@
 //! over the run: samples without a DAC write, estimator processes left running, files left
 //! behind.
 
-use anyhow::{anyhow, bail, Context, Result};
+use anyhow::{anyhow, bail, Result};
 use std::path::Path;
 use std::time::{Duration, Instant};
 
 fn pct(v: &[f64], q: f64) -> f64 {
-    if v.is_empty() {
-        return f64::NAN;
-    }
-    let mut s = v.to_vec();
-    s.sort_by(|a, b| a.total_cmp(b));
-    s[((s.len() - 1) as f64 * q).round() as usize]
+    crate::deploy::percentile(v, q).unwrap_or(f64::NAN)
 }
 
 fn status(dep: &Path) -> Option<serde_json::Value> {
@@ -28,38 +23,14 @@ fn status(dep: &Path) -> Option<serde_json::Value> {
 }
 
 pub fn bench(swaps: usize, presets: (&str, &str), json: bool) -> Result<()> {
-    let tag = format!("swapbench{}_", std::process::id());
-    let dir = std::env::temp_dir().join(format!("rig-{tag}"));
-    let _ = std::fs::remove_dir_all(&dir);
-    std::fs::create_dir_all(&dir)?;
-    let mut cfg = shared::config::RigConfig::paper();
-    cfg.deployment.prefix = tag.clone();
-    cfg.deployment.root_path = format!("{}/iox/", dir.display());
-    cfg.validate()?;
-    let rig_toml = dir.join("rig.toml");
-    std::fs::write(&rig_toml, cfg.to_toml())?;
-    let dep = dir.join("deployment.toml");
-    std::fs::write(
-        &dep,
-        format!(
-            "rig_config = {:?}\nruns_dir = {:?}\ncontroller = {:?}\n",
-            rig_toml.display().to_string(),
-            dir.join("runs").display().to_string(),
-            presets.0
-        ),
-    )?;
-    let log = std::fs::File::create(dir.join("rig-up.log"))?;
-    let mut child = std::process::Command::new(std::env::current_exe()?)
-        .args(["up", "--keep-running", "--config"])
-        .arg(&dep)
-        .stdout(std::process::Stdio::null())
-        .stderr(log)
-        .spawn()
-        .context("starting rig up")?;
-    let result = run(&dep, swaps, presets, &mut child);
+    let scratch =
+        crate::deploy::Scratch::new("swapbench", &format!("controller = {:?}\n", presets.0))?;
+    let (cfg, dep) = (&scratch.cfg, &scratch.file);
+    let mut child = scratch.spawn_up("rig-up.log")?;
+    let result = run(dep, swaps, presets, &mut child);
     // Whatever happened: down, and wait.
     let _ = crate::operate::request(
-        Some(&dep),
+        Some(dep),
         shared::msg::OperatorRequest::new(shared::msg::request_kind::DOWN, 0.0, 0.0, ""),
     );
     let t = Instant::now();
@@ -72,7 +43,8 @@ pub fn bench(swaps: usize, presets: (&str, &str), json: bool) -> Result<()> {
     let _ = child.kill();
     let _ = child.wait();
     let (records, pids) = result?;
-    let leftovers = crate::cleanup::leftovers(&tag, Path::new(&cfg.deployment.root_path));
+    let leftovers =
+        crate::cleanup::leftovers(&cfg.deployment.prefix, Path::new(&cfg.deployment.root_path));
     let alive: Vec<u64> = pids
         .iter()
         .copied()
@@ -81,12 +53,8 @@ pub fn bench(swaps: usize, presets: (&str, &str), json: bool) -> Result<()> {
                 .is_some_and(|pid| rustix::process::test_kill_process(pid).is_ok())
         })
         .collect();
-    let run_dir = std::fs::read_dir(dir.join("runs"))?
-        .flatten()
-        .map(|e| e.path())
-        .max()
-        .ok_or_else(|| anyhow!("no run folder"))?;
-    report(&cfg, &run_dir, &records, &leftovers, &alive, json)
+    let run_dir = scratch.latest_run()?;
+    report(cfg, &run_dir, &records, &leftovers, &alive, json)
 }
 
 type RunOutcome = (Vec<serde_json::Value>, Vec<u64>);
@@ -152,23 +120,7 @@ fn report(
     let rec = recorder::Recording::read(&run_dir.join("recording.mcap"))?;
     let (jumps, unmeasured) = crate::recording_cmd::switch_jumps(&rec);
     let limit = cfg.voltage_limit_v();
-    let t_end = rec
-        .topic(recorder::topics::EVENT)
-        .find(|m| {
-            m.value["text"]
-                .as_str()
-                .is_some_and(|t| t.contains("shutting down"))
-        })
-        .map_or(u64::MAX, |m| m.log_time_ns);
-    let answered: std::collections::BTreeSet<u64> = rec
-        .topic(recorder::topics::ACTUATOR)
-        .map(|m| recorder::int(&m.value, "seq"))
-        .collect();
-    let missed_updates = rec
-        .topic(recorder::topics::SENSOR)
-        .filter(|m| m.log_time_ns < t_end)
-        .filter(|m| !answered.contains(&recorder::int(&m.value, "seq")))
-        .count();
+    let missed_updates = rec.samples_without_dac_write().len();
     let to_switch: Vec<f64> = records
         .iter()
         .filter_map(|r| r["request_to_switch_ms"].as_f64())

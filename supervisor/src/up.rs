@@ -90,6 +90,38 @@ struct Proc {
     retired: bool,
 }
 
+impl Proc {
+    /// A process not started yet; `controller` = (arguments, name, has a damping design),
+    /// used by estimator-proc only.
+    fn new(
+        name: &'static str,
+        spec: ProcessSpec,
+        config_path: PathBuf,
+        controller: (Vec<String>, String, bool),
+    ) -> Self {
+        let (controller_args, controller_name, has_design) = controller;
+        Proc {
+            name,
+            spec,
+            config_path,
+            child: None,
+            pid: 0,
+            instance: 0,
+            started_ns: 0,
+            last_beat_ns: 0,
+            last_hb: Heartbeat::default(),
+            restarts: 0,
+            spawned: 0,
+            state: ProcState::Stopped,
+            exit: String::new(),
+            controller_args,
+            controller_name,
+            has_design,
+            retired: false,
+        }
+    }
+}
+
 /// What `rig up` measured, for its report.
 #[derive(Debug, Clone, serde::Serialize)]
 pub struct UpReport {
@@ -105,24 +137,13 @@ pub struct UpReport {
 struct Ipc {
     deployment: ipc::Deployment,
     _node: ipc::IpcNode,
-    state_pub:
-        iceoryx2::port::publisher::Publisher<iceoryx2::service::ipc::Service, SupervisorState, ()>,
-    event_pub:
-        iceoryx2::port::publisher::Publisher<iceoryx2::service::ipc::Service, SupervisorEvent, ()>,
-    sim_pub: iceoryx2::port::publisher::Publisher<iceoryx2::service::ipc::Service, SimCommand, ()>,
-    heartbeats:
-        iceoryx2::port::subscriber::Subscriber<iceoryx2::service::ipc::Service, Heartbeat, ()>,
-    samples:
-        iceoryx2::port::subscriber::Subscriber<iceoryx2::service::ipc::Service, SensorSample, ()>,
-    commands:
-        iceoryx2::port::subscriber::Subscriber<iceoryx2::service::ipc::Service, ControlCommand, ()>,
-    server: iceoryx2::port::server::Server<
-        iceoryx2::service::ipc::Service,
-        OperatorRequest,
-        (),
-        OperatorResponse,
-        (),
-    >,
+    state_pub: ipc::Publisher<SupervisorState>,
+    event_pub: ipc::Publisher<SupervisorEvent>,
+    sim_pub: ipc::Publisher<SimCommand>,
+    heartbeats: ipc::Subscriber<Heartbeat>,
+    samples: ipc::Subscriber<SensorSample>,
+    commands: ipc::Subscriber<ControlCommand>,
+    server: ipc::OperatorServer,
 }
 
 pub struct Supervisor {
@@ -243,25 +264,12 @@ impl Supervisor {
                 std::fs::write(&p, own.to_toml())?;
                 p
             };
-            procs.push(Proc {
+            procs.push(Proc::new(
                 name,
                 spec,
                 config_path,
-                child: None,
-                pid: 0,
-                instance: 0,
-                started_ns: 0,
-                last_beat_ns: 0,
-                last_hb: Heartbeat::default(),
-                restarts: 0,
-                spawned: 0,
-                state: ProcState::Stopped,
-                exit: String::new(),
-                controller_args: controller_args.clone(),
-                controller_name: controller_name.clone(),
-                has_design,
-                retired: false,
-            });
+                (controller_args.clone(), controller_name.clone(), has_design),
+            ));
         }
         let deployment = ipc::Deployment::new(&cfg.deployment)?;
         deployment.clean_dead_nodes();
@@ -886,7 +894,7 @@ impl Supervisor {
         });
         let fresh = self
             .last_sample
-            .is_some_and(|s| s.t_sample_ns > since && crate::up::usable(&s));
+            .is_some_and(|s| s.t_sample_ns > since && shared::pipeline::usable(&s));
         if !(rig_back && fresh && self.ready(self.state.active_instance)) {
             return;
         }
@@ -977,26 +985,15 @@ impl Supervisor {
             return (false, "no active estimator".into());
         };
         let id = self.next_swap_id;
-        self.procs.push(Proc {
-            name: "estimator-proc",
+        let mut shadow = Proc::new(
+            "estimator-proc",
             spec,
             config_path,
-            child: None,
-            pid: 0,
-            instance: 0,
-            started_ns: 0,
-            last_beat_ns: 0,
-            last_hb: Heartbeat::default(),
-            restarts: 0,
-            // Its log file must not overwrite another instance's.
-            spawned: 100 * id as u32,
-            state: ProcState::Stopped,
-            exit: String::new(),
-            controller_args: args,
-            controller_name: name.clone(),
-            has_design: true,
-            retired: false,
-        });
+            (args, name.clone(), true),
+        );
+        // Its log file must not overwrite another instance's.
+        shadow.spawned = 100 * id as u32;
+        self.procs.push(shadow);
         let i = self.procs.len() - 1;
         if let Err(e) = self.spawn(i) {
             self.procs.remove(i);
@@ -1515,10 +1512,6 @@ impl Supervisor {
 /// makes active.
 fn instance_base() -> u64 {
     (u64::from(std::process::id()) << 16) + 1
-}
-
-fn usable(s: &SensorSample) -> bool {
-    shared::pipeline::usable(s)
 }
 
 fn dummy_move() -> shared::control::CubicMove {

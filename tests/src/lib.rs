@@ -230,6 +230,69 @@ impl TestDeployment {
         out
     }
 
+    /// `rig status --json` of the supervisor named by `deployment` (None: no answer).
+    pub fn status(&self, deployment: &Path) -> Option<serde_json::Value> {
+        let out = self.rig(&["status", "--json", "--config", deployment.to_str()?]);
+        if !out.status.success() {
+            return None;
+        }
+        serde_json::from_slice(&out.stdout).ok()
+    }
+
+    /// Polls `rig status` until `pred` holds (or `timeout`); the status that satisfied it.
+    pub fn wait_status(
+        &self,
+        deployment: &Path,
+        timeout: std::time::Duration,
+        pred: impl Fn(&serde_json::Value) -> bool,
+    ) -> Option<serde_json::Value> {
+        let start = std::time::Instant::now();
+        let mut last = None;
+        while start.elapsed() < timeout {
+            if let Some(s) = self.status(deployment) {
+                if pred(&s) {
+                    return Some(s);
+                }
+                last = Some(s);
+            }
+            // Each `rig status` is a process of its own: poll gently.
+            std::thread::sleep(std::time::Duration::from_millis(100));
+        }
+        eprintln!("last status: {last:#?}");
+        None
+    }
+
+    /// `rig up --keep-running` on a deployment file with `extra` TOML, once it damps;
+    /// returns the deployment file.
+    pub fn start_supervisor(&mut self, extra: &str) -> PathBuf {
+        let deployment = self.deployment_file(extra);
+        self.spawn_rig(&[
+            "up",
+            "--config",
+            deployment.to_str().unwrap(),
+            "--keep-running",
+        ]);
+        let s = self.wait_status(&deployment, std::time::Duration::from_secs(30), |s| {
+            s["mode"] == "damping"
+        });
+        assert!(s.is_some(), "never reached damping\n{}", self.logs());
+        deployment
+    }
+
+    /// The newest run's recording, read whole.
+    pub fn recording(&self) -> (PathBuf, recorder::Recording) {
+        let run = std::fs::read_dir(self.dir.join("runs"))
+            .expect("runs folder")
+            .flatten()
+            .map(|e| e.path())
+            .max()
+            .expect("a run folder");
+        let file = run.join("recording.mcap");
+        let rec = recorder::Recording::read(&file)
+            .unwrap_or_else(|e| panic!("{}: {e:#}", file.display()));
+        (file, rec)
+    }
+
     /// SIGTERM to every child, actuator first, then wait for them.
     pub fn stop(&mut self) {
         self.children

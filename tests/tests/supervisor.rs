@@ -4,59 +4,9 @@
 
 use recorder::{int, num, topics, Recording};
 use shared::msg::source;
-use std::path::{Path, PathBuf};
-use std::time::{Duration, Instant};
+use std::path::Path;
+use std::time::Duration;
 use tests::{stalled_between, TestDeployment};
-
-fn status(dep: &TestDeployment, deployment: &Path) -> Option<serde_json::Value> {
-    let out = dep.rig(&["status", "--json", "--config", deployment.to_str()?]);
-    if !out.status.success() {
-        return None;
-    }
-    serde_json::from_slice(&out.stdout).ok()
-}
-
-/// Polls `rig status` until `pred` holds (or `timeout`); returns the last status seen.
-fn wait_status(
-    dep: &TestDeployment,
-    deployment: &Path,
-    timeout: Duration,
-    pred: impl Fn(&serde_json::Value) -> bool,
-) -> Option<serde_json::Value> {
-    let start = Instant::now();
-    let mut last = None;
-    while start.elapsed() < timeout {
-        if let Some(s) = status(dep, deployment) {
-            if pred(&s) {
-                return Some(s);
-            }
-            last = Some(s);
-        }
-        // Each `rig status` is a process of its own: poll gently.
-        std::thread::sleep(Duration::from_millis(100));
-    }
-    eprintln!("last status: {last:#?}");
-    None
-}
-
-fn recording_of(dep: &TestDeployment) -> (PathBuf, Recording) {
-    let runs = dep.dir.join("runs");
-    let run = std::fs::read_dir(&runs)
-        .expect("runs folder")
-        .flatten()
-        .map(|e| e.path())
-        .max()
-        .expect("a run folder");
-    let file = run.join("recording.mcap");
-    let rec = Recording::read(&file).unwrap_or_else(|e| panic!("{}: {e:#}", file.display()));
-    (file, rec)
-}
-
-fn event_time(rec: &Recording, needle: &str) -> Option<u64> {
-    rec.topic(topics::EVENT)
-        .find(|m| m.value["text"].as_str().is_some_and(|t| t.contains(needle)))
-        .map(|m| m.log_time_ns)
-}
 
 #[test]
 fn rig_up_runs_the_experiment_records_every_sample_and_leaves_nothing() {
@@ -106,7 +56,7 @@ fn rig_up_runs_the_experiment_records_every_sample_and_leaves_nothing() {
     );
 
     // The recording: every sample sensor-proc published, in order.
-    let (file, rec) = recording_of(&dep);
+    let (file, rec) = dep.recording();
     assert_eq!(doc["recording"].as_str().unwrap(), file.to_str().unwrap());
     let seqs: Vec<u64> = rec
         .topic(topics::SENSOR)
@@ -136,7 +86,7 @@ fn rig_up_runs_the_experiment_records_every_sample_and_leaves_nothing() {
     // Every mode transition is recorded.
     for t in &transitions {
         assert!(
-            event_time(&rec, t).is_some(),
+            rec.event_time(t).is_some(),
             "transition {t:?} not in the recording"
         );
     }
@@ -205,21 +155,6 @@ fn a_command_with_no_supervisor_says_so_and_fails() {
     assert!(dep.leftovers().is_empty(), "{:?}", dep.leftovers());
 }
 
-fn start_supervisor(dep: &mut TestDeployment) -> PathBuf {
-    let deployment = dep.deployment_file("");
-    dep.spawn_rig(&[
-        "up",
-        "--config",
-        deployment.to_str().unwrap(),
-        "--keep-running",
-    ]);
-    let s = wait_status(dep, &deployment, Duration::from_secs(30), |s| {
-        s["mode"] == "damping"
-    });
-    assert!(s.is_some(), "never reached damping\n{}", dep.logs());
-    deployment
-}
-
 /// `rig down`, or SIGTERM to `rig up` (as Ctrl-C would be): the supervisor exits, in order
 /// (the DAC at 0 V before rig-sim stops), leaving no file of the deployment.
 fn shut_down(dep: &mut TestDeployment, deployment: &Path, by_signal: bool) {
@@ -237,7 +172,7 @@ fn shut_down(dep: &mut TestDeployment, deployment: &Path, by_signal: bool) {
     assert!(stdout.is_some(), "rig up did not exit");
     let left = dep.leftovers();
     assert!(left.is_empty(), "left behind: {left:?}");
-    let (_, rec) = recording_of(dep);
+    let (_, rec) = dep.recording();
     let last_truth = rec.topic(topics::TRUTH).last().expect("truth");
     assert_eq!(
         num(&last_truth.value, "dac_v"),
@@ -250,11 +185,12 @@ fn shut_down(dep: &mut TestDeployment, deployment: &Path, by_signal: bool) {
 fn status_reports_the_deployment_and_sigkill_of_the_estimator_recovers() {
     let _serial = tests::serial();
     let mut dep = TestDeployment::new("kill", |_| {});
-    let deployment = start_supervisor(&mut dep);
-    let s = wait_status(&dep, &deployment, Duration::from_secs(5), |s| {
-        s["latency_us"]["p50"].as_f64().is_some_and(|p| p > 0.0)
-    })
-    .expect("status with latencies");
+    let deployment = dep.start_supervisor("");
+    let s = dep
+        .wait_status(&deployment, Duration::from_secs(5), |s| {
+            s["latency_us"]["p50"].as_f64().is_some_and(|p| p > 0.0)
+        })
+        .expect("status with latencies");
     for key in [
         "processes",
         "mode",
@@ -294,7 +230,7 @@ fn status_reports_the_deployment_and_sigkill_of_the_estimator_recovers() {
         "{}",
         String::from_utf8_lossy(&out.stderr)
     );
-    let s = wait_status(&dep, &deployment, Duration::from_secs(10), |s| {
+    let s = dep.wait_status(&deployment, Duration::from_secs(10), |s| {
         s["mode"] == "damping" && s["active_controller"]["instance_id"] == first + 1
     });
     assert!(s.is_some(), "no recovery after SIGKILL\n{}", dep.logs());
@@ -309,9 +245,13 @@ fn status_reports_the_deployment_and_sigkill_of_the_estimator_recovers() {
     std::thread::sleep(Duration::from_millis(500));
     shut_down(&mut dep, &deployment, false);
 
-    let (_, rec) = recording_of(&dep);
-    let t_kill = event_time(&rec, "operator: SIGKILL estimator-proc").expect("kill event");
-    let t_back = event_time(&rec, "estimator recovered").expect("recovery event");
+    let (_, rec) = dep.recording();
+    let t_kill = rec
+        .event_time("operator: SIGKILL estimator-proc")
+        .expect("kill event");
+    let t_back = rec
+        .event_time("estimator recovered")
+        .expect("recovery event");
     check_safe_then_recovered(&dep, &rec, t_kill, t_back, first + 1);
 }
 
@@ -346,17 +286,8 @@ fn check_safe_then_recovered(
         "safe action at sample {safe_seq}, {} samples after the fault",
         safe_seq - first_seq
     );
-    // No sample without a DAC write: every recorded sample has an actuator status.
-    let answered: std::collections::BTreeSet<u64> =
-        statuses.iter().map(|v| int(v, "seq")).collect();
-    // Up to the shutdown, which stops actuator-proc first.
-    let t_end = event_time(rec, "shutting down").unwrap_or(u64::MAX);
-    let unanswered: Vec<u64> = rec
-        .topic(topics::SENSOR)
-        .filter(|m| m.log_time_ns < t_end)
-        .map(|m| int(&m.value, "seq"))
-        .filter(|s| !answered.contains(s))
-        .collect();
+    // No sample without a DAC write (up to the shutdown, which stops actuator-proc first).
+    let unanswered = rec.samples_without_dac_write();
     assert!(
         unanswered.len() <= 2,
         "samples without a DAC write: {unanswered:?}"
@@ -386,8 +317,8 @@ fn check_safe_then_recovered(
 fn sigstop_of_the_estimator_is_a_failure_and_sigcont_gives_no_second_controller() {
     let _serial = tests::serial();
     let mut dep = TestDeployment::new("stop", |_| {});
-    let deployment = start_supervisor(&mut dep);
-    let s = status(&dep, &deployment).unwrap();
+    let deployment = dep.start_supervisor("");
+    let s = dep.status(&deployment).unwrap();
     let first = s["active_controller"]["instance_id"].as_u64().unwrap();
     let old_pid = s["processes"]
         .as_array()
@@ -402,7 +333,7 @@ fn sigstop_of_the_estimator_is_a_failure_and_sigcont_gives_no_second_controller(
         libc::kill(old_pid, libc::SIGSTOP);
     }
     let t_stop = shared::rt::now_ns();
-    let s = wait_status(&dep, &deployment, Duration::from_secs(10), |s| {
+    let s = dep.wait_status(&deployment, Duration::from_secs(10), |s| {
         s["mode"] == "damping" && s["active_controller"]["instance_id"] == first + 1
     });
     assert!(s.is_some(), "no recovery after SIGSTOP\n{}", dep.logs());
@@ -412,12 +343,14 @@ fn sigstop_of_the_estimator_is_a_failure_and_sigcont_gives_no_second_controller(
     }
     std::thread::sleep(Duration::from_millis(800));
     shut_down(&mut dep, &deployment, true);
-    let (_, rec) = recording_of(&dep);
+    let (_, rec) = dep.recording();
     assert!(
-        event_time(&rec, "made no progress").is_some(),
+        rec.event_time("made no progress").is_some(),
         "the hang was not detected as such"
     );
-    let t_back = event_time(&rec, "estimator recovered").expect("recovery event");
+    let t_back = rec
+        .event_time("estimator recovered")
+        .expect("recovery event");
     // The old instance never published again after the recovery.
     let late_old: usize = rec
         .topic(topics::COMMAND)
@@ -431,7 +364,7 @@ fn sigstop_of_the_estimator_is_a_failure_and_sigcont_gives_no_second_controller(
 fn operator_commands_move_strike_and_switch_modes() {
     let _serial = tests::serial();
     let mut dep = TestDeployment::new("ops", |_| {});
-    let deployment = start_supervisor(&mut dep);
+    let deployment = dep.start_supervisor("");
     let cfg = deployment.to_str().unwrap().to_string();
     let ok = |dep: &TestDeployment, args: &[&str]| {
         let mut a: Vec<&str> = args.to_vec();
@@ -444,7 +377,7 @@ fn operator_commands_move_strike_and_switch_modes() {
         );
     };
     ok(&dep, &["move", "--to", "10", "--time", "0.4"]);
-    let s = wait_status(&dep, &deployment, Duration::from_secs(5), |s| {
+    let s = dep.wait_status(&deployment, Duration::from_secs(5), |s| {
         s["mode"] == "damping" && (s["setpoint_deg"].as_f64().unwrap_or(0.0) - 10.0).abs() < 1e-9
     });
     assert!(s.is_some(), "the move to 10° did not end in damping");
@@ -453,12 +386,12 @@ fn operator_commands_move_strike_and_switch_modes() {
     ok(&dep, &["impulse", "--impulse", "0.05"]);
     std::thread::sleep(Duration::from_millis(300));
     ok(&dep, &["mode", "hold"]);
-    let held = wait_status(&dep, &deployment, Duration::from_secs(2), |s| {
+    let held = dep.wait_status(&deployment, Duration::from_secs(2), |s| {
         s["mode"] == "safe_hold"
     });
     assert!(held.is_some());
     ok(&dep, &["mode", "damping"]);
-    let damping = wait_status(&dep, &deployment, Duration::from_secs(2), |s| {
+    let damping = dep.wait_status(&deployment, Duration::from_secs(2), |s| {
         s["mode"] == "damping"
     });
     assert!(damping.is_some());
@@ -473,21 +406,18 @@ fn operator_commands_move_strike_and_switch_modes() {
     assert!(!out.status.success());
     std::thread::sleep(Duration::from_millis(300));
     shut_down(&mut dep, &deployment, false);
-    let (_, rec) = recording_of(&dep);
+    let (_, rec) = dep.recording();
     for needle in [
         "operator: move to 10.00°",
         "operator: impulse 0.05",
         "mode damping → safe_hold (operator)",
         "mode safe_hold → damping (operator)",
     ] {
-        assert!(
-            event_time(&rec, needle).is_some(),
-            "{needle:?} not recorded"
-        );
+        assert!(rec.event_time(needle).is_some(), "{needle:?} not recorded");
     }
     // The strike reached the beam: the tip's speed jumps (an impulse changes the velocity at
     // once), well beyond the speeds of the vibration just before.
-    let t_hit = event_time(&rec, "operator: impulse").unwrap();
+    let t_hit = rec.event_time("operator: impulse").unwrap();
     let tip: Vec<(u64, f64)> = rec
         .topic(topics::TRUTH)
         .map(|m| (m.log_time_ns, num(&m.value, "tip_deflection_m")))

@@ -4,58 +4,16 @@
 use recorder::{int, num, topics, Recording};
 use shared::experiment::preset_design;
 use shared::msg::source;
-use std::path::{Path, PathBuf};
+use std::path::Path;
 use std::process::Command;
-use std::time::{Duration, Instant};
+use std::time::Duration;
 use tests::{stalled_between, TestDeployment};
-
-fn status(dep: &TestDeployment, deployment: &Path) -> Option<serde_json::Value> {
-    let out = dep.rig(&["status", "--json", "--config", deployment.to_str()?]);
-    if !out.status.success() {
-        return None;
-    }
-    serde_json::from_slice(&out.stdout).ok()
-}
-
-fn wait_status(
-    dep: &TestDeployment,
-    deployment: &Path,
-    timeout: Duration,
-    pred: impl Fn(&serde_json::Value) -> bool,
-) -> Option<serde_json::Value> {
-    let start = Instant::now();
-    while start.elapsed() < timeout {
-        if let Some(s) = status(dep, deployment) {
-            if pred(&s) {
-                return Some(s);
-            }
-        }
-        // Each `rig status` is a process of its own: poll gently.
-        std::thread::sleep(Duration::from_millis(100));
-    }
-    None
-}
 
 /// The active instance id (ids start at a base of the supervisor's own).
 fn active(dep: &TestDeployment, deployment: &Path) -> u64 {
-    status(dep, deployment).unwrap()["active_controller"]["instance_id"]
+    dep.status(deployment).unwrap()["active_controller"]["instance_id"]
         .as_u64()
         .unwrap()
-}
-
-fn start(dep: &mut TestDeployment, extra: &str) -> PathBuf {
-    let deployment = dep.deployment_file(extra);
-    dep.spawn_rig(&[
-        "up",
-        "--config",
-        deployment.to_str().unwrap(),
-        "--keep-running",
-    ]);
-    let s = wait_status(dep, &deployment, Duration::from_secs(30), |s| {
-        s["mode"] == "damping"
-    });
-    assert!(s.is_some(), "never reached damping\n{}", dep.logs());
-    deployment
 }
 
 fn down(dep: &mut TestDeployment, deployment: &Path) -> Recording {
@@ -71,34 +29,7 @@ fn down(dep: &mut TestDeployment, deployment: &Path) -> Recording {
     );
     let left = dep.leftovers();
     assert!(left.is_empty(), "left behind: {left:?}");
-    let run = std::fs::read_dir(dep.dir.join("runs"))
-        .unwrap()
-        .flatten()
-        .map(|e| e.path())
-        .max()
-        .unwrap();
-    Recording::read(&run.join("recording.mcap")).unwrap()
-}
-
-/// Samples recorded before the shutdown that no DAC write answered.
-fn unanswered(rec: &Recording) -> Vec<u64> {
-    let t_end = rec
-        .topic(topics::EVENT)
-        .find(|m| {
-            m.value["text"]
-                .as_str()
-                .is_some_and(|t| t.contains("shutting down"))
-        })
-        .map_or(u64::MAX, |m| m.log_time_ns);
-    let answered: std::collections::BTreeSet<u64> = rec
-        .topic(topics::ACTUATOR)
-        .map(|m| int(&m.value, "seq"))
-        .collect();
-    rec.topic(topics::SENSOR)
-        .filter(|m| m.log_time_ns < t_end)
-        .map(|m| int(&m.value, "seq"))
-        .filter(|s| !answered.contains(s))
-        .collect()
+    dep.recording().1
 }
 
 #[test]
@@ -117,7 +48,7 @@ fn swap_during_damping_is_bumpless_and_the_vibration_keeps_settling() {
 /// One run; returns false if a stall made a check meaningless (and `last` is not set).
 fn swap_once(attempt: u32, last: bool) -> bool {
     let mut dep = TestDeployment::new(&format!("swp{attempt}x"), |_| {});
-    let deployment = start(&mut dep, "controller = \"lqr-tuned\"");
+    let deployment = dep.start_supervisor("controller = \"lqr-tuned\"");
     let cfg = deployment.to_str().unwrap().to_string();
     let first = active(&dep, &deployment);
     let second = first + 1;
@@ -134,7 +65,7 @@ fn swap_once(attempt: u32, last: bool) -> bool {
         stdout.contains(&format!("switched to instance {second} (h2-tuned)")),
         "{stdout}"
     );
-    let s = status(&dep, &deployment).unwrap();
+    let s = dep.status(&deployment).unwrap();
     assert_eq!(s["active_controller"]["instance_id"], second);
     assert_eq!(s["active_controller"]["controller"], "h2-tuned");
     assert_eq!(
@@ -197,7 +128,11 @@ fn swap_once(attempt: u32, last: bool) -> bool {
         jump - before <= 0.05 * limit,
         "jump {jump} V exceeds the step before ({before} V) by more than 5 % of {limit} V"
     );
-    assert!(unanswered(&rec).is_empty(), "{:?}", unanswered(&rec));
+    assert!(
+        rec.samples_without_dac_write().is_empty(),
+        "{:?}",
+        rec.samples_without_dac_write()
+    );
     // After the switch only the new instance drives the DAC.
     let late_old = applied
         .range(at..)
@@ -255,7 +190,7 @@ fn a_swap_to_an_invalid_design_is_refused_before_any_process_starts() {
     let garbage = dep.dir.join("garbage.design");
     std::fs::write(&garbage, b"not a design").unwrap();
     files.push((garbage, "not a design file"));
-    let deployment = start(&mut dep, "");
+    let deployment = dep.start_supervisor("");
     let cfg = deployment.to_str().unwrap().to_string();
     let first = active(&dep, &deployment);
     for (path, expect) in &files {
@@ -267,7 +202,7 @@ fn a_swap_to_an_invalid_design_is_refused_before_any_process_starts() {
     let out = dep.rig(&["swap", "--controller", "fastest", "--config", &cfg]);
     assert!(!out.status.success());
     assert!(String::from_utf8_lossy(&out.stderr).contains("fastest"));
-    let s = status(&dep, &deployment).unwrap();
+    let s = dep.status(&deployment).unwrap();
     let estimators: Vec<&serde_json::Value> = s["processes"]
         .as_array()
         .unwrap()
@@ -295,7 +230,7 @@ fn sigkill_of_the_new_instance_in_shadow_leaves_the_old_one_in_control() {
     let _serial = tests::serial();
     let mut dep = TestDeployment::new("swkill", |_| {});
     // A long shadow phase (5 s of samples before ready), so the test can kill it in shadow.
-    let deployment = start(&mut dep, "swap_ready_samples = 1000\nswap_timeout_s = 30.0");
+    let deployment = dep.start_supervisor("swap_ready_samples = 1000\nswap_timeout_s = 30.0");
     let cfg = deployment.to_str().unwrap().to_string();
     let first = active(&dep, &deployment);
     let rig = tests::binary("rig");
@@ -306,8 +241,8 @@ fn sigkill_of_the_new_instance_in_shadow_leaves_the_old_one_in_control() {
             .output()
             .unwrap()
     });
-    let s =
-        wait_status(&dep, &deployment, Duration::from_secs(10), |s| {
+    let s = dep
+        .wait_status(&deployment, Duration::from_secs(10), |s| {
             s["swap"]["phase"] == "shadow"
                 && s["processes"].as_array().unwrap().iter().any(|p| {
                     p["instance_id"] == first + 1 && p["heartbeat_age_ms"].as_f64().is_some()
@@ -334,7 +269,7 @@ fn sigkill_of_the_new_instance_in_shadow_leaves_the_old_one_in_control() {
         err.contains("abandoned") && err.contains("before the switch"),
         "{err}"
     );
-    let s = status(&dep, &deployment).unwrap();
+    let s = dep.status(&deployment).unwrap();
     assert_eq!(s["active_controller"]["instance_id"], first);
     assert_eq!(s["mode"], "damping");
     let est = s["processes"]
@@ -349,7 +284,11 @@ fn sigkill_of_the_new_instance_in_shadow_leaves_the_old_one_in_control() {
     );
     std::thread::sleep(Duration::from_millis(500));
     let rec = down(&mut dep, &deployment);
-    assert!(unanswered(&rec).is_empty(), "{:?}", unanswered(&rec));
+    assert!(
+        rec.samples_without_dac_write().is_empty(),
+        "{:?}",
+        rec.samples_without_dac_write()
+    );
     // Instance 1 answered every sample around the kill: no safe action, nothing from 2.
     let around: Vec<(u64, u64)> = rec
         .topic(topics::ACTUATOR)
