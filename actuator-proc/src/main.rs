@@ -103,6 +103,7 @@ fn main() -> Result<()> {
             t_received_ns: t_rx,
             t_dac_written_ns: t,
             applied_v: d.applied_v,
+            compensation_v: d.compensation_v,
             source: d.source,
             saturated: u32::from(d.saturated),
         });

@@ -444,7 +444,29 @@ pub struct Actuation {
     pub dac_code: i32,
     /// The voltage the DAC really outputs (after compensation, saturation, quantization).
     pub applied_v: f64,
+    /// The friction compensation inside `applied_v` (V; 0 outside damping or in the dead band).
+    pub compensation_v: f64,
     pub saturated: bool,
+}
+
+impl Actuation {
+    /// The input the estimator is fed: the applied voltage less the friction compensation.
+    /// The compensation is there to cancel the joint's friction, and the linear model has
+    /// neither; fed to the estimator it is a push the plant never shows, which the estimated
+    /// joint speed follows, which keeps the compensation on: a limit cycle (docs/model.md,
+    /// Section 9). Saturation and DAC rounding stay in: they are real.
+    pub fn estimator_input_v(&self) -> f64 {
+        estimator_input_v(self.applied_v, self.compensation_v)
+    }
+}
+
+/// [`Actuation::estimator_input_v`] from an actuator's report of the two voltages.
+pub fn estimator_input_v(applied_v: f64, compensation_v: f64) -> f64 {
+    if compensation_v.is_finite() {
+        applied_v - compensation_v
+    } else {
+        applied_v
+    }
 }
 
 /// Saturation, friction compensation and DAC quantization: the actuator's law, used by
@@ -476,9 +498,11 @@ impl ActuatorLaw {
         } else {
             0.0
         };
+        let mut compensation_v = 0.0;
         if out.mode == ControlMode::Damping && out.estimated_speed_rad_s.abs() > self.deadband_rad_s
         {
-            u += self.friction_compensation_v * out.estimated_speed_rad_s.signum();
+            compensation_v = self.friction_compensation_v * out.estimated_speed_rad_s.signum();
+            u += compensation_v;
         }
         let saturated = u.abs() > self.limit_v;
         let u = u.clamp(-self.limit_v, self.limit_v);
@@ -490,6 +514,7 @@ impl ActuatorLaw {
         Actuation {
             dac_code: code,
             applied_v: self.scaling.dac_volts(code),
+            compensation_v,
             saturated,
         }
     }

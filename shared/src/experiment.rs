@@ -52,6 +52,19 @@ pub fn preset_design(cfg: &RigConfig, name: &str) -> Result<ControllerDesign, De
     Ok(d)
 }
 
+/// The window at the end of a run over which [`RunResult::residual_tip_m`] is taken (s).
+pub const RESIDUAL_WINDOW_S: f64 = 2.0;
+
+/// The largest excursion of `v` from its mean over its last `n` entries.
+pub fn residual_swing(v: &[f64], n: usize) -> f64 {
+    let tail = &v[v.len().saturating_sub(n)..];
+    if tail.is_empty() {
+        return 0.0;
+    }
+    let mean = tail.iter().sum::<f64>() / tail.len() as f64;
+    tail.iter().map(|x| (x - mean).abs()).fold(0.0, f64::max)
+}
+
 /// The record of one run, one entry per sample.
 #[derive(Debug, Clone, Default, Serialize)]
 pub struct Trace {
@@ -72,6 +85,9 @@ pub struct RunResult {
     pub settling_torque: Option<Settling>,
     pub peak_voltage_v: f64,
     pub saturation_share: f64,
+    /// The tip's largest excursion from its mean over the last [`RESIDUAL_WINDOW_S`] (m): what
+    /// the settling metric cannot see, a small limit cycle or a slow hunt of the joint.
+    pub residual_tip_m: f64,
     #[serde(skip)]
     pub trace: Trace,
 }
@@ -115,13 +131,13 @@ pub fn run(
         let out = ctl.step(t, [theta, tau], applied);
         let act = law.apply(&out);
         plant.write_dac(act.dac_code);
-        applied = act.applied_v;
+        applied = act.estimator_input_v();
         if t >= 0.0 {
             trace.t_s.push(t);
             trace.joint_angle_rad.push(theta);
             trace.tip_deflection_m.push(plant.tip_deflection_m());
             trace.wrist_torque_nm.push(tau);
-            trace.voltage_v.push(applied);
+            trace.voltage_v.push(act.applied_v);
             trace.damping.push(out.mode == ControlMode::Damping);
             saturated += usize::from(act.saturated);
         }
@@ -141,6 +157,10 @@ pub fn run(
         settling_torque: settling_time(&trace.t_s, &torque_vib, 0.25, 0.05),
         peak_voltage_v: trace.voltage_v.iter().fold(0.0_f64, |m, v| m.max(v.abs())),
         saturation_share: saturated as f64 / samples as f64,
+        residual_tip_m: residual_swing(
+            &trace.tip_deflection_m,
+            (RESIDUAL_WINDOW_S / ts).round() as usize,
+        ),
         trace,
     })
 }

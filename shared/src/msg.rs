@@ -80,7 +80,7 @@ pub struct ControlCommand {
 /// What actuator-proc did with a sample, published once per DAC write.
 #[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend, serde::Serialize)]
 #[repr(C)]
-#[type_name("rig_ActuatorStatus_v1")]
+#[type_name("rig_ActuatorStatus_v2")]
 pub struct ActuatorStatus {
     pub seq: u64,
     /// Instance whose command was applied (0 if none).
@@ -90,6 +90,8 @@ pub struct ActuatorStatus {
     pub t_dac_written_ns: u64,
     /// The voltage the DAC outputs now (V).
     pub applied_v: f64,
+    /// The friction compensation inside `applied_v` (V); the estimator is fed the difference.
+    pub compensation_v: f64,
     /// [`source`] of the value.
     pub source: u32,
     pub saturated: u32,

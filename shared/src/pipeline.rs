@@ -4,7 +4,8 @@
 
 use crate::config::RigConfig;
 use crate::control::{
-    ActuatorLaw, ControlMode, ControlOutput, ControllerError, CubicMove, JointController,
+    estimator_input_v, ActuatorLaw, ControlMode, ControlOutput, ControllerError, CubicMove,
+    JointController,
 };
 use crate::msg::{
     flags, source, ActuatorStatus, ControlCommand, RigMode, SensorSample, SupervisorState,
@@ -111,16 +112,19 @@ pub struct EstimatorStage {
     first_t_ns: Option<u64>,
     tare_sum: f64,
     tare_n: u32,
+    /// The voltage actuator-proc reports on the DAC (bumpless transfer starts from it).
     applied_v: f64,
+    /// That voltage less its friction compensation: what the estimator is fed.
+    input_v: f64,
     setpoint_rad: f64,
     last_angle: f64,
     last_torque: f64,
     law: ActuatorLaw,
     last_seq: Option<u64>,
     last_t_ns: u64,
-    /// What actuator-proc will apply for our last command (the same law), used when its
-    /// status for that sample has not arrived in time.
-    predicted_applied_v: f64,
+    /// The estimator input of what actuator-proc will apply for our last command (the same
+    /// law), used when its status for that sample has not arrived in time.
+    predicted_input_v: f64,
     status_seq: Option<u64>,
     period_ns: u64,
     /// Under a supervisor: time is the sample clock itself, moves and modes come from its
@@ -159,13 +163,14 @@ impl EstimatorStage {
             tare_sum: 0.0,
             tare_n: 0,
             applied_v: 0.0,
+            input_v: 0.0,
             setpoint_rad: motion.end_rad,
             last_angle: 0.0,
             last_torque: 0.0,
             law: ActuatorLaw::new(cfg),
             last_seq: None,
             last_t_ns: 0,
-            predicted_applied_v: 0.0,
+            predicted_input_v: 0.0,
             status_seq: None,
             period_ns: (1e9 / cfg.model.sample_rate_hz) as u64,
             supervised: false,
@@ -269,19 +274,21 @@ impl EstimatorStage {
         }
         if st.applied_v.is_finite() {
             self.applied_v = st.applied_v;
+            self.input_v = estimator_input_v(st.applied_v, st.compensation_v);
             self.status_seq = Some(st.seq);
         }
     }
 
-    /// The voltage that acted since our previous sample: actuator-proc's report for it if it
-    /// came, else what the actuator law makes of our own command for it.
-    fn applied_since_last(&self) -> f64 {
+    /// The estimator input since our previous sample (the applied voltage less its friction
+    /// compensation): actuator-proc's report for it if it came, else what the actuator law
+    /// makes of our own command for it.
+    fn input_since_last(&self) -> f64 {
         match (self.last_seq, self.status_seq) {
-            (Some(last), Some(st)) if st == last => self.applied_v,
+            (Some(last), Some(st)) if st == last => self.input_v,
             // Our own command drove the DAC: the law's answer to it. Someone else's (a shadow
             // instance, a safe hold): the newest report is all there is.
-            (Some(_), _) if self.was_applied => self.predicted_applied_v,
-            _ => self.applied_v,
+            (Some(_), _) if self.was_applied => self.predicted_input_v,
+            _ => self.input_v,
         }
     }
 
@@ -351,7 +358,7 @@ impl EstimatorStage {
         } else {
             1
         };
-        let u_prev = self.applied_since_last();
+        let u_prev = self.input_since_last();
         let y = usable(s).then_some([self.last_angle, self.last_torque]);
         let mut out: ControlOutput = self.ctl.step_with(t, y, u_prev, periods);
         if self.supervised {
@@ -378,7 +385,7 @@ impl EstimatorStage {
                 ControlMode::Damping => RigMode::Damping,
             };
         }
-        self.predicted_applied_v = self.law.apply(&out).applied_v;
+        self.predicted_input_v = self.law.apply(&out).estimator_input_v();
         self.last_seq = Some(s.seq);
         self.last_t_ns = s.t_sample_ns;
         let innovation = self.ctl.damping().map_or(0.0, |d| {
@@ -407,6 +414,8 @@ pub struct Decision {
     pub seq: u64,
     pub dac_code: i32,
     pub applied_v: f64,
+    /// The friction compensation inside `applied_v` (V).
+    pub compensation_v: f64,
     pub source: u32,
     pub saturated: bool,
     pub instance_id: u64,
@@ -586,6 +595,7 @@ impl ActuatorStage {
             seq: c.seq,
             dac_code: a.dac_code,
             applied_v: a.applied_v,
+            compensation_v: a.compensation_v,
             source: source::CONTROLLER,
             saturated: a.saturated,
             instance_id: c.instance_id,
@@ -633,6 +643,7 @@ impl ActuatorStage {
                 seq,
                 dac_code: self.law.scaling.dac_code(0.0),
                 applied_v: 0.0,
+                compensation_v: 0.0,
                 source: source::ZERO,
                 saturated: false,
                 instance_id: 0,
@@ -650,6 +661,7 @@ impl ActuatorStage {
             seq,
             dac_code: a.dac_code,
             applied_v: a.applied_v,
+            compensation_v: a.compensation_v,
             source: source::SAFE_HOLD,
             saturated: a.saturated,
             instance_id: 0,
@@ -664,6 +676,7 @@ impl ActuatorStage {
             seq: 0,
             dac_code: self.law.scaling.dac_code(0.0),
             applied_v: 0.0,
+            compensation_v: 0.0,
             source: source::ZERO,
             saturated: false,
             instance_id: 0,

@@ -90,20 +90,47 @@ fn settle(cfg: &RigConfig, preset: Option<&str>, m: f64) -> f64 {
     }
 }
 
-/// The paper's qualitative result that this model reproduces: H2 settles far sooner than PD in
-/// every payload case, and, with 100 g, H2 beats LQR and PD. (Where it does not — lqr-paper in
-/// the nominal case — is documented in docs/model.md and the issue notes.)
+/// The paper's qualitative result, as far as this model reproduces it: in the nominal case H2
+/// settles before LQR and LQR before PD; H2 settles sooner than PD in every payload case. (The
+/// paper's collapse of LQR at 100 g does not reproduce: docs/model.md, Section 9.)
 #[test]
-fn paper_presets_h2_beats_pd_everywhere_and_lqr_at_100g() {
+fn paper_presets_nominal_ordering_and_h2_beats_pd_everywhere() {
     let cfg = RigConfig::paper();
-    for m in [0.0, 30.0, 60.0, 100.0] {
+    let pd = settle(&cfg, None, 0.0);
+    let lqr = settle(&cfg, Some("lqr-paper"), 0.0);
+    let h2 = settle(&cfg, Some("h2-paper"), 0.0);
+    assert!(h2 < lqr && lqr < pd, "0 g: h2 {h2}, lqr {lqr}, pd {pd}");
+    for m in [30.0, 60.0, 100.0] {
         let pd = settle(&cfg, None, m);
         let h2 = settle(&cfg, Some("h2-paper"), m);
         assert!(h2 < pd, "{m} g: h2 {h2} vs pd {pd}");
     }
-    let lqr = settle(&cfg, Some("lqr-paper"), 100.0);
-    let h2 = settle(&cfg, Some("h2-paper"), 100.0);
-    assert!(h2 < lqr, "100 g: h2 {h2} vs lqr {lqr}");
+}
+
+/// The friction compensation must not start a limit cycle: with the estimator fed the applied
+/// voltage less the compensation, the beam comes to rest at every payload (before, both LQR
+/// presets ended in a ±25–50 mm cycle at 2–4 Hz). lqr-tuned's input-disturbance model acts as
+/// integral action and hunts slowly against the static friction (±5–6 mm of tip, from the
+/// joint's motion): it gets the looser bound.
+#[test]
+fn no_preset_ends_in_a_friction_limit_cycle() {
+    let cfg = RigConfig::paper();
+    for preset in shared::experiment::PRESETS {
+        let d = preset_design(&cfg, preset).unwrap();
+        let bound = if preset == "lqr-tuned" { 10e-3 } else { 2e-3 };
+        for m in [0.0, 30.0, 60.0, 100.0] {
+            let swing = run(&cfg, Some(&d), m, 5).unwrap().residual_tip_m;
+            println!(
+                "{preset} {m} g: last 2 s, tip within ±{:.2} mm",
+                swing * 1e3
+            );
+            assert!(
+                swing < bound,
+                "{preset}, {m} g: the tip still swings ±{:.1} mm in the last 2 s",
+                swing * 1e3
+            );
+        }
+    }
 }
 
 /// Beyond the paper: one fixed preset settles within 30 % of the PD-alone time in every

@@ -151,3 +151,45 @@ fn supervised_estimator_follows_the_move_and_takes_the_tare_it_is_given() {
     let c = next.on_sample(&sample(201, 0.9), 0);
     assert!(c.u_request_v.is_finite());
 }
+
+/// The estimator is fed the applied voltage less its friction compensation, whichever way the
+/// voltage reached it: a report with 1.0 V of which 0.116 V compensation drives it exactly as
+/// a report of 0.884 V without any.
+#[test]
+fn estimator_is_fed_the_applied_voltage_less_the_compensation() {
+    let cfg = RigConfig::paper();
+    let d = preset_design(&cfg, "h2-paper").unwrap();
+    let mut with = EstimatorStage::new(&cfg, Some(&d), 1).unwrap();
+    let mut without = EstimatorStage::new(&cfg, Some(&d), 1).unwrap();
+    let mut plain = EstimatorStage::new(&cfg, Some(&d), 1).unwrap();
+    for seq in 1..200u64 {
+        let s = sample(seq, 1e-3 * (seq as f64 * 0.1).sin());
+        let a = with.on_sample(&s, s.t_sample_ns);
+        let b = without.on_sample(&s, s.t_sample_ns);
+        let c = plain.on_sample(&s, s.t_sample_ns);
+        let x = |c: &shared::msg::ControlCommand| (c.u_request_v, c.estimated_speed_rad_s);
+        assert_eq!(x(&a), x(&b), "seq {seq}");
+        if seq > 1 {
+            assert_ne!(
+                a.estimated_speed_rad_s, c.estimated_speed_rad_s,
+                "seq {seq}: the report must count"
+            );
+        }
+        with.on_status(&ActuatorStatus {
+            seq,
+            applied_v: 1.0,
+            compensation_v: 0.116,
+            ..Default::default()
+        });
+        without.on_status(&ActuatorStatus {
+            seq,
+            applied_v: 1.0 - 0.116,
+            ..Default::default()
+        });
+        plain.on_status(&ActuatorStatus {
+            seq,
+            applied_v: 1.0,
+            ..Default::default()
+        });
+    }
+}

@@ -3,7 +3,9 @@
 use anyhow::{anyhow, Result};
 use serde_json::json;
 use shared::config::RigConfig;
-use shared::experiment::{paper_table6, paper_table7, run_grid, ExperimentReport, PRESETS};
+use shared::experiment::{
+    paper_table6, paper_table7, run_grid, ExperimentReport, PRESETS, RESIDUAL_WINDOW_S,
+};
 use std::path::Path;
 
 pub fn experiment(
@@ -64,6 +66,7 @@ fn to_json(r: &ExperimentReport, elapsed: f64) -> serde_json::Value {
             "settling_torque_s": s.settling_torque.map(|x| x.seconds),
             "peak_voltage": s.peak_voltage_v,
             "saturation_share": s.saturation_share,
+            "residual_tip_m": s.residual_tip_m,
             "paper_settling_s": paper_table7(&s.controller, s.added_mass_g),
         })).collect::<Vec<_>>(),
         "frequencies": r.frequencies.iter().map(|f| json!({
@@ -162,6 +165,20 @@ fn print_tables(cfg: &RigConfig, r: &ExperimentReport) {
             print!("{cell:>22}");
         }
         println!();
+    }
+    println!(
+        "\nResidual: the tip's largest swing about its mean over the last {RESIDUAL_WINDOW_S} s (mm)"
+    );
+    let names: Vec<&str> = std::iter::once("pd").chain(PRESETS).collect();
+    for name in names {
+        let cells = masses.iter().map(|m| {
+            r.settling
+                .iter()
+                .find(|s| s.controller == name && s.added_mass_g == *m)
+                .map(|s| format!("{:.2}", s.residual_tip_m * 1e3))
+                .unwrap_or_default()
+        });
+        row(name, cells, 22);
     }
 }
 

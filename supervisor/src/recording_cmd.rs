@@ -72,9 +72,16 @@ pub fn live_run(rec: &Recording, controller: &str, added_mass_g: f64) -> Result<
             trace.t_s.len()
         );
     }
+    let t_end = trace.t_s.last().copied().unwrap_or(0.0);
+    let window = trace
+        .t_s
+        .iter()
+        .filter(|&&t| t >= t_end - shared::experiment::RESIDUAL_WINDOW_S)
+        .count();
     Ok(RunResult {
         controller: controller.to_string(),
         added_mass_g,
+        residual_tip_m: shared::experiment::residual_swing(&trace.tip_deflection_m, window),
         settling: tip_settling(&trace.t_s, &trace.tip_deflection_m),
         settling_torque: None,
         peak_voltage_v: peak,
