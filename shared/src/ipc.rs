@@ -216,6 +216,7 @@ impl Deployment {
             }
             CallbackProgression::Continue
         });
+        cleaned += self.remove_unmonitored_dead_nodes();
         for id in half_cleaned {
             let nodes = std::path::Path::new(&self.root_path).join("nodes");
             let _ = std::fs::remove_dir_all(nodes.join(id.to_string()));
@@ -226,6 +227,47 @@ impl Deployment {
             cleaned += 1;
         }
         cleaned
+    }
+
+    /// Node folders with no monitor file whose process is gone: a process SIGKILLed while its
+    /// node was being created (the details written, the monitor not yet). iceoryx2 lists no
+    /// such node, so its dead-node cleanup never reaches it. A live process creating its node
+    /// right now is left alone, as is a pid that now belongs to someone else.
+    fn remove_unmonitored_dead_nodes(&self) -> usize {
+        let nodes = std::path::Path::new(&self.root_path).join("nodes");
+        let Ok(entries) = std::fs::read_dir(&nodes) else {
+            return 0;
+        };
+        let mut removed = 0;
+        for entry in entries.flatten() {
+            let path = entry.path();
+            if !path.is_dir() {
+                continue;
+            }
+            let id = entry.file_name().to_string_lossy().into_owned();
+            if nodes
+                .join(format!("{}{id}.node_monitor", self.prefix))
+                .exists()
+            {
+                continue;
+            }
+            let details = path.join(format!("{}node.details", self.prefix));
+            let Ok(text) = std::fs::read_to_string(&details) else {
+                continue;
+            };
+            let pid = text
+                .lines()
+                .find_map(|l| l.strip_prefix("process = "))
+                .and_then(|v| v.trim().parse::<i32>().ok())
+                .and_then(rustix::process::Pid::from_raw);
+            let Some(pid) = pid else { continue };
+            if rustix::process::test_kill_process(pid) == Err(rustix::io::Errno::SRCH)
+                && std::fs::remove_dir_all(&path).is_ok()
+            {
+                removed += 1;
+            }
+        }
+        removed
     }
 }
 

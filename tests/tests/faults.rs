@@ -37,7 +37,14 @@ fn every_fault_class_is_survived() {
             c["max_tip_m"].as_f64().unwrap()
         );
     }
-    assert!(out.status.success(), "lost trials: {:#}", v["lost"]);
+    assert!(
+        out.status.success(),
+        "lost trials: {:#}; unannotated recording gaps: {}; files left: {:#}\n{}",
+        v["lost"],
+        v["recording_gaps_unannotated"],
+        v["leftover_files"],
+        String::from_utf8_lossy(&out.stderr)
+    );
     let classes = v["classes"].as_array().unwrap();
     assert_eq!(classes.len(), n, "every class ran");
     for c in classes {
