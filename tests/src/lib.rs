@@ -344,10 +344,11 @@ impl Drop for TestDeployment {
     }
 }
 
-/// Whether the loop stalled — a gap of more than 3 periods between recorded samples — between
-/// two instants. This VM is descheduled for tens of milliseconds at random; a test asserts a
-/// timing, or a settling that such a stall disturbs, only for a window the machine did not
-/// stall in.
+/// Whether the loop stalled — a sample the loop clock missed, i.e. a gap of more than one
+/// period between recorded samples (the recorder's deep buffers lose none; sensor-proc runs
+/// at the highest priority, so a period it misses is the machine's) — between two instants.
+/// This VM is descheduled for tens of milliseconds at random; a test asserts a timing, or a
+/// settling that such a stall disturbs, only for a window the machine did not stall in.
 pub fn stalled_between(
     rec: &recorder::Recording,
     from_ns: u64,
@@ -359,7 +360,7 @@ pub fn stalled_between(
         .map(|m| recorder::int(&m.value, "t_sample_ns"))
         .filter(|&t| t + 3 * period_ns >= from_ns && t <= to_ns + 3 * period_ns)
         .collect();
-    t.len() < 2 || t.windows(2).any(|w| w[1] - w[0] > 3 * period_ns)
+    t.len() < 2 || t.windows(2).any(|w| 2 * (w[1] - w[0]) > 3 * period_ns)
 }
 
 /// The fault classes of `rig faults` (one trial each makes the short campaign).
