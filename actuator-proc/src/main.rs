@@ -97,15 +97,10 @@ fn main() -> Result<()> {
             let _ = hist.record((t - t_sample).max(1));
         }
         let _ = status.send_copy(ActuatorStatus {
-            seq: d.seq,
-            instance_id: d.instance_id,
             t_sample_ns: t_sample,
             t_received_ns: t_rx,
             t_dac_written_ns: t,
-            applied_v: d.applied_v,
-            compensation_v: d.compensation_v,
-            source: d.source,
-            saturated: u32::from(d.saturated),
+            ..d.status()
         });
         let _ = status_event.notify();
         t

@@ -431,7 +431,7 @@ impl RigConfig {
                 lqr: LqrConfig {
                     q_output: [1e5, 2e4],
                     r: 3.2,
-                    process_noise: [1e-8, 1e-6, 1e-4, 1.0],
+                    process_noise: [1e-8, 1e-6, 1e-4, 1e-4],
                     measurement_noise: [1e-9, 4e-6],
                     input_disturbance: 1.0,
                 },

@@ -4,7 +4,7 @@
 //!
 //! Lifecycle: `new` (validates, allocates) → `step` (real-time: never allocates, never panics)
 //! → drop. A controller sees only y = [encoder angle, wrist torque] and the voltage actually
-//! applied, never the plant's state.
+//! applied (less the friction compensation, [`estimator_input_v`]), never the plant's state.
 
 use crate::config::RigConfig;
 use crate::design::spectral_radius;

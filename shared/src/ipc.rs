@@ -229,10 +229,11 @@ impl Deployment {
         cleaned
     }
 
-    /// Node folders with no monitor file whose process is gone: a process SIGKILLed while its
-    /// node was being created (the details written, the monitor not yet). iceoryx2 lists no
-    /// such node, so its dead-node cleanup never reaches it. A live process creating its node
-    /// right now is left alone, as is a pid that now belongs to someone else.
+    /// Node folders with no monitor state file whose process is gone: a process SIGKILLed while
+    /// its node was being created (the details written, the monitor not yet, or only part of
+    /// it). iceoryx2 lists no such node, so its dead-node cleanup never reaches it. A live
+    /// process creating its node right now is left alone, as is a pid that now belongs to
+    /// someone else. Assumes one pid namespace for the processes sharing a root path.
     fn remove_unmonitored_dead_nodes(&self) -> usize {
         let nodes = std::path::Path::new(&self.root_path).join("nodes");
         let Ok(entries) = std::fs::read_dir(&nodes) else {
@@ -259,11 +260,18 @@ impl Deployment {
                 .lines()
                 .find_map(|l| l.strip_prefix("process = "))
                 .and_then(|v| v.trim().parse::<i32>().ok())
+                .filter(|&p| p > 0)
                 .and_then(rustix::process::Pid::from_raw);
             let Some(pid) = pid else { continue };
             if rustix::process::test_kill_process(pid) == Err(rustix::io::Errno::SRCH)
                 && std::fs::remove_dir_all(&path).is_ok()
             {
+                // The monitor is made of three files, the state file last: a kill can land
+                // after the others.
+                let stem = format!("{}{id}.node_monitor", self.prefix);
+                for suffix in ["_context", "_owner_lock"] {
+                    let _ = std::fs::remove_file(nodes.join(format!("{stem}{suffix}")));
+                }
                 removed += 1;
             }
         }

@@ -266,7 +266,8 @@ impl EstimatorStage {
         &mut self.ctl
     }
 
-    /// The voltage actuator-proc reports as applied (fed to the estimator). Real-time: yes.
+    /// The voltage actuator-proc reports as applied, and the friction compensation inside it
+    /// (the estimator is fed the difference). Real-time: yes.
     pub fn on_status(&mut self, st: &ActuatorStatus) {
         // seq 0 are 0 V keep-alives that answer no sample; older statuses are history.
         if st.seq == 0 || self.status_seq.is_some_and(|q| st.seq < q) {
@@ -419,6 +420,22 @@ pub struct Decision {
     pub source: u32,
     pub saturated: bool,
     pub instance_id: u64,
+}
+
+impl Decision {
+    /// The status actuator-proc publishes for this write (the timestamps are the caller's).
+    /// Real-time: yes.
+    pub fn status(&self) -> ActuatorStatus {
+        ActuatorStatus {
+            seq: self.seq,
+            instance_id: self.instance_id,
+            applied_v: self.applied_v,
+            compensation_v: self.compensation_v,
+            source: self.source,
+            saturated: u32::from(self.saturated),
+            ..ActuatorStatus::default()
+        }
+    }
 }
 
 /// actuator-proc's logic: accept the active instance's command for the newest sample only,

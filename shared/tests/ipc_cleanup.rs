@@ -31,9 +31,16 @@ fn a_node_killed_mid_creation_is_removed_and_a_live_one_kept() {
     let dead_pid = child.id();
     child.wait().unwrap();
     let dead = node_dir(&root, "cleanup_", "111", dead_pid);
+    // Killed after the monitor's context file, before its state file.
+    let context = root.join("nodes").join("cleanup_111.node_monitor_context");
+    std::fs::write(&context, b"").unwrap();
     let live = node_dir(&root, "cleanup_", "222", std::process::id());
     assert!(dep.clean_dead_nodes() >= 1);
     assert!(!dead.exists(), "the dead node's folder is still there");
+    assert!(
+        !context.exists(),
+        "the dead node's monitor context is still there"
+    );
     assert!(live.exists(), "a live process's node was removed");
     let _ = std::fs::remove_dir_all(&root);
 }

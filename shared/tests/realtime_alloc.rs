@@ -48,7 +48,6 @@ static TURN: std::sync::Mutex<()> = std::sync::Mutex::new(());
 fn each_process_step_allocates_nothing() {
     let _turn = TURN.lock().unwrap_or_else(|e| e.into_inner());
     ALLOCATIONS.store(0, Ordering::SeqCst);
-    use shared::msg::ActuatorStatus;
     use shared::pipeline::{ActuatorStage, EstimatorStage, SensorStage};
     use shared::rig_io::RawReading;
     let cfg = RigConfig::paper();
@@ -78,12 +77,7 @@ fn each_process_step_allocates_nothing() {
         if let Some(d) = decision {
             plant.write_dac(d.dac_code);
             writes += 1;
-            estimator.on_status(&ActuatorStatus {
-                seq: d.seq,
-                applied_v: d.applied_v,
-                source: d.source,
-                ..Default::default()
-            });
+            estimator.on_status(&d.status());
         }
         plant.advance(0.005);
     }
@@ -127,7 +121,7 @@ fn one_loop_iteration_allocates_nothing() {
         let out = ctl.step(t, y, applied);
         let act = law.apply(&out);
         plant.write_dac(act.dac_code);
-        applied = act.applied_v;
+        applied = act.estimator_input_v();
         damping_steps += usize::from(out.mode == ControlMode::Damping);
         if n == 1000 {
             plant.strike(0.5, cfg.beam.length_m);
@@ -157,7 +151,7 @@ fn supervised_steps_and_heartbeats_allocate_nothing() {
     let _turn = TURN.lock().unwrap_or_else(|e| e.into_inner());
     ALLOCATIONS.store(0, Ordering::SeqCst);
     use shared::health::{with_latency, HeartbeatClock};
-    use shared::msg::{process_kind, ActuatorStatus, RigMode, SupervisorState};
+    use shared::msg::{process_kind, RigMode, SupervisorState};
     use shared::pipeline::{ActuatorStage, EstimatorStage, SensorStage};
     let cfg = RigConfig::paper();
     let design = preset_design(&cfg, "h2-tuned").unwrap();
@@ -225,12 +219,7 @@ fn supervised_steps_and_heartbeats_allocate_nothing() {
             plant.write_dac(d.dac_code);
             writes += 1;
             let _ = hist.record(30_000 + n);
-            est.on_status(&ActuatorStatus {
-                seq: d.seq,
-                applied_v: d.applied_v,
-                source: d.source,
-                ..Default::default()
-            });
+            est.on_status(&d.status());
         }
         for b in &mut beats {
             if let Some(hb) = b.due(t) {

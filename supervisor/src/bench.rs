@@ -254,11 +254,7 @@ pub fn latency(rate_hz: f64, seconds: f64, as_json: bool) -> Result<()> {
         if let Some(d) = actuator.on_command(&cmd) {
             plant.write_dac(d.dac_code);
             let _ = base.record((shared::rt::now_ns() - tick.deadline_ns).max(1));
-            estimator.on_status(&ActuatorStatus {
-                seq: d.seq,
-                applied_v: d.applied_v,
-                ..Default::default()
-            });
+            estimator.on_status(&d.status());
         }
         let _ = base_jitter.record((tick.woke_ns - tick.deadline_ns).max(1));
         plant.advance(1.0 / rate_hz);

@@ -96,6 +96,9 @@ fn run(
             }
         }
     }
+    // Let the last switch happen and the rig run on under the new instance before the
+    // shutdown, so that the last switch is measured like the others (not the shutdown's OFF).
+    std::thread::sleep(Duration::from_millis(300));
     let s = status(dep).ok_or_else(|| anyhow!("no status after the swaps"))?;
     let estimators = s["processes"]
         .as_array()

@@ -339,20 +339,35 @@ fn twenty_swaps_in_a_row_miss_no_update_and_leak_nothing() {
     let measured = v["switches"].as_array().unwrap().len() as u64;
     assert_eq!(measured + v["switches_unmeasured"].as_u64().unwrap(), 20);
     assert!(measured >= 15, "{measured} switches measured");
-    // At each switch sample the new instance drives the DAC, or — when its command came late
-    // because the VM stalled — the actuator's own deadline action (instance 0); never the old one.
+    // At each switch sample the new instance drives the DAC — never the old one. The one
+    // excuse is timing: the new instance's command for that sample came after the actuator's
+    // deadline (it was descheduled), or the loop itself missed periods there; then the
+    // actuator's own deadline action (instance 0) answered it.
+    let rec = Recording::read(Path::new(v["recording"].as_str().unwrap())).unwrap();
+    let period_ns = (1e9 / dep.cfg.model.sample_rate_hz) as u64;
+    let deadline_ns = (dep.cfg.deployment.command_deadline_s * 1e9) as u64;
     for j in v["switches"].as_array().unwrap() {
+        let (seq, to) = (
+            j["seq"].as_u64().unwrap(),
+            j["to_instance"].as_u64().unwrap(),
+        );
         let applied = j["applied_instance"].as_u64().unwrap();
+        if applied == to {
+            continue;
+        }
+        assert_eq!(applied, 0, "switch {j}: applied by instance {applied}");
+        let late = rec.topic(topics::COMMAND).any(|m| {
+            int(&m.value, "seq") == seq
+                && int(&m.value, "instance_id") == to
+                && int(&m.value, "t_published_ns") > int(&m.value, "t_sample_ns") + deadline_ns
+        });
+        let t = seq * period_ns;
         assert!(
-            applied == j["to_instance"].as_u64().unwrap() || applied == 0,
-            "switch {j}: applied by instance {applied}"
+            late || stalled_between(&rec, t - 10 * period_ns, t + 10 * period_ns, period_ns),
+            "switch {j}: the new instance's command was on time (or absent) and the loop did \
+             not stall, yet the actuator answered with its deadline action"
         );
     }
-    let by_new = v["switches_applied_by_the_new_instance"].as_u64().unwrap();
-    assert!(
-        2 * by_new > measured,
-        "{by_new} of {measured} by the new instance"
-    );
     assert_eq!(v["missed_updates"], 0);
     assert!(v["processes_left_running"].as_array().unwrap().is_empty());
     assert!(v["leftover_files"].as_array().unwrap().is_empty());
