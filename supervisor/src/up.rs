@@ -146,6 +146,9 @@ struct Ipc {
     server: ipc::OperatorServer,
 }
 
+/// Samples between a swap's switch and the old instance's stop (100 ms at 200 Hz).
+const RETIRE_AFTER_SAMPLES: u64 = 20;
+
 pub struct Supervisor {
     dep: Deployment,
     cfg: RigConfig,
@@ -154,6 +157,8 @@ pub struct Supervisor {
     has_design: bool,
     ipc: Option<Ipc>,
     swap: Option<Swap>,
+    /// The instance a swap replaced, and the sample from which it is stopped.
+    retiring: Option<(u64, u64)>,
     swaps: Vec<SwapRecord>,
     next_swap_id: u64,
     criteria: Criteria,
@@ -322,6 +327,7 @@ impl Supervisor {
             has_design,
             ipc: Some(ipc),
             swap: None,
+            retiring: None,
             swaps: Vec::new(),
             next_swap_id: 1,
             state,
@@ -1049,6 +1055,32 @@ impl Supervisor {
             .push(sw.record(format!("abandoned: {why}"), None));
     }
 
+    /// Stops an estimator instance a swap replaced: demoted to SCHED_OTHER, so that its exit
+    /// competes with no real-time process, then SIGTERM.
+    fn stop_retired(&mut self, instance: u64) {
+        let Some(p) = self
+            .procs
+            .iter()
+            .find(|p| p.name == "estimator-proc" && p.instance == instance)
+        else {
+            return;
+        };
+        let Some(pid) = p
+            .child
+            .as_ref()
+            .and_then(|c| rustix::process::Pid::from_raw(c.id() as i32))
+        else {
+            return;
+        };
+        let param = libc::sched_param { sched_priority: 0 };
+        // SAFETY: sched_setscheduler(2) on our own child's pid with a valid parameter block;
+        // lowering a policy needs no privilege, and a failure leaves it as it was.
+        unsafe {
+            libc::sched_setscheduler(pid.as_raw_nonzero().get(), libc::SCHED_OTHER, &param);
+        }
+        let _ = rustix::process::kill_process(pid, rustix::process::Signal::TERM);
+    }
+
     /// Feeds the swap's readiness from the command stream, schedules the switch at a sample
     /// boundary when ready, commits it when that sample has passed, and gives up on time.
     fn swap_tick(&mut self) {
@@ -1061,6 +1093,12 @@ impl Supervisor {
         let crit = self.criteria;
         let newest_seq = self.last_sample.map(|s| s.seq);
         let period_ns = (1e9 / self.cfg.model.sample_rate_hz) as u64;
+        if let (Some((old, from)), Some(seq)) = (self.retiring, newest_seq) {
+            if seq >= from {
+                self.retiring = None;
+                self.stop_retired(old);
+            }
+        }
         let Some(sw) = self.swap.as_mut() else {
             return;
         };
@@ -1097,20 +1135,18 @@ impl Supervisor {
                         sw.id, sw.new_instance, sw.to_controller, sw.old_instance
                     ),
                 );
+                // Not at once: the old instance's exit (unmapping its locked memory) takes a
+                // core for milliseconds, and at the same real-time priority as the new
+                // instance it would delay the new instance's first commands. It is stopped
+                // 20 samples later, demoted to normal scheduling first.
                 if let Some(p) = self
                     .procs
                     .iter_mut()
                     .find(|p| p.name == "estimator-proc" && p.instance == sw.old_instance)
                 {
                     p.retired = true;
-                    let pid = p
-                        .child
-                        .as_ref()
-                        .and_then(|c| rustix::process::Pid::from_raw(c.id() as i32));
-                    if let Some(pid) = pid {
-                        let _ = rustix::process::kill_process(pid, rustix::process::Signal::TERM);
-                    }
                 }
+                self.retiring = Some((sw.old_instance, at + RETIRE_AFTER_SAMPLES));
             }
             (None, _) if now_ns().saturating_sub(sw.requested_ns) > crit.timeout_ns => {
                 let why = format!(

@@ -344,23 +344,38 @@ impl Drop for TestDeployment {
     }
 }
 
-/// Whether the loop stalled — a sample the loop clock missed, i.e. a gap of more than one
-/// period between recorded samples (the recorder's deep buffers lose none; sensor-proc runs
-/// at the highest priority, so a period it misses is the machine's) — between two instants.
-/// This VM is descheduled for tens of milliseconds at random; a test asserts a timing, or a
-/// settling that such a stall disturbs, only for a window the machine did not stall in.
+/// Whether the loop stalled between two instants: sensor-proc, at the highest priority, woke
+/// more than a period late for a sample, or missed a period (a gap of more than one period
+/// between recorded samples, the gap reaching into the window from either side; the
+/// recorder's deep buffers lose none). Such a stall is the machine's. This VM is descheduled
+/// for tens of milliseconds at random; a test asserts a timing, or a settling that such a
+/// stall disturbs, only for a window the machine did not stall in.
 pub fn stalled_between(
     rec: &recorder::Recording,
     from_ns: u64,
     to_ns: u64,
     period_ns: u64,
 ) -> bool {
-    let t: Vec<u64> = rec
+    let mut t: Vec<(u64, u64)> = rec
         .topic(recorder::topics::SENSOR)
-        .map(|m| recorder::int(&m.value, "t_sample_ns"))
-        .filter(|&t| t + 3 * period_ns >= from_ns && t <= to_ns + 3 * period_ns)
+        .map(|m| {
+            (
+                recorder::int(&m.value, "t_sample_ns"),
+                recorder::int(&m.value, "t_woke_ns"),
+            )
+        })
         .collect();
-    t.len() < 2 || t.windows(2).any(|w| 2 * (w[1] - w[0]) > 3 * period_ns)
+    t.sort_unstable();
+    let inside = |ts: u64| ts + 3 * period_ns >= from_ns && ts <= to_ns + 3 * period_ns;
+    let late = t
+        .iter()
+        .any(|&(ts, woke)| inside(ts) && woke.saturating_sub(ts) > period_ns);
+    let gap = t.windows(2).any(|w| {
+        let (a, b) = (w[0].0, w[1].0);
+        b + 3 * period_ns >= from_ns && a <= to_ns + 3 * period_ns && 2 * (b - a) > 3 * period_ns
+    });
+    let seen = t.iter().filter(|&&(ts, _)| inside(ts)).count();
+    seen < 2 || late || gap
 }
 
 /// The fault classes of `rig faults` (one trial each makes the short campaign).

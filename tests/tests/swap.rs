@@ -111,6 +111,11 @@ fn swap_once(attempt: u32, last: bool) -> bool {
         return false;
     }
     let (u0, by, src) = applied[&at];
+    if (by, src) != (second, u64::from(source::CONTROLLER)) && stalled && !last {
+        // The machine stalled at the switch and the actuator's deadline action answered the
+        // switch sample: the transfer cannot be judged in this run.
+        return false;
+    }
     assert_eq!(
         (by, src),
         (second, u64::from(source::CONTROLLER)),
@@ -371,10 +376,22 @@ fn twenty_swaps_in_a_row_miss_no_update_and_leak_nothing() {
     assert_eq!(v["missed_updates"], 0);
     assert!(v["processes_left_running"].as_array().unwrap().is_empty());
     assert!(v["leftover_files"].as_array().unwrap().is_empty());
+    // Bumpless: at every switch the new instance answered, the voltage steps no more than it
+    // did the sample before, within 5 % of the limit. (A switch sample the deadline action
+    // answered, excused above, is the watchdog's output, not a transfer.)
+    let limit = v["voltage_limit_v"].as_f64().unwrap();
+    let by_new: Vec<&serde_json::Value> = v["switches"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .filter(|j| j["applied_instance"] == j["to_instance"])
+        .collect();
     assert!(
-        v["jump_over_previous_step_max_pct_of_limit"]
-            .as_f64()
-            .unwrap()
-            <= 5.0
+        !by_new.is_empty(),
+        "no switch was answered by the new instance"
     );
+    for j in by_new {
+        let excess = j["jump_v"].as_f64().unwrap() - j["before_v"].as_f64().unwrap();
+        assert!(excess <= 0.05 * limit, "switch {j}: not bumpless");
+    }
 }
