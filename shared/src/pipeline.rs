@@ -4,8 +4,8 @@
 
 use crate::config::RigConfig;
 use crate::control::{
-    estimator_input_v, ActuatorLaw, ControlMode, ControlOutput, ControllerError, CubicMove,
-    JointController,
+    estimator_input_v, Actuation, ActuatorLaw, ControlMode, ControlOutput, ControllerError,
+    CubicMove, JointController,
 };
 use crate::msg::{
     flags, source, ActuatorStatus, ControlCommand, RigMode, SensorSample, SupervisorState,
@@ -423,6 +423,20 @@ pub struct Decision {
 }
 
 impl Decision {
+    /// The actuator law's answer `a`, written for sample `seq` on behalf of `source`.
+    /// Real-time: yes.
+    pub fn of(seq: u64, a: &Actuation, source: u32, instance_id: u64) -> Self {
+        Decision {
+            seq,
+            dac_code: a.dac_code,
+            applied_v: a.applied_v,
+            compensation_v: a.compensation_v,
+            source,
+            saturated: a.saturated,
+            instance_id,
+        }
+    }
+
     /// The status actuator-proc publishes for this write (the timestamps are the caller's).
     /// Real-time: yes.
     pub fn status(&self) -> ActuatorStatus {
@@ -608,15 +622,7 @@ impl ActuatorStage {
         };
         let a = self.law.apply(&out);
         self.written_seq = Some(c.seq);
-        Some(Decision {
-            seq: c.seq,
-            dac_code: a.dac_code,
-            applied_v: a.applied_v,
-            compensation_v: a.compensation_v,
-            source: source::CONTROLLER,
-            saturated: a.saturated,
-            instance_id: c.instance_id,
-        })
+        Some(Decision::of(c.seq, &a, source::CONTROLLER, c.instance_id))
     }
 
     /// Time until the pending sample's deadline (ns), if one is pending. Real-time: yes.
@@ -658,12 +664,7 @@ impl ActuatorStage {
             self.hold_target = None;
             return Decision {
                 seq,
-                dac_code: self.law.scaling.dac_code(0.0),
-                applied_v: 0.0,
-                compensation_v: 0.0,
-                source: source::ZERO,
-                saturated: false,
-                instance_id: 0,
+                ..self.keepalive_zero()
             };
         }
         let angle = self.last_angle.map_or(0.0, |a| a.0);
@@ -674,15 +675,7 @@ impl ActuatorStage {
             estimated_speed_rad_s: 0.0,
         };
         let a = self.law.apply(&out);
-        Decision {
-            seq,
-            dac_code: a.dac_code,
-            applied_v: a.applied_v,
-            compensation_v: a.compensation_v,
-            source: source::SAFE_HOLD,
-            saturated: a.saturated,
-            instance_id: 0,
-        }
+        Decision::of(seq, &a, source::SAFE_HOLD, 0)
     }
 
     /// A 0 V write that answers no sample (seq 0): what actuator-proc writes each period while

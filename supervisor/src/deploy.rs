@@ -289,6 +289,20 @@ pub fn resolve(base_dir: &Path, p: &str) -> PathBuf {
     }
 }
 
+/// Waits up to `timeout` for a `rig up` child to exit by itself (it was sent `rig down`),
+/// then kills it; either way it is reaped.
+pub fn wait_or_kill(mut child: std::process::Child, timeout: std::time::Duration) {
+    let t = std::time::Instant::now();
+    while t.elapsed() < timeout {
+        if let Ok(Some(_)) = child.try_wait() {
+            break;
+        }
+        std::thread::sleep(std::time::Duration::from_millis(20));
+    }
+    let _ = child.kill();
+    let _ = child.wait();
+}
+
 /// A deployment of its own, for a benchmark or a campaign: a fresh folder under the temp
 /// dir, the paper's rig under a prefix and root path of its own, and a deployment file (the
 /// embedded default with `extra` TOML laid over it).

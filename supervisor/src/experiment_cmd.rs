@@ -4,7 +4,7 @@ use anyhow::{anyhow, Result};
 use serde_json::json;
 use shared::config::RigConfig;
 use shared::experiment::{
-    paper_table6, paper_table7, run_grid, ExperimentReport, PRESETS, RESIDUAL_WINDOW_S,
+    paper_table6, paper_table7, run_grid, ExperimentReport, RunResult, PRESETS, RESIDUAL_WINDOW_S,
 };
 use std::path::Path;
 
@@ -113,13 +113,10 @@ fn print_tables(cfg: &RigConfig, r: &ExperimentReport) {
     }
     println!();
     let names: Vec<&str> = std::iter::once("pd").chain(PRESETS).collect();
-    for name in names {
+    for &name in &names {
         print!("  {:<22}", name);
         for m in masses {
-            let cell = r
-                .settling
-                .iter()
-                .find(|s| s.controller == name && s.added_mass_g == *m)
+            let cell = result(r, name, *m)
                 .map(|s| {
                     let paper = paper_table7(name, *m)
                         .map(|p| {
@@ -146,14 +143,10 @@ fn print_tables(cfg: &RigConfig, r: &ExperimentReport) {
         "\nPeak voltage (V, limit {:.2}) / time in saturation (%)",
         cfg.voltage_limit_v()
     );
-    let names: Vec<&str> = std::iter::once("pd").chain(PRESETS).collect();
-    for name in names {
+    for &name in &names {
         print!("  {:<22}", name);
         for m in masses {
-            let cell = r
-                .settling
-                .iter()
-                .find(|s| s.controller == name && s.added_mass_g == *m)
+            let cell = result(r, name, *m)
                 .map(|s| {
                     format!(
                         "{:.2} / {:.1}",
@@ -169,17 +162,25 @@ fn print_tables(cfg: &RigConfig, r: &ExperimentReport) {
     println!(
         "\nResidual: the tip's largest swing about its mean over the last {RESIDUAL_WINDOW_S} s (mm)"
     );
-    let names: Vec<&str> = std::iter::once("pd").chain(PRESETS).collect();
-    for name in names {
+    for &name in &names {
         let cells = masses.iter().map(|m| {
-            r.settling
-                .iter()
-                .find(|s| s.controller == name && s.added_mass_g == *m)
+            result(r, name, *m)
                 .map(|s| format!("{:.2}", s.residual_tip_m * 1e3))
                 .unwrap_or_default()
         });
         row(name, cells, 22);
     }
+}
+
+/// The run of `controller` with `added_mass_g` added.
+fn result<'a>(
+    r: &'a ExperimentReport,
+    controller: &str,
+    added_mass_g: f64,
+) -> Option<&'a RunResult> {
+    r.settling
+        .iter()
+        .find(|s| s.controller == controller && s.added_mass_g == added_mass_g)
 }
 
 /// One table row: a label, then right-aligned cells of `width` characters.

@@ -174,22 +174,22 @@ struct Campaign {
 impl Drop for Campaign {
     /// Whatever ended the campaign early: its deployment goes down in order, never orphaned.
     fn drop(&mut self) {
-        if let Some(mut child) = self.child.take() {
-            self.request(shared::msg::request_kind::DOWN, 0.0, "");
-            let end = now_ns() + 20_000_000_000;
-            while now_ns() < end {
-                if let Ok(Some(_)) = child.try_wait() {
-                    return;
-                }
-                std::thread::sleep(Duration::from_millis(20));
-            }
-            let _ = child.kill();
-            let _ = child.wait();
+        if self.child.is_some() {
+            self.shut_down(Duration::from_secs(20));
         }
     }
 }
 
 impl Campaign {
+    /// `rig down` to the campaign's deployment, then its `rig up` reaped (killed if it is
+    /// still there after `timeout`).
+    fn shut_down(&mut self, timeout: Duration) {
+        self.request(shared::msg::request_kind::DOWN, 0.0, "");
+        if let Some(child) = self.child.take() {
+            crate::deploy::wait_or_kill(child, timeout);
+        }
+    }
+
     fn start_rig(&mut self) -> Result<()> {
         let log = format!("rig-up-{}.log", self.deployments);
         self.deployments += 1;
@@ -549,18 +549,7 @@ pub fn campaign(trials: usize, seed: u64, json: bool) -> Result<()> {
         b.finish_and_clear();
     }
     // Down, in order, and what is left.
-    c.request(shared::msg::request_kind::DOWN, 0.0, "");
-    if let Some(mut child) = c.child.take() {
-        let end = now_ns() + 30_000_000_000;
-        while now_ns() < end {
-            if let Ok(Some(_)) = child.try_wait() {
-                break;
-            }
-            std::thread::sleep(Duration::from_millis(20));
-        }
-        let _ = child.kill();
-        let _ = child.wait();
-    }
+    c.shut_down(Duration::from_secs(30));
     drop(obs);
     // The last node out sweeps what processes killed mid-cleanup left (the supervisor could
     // not: this campaign's observer was still there).

@@ -33,15 +33,7 @@ pub fn bench(swaps: usize, presets: (&str, &str), json: bool) -> Result<()> {
         Some(dep),
         shared::msg::OperatorRequest::new(shared::msg::request_kind::DOWN, 0.0, 0.0, ""),
     );
-    let t = Instant::now();
-    while t.elapsed() < Duration::from_secs(30) {
-        if let Ok(Some(_)) = child.try_wait() {
-            break;
-        }
-        std::thread::sleep(Duration::from_millis(20));
-    }
-    let _ = child.kill();
-    let _ = child.wait();
+    crate::deploy::wait_or_kill(child, Duration::from_secs(30));
     let (records, pids) = result?;
     let leftovers =
         crate::cleanup::leftovers(&cfg.deployment.prefix, Path::new(&cfg.deployment.root_path));
