@@ -10,11 +10,11 @@ K = (B'XB + R)^-1 (B'XA + S')).
 
 Writes (paths relative to the workspace root):
 
-  shared/tests/data/dare_scipy.json
+  shared/design/tests/data/dare_scipy.json
       Seeded random problems solved by scipy.  Only problems whose scipy
       solution has relative residual <= 1e-9 and a stable closed loop are kept.
 
-  shared/tests/data/dare_benchmarks.json
+  shared/design/tests/data/dare_benchmarks.json
       Examples of the DAREX benchmark collection (Benner/Laub/Mehrmann 1995,
       SPC 95_23; updated as DAREX 2.0 by Abels/Benner 1999 and implemented in
       SLICOT as BB02AD).  Example numbers follow BB02AD (NR(1).NR(2)).
@@ -27,7 +27,7 @@ Matrices are row-major nested lists of float64 values written with Python's
 shortest round-trip repr (no rounding).
 
 Usage: python3 tools/gen_dare_reference.py [--out-dir DIR]
-(DIR defaults to shared/tests/data next to this script's parent directory.)
+(DIR defaults to shared/design/tests/data next to this script's parent directory.)
 """
 
 import argparse

@@ -10,17 +10,17 @@
 
 use anyhow::Result;
 use clap::Parser;
-use iceoryx2::prelude::*;
-use shared::health::{with_latency, HeartbeatClock};
-use shared::ipc::{attach, listener, names, notifier, publisher, subscriber, waitset};
-use shared::msg::{
+use flexdamp_control::pipeline::{ActuatorStage, Decision};
+use flexdamp_control::rig_io::RigIo;
+use flexdamp_msg::{
     process_kind, ActuatorStatus, ControlCommand, Heartbeat, SensorSample, SupervisorState,
 };
-use shared::pipeline::{ActuatorStage, Decision};
-use shared::process::{CommonArgs, ProcessContext};
-use shared::rig_io::RigIo;
-use shared::rt::now_ns;
-use shared::sim_io::SimRigIo;
+use flexdamp_runtime::health::{with_latency, HeartbeatClock};
+use flexdamp_runtime::ipc::{attach, listener, names, notifier, publisher, subscriber, waitset};
+use flexdamp_runtime::process::{CommonArgs, ProcessContext};
+use flexdamp_runtime::rt::now_ns;
+use flexdamp_runtime::sim_io::SimRigIo;
+use iceoryx2::prelude::*;
 use std::time::Duration;
 
 #[derive(Parser)]
@@ -166,12 +166,12 @@ fn main() -> Result<()> {
             let _ = heartbeats.send_copy(heartbeat(hb, &stage, writes, last_seq, &hist));
         }
     }
-    io.tag(0, shared::msg::source::ZERO);
+    io.tag(0, flexdamp_msg::source::ZERO);
     io.write_dac(stage.zero());
     // The last word: the DAC is at 0 V (seq 0: it answers no sample).
     let _ = status.send_copy(ActuatorStatus {
         t_dac_written_ns: now_ns(),
-        source: shared::msg::source::ZERO,
+        source: flexdamp_msg::source::ZERO,
         ..ActuatorStatus::default()
     });
     let _ = status_event.notify();

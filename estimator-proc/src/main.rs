@@ -8,15 +8,15 @@
 
 use anyhow::{bail, Context, Result};
 use clap::Parser;
+use flexdamp_control::pipeline::EstimatorStage;
+use flexdamp_model::synthesis::ControllerDesign;
+use flexdamp_msg::{process_kind, ActuatorStatus, ControlCommand, Heartbeat, SensorSample};
+use flexdamp_msg::{RigMode, SupervisorState};
+use flexdamp_runtime::health::HeartbeatClock;
+use flexdamp_runtime::ipc::{attach, listener, names, notifier, publisher, subscriber, waitset};
+use flexdamp_runtime::process::{CommonArgs, ProcessContext};
+use flexdamp_runtime::rt::now_ns;
 use iceoryx2::prelude::*;
-use shared::health::HeartbeatClock;
-use shared::ipc::{attach, listener, names, notifier, publisher, subscriber, waitset};
-use shared::msg::{process_kind, ActuatorStatus, ControlCommand, Heartbeat, SensorSample};
-use shared::msg::{RigMode, SupervisorState};
-use shared::pipeline::EstimatorStage;
-use shared::process::{CommonArgs, ProcessContext};
-use shared::rt::now_ns;
-use shared::synthesis::ControllerDesign;
 use std::path::PathBuf;
 use std::time::Duration;
 
@@ -36,14 +36,19 @@ struct Args {
     design: Option<PathBuf>,
 }
 
-fn load_design(args: &Args, cfg: &shared::config::RigConfig) -> Result<Option<ControllerDesign>> {
+fn load_design(
+    args: &Args,
+    cfg: &flexdamp_model::config::RigConfig,
+) -> Result<Option<ControllerDesign>> {
     if let Some(path) = &args.design {
-        return Ok(Some(shared::synthesis::ControllerDesign::load(path)?));
+        return Ok(Some(flexdamp_model::synthesis::ControllerDesign::load(
+            path,
+        )?));
     }
     if args.controller == "pd" {
         return Ok(None);
     }
-    Ok(Some(shared::experiment::preset_design(
+    Ok(Some(flexdamp_sim::experiment::preset_design(
         cfg,
         &args.controller,
     )?))
@@ -57,7 +62,7 @@ fn main() -> Result<()> {
     // The design is loaded and validated — shapes, finiteness, closed-loop stability, rate —
     // before this process joins the deployment: a bad design never reaches the loop, and a
     // refused start leaves nothing behind.
-    let cfg0 = shared::process::load_config(args.common.config.as_deref())?;
+    let cfg0 = flexdamp_runtime::process::load_config(args.common.config.as_deref())?;
     let design = load_design(&args, &cfg0)?;
     let mut stage = if args.common.supervised {
         EstimatorStage::supervised(&cfg0, design.as_ref(), args.instance)

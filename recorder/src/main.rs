@@ -8,16 +8,16 @@
 
 use anyhow::Result;
 use clap::Parser;
-use recorder::{flat_schema, schema, topics, RecordingWriter};
-use serde::Serialize;
-use shared::health::HeartbeatClock;
-use shared::ipc::{names, publisher, subscriber_with_buffer, RECORDER_BUFFER};
-use shared::msg::{
+use flexdamp_msg::{
     event_kind, process_kind, ActuatorStatus, ControlCommand, Heartbeat, SensorSample, SimTruth,
     SupervisorEvent, SupervisorState,
 };
-use shared::process::{CommonArgs, ProcessContext};
-use shared::rt::now_ns;
+use flexdamp_runtime::health::HeartbeatClock;
+use flexdamp_runtime::ipc::{names, publisher, subscriber_with_buffer, RECORDER_BUFFER};
+use flexdamp_runtime::process::{CommonArgs, ProcessContext};
+use flexdamp_runtime::rt::now_ns;
+use recorder::{flat_schema, schema, topics, RecordingWriter};
+use serde::Serialize;
 use std::path::PathBuf;
 use std::time::Duration;
 

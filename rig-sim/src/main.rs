@@ -9,15 +9,15 @@
 
 use anyhow::{Context, Result};
 use clap::Parser;
+use flexdamp_control::rig_io::{IoScaling, RawReading, RigIo};
+use flexdamp_msg::{process_kind, Heartbeat};
+use flexdamp_msg::{sim_command, DacWrite, LatchRequest, RawHardware, SimCommand, SimTruth};
+use flexdamp_runtime::health::HeartbeatClock;
+use flexdamp_runtime::ipc::{attach, listener, names, notifier, publisher, subscriber, waitset};
+use flexdamp_runtime::process::{CommonArgs, ProcessContext};
+use flexdamp_runtime::rt::now_ns;
+use flexdamp_sim::plant::TruthPlant;
 use iceoryx2::prelude::*;
-use shared::health::HeartbeatClock;
-use shared::ipc::{attach, listener, names, notifier, publisher, subscriber, waitset};
-use shared::msg::{process_kind, Heartbeat};
-use shared::msg::{sim_command, DacWrite, LatchRequest, RawHardware, SimCommand, SimTruth};
-use shared::plant::TruthPlant;
-use shared::process::{CommonArgs, ProcessContext};
-use shared::rig_io::{IoScaling, RawReading, RigIo};
-use shared::rt::now_ns;
 use std::time::Duration;
 
 #[derive(Parser)]

@@ -7,14 +7,14 @@
 
 use anyhow::Result;
 use clap::Parser;
-use shared::health::HeartbeatClock;
-use shared::ipc::{names, notifier, publisher};
-use shared::msg::{process_kind, Heartbeat, SensorSample};
-use shared::pipeline::SensorStage;
-use shared::process::{CommonArgs, ProcessContext};
-use shared::rig_io::RigIo;
-use shared::rt::PeriodicClock;
-use shared::sim_io::SimRigIo;
+use flexdamp_control::pipeline::SensorStage;
+use flexdamp_control::rig_io::RigIo;
+use flexdamp_msg::{process_kind, Heartbeat, SensorSample};
+use flexdamp_runtime::health::HeartbeatClock;
+use flexdamp_runtime::ipc::{names, notifier, publisher};
+use flexdamp_runtime::process::{CommonArgs, ProcessContext};
+use flexdamp_runtime::rt::PeriodicClock;
+use flexdamp_runtime::sim_io::SimRigIo;
 
 #[derive(Parser)]
 #[command(about = "Acquisition and the loop clock")]
@@ -66,7 +66,7 @@ fn main() -> Result<()> {
         loops: published,
         missed: clock.missed,
         last_seq,
-        ..beat.now(shared::rt::now_ns())
+        ..beat.now(flexdamp_runtime::rt::now_ns())
     });
     tracing::info!(
         published,

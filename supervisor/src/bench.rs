@@ -1,11 +1,11 @@
 //! `rig bench design`: our design numerics timed beside scipy on the same problems, in one run.
 
 use anyhow::{bail, Context, Result};
+use flexdamp_design::{c2d_zoh, dare, dare_solve, dlqr, spectral_radius};
 use nalgebra::DMatrix;
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use serde_json::{json, Value};
-use shared::design::{c2d_zoh, dare, dare_solve, dlqr, spectral_radius};
 use std::time::Instant;
 
 struct Problem {
@@ -219,11 +219,11 @@ fn histogram() -> Result<hdrhistogram::Histogram<u64>> {
 /// single-process baseline running the same stages with no IPC, and the loop's own wake-up
 /// jitter. All latencies count from the loop's deadline (the instant the inputs are converted).
 pub fn latency(rate_hz: f64, seconds: f64, as_json: bool) -> Result<()> {
-    use shared::ipc::{names, pubsub, Deployment};
-    use shared::msg::{source, ActuatorStatus, SensorSample};
-    use shared::pipeline::{ActuatorStage, EstimatorStage, SensorStage};
-    use shared::rig_io::RigIo;
-    let mut cfg = shared::config::RigConfig::paper();
+    use flexdamp_control::pipeline::{ActuatorStage, EstimatorStage, SensorStage};
+    use flexdamp_control::rig_io::RigIo;
+    use flexdamp_msg::{source, ActuatorStatus, SensorSample};
+    use flexdamp_runtime::ipc::{names, pubsub, Deployment};
+    let mut cfg = flexdamp_model::config::RigConfig::paper();
     cfg.model.sample_rate_hz = rate_hz;
     cfg.deployment.command_deadline_s = 1.5 / rate_hz;
     cfg.deployment.sim_rate_hz = cfg.deployment.sim_rate_hz.max(rate_hz);
@@ -232,28 +232,28 @@ pub fn latency(rate_hz: f64, seconds: f64, as_json: bool) -> Result<()> {
     cfg.deployment.prefix = tag;
     cfg.deployment.root_path = format!("{}/iox/", dir.display());
     cfg.validate()?;
-    let design = shared::experiment::preset_design(&cfg, "h2-tuned")?;
+    let design = flexdamp_sim::experiment::preset_design(&cfg, "h2-tuned")?;
     let period_ns = (1e9 / rate_hz).round() as u64;
 
     // (b) The single-process baseline: the same stages, one after the other, no IPC.
     let mut base = histogram()?;
     let mut base_jitter = histogram()?;
-    let mut plant = shared::plant::TruthPlant::new(&cfg, 0.0, 1)?;
+    let mut plant = flexdamp_sim::plant::TruthPlant::new(&cfg, 0.0, 1)?;
     let mut sensor = SensorStage::new(&cfg);
     let mut estimator = EstimatorStage::new(&cfg, Some(&design), 1)?;
     let mut actuator = ActuatorStage::new(&cfg, 1);
-    let start = shared::rt::now_ns();
-    let mut clock = shared::rt::PeriodicClock::new(period_ns);
+    let start = flexdamp_runtime::rt::now_ns();
+    let mut clock = flexdamp_runtime::rt::PeriodicClock::new(period_ns);
     let mut base_missed = 0u64;
-    while shared::rt::now_ns() < start + (seconds * 1e9) as u64 {
+    while flexdamp_runtime::rt::now_ns() < start + (seconds * 1e9) as u64 {
         let tick = clock.wait(start);
         let raw = plant.read();
         let s = sensor.sample(raw, tick.deadline_ns, tick.index);
-        let _ = actuator.on_sample(&s, shared::rt::now_ns());
-        let cmd = estimator.on_sample(&s, shared::rt::now_ns());
+        let _ = actuator.on_sample(&s, flexdamp_runtime::rt::now_ns());
+        let cmd = estimator.on_sample(&s, flexdamp_runtime::rt::now_ns());
         if let Some(d) = actuator.on_command(&cmd) {
             plant.write_dac(d.dac_code);
-            let _ = base.record((shared::rt::now_ns() - tick.deadline_ns).max(1));
+            let _ = base.record((flexdamp_runtime::rt::now_ns() - tick.deadline_ns).max(1));
             estimator.on_status(&d.status());
         }
         let _ = base_jitter.record((tick.woke_ns - tick.deadline_ns).max(1));
@@ -277,7 +277,7 @@ pub fn latency(rate_hz: f64, seconds: f64, as_json: bool) -> Result<()> {
     let mut jitter = histogram()?;
     let (mut last_seq, mut skipped, mut safe) = (None::<u64>, 0u64, 0u64);
     let t_end = std::time::Instant::now() + std::time::Duration::from_secs_f64(seconds + 0.5);
-    let warmup = shared::rt::now_ns() + 500_000_000;
+    let warmup = flexdamp_runtime::rt::now_ns() + 500_000_000;
     while std::time::Instant::now() < t_end {
         while let Ok(Some(s)) = samples.receive() {
             if s.t_sample_ns < warmup {

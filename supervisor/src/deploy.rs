@@ -4,8 +4,8 @@
 //! it changes, and an unknown key is an error that names it.
 
 use anyhow::{Context, Result};
+use flexdamp_model::config::{ConfigError, RigConfig};
 use serde::{Deserialize, Serialize};
-use shared::config::{ConfigError, RigConfig};
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 
@@ -245,12 +245,15 @@ impl Deployment {
             }
         }
         let known = self.controller == "pd"
-            || shared::experiment::PRESETS.contains(&self.controller.as_str());
+            || flexdamp_sim::experiment::PRESETS.contains(&self.controller.as_str());
         if self.design.is_empty() && !known {
             return Err(invalid(
                 "controller",
                 &self.controller,
-                &format!("pd or one of {}", shared::experiment::PRESETS.join(", ")),
+                &format!(
+                    "pd or one of {}",
+                    flexdamp_sim::experiment::PRESETS.join(", ")
+                ),
             ));
         }
         Ok(())

@@ -1,11 +1,11 @@
 //! `rig config` and `rig design`.
 
 use anyhow::Result;
+use flexdamp_design::eigenvalues;
+use flexdamp_model::config::RigConfig;
+use flexdamp_model::synthesis::{ControllerDesign, DesignSet};
 use nalgebra::DMatrix;
 use serde_json::json;
-use shared::config::RigConfig;
-use shared::design::eigenvalues;
-use shared::synthesis::{ControllerDesign, DesignSet};
 use std::path::Path;
 
 pub fn config(path: Option<&Path>) -> Result<()> {
@@ -157,7 +157,7 @@ pub fn design(path: Option<&Path>, as_json: bool) -> Result<()> {
 
 /// The bare beam's first four clamped-free frequencies (Table 5), whatever the design modes.
 fn clamped_table(cfg: &RigConfig) -> Vec<f64> {
-    shared::model::PhysicalModel::new(cfg, 4.max(cfg.model.modes), 0.0)
+    flexdamp_model::physical::PhysicalModel::new(cfg, 4.max(cfg.model.modes), 0.0)
         .map(|m| m.clamped_frequencies_hz)
         .unwrap_or_default()
 }
@@ -166,8 +166,8 @@ fn clamped_table(cfg: &RigConfig) -> Vec<f64> {
 /// will validate it, written as bincode.
 pub fn write_design(path: Option<&Path>, preset: &str, out: &Path) -> Result<()> {
     let cfg = RigConfig::load_or_default(path)?;
-    let design = shared::experiment::preset_design(&cfg, preset)?;
-    shared::control::DampingController::new(&design)?;
+    let design = flexdamp_sim::experiment::preset_design(&cfg, preset)?;
+    flexdamp_control::DampingController::new(&design)?;
     let bytes = bincode::serialize(&design)?;
     std::fs::write(out, bytes).map_err(|e| anyhow::anyhow!("writing {}: {e}", out.display()))?;
     println!(

@@ -1,11 +1,11 @@
 //! `rig experiment`: the paper's Tables 6 and 7 on the simulated rig, beside the paper's values.
 
 use anyhow::{anyhow, Result};
-use serde_json::json;
-use shared::config::RigConfig;
-use shared::experiment::{
+use flexdamp_model::config::RigConfig;
+use flexdamp_sim::experiment::{
     paper_table6, paper_table7, run_grid, ExperimentReport, RunResult, PRESETS, RESIDUAL_WINDOW_S,
 };
+use serde_json::json;
 use std::path::Path;
 
 pub fn experiment(
@@ -79,7 +79,7 @@ fn to_json(r: &ExperimentReport, elapsed: f64) -> serde_json::Value {
     })
 }
 
-fn fmt_settling(s: Option<shared::metrics::Settling>) -> String {
+fn fmt_settling(s: Option<flexdamp_sim::metrics::Settling>) -> String {
     match s {
         Some(s) if s.settled => format!("{:.2}", s.seconds),
         Some(s) => format!(">{:.1}", s.seconds),

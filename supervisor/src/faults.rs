@@ -11,10 +11,10 @@
 //! tip stayed bounded, and the rig recovered within the timeout.
 
 use anyhow::{anyhow, bail, Result};
+use flexdamp_msg::{source, ActuatorStatus, RigMode, SensorSample, SimTruth, SupervisorState};
+use flexdamp_runtime::ipc::{self, names, publisher, subscriber_with_buffer, RECORDER_BUFFER};
+use flexdamp_runtime::rt::now_ns;
 use rand::{Rng, SeedableRng};
-use shared::ipc::{self, names, publisher, subscriber_with_buffer, RECORDER_BUFFER};
-use shared::msg::{source, ActuatorStatus, RigMode, SensorSample, SimTruth, SupervisorState};
-use shared::rt::now_ns;
 use std::path::{Path, PathBuf};
 use std::process::Child;
 use std::time::Duration;
@@ -61,7 +61,7 @@ pub struct Trial {
 }
 
 struct Observer {
-    _node: shared::ipc::IpcNode,
+    _node: flexdamp_runtime::ipc::IpcNode,
     truth: ipc::Subscriber<SimTruth>,
     statuses: ipc::Subscriber<ActuatorStatus>,
     states: ipc::Subscriber<SupervisorState>,
@@ -84,7 +84,7 @@ struct Seen {
 }
 
 impl Observer {
-    fn new(d: &shared::ipc::Deployment) -> Result<Self> {
+    fn new(d: &flexdamp_runtime::ipc::Deployment) -> Result<Self> {
         let node = d.node(&format!("faults-{}", std::process::id()))?;
         Ok(Observer {
             truth: subscriber_with_buffer::<SimTruth>(&node, names::SIM_TRUTH, RECORDER_BUFFER)?,
@@ -100,7 +100,7 @@ impl Observer {
             )?,
             samples: subscriber_with_buffer::<SensorSample>(&node, names::SENSOR, RECORDER_BUFFER)?,
             rogue: publisher::<SensorSample>(&node, names::SENSOR)?,
-            rogue_event: shared::ipc::notifier(&node, names::SENSOR)?,
+            rogue_event: flexdamp_runtime::ipc::notifier(&node, names::SENSOR)?,
             _node: node,
             state: None,
             last_sample: None,
@@ -184,7 +184,7 @@ impl Campaign {
     /// `rig down` to the campaign's deployment, then its `rig up` reaped (killed if it is
     /// still there after `timeout`).
     fn shut_down(&mut self, timeout: Duration) {
-        self.request(shared::msg::request_kind::DOWN, 0.0, "");
+        self.request(flexdamp_msg::request_kind::DOWN, 0.0, "");
         if let Some(child) = self.child.take() {
             crate::deploy::wait_or_kill(child, timeout);
         }
@@ -229,7 +229,7 @@ impl Campaign {
 
     fn request(&self, kind: u32, value: f64, text: &str) {
         if let Ok(c) = self.client() {
-            let _ = c.call(shared::msg::OperatorRequest::new(kind, value, 0.0, text));
+            let _ = c.call(flexdamp_msg::OperatorRequest::new(kind, value, 0.0, text));
         }
     }
 }
@@ -301,8 +301,8 @@ fn inject(
                 "h2-tuned"
             };
             let client = c.client()?;
-            let answer = client.call(shared::msg::OperatorRequest::new(
-                shared::msg::request_kind::SWAP,
+            let answer = client.call(flexdamp_msg::OperatorRequest::new(
+                flexdamp_msg::request_kind::SWAP,
                 0.0,
                 0.0,
                 &format!("preset:{to}"),
@@ -452,7 +452,7 @@ pub fn campaign(trials: usize, seed: u64, json: bool) -> Result<()> {
         scratch.cfg.clone(),
         scratch.cfg.deployment.prefix.clone(),
     );
-    let ipc = shared::ipc::Deployment::new(&cfg.deployment)?;
+    let ipc = flexdamp_runtime::ipc::Deployment::new(&cfg.deployment)?;
     let mut c = Campaign {
         scratch,
         child: None,
@@ -483,7 +483,7 @@ pub fn campaign(trials: usize, seed: u64, json: bool) -> Result<()> {
             );
         }
         // Vibration to damp, then the fault at a random instant.
-        c.request(shared::msg::request_kind::IMPULSE, 0.03, "");
+        c.request(flexdamp_msg::request_kind::IMPULSE, 0.03, "");
         let mut seen = Seen::default();
         observe_for(&mut obs, &mut seen, u64::MAX, rng.gen_range(100..900));
         let mut seen = Seen {

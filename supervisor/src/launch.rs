@@ -3,7 +3,7 @@
 //! first on the way down (so the DAC is at 0 V before anything else stops).
 
 use anyhow::{bail, Context, Result};
-use shared::config::RigConfig;
+use flexdamp_model::config::RigConfig;
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Stdio};
 
@@ -83,8 +83,8 @@ impl Launched {
             let _ = c.wait();
         }
         self.children.clear();
-        if let Ok(cfg) = shared::config::RigConfig::load(&self.config_path) {
-            if let Ok(d) = shared::ipc::Deployment::new(&cfg.deployment) {
+        if let Ok(cfg) = flexdamp_model::config::RigConfig::load(&self.config_path) {
+            if let Ok(d) = flexdamp_runtime::ipc::Deployment::new(&cfg.deployment) {
                 d.remove_global_segment_after_shutdown();
             }
         }

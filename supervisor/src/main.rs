@@ -224,7 +224,7 @@ fn main() -> ExitCode {
         // The processes inherit it.
         std::env::set_var("RIG_LOG_JSON", "1");
     }
-    shared::process::init_logging();
+    flexdamp_runtime::process::init_logging();
     let result = match cli.command {
         Command::Up {
             config,
@@ -250,21 +250,21 @@ fn main() -> ExitCode {
         Command::Mode { mode, config } => operate::mode(config.as_deref(), &mode),
         Command::Move { to, time, config } => operate::simple(
             config.as_deref(),
-            shared::msg::request_kind::MOVE,
+            flexdamp_msg::request_kind::MOVE,
             to.to_radians(),
             time,
             "",
         ),
         Command::Impulse { impulse, config } => operate::simple(
             config.as_deref(),
-            shared::msg::request_kind::IMPULSE,
+            flexdamp_msg::request_kind::IMPULSE,
             impulse,
             0.0,
             "",
         ),
         Command::Kill { process, config } => operate::simple(
             config.as_deref(),
-            shared::msg::request_kind::KILL,
+            flexdamp_msg::request_kind::KILL,
             0.0,
             0.0,
             &process,
@@ -276,7 +276,7 @@ fn main() -> ExitCode {
         } => operate::swap(config.as_deref(), controller.as_deref(), design.as_deref()),
         Command::Down { config } => operate::simple(
             config.as_deref(),
-            shared::msg::request_kind::DOWN,
+            flexdamp_msg::request_kind::DOWN,
             0.0,
             0.0,
             "",

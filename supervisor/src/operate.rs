@@ -4,13 +4,13 @@
 
 use crate::up::{Supervisor, UpOptions};
 use anyhow::{anyhow, bail, Result};
-use shared::msg::{request_kind, OperatorRequest, RigMode};
+use flexdamp_msg::{request_kind, OperatorRequest, RigMode};
 use std::path::Path;
 use std::time::Duration;
 
 /// `rig up`.
 pub fn up(opts: &UpOptions) -> Result<()> {
-    let term = shared::process::termination_flag()?;
+    let term = flexdamp_runtime::process::termination_flag()?;
     let mut sup = Supervisor::new(opts, term)?;
     if !opts.json {
         println!(
@@ -38,9 +38,9 @@ pub fn up(opts: &UpOptions) -> Result<()> {
     let cfg = sup.config().clone();
     let dep = sup.deployment().clone();
     let live = crate::recording_cmd::live_run(&rec, &report.controller, dep.added_mass_g).ok();
-    let pd = shared::experiment::run(&cfg, None, dep.added_mass_g, dep.seed)
+    let pd = flexdamp_sim::experiment::run(&cfg, None, dep.added_mass_g, dep.seed)
         .map_err(|e| anyhow!("the offline PD-alone run: {e}"))?;
-    let settling = |r: &shared::experiment::RunResult| {
+    let settling = |r: &flexdamp_sim::experiment::RunResult| {
         r.settling
             .map(|s| serde_json::json!({"seconds": s.seconds, "settled": s.settled}))
     };
@@ -57,7 +57,7 @@ pub fn up(opts: &UpOptions) -> Result<()> {
     if opts.json {
         println!("{}", serde_json::to_string_pretty(&doc)?);
     } else {
-        let fmt = |s: Option<shared::metrics::Settling>| match s {
+        let fmt = |s: Option<flexdamp_sim::metrics::Settling>| match s {
             Some(s) if s.settled => format!("{:.2} s", s.seconds),
             Some(s) => format!("> {:.1} s (not settled)", s.seconds),
             None => "-".into(),
@@ -100,8 +100,8 @@ pub fn up(opts: &UpOptions) -> Result<()> {
 /// A connection to the running supervisor's operator service.
 pub struct OperatorClient {
     prefix: String,
-    client: shared::ipc::OperatorClient,
-    _node: shared::ipc::IpcNode,
+    client: flexdamp_runtime::ipc::OperatorClient,
+    _node: flexdamp_runtime::ipc::IpcNode,
 }
 
 impl OperatorClient {
@@ -114,18 +114,18 @@ impl OperatorClient {
             .map(Path::to_path_buf)
             .unwrap_or_else(|| ".".into());
         let cfg = dep.rig_config(&base)?;
-        let d = shared::ipc::Deployment::new(&cfg.deployment)?;
+        let d = flexdamp_runtime::ipc::Deployment::new(&cfg.deployment)?;
         let prefix = cfg.deployment.prefix.clone();
         let none = || {
             anyhow!(
                 "no supervisor is running for deployment {prefix:?} (start one with `rig up --keep-running`)"
             )
         };
-        if !shared::ipc::operator_service_exists(&d) {
+        if !flexdamp_runtime::ipc::operator_service_exists(&d) {
             return Err(none());
         }
         let node = d.node(&format!("rig-cli-{}", std::process::id()))?;
-        let client = shared::ipc::operator_client(&node).map_err(|_| none())?;
+        let client = flexdamp_runtime::ipc::operator_client(&node).map_err(|_| none())?;
         Ok(OperatorClient {
             prefix,
             client,

@@ -3,9 +3,9 @@
 //! assets/DejaVuSans.LICENSE), so plots need nothing from the machine.
 
 use anyhow::{anyhow, Result};
+use flexdamp_model::config::RigConfig;
+use flexdamp_sim::experiment::{ExperimentReport, RunResult, PRESETS};
 use plotters::prelude::*;
-use shared::config::RigConfig;
-use shared::experiment::{ExperimentReport, RunResult, PRESETS};
 use std::path::Path;
 
 static FONT: &[u8] = include_bytes!("../assets/DejaVuSans.ttf");

@@ -3,9 +3,9 @@
 //! `rig export --csv`.
 
 use anyhow::{anyhow, bail, Context, Result};
+use flexdamp_model::config::RigConfig;
+use flexdamp_sim::experiment::{tip_settling, RunResult, Trace};
 use recorder::{int, num, topics, Recording};
-use shared::config::RigConfig;
-use shared::experiment::{tip_settling, RunResult, Trace};
 use std::collections::BTreeMap;
 use std::path::Path;
 
@@ -76,12 +76,12 @@ pub fn live_run(rec: &Recording, controller: &str, added_mass_g: f64) -> Result<
     let window = trace
         .t_s
         .iter()
-        .filter(|&&t| t >= t_end - shared::experiment::RESIDUAL_WINDOW_S)
+        .filter(|&&t| t >= t_end - flexdamp_sim::experiment::RESIDUAL_WINDOW_S)
         .count();
     Ok(RunResult {
         controller: controller.to_string(),
         added_mass_g,
-        residual_tip_m: shared::experiment::residual_swing(&trace.tip_deflection_m, window),
+        residual_tip_m: flexdamp_sim::experiment::residual_swing(&trace.tip_deflection_m, window),
         settling: tip_settling(&trace.t_s, &trace.tip_deflection_m),
         settling_torque: None,
         peak_voltage_v: peak,
@@ -117,7 +117,7 @@ pub fn plot(file: &Path, out: &Path) -> Result<()> {
     let rec = read_noting_truncation(file)?;
     let cfg = config_beside(file)?;
     let live = live_run(&rec, "live", 0.0)?;
-    let pd = shared::experiment::run(&cfg, None, 0.0, 1)
+    let pd = flexdamp_sim::experiment::run(&cfg, None, 0.0, 1)
         .map_err(|e| anyhow!("the offline PD-alone run: {e}"))?;
     std::fs::create_dir_all(out).with_context(|| format!("creating {}", out.display()))?;
     let path = out.join("live_vs_pd.png");

@@ -8,7 +8,7 @@
 //! `swap_innovation_ratio` × the active one's + `swap_innovation_floor` (it has converged as
 //! far as the running estimator has) — for `swap_ready_samples` samples in a row.
 
-use shared::msg::ControlCommand;
+use flexdamp_msg::ControlCommand;
 use std::collections::BTreeMap;
 
 #[derive(Debug, Clone, Copy)]

@@ -16,7 +16,7 @@ fn pct(v: &[f64], q: f64) -> f64 {
 fn status(dep: &Path) -> Option<serde_json::Value> {
     let text = crate::operate::request(
         Some(dep),
-        shared::msg::OperatorRequest::new(shared::msg::request_kind::STATUS, 0.0, 0.0, ""),
+        flexdamp_msg::OperatorRequest::new(flexdamp_msg::request_kind::STATUS, 0.0, 0.0, ""),
     )
     .ok()?;
     serde_json::from_str(&text).ok()
@@ -31,7 +31,7 @@ pub fn bench(swaps: usize, presets: (&str, &str), json: bool) -> Result<()> {
     // Whatever happened: down, and wait.
     let _ = crate::operate::request(
         Some(dep),
-        shared::msg::OperatorRequest::new(shared::msg::request_kind::DOWN, 0.0, 0.0, ""),
+        flexdamp_msg::OperatorRequest::new(flexdamp_msg::request_kind::DOWN, 0.0, 0.0, ""),
     );
     crate::deploy::wait_or_kill(child, Duration::from_secs(30));
     let (records, pids) = result?;
@@ -105,7 +105,7 @@ fn run(
 }
 
 fn report(
-    cfg: &shared::config::RigConfig,
+    cfg: &flexdamp_model::config::RigConfig,
     run_dir: &Path,
     records: &[serde_json::Value],
     leftovers: &[String],

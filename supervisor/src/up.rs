@@ -12,13 +12,13 @@
 use crate::deploy::{resolve, Deployment, ProcessSpec, Restart, PROCESSES};
 use crate::swap::{Criteria, Swap, SwapRecord};
 use anyhow::{bail, Context, Result};
-use shared::config::RigConfig;
-use shared::ipc::{self, names, publisher, subscriber};
-use shared::msg::{
+use flexdamp_model::config::RigConfig;
+use flexdamp_msg::{
     event_kind, process_kind, request_kind, ControlCommand, Heartbeat, OperatorRequest,
     OperatorResponse, RigMode, SensorSample, SimCommand, SupervisorEvent, SupervisorState,
 };
-use shared::rt::now_ns;
+use flexdamp_runtime::ipc::{self, names, publisher, subscriber};
+use flexdamp_runtime::rt::now_ns;
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Stdio};
 use std::sync::atomic::{AtomicBool, Ordering};
@@ -223,8 +223,8 @@ impl Supervisor {
         } else {
             let path = resolve(&base, &dep.design);
             // Refused here, before any process starts, with the cause named.
-            let design = shared::synthesis::ControllerDesign::load(&path)?;
-            shared::control::JointController::new(&cfg, Some(&design), dummy_move())
+            let design = flexdamp_model::synthesis::ControllerDesign::load(&path)?;
+            flexdamp_control::JointController::new(&cfg, Some(&design), dummy_move())
                 .with_context(|| format!("refusing the design file {}", path.display()))?;
             (
                 vec!["--design".to_string(), path.display().to_string()],
@@ -235,7 +235,7 @@ impl Supervisor {
         if dep.design.is_empty() && has_design {
             // The preset is designed here once, so a preset that does not design is an error
             // now, not a crash loop of estimator-proc.
-            shared::experiment::preset_design(&cfg, &dep.controller)
+            flexdamp_sim::experiment::preset_design(&cfg, &dep.controller)
                 .with_context(|| format!("designing the preset {}", dep.controller))?;
         }
         let stamp = std::time::SystemTime::now()
@@ -846,7 +846,7 @@ impl Supervisor {
         } else {
             // Where the current move's reference is now (its end once it is over): a new
             // move issued during the rest or mid-move starts there, not with a step.
-            shared::control::CubicMove {
+            flexdamp_control::CubicMove {
                 start_rad: self.state.move_from_rad,
                 end_rad: self.state.move_to_rad,
                 t0_s: self.state.move_t0_ns as f64 * 1e-9,
@@ -900,7 +900,7 @@ impl Supervisor {
         });
         let fresh = self
             .last_sample
-            .is_some_and(|s| s.t_sample_ns > since && shared::pipeline::usable(&s));
+            .is_some_and(|s| s.t_sample_ns > since && flexdamp_control::pipeline::usable(&s));
         if !(rig_back && fresh && self.ready(self.state.active_instance)) {
             return;
         }
@@ -943,11 +943,11 @@ impl Supervisor {
             if name == "pd" {
                 return Err("a swap installs a damping controller; pd has none".into());
             }
-            let d = shared::experiment::preset_design(&self.cfg, name)
+            let d = flexdamp_sim::experiment::preset_design(&self.cfg, name)
                 .map_err(|e| format!("preset {name:?}: {e}"))?;
             (vec!["--controller".to_string(), name.to_string()], d)
         } else if let Some(path) = text.strip_prefix("design:") {
-            let d = shared::synthesis::ControllerDesign::load(Path::new(path))
+            let d = flexdamp_model::synthesis::ControllerDesign::load(Path::new(path))
                 .map_err(|e| e.to_string())?;
             (vec!["--design".to_string(), path.to_string()], d)
         } else {
@@ -955,7 +955,7 @@ impl Supervisor {
                 "swap {text:?}: expected preset:NAME or design:PATH"
             ));
         };
-        shared::control::JointController::new(&self.cfg, Some(&design), dummy_move())
+        flexdamp_control::JointController::new(&self.cfg, Some(&design), dummy_move())
             .map_err(|e| format!("refused: {e}"))?;
         Ok((args, design.name.clone()))
     }
@@ -1248,13 +1248,13 @@ impl Supervisor {
         match req.kind {
             request_kind::STATUS => {
                 let text = self.status_json().to_string();
-                if text.len() > shared::msg::RESPONSE_TEXT_LEN {
+                if text.len() > flexdamp_msg::RESPONSE_TEXT_LEN {
                     (
                         false,
                         format!(
                             "the status ({} bytes) does not fit the {}-byte answer",
                             text.len(),
-                            shared::msg::RESPONSE_TEXT_LEN
+                            flexdamp_msg::RESPONSE_TEXT_LEN
                         ),
                     )
                 } else {
@@ -1320,7 +1320,7 @@ impl Supervisor {
                     );
                 }
                 let sent = self.ipc().sim_pub.send_copy(SimCommand {
-                    kind: shared::msg::sim_command::STRIKE,
+                    kind: flexdamp_msg::sim_command::STRIKE,
                     _reserved: 0,
                     value: req.value,
                 });
@@ -1550,8 +1550,8 @@ fn instance_base() -> u64 {
     (u64::from(std::process::id()) << 16) + 1
 }
 
-fn dummy_move() -> shared::control::CubicMove {
-    shared::control::CubicMove {
+fn dummy_move() -> flexdamp_control::CubicMove {
+    flexdamp_control::CubicMove {
         start_rad: 0.0,
         end_rad: 0.0,
         t0_s: 0.0,

@@ -3,7 +3,7 @@
 //!
 //! Real processes, real iceoryx2 shared memory, real signals: nothing here mocks the IPC.
 
-use shared::config::RigConfig;
+use flexdamp_model::config::RigConfig;
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Stdio};
 use std::sync::Once;
@@ -313,7 +313,7 @@ impl TestDeployment {
     /// iceoryx2 keeps a deployment's node counter segment after its last node; with every
     /// process of the test's deployment stopped, it goes too.
     fn remove_global_segment(&self) {
-        if let Ok(d) = shared::ipc::Deployment::new(&self.cfg.deployment) {
+        if let Ok(d) = flexdamp_runtime::ipc::Deployment::new(&self.cfg.deployment) {
             d.remove_global_segment_after_shutdown();
         }
     }

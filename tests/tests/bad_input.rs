@@ -2,8 +2,8 @@
 //! designs, and a process meeting a service of another message layout. Each must be refused
 //! with an error that names the field (or the cause), a non-zero exit, and nothing started.
 
+use flexdamp_sim::experiment::preset_design;
 use iceoryx2::prelude::ZeroCopySend;
-use shared::experiment::preset_design;
 use std::process::Command;
 use tests::TestDeployment;
 
@@ -216,10 +216,14 @@ struct OldSensorSample {
 fn a_process_of_another_message_layout_is_refused_with_the_cause() {
     let _serial = tests::serial();
     let dep = TestDeployment::new("layout", |_| {});
-    let d = shared::ipc::Deployment::new(&dep.cfg.deployment).unwrap();
+    let d = flexdamp_runtime::ipc::Deployment::new(&dep.cfg.deployment).unwrap();
     let node = d.node("old-build").unwrap();
     // The "old build" owns the sensor service with its layout...
-    let old = shared::ipc::pubsub::<OldSensorSample>(&node, shared::ipc::names::SENSOR).unwrap();
+    let old = flexdamp_runtime::ipc::pubsub::<OldSensorSample>(
+        &node,
+        flexdamp_runtime::ipc::names::SENSOR,
+    )
+    .unwrap();
     // ...a current process refuses it, naming the cause, and exits non-zero.
     for bin in ["sensor-proc", "estimator-proc", "actuator-proc"] {
         let (ok, err) = run(bin, &["--config", dep.config_path.to_str().unwrap()]);
@@ -230,8 +234,11 @@ fn a_process_of_another_message_layout_is_refused_with_the_cause() {
         );
     }
     // And in-process, the same error for a current type against the old service.
-    let e = shared::ipc::pubsub::<shared::msg::SensorSample>(&node, shared::ipc::names::SENSOR)
-        .unwrap_err();
+    let e = flexdamp_runtime::ipc::pubsub::<flexdamp_msg::SensorSample>(
+        &node,
+        flexdamp_runtime::ipc::names::SENSOR,
+    )
+    .unwrap_err();
     assert!(
         e.to_string().contains("another message type or layout"),
         "{e}"

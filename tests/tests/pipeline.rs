@@ -1,10 +1,10 @@
 //! The real-time pipeline across processes (issue 4): rig-sim, sensor-proc, estimator-proc
 //! and actuator-proc as separate OS processes over real iceoryx2 shared memory.
 
-use shared::experiment::{preset_design, run};
-use shared::ipc::{names, pubsub, Deployment};
-use shared::metrics::settling_time;
-use shared::msg::{source, ActuatorStatus, ControlCommand, SensorSample, SimTruth};
+use flexdamp_msg::{source, ActuatorStatus, ControlCommand, SensorSample, SimTruth};
+use flexdamp_runtime::ipc::{names, pubsub, Deployment};
+use flexdamp_sim::experiment::{preset_design, run};
+use flexdamp_sim::metrics::settling_time;
 use std::collections::BTreeMap;
 use std::time::{Duration, Instant};
 use tests::TestDeployment;
@@ -122,7 +122,7 @@ fn machine_stalled(obs: &Observed, period_ns: u64) -> Option<String> {
 fn pd_move_then_damping_settles_like_the_offline_experiment() {
     let _one_at_a_time = tests::serial();
     let offline = {
-        let cfg = shared::config::RigConfig::paper();
+        let cfg = flexdamp_model::config::RigConfig::paper();
         let d = preset_design(&cfg, "h2-tuned").unwrap();
         run(&cfg, Some(&d), 0.0, 1)
             .unwrap()
@@ -136,7 +136,7 @@ fn pd_move_then_damping_settles_like_the_offline_experiment() {
     // about the pipeline. So: a run without a stall must settle within 25 % of the offline
     // time; a run with one is repeated (four runs at most); if every run stalled, the weaker
     // claim must still hold in each — the damping pipeline settles within the record.
-    let pd_offline = run(&shared::config::RigConfig::paper(), None, 0.0, 1)
+    let pd_offline = run(&flexdamp_model::config::RigConfig::paper(), None, 0.0, 1)
         .unwrap()
         .settling
         .unwrap()

@@ -2,8 +2,8 @@
 //! iceoryx2 shared memory, the operator commands over request-response, real SIGKILL and
 //! SIGSTOP, and the MCAP recording read back with the `mcap` crate.
 
+use flexdamp_msg::source;
 use recorder::{int, num, topics, Recording};
-use shared::msg::source;
 use std::path::Path;
 use std::time::Duration;
 use tests::{stalled_between, TestDeployment};
@@ -69,7 +69,7 @@ fn rig_up_runs_the_experiment_records_every_sample_and_leaves_nothing() {
     );
     let sensor_last = rec
         .topic(topics::HEARTBEAT)
-        .filter(|m| int(&m.value, "process") == u64::from(shared::msg::process_kind::SENSOR))
+        .filter(|m| int(&m.value, "process") == u64::from(flexdamp_msg::process_kind::SENSOR))
         .last()
         .expect("sensor-proc's heartbeats");
     assert_eq!(
@@ -332,7 +332,7 @@ fn sigstop_of_the_estimator_is_a_failure_and_sigcont_gives_no_second_controller(
     unsafe {
         libc::kill(old_pid, libc::SIGSTOP);
     }
-    let t_stop = shared::rt::now_ns();
+    let t_stop = flexdamp_runtime::rt::now_ns();
     let s = dep.wait_status(&deployment, Duration::from_secs(10), |s| {
         s["mode"] == "damping" && s["active_controller"]["instance_id"] == first + 1
     });

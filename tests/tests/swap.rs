@@ -1,9 +1,9 @@
 //! Live controller swap across processes (issue 6): a new estimator-proc instance in shadow,
 //! the switch at a sample boundary, real SIGKILL of the shadow, 20 swaps in a row.
 
+use flexdamp_msg::source;
+use flexdamp_sim::experiment::preset_design;
 use recorder::{int, num, topics, Recording};
-use shared::experiment::preset_design;
-use shared::msg::source;
 use std::path::Path;
 use std::process::Command;
 use std::time::Duration;
@@ -266,7 +266,7 @@ fn sigkill_of_the_new_instance_in_shadow_leaves_the_old_one_in_control() {
     unsafe {
         libc::kill(shadow_pid, libc::SIGKILL);
     }
-    let t_kill = shared::rt::now_ns();
+    let t_kill = flexdamp_runtime::rt::now_ns();
     let out = swap.join().unwrap();
     let err = String::from_utf8_lossy(&out.stderr);
     assert!(!out.status.success(), "the swap reported success");

@@ -1,0 +1,531 @@
+//! The real-time logic of the loop, IPC-free: the controllers (the PD joint controller with
+//! its move, the paper's current estimator with state feedback, the per-sample step that
+//! switches between them), the actuator law (saturation, friction compensation), the three
+//! per-process stages ([`pipeline`]) and the hardware boundary ([`rig_io`]). The same code runs
+//! in the offline experiment and in the processes.
+//!
+//! Must not touch IPC, clocks or the file system, and must not allocate after construction:
+//! lifecycle `new` (validates, allocates) → `step` (real-time: never allocates, never panics)
+//! → drop. A controller sees only y = [encoder angle, wrist torque] and the voltage actually
+//! applied (less the friction compensation, [`estimator_input_v`]), never the plant's state.
+
+// `!(x > 0.0)` is how this crate says "not a positive number, NaN included": the negated
+// comparison is the point, not an accident.
+#![allow(clippy::neg_cmp_op_on_partial_ord)]
+
+pub mod pipeline;
+pub mod rig_io;
+
+use flexdamp_design::spectral_radius;
+use flexdamp_model::config::RigConfig;
+use flexdamp_model::synthesis::ControllerDesign;
+use nalgebra::{DMatrix, DVector};
+use thiserror::Error;
+
+/// Why a design cannot be run.
+#[derive(Debug, Clone, PartialEq, Error)]
+pub enum ControllerError {
+    #[error("design {name}: {what} has shape {found:?}, expected {expected:?}")]
+    Dimension {
+        name: String,
+        what: &'static str,
+        expected: (usize, usize),
+        found: (usize, usize),
+    },
+    #[error("design {name}: {what} holds a non-finite number")]
+    NonFinite { name: String, what: &'static str },
+    #[error("design {name}: its closed loop is unstable (spectral radius {rho}) on its own model")]
+    Unstable { name: String, rho: f64 },
+    #[error(
+        "design {name}: its model has {found} states but the rig's design needs an even count ≥ 4"
+    )]
+    States { name: String, found: usize },
+    #[error("design {name} was made for {design_hz} Hz but the loop runs at {loop_hz} Hz (model.sample_rate_hz)")]
+    SampleRate {
+        name: String,
+        design_hz: f64,
+        loop_hz: f64,
+    },
+}
+
+/// The move of Section 4: a cubic polynomial from `start` to `end` in `duration`, starting at
+/// `t0`. Zero velocity at both ends; the acceleration jumps to ±6Δ/T² at start and stop, which
+/// is what excites the beam ("the fast start and stop of the motion").
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct CubicMove {
+    pub start_rad: f64,
+    pub end_rad: f64,
+    pub t0_s: f64,
+    pub duration_s: f64,
+}
+
+impl CubicMove {
+    /// Reference angle and speed at time `t_s`. Real-time: yes.
+    pub fn reference(&self, t_s: f64) -> (f64, f64) {
+        let d = self.end_rad - self.start_rad;
+        let s = ((t_s - self.t0_s) / self.duration_s).clamp(0.0, 1.0);
+        let pos = self.start_rad + d * (3.0 * s * s - 2.0 * s * s * s);
+        let vel = if s > 0.0 && s < 1.0 {
+            d * (6.0 * s - 6.0 * s * s) / self.duration_s
+        } else {
+            0.0
+        };
+        (pos, vel)
+    }
+
+    /// Whether the move is over at `t_s`.
+    pub fn finished(&self, t_s: f64) -> bool {
+        t_s >= self.t0_s + self.duration_s
+    }
+}
+
+/// PD joint control on the encoder: u = Kp (θ_ref − θ) + Kd (θ̇_ref − θ̇_f), with θ̇_f the
+/// backward difference of the encoder through a first-order low-pass filter.
+#[derive(Debug, Clone)]
+pub struct PdController {
+    kp: f64,
+    kd: f64,
+    alpha: f64,
+    last_theta: Option<f64>,
+    speed: f64,
+}
+
+impl PdController {
+    pub fn new(cfg: &RigConfig, ts_s: f64) -> Self {
+        let wc = 2.0 * std::f64::consts::PI * cfg.pd.velocity_filter_hz;
+        PdController {
+            kp: cfg.pd.kp_v_per_rad,
+            kd: cfg.pd.kd_v_s_per_rad,
+            alpha: 1.0 - (-wc * ts_s).exp(),
+            last_theta: None,
+            speed: 0.0,
+        }
+    }
+
+    /// The last angle it saw (0 before the first). Real-time: yes.
+    pub fn last_angle(&self) -> f64 {
+        self.last_theta.unwrap_or(0.0)
+    }
+
+    /// The command on the last angle and speed, without a new measurement (the sample was
+    /// unusable): the speed estimate holds. Real-time: yes.
+    pub fn hold(&self, reference: (f64, f64)) -> f64 {
+        let theta = self.last_angle();
+        self.kp * (reference.0 - theta) + self.kd * (reference.1 - self.speed)
+    }
+
+    /// `ts_s`: the time since the previous measurement it was given. Real-time: yes.
+    pub fn step(&mut self, theta: f64, reference: (f64, f64), ts_s: f64) -> f64 {
+        if let Some(last) = self.last_theta {
+            let raw = (theta - last) / ts_s;
+            self.speed += self.alpha * (raw - self.speed);
+        }
+        self.last_theta = Some(theta);
+        self.kp * (reference.0 - theta) + self.kd * (reference.1 - self.speed)
+    }
+}
+
+/// The paper's current estimator (eq 6) with state feedback u = −K x̂ (eq 5).
+#[derive(Debug, Clone)]
+pub struct DampingController {
+    a: DMatrix<f64>,
+    b: DVector<f64>,
+    c: DMatrix<f64>,
+    d: DVector<f64>,
+    l: DMatrix<f64>,
+    k: DVector<f64>,
+    xhat: DVector<f64>,
+    pred: DVector<f64>,
+    innov: DVector<f64>,
+    velocity_index: usize,
+}
+
+impl DampingController {
+    /// Validates and loads a design: shapes that fit its model, finite numbers, and a stable
+    /// closed loop (plant and estimator) on its own model. Not real-time.
+    pub fn new(design: &ControllerDesign) -> Result<Self, ControllerError> {
+        let name = design.name.clone();
+        let m = &design.model;
+        let nx = m.ad.nrows();
+        if nx < 4 || !nx.is_multiple_of(2) {
+            return Err(ControllerError::States { name, found: nx });
+        }
+        let shapes: [(&'static str, &DMatrix<f64>, (usize, usize)); 6] = [
+            ("A", &m.ad, (nx, nx)),
+            ("B", &m.bd, (nx, 1)),
+            ("C", &m.c, (2, nx)),
+            ("D", &m.d, (2, 1)),
+            ("K", &design.k, (1, nx)),
+            ("L", &design.l, (nx, 2)),
+        ];
+        for (what, mat, expected) in shapes {
+            if mat.shape() != expected {
+                return Err(ControllerError::Dimension {
+                    name,
+                    what,
+                    expected,
+                    found: mat.shape(),
+                });
+            }
+            if !mat.iter().all(|v| v.is_finite()) {
+                return Err(ControllerError::NonFinite { name, what });
+            }
+        }
+        let feedback = &m.ad - &m.bd * &design.k;
+        let estimator = &m.ad - &design.l * &m.c * &m.ad;
+        let rho = spectral_radius(&feedback)
+            .unwrap_or(f64::INFINITY)
+            .max(spectral_radius(&estimator).unwrap_or(f64::INFINITY));
+        if !(rho < 1.0) {
+            return Err(ControllerError::Unstable { name, rho });
+        }
+        Ok(DampingController {
+            a: m.ad.clone(),
+            b: m.bd.column(0).into_owned(),
+            c: m.c.clone(),
+            d: m.d.column(0).into_owned(),
+            l: design.l.clone(),
+            k: design.k.row(0).transpose(),
+            xhat: DVector::zeros(nx),
+            pred: DVector::zeros(nx),
+            innov: DVector::zeros(2),
+            velocity_index: nx / 2,
+        })
+    }
+
+    /// Sets the estimate (e.g. all zeros at rest). Real-time: yes.
+    pub fn reset(&mut self) {
+        self.xhat.fill(0.0);
+    }
+
+    /// Starts the angle estimate at a measured offset from the setpoint (the other states at
+    /// rest), so a controller that starts with the joint away from its setpoint — a restarted
+    /// estimator, say — does not begin by estimating a phantom motion. Real-time: yes.
+    pub fn start_at_angle(&mut self, angle_from_setpoint_rad: f64) {
+        self.xhat.fill(0.0);
+        self.xhat[0] = angle_from_setpoint_rad;
+    }
+
+    /// Shifts the angle coordinate when the setpoint moves by `delta_rad` (θ is a pure
+    /// integrator in the model, so the shift is exact). Real-time: yes.
+    pub fn shift_setpoint(&mut self, delta_rad: f64) {
+        self.xhat[0] -= delta_rad;
+    }
+
+    /// Eq (6): x̂ ← A x̂ + B u + L (y − C (A x̂ + B u) − D u), with `u_applied` the voltage that
+    /// acted over the last period and `y` = [θ − θ_setpoint, τ] sampled at its end.
+    /// Real-time: yes.
+    pub fn update(&mut self, y: [f64; 2], u_applied: f64) {
+        self.pred.gemv(1.0, &self.a, &self.xhat, 0.0);
+        self.pred.axpy(u_applied, &self.b, 1.0);
+        self.innov[0] = y[0];
+        self.innov[1] = y[1];
+        self.innov.gemv(-1.0, &self.c, &self.pred, 1.0);
+        self.innov.axpy(-u_applied, &self.d, 1.0);
+        self.xhat.copy_from(&self.pred);
+        self.xhat.gemv(1.0, &self.l, &self.innov, 1.0);
+    }
+
+    /// Time update only, x̂ ← A x̂ + B u: for a period whose sample never came (the loop missed
+    /// a deadline), so the model keeps step with the plant. Real-time: yes.
+    pub fn predict(&mut self, u_applied: f64) {
+        self.pred.gemv(1.0, &self.a, &self.xhat, 0.0);
+        self.pred.axpy(u_applied, &self.b, 1.0);
+        self.xhat.copy_from(&self.pred);
+    }
+
+    /// u = −K x̂ (before friction compensation and saturation). Real-time: yes.
+    pub fn command(&self) -> f64 {
+        -self.k.dot(&self.xhat)
+    }
+
+    /// The estimated joint speed θ̇̂ (rad/s), for friction compensation. Real-time: yes.
+    pub fn estimated_joint_speed(&self) -> f64 {
+        self.xhat[self.velocity_index]
+    }
+
+    /// The last innovation y − ŷ, for readiness checks. Real-time: yes.
+    pub fn innovation(&self) -> [f64; 2] {
+        [self.innov[0], self.innov[1]]
+    }
+
+    /// The estimate x̂. Real-time: yes.
+    pub fn state(&self) -> &[f64] {
+        self.xhat.as_slice()
+    }
+
+    /// Number of estimated states.
+    pub fn states(&self) -> usize {
+        self.xhat.len()
+    }
+}
+
+/// What a loop runs now.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum ControlMode {
+    /// PD joint control on the move's reference (or holding its end).
+    Pd,
+    /// The damping controller.
+    Damping,
+}
+
+/// One sample's output of [`JointController::step`].
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct ControlOutput {
+    /// Requested voltage, before friction compensation and saturation.
+    pub u_request_v: f64,
+    pub mode: ControlMode,
+    /// Estimated joint speed (rad/s), for the actuator's friction compensation.
+    pub estimated_speed_rad_s: f64,
+}
+
+/// The whole control law of one loop: PD during the move; afterwards PD or damping as the
+/// mode says; the estimator runs in every mode, fed the applied voltage.
+#[derive(Debug, Clone)]
+pub struct JointController {
+    pd: PdController,
+    damping: Option<DampingController>,
+    motion: CubicMove,
+    ts_s: f64,
+    /// Whole periods after the last DAC write at which the amplifier's watchdog drops the
+    /// output to 0 V (`deployment.dac_watchdog_s`).
+    watchdog_periods: u32,
+    /// Periods since PD's last usable measurement (the speed's finite difference spans them).
+    pd_periods: u32,
+    /// Switch to damping by itself when the move ends.
+    pub auto_damping: bool,
+    mode: ControlMode,
+    started: bool,
+}
+
+impl JointController {
+    /// Not real-time.
+    pub fn new(
+        cfg: &RigConfig,
+        design: Option<&ControllerDesign>,
+        motion: CubicMove,
+    ) -> Result<Self, ControllerError> {
+        let ts_s = 1.0 / cfg.model.sample_rate_hz;
+        if let Some(d) = design {
+            if (d.model.ts_s - ts_s).abs() > 1e-9 * ts_s.max(1.0) {
+                return Err(ControllerError::SampleRate {
+                    name: d.name.clone(),
+                    design_hz: 1.0 / d.model.ts_s,
+                    loop_hz: cfg.model.sample_rate_hz,
+                });
+            }
+        }
+        Ok(JointController {
+            pd: PdController::new(cfg, ts_s),
+            damping: design.map(DampingController::new).transpose()?,
+            motion,
+            ts_s,
+            watchdog_periods: ((cfg.deployment.dac_watchdog_s / ts_s).ceil() as u32).max(1),
+            pd_periods: 0,
+            auto_damping: design.is_some(),
+            mode: ControlMode::Pd,
+            started: false,
+        })
+    }
+
+    /// The move being followed (or whose end is held).
+    pub fn motion(&self) -> &CubicMove {
+        &self.motion
+    }
+
+    /// Follows a new move from its `t0_s`; the damping estimate is shifted to the new
+    /// setpoint (the move's end). Real-time: yes.
+    pub fn set_motion(&mut self, motion: CubicMove) {
+        let delta = motion.end_rad - self.motion.end_rad;
+        if let Some(d) = self.damping.as_mut() {
+            d.shift_setpoint(delta);
+        }
+        self.motion = motion;
+    }
+
+    pub fn mode(&self) -> ControlMode {
+        self.mode
+    }
+
+    /// Requests a mode; damping without a design stays PD. Real-time: yes.
+    pub fn set_mode(&mut self, mode: ControlMode) {
+        self.mode = if self.damping.is_some() {
+            mode
+        } else {
+            ControlMode::Pd
+        };
+    }
+
+    pub fn damping(&self) -> Option<&DampingController> {
+        self.damping.as_ref()
+    }
+
+    /// One sample: `t_s` the sample time, `y` = [θ, τ] in SI, `u_applied_v` the voltage that
+    /// acted over the period that just ended. Real-time: yes.
+    pub fn step(&mut self, t_s: f64, y: [f64; 2], u_applied_v: f64) -> ControlOutput {
+        self.step_after(t_s, y, u_applied_v, 1)
+    }
+
+    /// [`JointController::step`] when `periods` sampling periods (≥ 1) have passed since the
+    /// previous sample with `u_applied_v` held: the estimator coasts through the missing ones.
+    /// Real-time: yes.
+    pub fn step_after(
+        &mut self,
+        t_s: f64,
+        y: [f64; 2],
+        u_applied_v: f64,
+        periods: u32,
+    ) -> ControlOutput {
+        self.step_with(t_s, Some(y), u_applied_v, periods)
+    }
+
+    /// The general step: `y` is `None` when the sample was flagged unusable, and then the
+    /// estimator only predicts (a bogus innovation would corrupt x̂) and PD acts on its last
+    /// angle and speed, updating neither; its next speed estimate spans the whole gap.
+    /// Real-time: yes.
+    pub fn step_with(
+        &mut self,
+        t_s: f64,
+        y: Option<[f64; 2]>,
+        u_applied_v: f64,
+        periods: u32,
+    ) -> ControlOutput {
+        let setpoint = self.motion.end_rad;
+        if let Some(d) = self.damping.as_mut() {
+            if !self.started {
+                if let Some(y) = y {
+                    d.start_at_angle(y[0] - setpoint);
+                    self.started = true;
+                }
+            }
+            // Through a gap (the loop missed periods: the machine stalled) the voltage held
+            // only until the amplifier's watchdog dropped it to 0 V, as the hardware does.
+            let periods = periods.clamp(1, 100);
+            let held = |k: u32| {
+                if k <= self.watchdog_periods {
+                    u_applied_v
+                } else {
+                    0.0
+                }
+            };
+            for k in 1..periods {
+                d.predict(held(k));
+            }
+            match y {
+                Some(y) => d.update([y[0] - setpoint, y[1]], held(periods)),
+                None => d.predict(held(periods)),
+            }
+        }
+        if self.auto_damping && self.mode == ControlMode::Pd && self.motion.finished(t_s) {
+            self.set_mode(ControlMode::Damping);
+        }
+        let reference = self.motion.reference(t_s);
+        self.pd_periods = self.pd_periods.saturating_add(periods.clamp(1, 100));
+        let u_pd = match y {
+            Some(y) => {
+                let dt = self.ts_s * f64::from(self.pd_periods.min(100));
+                self.pd_periods = 0;
+                self.pd.step(y[0], reference, dt)
+            }
+            None => self.pd.hold(reference),
+        };
+        match (self.mode, self.damping.as_ref()) {
+            (ControlMode::Damping, Some(d)) => ControlOutput {
+                u_request_v: d.command(),
+                mode: ControlMode::Damping,
+                estimated_speed_rad_s: d.estimated_joint_speed(),
+            },
+            _ => ControlOutput {
+                u_request_v: u_pd,
+                mode: ControlMode::Pd,
+                estimated_speed_rad_s: self
+                    .damping
+                    .as_ref()
+                    .map_or(0.0, |d| d.estimated_joint_speed()),
+            },
+        }
+    }
+}
+
+/// What the actuator did with a request.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Actuation {
+    pub dac_code: i32,
+    /// The voltage the DAC really outputs (after compensation, saturation, quantization).
+    pub applied_v: f64,
+    /// The friction compensation inside `applied_v` (V; 0 outside damping or in the dead band).
+    pub compensation_v: f64,
+    pub saturated: bool,
+}
+
+impl Actuation {
+    /// The input the estimator is fed: the applied voltage less the friction compensation.
+    /// The compensation is there to cancel the joint's friction, and the linear model has
+    /// neither; fed to the estimator it is a push the plant never shows, which the estimated
+    /// joint speed follows, which keeps the compensation on: a limit cycle (docs/model.md,
+    /// Section 9). Saturation and DAC rounding stay in: they are real.
+    pub fn estimator_input_v(&self) -> f64 {
+        estimator_input_v(self.applied_v, self.compensation_v)
+    }
+}
+
+/// [`Actuation::estimator_input_v`] from an actuator's report of the two voltages.
+pub fn estimator_input_v(applied_v: f64, compensation_v: f64) -> f64 {
+    if compensation_v.is_finite() {
+        applied_v - compensation_v
+    } else {
+        applied_v
+    }
+}
+
+/// Saturation, friction compensation and DAC quantization: the actuator's law, used by
+/// actuator-proc and by the offline experiment alike.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct ActuatorLaw {
+    pub limit_v: f64,
+    pub friction_compensation_v: f64,
+    pub deadband_rad_s: f64,
+    pub scaling: crate::rig_io::IoScaling,
+}
+
+impl ActuatorLaw {
+    pub fn new(cfg: &RigConfig) -> Self {
+        ActuatorLaw {
+            limit_v: cfg.voltage_limit_v(),
+            friction_compensation_v: cfg.damping.friction_compensation_motor_v / cfg.amplifier.gain,
+            deadband_rad_s: cfg.damping.friction_deadband_rad_s,
+            scaling: crate::rig_io::IoScaling::from_config(cfg),
+        }
+    }
+
+    /// Adds the friction compensation in damping mode (Section 3.3: a constant voltage in the
+    /// direction of the estimated joint velocity), saturates at the limit and quantizes.
+    /// A non-finite request gives 0 V. Real-time: yes.
+    pub fn apply(&self, out: &ControlOutput) -> Actuation {
+        let mut u = if out.u_request_v.is_finite() {
+            out.u_request_v
+        } else {
+            0.0
+        };
+        let mut compensation_v = 0.0;
+        if out.mode == ControlMode::Damping && out.estimated_speed_rad_s.abs() > self.deadband_rad_s
+        {
+            compensation_v = self.friction_compensation_v * out.estimated_speed_rad_s.signum();
+            u += compensation_v;
+        }
+        let saturated = u.abs() > self.limit_v;
+        let u = u.clamp(-self.limit_v, self.limit_v);
+        let mut code = self.scaling.dac_code(u);
+        // Rounding must never carry the output past the limit.
+        while self.scaling.dac_volts(code).abs() > self.limit_v && code != 0 {
+            code -= code.signum();
+        }
+        Actuation {
+            dac_code: code,
+            applied_v: self.scaling.dac_volts(code),
+            compensation_v,
+            saturated,
+        }
+    }
+}

@@ -1,0 +1,700 @@
+//! The per-sample logic of each loop process, pure and IPC-free, so it is unit-tested and
+//! proven allocation-free without processes: [`SensorStage`] (sensor-proc), [`EstimatorStage`]
+//! (estimator-proc), [`ActuatorStage`] (actuator-proc). The binaries only move messages.
+
+use crate::rig_io::{IoScaling, RawReading};
+use crate::{
+    estimator_input_v, Actuation, ActuatorLaw, ControlMode, ControlOutput, ControllerError,
+    CubicMove, JointController,
+};
+use flexdamp_model::config::RigConfig;
+use flexdamp_model::synthesis::ControllerDesign;
+use flexdamp_msg::{
+    flags, source, ActuatorStatus, ControlCommand, RigMode, SensorSample, SupervisorState,
+};
+
+/// Largest joint angle accepted as data (rad): beyond it the encoder reading is garbage.
+pub const ANGLE_LIMIT_RAD: f64 = 4.0 * std::f64::consts::PI;
+/// A change of the joint angle between two samples beyond this (rad) is not motion but a
+/// reset of the rig (40 rad/s at 200 Hz; the wrist's move peaks near 3.5 rad/s).
+pub const ANGLE_JUMP_RAD: f64 = 0.2;
+/// Identical raw readings in a row after which the DAQ counts as frozen.
+pub const FROZEN_AFTER: u32 = 50;
+
+/// sensor-proc's step: counts to SI, validation, flags.
+#[derive(Debug, Clone)]
+pub struct SensorStage {
+    scaling: IoScaling,
+    last_raw: Option<RawReading>,
+    repeats: u32,
+    last_t_ns: u64,
+}
+
+impl SensorStage {
+    pub fn new(cfg: &RigConfig) -> Self {
+        SensorStage {
+            scaling: IoScaling::from_config(cfg),
+            last_raw: None,
+            repeats: 0,
+            last_t_ns: 0,
+        }
+    }
+
+    /// Converts and validates one reading taken at `t_ns`. Real-time: yes.
+    pub fn sample(&mut self, raw: RawReading, t_ns: u64, seq: u64) -> SensorSample {
+        let mut f = 0;
+        let angle = self.scaling.joint_angle_rad(raw.encoder_counts);
+        let torque = self.scaling.wrist_torque_nm(raw.torque_counts);
+        if !(angle.is_finite() && angle.abs() <= ANGLE_LIMIT_RAD) {
+            f |= flags::ANGLE_INVALID;
+        }
+        if !torque.is_finite() {
+            f |= flags::TORQUE_INVALID;
+        }
+        if self.scaling.torque_saturated(raw.torque_counts) {
+            f |= flags::TORQUE_SATURATED | flags::TORQUE_INVALID;
+        }
+        if self.last_raw == Some(raw) {
+            self.repeats = self.repeats.saturating_add(1);
+        } else {
+            self.repeats = 0;
+        }
+        if self.repeats >= FROZEN_AFTER {
+            f |= flags::FROZEN;
+        }
+        if t_ns <= self.last_t_ns {
+            f |= flags::TIME_INVALID;
+        }
+        self.last_raw = Some(raw);
+        self.last_t_ns = self.last_t_ns.max(t_ns);
+        SensorSample {
+            seq,
+            t_sample_ns: t_ns,
+            t_woke_ns: t_ns,
+            angle_rad: if f & flags::ANGLE_INVALID == 0 {
+                angle
+            } else {
+                0.0
+            },
+            torque_nm: if f & flags::TORQUE_INVALID == 0 {
+                torque
+            } else {
+                0.0
+            },
+            encoder_counts: raw.encoder_counts,
+            torque_counts: raw.torque_counts,
+            flags: f,
+        }
+    }
+}
+
+/// Largest wrist torque accepted as data (N·m): beyond any reading of this rig's sensor axis.
+pub const TORQUE_LIMIT_NM: f64 = 100.0;
+
+/// Whether a sample may be used as data by a controller: not flagged, and — whatever the
+/// flags say, since a sample on the bus may be corrupt — finite and in range. Real-time: yes.
+pub fn usable(s: &SensorSample) -> bool {
+    s.flags & (flags::ANGLE_INVALID | flags::TORQUE_INVALID | flags::FROZEN | flags::TIME_INVALID)
+        == 0
+        && s.angle_rad.is_finite()
+        && s.angle_rad.abs() <= ANGLE_LIMIT_RAD
+        && s.torque_nm.is_finite()
+        && s.torque_nm.abs() <= TORQUE_LIMIT_NM
+}
+
+/// estimator-proc's step: tare during the rest, the move, the controller; one command per
+/// usable sample.
+#[derive(Debug, Clone)]
+pub struct EstimatorStage {
+    ctl: JointController,
+    instance_id: u64,
+    hold_s: f64,
+    first_t_ns: Option<u64>,
+    tare_sum: f64,
+    tare_n: u32,
+    /// The voltage actuator-proc reports on the DAC (bumpless transfer starts from it).
+    applied_v: f64,
+    /// That voltage less its friction compensation: what the estimator is fed.
+    input_v: f64,
+    setpoint_rad: f64,
+    last_angle: f64,
+    last_torque: f64,
+    law: ActuatorLaw,
+    last_seq: Option<u64>,
+    last_t_ns: u64,
+    /// The estimator input of what actuator-proc will apply for our last command (the same
+    /// law), used when its status for that sample has not arrived in time.
+    predicted_input_v: f64,
+    status_seq: Option<u64>,
+    period_ns: u64,
+    /// Under a supervisor: time is the sample clock itself, moves and modes come from its
+    /// [`SupervisorState`], and nothing moves before the first state arrives.
+    supervised: bool,
+    state: Option<SupervisorState>,
+    move_id: u64,
+    /// No more tare samples (the first move began).
+    tare_locked: bool,
+    mode: RigMode,
+    /// Whether our command was the one applied for the previous sample (standalone: always).
+    was_applied: bool,
+    /// The bumpless transfer's offset (V), fading by `bumpless_decay` per sample.
+    bumpless_offset: f64,
+    bumpless_decay: f64,
+}
+
+impl EstimatorStage {
+    /// Not real-time (loads and validates the design).
+    pub fn new(
+        cfg: &RigConfig,
+        design: Option<&ControllerDesign>,
+        instance_id: u64,
+    ) -> Result<Self, ControllerError> {
+        let motion = CubicMove {
+            start_rad: 0.0,
+            end_rad: cfg.pd.move_angle_deg.to_radians(),
+            t0_s: 0.0,
+            duration_s: cfg.pd.move_duration_s,
+        };
+        Ok(EstimatorStage {
+            ctl: JointController::new(cfg, design, motion)?,
+            instance_id,
+            hold_s: cfg.experiment.hold_before_s,
+            first_t_ns: None,
+            tare_sum: 0.0,
+            tare_n: 0,
+            applied_v: 0.0,
+            input_v: 0.0,
+            setpoint_rad: motion.end_rad,
+            last_angle: 0.0,
+            last_torque: 0.0,
+            law: ActuatorLaw::new(cfg),
+            last_seq: None,
+            last_t_ns: 0,
+            predicted_input_v: 0.0,
+            status_seq: None,
+            period_ns: (1e9 / cfg.model.sample_rate_hz) as u64,
+            supervised: false,
+            state: None,
+            move_id: 0,
+            tare_locked: false,
+            mode: RigMode::Pd,
+            was_applied: true,
+            bumpless_offset: 0.0,
+            bumpless_decay: (-1.0 / (cfg.model.sample_rate_hz * cfg.damping.bumpless_tau_s)).exp(),
+        })
+    }
+
+    /// The stage under a supervisor (see [`EstimatorStage::on_state`]). Not real-time.
+    pub fn supervised(
+        cfg: &RigConfig,
+        design: Option<&ControllerDesign>,
+        instance_id: u64,
+    ) -> Result<Self, ControllerError> {
+        let mut st = EstimatorStage::new(cfg, design, instance_id)?;
+        st.supervised = true;
+        st.ctl.auto_damping = false;
+        st.mode = RigMode::Off;
+        st.was_applied = false;
+        st.hold_s = 0.0;
+        // Nothing planned yet: hold where the joint is found (set at the first sample).
+        st.ctl.set_motion(CubicMove {
+            start_rad: 0.0,
+            end_rad: 0.0,
+            t0_s: 0.0,
+            duration_s: cfg.pd.move_duration_s,
+        });
+        st.setpoint_rad = f64::NAN;
+        Ok(st)
+    }
+
+    /// The supervisor's state: a new move starts when its id changes; the tare it hands on
+    /// replaces ours. Real-time: yes.
+    pub fn on_state(&mut self, st: &SupervisorState) {
+        if !self.supervised {
+            return;
+        }
+        if st.move_id != self.move_id && st.move_id != 0 {
+            self.move_id = st.move_id;
+            let motion = CubicMove {
+                start_rad: st.move_from_rad,
+                end_rad: st.move_to_rad,
+                t0_s: st.move_t0_ns as f64 * 1e-9,
+                duration_s: st.move_duration_s.max(1e-3),
+            };
+            if motion.start_rad.is_finite() && motion.end_rad.is_finite() {
+                self.ctl.set_motion(motion);
+                self.setpoint_rad = motion.end_rad;
+            }
+        }
+        if st.tare_valid != 0 && st.torque_tare_nm.is_finite() {
+            self.tare_sum = st.torque_tare_nm;
+            self.tare_n = 1;
+            self.tare_locked = true;
+        }
+        self.state = Some(*st);
+    }
+
+    /// The wrist-torque tare and whether it is final (the rest before the first move is over).
+    pub fn tare(&self) -> (f64, bool) {
+        let tare = if self.tare_n > 0 {
+            self.tare_sum / self.tare_n as f64
+        } else {
+            0.0
+        };
+        (tare, self.tare_locked && self.tare_n > 0)
+    }
+
+    /// The revision of the newest supervisor state seen (0 = none).
+    pub fn state_revision(&self) -> u64 {
+        self.state.map_or(0, |s| s.revision)
+    }
+
+    /// The mode the last sample ran in.
+    pub fn mode(&self) -> RigMode {
+        self.mode
+    }
+
+    pub fn instance_id(&self) -> u64 {
+        self.instance_id
+    }
+
+    pub fn controller(&self) -> &JointController {
+        &self.ctl
+    }
+
+    pub fn controller_mut(&mut self) -> &mut JointController {
+        &mut self.ctl
+    }
+
+    /// The voltage actuator-proc reports as applied, and the friction compensation inside it
+    /// (the estimator is fed the difference). Real-time: yes.
+    pub fn on_status(&mut self, st: &ActuatorStatus) {
+        // seq 0 are 0 V keep-alives that answer no sample; older statuses are history.
+        if st.seq == 0 || self.status_seq.is_some_and(|q| st.seq < q) {
+            return;
+        }
+        if st.applied_v.is_finite() {
+            self.applied_v = st.applied_v;
+            self.input_v = estimator_input_v(st.applied_v, st.compensation_v);
+            self.status_seq = Some(st.seq);
+        }
+    }
+
+    /// The estimator input since our previous sample (the applied voltage less its friction
+    /// compensation): actuator-proc's report for it if it came, else what the actuator law
+    /// makes of our own command for it.
+    fn input_since_last(&self) -> f64 {
+        match (self.last_seq, self.status_seq) {
+            (Some(last), Some(st)) if st == last => self.input_v,
+            // Our own command drove the DAC: the law's answer to it. Someone else's (a shadow
+            // instance, a safe hold): the newest report is all there is.
+            (Some(_), _) if self.was_applied => self.predicted_input_v,
+            _ => self.input_v,
+        }
+    }
+
+    /// The bumpless transfer's offset now (V): nonzero only just after this instance's
+    /// commands started being applied.
+    pub fn bumpless_offset(&self) -> f64 {
+        self.bumpless_offset
+    }
+
+    /// One sample → one command. An unusable sample (flagged) is not used as data: the
+    /// controller runs on the last good values. Real-time: yes.
+    pub fn on_sample(&mut self, s: &SensorSample, t_received_ns: u64) -> ControlCommand {
+        let t0 = *self.first_t_ns.get_or_insert(s.t_sample_ns);
+        // Standalone: time from the move's start, the rest (tare) lasting hold_s. Supervised:
+        // the sample clock, the rest lasting until the first move's start.
+        let t = if self.supervised {
+            s.t_sample_ns as f64 * 1e-9
+        } else {
+            (s.t_sample_ns.saturating_sub(t0)) as f64 * 1e-9 - self.hold_s
+        };
+        if self.supervised {
+            if self.setpoint_rad.is_nan() && usable(s) {
+                // First sight of the joint, no move yet: hold it there.
+                self.ctl.set_motion(CubicMove {
+                    start_rad: s.angle_rad,
+                    end_rad: s.angle_rad,
+                    ..*self.ctl.motion()
+                });
+                self.setpoint_rad = s.angle_rad;
+            }
+            self.mode = self
+                .state
+                .map_or(RigMode::Off, |st| st.mode_at(s.t_sample_ns));
+            self.ctl.set_mode(if self.mode == RigMode::Damping {
+                ControlMode::Damping
+            } else {
+                ControlMode::Pd
+            });
+            let moving = self
+                .state
+                .is_some_and(|st| st.move_id != 0 && s.t_sample_ns >= st.move_t0_ns);
+            if moving && !self.tare_locked {
+                self.tare_locked = true;
+            }
+        }
+        let in_rest = if self.supervised {
+            !self.tare_locked
+        } else {
+            t < 0.0
+        };
+        if usable(s) {
+            self.last_angle = s.angle_rad;
+            if in_rest {
+                self.tare_sum += s.torque_nm;
+                self.tare_n += 1;
+            }
+            let tare = if self.tare_n > 0 {
+                self.tare_sum / self.tare_n as f64
+            } else {
+                0.0
+            };
+            self.last_torque = s.torque_nm - tare;
+        }
+        let periods = if self.last_seq.is_some() && s.t_sample_ns > self.last_t_ns {
+            (((s.t_sample_ns - self.last_t_ns) as f64 / self.period_ns as f64).round() as u32)
+                .max(1)
+        } else {
+            1
+        };
+        let u_prev = self.input_since_last();
+        let y = usable(s).then_some([self.last_angle, self.last_torque]);
+        let mut out: ControlOutput = self.ctl.step_with(t, y, u_prev, periods);
+        if self.supervised {
+            let applied_now = self.mode.applies_commands()
+                && self
+                    .state
+                    .is_some_and(|st| st.instance_at(s.seq) == self.instance_id);
+            if applied_now && !self.was_applied {
+                // Taking over (swap, recovery, end of a hold): start from the voltage that
+                // was applied, not from a jump to our own command.
+                let offset = self.applied_v - self.law.apply(&out).applied_v;
+                self.bumpless_offset = if offset.is_finite() { offset } else { 0.0 };
+            } else if applied_now {
+                self.bumpless_offset *= self.bumpless_decay;
+            } else {
+                self.bumpless_offset = 0.0;
+            }
+            self.was_applied = applied_now;
+            out.u_request_v += self.bumpless_offset;
+        }
+        if !self.supervised {
+            self.mode = match out.mode {
+                ControlMode::Pd => RigMode::Pd,
+                ControlMode::Damping => RigMode::Damping,
+            };
+        }
+        self.predicted_input_v = self.law.apply(&out).estimator_input_v();
+        self.last_seq = Some(s.seq);
+        self.last_t_ns = s.t_sample_ns;
+        let innovation = self.ctl.damping().map_or(0.0, |d| {
+            let i = d.innovation();
+            (i[0] * i[0] + i[1] * i[1]).sqrt()
+        });
+        ControlCommand {
+            instance_id: self.instance_id,
+            seq: s.seq,
+            t_sample_ns: s.t_sample_ns,
+            t_received_ns,
+            t_published_ns: 0,
+            u_request_v: out.u_request_v,
+            estimated_speed_rad_s: out.estimated_speed_rad_s,
+            setpoint_rad: self.setpoint_rad,
+            innovation,
+            mode: u32::from(out.mode == ControlMode::Damping),
+            _reserved: 0,
+        }
+    }
+}
+
+/// What actuator-proc writes for a sample.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Decision {
+    pub seq: u64,
+    pub dac_code: i32,
+    pub applied_v: f64,
+    /// The friction compensation inside `applied_v` (V).
+    pub compensation_v: f64,
+    pub source: u32,
+    pub saturated: bool,
+    pub instance_id: u64,
+}
+
+impl Decision {
+    /// The actuator law's answer `a`, written for sample `seq` on behalf of `source`.
+    /// Real-time: yes.
+    pub fn of(seq: u64, a: &Actuation, source: u32, instance_id: u64) -> Self {
+        Decision {
+            seq,
+            dac_code: a.dac_code,
+            applied_v: a.applied_v,
+            compensation_v: a.compensation_v,
+            source,
+            saturated: a.saturated,
+            instance_id,
+        }
+    }
+
+    /// The status actuator-proc publishes for this write (the timestamps are the caller's).
+    /// Real-time: yes.
+    pub fn status(&self) -> ActuatorStatus {
+        ActuatorStatus {
+            seq: self.seq,
+            instance_id: self.instance_id,
+            applied_v: self.applied_v,
+            compensation_v: self.compensation_v,
+            source: self.source,
+            saturated: u32::from(self.saturated),
+            ..ActuatorStatus::default()
+        }
+    }
+}
+
+/// actuator-proc's logic: accept the active instance's command for the newest sample only,
+/// once; otherwise, at the deadline, the local safe action.
+#[derive(Debug, Clone)]
+pub struct ActuatorStage {
+    law: ActuatorLaw,
+    /// The instance whose commands are applied.
+    pub active_instance: u64,
+    newest: Option<SensorSample>,
+    newest_rx_ns: u64,
+    written_seq: Option<u64>,
+    setpoint_rad: Option<f64>,
+    /// Where the safe hold holds the joint: its position when the hold took over.
+    hold_target: Option<f64>,
+    kp: f64,
+    kd: f64,
+    last_angle: Option<(f64, u64)>,
+    speed: f64,
+    deadline_ns: u64,
+    stale_ns: u64,
+    /// Samples answered by the safe action instead of a command.
+    pub safe_actions: u64,
+    /// Commands refused (wrong instance, stale sample, or duplicate).
+    pub refused: u64,
+    /// Under a supervisor: mode and active instance from its [`SupervisorState`]; OFF until
+    /// the first state arrives.
+    supervised: bool,
+    state: Option<SupervisorState>,
+}
+
+impl ActuatorStage {
+    pub fn new(cfg: &RigConfig, active_instance: u64) -> Self {
+        ActuatorStage {
+            law: ActuatorLaw::new(cfg),
+            active_instance,
+            newest: None,
+            newest_rx_ns: 0,
+            written_seq: None,
+            setpoint_rad: None,
+            hold_target: None,
+            kp: cfg.pd.kp_v_per_rad,
+            kd: cfg.pd.kd_v_s_per_rad,
+            last_angle: None,
+            speed: 0.0,
+            deadline_ns: (cfg.deployment.command_deadline_s * 1e9) as u64,
+            stale_ns: (cfg.deployment.sensor_stale_s * 1e9) as u64,
+            safe_actions: 0,
+            refused: 0,
+            supervised: false,
+            state: None,
+        }
+    }
+
+    /// The stage under a supervisor. Not real-time.
+    pub fn supervised(cfg: &RigConfig) -> Self {
+        let mut st = ActuatorStage::new(cfg, 0);
+        st.supervised = true;
+        st
+    }
+
+    /// The supervisor's state. Real-time: yes.
+    pub fn on_state(&mut self, st: &SupervisorState) {
+        if self.supervised {
+            self.state = Some(*st);
+        }
+    }
+
+    /// The mode a sample is handled in: the supervisor's, OFF under a supervisor not yet
+    /// heard, and always "apply the active instance" standalone. Real-time: yes.
+    pub fn mode_for(&self, s: &SensorSample) -> RigMode {
+        match (self.supervised, self.state) {
+            (false, _) => RigMode::Damping,
+            (true, None) => RigMode::Off,
+            (true, Some(st)) => st.mode_at(s.t_sample_ns),
+        }
+    }
+
+    fn active_for(&self, seq: u64) -> u64 {
+        match (self.supervised, self.state) {
+            (true, Some(st)) => st.instance_at(seq),
+            (true, None) => 0,
+            (false, _) => self.active_instance,
+        }
+    }
+
+    /// The newest sample's answer when its mode applies no command (OFF: 0 V; SAFE_HOLD: the
+    /// local hold), at once rather than at the deadline. Real-time: yes.
+    pub fn immediate(&mut self, now_ns: u64) -> Option<Decision> {
+        let s = self.newest?;
+        if self.written_seq == Some(s.seq) {
+            return None;
+        }
+        match self.mode_for(&s) {
+            RigMode::Off => {
+                self.written_seq = Some(s.seq);
+                self.hold_target = None;
+                Some(Decision {
+                    seq: s.seq,
+                    ..self.keepalive_zero()
+                })
+            }
+            RigMode::SafeHold => Some(self.safe_action(now_ns)),
+            RigMode::Pd | RigMode::Damping => None,
+        }
+    }
+
+    /// A new sample arrived at `rx_ns`. If the previous sample is still unanswered, it can no
+    /// longer be (its command would be stale): it gets the safe action now, returned here.
+    /// Real-time: yes.
+    pub fn on_sample(&mut self, s: &SensorSample, rx_ns: u64) -> Option<Decision> {
+        let pending = self.pending_decision(rx_ns);
+        if usable(s) {
+            if let Some((a, t)) = self.last_angle {
+                let dt = (s.t_sample_ns.saturating_sub(t)) as f64 * 1e-9;
+                if (s.angle_rad - a).abs() > ANGLE_JUMP_RAD {
+                    // No joint moves that far in a period: the rig was reset (restarted)
+                    // under us. The hold starts over from where the joint is now.
+                    self.hold_target = None;
+                    self.speed = 0.0;
+                } else if dt > 0.0 {
+                    self.speed = (s.angle_rad - a) / dt;
+                }
+            }
+            self.last_angle = Some((s.angle_rad, s.t_sample_ns));
+        }
+        self.newest = Some(*s);
+        self.newest_rx_ns = rx_ns;
+        pending
+    }
+
+    fn pending_decision(&mut self, now_ns: u64) -> Option<Decision> {
+        let s = self.newest?;
+        if self.written_seq == Some(s.seq) {
+            return None;
+        }
+        Some(self.safe_action(now_ns))
+    }
+
+    /// A command arrived. Applied only if it is the active instance's, for the newest sample,
+    /// not yet answered. Real-time: yes.
+    pub fn on_command(&mut self, c: &ControlCommand) -> Option<Decision> {
+        let newest = self.newest?;
+        self.active_instance = self.active_for(newest.seq);
+        if c.instance_id != self.active_instance
+            || !self.mode_for(&newest).applies_commands()
+            || c.seq != newest.seq
+            || self.written_seq == Some(c.seq)
+        {
+            self.refused += 1;
+            return None;
+        }
+        if c.setpoint_rad.is_finite() {
+            self.setpoint_rad = Some(c.setpoint_rad);
+        }
+        // The controller is back: a later safe hold holds where the joint is then.
+        self.hold_target = None;
+        let out = ControlOutput {
+            u_request_v: c.u_request_v,
+            mode: if c.mode == 1 {
+                ControlMode::Damping
+            } else {
+                ControlMode::Pd
+            },
+            estimated_speed_rad_s: if c.estimated_speed_rad_s.is_finite() {
+                c.estimated_speed_rad_s
+            } else {
+                0.0
+            },
+        };
+        let a = self.law.apply(&out);
+        self.written_seq = Some(c.seq);
+        Some(Decision::of(c.seq, &a, source::CONTROLLER, c.instance_id))
+    }
+
+    /// Time until the pending sample's deadline (ns), if one is pending. Real-time: yes.
+    pub fn time_to_deadline(&self, now_ns: u64) -> Option<u64> {
+        let s = self.newest?;
+        if self.written_seq == Some(s.seq) {
+            return None;
+        }
+        Some((self.newest_rx_ns + self.deadline_ns).saturating_sub(now_ns))
+    }
+
+    /// Called when time passes without a command: past the deadline, the pending sample gets
+    /// the safe action; with no fresh sample at all, 0 V. Real-time: yes.
+    pub fn on_timeout(&mut self, now_ns: u64) -> Option<Decision> {
+        match self.time_to_deadline(now_ns) {
+            Some(0) => self.pending_decision(now_ns),
+            _ => None,
+        }
+    }
+
+    /// Whether the newest sample is too old to act on.
+    pub fn sensor_stale(&self, now_ns: u64) -> bool {
+        self.newest.is_none() || now_ns.saturating_sub(self.newest_rx_ns) > self.stale_ns
+    }
+
+    /// The local safe action for the newest sample: hold the joint by a PD on the newest
+    /// encoder sample, at the position it had when the hold took over — not by a jump back to
+    /// the last setpoint, which after a damping phase may lie degrees away and would strike the
+    /// payload with full voltage; 0 V if the sensor data are stale or unusable.
+    /// Real-time: yes.
+    pub fn safe_action(&mut self, now_ns: u64) -> Decision {
+        let seq = self.newest.map_or(0, |s| s.seq);
+        self.written_seq = self.newest.map(|s| s.seq);
+        self.safe_actions += 1;
+        let usable_now = self.newest.is_some_and(|s| usable(&s));
+        if self.sensor_stale(now_ns) || !usable_now {
+            // When data come back, the hold holds where the joint is then, not where it was
+            // (after a rig restart that may be far away).
+            self.hold_target = None;
+            return Decision {
+                seq,
+                ..self.keepalive_zero()
+            };
+        }
+        let angle = self.last_angle.map_or(0.0, |a| a.0);
+        let target = *self.hold_target.get_or_insert(angle);
+        let out = ControlOutput {
+            u_request_v: self.kp * (target - angle) - self.kd * self.speed,
+            mode: ControlMode::Pd,
+            estimated_speed_rad_s: 0.0,
+        };
+        let a = self.law.apply(&out);
+        Decision::of(seq, &a, source::SAFE_HOLD, 0)
+    }
+
+    /// A 0 V write that answers no sample (seq 0): what actuator-proc writes each period while
+    /// the sensor data are stale, so the amplifier holds 0 V rather than the last value.
+    /// Real-time: yes.
+    pub fn keepalive_zero(&self) -> Decision {
+        Decision {
+            seq: 0,
+            dac_code: self.law.scaling.dac_code(0.0),
+            applied_v: 0.0,
+            compensation_v: 0.0,
+            source: source::ZERO,
+            saturated: false,
+            instance_id: 0,
+        }
+    }
+
+    /// 0 V, for shutdown. Real-time: yes.
+    pub fn zero(&self) -> i32 {
+        self.law.scaling.dac_code(0.0)
+    }
+}

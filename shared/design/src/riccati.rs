@@ -1,0 +1,419 @@
+//! The discrete algebraic Riccati equation and the LQR designs built on it.
+
+use super::{check, DesignError};
+use nalgebra::{Complex, DMatrix};
+
+/// Closed-loop spectral radius at or beyond which a Riccati solution is refused: nearer the
+/// unit circle than this, X is too ill-conditioned to be trusted and the loop has no margin.
+pub const UNIT_CIRCLE_MARGIN: f64 = 1e-9;
+
+/// Everything [`dare_solve`] learns, in MATLAB's `[X, K, L] = dare(...)` order plus diagnostics.
+#[derive(Debug, Clone)]
+pub struct DareSolution {
+    /// The stabilizing solution X (n × n, symmetric).
+    pub x: DMatrix<f64>,
+    /// The gain K = (BᵀXB + R)⁻¹ (BᵀXA + Sᵀ) (m × n).
+    pub k: DMatrix<f64>,
+    /// Eigenvalues of A − B K.
+    pub closed_loop_poles: Vec<Complex<f64>>,
+    /// max |λ(A − B K)|, < 1.
+    pub spectral_radius: f64,
+    /// ‖residual‖_F / (‖Q‖_F + ‖AᵀXA‖_F + ‖X‖_F).
+    pub relative_residual: f64,
+    /// Doubling steps taken (each doubles the horizon of the underlying recursion).
+    pub doubling_steps: usize,
+    /// Newton (Hewer) refinement steps taken after the doubling.
+    pub newton_steps: usize,
+}
+
+/// Solves the discrete algebraic Riccati equation
+/// AᵀXA − X − (AᵀXB + S)(BᵀXB + R)⁻¹(BᵀXA + Sᵀ) + Q = 0
+/// for the stabilizing X (ρ(A − BK) < 1), as MATLAB's `dare(A, B, Q, R, S)` and
+/// `scipy.linalg.solve_discrete_are(a, b, q, r, s=s)`. Shapes: A n × n, B n × m, Q n × n
+/// symmetric, R m × m symmetric positive definite, S n × m.
+///
+/// See [`dare_solve`] for the method and the errors.
+///
+/// ```
+/// use nalgebra::dmatrix;
+/// use flexdamp_design::dare;
+/// // Scalar a = 2, b = q = r = 1: x² − 4x − 1 = 0, stabilizing root 2 + √5.
+/// let x = dare(&dmatrix![2.0], &dmatrix![1.0], &dmatrix![1.0], &dmatrix![1.0], None).unwrap();
+/// assert!((x[(0, 0)] - (2.0 + 5f64.sqrt())).abs() < 1e-12);
+/// ```
+pub fn dare(
+    a: &DMatrix<f64>,
+    b: &DMatrix<f64>,
+    q: &DMatrix<f64>,
+    r: &DMatrix<f64>,
+    s: Option<&DMatrix<f64>>,
+) -> Result<DMatrix<f64>, DesignError> {
+    dare_core(a, b, q, r, s, false).map(|sol| sol.x)
+}
+
+/// [`dare`] with the gain, closed-loop poles and accuracy diagnostics.
+///
+/// Method, and why:
+/// 1. The inputs are rescaled by D = diag(R)^{-1/2} (u = D ũ), which leaves X unchanged and
+///    makes a badly scaled R (entries 10⁻⁸ and 10⁸, say) harmless to the Cholesky factor that
+///    forms B R⁻¹ Bᵀ.
+/// 2. The cross term is removed (Â = A − B R⁻¹ Sᵀ, Q̂ = Q − S R⁻¹ Sᵀ), and the structure-
+///    preserving doubling algorithm (SDA; Chu, Fan & Lin 2005) iterates
+///    A⁺ = A (I + G H)⁻¹ A, G⁺ = G + A (I + G H)⁻¹ G Aᵀ, H⁺ = H + Aᵀ H (I + G H)⁻¹ A
+///    from (Â, B R⁻¹ Bᵀ, Q̂) until H stops changing; H → X. It needs no invertible A (unlike
+///    the symplectic-matrix methods), works on n × n matrices only (the Schur/QZ method works
+///    on the 2n-pencil and needs an ordered QZ), and converges quadratically with rate
+///    ρ(A − BK)^{2^k}: a closed loop at radius 1 − 10⁻⁶ costs about 25 doublings, not 10⁶
+///    steps, which is why it stays usable near the unit circle.
+/// 3. Up to three Newton (Hewer) corrections, each one Stein equation
+///    (A − BK)ᵀ E (A − BK) − E + Res(X) = 0, polish X until the residual stops falling,
+///    recovering the digits that doubling loses on ill-conditioned problems.
+/// 4. The answer is checked, not assumed: ρ(A − BK) < 1 − [`UNIT_CIRCLE_MARGIN`], else an
+///    error. When the iteration fails, the PBH test says whether (A, B) was not stabilizable.
+pub fn dare_solve(
+    a: &DMatrix<f64>,
+    b: &DMatrix<f64>,
+    q: &DMatrix<f64>,
+    r: &DMatrix<f64>,
+    s: Option<&DMatrix<f64>>,
+) -> Result<DareSolution, DesignError> {
+    dare_core(a, b, q, r, s, true)
+}
+
+/// The solver; with `want_poles == false` the closed loop is certified stable by a cheap
+/// norm bound when it can be (see [`stability_bound`]) and `closed_loop_poles` stays empty.
+fn dare_core(
+    a: &DMatrix<f64>,
+    b: &DMatrix<f64>,
+    q: &DMatrix<f64>,
+    r: &DMatrix<f64>,
+    s: Option<&DMatrix<f64>>,
+    want_poles: bool,
+) -> Result<DareSolution, DesignError> {
+    let n = check::square("A", a)?;
+    check::finite("A", a)?;
+    let m = b.ncols();
+    if m == 0 {
+        return Err(DesignError::DimensionMismatch {
+            name: "B",
+            expected: (n, 1),
+            found: b.shape(),
+        });
+    }
+    check::matrix("B", b, (n, m))?;
+    check::matrix("Q", q, (n, n))?;
+    check::matrix("R", r, (m, m))?;
+    let q = check::symmetric("Q", q)?;
+    let r = check::symmetric("R", r)?;
+    let s = match s {
+        Some(s) => {
+            check::matrix("S", s, (n, m))?;
+            s.clone()
+        }
+        None => DMatrix::zeros(n, m),
+    };
+
+    // 1. Input scaling u = D ũ, D = diag(R)^{-1/2}.
+    let mut dscale = nalgebra::DVector::<f64>::zeros(m);
+    for i in 0..m {
+        let rii = r[(i, i)];
+        if !(rii > 0.0) {
+            return Err(DesignError::SingularR {
+                name: "R",
+                rcond: 0.0,
+            });
+        }
+        dscale[i] = 1.0 / rii.sqrt();
+    }
+    let bs = scale_columns(b, &dscale);
+    let ss = scale_columns(&s, &dscale);
+    let rs = DMatrix::from_fn(m, m, |i, j| r[(i, j)] * dscale[i] * dscale[j]);
+    check::positive_definite("R", &rs)?;
+    let chol = rs.clone().cholesky().ok_or(DesignError::SingularR {
+        name: "R",
+        rcond: 0.0,
+    })?;
+
+    // 2. Remove the cross term; G = B R⁻¹ Bᵀ = ZᵀZ with Z = L⁻¹ Bᵀ (exactly symmetric PSD).
+    let l = chol.l();
+    let z = l
+        .solve_lower_triangular(&bs.transpose())
+        .ok_or(DesignError::SingularR {
+            name: "R",
+            rcond: 0.0,
+        })?;
+    let zs = l
+        .solve_lower_triangular(&ss.transpose())
+        .ok_or(DesignError::SingularR {
+            name: "R",
+            rcond: 0.0,
+        })?;
+    let a_hat = a - z.transpose() * &zs;
+    let q_hat = check::symmetrize(&(&q - zs.transpose() * &zs));
+    let g0 = z.transpose() * &z;
+
+    let sda = sda(a_hat, g0, q_hat);
+    let (mut x, doubling_steps) = match sda {
+        Some(v) => v,
+        None => return Err(diagnose_failure(a, b)?),
+    };
+
+    // 3. Newton refinement.
+    let mut eval = match Evaluation::new(a, &bs, &q, &rs, &ss, &x) {
+        Ok(v) => v,
+        Err(_) => return Err(diagnose_failure(a, b)?),
+    };
+    let mut newton_steps = 0;
+    while newton_steps < 3 && eval.relative_residual > 1e-15 * (n as f64) {
+        let ac = a - &bs * &eval.k;
+        let e = match super::dlyap(&ac.transpose(), &eval.residual) {
+            Ok(e) => e,
+            Err(_) => break,
+        };
+        let candidate = check::symmetrize(&(&x + e));
+        let next = match Evaluation::new(a, &bs, &q, &rs, &ss, &candidate) {
+            Ok(v) => v,
+            Err(_) => break,
+        };
+        newton_steps += 1;
+        if next.relative_residual < eval.relative_residual {
+            x = candidate;
+            eval = next;
+        } else {
+            break;
+        }
+    }
+
+    // 4. Check the answer.
+    let ac = a - &bs * &eval.k;
+    let (poles, rho) = match (want_poles, stability_bound(&ac)) {
+        (false, Some(bound)) if bound < 1.0 - UNIT_CIRCLE_MARGIN => (Vec::new(), bound),
+        _ => {
+            let poles = check::eigenvalues(&ac)?;
+            let rho = poles.iter().fold(0.0_f64, |acc, l| acc.max(l.norm()));
+            (poles, rho)
+        }
+    };
+    if !(rho < 1.0 - UNIT_CIRCLE_MARGIN) {
+        let cause = diagnose_failure(a, b)?;
+        if matches!(cause, DesignError::NotStabilizable { .. }) {
+            return Err(cause);
+        }
+        return Err(DesignError::NoStabilizingSolution {
+            reason: "the closed loop A − BK has eigenvalues on or too near the unit circle",
+            spectral_radius: rho,
+        });
+    }
+    if !(eval.relative_residual < 1e-8) {
+        return Err(DesignError::NoStabilizingSolution {
+            reason: "the Riccati residual could not be brought below 1e-8",
+            spectral_radius: rho,
+        });
+    }
+    let k = DMatrix::from_fn(m, n, |i, j| eval.k[(i, j)] * dscale[i]);
+    Ok(DareSolution {
+        x,
+        k,
+        closed_loop_poles: poles,
+        spectral_radius: rho,
+        relative_residual: eval.relative_residual,
+        doubling_steps,
+        newton_steps,
+    })
+}
+
+/// An upper bound on ρ(M) from ρ(M) ≤ ‖M^(2^j)‖^(1/2^j), by normalized squarings until the
+/// bound certifies ρ < 1 − margin (at most 12, i.e. 4096 steps of the recursion): a few matrix
+/// products instead of a Schur decomposition. Rigorous (any norm bounds the spectral radius);
+/// `None` if the powers overflow or vanish into denormals, in which case, as when the bound is
+/// not conclusive, the caller computes eigenvalues.
+fn stability_bound(m: &DMatrix<f64>) -> Option<f64> {
+    let mut p = m.clone();
+    let mut log_scale = 0.0; // ln of the factor divided out of p so far, per unit power
+    let mut power = 1.0;
+    let mut bound = f64::INFINITY;
+    for _ in 0..12 {
+        let norm = p.norm();
+        if norm == 0.0 {
+            return Some(0.0);
+        }
+        if !(norm.is_finite() && norm > 1e-250) {
+            return None;
+        }
+        bound = bound.min((log_scale + norm.ln() / power).exp());
+        if bound < 1.0 - UNIT_CIRCLE_MARGIN {
+            break;
+        }
+        log_scale += norm.ln() / power;
+        p /= norm;
+        p = &p * &p;
+        power *= 2.0;
+    }
+    Some(bound)
+}
+
+fn scale_columns(m: &DMatrix<f64>, d: &nalgebra::DVector<f64>) -> DMatrix<f64> {
+    DMatrix::from_fn(m.nrows(), m.ncols(), |i, j| m[(i, j)] * d[j])
+}
+
+/// The structure-preserving doubling iteration; `None` when it breaks down (I + GH singular,
+/// non-finite iterates, or no convergence), which happens when the symplectic pencil has
+/// eigenvalues on the unit circle.
+fn sda(
+    mut ak: DMatrix<f64>,
+    mut gk: DMatrix<f64>,
+    mut hk: DMatrix<f64>,
+) -> Option<(DMatrix<f64>, usize)> {
+    let n = ak.nrows();
+    let eye = DMatrix::<f64>::identity(n, n);
+    for step in 1..=64 {
+        let w = &eye + &gk * &hk;
+        let lu = w.lu();
+        let v1 = lu.solve(&ak)?; // (I + GH)⁻¹ A
+        let v2 = lu.solve(&gk)?; // (I + GH)⁻¹ G
+        let h_next = check::symmetrize(&(&hk + ak.transpose() * &hk * &v1));
+        let g_next = check::symmetrize(&(&gk + &ak * v2 * ak.transpose()));
+        let a_next = &ak * v1;
+        if !(h_next.iter().all(|v| v.is_finite()) && a_next.iter().all(|v| v.is_finite())) {
+            return None;
+        }
+        let change = (&h_next - &hk).norm();
+        let size = h_next.norm();
+        hk = h_next;
+        gk = g_next;
+        ak = a_next;
+        // The error of H after a step is about the square of the change in it (quadratic
+        // convergence, error ~ ρ^(2^k)): a change of 1e-9 leaves ~1e-18. The caller checks the
+        // residual and polishes by Newton if this ever falls short.
+        if change <= 1e-9 * size.max(f64::MIN_POSITIVE) || ak.norm() <= f64::EPSILON * 1e-3 {
+            return Some((hk, step));
+        }
+    }
+    None
+}
+
+/// Residual and gain of a candidate X on the scaled problem.
+struct Evaluation {
+    k: DMatrix<f64>,
+    residual: DMatrix<f64>,
+    relative_residual: f64,
+}
+
+impl Evaluation {
+    fn new(
+        a: &DMatrix<f64>,
+        b: &DMatrix<f64>,
+        q: &DMatrix<f64>,
+        r: &DMatrix<f64>,
+        s: &DMatrix<f64>,
+        x: &DMatrix<f64>,
+    ) -> Result<Self, DesignError> {
+        let xb = x * b;
+        let rbar = check::symmetrize(&(r + b.transpose() * &xb));
+        let rhs = xb.transpose() * a + s.transpose(); // BᵀXA + Sᵀ
+        let k = rbar
+            .clone()
+            .cholesky()
+            .map(|c| c.solve(&rhs))
+            .or_else(|| rbar.clone().lu().solve(&rhs))
+            .ok_or(DesignError::SingularR {
+                name: "BᵀXB + R",
+                rcond: 0.0,
+            })?;
+        let axa = a.transpose() * x * a;
+        let residual = check::symmetrize(&(&axa - x - rhs.transpose() * &k + q));
+        let denom = q.norm() + axa.norm() + x.norm();
+        let relative_residual = residual.norm() / denom.max(f64::MIN_POSITIVE);
+        if !relative_residual.is_finite() {
+            return Err(DesignError::NoStabilizingSolution {
+                reason: "the iteration produced non-finite values",
+                spectral_radius: f64::NAN,
+            });
+        }
+        Ok(Evaluation {
+            k,
+            residual,
+            relative_residual,
+        })
+    }
+}
+
+/// Why no stabilizing solution was found: an uncontrollable mode outside the open unit disc
+/// is the one cause the user can fix by the input matrix; otherwise the Hamiltonian-type
+/// pencil has eigenvalues on the unit circle (an unobservable mode of (Q, A) on it, say).
+fn diagnose_failure(a: &DMatrix<f64>, b: &DMatrix<f64>) -> Result<DesignError, DesignError> {
+    if let Some(l) = check::pbh_uncontrollable(a, b, 1.0 - UNIT_CIRCLE_MARGIN)? {
+        return Ok(DesignError::NotStabilizable {
+            re: l.re,
+            im: l.im,
+            magnitude: l.norm(),
+        });
+    }
+    Ok(DesignError::NoStabilizingSolution {
+        reason: "the doubling iteration broke down: the pencil has eigenvalues on the unit circle",
+        spectral_radius: f64::NAN,
+    })
+}
+
+/// Discrete LQR, as MATLAB's `dlqr(A, B, Q, R, N)`: the gain K of u[n] = −K x[n] minimizing
+/// J = Σ x[n]ᵀQx[n] + u[n]ᵀRu[n] + 2 x[n]ᵀN u[n] subject to x[n+1] = A x[n] + B u[n];
+/// K = (BᵀXB + R)⁻¹(BᵀXA + Nᵀ) with X from [`dare`]. Shapes: K is m × n.
+///
+/// ```
+/// use nalgebra::dmatrix;
+/// use flexdamp_design::dlqr;
+/// let k = dlqr(&dmatrix![2.0], &dmatrix![1.0], &dmatrix![1.0], &dmatrix![1.0], None).unwrap();
+/// let x = 2.0 + 5f64.sqrt();
+/// assert!((k[(0, 0)] - 2.0 * x / (x + 1.0)).abs() < 1e-12);
+/// ```
+pub fn dlqr(
+    a: &DMatrix<f64>,
+    b: &DMatrix<f64>,
+    q: &DMatrix<f64>,
+    r: &DMatrix<f64>,
+    n: Option<&DMatrix<f64>>,
+) -> Result<DMatrix<f64>, DesignError> {
+    dare_core(a, b, q, r, n, false).map(|sol| sol.k)
+}
+
+/// Output-weighted discrete LQR (eq 8 of the paper), as MATLAB's `dlqry(A, B, C, D, Q, R)`:
+/// minimizes J = Σ y[n]ᵀQy[n] + u[n]ᵀRu[n] with y = Cx + Du, which is [`dlqr`] with
+/// Q̄ = CᵀQC, R̄ = R + DᵀQD, N̄ = CᵀQD. Shapes: C p × n, D p × m, Q p × p, R m × m.
+///
+/// ```
+/// use nalgebra::dmatrix;
+/// use flexdamp_design::{dlqr, dlqry};
+/// let (a, b) = (dmatrix![1.0, 0.1; 0.0, 1.0], dmatrix![0.005; 0.1]);
+/// let (c, d) = (dmatrix![1.0, 0.0], dmatrix![0.0]);
+/// let k1 = dlqry(&a, &b, &c, &d, &dmatrix![10.0], &dmatrix![1.0]).unwrap();
+/// let k2 = dlqr(&a, &b, &dmatrix![10.0, 0.0; 0.0, 0.0], &dmatrix![1.0], None).unwrap();
+/// assert!((k1 - k2).norm() < 1e-10);
+/// ```
+pub fn dlqry(
+    a: &DMatrix<f64>,
+    b: &DMatrix<f64>,
+    c: &DMatrix<f64>,
+    d: &DMatrix<f64>,
+    q: &DMatrix<f64>,
+    r: &DMatrix<f64>,
+) -> Result<DMatrix<f64>, DesignError> {
+    let n = check::square("A", a)?;
+    let m = b.ncols();
+    check::matrix("B", b, (n, m))?;
+    let p = c.nrows();
+    check::matrix("C", c, (p, n))?;
+    check::matrix("D", d, (p, m))?;
+    check::matrix("Q", q, (p, p))?;
+    check::matrix("R", r, (m, m))?;
+    let qs = check::symmetric("Q", q)?;
+    let qbar = c.transpose() * &qs * c;
+    let rbar = r + d.transpose() * &qs * d;
+    let nbar = c.transpose() * &qs * d;
+    dlqr(
+        a,
+        b,
+        &check::symmetrize(&qbar),
+        &check::symmetrize(&rbar),
+        Some(&nbar),
+    )
+}

@@ -1,0 +1,96 @@
+//! The configuration boundary: the embedded default round-trips through TOML, and bad input
+//! is refused with the key, the value and what was expected.
+
+use flexdamp_model::config::{ConfigError, RigConfig};
+
+fn default_toml() -> String {
+    RigConfig::paper().to_toml()
+}
+
+#[test]
+fn default_round_trips() {
+    let text = default_toml();
+    let back = RigConfig::from_toml_str(&text, "default").unwrap();
+    assert_eq!(back, RigConfig::paper());
+}
+
+fn err_of(text: &str) -> String {
+    match RigConfig::from_toml_str(text, "test.toml") {
+        Ok(_) => panic!("accepted:\n{text}"),
+        Err(e) => e.to_string(),
+    }
+}
+
+#[test]
+fn unknown_key_is_refused_with_its_name() {
+    let text = default_toml().replace("length_m = 0.6096", "length_m = 0.6096\nlenght_m = 0.6");
+    let e = err_of(&text);
+    assert!(e.contains("lenght_m") && e.contains("test.toml"), "{e}");
+}
+
+#[test]
+fn wrong_type_is_refused_with_the_value() {
+    let text = default_toml().replace("gear_ratio = 110.0", "gear_ratio = \"110\"");
+    let e = err_of(&text);
+    assert!(
+        e.contains("gear_ratio") && e.contains("110") && e.contains("expected"),
+        "{e}"
+    );
+}
+
+#[test]
+fn missing_key_is_refused() {
+    let text = default_toml().replace("resistance_ohm = 3.4\n", "");
+    let e = err_of(&text);
+    assert!(e.contains("resistance_ohm"), "{e}");
+}
+
+#[test]
+fn non_physical_values_are_refused() {
+    let cases = [
+        (
+            "length_m = 0.6096",
+            "length_m = -0.6",
+            "beam.length_m",
+            "-0.6",
+        ),
+        (
+            "sample_rate_hz = 200.0",
+            "sample_rate_hz = 0.0",
+            "model.sample_rate_hz",
+            "0",
+        ),
+        (
+            "density_kg_m3 = 2800.0",
+            "density_kg_m3 = nan",
+            "beam.density_kg_m3",
+            "NaN",
+        ),
+        ("gain = 4.32", "gain = inf", "amplifier.gain", "inf"),
+        ("modes = 1", "modes = 9", "model.modes", "9"),
+        (
+            "damping_ratio = 0.047",
+            "damping_ratio = 1.5",
+            "beam.damping_ratio",
+            "1.5",
+        ),
+        ("r = 3.2", "r = 0.0", "lqr.r", "0"),
+    ];
+    for (from, to, key, value) in cases {
+        let text = default_toml();
+        assert!(text.contains(from), "default lacks {from}");
+        let e = RigConfig::from_toml_str(&text.replace(from, to), "t");
+        match e {
+            Err(ConfigError::Invalid {
+                key: k,
+                value: v,
+                expected,
+            }) => {
+                assert_eq!(k, key);
+                assert_eq!(v, value);
+                assert!(!expected.is_empty());
+            }
+            other => panic!("{to}: expected Invalid, got {other:?}"),
+        }
+    }
+}

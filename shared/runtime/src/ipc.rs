@@ -1,0 +1,489 @@
+//! The iceoryx2 side of the deployment: one configuration (prefix and root path, so that two
+//! deployments or two tests run side by side), the service names, and the one place each
+//! service is opened, with the same quality of service for every process.
+//!
+//! No string literal for a service name exists anywhere else.
+
+use core::fmt::Debug;
+use flexdamp_model::config::DeploymentConfig;
+use iceoryx2::prelude::*;
+use iceoryx2::service::port_factory::{event, publish_subscribe};
+use thiserror::Error;
+
+/// The services of a deployment.
+pub mod names {
+    /// sensor-proc → estimator-proc, actuator-proc: [`flexdamp_msg::SensorSample`] + event.
+    pub const SENSOR: &str = "rig/sensor";
+    /// estimator-proc → actuator-proc: [`flexdamp_msg::ControlCommand`] + event.
+    pub const COMMAND: &str = "rig/command";
+    /// actuator-proc → estimator-proc, supervisor: [`flexdamp_msg::ActuatorStatus`] + event.
+    pub const ACTUATOR: &str = "rig/actuator";
+    /// rig-sim → sensor-proc: [`flexdamp_msg::RawHardware`] (the DAQ's latched registers).
+    pub const HW_RAW: &str = "rig/hw/raw";
+    /// actuator-proc → rig-sim: [`flexdamp_msg::DacWrite`] (the DAC register) + event, so the
+    /// simulated amplifier follows a write at once, as hardware does.
+    pub const HW_DAC: &str = "rig/hw/dac";
+    /// sensor-proc → rig-sim: [`flexdamp_msg::LatchRequest`] + event (the DAQ's conversion
+    /// trigger, with the instant to convert at).
+    pub const HW_LATCH: &str = "rig/hw/latch";
+    /// rig-sim → anyone evaluating: [`flexdamp_msg::SimTruth`] (never fed back).
+    pub const SIM_TRUTH: &str = "rig/sim/truth";
+    /// anyone → rig-sim: [`flexdamp_msg::SimCommand`].
+    pub const SIM_COMMAND: &str = "rig/sim/command";
+    /// supervisor → every process: [`flexdamp_msg::SupervisorState`] (history 1) + event.
+    pub const SUPERVISOR_STATE: &str = "rig/supervisor/state";
+    /// supervisor → recorder: [`flexdamp_msg::SupervisorEvent`].
+    pub const SUPERVISOR_EVENT: &str = "rig/supervisor/event";
+    /// every process → supervisor, recorder: [`flexdamp_msg::Heartbeat`], ~10 Hz each.
+    pub const HEARTBEAT: &str = "rig/heartbeat";
+    /// `rig status|mode|move|…` → supervisor: request-response
+    /// [`flexdamp_msg::OperatorRequest`] → [`flexdamp_msg::OperatorResponse`].
+    pub const OPERATOR: &str = "rig/operator";
+}
+
+/// A subscriber's buffer on the loop's services: a loop process uses the newest sample only,
+/// so a deep buffer would only hold stale data.
+pub const LOOP_BUFFER: usize = 64;
+/// The recorder's buffer: deep enough to ride out a stall of a second at 1 kHz.
+pub const RECORDER_BUFFER: usize = 2048;
+
+/// Why an IPC resource could not be had.
+#[derive(Debug, Error)]
+#[error("iceoryx2: {what}: {detail}")]
+pub struct IpcError {
+    pub what: String,
+    pub detail: String,
+}
+
+fn err(what: impl Into<String>, e: impl Debug) -> IpcError {
+    IpcError {
+        what: what.into(),
+        detail: format!("{e:?}"),
+    }
+}
+
+/// A deployment's iceoryx2 configuration.
+#[derive(Debug, Clone)]
+pub struct Deployment {
+    pub config: iceoryx2::config::Config,
+    pub prefix: String,
+    pub root_path: String,
+}
+
+pub type PubSub<T> = publish_subscribe::PortFactory<ipc::Service, T, ()>;
+pub type Event = event::PortFactory<ipc::Service>;
+pub type IpcNode = Node<ipc::Service>;
+
+impl Deployment {
+    /// Builds the iceoryx2 configuration for a deployment's prefix and root path.
+    pub fn new(d: &DeploymentConfig) -> Result<Self, IpcError> {
+        let mut config = iceoryx2::config::Config::global_config().clone();
+        config.global.prefix = FileName::new(d.prefix.as_bytes()).map_err(|e| {
+            err(
+                format!(
+                    "deployment.prefix = {:?} is not a valid file name",
+                    d.prefix
+                ),
+                e,
+            )
+        })?;
+        let root = if d.root_path.ends_with('/') {
+            d.root_path.clone()
+        } else {
+            format!("{}/", d.root_path)
+        };
+        let path = Path::new(root.as_bytes()).map_err(|e| {
+            err(
+                format!(
+                    "deployment.root_path = {:?} is not a valid path",
+                    d.root_path
+                ),
+                e,
+            )
+        })?;
+        config.global.set_root_path(&path);
+        Ok(Deployment {
+            config,
+            prefix: d.prefix.clone(),
+            root_path: root,
+        })
+    }
+
+    /// A node of this deployment. The process keeps its own signal handling.
+    pub fn node(&self, name: &str) -> Result<IpcNode, IpcError> {
+        let node_name = NodeName::new(name).map_err(|e| err(format!("node name {name:?}"), e))?;
+        NodeBuilder::new()
+            .name(&node_name)
+            .config(&self.config)
+            .signal_handling_mode(SignalHandlingMode::Disabled)
+            .create::<ipc::Service>()
+            .map_err(|e| err(format!("creating node {name}"), e))
+    }
+
+    /// Removes the deployment's global management segment (`/dev/shm/<prefix>…global_mgmt`,
+    /// iceoryx2's node counter), which iceoryx2 keeps by design after the last node has gone.
+    /// Only for the one who stopped every process of the deployment (the supervisor at the end
+    /// of its shutdown, a test after its processes): a process still running would lose its
+    /// node counter. Returns whether a segment was removed.
+    pub fn remove_global_segment_after_shutdown(&self) -> bool {
+        // SAFETY: the caller has stopped every process of this deployment (see above); the
+        // segment holds only a counter for naming new nodes, so a concurrent late starter
+        // would at worst recreate it.
+        unsafe {
+            iceoryx2::testing::remove_global_mgmt_segment::<ipc::Service>(&self.config)
+                .unwrap_or(false)
+        }
+    }
+
+    /// Whether any node of this deployment other than `own` is alive.
+    pub fn others_alive(&self, own: &IpcNode) -> bool {
+        let mine = own.id().value();
+        let mut others = false;
+        let _ = Node::<ipc::Service>::list(&self.config, |state| {
+            if let NodeState::Alive(view) = state {
+                use iceoryx2::node::NodeView;
+                if view.id().value() != mine {
+                    others = true;
+                }
+            }
+            CallbackProgression::Continue
+        });
+        others
+    }
+
+    /// Removes every service of this deployment that still exists although no process uses
+    /// it: what a process killed in the middle of its cleanup can leave. Only for the last
+    /// node of the deployment (`node`, with its own ports already dropped), after every
+    /// process has stopped. Returns how many services were removed.
+    pub fn sweep_stale_services(&self, node: &IpcNode) -> usize {
+        use iceoryx2::service::messaging_pattern::MessagingPattern;
+        use iceoryx2::service::Service as _;
+        if self.others_alive(node) {
+            return 0;
+        }
+        let all = [
+            names::SENSOR,
+            names::COMMAND,
+            names::ACTUATOR,
+            names::HW_RAW,
+            names::HW_DAC,
+            names::HW_LATCH,
+            names::SIM_TRUTH,
+            names::SIM_COMMAND,
+            names::SUPERVISOR_STATE,
+            names::SUPERVISOR_EVENT,
+            names::HEARTBEAT,
+            names::OPERATOR,
+        ];
+        let mut removed = 0;
+        for name in all {
+            let Ok(sn) = service_name(name) else { continue };
+            for pattern in [
+                MessagingPattern::PublishSubscribe,
+                MessagingPattern::Event,
+                MessagingPattern::RequestResponse,
+            ] {
+                if ipc::Service::does_exist(&sn, &self.config, pattern).unwrap_or(false) {
+                    // SAFETY: no other node of the deployment is alive (checked above) and
+                    // the caller holds no port of it.
+                    if unsafe { node.force_remove_service(&sn, pattern) }.unwrap_or(false) {
+                        removed += 1;
+                    }
+                }
+            }
+        }
+        removed
+    }
+
+    /// Removes what dead nodes of this deployment left behind (a SIGKILLed process, say).
+    /// Returns how many dead nodes were cleaned.
+    pub fn clean_dead_nodes(&self) -> usize {
+        use iceoryx2::node::NodeView;
+        let mut cleaned = 0;
+        let mut half_cleaned = Vec::new();
+        let _ = Node::<ipc::Service>::list(&self.config, |state| {
+            if let NodeState::Dead(view) = state {
+                let id = view.id().value();
+                match view.try_remove_stale_resources() {
+                    Ok(_) => cleaned += 1,
+                    // Seen after a process was killed while a cleanup of it was under way:
+                    // iceoryx2 counts the node as cleaned, yet its monitor files remain.
+                    Err(e) if format!("{e:?}").contains("AlreadyCleanedUp") => {
+                        half_cleaned.push(id);
+                    }
+                    Err(_) => {}
+                }
+            }
+            CallbackProgression::Continue
+        });
+        cleaned += self.remove_unmonitored_dead_nodes();
+        for id in half_cleaned {
+            let nodes = std::path::Path::new(&self.root_path).join("nodes");
+            let _ = std::fs::remove_dir_all(nodes.join(id.to_string()));
+            let stem = format!("{}{id}.node_monitor", self.prefix);
+            for suffix in ["", "_context", "_owner_lock"] {
+                let _ = std::fs::remove_file(nodes.join(format!("{stem}{suffix}")));
+            }
+            cleaned += 1;
+        }
+        cleaned
+    }
+
+    /// Node folders with no monitor state file whose process is gone: a process SIGKILLed while
+    /// its node was being created (the details written, the monitor not yet, or only part of
+    /// it). iceoryx2 lists no such node, so its dead-node cleanup never reaches it. A live
+    /// process creating its node right now is left alone, as is a pid that now belongs to
+    /// someone else. Assumes one pid namespace for the processes sharing a root path.
+    fn remove_unmonitored_dead_nodes(&self) -> usize {
+        let nodes = std::path::Path::new(&self.root_path).join("nodes");
+        let Ok(entries) = std::fs::read_dir(&nodes) else {
+            return 0;
+        };
+        let mut removed = 0;
+        for entry in entries.flatten() {
+            let path = entry.path();
+            if !path.is_dir() {
+                continue;
+            }
+            let id = entry.file_name().to_string_lossy().into_owned();
+            if nodes
+                .join(format!("{}{id}.node_monitor", self.prefix))
+                .exists()
+            {
+                continue;
+            }
+            let details = path.join(format!("{}node.details", self.prefix));
+            let Ok(text) = std::fs::read_to_string(&details) else {
+                continue;
+            };
+            let pid = text
+                .lines()
+                .find_map(|l| l.strip_prefix("process = "))
+                .and_then(|v| v.trim().parse::<i32>().ok())
+                .filter(|&p| p > 0)
+                .and_then(rustix::process::Pid::from_raw);
+            let Some(pid) = pid else { continue };
+            if rustix::process::test_kill_process(pid) == Err(rustix::io::Errno::SRCH)
+                && std::fs::remove_dir_all(&path).is_ok()
+            {
+                // The monitor is made of three files, the state file last: a kill can land
+                // after the others.
+                let stem = format!("{}{id}.node_monitor", self.prefix);
+                for suffix in ["_context", "_owner_lock"] {
+                    let _ = std::fs::remove_file(nodes.join(format!("{stem}{suffix}")));
+                }
+                removed += 1;
+            }
+        }
+        removed
+    }
+}
+
+fn service_name(name: &str) -> Result<ServiceName, IpcError> {
+    ServiceName::new(name).map_err(|e| err(format!("service name {name}"), e))
+}
+
+/// Opens (or creates) a publish-subscribe service with the deployment's QoS: safe overflow on
+/// (a dead or stuck subscriber never blocks a publisher), a history of one, room for the
+/// processes of a deployment including a second estimator during a swap.
+pub fn pubsub<T: ZeroCopySend + Debug + Copy + 'static>(
+    node: &IpcNode,
+    name: &str,
+) -> Result<PubSub<T>, IpcError> {
+    node.service_builder(&service_name(name)?)
+        .publish_subscribe::<T>()
+        .enable_safe_overflow(true)
+        .history_size(1)
+        .subscriber_max_buffer_size(RECORDER_BUFFER)
+        .subscriber_max_borrowed_samples(4)
+        .max_publishers(8)
+        .max_subscribers(8)
+        .max_nodes(16)
+        .open_or_create()
+        .map_err(|e| layout_err(name, e))
+}
+
+/// An open failure, with the likely cause named when the service holds another message type
+/// (a binary built against another layout of `flexdamp_msg`).
+fn layout_err(name: &str, e: impl Debug) -> IpcError {
+    let detail = format!("{e:?}");
+    if detail.contains("IncompatibleTypes") {
+        IpcError {
+            what: format!("opening service {name}"),
+            detail: format!(
+                "{detail}: the service carries another message type or layout — this binary \
+                 and the running processes were built from different versions of flexdamp_msg; \
+                 rebuild them together"
+            ),
+        }
+    } else {
+        err(format!("opening service {name}"), e)
+    }
+}
+
+/// Opens (or creates) the event service that wakes the subscribers of `name`.
+pub fn event(node: &IpcNode, name: &str) -> Result<Event, IpcError> {
+    node.service_builder(&service_name(name)?)
+        .event()
+        .max_notifiers(8)
+        .max_listeners(8)
+        .max_nodes(16)
+        .open_or_create()
+        .map_err(|e| err(format!("opening event {name}"), e))
+}
+
+/// Maps any iceoryx2 error of a port operation into an [`IpcError`].
+pub fn port_err(what: &'static str) -> impl Fn(&dyn Debug) -> IpcError {
+    move |e| err(what, e)
+}
+
+/// A subscriber of `name` with the loop's buffer. Not real-time.
+pub fn subscriber<T: ZeroCopySend + Debug + Copy + 'static>(
+    node: &IpcNode,
+    name: &str,
+) -> Result<Subscriber<T>, IpcError> {
+    subscriber_with_buffer(node, name, LOOP_BUFFER)
+}
+
+/// A subscriber of `name` holding up to `buffer` samples. Not real-time.
+pub fn subscriber_with_buffer<T: ZeroCopySend + Debug + Copy + 'static>(
+    node: &IpcNode,
+    name: &str,
+    buffer: usize,
+) -> Result<Subscriber<T>, IpcError> {
+    pubsub::<T>(node, name)?
+        .subscriber_builder()
+        .buffer_size(buffer)
+        .create()
+        .map_err(|e| err(format!("subscriber of {name}"), e))
+}
+
+/// A publisher of `name`. Not real-time.
+pub fn publisher<T: ZeroCopySend + Debug + Copy + 'static>(
+    node: &IpcNode,
+    name: &str,
+) -> Result<Publisher<T>, IpcError> {
+    pubsub::<T>(node, name)?
+        .publisher_builder()
+        .create()
+        .map_err(|e| err(format!("publisher of {name}"), e))
+}
+
+/// A notifier of the event `name`. Not real-time.
+pub fn notifier(
+    node: &IpcNode,
+    name: &str,
+) -> Result<iceoryx2::port::notifier::Notifier<ipc::Service>, IpcError> {
+    event(node, name)?
+        .notifier_builder()
+        .create()
+        .map_err(|e| err(format!("notifier of {name}"), e))
+}
+
+/// A listener of the event `name`. Not real-time.
+pub fn listener(
+    node: &IpcNode,
+    name: &str,
+) -> Result<iceoryx2::port::listener::Listener<ipc::Service>, IpcError> {
+    event(node, name)?
+        .listener_builder()
+        .create()
+        .map_err(|e| err(format!("listener of {name}"), e))
+}
+
+/// A WaitSet that leaves signals to the process, waking on every listener given. The guards
+/// must live as long as the waits. Not real-time.
+pub fn waitset() -> Result<WaitSet<ipc::Service>, IpcError> {
+    WaitSetBuilder::new()
+        .signal_handling_mode(SignalHandlingMode::Disabled)
+        .create::<ipc::Service>()
+        .map_err(|e| err("creating a waitset", e))
+}
+
+/// Attaches `listener` to `ws` so that its events wake the WaitSet. Not real-time.
+pub fn attach<'a>(
+    ws: &'a WaitSet<ipc::Service>,
+    listener: &'a iceoryx2::port::listener::Listener<ipc::Service>,
+) -> Result<WaitSetGuard<'a, 'a, ipc::Service>, IpcError> {
+    ws.attach_notification(listener)
+        .map_err(|e| err("attaching a listener to a waitset", e))
+}
+
+/// A publisher of a deployment's service.
+pub type Publisher<T> = iceoryx2::port::publisher::Publisher<ipc::Service, T, ()>;
+/// A subscriber of a deployment's service.
+pub type Subscriber<T> = iceoryx2::port::subscriber::Subscriber<ipc::Service, T, ()>;
+/// The supervisor's end of the operator service.
+pub type OperatorServer = iceoryx2::port::server::Server<
+    ipc::Service,
+    flexdamp_msg::OperatorRequest,
+    (),
+    flexdamp_msg::OperatorResponse,
+    (),
+>;
+/// A command's end of the operator service.
+pub type OperatorClient = iceoryx2::port::client::Client<
+    ipc::Service,
+    flexdamp_msg::OperatorRequest,
+    (),
+    flexdamp_msg::OperatorResponse,
+    (),
+>;
+
+fn operator_builder(
+    node: &IpcNode,
+) -> Result<
+    iceoryx2::service::builder::request_response::Builder<
+        flexdamp_msg::OperatorRequest,
+        (),
+        flexdamp_msg::OperatorResponse,
+        (),
+        ipc::Service,
+    >,
+    IpcError,
+> {
+    Ok(node
+        .service_builder(&service_name(names::OPERATOR)?)
+        .request_response::<flexdamp_msg::OperatorRequest, flexdamp_msg::OperatorResponse>()
+        .max_servers(1)
+        .max_clients(8)
+        .max_nodes(16)
+        .max_active_requests_per_client(2)
+        .max_response_buffer_size(2))
+}
+
+/// The operator service, created by the supervisor (one server). Not real-time.
+pub fn operator_server(node: &IpcNode) -> Result<OperatorServer, IpcError> {
+    operator_builder(node)?
+        .open_or_create()
+        .map_err(|e| err("opening the operator service", e))?
+        .server_builder()
+        .create()
+        .map_err(|e| err("operator server (is another supervisor running?)", e))
+}
+
+/// Whether a supervisor's operator service exists in the deployment, asked without creating a
+/// node (a node would leave the deployment's management segment behind). Not real-time.
+pub fn operator_service_exists(d: &Deployment) -> bool {
+    use iceoryx2::service::Service as _;
+    let Ok(name) = service_name(names::OPERATOR) else {
+        return false;
+    };
+    ipc::Service::does_exist(
+        &name,
+        &d.config,
+        iceoryx2::service::messaging_pattern::MessagingPattern::RequestResponse,
+    )
+    .unwrap_or(false)
+}
+
+/// The operator service as a client sees it: opened, never created, so that a command with no
+/// supervisor running fails instead of waiting. Not real-time.
+pub fn operator_client(node: &IpcNode) -> Result<OperatorClient, IpcError> {
+    operator_builder(node)?
+        .open()
+        .map_err(|e| err("opening the operator service", e))?
+        .client_builder()
+        .create()
+        .map_err(|e| err("operator client", e))
+}

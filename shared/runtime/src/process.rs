@@ -1,0 +1,131 @@
+//! What every process binary does before its loop: logging, signals, configuration.
+
+use flexdamp_model::config::{ConfigError, RigConfig};
+use std::path::Path;
+use std::sync::atomic::AtomicBool;
+use std::sync::Arc;
+
+/// tracing to stderr, human-readable, or JSON when `RIG_LOG_JSON=1`; level from `RUST_LOG`
+/// (default info).
+pub fn init_logging() {
+    let filter = tracing_subscriber::EnvFilter::try_from_default_env()
+        // iceoryx2 reports "no config file loaded" at warn level: it is the design here (the
+        // deployment builds its config), so its logger is held to errors.
+        .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("info,iceoryx2_bb_loggers=error"));
+    let json = std::env::var("RIG_LOG_JSON").is_ok_and(|v| v == "1");
+    let builder = tracing_subscriber::fmt()
+        .with_env_filter(filter)
+        .with_writer(std::io::stderr);
+    let _ = if json {
+        builder.json().try_init()
+    } else {
+        builder.try_init()
+    };
+}
+
+/// A flag raised by SIGTERM or SIGINT; the loops poll it.
+pub fn termination_flag() -> std::io::Result<Arc<AtomicBool>> {
+    let flag = Arc::new(AtomicBool::new(false));
+    for sig in [signal_hook::consts::SIGTERM, signal_hook::consts::SIGINT] {
+        signal_hook::flag::register(sig, Arc::clone(&flag))?;
+    }
+    Ok(flag)
+}
+
+/// The configuration from `--config`, or the embedded default.
+pub fn load_config(path: Option<&Path>) -> Result<RigConfig, ConfigError> {
+    RigConfig::load_or_default(path)
+}
+
+/// What every process binary sets up before its loop.
+pub struct ProcessContext {
+    pub cfg: RigConfig,
+    pub term: Arc<AtomicBool>,
+    pub deployment: crate::ipc::Deployment,
+    pub node: crate::ipc::IpcNode,
+}
+
+/// Why a process could not start.
+#[derive(Debug, thiserror::Error)]
+pub enum StartError {
+    #[error(transparent)]
+    Config(#[from] ConfigError),
+    #[error(transparent)]
+    Ipc(#[from] crate::ipc::IpcError),
+    #[error("installing the signal handlers: {0}")]
+    Signals(#[from] std::io::Error),
+}
+
+impl ProcessContext {
+    /// Logging, configuration (`--config` or the default), SIGTERM/SIGINT flag, the
+    /// deployment's iceoryx2 configuration, the cleanup of what dead nodes of this deployment
+    /// left behind, and this process's node. Not real-time.
+    pub fn start(node_name: &str, config: Option<&Path>) -> Result<Self, StartError> {
+        init_logging();
+        let cfg = load_config(config)?;
+        let term = termination_flag()?;
+        let deployment = crate::ipc::Deployment::new(&cfg.deployment)?;
+        let cleaned = deployment.clean_dead_nodes();
+        if cleaned > 0 {
+            tracing::info!(
+                cleaned,
+                "removed the resources of dead nodes of this deployment"
+            );
+        }
+        let node = deployment.node(node_name)?;
+        Ok(ProcessContext {
+            cfg,
+            term,
+            deployment,
+            node,
+        })
+    }
+
+    /// Memory locking, scheduling and pinning as the deployment says; each refusal one
+    /// warning. Not real-time (call once, before the loop).
+    pub fn enter_realtime(&self) {
+        self.enter_realtime_with(None, None);
+    }
+
+    /// [`ProcessContext::enter_realtime`] with this process's own priority and CPU (the
+    /// supervisor's per-process settings) in place of the deployment's. Not real-time.
+    pub fn enter_realtime_with(&self, priority: Option<i32>, cpu: Option<i32>) {
+        let d = &self.cfg.deployment;
+        let priority = priority.unwrap_or(d.realtime_priority);
+        let cpu = cpu.unwrap_or(d.cpu);
+        for w in crate::rt::apply_realtime(d.lock_memory, priority, cpu).warnings {
+            tracing::warn!("{w}");
+        }
+    }
+
+    /// Whether SIGTERM or SIGINT arrived. Real-time: yes.
+    pub fn terminating(&self) -> bool {
+        self.term.load(std::sync::atomic::Ordering::Relaxed)
+    }
+}
+
+/// The command-line options every loop process takes from the supervisor.
+#[derive(Debug, Clone, Default, clap::Args)]
+pub struct CommonArgs {
+    /// The rig configuration (TOML); the embedded paper rig without it.
+    #[arg(long)]
+    pub config: Option<std::path::PathBuf>,
+    /// Run under a supervisor: mode, moves and the active instance come from its state, and
+    /// nothing is driven before it is heard.
+    #[arg(long)]
+    pub supervised: bool,
+    /// SCHED_FIFO priority (1–99; 0 = default scheduler), overriding
+    /// deployment.realtime_priority.
+    #[arg(long)]
+    pub priority: Option<i32>,
+    /// CPU to pin to (−1 = none), overriding deployment.cpu.
+    #[arg(long, allow_hyphen_values = true)]
+    pub cpu: Option<i32>,
+}
+
+impl ProcessContext {
+    /// Real-time settings from the common options. Not real-time.
+    pub fn enter_realtime_from(&self, args: &CommonArgs) {
+        self.enter_realtime_with(args.priority, args.cpu);
+    }
+}

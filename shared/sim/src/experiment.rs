@@ -1,0 +1,267 @@
+//! The offline experiment of Section 4: PD move, then damping, on the truth plant, for every
+//! preset and payload; and the identification of Table 6. The loop here is the loop the
+//! real-time processes run, one sample at a time: read the rig, control, actuate.
+
+use crate::metrics::{identify_free_decay, settling_time, FreeDecay, Settling};
+use crate::plant::TruthPlant;
+use flexdamp_control::rig_io::{IoScaling, RigIo};
+use flexdamp_control::{ActuatorLaw, ControlMode, CubicMove, JointController};
+use flexdamp_model::config::RigConfig;
+use flexdamp_model::synthesis::{
+    h2_design, lqr_design, ControllerDesign, DesignSet, DesignSetError, DiscreteModel,
+};
+use serde::Serialize;
+
+/// The damping presets, in the order the experiment reports them.
+pub const PRESETS: [&str; 4] = ["lqr-paper", "h2-paper", "lqr-tuned", "h2-tuned"];
+
+/// The design of a preset: the paper's weights on the nominal one-mode model (`*-paper`, from
+/// `[model]`, `[lqr]`, `[h2]`), or the tuned weights on the tuned design model (`[tuned]`).
+pub fn preset_design(cfg: &RigConfig, name: &str) -> Result<ControllerDesign, DesignSetError> {
+    let stage = |stage| move |source| DesignSetError::Design { stage, source };
+    let mut d = match name {
+        "lqr-paper" => DesignSet::new(cfg)?.lqr,
+        "h2-paper" => DesignSet::new(cfg)?.h2,
+        "lqr-tuned" | "h2-tuned" => {
+            let mut c = cfg.clone();
+            c.model.modes = cfg.tuned.modes;
+            c.model.tip_mass_kg = cfg.tuned.tip_mass_kg;
+            c.lqr = cfg.tuned.lqr.clone();
+            c.h2 = cfg.tuned.h2.clone();
+            let model = flexdamp_model::physical::PhysicalModel::from_config(&c)?;
+            let ss = model.state_space();
+            let dm = DiscreteModel::from_continuous(&ss, 1.0 / c.model.sample_rate_hz)
+                .map_err(stage("discretization"))?;
+            if name == "lqr-tuned" {
+                lqr_design(&c, &dm).map_err(stage("LQR design"))?
+            } else {
+                h2_design(&c, &model, &ss, &dm).map_err(stage("H2 design"))?
+            }
+        }
+        other => {
+            return Err(DesignSetError::Config(
+                flexdamp_model::config::ConfigError::Invalid {
+                    key: "controller".into(),
+                    value: other.into(),
+                    expected: format!("pd or one of {}", PRESETS.join(", ")),
+                },
+            ))
+        }
+    };
+    d.name = name.to_string();
+    Ok(d)
+}
+
+/// The window at the end of a run over which [`RunResult::residual_tip_m`] is taken (s).
+pub const RESIDUAL_WINDOW_S: f64 = 2.0;
+
+/// The largest excursion of `v` from its mean over its last `n` entries.
+pub fn residual_swing(v: &[f64], n: usize) -> f64 {
+    let tail = &v[v.len().saturating_sub(n)..];
+    if tail.is_empty() {
+        return 0.0;
+    }
+    let mean = tail.iter().sum::<f64>() / tail.len() as f64;
+    tail.iter().map(|x| (x - mean).abs()).fold(0.0, f64::max)
+}
+
+/// The record of one run, one entry per sample.
+#[derive(Debug, Clone, Default, Serialize)]
+pub struct Trace {
+    pub t_s: Vec<f64>,
+    pub joint_angle_rad: Vec<f64>,
+    pub tip_deflection_m: Vec<f64>,
+    pub wrist_torque_nm: Vec<f64>,
+    pub voltage_v: Vec<f64>,
+    pub damping: Vec<bool>,
+}
+
+/// One run's figures.
+#[derive(Debug, Clone, Serialize)]
+pub struct RunResult {
+    pub controller: String,
+    pub added_mass_g: f64,
+    pub settling: Option<Settling>,
+    pub settling_torque: Option<Settling>,
+    pub peak_voltage_v: f64,
+    pub saturation_share: f64,
+    /// The tip's largest excursion from its mean over the last [`RESIDUAL_WINDOW_S`] (m): what
+    /// the settling metric cannot see, a small limit cycle or a slow hunt of the joint.
+    pub residual_tip_m: f64,
+    #[serde(skip)]
+    pub trace: Trace,
+}
+
+/// Runs the paper's experiment once: rest (sensor tared), the PD move, then — with a design —
+/// the damping controller from the end of the move; PD holding the end point otherwise.
+pub fn run(
+    cfg: &RigConfig,
+    design: Option<&ControllerDesign>,
+    added_mass_g: f64,
+    seed: u64,
+) -> Result<RunResult, Box<dyn std::error::Error + Send + Sync>> {
+    let ts = 1.0 / cfg.model.sample_rate_hz;
+    let mut plant = TruthPlant::new(cfg, added_mass_g * 1e-3, seed)?;
+    let scaling = IoScaling::from_config(cfg);
+    let law = ActuatorLaw::new(cfg);
+    let motion = CubicMove {
+        start_rad: 0.0,
+        end_rad: cfg.pd.move_angle_deg.to_radians(),
+        t0_s: 0.0,
+        duration_s: cfg.pd.move_duration_s,
+    };
+    let mut ctl = JointController::new(cfg, design, motion)?;
+    let hold = (cfg.experiment.hold_before_s / ts).round() as usize;
+    let total = hold + (cfg.experiment.duration_s / ts).round() as usize;
+    let mut trace = Trace::default();
+    let mut tare_sum = 0.0;
+    let mut tare = 0.0;
+    let mut applied = 0.0;
+    let mut saturated = 0usize;
+    for n in 0..=total {
+        let t = (n as f64 - hold as f64) * ts;
+        let raw = plant.read();
+        let theta = scaling.joint_angle_rad(raw.encoder_counts);
+        let tau_raw = scaling.wrist_torque_nm(raw.torque_counts);
+        if n < hold {
+            tare_sum += tau_raw;
+            tare = tare_sum / (n + 1) as f64;
+        }
+        let tau = tau_raw - tare;
+        let out = ctl.step(t, [theta, tau], applied);
+        let act = law.apply(&out);
+        plant.write_dac(act.dac_code);
+        applied = act.estimator_input_v();
+        if t >= 0.0 {
+            trace.t_s.push(t);
+            trace.joint_angle_rad.push(theta);
+            trace.tip_deflection_m.push(plant.tip_deflection_m());
+            trace.wrist_torque_nm.push(tau);
+            trace.voltage_v.push(act.applied_v);
+            trace.damping.push(out.mode == ControlMode::Damping);
+            saturated += usize::from(act.saturated);
+        }
+        plant.advance(ts);
+    }
+    let torque_final = tail_mean(&trace.wrist_torque_nm, 0.5 / ts);
+    let torque_vib: Vec<f64> = trace
+        .wrist_torque_nm
+        .iter()
+        .map(|v| v - torque_final)
+        .collect();
+    let samples = trace.t_s.len().max(1);
+    Ok(RunResult {
+        controller: design.map_or("pd".into(), |d| d.name.clone()),
+        added_mass_g,
+        settling: tip_settling(&trace.t_s, &trace.tip_deflection_m),
+        settling_torque: settling_time(&trace.t_s, &torque_vib, 0.25, 0.05),
+        peak_voltage_v: trace.voltage_v.iter().fold(0.0_f64, |m, v| m.max(v.abs())),
+        saturation_share: saturated as f64 / samples as f64,
+        residual_tip_m: residual_swing(
+            &trace.tip_deflection_m,
+            (RESIDUAL_WINDOW_S / ts).round() as usize,
+        ),
+        trace,
+    })
+}
+
+/// The paper's settling time (Section 4.1) of the tip deflection, `t_s` from the move's start:
+/// the same measure for the offline runs and for a recording of the real-time pipeline.
+pub fn tip_settling(t_s: &[f64], tip_m: &[f64]) -> Option<Settling> {
+    settling_time(t_s, tip_m, 0.25, 0.05)
+}
+
+fn tail_mean(v: &[f64], n: f64) -> f64 {
+    let n = (n as usize).clamp(1, v.len().max(1));
+    let tail = &v[v.len().saturating_sub(n)..];
+    if tail.is_empty() {
+        0.0
+    } else {
+        tail.iter().sum::<f64>() / tail.len() as f64
+    }
+}
+
+/// The first mode identified from the free decay after a PD-alone move (Table 6): the tip
+/// signal from 0.3 s after the move's end to the end of the record.
+pub fn identify_first_mode(cfg: &RigConfig, result: &RunResult) -> Option<FreeDecay> {
+    let t0 = cfg.pd.move_duration_s + 0.3;
+    let i0 = result.trace.t_s.iter().position(|&t| t >= t0)?;
+    identify_free_decay(
+        &result.trace.t_s[i0..],
+        &result.trace.tip_deflection_m[i0..],
+    )
+}
+
+/// The paper's Table 6 and 7 values, for the side-by-side tables.
+pub fn paper_table7(controller: &str, added_mass_g: f64) -> Option<f64> {
+    let col = [0.0, 30.0, 60.0, 100.0]
+        .iter()
+        .position(|m| (m - added_mass_g).abs() < 1e-9)?;
+    let row = match controller {
+        "pd" => [2.18, 2.79, 3.45, 4.54],
+        "lqr-paper" => [1.51, 2.47, 4.05, 6.0],
+        "h2-paper" => [1.18, 1.57, 2.15, 2.58],
+        _ => return None,
+    };
+    Some(row[col])
+}
+
+pub fn paper_table6(added_mass_g: f64) -> Option<f64> {
+    let col = [0.0, 30.0, 60.0, 100.0]
+        .iter()
+        .position(|m| (m - added_mass_g).abs() < 1e-9)?;
+    Some([2.55, 2.34, 2.09, 1.95][col])
+}
+
+/// Everything `rig experiment` reports.
+#[derive(Debug, Clone, Serialize)]
+pub struct ExperimentReport {
+    pub settling: Vec<RunResult>,
+    pub frequencies: Vec<FrequencyResult>,
+}
+
+#[derive(Debug, Clone, Serialize)]
+pub struct FrequencyResult {
+    pub added_mass_g: f64,
+    pub first_mode_hz: Option<f64>,
+    pub damping_ratio: Option<f64>,
+}
+
+/// Runs the whole grid: PD alone and every preset × every payload. `progress(done, total)` is
+/// called after each run. Deterministic for a given seed: run i uses seed + i.
+pub fn run_grid(
+    cfg: &RigConfig,
+    seed: u64,
+    mut progress: impl FnMut(usize, usize),
+) -> Result<ExperimentReport, Box<dyn std::error::Error + Send + Sync>> {
+    let mut designs = Vec::new();
+    for p in PRESETS {
+        designs.push(preset_design(cfg, p)?);
+    }
+    let masses = &cfg.experiment.added_masses_g;
+    let total = masses.len() * (1 + designs.len());
+    let mut settling = Vec::new();
+    let mut frequencies = Vec::new();
+    let mut i = 0;
+    for &m in masses {
+        let pd = run(cfg, None, m, seed.wrapping_add(i as u64))?;
+        let fd = identify_first_mode(cfg, &pd);
+        frequencies.push(FrequencyResult {
+            added_mass_g: m,
+            first_mode_hz: fd.map(|f| f.frequency_hz),
+            damping_ratio: fd.map(|f| f.damping_ratio),
+        });
+        settling.push(pd);
+        i += 1;
+        progress(i, total);
+        for d in &designs {
+            settling.push(run(cfg, Some(d), m, seed.wrapping_add(i as u64))?);
+            i += 1;
+            progress(i, total);
+        }
+    }
+    Ok(ExperimentReport {
+        settling,
+        frequencies,
+    })
+}

@@ -1,0 +1,280 @@
+//! The truth plant: the rig as the simulation believes it is, richer than any design model.
+//!
+//! Beam modes (≥ 3) with the tip accelerometer and the added weights as point masses; the
+//! motor through its gear with back-EMF and the amplifier's voltage limit; static, Coulomb and
+//! Stribeck friction at the joint; optional gravity; encoder and torque-sensor quantization,
+//! noise and bias; a DAC whose value is held between writes. Integrated by RK4 with steps of at
+//! most `truth.integration_step_s`. Used offline by `rig experiment` and in real time by
+//! `rig-sim`: one implementation.
+//!
+//! Allocation-free after [`TruthPlant::new`]: every buffer is sized there.
+
+use flexdamp_control::rig_io::{IoScaling, RawReading, RigIo};
+use flexdamp_model::config::{ConfigError, RigConfig};
+use flexdamp_model::physical::{PhysicalModel, PointMass};
+use nalgebra::{DMatrix, DVector};
+use rand::SeedableRng;
+use rand_chacha::ChaCha8Rng;
+use rand_distr::{Distribution, StandardNormal};
+
+/// The simulated rig.
+#[derive(Debug, Clone)]
+pub struct TruthPlant {
+    nq: usize,
+    minv: DMatrix<f64>,
+    stiffness: DVector<f64>,
+    damping: DMatrix<f64>,
+    /// Joint torque per motor volt (N·m/V).
+    torque_per_motor_volt: f64,
+    amplifier_gain: f64,
+    motor_limit_v: f64,
+    static_friction_nm: f64,
+    coulomb_friction_nm: f64,
+    stribeck_rad_s: f64,
+    smoothing_rad_s: f64,
+    gravity_m_s2: f64,
+    start_angle_rad: f64,
+    gravity_modal: DVector<f64>,
+    first_moment: f64,
+    payload_row: DVector<f64>,
+    tip_shape: DVector<f64>,
+    max_step_s: f64,
+    scaling: IoScaling,
+    noise_std_nm: f64,
+    bias_nm: f64,
+    rng: ChaCha8Rng,
+    dac_code: i32,
+    // state and scratch
+    pos: DVector<f64>,
+    vel: DVector<f64>,
+    force: DVector<f64>,
+    acc: DVector<f64>,
+    k: [DVector<f64>; 8],
+    p0: DVector<f64>,
+    v0: DVector<f64>,
+    time_s: f64,
+}
+
+impl TruthPlant {
+    /// A plant with `added_mass_kg` at `truth.added_mass_position` (besides the accelerometer)
+    /// and the noise generator seeded with `seed`. Not real-time (allocates).
+    pub fn new(cfg: &RigConfig, added_mass_kg: f64, seed: u64) -> Result<Self, ConfigError> {
+        cfg.validate()?;
+        flexdamp_model::config::non_negative(
+            "added_mass_kg",
+            added_mass_kg,
+            "a finite mass ≥ 0 kg",
+        )?;
+        let t = &cfg.truth;
+        let model = PhysicalModel::with_masses(
+            cfg,
+            t.modes,
+            &[
+                PointMass {
+                    mass_kg: t.accelerometer_mass_kg,
+                    position: 1.0,
+                },
+                PointMass {
+                    mass_kg: added_mass_kg,
+                    position: t.added_mass_position,
+                },
+            ],
+        )?;
+        let nq = t.modes + 1;
+        let minv = model.mass.clone().try_inverse().ok_or_else(|| {
+            flexdamp_model::config::invalid(
+                "added_mass_kg",
+                added_mass_kg,
+                "a mass matrix that can be inverted",
+            )
+        })?;
+        let eta = cfg.motor.gear_ratio;
+        let mut payload_row = DVector::zeros(nq);
+        payload_row[0] = model.payload_inertia_kg_m2;
+        for k in 0..t.modes {
+            payload_row[k + 1] = model.coupling[k];
+        }
+        let zeros = || DVector::<f64>::zeros(nq);
+        Ok(TruthPlant {
+            nq,
+            stiffness: DVector::from_iterator(nq, (0..nq).map(|i| model.stiffness[(i, i)])),
+            damping: model.damping.clone(),
+            torque_per_motor_volt: model.input[(0, 0)] / cfg.amplifier.gain,
+            amplifier_gain: cfg.amplifier.gain,
+            motor_limit_v: cfg.motor.rated_voltage_v,
+            static_friction_nm: eta * cfg.motor.static_friction_nm,
+            coulomb_friction_nm: eta * t.coulomb_friction_nm,
+            stribeck_rad_s: t.stribeck_velocity_rad_s,
+            smoothing_rad_s: t.friction_smoothing_rad_s,
+            gravity_m_s2: if t.gravity { 9.80665 } else { 0.0 },
+            start_angle_rad: t.start_angle_deg.to_radians(),
+            gravity_modal: model.gravity_modal.clone(),
+            first_moment: model.first_moment_kg_m,
+            payload_row,
+            tip_shape: model.tip_shape.clone(),
+            max_step_s: t.integration_step_s,
+            scaling: IoScaling::from_config(cfg),
+            noise_std_nm: cfg.torque_sensor.noise_std_nm,
+            bias_nm: cfg.torque_sensor.bias_nm,
+            rng: ChaCha8Rng::seed_from_u64(seed),
+            dac_code: 0,
+            minv,
+            pos: zeros(),
+            vel: zeros(),
+            force: zeros(),
+            acc: zeros(),
+            k: std::array::from_fn(|_| zeros()),
+            p0: zeros(),
+            v0: zeros(),
+            time_s: 0.0,
+        })
+    }
+
+    /// The amplifier's output for the DAC value held now (V at the motor).
+    pub fn motor_voltage_v(&self) -> f64 {
+        (self.amplifier_gain * self.scaling.dac_volts(self.dac_code))
+            .clamp(-self.motor_limit_v, self.motor_limit_v)
+    }
+
+    /// The DAC voltage held now.
+    pub fn dac_voltage_v(&self) -> f64 {
+        self.scaling.dac_volts(self.dac_code)
+    }
+
+    /// Friction torque at the joint for a joint speed: Stribeck curve from the static to the
+    /// Coulomb level, with a smoothed sign (regularized Karnopp-free model).
+    fn friction(&self, speed: f64) -> f64 {
+        let s = speed / self.stribeck_rad_s;
+        let level = self.coulomb_friction_nm
+            + (self.static_friction_nm - self.coulomb_friction_nm) * (-s * s).exp();
+        level * (speed / self.smoothing_rad_s).tanh()
+    }
+
+    /// Accelerations for a state into `self.acc`. Real-time: yes.
+    fn accelerations(&mut self, pos: &DVector<f64>, vel: &DVector<f64>) {
+        let n = self.nq;
+        let theta_dot = vel[0];
+        let gravity = self.gravity_m_s2 * (pos[0] + self.start_angle_rad).cos();
+        self.force[0] = self.torque_per_motor_volt * self.motor_voltage_v()
+            - self.friction(theta_dot)
+            - gravity * self.first_moment;
+        for i in 1..n {
+            self.force[i] = -self.stiffness[i] * pos[i] - gravity * self.gravity_modal[i - 1];
+        }
+        // −D v (D holds the back-EMF on θ and the beam's modal damping).
+        self.force.gemv(-1.0, &self.damping, vel, 1.0);
+        self.acc.gemv(1.0, &self.minv, &self.force, 0.0);
+    }
+
+    /// Advances the plant by `dt_s` with the DAC held, in RK4 steps of at most
+    /// `truth.integration_step_s`. Real-time: yes.
+    pub fn advance(&mut self, dt_s: f64) {
+        if !(dt_s > 0.0 && dt_s.is_finite()) {
+            return;
+        }
+        let steps = (dt_s / self.max_step_s).ceil().max(1.0) as usize;
+        let h = dt_s / steps as f64;
+        for _ in 0..steps {
+            self.rk4(h);
+        }
+        self.time_s += dt_s;
+    }
+
+    fn rk4(&mut self, h: f64) {
+        self.p0.copy_from(&self.pos);
+        self.v0.copy_from(&self.vel);
+        // Stage i: k[2i] = dp, k[2i+1] = dv, evaluated at (p0 + c·h·dp_prev, v0 + c·h·dv_prev).
+        let mut p = std::mem::take(&mut self.pos);
+        let mut v = std::mem::take(&mut self.vel);
+        for stage in 0..4 {
+            if stage > 0 {
+                let c = if stage == 3 { h } else { 0.5 * h };
+                p.copy_from(&self.p0);
+                p.axpy(c, &self.k[2 * stage - 2], 1.0);
+                v.copy_from(&self.v0);
+                v.axpy(c, &self.k[2 * stage - 1], 1.0);
+            }
+            self.accelerations(&p, &v);
+            self.k[2 * stage].copy_from(&v);
+            let acc = std::mem::take(&mut self.acc);
+            self.k[2 * stage + 1].copy_from(&acc);
+            self.acc = acc;
+        }
+        p.copy_from(&self.p0);
+        v.copy_from(&self.v0);
+        for (stage, w) in [1.0, 2.0, 2.0, 1.0].into_iter().enumerate() {
+            p.axpy(h * w / 6.0, &self.k[2 * stage], 1.0);
+            v.axpy(h * w / 6.0, &self.k[2 * stage + 1], 1.0);
+        }
+        self.pos = p;
+        self.vel = v;
+    }
+
+    /// Strikes the beam at its tip with an impulse (N·s): the generalized momenta jump by
+    /// [L, φ(1)]·J. Real-time: yes.
+    pub fn strike(&mut self, impulse_n_s: f64, length_m: f64) {
+        self.force[0] = length_m * impulse_n_s;
+        for i in 1..self.nq {
+            self.force[i] = self.tip_shape[i - 1] * impulse_n_s;
+        }
+        self.vel.gemv(1.0, &self.minv, &self.force, 1.0);
+    }
+
+    /// Continues from another plant's state (joint, modes, DAC, time): how rig-sim changes the
+    /// payload while it runs. Not real-time.
+    pub fn take_state_from(&mut self, other: &TruthPlant) {
+        if other.nq == self.nq {
+            self.pos.copy_from(&other.pos);
+            self.vel.copy_from(&other.vel);
+        }
+        self.dac_code = other.dac_code;
+        self.time_s = other.time_s;
+    }
+
+    /// Simulated time since creation (s).
+    pub fn time_s(&self) -> f64 {
+        self.time_s
+    }
+
+    /// True joint angle (rad).
+    pub fn joint_angle_rad(&self) -> f64 {
+        self.pos[0]
+    }
+
+    /// True joint speed (rad/s).
+    pub fn joint_speed_rad_s(&self) -> f64 {
+        self.vel[0]
+    }
+
+    /// True elastic tip deflection v(L) (m): what the paper's accelerometer records.
+    pub fn tip_deflection_m(&self) -> f64 {
+        self.tip_shape.dot(&self.pos.rows(1, self.nq - 1))
+    }
+
+    /// True wrist torque −(I_p θ̈ + aᵀq̈) (N·m), without sensor effects. Real-time: yes.
+    pub fn wrist_torque_nm(&mut self) -> f64 {
+        let (p, v) = (std::mem::take(&mut self.pos), std::mem::take(&mut self.vel));
+        self.accelerations(&p, &v);
+        self.pos = p;
+        self.vel = v;
+        -self.payload_row.dot(&self.acc)
+    }
+}
+
+impl RigIo for TruthPlant {
+    fn read(&mut self) -> RawReading {
+        let counts = (self.pos[0] / self.scaling.rad_per_count).floor();
+        let noise: f64 = StandardNormal.sample(&mut self.rng);
+        let tau = self.wrist_torque_nm() + self.bias_nm + self.noise_std_nm * noise;
+        let max = self.scaling.torque_max_counts as f64;
+        let tc = (tau / self.scaling.nm_per_count).round().clamp(-max, max);
+        RawReading {
+            encoder_counts: counts.clamp(i64::MIN as f64, i64::MAX as f64) as i64,
+            torque_counts: tc as i32,
+        }
+    }
+
+    fn write_dac(&mut self, code: i32) {
+        self.dac_code = code.clamp(self.scaling.dac_min_code, self.scaling.dac_max_code);
+    }
+}

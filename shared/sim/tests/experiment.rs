@@ -1,0 +1,179 @@
+//! Offline experiment (issue 3): the metrics on signals with known answers, the truth plant's
+//! calibration to Table 6, the paper's qualitative result, beating the paper, determinism, and
+//! the real-time step allocating nothing.
+
+use flexdamp_model::config::RigConfig;
+use flexdamp_sim::experiment::{identify_first_mode, preset_design, run, run_grid};
+use flexdamp_sim::metrics::{identify_free_decay, settling_time};
+
+fn damped(t: f64, f: f64, zeta: f64) -> f64 {
+    let wn = 2.0 * std::f64::consts::PI * f / (1.0 - zeta * zeta).sqrt();
+    (-zeta * wn * t).exp() * (2.0 * std::f64::consts::PI * f * t).sin()
+}
+
+#[test]
+fn settling_of_a_known_decay() {
+    // e^{-σt} sin: the envelope falls to 25 % at ln 4 / σ; the last excursion above 25 % is the
+    // last peak before that, within one half period.
+    let (f, zeta) = (2.0, 0.05);
+    let t: Vec<f64> = (0..6000).map(|i| i as f64 * 1e-3).collect();
+    let s: Vec<f64> = t.iter().map(|&t| damped(t, f, zeta)).collect();
+    let st = settling_time(&t, &s, 0.25, 0.05).unwrap();
+    let sigma = zeta * 2.0 * std::f64::consts::PI * f / (1.0f64 - zeta * zeta).sqrt();
+    // The envelope e^{-σt} reaches 25 % of the peak at ln(4 / peak) / σ.
+    let envelope_end = (4.0 / st.peak).ln() / sigma;
+    assert!(st.settled);
+    assert!(
+        st.seconds <= envelope_end && st.seconds > envelope_end - 0.5 / f,
+        "{st:?} vs {envelope_end}"
+    );
+    // A step held at its peak never settles: reported as not settled, the record's length.
+    let held: Vec<f64> = t.iter().map(|&t| if t > 1.0 { 1.0 } else { t }).collect();
+    let st = settling_time(&t, &held, 0.25, 0.05).unwrap();
+    assert!(!st.settled);
+    // A rectangular burst from 1 s to 2 s: settling is exactly its length.
+    let burst: Vec<f64> = t
+        .iter()
+        .map(|&t| if (1.0..2.0).contains(&t) { 3.0 } else { 0.0 })
+        .collect();
+    let st = settling_time(&t, &burst, 0.25, 0.05).unwrap();
+    assert!((st.seconds - 1.0).abs() < 2e-3, "{st:?}");
+    assert!(settling_time(&t, &vec![0.0; t.len()], 0.25, 0.05).is_none());
+    assert!(settling_time(&t[..10], &s, 0.25, 0.05).is_none());
+}
+
+#[test]
+fn identification_of_a_known_damped_sinusoid() {
+    for (f, zeta) in [(2.55, 0.045), (1.95, 0.03), (10.0, 0.02)] {
+        let t: Vec<f64> = (0..1000).map(|i| i as f64 * 5e-3).collect();
+        let s: Vec<f64> = t.iter().map(|&t| 0.3 + damped(t, f, zeta)).collect();
+        let id = identify_free_decay(&t, &s).unwrap();
+        assert!((id.frequency_hz - f).abs() / f < 0.01, "{id:?} vs {f}");
+        assert!(
+            (id.damping_ratio - zeta).abs() / zeta < 0.15,
+            "{id:?} vs {zeta}"
+        );
+    }
+    assert!(identify_free_decay(&[0.0, 1.0], &[1.0, 2.0]).is_none());
+}
+
+#[test]
+fn truth_plant_reproduces_table6_and_the_damping() {
+    let cfg = RigConfig::paper();
+    for (m, paper) in [(0.0, 2.55), (30.0, 2.34), (60.0, 2.09), (100.0, 1.95)] {
+        let pd = run(&cfg, None, m, 7).unwrap();
+        let id = identify_first_mode(&cfg, &pd).unwrap();
+        assert!(
+            (id.frequency_hz - paper).abs() / paper <= 0.03,
+            "{m} g: {} Hz vs {paper}",
+            id.frequency_hz
+        );
+        if m == 0.0 {
+            assert!(
+                (id.damping_ratio - 0.045).abs() < 0.005,
+                "ζ = {}",
+                id.damping_ratio
+            );
+        }
+    }
+}
+
+fn settle(cfg: &RigConfig, preset: Option<&str>, m: f64) -> f64 {
+    let d = preset.map(|p| preset_design(cfg, p).unwrap());
+    let r = run(cfg, d.as_ref(), m, 3).unwrap();
+    let s = r.settling.unwrap();
+    assert!(r.peak_voltage_v <= cfg.voltage_limit_v() + 1e-12);
+    if s.settled {
+        s.seconds
+    } else {
+        f64::INFINITY
+    }
+}
+
+/// The paper's qualitative result, as far as this model reproduces it: in the nominal case H2
+/// settles before LQR and LQR before PD; H2 settles sooner than PD in every payload case. (The
+/// paper's collapse of LQR at 100 g does not reproduce: docs/model.md, Section 9.)
+#[test]
+fn paper_presets_nominal_ordering_and_h2_beats_pd_everywhere() {
+    let cfg = RigConfig::paper();
+    let pd = settle(&cfg, None, 0.0);
+    let lqr = settle(&cfg, Some("lqr-paper"), 0.0);
+    let h2 = settle(&cfg, Some("h2-paper"), 0.0);
+    assert!(h2 < lqr && lqr < pd, "0 g: h2 {h2}, lqr {lqr}, pd {pd}");
+    for m in [30.0, 60.0, 100.0] {
+        let pd = settle(&cfg, None, m);
+        let h2 = settle(&cfg, Some("h2-paper"), m);
+        assert!(h2 < pd, "{m} g: h2 {h2} vs pd {pd}");
+    }
+}
+
+/// The friction compensation must not start a limit cycle: with the estimator fed the applied
+/// voltage less the compensation, the beam comes to rest at every payload (before, both LQR
+/// presets ended in a ±25–50 mm cycle at 2–4 Hz). lqr-tuned hunts slowly against the static
+/// friction (±5–6 mm of tip, from the joint's motion: docs/model.md): it gets the looser bound.
+#[test]
+fn no_preset_ends_in_a_friction_limit_cycle() {
+    let cfg = RigConfig::paper();
+    for preset in flexdamp_sim::experiment::PRESETS {
+        let d = preset_design(&cfg, preset).unwrap();
+        let bound = if preset == "lqr-tuned" { 10e-3 } else { 2e-3 };
+        for m in [0.0, 30.0, 60.0, 100.0] {
+            let swing = run(&cfg, Some(&d), m, 5).unwrap().residual_tip_m;
+            println!(
+                "{preset} {m} g: last 2 s, tip within ±{:.2} mm",
+                swing * 1e3
+            );
+            assert!(
+                swing < bound,
+                "{preset}, {m} g: the tip still swings ±{:.1} mm in the last 2 s",
+                swing * 1e3
+            );
+        }
+    }
+}
+
+/// Beyond the paper: one fixed preset settles within 30 % of the PD-alone time in every
+/// payload case, within the voltage limit, seeing only encoder and wrist torque.
+#[test]
+fn h2_tuned_settles_within_30_percent_of_pd() {
+    let cfg = RigConfig::paper();
+    for m in [0.0, 30.0, 60.0, 100.0] {
+        let pd = settle(&cfg, None, m);
+        let tuned = settle(&cfg, Some("h2-tuned"), m);
+        assert!(
+            tuned <= 0.30 * pd,
+            "{m} g: h2-tuned {tuned} vs PD {pd} ({:.0} %)",
+            100.0 * tuned / pd
+        );
+    }
+}
+
+#[test]
+fn same_seed_same_numbers() {
+    let mut cfg = RigConfig::paper();
+    cfg.experiment.added_masses_g = vec![0.0, 60.0];
+    let a = run_grid(&cfg, 42, |_, _| {}).unwrap();
+    let b = run_grid(&cfg, 42, |_, _| {}).unwrap();
+    let c = run_grid(&cfg, 43, |_, _| {}).unwrap();
+    let key = |r: &flexdamp_sim::experiment::ExperimentReport| {
+        r.settling
+            .iter()
+            .map(|s| {
+                (
+                    s.settling.map(|x| x.seconds.to_bits()),
+                    s.peak_voltage_v.to_bits(),
+                )
+            })
+            .collect::<Vec<_>>()
+    };
+    assert_eq!(key(&a), key(&b));
+    let torque = |r: &flexdamp_sim::experiment::ExperimentReport| {
+        r.settling[0].trace.wrist_torque_nm.clone()
+    };
+    assert_eq!(torque(&a), torque(&b));
+    assert_ne!(
+        torque(&a),
+        torque(&c),
+        "the seed must reach the sensor noise"
+    );
+}

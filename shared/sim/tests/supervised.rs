@@ -1,0 +1,195 @@
+//! The loop stages under a supervisor: modes and instances switch at the sample the state
+//! names, OFF and SAFE_HOLD are answered at once, moves and the tare come from the state.
+
+use flexdamp_control::pipeline::{ActuatorStage, EstimatorStage};
+use flexdamp_model::config::RigConfig;
+use flexdamp_msg::{source, ActuatorStatus, RigMode, SensorSample, SupervisorState};
+use flexdamp_sim::experiment::preset_design;
+
+const PERIOD: u64 = 5_000_000;
+
+fn sample(seq: u64, angle: f64) -> SensorSample {
+    SensorSample {
+        seq,
+        t_sample_ns: seq * PERIOD,
+        t_woke_ns: seq * PERIOD,
+        angle_rad: angle,
+        ..Default::default()
+    }
+}
+
+#[test]
+fn mode_and_instance_switch_at_the_named_sample() {
+    let st = SupervisorState {
+        mode: RigMode::Pd as u32,
+        next_mode: RigMode::Damping as u32,
+        mode_switch_ns: 100 * PERIOD,
+        active_instance: 1,
+        next_instance: 2,
+        instance_switch_seq: 150,
+        ..Default::default()
+    };
+    assert_eq!(st.mode_at(99 * PERIOD), RigMode::Pd);
+    assert_eq!(st.mode_at(100 * PERIOD), RigMode::Damping);
+    assert_eq!(st.instance_at(149), 1);
+    assert_eq!(st.instance_at(150), 2);
+    // A mode this binary does not know is the safe hold.
+    assert_eq!(RigMode::from_wire(77), RigMode::SafeHold);
+}
+
+#[test]
+fn supervised_actuator_is_off_until_told_and_follows_the_state() {
+    let cfg = RigConfig::paper();
+    let mut act = ActuatorStage::supervised(&cfg);
+    // No state yet: 0 V at once, no command accepted.
+    assert!(act.on_sample(&sample(1, 0.0), 1).is_none());
+    let d = act.immediate(2).expect("OFF answers at once");
+    assert_eq!((d.source, d.applied_v), (source::ZERO, 0.0));
+    let mut st = SupervisorState {
+        mode: RigMode::Damping as u32,
+        next_mode: RigMode::Damping as u32,
+        active_instance: 3,
+        next_instance: 4,
+        instance_switch_seq: 5,
+        ..Default::default()
+    };
+    act.on_state(&st);
+    for seq in 2..8u64 {
+        act.on_sample(&sample(seq, 0.0), seq * PERIOD);
+        assert!(
+            act.immediate(seq * PERIOD).is_none(),
+            "DAMPING waits for a command"
+        );
+        let cmd = |instance_id| flexdamp_msg::ControlCommand {
+            instance_id,
+            seq,
+            u_request_v: 1.0,
+            ..Default::default()
+        };
+        let (right, wrong) = if seq < 5 { (3, 4) } else { (4, 3) };
+        assert!(act.on_command(&cmd(wrong)).is_none(), "sample {seq}");
+        let d = act
+            .on_command(&cmd(right))
+            .expect("the active instance's command");
+        assert_eq!((d.source, d.instance_id), (source::CONTROLLER, right));
+    }
+    st.mode = RigMode::SafeHold as u32;
+    st.next_mode = RigMode::SafeHold as u32;
+    act.on_state(&st);
+    act.on_sample(&sample(8, 0.1), 8 * PERIOD);
+    let d = act
+        .immediate(8 * PERIOD)
+        .expect("SAFE_HOLD answers at once");
+    assert_eq!(d.source, source::SAFE_HOLD);
+    let c = flexdamp_msg::ControlCommand {
+        instance_id: 4,
+        seq: 8,
+        ..Default::default()
+    };
+    assert!(
+        act.on_command(&c).is_none(),
+        "no command applied in SAFE_HOLD"
+    );
+}
+
+#[test]
+fn supervised_estimator_follows_the_move_and_takes_the_tare_it_is_given() {
+    let cfg = RigConfig::paper();
+    let design = preset_design(&cfg, "h2-tuned").unwrap();
+    let mut est = EstimatorStage::supervised(&cfg, Some(&design), 7).unwrap();
+    // Before any state: OFF, holding where the joint is found.
+    let mut first = sample(1, 0.2);
+    first.torque_nm = 0.05;
+    let c = est.on_sample(&first, 0);
+    assert_eq!(est.mode(), RigMode::Off);
+    assert!((c.setpoint_rad - 0.2).abs() < 1e-12);
+    let st = SupervisorState {
+        mode: RigMode::Pd as u32,
+        next_mode: RigMode::Damping as u32,
+        mode_switch_ns: 60 * PERIOD + 300_000_000,
+        active_instance: 7,
+        move_id: 1,
+        move_from_rad: 0.2,
+        move_to_rad: 0.9,
+        move_t0_ns: 60 * PERIOD,
+        move_duration_s: 0.3,
+        ..Default::default()
+    };
+    est.on_state(&st);
+    for seq in 2..60 {
+        let mut s = sample(seq, 0.2);
+        s.torque_nm = 0.05;
+        est.on_sample(&s, 0);
+    }
+    assert_eq!(est.mode(), RigMode::Pd);
+    let (tare, valid) = est.tare();
+    assert!(
+        (tare - 0.05).abs() < 1e-9 && !valid,
+        "taring during the rest"
+    );
+    let c = est.on_sample(&sample(60, 0.2), 0);
+    assert!(est.tare().1, "the tare is final when the move starts");
+    assert!((c.setpoint_rad - 0.9).abs() < 1e-12);
+    for seq in 61..140 {
+        est.on_sample(&sample(seq, 0.9), 0);
+    }
+    assert_eq!(est.mode(), RigMode::Damping, "damping from the move's end");
+    // A successor takes the tare from the state.
+    let mut next = EstimatorStage::supervised(&cfg, Some(&design), 8).unwrap();
+    next.on_state(&SupervisorState {
+        torque_tare_nm: 0.05,
+        tare_valid: 1,
+        ..st
+    });
+    next.on_sample(&sample(200, 0.9), 0);
+    assert_eq!(next.tare(), (0.05, true));
+    next.on_status(&ActuatorStatus {
+        seq: 200,
+        applied_v: 0.0,
+        ..Default::default()
+    });
+    let c = next.on_sample(&sample(201, 0.9), 0);
+    assert!(c.u_request_v.is_finite());
+}
+
+/// The estimator is fed the applied voltage less its friction compensation, whichever way the
+/// voltage reached it: a report with 1.0 V of which 0.116 V compensation drives it exactly as
+/// a report of 0.884 V without any.
+#[test]
+fn estimator_is_fed_the_applied_voltage_less_the_compensation() {
+    let cfg = RigConfig::paper();
+    let d = preset_design(&cfg, "h2-paper").unwrap();
+    let mut with = EstimatorStage::new(&cfg, Some(&d), 1).unwrap();
+    let mut without = EstimatorStage::new(&cfg, Some(&d), 1).unwrap();
+    let mut plain = EstimatorStage::new(&cfg, Some(&d), 1).unwrap();
+    for seq in 1..200u64 {
+        let s = sample(seq, 1e-3 * (seq as f64 * 0.1).sin());
+        let a = with.on_sample(&s, s.t_sample_ns);
+        let b = without.on_sample(&s, s.t_sample_ns);
+        let c = plain.on_sample(&s, s.t_sample_ns);
+        let x = |c: &flexdamp_msg::ControlCommand| (c.u_request_v, c.estimated_speed_rad_s);
+        assert_eq!(x(&a), x(&b), "seq {seq}");
+        if seq > 1 {
+            assert_ne!(
+                a.estimated_speed_rad_s, c.estimated_speed_rad_s,
+                "seq {seq}: the report must count"
+            );
+        }
+        with.on_status(&ActuatorStatus {
+            seq,
+            applied_v: 1.0,
+            compensation_v: 0.116,
+            ..Default::default()
+        });
+        without.on_status(&ActuatorStatus {
+            seq,
+            applied_v: 1.0 - 0.116,
+            ..Default::default()
+        });
+        plain.on_status(&ActuatorStatus {
+            seq,
+            applied_v: 1.0,
+            ..Default::default()
+        });
+    }
+}
