@@ -792,7 +792,7 @@ def gen_benchmark_cases():
 def main():
     here = os.path.dirname(os.path.abspath(__file__))
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--out-dir", default=os.path.join(here, "..", "shared", "tests", "data"))
+    ap.add_argument("--out-dir", default=os.path.join(here, "..", "shared", "design", "tests", "data"))
     args = ap.parse_args()
     out_dir = os.path.normpath(args.out_dir)
 

@@ -342,12 +342,9 @@ impl Scratch {
 
     /// Starts `rig up --keep-running` on it, logging into `log`.
     pub fn spawn_up(&self, log: &str) -> Result<std::process::Child> {
-        let log = std::fs::File::create(self.dir.join(log))?;
-        std::process::Command::new(std::env::current_exe()?)
+        flexdamp_runtime::launch::Launch::new(std::env::current_exe()?, self.dir.join(log))
             .args(["up", "--keep-running", "--config"])
-            .arg(&self.file)
-            .stdout(std::process::Stdio::null())
-            .stderr(log)
+            .args([self.file.display().to_string()])
             .spawn()
             .context("starting rig up")
     }

@@ -11,6 +11,7 @@
 //! tip stayed bounded, and the rig recovered within the timeout.
 
 use anyhow::{anyhow, bail, Result};
+use flexdamp_msg::operator::{ControllerRef, ProcessState, Request, StatusReport};
 use flexdamp_msg::{source, ActuatorStatus, RigMode, SensorSample, SimTruth, SupervisorState};
 use flexdamp_runtime::ipc::{self, names, publisher, subscriber_with_buffer, RECORDER_BUFFER};
 use flexdamp_runtime::rt::now_ns;
@@ -184,7 +185,7 @@ impl Campaign {
     /// `rig down` to the campaign's deployment, then its `rig up` reaped (killed if it is
     /// still there after `timeout`).
     fn shut_down(&mut self, timeout: Duration) {
-        self.request(flexdamp_msg::request_kind::DOWN, 0.0, "");
+        self.request(&Request::Down);
         if let Some(child) = self.child.take() {
             crate::deploy::wait_or_kill(child, timeout);
         }
@@ -201,35 +202,26 @@ impl Campaign {
         crate::operate::OperatorClient::connect(Some(&self.scratch.file))
     }
 
-    fn status(&self) -> Option<serde_json::Value> {
+    fn status(&self) -> Option<StatusReport> {
         self.client().ok()?.status().ok()
     }
 
     fn pid_of(&self, name: &str) -> Option<i32> {
-        let s = self.status()?;
-        let active = s["active_controller"]["instance_id"].as_u64();
-        s["processes"]
-            .as_array()?
-            .iter()
-            .filter(|p| p["name"] == name && p["state"] == "running")
-            .find(|p| name != "estimator-proc" || p["instance_id"].as_u64() == active)
-            .and_then(|p| p["pid"].as_i64())
-            .map(|p| p as i32)
+        self.status()?.running(name).map(|p| p.pid as i32)
     }
 
     fn all_running(&self) -> bool {
         self.status().is_some_and(|s| {
-            s["mode"] == "damping"
-                && s["swap"].is_null()
-                && s["processes"]
-                    .as_array()
-                    .is_some_and(|ps| ps.len() == 5 && ps.iter().all(|p| p["state"] == "running"))
+            s.mode == RigMode::Damping
+                && s.swap.is_none()
+                && s.processes.len() == 5
+                && s.processes.iter().all(|p| p.state == ProcessState::Running)
         })
     }
 
-    fn request(&self, kind: u32, value: f64, text: &str) {
+    fn request(&self, req: &Request) {
         if let Ok(c) = self.client() {
-            let _ = c.call(flexdamp_msg::OperatorRequest::new(kind, value, 0.0, text));
+            let _ = c.call(req);
         }
     }
 }
@@ -301,25 +293,21 @@ fn inject(
                 "h2-tuned"
             };
             let client = c.client()?;
-            let answer = client.call(flexdamp_msg::OperatorRequest::new(
-                flexdamp_msg::request_kind::SWAP,
-                0.0,
-                0.0,
-                &format!("preset:{to}"),
-            ))?;
+            let answer = crate::operate::message(&client.call(&Request::Swap {
+                controller: ControllerRef::Preset(to.to_string()),
+            })?);
             let ms = rng.gen_range(20..250);
             observe_for(obs, seen, t_fault, ms);
             let s = client.status()?;
-            let old = s["active_controller"]["instance_id"].as_u64().unwrap_or(0);
-            let new = s["swap"]["to_instance"].as_u64();
+            let old = s.active_controller.instance_id;
+            let new = s.swap.as_ref().map(|sw| sw.to_instance);
             let victim_new = rng.gen_bool(0.5);
             let target = if victim_new { new.unwrap_or(old) } else { old };
-            let pid = s["processes"]
-                .as_array()
-                .into_iter()
-                .flatten()
-                .find(|p| p["instance_id"].as_u64() == Some(target))
-                .and_then(|p| p["pid"].as_i64());
+            let pid = s
+                .processes
+                .iter()
+                .find(|p| p.instance_id == target)
+                .map(|p| p.pid);
             if let Some(pid) = pid {
                 signal(pid as i32, Signal::KILL);
             }
@@ -483,7 +471,7 @@ pub fn campaign(trials: usize, seed: u64, json: bool) -> Result<()> {
             );
         }
         // Vibration to damp, then the fault at a random instant.
-        c.request(flexdamp_msg::request_kind::IMPULSE, 0.03, "");
+        c.request(&Request::Impulse { impulse_ns: 0.03 });
         let mut seen = Seen::default();
         observe_for(&mut obs, &mut seen, u64::MAX, rng.gen_range(100..900));
         let mut seen = Seen {

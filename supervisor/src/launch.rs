@@ -4,8 +4,9 @@
 
 use anyhow::{bail, Context, Result};
 use flexdamp_model::config::RigConfig;
+use flexdamp_runtime::launch::Launch;
 use std::path::{Path, PathBuf};
-use std::process::{Child, Command, Stdio};
+use std::process::Child;
 
 /// The path of a process binary next to the running `rig`.
 pub fn sibling(name: &str) -> Result<PathBuf> {
@@ -56,13 +57,12 @@ impl Launched {
     }
 
     fn spawn(&mut self, name: &str, args: &[&str]) -> Result<()> {
-        let log = std::fs::File::create(self.dir.join(format!("{name}.log")))?;
-        let child = Command::new(sibling(name)?)
-            .arg("--config")
-            .arg(&self.config_path)
-            .args(args)
-            .stdout(Stdio::null())
-            .stderr(log)
+        let child = Launch::new(sibling(name)?, self.dir.join(format!("{name}.log")))
+            .args([
+                "--config".to_string(),
+                self.config_path.display().to_string(),
+            ])
+            .args(args.iter().copied())
             .spawn()
             .with_context(|| format!("starting {name}"))?;
         self.children.push((name.to_string(), child));

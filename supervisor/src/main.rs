@@ -15,11 +15,12 @@ mod launch;
 mod operate;
 mod plots;
 mod recording_cmd;
-mod swap;
+mod sup;
 mod swap_bench;
 mod up;
 
 use clap::{Parser, Subcommand};
+use flexdamp_msg::operator::Request;
 use std::path::PathBuf;
 use std::process::ExitCode;
 
@@ -250,37 +251,24 @@ fn main() -> ExitCode {
         Command::Mode { mode, config } => operate::mode(config.as_deref(), &mode),
         Command::Move { to, time, config } => operate::simple(
             config.as_deref(),
-            flexdamp_msg::request_kind::MOVE,
-            to.to_radians(),
-            time,
-            "",
+            &Request::Move {
+                to_rad: to.to_radians(),
+                duration_s: time,
+            },
         ),
         Command::Impulse { impulse, config } => operate::simple(
             config.as_deref(),
-            flexdamp_msg::request_kind::IMPULSE,
-            impulse,
-            0.0,
-            "",
+            &Request::Impulse {
+                impulse_ns: impulse,
+            },
         ),
-        Command::Kill { process, config } => operate::simple(
-            config.as_deref(),
-            flexdamp_msg::request_kind::KILL,
-            0.0,
-            0.0,
-            &process,
-        ),
+        Command::Kill { process, config } => operate::kill(config.as_deref(), &process),
         Command::Swap {
             controller,
             design,
             config,
         } => operate::swap(config.as_deref(), controller.as_deref(), design.as_deref()),
-        Command::Down { config } => operate::simple(
-            config.as_deref(),
-            flexdamp_msg::request_kind::DOWN,
-            0.0,
-            0.0,
-            "",
-        ),
+        Command::Down { config } => operate::simple(config.as_deref(), &Request::Down),
         Command::Faults { trials, seed, json } => faults::campaign(trials, seed, json),
         Command::Plot { file, out } => recording_cmd::plot(&file, &out),
         Command::Export { file, csv } => recording_cmd::export_csv(&file, &csv),

@@ -4,7 +4,10 @@
 
 use crate::up::{Supervisor, UpOptions};
 use anyhow::{anyhow, bail, Result};
-use flexdamp_msg::{request_kind, OperatorRequest, RigMode};
+use flexdamp_msg::operator::{
+    ControllerRef, ProcessTarget, Reply, Request, StatusReport, SwapRecord,
+};
+use flexdamp_msg::{OperatorRequest, RigMode};
 use std::path::Path;
 use std::time::Duration;
 
@@ -133,20 +136,19 @@ impl OperatorClient {
         })
     }
 
-    /// One request, its answer; an answer that says "not ok" is an error with its text.
-    pub fn call(&self, req: OperatorRequest) -> Result<String> {
+    /// One request, its answer (a refusal included).
+    pub fn call(&self, req: &Request) -> Result<Reply> {
+        let wire = OperatorRequest::new(req).map_err(|e| anyhow!("the request: {e}"))?;
         let pending = self
             .client
-            .send_copy(req)
+            .send_copy(wire)
             .map_err(|e| anyhow!("the request could not be sent: {e:?}"))?;
         let deadline = std::time::Instant::now() + Duration::from_secs(3);
         while std::time::Instant::now() < deadline {
             if let Ok(Some(r)) = pending.receive() {
-                let text = r.text().to_string();
-                if r.ok == 0 {
-                    bail!("{text}");
-                }
-                return Ok(text);
+                return r
+                    .reply()
+                    .map_err(|e| anyhow!("the supervisor's answer cannot be read: {e}"));
             }
             std::thread::sleep(Duration::from_millis(1));
         }
@@ -156,61 +158,72 @@ impl OperatorClient {
         )
     }
 
-    pub fn status(&self) -> Result<serde_json::Value> {
-        let text = self.call(OperatorRequest::new(request_kind::STATUS, 0.0, 0.0, ""))?;
-        Ok(serde_json::from_str(&text)?)
+    /// One request that must be done; a refusal is an error with its reason.
+    pub fn done(&self, req: &Request) -> Result<Reply> {
+        match self.call(req)? {
+            Reply::Refused { reason } => bail!("{reason}"),
+            r => Ok(r),
+        }
+    }
+
+    pub fn status(&self) -> Result<StatusReport> {
+        match self.done(&Request::Status)? {
+            Reply::Status(s) => Ok(*s),
+            other => bail!("expected a status report, got {other:?}"),
+        }
     }
 }
 
-/// Sends one request to the running supervisor and returns its answer.
-pub fn request(config: Option<&Path>, req: OperatorRequest) -> Result<String> {
-    OperatorClient::connect(config)?.call(req)
+/// What a reply says, for the terminal.
+pub fn message(r: &Reply) -> String {
+    match r {
+        Reply::Done { message } | Reply::SwapStarted { message, .. } => message.clone(),
+        Reply::Refused { reason } => reason.clone(),
+        Reply::Status(s) => serde_json::to_string_pretty(s).unwrap_or_default(),
+    }
 }
 
 /// `rig status [--json]`.
 pub fn status(config: Option<&Path>, json: bool) -> Result<()> {
-    let text = request(
-        config,
-        OperatorRequest::new(request_kind::STATUS, 0.0, 0.0, ""),
-    )?;
-    let v: serde_json::Value = serde_json::from_str(&text)?;
+    let v = OperatorClient::connect(config)?.status()?;
     if json {
         println!("{}", serde_json::to_string_pretty(&v)?);
         return Ok(());
     }
     println!(
         "mode {}  active instance {} ({})  loop {:.1} Hz (nominal {})  uptime {:.1} s",
-        v["mode"].as_str().unwrap_or("?"),
-        v["active_controller"]["instance_id"],
-        v["active_controller"]["controller"].as_str().unwrap_or("?"),
-        v["loop_rate_hz"].as_f64().unwrap_or(0.0),
-        v["nominal_rate_hz"],
-        v["uptime_s"].as_f64().unwrap_or(0.0),
+        v.mode.name(),
+        v.active_controller.instance_id,
+        v.active_controller.controller,
+        v.loop_rate_hz,
+        v.nominal_rate_hz,
+        v.uptime_s,
     );
     println!(
         "latency sensor→DAC p50 {:.0} µs  p99 {:.0} µs  max {:.0} µs;  missed periods {}, safe actions {}, refused commands {}",
-        v["latency_us"]["p50"].as_f64().unwrap_or(0.0),
-        v["latency_us"]["p99"].as_f64().unwrap_or(0.0),
-        v["latency_us"]["max"].as_f64().unwrap_or(0.0),
-        v["deadline_misses"]["sensor_missed_periods"],
-        v["deadline_misses"]["actuator_safe_actions"],
-        v["deadline_misses"]["refused_commands"],
+        v.latency_us.p50,
+        v.latency_us.p99,
+        v.latency_us.max,
+        v.deadline_misses.sensor_missed_periods,
+        v.deadline_misses.actuator_safe_actions,
+        v.deadline_misses.refused_commands,
     );
     println!(
         "{:<16} {:>8} {:>11} {:>9} {:>9} {:>10}",
         "process", "pid", "state", "restarts", "instance", "beat (ms)"
     );
-    for p in v["processes"].as_array().into_iter().flatten() {
+    for p in &v.processes {
         println!(
             "{:<16} {:>8} {:>11} {:>9} {:>9} {:>10}",
-            p["name"].as_str().unwrap_or("?"),
-            p["pid"].to_string(),
-            p["state"].as_str().unwrap_or("?"),
-            p["restarts"].to_string(),
-            p["instance_id"].to_string(),
-            p["heartbeat_age_ms"]
-                .as_f64()
-                .map_or("-".into(), |a| format!("{a:.0}")),
+            p.name,
+            p.pid,
+            serde_json::to_value(p.state)
+                .ok()
+                .and_then(|s| s.as_str().map(str::to_string))
+                .unwrap_or_default(),
+            p.restarts,
+            p.instance_id,
+            p.heartbeat_age_ms.map_or("-".into(), |a| format!("{a:.0}")),
         );
     }
     Ok(())
@@ -224,80 +237,68 @@ pub fn mode(config: Option<&Path>, mode: &str) -> Result<()> {
         "hold" => RigMode::SafeHold,
         other => bail!("mode {other:?}: expected off, pd, damping or hold"),
     };
-    println!(
-        "{}",
-        request(
-            config,
-            OperatorRequest::new(request_kind::MODE, m as u32 as f64, 0.0, "")
-        )?
-    );
+    simple(config, &Request::Mode { mode: m })
+}
+
+/// Sends one request that must be done and prints what was done.
+pub fn simple(config: Option<&Path>, req: &Request) -> Result<()> {
+    let r = OperatorClient::connect(config)?.done(req)?;
+    println!("{}", message(&r));
     Ok(())
 }
 
-pub fn simple(config: Option<&Path>, kind: u32, value: f64, value2: f64, text: &str) -> Result<()> {
-    println!(
-        "{}",
-        request(config, OperatorRequest::new(kind, value, value2, text))?
-    );
-    Ok(())
+/// `rig kill NAME[#INSTANCE]`.
+pub fn kill(config: Option<&Path>, process: &str) -> Result<()> {
+    let target = ProcessTarget::parse(process).map_err(|e| anyhow!("rig kill {e}"))?;
+    simple(config, &Request::Kill { target })
 }
 
 /// `rig swap --controller PRESET | --design FILE`: starts the swap and waits for its outcome
 /// (switched, or abandoned and why).
 pub fn swap(config: Option<&Path>, controller: Option<&str>, design: Option<&Path>) -> Result<()> {
-    let text = match (controller, design) {
-        (Some(c), None) => format!("preset:{c}"),
+    let c = match (controller, design) {
+        (Some(c), None) => ControllerRef::Preset(c.to_string()),
         (None, Some(d)) => {
             let abs = std::fs::canonicalize(d)
                 .map_err(|e| anyhow!("design file {}: {e}", d.display()))?;
-            format!("design:{}", abs.display())
+            ControllerRef::Design(abs.display().to_string())
         }
         _ => bail!("rig swap: give exactly one of --controller PRESET or --design FILE"),
     };
-    let rec = swap_and_wait(config, &text, |started| println!("{started}"))?;
+    let rec = swap_and_wait(config, &c, |started| println!("{started}"))?;
     println!(
         "swap {}: switched to instance {} ({}) at sample {}, {:.1} ms after the request",
-        rec["id"],
-        rec["to_instance"],
-        rec["to_controller"].as_str().unwrap_or("?"),
-        rec["switch_seq"],
-        rec["request_to_switch_ms"].as_f64().unwrap_or(f64::NAN)
+        rec.id,
+        rec.to_instance,
+        rec.to_controller,
+        rec.switch_seq.map_or("?".into(), |s| s.to_string()),
+        rec.request_to_switch_ms.unwrap_or(f64::NAN)
     );
     Ok(())
 }
 
-/// Sends a swap request (`preset:NAME` or `design:PATH`) and waits for its record in the
-/// supervisor's swap history; an abandoned swap is an error with its reason.
+/// Sends a swap request and waits for its record in the supervisor's swap history; an
+/// abandoned swap is an error with its reason.
 pub fn swap_and_wait(
     config: Option<&Path>,
-    text: &str,
+    controller: &ControllerRef,
     on_start: impl FnOnce(&str),
-) -> Result<serde_json::Value> {
+) -> Result<SwapRecord> {
     let client = OperatorClient::connect(config)?;
-    let started = client.call(OperatorRequest::new(request_kind::SWAP, 0.0, 0.0, text))?;
-    on_start(&started);
-    let id: u64 = started
-        .strip_prefix("swap ")
-        .and_then(|r| r.split_whitespace().next())
-        .and_then(|n| n.parse().ok())
-        .ok_or_else(|| anyhow!("unexpected answer: {started}"))?;
+    let started = client.done(&Request::Swap {
+        controller: controller.clone(),
+    })?;
+    let Reply::SwapStarted { id, message, .. } = started else {
+        bail!("unexpected answer to a swap: {started:?}");
+    };
+    on_start(&message);
     let deadline = std::time::Instant::now() + Duration::from_secs(60);
     while std::time::Instant::now() < deadline {
-        let v = client.status()?;
-        let done = v["swaps"]
-            .as_array()
-            .into_iter()
-            .flatten()
-            .find(|s| s["id"].as_u64() == Some(id))
-            .cloned();
-        if let Some(rec) = done {
-            if rec["switched"] == true {
+        if let Some(rec) = client.status()?.swap_record(id).cloned() {
+            if rec.switched {
                 return Ok(rec);
             }
-            bail!(
-                "swap {id}: {}",
-                rec["outcome"].as_str().unwrap_or("abandoned")
-            );
+            bail!("swap {id}: {}", rec.outcome);
         }
         std::thread::sleep(Duration::from_millis(20));
     }

@@ -6,6 +6,8 @@
 //! behind.
 
 use anyhow::{anyhow, bail, Result};
+use flexdamp_msg::operator::{ControllerRef, Request, StatusReport, SwapRecord};
+use flexdamp_msg::RigMode;
 use std::path::Path;
 use std::time::{Duration, Instant};
 
@@ -13,13 +15,11 @@ fn pct(v: &[f64], q: f64) -> f64 {
     crate::deploy::percentile(v, q).unwrap_or(f64::NAN)
 }
 
-fn status(dep: &Path) -> Option<serde_json::Value> {
-    let text = crate::operate::request(
-        Some(dep),
-        flexdamp_msg::OperatorRequest::new(flexdamp_msg::request_kind::STATUS, 0.0, 0.0, ""),
-    )
-    .ok()?;
-    serde_json::from_str(&text).ok()
+fn status(dep: &Path) -> Option<StatusReport> {
+    crate::operate::OperatorClient::connect(Some(dep))
+        .ok()?
+        .status()
+        .ok()
 }
 
 pub fn bench(swaps: usize, presets: (&str, &str), json: bool) -> Result<()> {
@@ -29,10 +29,9 @@ pub fn bench(swaps: usize, presets: (&str, &str), json: bool) -> Result<()> {
     let mut child = scratch.spawn_up("rig-up.log")?;
     let result = run(dep, swaps, presets, &mut child);
     // Whatever happened: down, and wait.
-    let _ = crate::operate::request(
-        Some(dep),
-        flexdamp_msg::OperatorRequest::new(flexdamp_msg::request_kind::DOWN, 0.0, 0.0, ""),
-    );
+    if let Ok(c) = crate::operate::OperatorClient::connect(Some(dep)) {
+        let _ = c.call(&Request::Down);
+    }
     crate::deploy::wait_or_kill(child, Duration::from_secs(30));
     let (records, pids) = result?;
     let leftovers =
@@ -49,7 +48,7 @@ pub fn bench(swaps: usize, presets: (&str, &str), json: bool) -> Result<()> {
     report(cfg, &run_dir, &records, &leftovers, &alive, json)
 }
 
-type RunOutcome = (Vec<serde_json::Value>, Vec<u64>);
+type RunOutcome = (Vec<SwapRecord>, Vec<u64>);
 
 fn run(
     dep: &Path,
@@ -60,7 +59,7 @@ fn run(
     let t = Instant::now();
     loop {
         if let Some(s) = status(dep) {
-            if s["mode"] == "damping" {
+            if s.mode == RigMode::Damping {
                 break;
             }
         }
@@ -76,14 +75,16 @@ fn run(
     let mut records = Vec::new();
     for i in 0..swaps {
         let to = if i % 2 == 0 { presets.1 } else { presets.0 };
-        let rec = crate::operate::swap_and_wait(Some(dep), &format!("preset:{to}"), |_| {})?;
+        let rec = crate::operate::swap_and_wait(
+            Some(dep),
+            &ControllerRef::Preset(to.to_string()),
+            |_| {},
+        )?;
         records.push(rec);
         if let Some(s) = status(dep) {
-            for p in s["processes"].as_array().into_iter().flatten() {
-                if let Some(pid) = p["pid"].as_u64() {
-                    if !pids.contains(&pid) {
-                        pids.push(pid);
-                    }
+            for pid in s.processes.iter().map(|p| u64::from(p.pid)) {
+                if !pids.contains(&pid) {
+                    pids.push(pid);
                 }
             }
         }
@@ -92,12 +93,7 @@ fn run(
     // shutdown, so that the last switch is measured like the others (not the shutdown's OFF).
     std::thread::sleep(Duration::from_millis(300));
     let s = status(dep).ok_or_else(|| anyhow!("no status after the swaps"))?;
-    let estimators = s["processes"]
-        .as_array()
-        .into_iter()
-        .flatten()
-        .filter(|p| p["name"] == "estimator-proc")
-        .count();
+    let estimators = s.estimators().count();
     if estimators != 1 {
         bail!("{estimators} estimator-proc instances after the swaps, expected 1");
     }
@@ -107,7 +103,7 @@ fn run(
 fn report(
     cfg: &flexdamp_model::config::RigConfig,
     run_dir: &Path,
-    records: &[serde_json::Value],
+    records: &[SwapRecord],
     leftovers: &[String],
     alive: &[u64],
     json: bool,
@@ -118,14 +114,14 @@ fn report(
     let missed_updates = rec.samples_without_dac_write().len();
     let to_switch: Vec<f64> = records
         .iter()
-        .filter_map(|r| r["request_to_switch_ms"].as_f64())
+        .filter_map(|r| r.request_to_switch_ms)
         .collect();
     let jump: Vec<f64> = jumps.iter().map(|j| j.jump_v).collect();
     let excess: Vec<f64> = jumps.iter().map(|j| j.jump_v - j.before_v).collect();
     let before: Vec<f64> = jumps.iter().map(|j| j.before_v).collect();
     let doc = serde_json::json!({
         "swaps": records.len(),
-        "switched": records.iter().filter(|r| r["switched"] == true).count(),
+        "switched": records.iter().filter(|r| r.switched).count(),
         "request_to_switch_ms": {"p50": pct(&to_switch, 0.5), "max": pct(&to_switch, 1.0)},
         "jump_v": {"p50": pct(&jump, 0.5), "max": pct(&jump, 1.0)},
         "step_before_v": {"p50": pct(&before, 0.5), "max": pct(&before, 1.0)},

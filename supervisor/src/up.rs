@@ -9,18 +9,24 @@
 //! Not real-time: the supervisor allocates, logs and sleeps. The loop never waits for it: a
 //! stalled supervisor delays a restart, never a sample.
 
-use crate::deploy::{resolve, Deployment, ProcessSpec, Restart, PROCESSES};
-use crate::swap::{Criteria, Swap, SwapRecord};
+use crate::deploy::{resolve, Deployment, ProcessSpec};
+use crate::sup::procs::{ControllerChoice, Failure, Proc, ProcState, ProcTable};
+use crate::sup::schedule::{Action, ExperimentPlan, ProcessView, Schedule};
+use crate::sup::swap::{Criteria, Retiring, Swap, SwapFailure, SwapStep, RETIRE_AFTER_SAMPLES};
 use anyhow::{bail, Context, Result};
 use flexdamp_model::config::RigConfig;
+use flexdamp_msg::operator::{
+    ActiveController, ControllerRef, DeadlineMisses, LatencyUs, ProcessTarget, Reply, Request,
+    StatusReport, SwapRecord,
+};
 use flexdamp_msg::{
-    event_kind, process_kind, request_kind, ControlCommand, Heartbeat, OperatorRequest,
-    OperatorResponse, RigMode, SensorSample, SimCommand, SupervisorEvent, SupervisorState,
+    ControlCommand, EventKind, Heartbeat, OperatorResponse, ProcessKind, RigMode, SensorSample,
+    SimCommand, SupervisorEvent, SupervisorState,
 };
 use flexdamp_runtime::ipc::{self, names, publisher, subscriber};
+use flexdamp_runtime::launch::Launch;
 use flexdamp_runtime::rt::now_ns;
 use std::path::{Path, PathBuf};
-use std::process::{Child, Command, Stdio};
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::Arc;
 
@@ -40,87 +46,8 @@ pub struct UpOptions {
 const TICK: std::time::Duration = std::time::Duration::from_millis(2);
 /// How many of the newest transitions and swaps `rig status` carries.
 const STATUS_TAIL: usize = 20;
-/// Duration of the move that brings the joint back after a rig restart (s).
-const REHOME_S: f64 = 1.0;
 /// The state is sent at least this often (ns), changed or not.
 const STATE_EVERY_NS: u64 = 100_000_000;
-
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-enum ProcState {
-    Running,
-    /// Waiting for its restart at this instant (ns).
-    Backoff(u64),
-    /// Restarts exhausted, or policy "never".
-    Failed,
-    Stopped,
-}
-
-impl ProcState {
-    fn name(self) -> &'static str {
-        match self {
-            ProcState::Running => "running",
-            ProcState::Backoff(_) => "restarting",
-            ProcState::Failed => "failed",
-            ProcState::Stopped => "stopped",
-        }
-    }
-}
-
-struct Proc {
-    name: &'static str,
-    spec: ProcessSpec,
-    config_path: PathBuf,
-    child: Option<Child>,
-    pid: u32,
-    instance: u64,
-    started_ns: u64,
-    /// Supervisor time of the last heartbeat (0 = none yet from this incarnation).
-    last_beat_ns: u64,
-    last_hb: Heartbeat,
-    restarts: u32,
-    spawned: u32,
-    state: ProcState,
-    exit: String,
-    /// estimator-proc: its controller (`--controller X` or `--design F`), name, and whether
-    /// it has a damping design.
-    controller_args: Vec<String>,
-    controller_name: String,
-    has_design: bool,
-    /// Stopped on purpose (replaced by a swap): its exit is not a failure.
-    retired: bool,
-}
-
-impl Proc {
-    /// A process not started yet; `controller` = (arguments, name, has a damping design),
-    /// used by estimator-proc only.
-    fn new(
-        name: &'static str,
-        spec: ProcessSpec,
-        config_path: PathBuf,
-        controller: (Vec<String>, String, bool),
-    ) -> Self {
-        let (controller_args, controller_name, has_design) = controller;
-        Proc {
-            name,
-            spec,
-            config_path,
-            child: None,
-            pid: 0,
-            instance: 0,
-            started_ns: 0,
-            last_beat_ns: 0,
-            last_hb: Heartbeat::default(),
-            restarts: 0,
-            spawned: 0,
-            state: ProcState::Stopped,
-            exit: String::new(),
-            controller_args,
-            controller_name,
-            has_design,
-            retired: false,
-        }
-    }
-}
 
 /// What `rig up` measured, for its report.
 #[derive(Debug, Clone, serde::Serialize)]
@@ -146,41 +73,29 @@ struct Ipc {
     server: ipc::OperatorServer,
 }
 
-/// Samples between a swap's switch and the old instance's stop (100 ms at 200 Hz).
-const RETIRE_AFTER_SAMPLES: u64 = 20;
-
+/// The shell: it owns the processes and the IPC, feeds the pure machines (the
+/// [`Schedule`], the [`Swap`], the process table's policies) with what it receives, and
+/// performs what they decide.
 pub struct Supervisor {
     dep: Deployment,
     cfg: RigConfig,
     run_dir: PathBuf,
-    controller_name: String,
-    has_design: bool,
+    controller: ControllerChoice,
     ipc: Option<Ipc>,
+    schedule: Schedule,
+    table: ProcTable,
     swap: Option<Swap>,
-    /// The instance a swap replaced, and the sample from which it is stopped.
-    retiring: Option<(u64, u64)>,
+    retiring: Option<Retiring>,
     swaps: Vec<SwapRecord>,
     next_swap_id: u64,
     criteria: Criteria,
-    state: SupervisorState,
-    procs: Vec<Proc>,
     next_instance: u64,
-    /// The mode to resume when a restarted estimator is ready.
-    resume_mode: Option<(u32, u32, u64)>,
-    /// An estimator instance started to take over, not yet ready.
-    pending_instance: Option<u64>,
     last_sample: Option<SensorSample>,
-    transitions: Vec<String>,
     recordings: Vec<PathBuf>,
     start_ns: u64,
-    experiment_started: bool,
     down_requested: bool,
-    /// The rig restarted at this instant: once it answers again, the joint is brought back to
-    /// its setpoint from wherever the rig now says it is.
-    rehome_after_ns: Option<u64>,
-    /// When the experiment's move starts (its run ends `--duration` later).
-    experiment_t0_ns: Option<u64>,
-    sensor_rate: (u64, u64, f64),
+    /// The loop rate from sensor-proc's heartbeats (EMA, Hz).
+    sensor_rate_hz: f64,
     term: Arc<AtomicBool>,
 }
 
@@ -214,25 +129,25 @@ impl Supervisor {
             .runs_dir
             .clone()
             .unwrap_or_else(|| resolve(&base, &dep.runs_dir));
-        let (controller_args, controller_name, has_design) = if dep.design.is_empty() {
-            (
-                vec!["--controller".to_string(), dep.controller.clone()],
-                dep.controller.clone(),
-                dep.controller != "pd",
-            )
+        let controller = if dep.design.is_empty() {
+            ControllerChoice {
+                args: vec!["--controller".to_string(), dep.controller.clone()],
+                name: dep.controller.clone(),
+                has_design: dep.controller != "pd",
+            }
         } else {
             let path = resolve(&base, &dep.design);
             // Refused here, before any process starts, with the cause named.
             let design = flexdamp_model::synthesis::ControllerDesign::load(&path)?;
             flexdamp_control::JointController::new(&cfg, Some(&design), dummy_move())
                 .with_context(|| format!("refusing the design file {}", path.display()))?;
-            (
-                vec!["--design".to_string(), path.display().to_string()],
-                design.name.clone(),
-                true,
-            )
+            ControllerChoice {
+                args: vec!["--design".to_string(), path.display().to_string()],
+                name: design.name.clone(),
+                has_design: true,
+            }
         };
-        if dep.design.is_empty() && has_design {
+        if dep.design.is_empty() && controller.has_design {
             // The preset is designed here once, so a preset that does not design is an error
             // now, not a crash loop of estimator-proc.
             flexdamp_sim::experiment::preset_design(&cfg, &dep.controller)
@@ -253,8 +168,9 @@ impl Supervisor {
         std::fs::write(&config_path, cfg.to_toml())?;
         // Per-process configurations: the process's own file with the deployment's IPC and
         // rates, so that every process is in the same deployment on the same loop.
-        let mut procs = Vec::new();
-        for name in PROCESSES {
+        let mut rows = Vec::new();
+        for kind in ProcessKind::LAUNCH_ORDER {
+            let name = kind.name();
             let spec = dep.spec(name).clone();
             let config_path = if spec.config.is_empty() {
                 config_path.clone()
@@ -269,12 +185,7 @@ impl Supervisor {
                 std::fs::write(&p, own.to_toml())?;
                 p
             };
-            procs.push(Proc::new(
-                name,
-                spec,
-                config_path,
-                (controller_args.clone(), controller_name.clone(), has_design),
-            ));
+            rows.push(Proc::new(kind, spec, config_path, controller.clone()));
         }
         let deployment = ipc::Deployment::new(&cfg.deployment)?;
         deployment.clean_dead_nodes();
@@ -304,13 +215,16 @@ impl Supervisor {
             deployment,
             _node: node,
         };
-        let state = SupervisorState {
-            supervisor_pid: u64::from(std::process::id()),
-            mode: RigMode::Off as u32,
-            next_mode: RigMode::Off as u32,
-            active_instance: instance_base(),
-            ..SupervisorState::default()
-        };
+        let schedule = Schedule::new(
+            u64::from(std::process::id()),
+            instance_base(),
+            controller.has_design,
+            ExperimentPlan {
+                move_angle_rad: cfg.pd.move_angle_deg.to_radians(),
+                move_duration_s: cfg.pd.move_duration_s,
+                hold_before_s: cfg.experiment.hold_before_s,
+            },
+        );
         let criteria = Criteria {
             ready_samples: dep.swap_ready_samples,
             innovation_ratio: dep.swap_innovation_ratio,
@@ -320,30 +234,26 @@ impl Supervisor {
         };
         Ok(Supervisor {
             criteria,
+            table: ProcTable {
+                rows,
+                ready_samples: dep.ready_samples,
+            },
             dep,
             cfg,
             run_dir,
-            controller_name,
-            has_design,
+            controller,
             ipc: Some(ipc),
+            schedule,
             swap: None,
             retiring: None,
             swaps: Vec::new(),
             next_swap_id: 1,
-            state,
-            procs,
             next_instance: instance_base(),
-            resume_mode: None,
-            pending_instance: None,
             last_sample: None,
-            transitions: Vec::new(),
             recordings: Vec::new(),
             start_ns: now_ns(),
-            experiment_started: false,
             down_requested: false,
-            rehome_after_ns: None,
-            experiment_t0_ns: None,
-            sensor_rate: (0, 0, 0.0),
+            sensor_rate_hz: 0.0,
             term,
         })
     }
@@ -360,56 +270,55 @@ impl Supervisor {
         &self.cfg
     }
 
-    fn event(&mut self, kind: u32, text: String) {
-        match kind {
-            event_kind::EXITED | event_kind::HUNG | event_kind::GIVE_UP => {
-                tracing::warn!(event = event_kind::name(kind), "{text}")
-            }
-            _ => tracing::info!(event = event_kind::name(kind), "{text}"),
+    fn event(&self, kind: EventKind, text: &str) {
+        if kind.is_failure() {
+            tracing::warn!(event = kind.name(), "{text}")
+        } else {
+            tracing::info!(event = kind.name(), "{text}")
         }
         if let Some(ipc) = &self.ipc {
             let _ = ipc
                 .event_pub
-                .send_copy(SupervisorEvent::new(now_ns(), kind, &text));
+                .send_copy(SupervisorEvent::new(now_ns(), kind, text));
         }
     }
 
-    /// Sends the current state again, unchanged: a process that started since the last
-    /// change gets it now (iceoryx2 delivers the history to a new subscriber on the next
-    /// send), and every process hears that the supervisor is alive.
-    fn republish(&mut self) {
-        self.state.t_published_ns = now_ns();
-        let st = self.state;
-        if let Some(ipc) = &self.ipc {
-            let _ = ipc.state_pub.send_copy(st);
+    /// Performs what a machine decided.
+    fn perform(&self, actions: Vec<Action>) {
+        for a in actions {
+            match a {
+                Action::Publish(st) => {
+                    if let Some(ipc) = &self.ipc {
+                        let _ = ipc.state_pub.send_copy(st);
+                    }
+                }
+                Action::Event(kind, text) => self.event(kind, &text),
+            }
         }
     }
 
-    fn publish(&mut self) {
-        self.state.revision += 1;
-        self.state.t_published_ns = now_ns();
-        let st = self.state;
-        if let Some(ipc) = &self.ipc {
-            let _ = ipc.state_pub.send_copy(st);
-        }
-    }
-
-    fn set_mode(&mut self, mode: RigMode, why: &str) {
-        let from = self.state.mode_at(now_ns());
-        self.state.mode = mode as u32;
-        self.state.next_mode = mode as u32;
-        self.state.mode_switch_ns = 0;
-        self.publish();
-        if from != mode {
-            let text = format!("mode {} → {} ({why})", from.name(), mode.name());
-            self.transitions.push(text.clone());
-            self.event(event_kind::MODE, text);
-        }
+    /// Runs `f` on the schedule and performs its actions.
+    fn with_schedule<R>(
+        &mut self,
+        f: impl FnOnce(&mut Schedule, &ProcTable, Option<&SensorSample>, u64, &mut Vec<Action>) -> R,
+    ) -> R {
+        let mut out = Vec::new();
+        let last = self.last_sample;
+        let r = f(
+            &mut self.schedule,
+            &self.table,
+            last.as_ref(),
+            now_ns(),
+            &mut out,
+        );
+        self.perform(out);
+        r
     }
 
     fn spawn(&mut self, i: usize) -> Result<()> {
-        let name = self.procs[i].name;
-        let p = &self.procs[i];
+        let p = &self.table.rows[i];
+        let kind = p.kind;
+        let name = kind.name();
         let mut args: Vec<String> = vec![
             "--config".into(),
             p.config_path.display().to_string(),
@@ -420,14 +329,14 @@ impl Supervisor {
             p.spec.cpu.to_string(),
         ];
         let mut instance = 0;
-        match name {
-            "estimator-proc" => {
+        match kind {
+            ProcessKind::Estimator => {
                 instance = self.next_instance;
                 self.next_instance += 1;
                 args.extend(["--instance".into(), instance.to_string()]);
-                args.extend(self.procs[i].controller_args.iter().cloned());
+                args.extend(p.controller.args.iter().cloned());
             }
-            "rig-sim" => {
+            ProcessKind::RigSim => {
                 args.extend([
                     "--added-mass-g".into(),
                     self.dep.added_mass_g.to_string(),
@@ -435,7 +344,7 @@ impl Supervisor {
                     self.dep.seed.to_string(),
                 ]);
             }
-            "recorder" => {
+            ProcessKind::Recorder => {
                 let file = if self.recordings.is_empty() {
                     self.run_dir.join("recording.mcap")
                 } else {
@@ -445,64 +354,38 @@ impl Supervisor {
                 args.extend(["--out".into(), file.display().to_string()]);
                 self.recordings.push(file);
             }
-            _ => {}
+            ProcessKind::Sensor | ProcessKind::Actuator => {}
         }
-        let p = &mut self.procs[i];
-        let log_path = self.run_dir.join(format!("{name}-{}.log", p.spawned));
-        let log = std::fs::File::create(&log_path)
-            .with_context(|| format!("creating {}", log_path.display()))?;
-        let mut cmd = Command::new(binary_path(&p.spec)?);
-        cmd.args(&args).stdout(Stdio::null()).stderr(log);
-        // Its own process group: a Ctrl-C at the terminal reaches the supervisor only, which
-        // then stops the processes in order (actuator first).
-        std::os::unix::process::CommandExt::process_group(&mut cmd, 0);
-        let supervisor_pid = std::process::id() as libc::pid_t;
-        // SAFETY: between fork and exec only async-signal-safe calls (prctl, getppid).
-        unsafe {
-            std::os::unix::process::CommandExt::pre_exec(&mut cmd, move || {
-                // If the supervisor dies (SIGKILL included), the process gets SIGTERM and
-                // stops the way it stops on Ctrl-C: actuator-proc writes 0 V on its way out,
-                // and the amplifier's watchdog covers the rest. No orphan drives the rig.
-                libc::prctl(libc::PR_SET_PDEATHSIG, libc::SIGTERM);
-                if libc::getppid() != supervisor_pid {
-                    libc::raise(libc::SIGTERM);
-                }
-                Ok(())
-            });
-        }
-        let child = cmd.spawn().with_context(|| format!("starting {name}"))?;
-        p.pid = child.id();
-        p.child = Some(child);
-        p.instance = instance;
-        p.started_ns = now_ns();
-        p.last_beat_ns = 0;
-        p.last_hb = Heartbeat::default();
-        p.spawned += 1;
-        p.state = ProcState::Running;
+        let p = &self.table.rows[i];
+        let log = self.run_dir.join(format!("{name}-{}.log", p.spawned));
+        let child = Launch::new(binary_path(&p.spec)?, log)
+            .args(args)
+            .supervised()
+            .spawn()
+            .with_context(|| format!("starting {name}"))?;
+        let p = &mut self.table.rows[i];
+        p.started(child, instance, now_ns());
         let text = if instance > 0 {
             format!("{name} started, pid {}, instance {instance}", p.pid)
         } else {
             format!("{name} started, pid {}", p.pid)
         };
-        self.event(event_kind::STARTED, text);
+        self.event(EventKind::Started, &text);
         Ok(())
     }
 
     /// Launches every process, the loop clock last. Not real-time.
     pub fn launch(&mut self) -> Result<()> {
-        self.publish();
-        for i in 0..self.procs.len() {
-            if self.procs[i].name == "sensor-proc" {
+        let mut out = Vec::new();
+        self.schedule.publish(now_ns(), &mut out);
+        self.perform(out);
+        for i in 0..self.table.rows.len() {
+            if self.table.rows[i].kind == ProcessKind::Sensor {
                 // Every subscriber is there for the first sample.
                 let deadline = now_ns() + 3_000_000_000;
                 while now_ns() < deadline {
                     self.drain_heartbeats();
-                    let ready = self
-                        .procs
-                        .iter()
-                        .filter(|p| p.name != "sensor-proc")
-                        .all(|p| p.last_beat_ns > 0);
-                    if ready {
+                    if self.table.all_but_clock_up() {
                         break;
                     }
                     std::thread::sleep(TICK);
@@ -522,132 +405,106 @@ impl Supervisor {
             }
         }
         for h in beats {
-            if let Some(p) = self
-                .procs
-                .iter_mut()
-                .find(|p| p.pid as u64 == h.pid && p.state == ProcState::Running)
+            let before = self
+                .table
+                .rows
+                .iter()
+                .find(|p| u64::from(p.pid) == h.pid && p.state == ProcState::Running)
+                .map(|p| p.last_hb);
+            if let (Some(prev), Ok(ProcessKind::Sensor)) =
+                (before, ProcessKind::try_from(h.process))
             {
-                if h.process == process_kind::SENSOR
-                    && p.last_hb.t_ns > 0
-                    && h.t_ns > p.last_hb.t_ns
-                {
-                    let rate = (h.loops.saturating_sub(p.last_hb.loops)) as f64
-                        / ((h.t_ns - p.last_hb.t_ns) as f64 * 1e-9);
-                    let (_, _, ema) = self.sensor_rate;
-                    self.sensor_rate = (
-                        h.loops,
-                        h.t_ns,
-                        if ema == 0.0 {
-                            rate
-                        } else {
-                            0.8 * ema + 0.2 * rate
-                        },
-                    );
-                }
-                p.last_beat_ns = now;
-                p.last_hb = h;
+                self.sensor_rate_hz = loop_rate_ema(self.sensor_rate_hz, &prev, &h);
             }
+            self.table.on_heartbeat(&h, now);
         }
     }
 
-    fn on_failure(&mut self, i: usize, why: String, hung: bool) {
+    /// A process of row `i` exited or hung. Returns whether its row was removed.
+    fn on_failure(&mut self, i: usize, why: String, failure: Failure) -> bool {
         let now = now_ns();
-        if self.procs[i].retired {
+        let (event_kind, what) = match failure {
+            Failure::Hung => (EventKind::Hung, "hung"),
+            Failure::Exited => (EventKind::Exited, "exited"),
+        };
+        if self.table.rows[i].retired {
             // Replaced by a swap (or a swap abandoned) and stopped on purpose.
-            let p = self.procs.remove(i);
+            let p = self.table.rows.remove(i);
             self.ipc().deployment.clean_dead_nodes();
             tracing::info!(
                 "{} instance {} (pid {}) stopped: {why}",
-                p.name,
+                p.name(),
                 p.instance,
                 p.pid
             );
-            return;
+            return true;
         }
-        let instance = self.procs[i].instance;
-        if let Some(sw) = &self.swap {
-            if instance == sw.new_instance && instance != self.state.active_instance {
-                let what = if hung { "hung" } else { "exited" };
-                let text = format!("the new instance {what} before the switch ({why})");
+        let instance = self.table.rows[i].instance;
+        let active = self.schedule.active_instance();
+        let is_estimator = self.table.rows[i].kind == ProcessKind::Estimator;
+        let swap_failure = self
+            .swap
+            .as_ref()
+            .filter(|_| is_estimator)
+            .and_then(|sw| sw.on_failure(instance, active));
+        match swap_failure {
+            Some(SwapFailure::ShadowLost) => {
                 self.event(
-                    if hung {
-                        event_kind::HUNG
-                    } else {
-                        event_kind::EXITED
-                    },
-                    format!(
+                    event_kind,
+                    &format!(
                         "estimator-proc instance {instance} (pid {}) {why}",
-                        self.procs[i].pid
+                        self.table.rows[i].pid
                     ),
                 );
-                self.procs.remove(i);
+                self.table.rows.remove(i);
                 self.ipc().deployment.clean_dead_nodes();
-                self.abort_swap(text);
-                return;
+                self.abort_swap(format!("the new instance {what} before the switch ({why})"));
+                return true;
             }
-            if instance == sw.old_instance {
-                self.abort_swap("the active instance failed during the swap".into());
+            Some(SwapFailure::ActiveLost) => {
+                self.abort_swap("the active instance failed during the swap".into())
             }
+            None => {}
         }
-        let (name, instance, spec) = {
-            let p = &mut self.procs[i];
+        let kind = {
+            let p = &mut self.table.rows[i];
             p.exit = why.clone();
             p.child = None;
-            (p.name, p.instance, p.spec.clone())
+            p.kind
         };
         self.event(
-            if hung {
-                event_kind::HUNG
-            } else {
-                event_kind::EXITED
-            },
-            format!("{name} (pid {}) {why}", self.procs[i].pid),
+            event_kind,
+            &format!("{} (pid {}) {why}", kind.name(), self.table.rows[i].pid),
         );
         // Its iceoryx2 resources (ports, node files) are removed now, not at the next start.
         let cleaned = self.ipc().deployment.clean_dead_nodes();
         if cleaned > 0 {
             tracing::info!(cleaned, "removed the iceoryx2 resources of dead nodes");
         }
-        let mode = self.state.mode_at(now);
-        match name {
-            "estimator-proc"
-                if instance == self.state.active_instance && mode.applies_commands() =>
-            {
-                // The whole schedule (a move's PD → DAMPING switch included) resumes.
-                self.resume_mode = Some((
-                    self.state.mode,
-                    self.state.next_mode,
-                    self.state.mode_switch_ns,
-                ));
-                self.set_mode(RigMode::SafeHold, "the active estimator is lost");
+        match kind {
+            ProcessKind::Estimator if instance == active => {
+                self.with_schedule(|s, _, _, now, out| s.on_active_estimator_lost(now, out))
             }
-            "rig-sim" => {
-                // The rig itself went away: whatever comes back is not where the controllers
-                // think it is. SAFE_HOLD until it answers again, then a re-homing move
-                // (unless the operator has decided otherwise meanwhile).
-                self.resume_mode = None;
-                if mode != RigMode::Off {
-                    self.set_mode(RigMode::SafeHold, "the rig restarted");
-                    self.rehome_after_ns = Some(now);
-                }
-            }
+            ProcessKind::RigSim => self.with_schedule(|s, _, _, now, out| s.on_rig_lost(now, out)),
             _ => {}
         }
-        let p = &mut self.procs[i];
-        if spec.restart == Restart::Never || p.restarts >= spec.max_restarts {
-            p.state = ProcState::Failed;
-            let text = format!("{name}: not restarted ({} restarts so far)", p.restarts);
-            self.event(event_kind::GIVE_UP, text);
-            return;
+        let p = &mut self.table.rows[i];
+        p.state = p.after_failure(now);
+        if p.state == ProcState::Failed {
+            let text = format!(
+                "{}: not restarted ({} restarts so far)",
+                kind.name(),
+                p.restarts
+            );
+            self.event(EventKind::GiveUp, &text);
         }
-        let delay = (spec.backoff_initial_s * 2f64.powi(p.restarts as i32)).min(spec.backoff_max_s);
-        p.state = ProcState::Backoff(now + (delay * 1e9) as u64);
+        false
     }
 
     fn reap(&mut self) {
         let mut i = 0;
-        while i < self.procs.len() {
-            let status = match self.procs[i].child.as_mut() {
+        while i < self.table.rows.len() {
+            let status = match self.table.rows[i].child.as_mut() {
                 Some(c) => c.try_wait(),
                 None => {
                     i += 1;
@@ -655,9 +512,7 @@ impl Supervisor {
                 }
             };
             if let Ok(Some(st)) = status {
-                let n = self.procs.len();
-                self.on_failure(i, format!("exited: {st}"), false);
-                if self.procs.len() < n {
+                if self.on_failure(i, format!("exited: {st}"), Failure::Exited) {
                     // That entry is gone; the next one is at i now.
                     continue;
                 }
@@ -668,42 +523,21 @@ impl Supervisor {
 
     fn check_hangs(&mut self, stalled: bool) {
         let now = now_ns();
-        let timeout = (self.dep.heartbeat_timeout_s * 1e9) as u64;
-        let start_timeout = (self.dep.start_timeout_s * 1e9) as u64;
         if stalled {
-            // The supervisor itself was descheduled: the heartbeats it missed say nothing.
-            for p in &mut self.procs {
-                if p.last_beat_ns > 0 {
-                    p.last_beat_ns = now;
-                }
-            }
+            self.table.forgive_stall(now);
             return;
         }
+        let timeout = (self.dep.heartbeat_timeout_s * 1e9) as u64;
+        let start_timeout = (self.dep.start_timeout_s * 1e9) as u64;
         let mut i = 0;
-        while i < self.procs.len() {
-            let p = &self.procs[i];
-            if p.state != ProcState::Running || p.child.is_none() {
-                i += 1;
-                continue;
-            }
-            let silent = if p.last_beat_ns == 0 {
-                now.saturating_sub(p.started_ns) > start_timeout
-            } else {
-                now.saturating_sub(p.last_beat_ns) > timeout
-            };
-            if silent {
-                let age_ms = now.saturating_sub(p.last_beat_ns.max(p.started_ns)) / 1_000_000;
-                if let Some(c) = self.procs[i].child.as_mut() {
+        while i < self.table.rows.len() {
+            if let Some(age_ms) = self.table.rows[i].silent_ms(now, timeout, start_timeout) {
+                if let Some(c) = self.table.rows[i].child.as_mut() {
                     let _ = c.kill();
                     let _ = c.wait();
                 }
-                let n = self.procs.len();
-                self.on_failure(
-                    i,
-                    format!("made no progress for {age_ms} ms (no heartbeat): killed"),
-                    true,
-                );
-                if self.procs.len() < n {
+                let why = format!("made no progress for {age_ms} ms (no heartbeat): killed");
+                if self.on_failure(i, why, Failure::Hung) {
                     continue;
                 }
             }
@@ -711,302 +545,111 @@ impl Supervisor {
         }
     }
 
-    fn restarts_due(&mut self) -> Result<()> {
+    fn restarts_due(&mut self) {
         let now = now_ns();
-        for i in 0..self.procs.len() {
-            if let ProcState::Backoff(at) = self.procs[i].state {
-                if now >= at {
-                    self.procs[i].restarts += 1;
-                    if let Err(e) = self.spawn(i) {
-                        // This process only: try again later, the rig runs on.
-                        let name = self.procs[i].name;
-                        self.event(
-                            event_kind::EXITED,
-                            format!("{name} could not be restarted: {e:#}"),
-                        );
-                        let p = &mut self.procs[i];
-                        p.state = if p.restarts >= p.spec.max_restarts {
-                            ProcState::Failed
-                        } else {
-                            ProcState::Backoff(now + (p.spec.backoff_max_s * 1e9) as u64)
-                        };
-                        continue;
-                    }
-                    let (name, restarts, instance) = {
-                        let p = &self.procs[i];
-                        (p.name, p.restarts, p.instance)
-                    };
-                    self.event(
-                        event_kind::RESTARTED,
-                        format!("{name} restarted (restart {restarts})"),
-                    );
-                    if name == "estimator-proc" {
-                        self.pending_instance = Some(instance);
-                    }
-                }
+        for i in 0..self.table.rows.len() {
+            if !self.table.rows[i].restart_due(now) {
+                continue;
+            }
+            self.table.rows[i].restarts += 1;
+            if let Err(e) = self.spawn(i) {
+                // This process only: try again later, the rig runs on.
+                let name = self.table.rows[i].name();
+                self.event(
+                    EventKind::Exited,
+                    &format!("{name} could not be restarted: {e:#}"),
+                );
+                let p = &mut self.table.rows[i];
+                p.state = p.after_failed_start(now);
+                continue;
+            }
+            let p = &self.table.rows[i];
+            let (kind, restarts, instance) = (p.kind, p.restarts, p.instance);
+            self.event(
+                EventKind::Restarted,
+                &format!("{} restarted (restart {restarts})", kind.name()),
+            );
+            if kind == ProcessKind::Estimator {
+                self.schedule.on_estimator_restarted(instance);
             }
         }
-        Ok(())
-    }
-
-    fn estimator(&self, instance: u64) -> Option<&Proc> {
-        self.procs
-            .iter()
-            .find(|p| p.name == "estimator-proc" && p.instance == instance)
-    }
-
-    fn active_has_design(&self) -> bool {
-        self.estimator(self.state.active_instance)
-            .map_or(self.has_design, |p| p.has_design)
     }
 
     fn active_controller_name(&self) -> String {
-        self.estimator(self.state.active_instance)
-            .map_or(self.controller_name.clone(), |p| p.controller_name.clone())
-    }
-
-    fn ready(&self, instance: u64) -> bool {
-        self.estimator(instance).is_some_and(|p| {
-            p.state == ProcState::Running
-                && p.last_beat_ns > 0
-                && p.last_hb.loops >= self.dep.ready_samples
-                && p.last_hb.innovation.is_finite()
-                // It has the supervisor's state: it knows the mode, the move, the tare.
-                && p.last_hb.state_revision != 0
-        })
-    }
-
-    fn take_over(&mut self) {
-        let Some(id) = self.pending_instance else {
-            return;
-        };
-        if !self.ready(id) {
-            return;
-        }
-        self.pending_instance = None;
-        self.state.active_instance = id;
-        self.state.next_instance = 0;
-        self.state.instance_switch_seq = 0;
-        let text = format!("instance {id} is active");
-        match self.resume_mode.take() {
-            Some((mode, next, at)) => {
-                let resumed = if at != 0 && now_ns() >= at {
-                    RigMode::from_wire(next)
-                } else {
-                    RigMode::from_wire(mode)
-                };
-                self.set_mode(resumed, &format!("estimator recovered: {text}"));
-                if at != 0 && now_ns() < at {
-                    self.state.next_mode = next;
-                    self.state.mode_switch_ns = at;
-                    self.publish();
-                }
-            }
-            None => {
-                self.publish();
-                self.event(event_kind::MODE, text);
-            }
-        }
-    }
-
-    fn commit_scheduled_switch(&mut self) {
-        let now = now_ns();
-        if self.state.mode_switch_ns != 0 && now >= self.state.mode_switch_ns {
-            let from = RigMode::from_wire(self.state.mode);
-            let to = RigMode::from_wire(self.state.next_mode);
-            self.state.mode = self.state.next_mode;
-            self.state.mode_switch_ns = 0;
-            self.publish();
-            let text = format!("mode {} → {} (the move ended)", from.name(), to.name());
-            self.transitions.push(text.clone());
-            self.event(event_kind::MODE, text);
-        }
-    }
-
-    fn hand_on_tare(&mut self) {
-        if self.state.tare_valid != 0 {
-            return;
-        }
-        let tare = self
-            .estimator(self.state.active_instance)
-            .filter(|p| p.last_hb.tare_valid != 0)
-            .map(|p| p.last_hb.torque_tare_nm);
-        if let Some(t) = tare.filter(|t| t.is_finite()) {
-            self.state.torque_tare_nm = t;
-            self.state.tare_valid = 1;
-            self.publish();
-        }
-    }
-
-    /// A move from the current setpoint to `to_rad` in `duration_s`, starting `delay_s` from
-    /// now, PD during it; the damping controller takes over at its end if there is one.
-    fn start_move(&mut self, to_rad: f64, duration_s: f64, delay_s: f64, why: &str) {
-        let from = if self.state.move_id == 0 || self.rehome_after_ns.is_some() {
-            self.last_sample.map_or(0.0, |s| s.angle_rad)
-        } else {
-            // Where the current move's reference is now (its end once it is over): a new
-            // move issued during the rest or mid-move starts there, not with a step.
-            flexdamp_control::CubicMove {
-                start_rad: self.state.move_from_rad,
-                end_rad: self.state.move_to_rad,
-                t0_s: self.state.move_t0_ns as f64 * 1e-9,
-                duration_s: self.state.move_duration_s.max(1e-3),
-            }
-            .reference(now_ns() as f64 * 1e-9)
-            .0
-        };
-        let t0 = now_ns() + (delay_s * 1e9) as u64;
-        self.state.move_id += 1;
-        self.state.move_from_rad = from;
-        self.state.move_to_rad = to_rad;
-        self.state.move_t0_ns = t0;
-        self.state.move_duration_s = duration_s;
-        let before = self.state.mode_at(now_ns());
-        self.state.mode = RigMode::Pd as u32;
-        if self.active_has_design() {
-            // PD → DAMPING at the first sample at or after the reference's end.
-            self.state.next_mode = RigMode::Damping as u32;
-            self.state.mode_switch_ns = t0 + (duration_s * 1e9) as u64;
-        } else {
-            self.state.next_mode = RigMode::Pd as u32;
-            self.state.mode_switch_ns = 0;
-        }
-        self.publish();
-        if before != RigMode::Pd {
-            let text = format!("mode {} → pd ({why})", before.name());
-            self.transitions.push(text.clone());
-            self.event(event_kind::MODE, text);
-        }
-        self.event(
-            event_kind::MOVE,
-            format!(
-                "move {}: {:.2}° → {:.2}° in {duration_s} s ({why})",
-                self.state.move_id,
-                from.to_degrees(),
-                to_rad.to_degrees()
-            ),
-        );
-    }
-
-    /// After a restart of the rig: once it is back (heartbeat, a sample taken since, a ready
-    /// estimator), a slow PD move from where the joint is now to the setpoint it had, then
-    /// damping — a drive reset is re-homed, not jumped.
-    fn maybe_rehome(&mut self) {
-        let Some(since) = self.rehome_after_ns else {
-            return;
-        };
-        let rig_back = self.procs.iter().any(|p| {
-            p.name == "rig-sim" && p.state == ProcState::Running && p.last_beat_ns > since
-        });
-        let fresh = self
-            .last_sample
-            .is_some_and(|s| s.t_sample_ns > since && flexdamp_control::pipeline::usable(&s));
-        if !(rig_back && fresh && self.ready(self.state.active_instance)) {
-            return;
-        }
-        let to = self.state.move_to_rad;
-        self.start_move(to, REHOME_S, 0.05, "re-homing after the rig restarted");
-        self.rehome_after_ns = None;
-    }
-
-    /// The paper's experiment: once the loop runs and the estimator answers, a rest (tare),
-    /// then the move; damping takes over at its end.
-    fn maybe_start_experiment(&mut self) {
-        if self.experiment_started || self.last_sample.is_none() {
-            return;
-        }
-        let active = self.state.active_instance;
-        let actuator_up = self
-            .procs
-            .iter()
-            .any(|p| p.name == "actuator-proc" && p.last_beat_ns > 0);
-        if !(actuator_up && self.ready(active)) {
-            return;
-        }
-        self.experiment_started = true;
-        let from = self.last_sample.map_or(0.0, |s| s.angle_rad);
-        let to = from + self.cfg.pd.move_angle_deg.to_radians();
-        self.start_move(
-            to,
-            self.cfg.pd.move_duration_s,
-            self.cfg.experiment.hold_before_s,
-            "the paper's experiment",
-        );
-        self.experiment_t0_ns = Some(self.state.move_t0_ns);
+        self.table
+            .estimator(self.schedule.active_instance())
+            .map_or(self.controller.name.clone(), |p| p.controller.name.clone())
     }
 
     /// Validates the controller of a swap request before any process starts: the preset
     /// designs, or the design file loads, and either runs on this loop (shapes, finite, stable
     /// closed loop, sample rate).
-    fn swap_controller(&self, text: &str) -> Result<(Vec<String>, String), String> {
-        let (args, design) = if let Some(name) = text.strip_prefix("preset:") {
-            if name == "pd" {
-                return Err("a swap installs a damping controller; pd has none".into());
+    fn swap_controller(&self, c: &ControllerRef) -> Result<ControllerChoice, String> {
+        let (args, design) = match c {
+            ControllerRef::Preset(name) => {
+                if name == "pd" {
+                    return Err("a swap installs a damping controller; pd has none".into());
+                }
+                let d = flexdamp_sim::experiment::preset_design(&self.cfg, name)
+                    .map_err(|e| format!("preset {name:?}: {e}"))?;
+                (vec!["--controller".to_string(), name.to_string()], d)
             }
-            let d = flexdamp_sim::experiment::preset_design(&self.cfg, name)
-                .map_err(|e| format!("preset {name:?}: {e}"))?;
-            (vec!["--controller".to_string(), name.to_string()], d)
-        } else if let Some(path) = text.strip_prefix("design:") {
-            let d = flexdamp_model::synthesis::ControllerDesign::load(Path::new(path))
-                .map_err(|e| e.to_string())?;
-            (vec!["--design".to_string(), path.to_string()], d)
-        } else {
-            return Err(format!(
-                "swap {text:?}: expected preset:NAME or design:PATH"
-            ));
+            ControllerRef::Design(path) => {
+                let d = flexdamp_model::synthesis::ControllerDesign::load(Path::new(path))
+                    .map_err(|e| e.to_string())?;
+                (vec!["--design".to_string(), path.to_string()], d)
+            }
         };
         flexdamp_control::JointController::new(&self.cfg, Some(&design), dummy_move())
             .map_err(|e| format!("refused: {e}"))?;
-        Ok((args, design.name.clone()))
+        Ok(ControllerChoice {
+            args,
+            name: design.name.clone(),
+            has_design: true,
+        })
     }
 
-    fn start_swap(&mut self, text: &str) -> (bool, String) {
+    fn start_swap(&mut self, c: &ControllerRef) -> Reply {
+        let refuse = |reason: String| Reply::Refused { reason };
         if let Some(sw) = &self.swap {
-            return (
-                false,
-                format!(
-                    "swap {} is in progress (to instance {})",
-                    sw.id, sw.new_instance
-                ),
-            );
+            return refuse(format!(
+                "swap {} is in progress (to instance {})",
+                sw.id, sw.new_instance
+            ));
         }
-        let (args, name) = match self.swap_controller(text) {
+        let choice = match self.swap_controller(c) {
             Ok(v) => v,
             Err(why) => {
-                self.event(event_kind::SWAP, format!("swap refused: {why}"));
-                return (false, why);
+                self.event(EventKind::Swap, &format!("swap refused: {why}"));
+                return refuse(why);
             }
         };
-        let old = self.state.active_instance;
-        if !self.ready(old) || self.pending_instance.is_some() {
-            return (
-                false,
-                format!("the active instance {old} is not running and ready"),
-            );
+        let old = self.schedule.active_instance();
+        if !self.table.ready(old) || self.schedule.pending_instance().is_some() {
+            return refuse(format!(
+                "the active instance {old} is not running and ready"
+            ));
         }
         let Some((spec, config_path)) = self
+            .table
             .estimator(old)
             .map(|p| (p.spec.clone(), p.config_path.clone()))
         else {
-            return (false, "no active estimator".into());
+            return refuse("no active estimator".into());
         };
         let id = self.next_swap_id;
-        let mut shadow = Proc::new(
-            "estimator-proc",
-            spec,
-            config_path,
-            (args, name.clone(), true),
-        );
+        let name = choice.name.clone();
+        let mut shadow = Proc::new(ProcessKind::Estimator, spec, config_path, choice);
         // Its log file must not overwrite another instance's.
         shadow.spawned = 100 * id as u32;
-        self.procs.push(shadow);
-        let i = self.procs.len() - 1;
+        self.table.rows.push(shadow);
+        let i = self.table.rows.len() - 1;
         if let Err(e) = self.spawn(i) {
-            self.procs.remove(i);
-            return (false, format!("starting the new instance: {e:#}"));
+            self.table.rows.remove(i);
+            return refuse(format!("starting the new instance: {e:#}"));
         }
         self.next_swap_id += 1;
-        let new = self.procs[i].instance;
+        let new = self.table.rows[i].instance;
         let from = self.active_controller_name();
         self.swap = Some(Swap::new(
             id,
@@ -1017,39 +660,32 @@ impl Supervisor {
             now_ns(),
         ));
         self.event(
-            event_kind::SWAP,
-            format!(
+            EventKind::Swap,
+            &format!(
                 "swap {id} started: {from} (instance {old}) → {name} (instance {new}), in shadow"
             ),
         );
-        (
-            true,
-            format!("swap {id} started: instance {new} ({name}) in shadow"),
-        )
+        Reply::SwapStarted {
+            id,
+            instance: new,
+            message: format!("swap {id} started: instance {new} ({name}) in shadow"),
+        }
     }
 
     fn abort_swap(&mut self, why: String) {
         let Some(sw) = self.swap.take() else {
             return;
         };
-        if self.state.instance_switch_seq != 0 {
-            self.state.next_instance = 0;
-            self.state.instance_switch_seq = 0;
-            self.publish();
-        }
-        if let Some(p) = self
-            .procs
-            .iter_mut()
-            .find(|p| p.name == "estimator-proc" && p.instance == sw.new_instance)
-        {
+        self.with_schedule(|s, _, _, now, out| s.cancel_instance_switch(now, out));
+        if let Some(p) = self.table.estimator_mut(sw.new_instance) {
             p.retired = true;
             if let Some(c) = p.child.as_mut() {
                 let _ = c.kill();
             }
         }
         self.event(
-            event_kind::SWAP,
-            format!("swap {} abandoned, nothing changed: {why}", sw.id),
+            EventKind::Swap,
+            &format!("swap {} abandoned, nothing changed: {why}", sw.id),
         );
         self.swaps
             .push(sw.record(format!("abandoned: {why}"), None));
@@ -1058,16 +694,10 @@ impl Supervisor {
     /// Stops an estimator instance a swap replaced: demoted to SCHED_OTHER, so that its exit
     /// competes with no real-time process, then SIGTERM.
     fn stop_retired(&mut self, instance: u64) {
-        let Some(p) = self
-            .procs
-            .iter()
-            .find(|p| p.name == "estimator-proc" && p.instance == instance)
-        else {
-            return;
-        };
-        let Some(pid) = p
-            .child
-            .as_ref()
+        let Some(pid) = self
+            .table
+            .estimator(instance)
+            .and_then(|p| p.child.as_ref())
             .and_then(|c| rustix::process::Pid::from_raw(c.id() as i32))
         else {
             return;
@@ -1081,8 +711,7 @@ impl Supervisor {
         let _ = rustix::process::kill_process(pid, rustix::process::Signal::TERM);
     }
 
-    /// Feeds the swap's readiness from the command stream, schedules the switch at a sample
-    /// boundary when ready, commits it when that sample has passed, and gives up on time.
+    /// Feeds the swap's readiness from the command stream and performs its next step.
     fn swap_tick(&mut self) {
         let mut cmds = Vec::new();
         if let Some(ipc) = &self.ipc {
@@ -1093,11 +722,9 @@ impl Supervisor {
         let crit = self.criteria;
         let newest_seq = self.last_sample.map(|s| s.seq);
         let period_ns = (1e9 / self.cfg.model.sample_rate_hz) as u64;
-        if let (Some((old, from)), Some(seq)) = (self.retiring, newest_seq) {
-            if seq >= from {
-                self.retiring = None;
-                self.stop_retired(old);
-            }
+        if let Some(r) = self.retiring.filter(|r| r.due(newest_seq)) {
+            self.retiring = None;
+            self.stop_retired(r.instance);
         }
         let Some(sw) = self.swap.as_mut() else {
             return;
@@ -1105,33 +732,29 @@ impl Supervisor {
         for c in &cmds {
             sw.on_command(c, &crit);
         }
-        match (sw.switch_seq, newest_seq) {
-            (None, Some(seq)) if sw.ready(&crit) => {
-                // Far enough ahead that the state reaches every process before that sample.
-                let at = seq + 3;
-                sw.switch_seq = Some(at);
+        match sw.tick(newest_seq, now_ns(), &crit) {
+            SwapStep::Wait => {}
+            SwapStep::ScheduleSwitch { at_seq } => {
                 let (id, new) = (sw.id, sw.new_instance);
-                self.state.next_instance = new;
-                self.state.instance_switch_seq = at;
-                self.publish();
+                self.with_schedule(|s, _, _, now, out| {
+                    s.schedule_instance_switch(new, at_seq, now, out)
+                });
                 self.event(
-                    event_kind::SWAP,
-                    format!("swap {id}: ready; instance {new} answers from sample {at} on"),
+                    EventKind::Swap,
+                    &format!("swap {id}: ready; instance {new} answers from sample {at_seq} on"),
                 );
             }
-            (Some(at), Some(seq)) if seq >= at => {
+            SwapStep::Commit { at_seq } => {
                 let sw = self.swap.take().expect("swap in progress");
-                self.state.active_instance = sw.new_instance;
-                self.state.next_instance = 0;
-                self.state.instance_switch_seq = 0;
-                self.publish();
+                let new = sw.new_instance;
+                self.with_schedule(|s, _, _, now, out| s.commit_instance_switch(new, now, out));
                 // The sample grid is global: sample `at` was taken at at × period.
                 self.swaps
-                    .push(sw.record("switched".into(), Some(at * period_ns)));
+                    .push(sw.record("switched".into(), Some(at_seq * period_ns)));
                 self.event(
-                    event_kind::SWAP,
-                    format!(
-                        "swap {}: switched to instance {} ({}) at sample {at}; instance {} stops",
+                    EventKind::Swap,
+                    &format!(
+                        "swap {}: switched to instance {} ({}) at sample {at_seq}; instance {} stops",
                         sw.id, sw.new_instance, sw.to_controller, sw.old_instance
                     ),
                 );
@@ -1139,242 +762,141 @@ impl Supervisor {
                 // core for milliseconds, and at the same real-time priority as the new
                 // instance it would delay the new instance's first commands. It is stopped
                 // 20 samples later, demoted to normal scheduling first.
-                if let Some(p) = self
-                    .procs
-                    .iter_mut()
-                    .find(|p| p.name == "estimator-proc" && p.instance == sw.old_instance)
-                {
+                if let Some(p) = self.table.estimator_mut(sw.old_instance) {
                     p.retired = true;
                 }
-                self.retiring = Some((sw.old_instance, at + RETIRE_AFTER_SAMPLES));
+                self.retiring = Some(Retiring {
+                    instance: sw.old_instance,
+                    from_seq: at_seq + RETIRE_AFTER_SAMPLES,
+                });
             }
-            (None, _) if now_ns().saturating_sub(sw.requested_ns) > crit.timeout_ns => {
-                let why = format!(
-                    "not ready within {:.1} s ({} good samples in a row; last: {})",
-                    crit.timeout_ns as f64 * 1e-9,
-                    sw.good,
-                    sw.last_reason
-                );
-                self.abort_swap(why);
-            }
-            _ => {}
+            SwapStep::Abort(why) => self.abort_swap(why),
         }
     }
 
-    fn status_json(&self) -> serde_json::Value {
+    fn status_report(&self) -> StatusReport {
         let now = now_ns();
-        let procs: Vec<_> = self
-            .procs
-            .iter()
-            .map(|p| {
-                serde_json::json!({
-                    "name": p.name,
-                    "pid": p.pid,
-                    "state": p.state.name(),
-                    "restarts": p.restarts,
-                    "instance_id": p.instance,
-                    "heartbeat_age_ms": if p.last_beat_ns > 0 {
-                        Some(now.saturating_sub(p.last_beat_ns) as f64 / 1e6)
-                    } else {
-                        None
-                    },
-                    "loops": p.last_hb.loops,
-                    "last_exit": p.exit,
-                })
-            })
-            .collect();
-        let actuator = self
-            .procs
-            .iter()
-            .find(|p| p.name == "actuator-proc")
-            .map(|p| p.last_hb)
-            .unwrap_or_default();
-        let sensor = self
-            .procs
-            .iter()
-            .find(|p| p.name == "sensor-proc")
-            .map(|p| p.last_hb)
-            .unwrap_or_default();
-        serde_json::json!({
-            "prefix": self.cfg.deployment.prefix,
-            "supervisor_pid": std::process::id(),
-            "uptime_s": now.saturating_sub(self.start_ns) as f64 * 1e-9,
-            "mode": self.state.mode_at(now).name(),
-            "next_mode": if self.state.mode_switch_ns != 0 {
-                Some(RigMode::from_wire(self.state.next_mode).name())
-            } else {
-                None
+        let actuator = self.table.heartbeat(ProcessKind::Actuator);
+        let sensor = self.table.heartbeat(ProcessKind::Sensor);
+        let st = self.schedule.state();
+        let transitions = self.schedule.transitions();
+        StatusReport {
+            prefix: self.cfg.deployment.prefix.clone(),
+            supervisor_pid: std::process::id(),
+            uptime_s: now.saturating_sub(self.start_ns) as f64 * 1e-9,
+            mode: st.mode_at(now),
+            next_mode: (st.mode_switch_ns != 0).then(|| RigMode::from_wire(st.next_mode)),
+            active_controller: ActiveController {
+                instance_id: st.active_instance,
+                controller: self.active_controller_name(),
             },
-            "active_controller": {
-                "instance_id": self.state.active_instance,
-                "controller": self.active_controller_name(),
+            pending_instance: self.schedule.pending_instance(),
+            loop_rate_hz: self.sensor_rate_hz,
+            nominal_rate_hz: self.cfg.model.sample_rate_hz,
+            latency_us: LatencyUs {
+                p50: actuator.latency_p50_ns as f64 / 1e3,
+                p99: actuator.latency_p99_ns as f64 / 1e3,
+                max: actuator.latency_max_ns as f64 / 1e3,
             },
-            "pending_instance": self.pending_instance,
-            "loop_rate_hz": self.sensor_rate.2,
-            "nominal_rate_hz": self.cfg.model.sample_rate_hz,
-            "latency_us": {
-                "p50": actuator.latency_p50_ns as f64 / 1e3,
-                "p99": actuator.latency_p99_ns as f64 / 1e3,
-                "max": actuator.latency_max_ns as f64 / 1e3,
+            deadline_misses: DeadlineMisses {
+                sensor_missed_periods: sensor.missed,
+                actuator_safe_actions: actuator.missed,
+                refused_commands: actuator.refused,
             },
-            "deadline_misses": {
-                "sensor_missed_periods": sensor.missed,
-                "actuator_safe_actions": actuator.missed,
-                "refused_commands": actuator.refused,
-            },
-            "setpoint_deg": self.state.move_to_rad.to_degrees(),
-            "processes": procs,
-            // The newest entries only: the answer has a fixed size.
-            "transitions_total": self.transitions.len(),
-            "transitions": &self.transitions[self.transitions.len().saturating_sub(STATUS_TAIL)..],
-            "swap": self.swap.as_ref().map(|sw| serde_json::json!({
-                "id": sw.id,
-                "from_instance": sw.old_instance,
-                "to_instance": sw.new_instance,
-                "to_controller": sw.to_controller,
-                "phase": if sw.switch_seq.is_some() { "switching" } else { "shadow" },
-                "good_samples": sw.good,
-                "last_reason": sw.last_reason,
-                "elapsed_ms": now.saturating_sub(sw.requested_ns) as f64 / 1e6,
-            })),
-            "swaps_total": self.swaps.len(),
-            "swaps": &self.swaps[self.swaps.len().saturating_sub(STATUS_TAIL)..],
-            "recording": self.recordings.last().map(|p| p.display().to_string()),
-            "run_dir": self.run_dir.display().to_string(),
-        })
+            setpoint_deg: st.move_to_rad.to_degrees(),
+            processes: self.table.rows.iter().map(|p| p.status(now)).collect(),
+            transitions_total: transitions.len(),
+            transitions: transitions[transitions.len().saturating_sub(STATUS_TAIL)..].to_vec(),
+            swap: self.swap.as_ref().map(|sw| sw.status(now)),
+            swaps_total: self.swaps.len(),
+            swaps: self.swaps[self.swaps.len().saturating_sub(STATUS_TAIL)..].to_vec(),
+            recording: self.recordings.last().map(|p| p.display().to_string()),
+            run_dir: self.run_dir.display().to_string(),
+        }
     }
 
-    fn handle(&mut self, req: &OperatorRequest) -> (bool, String) {
-        match req.kind {
-            request_kind::STATUS => {
-                let text = self.status_json().to_string();
-                if text.len() > flexdamp_msg::RESPONSE_TEXT_LEN {
-                    (
-                        false,
-                        format!(
-                            "the status ({} bytes) does not fit the {}-byte answer",
-                            text.len(),
-                            flexdamp_msg::RESPONSE_TEXT_LEN
-                        ),
-                    )
-                } else {
-                    (true, text)
-                }
+    fn kill(&mut self, target: &ProcessTarget) -> Reply {
+        // estimator-proc alone = the active instance.
+        let instance = match (target.name.as_str(), target.instance) {
+            (_, Some(n)) => Some(n),
+            ("estimator-proc", None) => Some(self.schedule.active_instance()),
+            _ => None,
+        };
+        let Some(i) = self.table.rows.iter().rposition(|p| {
+            p.name() == target.name && p.child.is_some() && instance.is_none_or(|n| p.instance == n)
+        }) else {
+            let names: Vec<_> = ProcessKind::LAUNCH_ORDER.iter().map(|k| k.name()).collect();
+            return Reply::Refused {
+                reason: format!(
+                    "no running process {:?}: expected one of {}",
+                    target.to_string(),
+                    names.join(", ")
+                ),
+            };
+        };
+        let pid = self.table.rows[i].pid;
+        self.event(
+            EventKind::Operator,
+            &format!("operator: SIGKILL {target} (pid {pid})"),
+        );
+        if let Some(c) = self.table.rows[i].child.as_mut() {
+            let _ = c.kill();
+        }
+        Reply::Done {
+            message: format!("SIGKILL sent to {target} (pid {pid})"),
+        }
+    }
+
+    fn handle(&mut self, req: &Request) -> Reply {
+        let outcome = |r: Result<String, String>| match r {
+            Ok(message) => Reply::Done { message },
+            Err(reason) => Reply::Refused { reason },
+        };
+        match req {
+            Request::Status => Reply::Status(Box::new(self.status_report())),
+            Request::Mode { mode } => {
+                let mode = *mode;
+                outcome(self.with_schedule(|s, t, _, now, out| s.request_mode(mode, now, t, out)))
             }
-            request_kind::MODE => {
-                let mode = RigMode::from_wire(req.value as u32);
-                if mode == RigMode::Damping {
-                    if !self.active_has_design() {
-                        return (
-                            false,
-                            "no damping controller in this deployment (controller = \"pd\")".into(),
-                        );
-                    }
-                    if !self.ready(self.state.active_instance) {
-                        return (
-                            false,
-                            format!(
-                                "the active estimator (instance {}) is not ready",
-                                self.state.active_instance
-                            ),
-                        );
-                    }
-                }
-                self.resume_mode = None;
-                self.rehome_after_ns = None;
-                self.event(
-                    event_kind::OPERATOR,
-                    format!("operator: mode {}", mode.name()),
-                );
-                self.set_mode(mode, "operator");
-                (true, format!("mode {}", mode.name()))
+            Request::Move { to_rad, duration_s } => {
+                let (to, t) = (*to_rad, *duration_s);
+                outcome(self.with_schedule(|s, table, last, now, out| {
+                    s.request_move(to, t, now, last, table, out)
+                }))
             }
-            request_kind::MOVE => {
-                let (to, t) = (req.value, req.value2);
-                if !(to.is_finite() && to.abs() <= std::f64::consts::PI) {
-                    return (
-                        false,
-                        format!("move target {:.1}°: expected within ±180°", to.to_degrees()),
-                    );
-                }
-                if !(t.is_finite() && (0.05..=30.0).contains(&t)) {
-                    return (false, format!("move time {t} s: expected 0.05 to 30 s"));
-                }
-                if !self.ready(self.state.active_instance) {
-                    return (false, "no ready estimator to follow the move".into());
-                }
-                self.resume_mode = None;
-                self.rehome_after_ns = None;
-                self.event(
-                    event_kind::OPERATOR,
-                    format!("operator: move to {:.2}°", to.to_degrees()),
-                );
-                self.start_move(to, t, 0.02, "operator");
-                (true, format!("moving to {:.2}° in {t} s", to.to_degrees()))
-            }
-            request_kind::IMPULSE => {
-                if !(req.value.is_finite() && req.value.abs() <= 1.0) {
-                    return (
-                        false,
-                        format!("impulse {} N·s: expected within ±1 N·s", req.value),
-                    );
+            Request::Impulse { impulse_ns } => {
+                let v = *impulse_ns;
+                if !(v.is_finite() && v.abs() <= 1.0) {
+                    return Reply::Refused {
+                        reason: format!("impulse {v} N·s: expected within ±1 N·s"),
+                    };
                 }
                 let sent = self.ipc().sim_pub.send_copy(SimCommand {
                     kind: flexdamp_msg::sim_command::STRIKE,
                     _reserved: 0,
-                    value: req.value,
+                    value: v,
                 });
                 self.event(
-                    event_kind::OPERATOR,
-                    format!("operator: impulse {} N·s at the tip", req.value),
+                    EventKind::Operator,
+                    &format!("operator: impulse {v} N·s at the tip"),
                 );
-                match sent {
-                    Ok(_) => (true, format!("struck the tip with {} N·s", req.value)),
-                    Err(e) => (false, format!("could not reach rig-sim: {e:?}")),
-                }
+                outcome(match sent {
+                    Ok(_) => Ok(format!("struck the tip with {v} N·s")),
+                    Err(e) => Err(format!("could not reach rig-sim: {e:?}")),
+                })
             }
-            request_kind::KILL => {
-                let name = req.text().to_string();
-                // estimator-proc = the active instance; estimator-proc#N = instance N.
-                let (base, instance) = match name.split_once('#') {
-                    Some((b, n)) => (b.to_string(), n.parse::<u64>().ok()),
-                    None if name == "estimator-proc" => {
-                        (name.clone(), Some(self.state.active_instance))
-                    }
-                    None => (name.clone(), None),
-                };
-                let Some(i) = self.procs.iter().rposition(|p| {
-                    p.name == base && p.child.is_some() && instance.is_none_or(|n| p.instance == n)
-                }) else {
-                    return (
-                        false,
-                        format!(
-                            "no running process {name:?}: expected one of {}",
-                            PROCESSES.join(", ")
-                        ),
-                    );
-                };
-                let pid = self.procs[i].pid;
-                self.event(
-                    event_kind::OPERATOR,
-                    format!("operator: SIGKILL {name} (pid {pid})"),
-                );
-                if let Some(c) = self.procs[i].child.as_mut() {
-                    let _ = c.kill();
-                }
-                (true, format!("SIGKILL sent to {name} (pid {pid})"))
+            Request::Kill { target } => self.kill(target),
+            Request::Swap { controller } => {
+                self.event(EventKind::Operator, &format!("operator: swap {controller}"));
+                self.start_swap(controller)
             }
-            request_kind::SWAP => {
-                let text = req.text().to_string();
-                self.event(event_kind::OPERATOR, format!("operator: swap {text}"));
-                self.start_swap(&text)
-            }
-            request_kind::DOWN => {
-                self.event(event_kind::OPERATOR, "operator: down".into());
+            Request::Down => {
+                self.event(EventKind::Operator, "operator: down");
                 self.down_requested = true;
-                (true, "shutting down".into())
+                Reply::Done {
+                    message: "shutting down".into(),
+                }
             }
-            other => (false, format!("unknown request kind {other}")),
         }
     }
 
@@ -1386,9 +908,13 @@ impl Supervisor {
             }
         }
         for r in requests {
-            let req = *r;
-            let (ok, text) = self.handle(&req);
-            let _ = r.send_copy(OperatorResponse::new(ok, &text));
+            let reply = match r.request() {
+                Ok(req) => self.handle(&req),
+                Err(e) => Reply::Refused {
+                    reason: format!("cannot read the request: {e}"),
+                },
+            };
+            let _ = r.send_copy(OperatorResponse::new(&reply));
         }
     }
 
@@ -1417,28 +943,28 @@ impl Supervisor {
             }
             self.reap();
             self.check_hangs(stalled);
-            self.restarts_due()?;
+            self.restarts_due();
             self.swap_tick();
-            if now.saturating_sub(self.state.t_published_ns) > STATE_EVERY_NS {
-                self.republish();
+            if now.saturating_sub(self.schedule.state().t_published_ns) > STATE_EVERY_NS {
+                let st = self.schedule.republish(now_ns());
+                self.perform(vec![Action::Publish(st)]);
             }
-            self.take_over();
-            self.commit_scheduled_switch();
-            self.hand_on_tare();
-            self.maybe_start_experiment();
-            self.maybe_rehome();
+            self.with_schedule(|s, table, last, now, out| s.tick(now, last, table, out));
             self.serve();
             if self.term.load(Ordering::Relaxed) || self.down_requested {
                 break;
             }
             if !opts.keep_running
                 && self
-                    .experiment_t0_ns
+                    .schedule
+                    .experiment_t0_ns()
                     .is_some_and(|t0| now >= t0 + duration_ns)
             {
                 break;
             }
-            if !self.experiment_started && now.saturating_sub(self.start_ns) > 20_000_000_000 {
+            if !self.schedule.experiment_started()
+                && now.saturating_sub(self.start_ns) > 20_000_000_000
+            {
                 bail!(
                     "the deployment did not come up within 20 s (see the logs in {})",
                     self.run_dir.display()
@@ -1448,55 +974,42 @@ impl Supervisor {
         Ok(())
     }
 
-    fn stop(&mut self, name: &str, grace_ms: u64) {
-        for p in self.procs.iter_mut().filter(|p| p.name == name) {
-            let Some(c) = p.child.as_mut() else {
-                p.state = ProcState::Stopped;
-                continue;
-            };
-            if let Some(pid) = rustix::process::Pid::from_raw(c.id() as i32) {
-                let _ = rustix::process::kill_process(pid, rustix::process::Signal::TERM);
+    fn stop(&mut self, kind: ProcessKind, grace_ms: u64) {
+        for p in self.table.rows.iter_mut().filter(|p| p.kind == kind) {
+            if let Some(c) = p.child.take() {
+                let _ = crate::sup::shutdown::terminate(c, grace_ms, TICK);
             }
-            let deadline = now_ns() + grace_ms * 1_000_000;
-            loop {
-                if let Ok(Some(_)) = c.try_wait() {
-                    break;
-                }
-                if now_ns() > deadline {
-                    let _ = c.kill();
-                    let _ = c.wait();
-                    break;
-                }
-                std::thread::sleep(TICK);
-            }
-            p.child = None;
             p.state = ProcState::Stopped;
         }
     }
 
-    /// Stops everything in order: OFF published, actuator-proc first (its last act writes
-    /// 0 V), the estimators, the loop clock, the rig, the recorder last (it records the
-    /// others' last words); then the supervisor's own ports, dead nodes, and empty folders of
-    /// the root path. Returns the files of the prefix that are still there.
+    /// Stops everything in order ([`crate::sup::shutdown::ORDER`]): OFF published, then
+    /// actuator-proc first (its last act writes 0 V), the estimators, the loop clock, the
+    /// rig, the recorder last (it records the others' last words); then the supervisor's own
+    /// ports, dead nodes, and empty folders of the root path. Returns the files of the prefix
+    /// that are still there.
     pub fn shutdown(&mut self) -> Vec<String> {
-        self.event(event_kind::SHUTDOWN, "shutting down: actuator first".into());
-        if self.state.mode_at(now_ns()) != RigMode::Off {
-            self.set_mode(RigMode::Off, "shutdown");
+        self.event(EventKind::Shutdown, "shutting down: actuator first");
+        if self.schedule.mode_at(now_ns()) != RigMode::Off {
+            self.with_schedule(|s, _, _, now, out| s.set_mode(RigMode::Off, "shutdown", now, out));
         }
         // OFF puts the DAC at 0 V from the next sample; meanwhile the recorder takes in what
         // the actuator published so far (what a stopping publisher has not yet delivered is
         // lost with it).
         std::thread::sleep(std::time::Duration::from_millis(50));
-        for name in ["actuator-proc", "estimator-proc", "sensor-proc", "rig-sim"] {
-            self.stop(name, 2000);
+        for kind in crate::sup::shutdown::ORDER_BEFORE_RECORDER {
+            self.stop(kind, crate::sup::shutdown::GRACE_MS);
         }
         std::thread::sleep(std::time::Duration::from_millis(50));
         self.event(
-            event_kind::SHUTDOWN,
-            "processes stopped; closing the recording".into(),
+            EventKind::Shutdown,
+            "processes stopped; closing the recording",
         );
         std::thread::sleep(std::time::Duration::from_millis(30));
-        self.stop("recorder", 10_000);
+        self.stop(
+            ProcessKind::Recorder,
+            crate::sup::shutdown::RECORDER_GRACE_MS,
+        );
         let ipc = self.ipc.take();
         let deployment = ipc.map(|i| {
             let Ipc {
@@ -1530,16 +1043,29 @@ impl Supervisor {
                 .iter()
                 .map(|p| p.display().to_string())
                 .collect(),
-            controller: self.controller_name.clone(),
+            controller: self.controller.name.clone(),
             added_mass_g: self.dep.added_mass_g,
-            transitions: self.transitions.clone(),
-            restarts: self.procs.iter().map(|p| p.restarts).sum(),
+            transitions: self.schedule.transitions().to_vec(),
+            restarts: self.table.rows.iter().map(|p| p.restarts).sum(),
             leftover_files,
         }
     }
 
     pub fn deployment(&self) -> &Deployment {
         &self.dep
+    }
+}
+
+/// The loop rate from two heartbeats of sensor-proc, smoothed (EMA, Hz).
+fn loop_rate_ema(ema: f64, prev: &Heartbeat, h: &Heartbeat) -> f64 {
+    if prev.t_ns == 0 || h.t_ns <= prev.t_ns {
+        return ema;
+    }
+    let rate = h.loops.saturating_sub(prev.loops) as f64 / ((h.t_ns - prev.t_ns) as f64 * 1e-9);
+    if ema == 0.0 {
+        rate
+    } else {
+        0.8 * ema + 0.2 * rate
     }
 }
 

@@ -94,15 +94,13 @@ impl TestDeployment {
 
     /// Spawns a process of this deployment with extra arguments; its log goes to a file.
     pub fn spawn(&mut self, name: &str, args: &[&str]) -> u32 {
-        let log =
-            std::fs::File::create(self.dir.join(format!("{name}-{}.log", self.children.len())))
-                .expect("log file");
-        let child = Command::new(binary(name))
-            .arg("--config")
-            .arg(&self.config_path)
-            .args(args)
-            .stdout(Stdio::null())
-            .stderr(log)
+        let log = self.dir.join(format!("{name}-{}.log", self.children.len()));
+        let child = flexdamp_runtime::launch::Launch::new(binary(name), log)
+            .args([
+                "--config".to_string(),
+                self.config_path.display().to_string(),
+            ])
+            .args(args.iter().copied())
             .spawn()
             .unwrap_or_else(|e| panic!("spawning {name}: {e}"));
         let pid = child.id();

@@ -9,6 +9,8 @@
 
 use iceoryx2::prelude::ZeroCopySend;
 
+pub mod operator;
+
 /// Flags of a [`SensorSample`]: a flagged value is never to be used as data.
 pub mod flags {
     /// The joint angle is not finite or out of range.
@@ -205,9 +207,25 @@ impl RigMode {
         }
     }
 
+    pub const ALL: [RigMode; 4] = [
+        RigMode::Off,
+        RigMode::Pd,
+        RigMode::Damping,
+        RigMode::SafeHold,
+    ];
+
     /// Whether a controller's command is applied in this mode.
     pub fn applies_commands(self) -> bool {
         matches!(self, RigMode::Pd | RigMode::Damping)
+    }
+}
+
+impl TryFrom<u32> for RigMode {
+    type Error = u32;
+    /// Strict: an unknown value is an error (for configuration and operator input); the loop
+    /// uses [`RigMode::from_wire`], which holds safe.
+    fn try_from(v: u32) -> Result<Self, u32> {
+        Self::ALL.into_iter().find(|m| *m as u32 == v).ok_or(v)
     }
 }
 
@@ -267,22 +285,70 @@ impl SupervisorState {
     }
 }
 
-/// Which process a [`Heartbeat`] comes from.
-pub mod process_kind {
-    pub const RIG_SIM: u32 = 0;
-    pub const SENSOR: u32 = 1;
-    pub const ESTIMATOR: u32 = 2;
-    pub const ACTUATOR: u32 = 3;
-    pub const RECORDER: u32 = 4;
-    pub fn name(kind: u32) -> &'static str {
-        match kind {
-            RIG_SIM => "rig-sim",
-            SENSOR => "sensor-proc",
-            ESTIMATOR => "estimator-proc",
-            ACTUATOR => "actuator-proc",
-            RECORDER => "recorder",
-            _ => "unknown",
+/// Which process a [`Heartbeat`] comes from, and the processes of a deployment.
+#[derive(
+    Debug, Clone, Copy, PartialEq, Eq, Hash, PartialOrd, Ord, serde::Serialize, serde::Deserialize,
+)]
+#[serde(rename_all = "kebab-case")]
+#[repr(u32)]
+pub enum ProcessKind {
+    RigSim = 0,
+    #[serde(rename = "sensor-proc")]
+    Sensor = 1,
+    #[serde(rename = "estimator-proc")]
+    Estimator = 2,
+    #[serde(rename = "actuator-proc")]
+    Actuator = 3,
+    Recorder = 4,
+}
+
+impl ProcessKind {
+    /// In launch order: the loop clock last, so that every subscriber is there for its first
+    /// sample.
+    pub const LAUNCH_ORDER: [ProcessKind; 5] = [
+        ProcessKind::Recorder,
+        ProcessKind::RigSim,
+        ProcessKind::Actuator,
+        ProcessKind::Estimator,
+        ProcessKind::Sensor,
+    ];
+
+    /// The process's (and its binary's) name.
+    pub fn name(self) -> &'static str {
+        match self {
+            ProcessKind::RigSim => "rig-sim",
+            ProcessKind::Sensor => "sensor-proc",
+            ProcessKind::Estimator => "estimator-proc",
+            ProcessKind::Actuator => "actuator-proc",
+            ProcessKind::Recorder => "recorder",
         }
+    }
+
+    pub fn from_name(name: &str) -> Option<ProcessKind> {
+        Self::LAUNCH_ORDER.into_iter().find(|k| k.name() == name)
+    }
+}
+
+impl TryFrom<u32> for ProcessKind {
+    type Error = u32;
+    fn try_from(v: u32) -> Result<Self, u32> {
+        Self::LAUNCH_ORDER
+            .into_iter()
+            .find(|k| *k as u32 == v)
+            .ok_or(v)
+    }
+}
+
+/// [`ProcessKind`] as wire values, for the `process` field of a [`Heartbeat`].
+pub mod process_kind {
+    use super::ProcessKind;
+    pub const RIG_SIM: u32 = ProcessKind::RigSim as u32;
+    pub const SENSOR: u32 = ProcessKind::Sensor as u32;
+    pub const ESTIMATOR: u32 = ProcessKind::Estimator as u32;
+    pub const ACTUATOR: u32 = ProcessKind::Actuator as u32;
+    pub const RECORDER: u32 = ProcessKind::Recorder as u32;
+    pub fn name(kind: u32) -> &'static str {
+        ProcessKind::try_from(kind).map_or("unknown", ProcessKind::name)
     }
 }
 
@@ -327,32 +393,84 @@ pub struct Heartbeat {
     pub state_revision: u64,
 }
 
-/// Kinds of [`SupervisorEvent`].
-pub mod event_kind {
-    pub const STARTED: u32 = 1;
-    pub const EXITED: u32 = 2;
-    pub const HUNG: u32 = 3;
-    pub const RESTARTED: u32 = 4;
-    pub const MODE: u32 = 5;
-    pub const MOVE: u32 = 6;
-    pub const OPERATOR: u32 = 7;
-    pub const GIVE_UP: u32 = 8;
-    pub const SHUTDOWN: u32 = 9;
-    pub const SWAP: u32 = 10;
-    pub fn name(kind: u32) -> &'static str {
-        match kind {
-            STARTED => "started",
-            EXITED => "exited",
-            HUNG => "hung",
-            RESTARTED => "restarted",
-            MODE => "mode",
-            MOVE => "move",
-            OPERATOR => "operator",
-            GIVE_UP => "give_up",
-            SHUTDOWN => "shutdown",
-            SWAP => "swap",
-            _ => "unknown",
+/// Kinds of [`SupervisorEvent`]. The text of an event is for people; what happened is its
+/// kind (and, for tests and tools, the recorded state), never its wording.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "snake_case")]
+#[repr(u32)]
+pub enum EventKind {
+    Started = 1,
+    Exited = 2,
+    Hung = 3,
+    Restarted = 4,
+    Mode = 5,
+    Move = 6,
+    Operator = 7,
+    GiveUp = 8,
+    Shutdown = 9,
+    Swap = 10,
+}
+
+impl EventKind {
+    pub const ALL: [EventKind; 10] = [
+        EventKind::Started,
+        EventKind::Exited,
+        EventKind::Hung,
+        EventKind::Restarted,
+        EventKind::Mode,
+        EventKind::Move,
+        EventKind::Operator,
+        EventKind::GiveUp,
+        EventKind::Shutdown,
+        EventKind::Swap,
+    ];
+
+    pub fn name(self) -> &'static str {
+        match self {
+            EventKind::Started => "started",
+            EventKind::Exited => "exited",
+            EventKind::Hung => "hung",
+            EventKind::Restarted => "restarted",
+            EventKind::Mode => "mode",
+            EventKind::Move => "move",
+            EventKind::Operator => "operator",
+            EventKind::GiveUp => "give_up",
+            EventKind::Shutdown => "shutdown",
+            EventKind::Swap => "swap",
         }
+    }
+
+    /// Whether it reports a failure (logged as a warning).
+    pub fn is_failure(self) -> bool {
+        matches!(
+            self,
+            EventKind::Exited | EventKind::Hung | EventKind::GiveUp
+        )
+    }
+}
+
+impl TryFrom<u32> for EventKind {
+    type Error = u32;
+    fn try_from(v: u32) -> Result<Self, u32> {
+        Self::ALL.into_iter().find(|k| *k as u32 == v).ok_or(v)
+    }
+}
+
+/// [`EventKind`] as wire values.
+pub mod event_kind {
+    use super::EventKind;
+    pub const STARTED: u32 = EventKind::Started as u32;
+    pub const EXITED: u32 = EventKind::Exited as u32;
+    pub const HUNG: u32 = EventKind::Hung as u32;
+    pub const RESTARTED: u32 = EventKind::Restarted as u32;
+    pub const MODE: u32 = EventKind::Mode as u32;
+    pub const MOVE: u32 = EventKind::Move as u32;
+    pub const OPERATOR: u32 = EventKind::Operator as u32;
+    pub const GIVE_UP: u32 = EventKind::GiveUp as u32;
+    pub const SHUTDOWN: u32 = EventKind::Shutdown as u32;
+    pub const SWAP: u32 = EventKind::Swap as u32;
+    pub fn name(kind: u32) -> &'static str {
+        EventKind::try_from(kind).map_or("unknown", EventKind::name)
     }
 }
 
@@ -374,11 +492,11 @@ pub struct SupervisorEvent {
 
 impl SupervisorEvent {
     /// The event with `text` cut (at a character boundary) to fit. Not real-time.
-    pub fn new(t_ns: u64, kind: u32, text: &str) -> Self {
+    pub fn new(t_ns: u64, kind: EventKind, text: &str) -> Self {
         let (text, text_len) = fixed_text::<EVENT_TEXT_LEN>(text);
         SupervisorEvent {
             t_ns,
-            kind,
+            kind: kind as u32,
             text_len,
             text,
         }
@@ -389,77 +507,53 @@ impl SupervisorEvent {
     }
 }
 
-/// Operator requests to the supervisor (`rig status`, `rig mode`, …).
-pub mod request_kind {
-    pub const STATUS: u32 = 1;
-    /// value = [`super::RigMode`].
-    pub const MODE: u32 = 2;
-    /// value = target (rad), value2 = duration (s).
-    pub const MOVE: u32 = 3;
-    /// value = impulse (N·s).
-    pub const IMPULSE: u32 = 4;
-    /// text = process name.
-    pub const KILL: u32 = 5;
-    pub const DOWN: u32 = 6;
-    /// text = `preset:NAME` or `design:/absolute/path`.
-    pub const SWAP: u32 = 7;
-}
+pub const REQUEST_LEN: usize = 512;
 
-pub const REQUEST_TEXT_LEN: usize = 256;
-
+/// An operator's [`operator::Request`] (JSON) for the supervisor.
 #[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
 #[repr(C)]
-#[type_name("rig_OperatorRequest_v1")]
+#[type_name("rig_OperatorRequest_v2")]
 pub struct OperatorRequest {
-    /// [`request_kind`].
-    pub kind: u32,
-    pub text_len: u32,
-    pub value: f64,
-    pub value2: f64,
-    pub text: [u8; REQUEST_TEXT_LEN],
+    pub len: u32,
+    pub payload: [u8; REQUEST_LEN],
 }
 
 impl OperatorRequest {
-    pub fn new(kind: u32, value: f64, value2: f64, text: &str) -> Self {
-        let (text, text_len) = fixed_text::<REQUEST_TEXT_LEN>(text);
-        OperatorRequest {
-            kind,
-            text_len,
-            value,
-            value2,
-            text,
-        }
+    pub fn new(r: &operator::Request) -> Result<Self, operator::DecodeError> {
+        let mut payload = [0u8; REQUEST_LEN];
+        let len = operator::encode(r, &mut payload)?;
+        Ok(OperatorRequest { len, payload })
     }
 
-    pub fn text(&self) -> &str {
-        text_of(&self.text, self.text_len)
+    pub fn request(&self) -> Result<operator::Request, operator::DecodeError> {
+        operator::decode(&self.payload, self.len)
     }
 }
 
-pub const RESPONSE_TEXT_LEN: usize = 16 * 1024;
+pub const RESPONSE_LEN: usize = 16 * 1024;
 
-/// The supervisor's answer: `ok`, and a JSON document (status) or a message.
+/// The supervisor's [`operator::Reply`] (JSON).
 #[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
 #[repr(C)]
-#[type_name("rig_OperatorResponse_v1")]
+#[type_name("rig_OperatorResponse_v2")]
 pub struct OperatorResponse {
-    pub ok: u32,
-    pub text_len: u32,
-    pub text: [u8; RESPONSE_TEXT_LEN],
+    pub len: u32,
+    pub payload: [u8; RESPONSE_LEN],
 }
 
 impl OperatorResponse {
-    pub fn new(ok: bool, text: &str) -> Self {
-        let (text, text_len) = fixed_text::<RESPONSE_TEXT_LEN>(text);
-        OperatorResponse {
-            ok: u32::from(ok),
-            text_len,
-            text,
-        }
+    /// The reply; one that does not fit is answered as a refusal that says so.
+    pub fn new(r: &operator::Reply) -> Self {
+        let mut payload = [0u8; RESPONSE_LEN];
+        let len = operator::encode(r, &mut payload).unwrap_or_else(|e| {
+            let refusal = operator::Reply::Refused { reason: e.0 };
+            operator::encode(&refusal, &mut payload).unwrap_or(0)
+        });
+        OperatorResponse { len, payload }
     }
 
-    pub fn text(&self) -> &str {
-        text_of(&self.text, self.text_len)
+    pub fn reply(&self) -> Result<operator::Reply, operator::DecodeError> {
+        operator::decode(&self.payload, self.len)
     }
 }
 

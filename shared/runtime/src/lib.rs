@@ -12,6 +12,7 @@
 
 pub mod health;
 pub mod ipc;
+pub mod launch;
 pub mod process;
 pub mod rt;
 pub mod sim_io;

@@ -8,8 +8,20 @@
 //! `swap_innovation_ratio` × the active one's + `swap_innovation_floor` (it has converged as
 //! far as the running estimator has) — for `swap_ready_samples` samples in a row.
 
+//!
+//! The phases are a pure machine: [`Swap::tick`] takes the newest sample number and the time
+//! and says what to do (schedule the switch, commit it, give up); the supervisor's shell does
+//! it. A failure of either instance mid-swap is judged by [`Swap::on_failure`].
+
+use flexdamp_msg::operator::{SwapPhase, SwapRecord, SwapStatus};
 use flexdamp_msg::ControlCommand;
 use std::collections::BTreeMap;
+
+/// Samples between the newest sample and the switch: far enough ahead that the state reaches
+/// every process before that sample.
+pub const SWITCH_LEAD_SAMPLES: u64 = 3;
+/// Samples between a swap's switch and the old instance's stop (100 ms at 200 Hz).
+pub const RETIRE_AFTER_SAMPLES: u64 = 20;
 
 #[derive(Debug, Clone, Copy)]
 pub struct Criteria {
@@ -38,20 +50,46 @@ pub struct Swap {
     pending: BTreeMap<u64, (Option<ControlCommand>, Option<ControlCommand>)>,
 }
 
-/// A finished swap, for `rig status`.
-#[derive(Debug, Clone, serde::Serialize)]
-pub struct SwapRecord {
-    pub id: u64,
-    pub from_instance: u64,
-    pub to_instance: u64,
-    pub from_controller: String,
-    pub to_controller: String,
-    /// "switched", or why not.
-    pub outcome: String,
-    pub switched: bool,
-    /// From the request to the first sample the new instance answered (ms).
-    pub request_to_switch_ms: Option<f64>,
-    pub switch_seq: Option<u64>,
+/// What the shell does next for a swap in progress.
+#[derive(Debug, Clone, PartialEq)]
+pub enum SwapStep {
+    Wait,
+    /// Ready: the new instance answers from sample `at_seq` on (publish it).
+    ScheduleSwitch {
+        at_seq: u64,
+    },
+    /// Sample `at_seq` has passed: the new instance is the active one; the old one is
+    /// retired and stopped [`RETIRE_AFTER_SAMPLES`] later.
+    Commit {
+        at_seq: u64,
+    },
+    /// Not ready in time: abandoned, nothing changed.
+    Abort(String),
+}
+
+/// How a process failure bears on the swap in progress.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub enum SwapFailure {
+    /// The shadow failed before the switch: the swap is abandoned and the failure is not the
+    /// rig's (no restart, no SAFE_HOLD).
+    ShadowLost,
+    /// The active instance failed: the swap is abandoned and the failure takes its usual
+    /// path (SAFE_HOLD, restart).
+    ActiveLost,
+}
+
+/// An instance a swap replaced, stopped once the loop is `from_seq` samples on.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct Retiring {
+    pub instance: u64,
+    pub from_seq: u64,
+}
+
+impl Retiring {
+    /// The instance to stop now, given the newest sample.
+    pub fn due(&self, newest_seq: Option<u64>) -> bool {
+        newest_seq.is_some_and(|s| s >= self.from_seq)
+    }
 }
 
 impl Swap {
@@ -105,6 +143,56 @@ impl Swap {
 
     pub fn ready(&self, k: &Criteria) -> bool {
         self.good >= k.ready_samples
+    }
+
+    /// The next phase, given the newest sample number and the time.
+    pub fn tick(&mut self, newest_seq: Option<u64>, now_ns: u64, k: &Criteria) -> SwapStep {
+        match (self.switch_seq, newest_seq) {
+            (None, Some(seq)) if self.ready(k) => {
+                let at = seq + SWITCH_LEAD_SAMPLES;
+                self.switch_seq = Some(at);
+                SwapStep::ScheduleSwitch { at_seq: at }
+            }
+            (Some(at), Some(seq)) if seq >= at => SwapStep::Commit { at_seq: at },
+            (None, _) if now_ns.saturating_sub(self.requested_ns) > k.timeout_ns => {
+                SwapStep::Abort(format!(
+                    "not ready within {:.1} s ({} good samples in a row; last: {})",
+                    k.timeout_ns as f64 * 1e-9,
+                    self.good,
+                    self.last_reason
+                ))
+            }
+            _ => SwapStep::Wait,
+        }
+    }
+
+    /// How the failure of estimator instance `instance` bears on this swap, `active` being
+    /// the active instance.
+    pub fn on_failure(&self, instance: u64, active: u64) -> Option<SwapFailure> {
+        if instance == self.new_instance && instance != active {
+            Some(SwapFailure::ShadowLost)
+        } else if instance == self.old_instance {
+            Some(SwapFailure::ActiveLost)
+        } else {
+            None
+        }
+    }
+
+    pub fn status(&self, now_ns: u64) -> SwapStatus {
+        SwapStatus {
+            id: self.id,
+            from_instance: self.old_instance,
+            to_instance: self.new_instance,
+            to_controller: self.to_controller.clone(),
+            phase: if self.switch_seq.is_some() {
+                SwapPhase::Switching
+            } else {
+                SwapPhase::Shadow
+            },
+            good_samples: self.good,
+            last_reason: self.last_reason.clone(),
+            elapsed_ms: now_ns.saturating_sub(self.requested_ns) as f64 / 1e6,
+        }
     }
 
     pub fn record(&self, outcome: String, switched_ns: Option<u64>) -> SwapRecord {
@@ -195,6 +283,72 @@ mod tests {
             s.on_command(&cmd(1, seq, 1.0, 0.1), &K);
         }
         assert!(s.ready(&K));
+    }
+
+    #[test]
+    fn phases_shadow_then_switch_a_few_samples_ahead_then_commit() {
+        let k = Criteria {
+            timeout_ns: 1_000,
+            ..K
+        };
+        let mut s = Swap::new(1, 1, 2, "a".into(), "b".into(), 100);
+        assert_eq!(s.tick(Some(10), 200, &k), SwapStep::Wait);
+        assert_eq!(s.status(200).phase, SwapPhase::Shadow);
+        for seq in 0..3 {
+            s.on_command(&cmd(1, seq, 1.0, 0.1), &k);
+            s.on_command(&cmd(2, seq, 1.0, 0.1), &k);
+        }
+        // Ready, but no sample seen yet: nothing to schedule against.
+        assert_eq!(s.tick(None, 300, &k), SwapStep::Wait);
+        assert_eq!(
+            s.tick(Some(10), 300, &k),
+            SwapStep::ScheduleSwitch {
+                at_seq: 10 + SWITCH_LEAD_SAMPLES
+            }
+        );
+        assert_eq!(s.status(300).phase, SwapPhase::Switching);
+        assert_eq!(s.tick(Some(12), 400, &k), SwapStep::Wait);
+        // Once scheduled, the timeout no longer applies: the switch is committed.
+        assert_eq!(s.tick(Some(12), 10_000, &k), SwapStep::Wait);
+        assert_eq!(
+            s.tick(Some(13), 10_000, &k),
+            SwapStep::Commit { at_seq: 13 }
+        );
+        let r = s.record("switched".into(), Some(1_100));
+        assert!(r.switched);
+        assert_eq!(r.switch_seq, Some(13));
+        assert!((r.request_to_switch_ms.unwrap() - 0.001).abs() < 1e-12);
+    }
+
+    #[test]
+    fn a_swap_not_ready_in_time_is_abandoned_with_the_last_reason() {
+        let mut s = Swap::new(1, 1, 2, "a".into(), "b".into(), 100);
+        s.on_command(&cmd(1, 0, 1.0, 0.1), &K);
+        s.on_command(&cmd(2, 0, 99.0, 0.1), &K);
+        match s.tick(Some(5), 100 + K.timeout_ns + 1, &K) {
+            SwapStep::Abort(why) => {
+                assert!(why.contains("0 good samples"), "{why}");
+                assert!(why.contains("asks 99.00 V"), "{why}");
+            }
+            other => panic!("{other:?}"),
+        }
+        let r = s.record("abandoned".into(), None);
+        assert!(!r.switched && r.request_to_switch_ms.is_none());
+    }
+
+    #[test]
+    fn failures_mid_swap_abandon_it_and_a_retired_instance_stops_on_its_sample() {
+        let s = Swap::new(1, 1, 2, "a".into(), "b".into(), 0);
+        assert_eq!(s.on_failure(2, 1), Some(SwapFailure::ShadowLost));
+        assert_eq!(s.on_failure(1, 1), Some(SwapFailure::ActiveLost));
+        assert_eq!(s.on_failure(3, 1), None);
+        // After the switch the new instance is the active one: its failure is the rig's.
+        assert_eq!(s.on_failure(2, 2), None);
+        let r = Retiring {
+            instance: 1,
+            from_seq: 33,
+        };
+        assert!(!r.due(None) && !r.due(Some(32)) && r.due(Some(33)));
     }
 
     #[test]

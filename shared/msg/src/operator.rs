@@ -1,0 +1,353 @@
+//! The operator's boundary: what `rig status|mode|move|impulse|kill|swap|down` asks the
+//! supervisor, what it answers, and the status report. Serde types on both sides: the client
+//! serializes a [`Request`], the supervisor deserializes it and answers a [`Reply`]; `rig
+//! status --json` prints the [`StatusReport`] the campaign, the benchmarks and the tests read
+//! back into the same struct. Nothing here is parsed out of text.
+//!
+//! On the wire (request-response over iceoryx2) each is JSON in the fixed-size payload of
+//! [`crate::OperatorRequest`] / [`crate::OperatorResponse`]: readable in a recording or a
+//! debugger, and an unknown field or variant is refused by name rather than misread.
+
+use crate::RigMode;
+use serde::{Deserialize, Serialize};
+
+/// Which damping controller a swap installs.
+#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case", deny_unknown_fields)]
+pub enum ControllerRef {
+    /// One of the embedded presets (`lqr-paper`, `h2-tuned`, …), designed by the supervisor.
+    Preset(String),
+    /// A design file written by `rig design --out` (an absolute path: the supervisor's working
+    /// folder is not the client's).
+    Design(String),
+}
+
+impl std::fmt::Display for ControllerRef {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match self {
+            ControllerRef::Preset(n) => write!(f, "preset {n}"),
+            ControllerRef::Design(p) => write!(f, "design file {p}"),
+        }
+    }
+}
+
+/// A process of the deployment, as the operator names it.
+#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ProcessTarget {
+    /// `rig-sim`, `sensor-proc`, `estimator-proc`, `actuator-proc` or `recorder`.
+    pub name: String,
+    /// estimator-proc only: which instance; `None` = the active one.
+    pub instance: Option<u64>,
+}
+
+impl ProcessTarget {
+    /// `estimator-proc#N` names instance N; any other text names a process.
+    pub fn parse(text: &str) -> Result<Self, String> {
+        match text.split_once('#') {
+            Some((name, n)) => n
+                .parse::<u64>()
+                .map(|i| ProcessTarget {
+                    name: name.to_string(),
+                    instance: Some(i),
+                })
+                .map_err(|_| format!("{text:?}: expected NAME or NAME#INSTANCE (a number)")),
+            None => Ok(ProcessTarget {
+                name: text.to_string(),
+                instance: None,
+            }),
+        }
+    }
+}
+
+impl std::fmt::Display for ProcessTarget {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match self.instance {
+            Some(i) => write!(f, "{}#{i}", self.name),
+            None => write!(f, "{}", self.name),
+        }
+    }
+}
+
+/// What the operator asks.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case", deny_unknown_fields)]
+pub enum Request {
+    Status,
+    Mode {
+        mode: RigMode,
+    },
+    /// A PD move of the joint to `to_rad` in `duration_s`, then damping.
+    Move {
+        to_rad: f64,
+        duration_s: f64,
+    },
+    /// Strike the simulated beam's tip (N·s).
+    Impulse {
+        impulse_ns: f64,
+    },
+    /// SIGKILL a process (fault injection).
+    Kill {
+        target: ProcessTarget,
+    },
+    Swap {
+        controller: ControllerRef,
+    },
+    Down,
+}
+
+/// What the supervisor answers.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case", deny_unknown_fields)]
+pub enum Reply {
+    Status(Box<StatusReport>),
+    /// Done (or started), with what was done.
+    Done {
+        message: String,
+    },
+    /// A swap started: its id (its outcome appears in [`StatusReport::swaps`]) and the new
+    /// instance running in shadow.
+    SwapStarted {
+        id: u64,
+        instance: u64,
+        message: String,
+    },
+    /// Not done, and why; nothing changed.
+    Refused {
+        reason: String,
+    },
+}
+
+/// A process's state in the supervisor's table.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum ProcessState {
+    Running,
+    /// Waiting for its restart (backoff).
+    Restarting,
+    /// Restarts exhausted, or restart policy "never".
+    Failed,
+    Stopped,
+}
+
+/// One row of the process table.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ProcessStatus {
+    pub name: String,
+    pub pid: u32,
+    pub state: ProcessState,
+    pub restarts: u32,
+    /// estimator-proc's instance (others: 0).
+    pub instance_id: u64,
+    /// Since its newest heartbeat; `None` before the first.
+    pub heartbeat_age_ms: Option<f64>,
+    pub loops: u64,
+    /// How its previous incarnation ended ("" if none did).
+    pub last_exit: String,
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ActiveController {
+    pub instance_id: u64,
+    pub controller: String,
+}
+
+/// Sensor → DAC latency percentiles (µs), from actuator-proc's heartbeat.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct LatencyUs {
+    pub p50: f64,
+    pub p99: f64,
+    pub max: f64,
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct DeadlineMisses {
+    /// Loop periods sensor-proc's clock missed.
+    pub sensor_missed_periods: u64,
+    /// Samples actuator-proc answered with its own safe action (no command in time).
+    pub actuator_safe_actions: u64,
+    pub refused_commands: u64,
+}
+
+/// The phase of a swap in progress.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum SwapPhase {
+    /// The new instance runs beside the active one, its commands judged, not applied.
+    Shadow,
+    /// Ready: the switch sample is scheduled.
+    Switching,
+}
+
+/// A swap in progress.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct SwapStatus {
+    pub id: u64,
+    pub from_instance: u64,
+    pub to_instance: u64,
+    pub to_controller: String,
+    pub phase: SwapPhase,
+    /// Consecutive samples that met the readiness criteria.
+    pub good_samples: u64,
+    /// Why the last sample did not count.
+    pub last_reason: String,
+    pub elapsed_ms: f64,
+}
+
+/// A finished swap.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct SwapRecord {
+    pub id: u64,
+    pub from_instance: u64,
+    pub to_instance: u64,
+    pub from_controller: String,
+    pub to_controller: String,
+    /// "switched", or why not.
+    pub outcome: String,
+    pub switched: bool,
+    /// From the request to the first sample the new instance answered (ms).
+    pub request_to_switch_ms: Option<f64>,
+    pub switch_seq: Option<u64>,
+}
+
+/// `rig status`: the supervisor's view of the deployment.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct StatusReport {
+    pub prefix: String,
+    pub supervisor_pid: u32,
+    pub uptime_s: f64,
+    /// The mode now.
+    pub mode: RigMode,
+    /// The mode a scheduled switch (a move's end) goes to.
+    pub next_mode: Option<RigMode>,
+    pub active_controller: ActiveController,
+    /// An estimator instance started to take over, not ready yet.
+    pub pending_instance: Option<u64>,
+    pub loop_rate_hz: f64,
+    pub nominal_rate_hz: f64,
+    pub latency_us: LatencyUs,
+    pub deadline_misses: DeadlineMisses,
+    pub setpoint_deg: f64,
+    pub processes: Vec<ProcessStatus>,
+    pub transitions_total: usize,
+    /// The newest transitions only: the answer has a fixed size.
+    pub transitions: Vec<String>,
+    pub swap: Option<SwapStatus>,
+    pub swaps_total: usize,
+    /// The newest swaps only.
+    pub swaps: Vec<SwapRecord>,
+    pub recording: Option<String>,
+    pub run_dir: String,
+}
+
+impl StatusReport {
+    /// The running process of that name; for estimator-proc the active instance.
+    pub fn running(&self, name: &str) -> Option<&ProcessStatus> {
+        self.processes.iter().find(|p| {
+            p.name == name
+                && p.state == ProcessState::Running
+                && (name != "estimator-proc" || p.instance_id == self.active_controller.instance_id)
+        })
+    }
+
+    /// The estimator-proc instances in the table.
+    pub fn estimators(&self) -> impl Iterator<Item = &ProcessStatus> {
+        self.processes.iter().filter(|p| p.name == "estimator-proc")
+    }
+
+    /// The record of swap `id`, once it finished.
+    pub fn swap_record(&self, id: u64) -> Option<&SwapRecord> {
+        self.swaps.iter().find(|s| s.id == id)
+    }
+}
+
+/// Why an operator message could not be decoded.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct DecodeError(pub String);
+
+impl std::fmt::Display for DecodeError {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(&self.0)
+    }
+}
+
+impl std::error::Error for DecodeError {}
+
+/// Serializes `v` into a fixed-size payload; an answer that does not fit is an error naming
+/// both sizes, never a cut document.
+pub fn encode<T: Serialize, const N: usize>(v: &T, buf: &mut [u8; N]) -> Result<u32, DecodeError> {
+    let text = serde_json::to_vec(v).map_err(|e| DecodeError(e.to_string()))?;
+    if text.len() > N {
+        return Err(DecodeError(format!(
+            "the message ({} bytes) does not fit the {N}-byte payload",
+            text.len()
+        )));
+    }
+    buf[..text.len()].copy_from_slice(&text);
+    Ok(text.len() as u32)
+}
+
+/// The value in a fixed-size payload of `len` bytes.
+pub fn decode<T: for<'de> Deserialize<'de>>(buf: &[u8], len: u32) -> Result<T, DecodeError> {
+    let n = len as usize;
+    if n > buf.len() {
+        return Err(DecodeError(format!(
+            "payload length {n} beyond its {}-byte buffer",
+            buf.len()
+        )));
+    }
+    serde_json::from_slice(&buf[..n]).map_err(|e| DecodeError(e.to_string()))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn requests_round_trip_and_unknown_ones_are_refused_by_name() {
+        for r in [
+            Request::Status,
+            Request::Mode {
+                mode: RigMode::Damping,
+            },
+            Request::Move {
+                to_rad: 0.2,
+                duration_s: 1.0,
+            },
+            Request::Kill {
+                target: ProcessTarget::parse("estimator-proc#7").unwrap(),
+            },
+            Request::Swap {
+                controller: ControllerRef::Preset("h2-tuned".into()),
+            },
+        ] {
+            let mut buf = [0u8; 256];
+            let n = encode(&r, &mut buf).unwrap();
+            assert_eq!(decode::<Request>(&buf, n).unwrap(), r);
+        }
+        let bad = br#"{"launch":{"what":"rocket"}}"#;
+        let e = decode::<Request>(bad, bad.len() as u32).unwrap_err();
+        assert!(e.0.contains("launch"), "{e}");
+        assert!(ProcessTarget::parse("estimator-proc#x").is_err());
+    }
+
+    #[test]
+    fn an_answer_too_large_is_an_error_not_a_cut_document() {
+        let mut buf = [0u8; 8];
+        let e = encode(
+            &Reply::Done {
+                message: "a long message".into(),
+            },
+            &mut buf,
+        )
+        .unwrap_err();
+        assert!(e.0.contains("8-byte"), "{e}");
+    }
+}

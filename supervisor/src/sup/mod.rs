@@ -1,0 +1,10 @@
+//! The supervisor's decisions, one job per module, each a pure machine unit-tested without
+//! processes: the process table and its restart policy ([`procs`]), the schedule of modes,
+//! moves, re-homing and takeover ([`schedule`]), the swap's phases and readiness judge
+//! ([`swap`]), the shutdown order ([`shutdown`]). `up.rs` is the thin shell that receives,
+//! asks them, and performs what they decide (spawn, kill, publish).
+
+pub mod procs;
+pub mod schedule;
+pub mod shutdown;
+pub mod swap;
