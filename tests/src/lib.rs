@@ -4,6 +4,7 @@
 //! Real processes, real iceoryx2 shared memory, real signals: nothing here mocks the IPC.
 
 use flexdamp_model::config::RigConfig;
+use flexdamp_msg::operator::StatusReport;
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Stdio};
 use std::sync::Once;
@@ -229,7 +230,7 @@ impl TestDeployment {
     }
 
     /// `rig status --json` of the supervisor named by `deployment` (None: no answer).
-    pub fn status(&self, deployment: &Path) -> Option<serde_json::Value> {
+    pub fn status(&self, deployment: &Path) -> Option<StatusReport> {
         let out = self.rig(&["status", "--json", "--config", deployment.to_str()?]);
         if !out.status.success() {
             return None;
@@ -242,8 +243,8 @@ impl TestDeployment {
         &self,
         deployment: &Path,
         timeout: std::time::Duration,
-        pred: impl Fn(&serde_json::Value) -> bool,
-    ) -> Option<serde_json::Value> {
+        pred: impl Fn(&StatusReport) -> bool,
+    ) -> Option<StatusReport> {
         let start = std::time::Instant::now();
         let mut last = None;
         while start.elapsed() < timeout {
@@ -271,7 +272,7 @@ impl TestDeployment {
             "--keep-running",
         ]);
         let s = self.wait_status(&deployment, std::time::Duration::from_secs(30), |s| {
-            s["mode"] == "damping"
+            s.mode == flexdamp_msg::RigMode::Damping
         });
         assert!(s.is_some(), "never reached damping\n{}", self.logs());
         deployment

@@ -2,7 +2,9 @@
 //! iceoryx2 shared memory, the operator commands over request-response, real SIGKILL and
 //! SIGSTOP, and the MCAP recording read back with the `mcap` crate.
 
+use flexdamp_msg::operator::ProcessState;
 use flexdamp_msg::source;
+use flexdamp_msg::RigMode;
 use recorder::{int, num, topics, Recording};
 use std::path::Path;
 use std::time::Duration;
@@ -188,36 +190,24 @@ fn status_reports_the_deployment_and_sigkill_of_the_estimator_recovers() {
     let deployment = dep.start_supervisor("");
     let s = dep
         .wait_status(&deployment, Duration::from_secs(5), |s| {
-            s["latency_us"]["p50"].as_f64().is_some_and(|p| p > 0.0)
+            s.latency_us.p50 > 0.0
         })
         .expect("status with latencies");
-    for key in [
-        "processes",
-        "mode",
-        "active_controller",
-        "loop_rate_hz",
-        "latency_us",
-        "deadline_misses",
-    ] {
-        assert!(!s[key].is_null(), "status lacks {key}: {s:#}");
+    assert_eq!(s.processes.len(), 5);
+    for p in &s.processes {
+        assert!(p.pid > 0);
+        assert_eq!(p.state, ProcessState::Running, "{p:?}");
+        assert_eq!(p.restarts, 0);
     }
-    let procs = s["processes"].as_array().unwrap();
-    assert_eq!(procs.len(), 5);
-    for p in procs {
-        assert!(p["pid"].as_u64().unwrap() > 0);
-        assert_eq!(p["state"], "running", "{p}");
-        assert_eq!(p["restarts"], 0);
+    for l in [s.latency_us.p50, s.latency_us.p99, s.latency_us.max] {
+        assert!(l > 0.0, "{:?}", s.latency_us);
     }
-    for k in ["p50", "p99", "max"] {
-        assert!(s["latency_us"][k].as_f64().unwrap() > 0.0);
-    }
-    assert!(s["deadline_misses"]["sensor_missed_periods"].is_u64());
-    let rate = s["loop_rate_hz"].as_f64().unwrap();
+    let rate = s.loop_rate_hz;
     assert!(rate > 50.0 && rate < 400.0, "loop rate {rate}");
     // Instance ids start at a base of this supervisor's own (its pid in the high bits).
-    let first = s["active_controller"]["instance_id"].as_u64().unwrap();
+    let first = s.active_controller.instance_id;
     assert!(first >= 1);
-    assert_eq!(s["active_controller"]["controller"], "h2-tuned");
+    assert_eq!(s.active_controller.controller, "h2-tuned");
 
     let out = dep.rig(&[
         "kill",
@@ -231,17 +221,12 @@ fn status_reports_the_deployment_and_sigkill_of_the_estimator_recovers() {
         String::from_utf8_lossy(&out.stderr)
     );
     let s = dep.wait_status(&deployment, Duration::from_secs(10), |s| {
-        s["mode"] == "damping" && s["active_controller"]["instance_id"] == first + 1
+        s.mode == RigMode::Damping && s.active_controller.instance_id == first + 1
     });
     assert!(s.is_some(), "no recovery after SIGKILL\n{}", dep.logs());
     let s = s.unwrap();
-    let est = s["processes"]
-        .as_array()
-        .unwrap()
-        .iter()
-        .find(|p| p["name"] == "estimator-proc")
-        .unwrap();
-    assert_eq!(est["restarts"], 1);
+    let est = s.estimators().next().unwrap();
+    assert_eq!(est.restarts, 1);
     std::thread::sleep(Duration::from_millis(500));
     shut_down(&mut dep, &deployment, false);
 
@@ -319,22 +304,15 @@ fn sigstop_of_the_estimator_is_a_failure_and_sigcont_gives_no_second_controller(
     let mut dep = TestDeployment::new("stop", |_| {});
     let deployment = dep.start_supervisor("");
     let s = dep.status(&deployment).unwrap();
-    let first = s["active_controller"]["instance_id"].as_u64().unwrap();
-    let old_pid = s["processes"]
-        .as_array()
-        .unwrap()
-        .iter()
-        .find(|p| p["name"] == "estimator-proc")
-        .unwrap()["pid"]
-        .as_u64()
-        .unwrap() as i32;
+    let first = s.active_controller.instance_id;
+    let old_pid = s.estimators().next().unwrap().pid as i32;
     // SAFETY: kill(2) on the estimator's pid (a grandchild of this test).
     unsafe {
         libc::kill(old_pid, libc::SIGSTOP);
     }
     let t_stop = flexdamp_runtime::rt::now_ns();
     let s = dep.wait_status(&deployment, Duration::from_secs(10), |s| {
-        s["mode"] == "damping" && s["active_controller"]["instance_id"] == first + 1
+        s.mode == RigMode::Damping && s.active_controller.instance_id == first + 1
     });
     assert!(s.is_some(), "no recovery after SIGSTOP\n{}", dep.logs());
     // SAFETY: as above; the old process must be gone or, if not, harmless.
@@ -378,7 +356,7 @@ fn operator_commands_move_strike_and_switch_modes() {
     };
     ok(&dep, &["move", "--to", "10", "--time", "0.4"]);
     let s = dep.wait_status(&deployment, Duration::from_secs(5), |s| {
-        s["mode"] == "damping" && (s["setpoint_deg"].as_f64().unwrap_or(0.0) - 10.0).abs() < 1e-9
+        s.mode == RigMode::Damping && (s.setpoint_deg - 10.0).abs() < 1e-9
     });
     assert!(s.is_some(), "the move to 10° did not end in damping");
     // Let the damping settle the move's vibration, so the strike's own is seen.
@@ -387,12 +365,12 @@ fn operator_commands_move_strike_and_switch_modes() {
     std::thread::sleep(Duration::from_millis(300));
     ok(&dep, &["mode", "hold"]);
     let held = dep.wait_status(&deployment, Duration::from_secs(2), |s| {
-        s["mode"] == "safe_hold"
+        s.mode == RigMode::SafeHold
     });
     assert!(held.is_some());
     ok(&dep, &["mode", "damping"]);
     let damping = dep.wait_status(&deployment, Duration::from_secs(2), |s| {
-        s["mode"] == "damping"
+        s.mode == RigMode::Damping
     });
     assert!(damping.is_some());
     // Bad operator input is refused with the reason, and changes nothing.

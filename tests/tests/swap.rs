@@ -1,7 +1,8 @@
 //! Live controller swap across processes (issue 6): a new estimator-proc instance in shadow,
 //! the switch at a sample boundary, real SIGKILL of the shadow, 20 swaps in a row.
 
-use flexdamp_msg::source;
+use flexdamp_msg::operator::SwapPhase;
+use flexdamp_msg::{source, RigMode};
 use flexdamp_sim::experiment::preset_design;
 use recorder::{int, num, topics, Recording};
 use std::path::Path;
@@ -11,9 +12,10 @@ use tests::{stalled_between, TestDeployment};
 
 /// The active instance id (ids start at a base of the supervisor's own).
 fn active(dep: &TestDeployment, deployment: &Path) -> u64 {
-    dep.status(deployment).unwrap()["active_controller"]["instance_id"]
-        .as_u64()
+    dep.status(deployment)
         .unwrap()
+        .active_controller
+        .instance_id
 }
 
 fn down(dep: &mut TestDeployment, deployment: &Path) -> Recording {
@@ -66,14 +68,10 @@ fn swap_once(attempt: u32, last: bool) -> bool {
         "{stdout}"
     );
     let s = dep.status(&deployment).unwrap();
-    assert_eq!(s["active_controller"]["instance_id"], second);
-    assert_eq!(s["active_controller"]["controller"], "h2-tuned");
-    assert_eq!(
-        s["swaps"].as_array().unwrap().len(),
-        1,
-        "swap history: {s:#}"
-    );
-    assert!(s["swap"].is_null());
+    assert_eq!(s.active_controller.instance_id, second);
+    assert_eq!(s.active_controller.controller, "h2-tuned");
+    assert_eq!(s.swaps.len(), 1, "swap history: {s:#?}");
+    assert!(s.swap.is_none());
     std::thread::sleep(Duration::from_millis(2500));
     let rec = down(&mut dep, &deployment);
 
@@ -208,16 +206,11 @@ fn a_swap_to_an_invalid_design_is_refused_before_any_process_starts() {
     assert!(!out.status.success());
     assert!(String::from_utf8_lossy(&out.stderr).contains("fastest"));
     let s = dep.status(&deployment).unwrap();
-    let estimators: Vec<&serde_json::Value> = s["processes"]
-        .as_array()
-        .unwrap()
-        .iter()
-        .filter(|p| p["name"] == "estimator-proc")
-        .collect();
-    assert_eq!(estimators.len(), 1, "a process was started: {s:#}");
-    assert_eq!(estimators[0]["instance_id"], first);
-    assert_eq!(s["active_controller"]["instance_id"], first);
-    assert!(s["swaps"].as_array().unwrap().is_empty());
+    let estimators: Vec<_> = s.estimators().collect();
+    assert_eq!(estimators.len(), 1, "a process was started: {s:#?}");
+    assert_eq!(estimators[0].instance_id, first);
+    assert_eq!(s.active_controller.instance_id, first);
+    assert!(s.swaps.is_empty());
     let rec = down(&mut dep, &deployment);
     let started = rec
         .topic(topics::EVENT)
@@ -248,20 +241,20 @@ fn sigkill_of_the_new_instance_in_shadow_leaves_the_old_one_in_control() {
     });
     let s = dep
         .wait_status(&deployment, Duration::from_secs(10), |s| {
-            s["swap"]["phase"] == "shadow"
-                && s["processes"].as_array().unwrap().iter().any(|p| {
-                    p["instance_id"] == first + 1 && p["heartbeat_age_ms"].as_f64().is_some()
-                })
+            s.swap
+                .as_ref()
+                .is_some_and(|sw| sw.phase == SwapPhase::Shadow)
+                && s.processes
+                    .iter()
+                    .any(|p| p.instance_id == first + 1 && p.heartbeat_age_ms.is_some())
         })
         .expect("a swap in its shadow phase");
-    let shadow_pid = s["processes"]
-        .as_array()
-        .unwrap()
+    let shadow_pid = s
+        .processes
         .iter()
-        .find(|p| p["instance_id"] == first + 1)
-        .unwrap()["pid"]
-        .as_u64()
-        .unwrap() as i32;
+        .find(|p| p.instance_id == first + 1)
+        .unwrap()
+        .pid as i32;
     // SAFETY: kill(2) on the shadow estimator (a grandchild of this test).
     unsafe {
         libc::kill(shadow_pid, libc::SIGKILL);
@@ -275,17 +268,12 @@ fn sigkill_of_the_new_instance_in_shadow_leaves_the_old_one_in_control() {
         "{err}"
     );
     let s = dep.status(&deployment).unwrap();
-    assert_eq!(s["active_controller"]["instance_id"], first);
-    assert_eq!(s["mode"], "damping");
-    let est = s["processes"]
-        .as_array()
-        .unwrap()
-        .iter()
-        .filter(|p| p["name"] == "estimator-proc")
-        .count();
+    assert_eq!(s.active_controller.instance_id, first);
+    assert_eq!(s.mode, RigMode::Damping);
+    let est = s.estimators().count();
     assert_eq!(
         est, 1,
-        "the dead shadow is still listed or restarted: {s:#}"
+        "the dead shadow is still listed or restarted: {s:#?}"
     );
     std::thread::sleep(Duration::from_millis(500));
     let rec = down(&mut dep, &deployment);
