@@ -208,7 +208,7 @@ impl Deployment {
                     Ok(_) => cleaned += 1,
                     // Seen after a process was killed while a cleanup of it was under way:
                     // iceoryx2 counts the node as cleaned, yet its monitor files remain.
-                    Err(e) if format!("{e:?}").contains("AlreadyCleanedUp") => {
+                    Err(iceoryx2::node::NodeCleanupFailure::ResourcesAlreadyCleanedUp) => {
                         half_cleaned.push(id);
                     }
                     Err(_) => {}
@@ -303,11 +303,29 @@ pub fn pubsub<T: ZeroCopySend + Debug + Copy + 'static>(
         .map_err(|e| layout_err(name, e))
 }
 
+/// Whether the service holds another message type or layout than this binary's.
+fn incompatible_types(
+    e: &iceoryx2::service::builder::publish_subscribe::PublishSubscribeOpenOrCreateError,
+) -> bool {
+    use iceoryx2::service::builder::publish_subscribe::{
+        PublishSubscribeOpenError, PublishSubscribeOpenOrCreateError,
+    };
+    matches!(
+        e,
+        PublishSubscribeOpenOrCreateError::PublishSubscribeOpenError(
+            PublishSubscribeOpenError::IncompatibleTypes
+        )
+    )
+}
+
 /// An open failure, with the likely cause named when the service holds another message type
 /// (a binary built against another layout of `flexdamp_msg`).
-fn layout_err(name: &str, e: impl Debug) -> IpcError {
+fn layout_err(
+    name: &str,
+    e: iceoryx2::service::builder::publish_subscribe::PublishSubscribeOpenOrCreateError,
+) -> IpcError {
     let detail = format!("{e:?}");
-    if detail.contains("IncompatibleTypes") {
+    if incompatible_types(&e) {
         IpcError {
             what: format!("opening service {name}"),
             detail: format!(
