@@ -14,13 +14,14 @@ use std::path::Path;
 
 /// The recording's topics.
 pub mod topics {
-    pub const SENSOR: &str = "/rig/sensor";
-    pub const COMMAND: &str = "/rig/command";
-    pub const ACTUATOR: &str = "/rig/actuator";
-    pub const STATE: &str = "/rig/supervisor/state";
-    pub const EVENT: &str = "/rig/supervisor/event";
-    pub const HEARTBEAT: &str = "/rig/heartbeat";
-    pub const TRUTH: &str = "/rig/sim/truth";
+    use flexdamp_runtime::ipc::topics as t;
+    pub const SENSOR: &str = t::SENSOR;
+    pub const COMMAND: &str = t::COMMAND;
+    pub const ACTUATOR: &str = t::ACTUATOR;
+    pub const STATE: &str = t::SUPERVISOR_STATE;
+    pub const EVENT: &str = t::SUPERVISOR_EVENT;
+    pub const HEARTBEAT: &str = t::HEARTBEAT;
+    pub const TRUTH: &str = t::SIM_TRUTH;
     /// A hole in a sequence: `{topic, after_seq, next_seq, missing}`.
     pub const GAP: &str = "/rig/recorder/gap";
     /// The recorder's final counts.
@@ -204,17 +205,34 @@ impl Recording {
         self.messages.iter().filter(move |m| m.topic == topic)
     }
 
-    /// When the first supervisor event whose text contains `needle` was recorded.
+    /// When the first supervisor event whose text contains `needle` was recorded. The text is
+    /// for people: this checks what a reader of the recording sees, and decides nothing.
     pub fn event_time(&self, needle: &str) -> Option<u64> {
         self.topic(topics::EVENT)
             .find(|m| m.value["text"].as_str().is_some_and(|t| t.contains(needle)))
             .map(|m| m.log_time_ns)
     }
 
+    /// When the first supervisor event of that kind was recorded.
+    pub fn event_time_of(&self, kind: flexdamp_msg::EventKind) -> Option<u64> {
+        self.topic(topics::EVENT)
+            .find(|m| m.value["kind"].as_str() == Some(kind.name()))
+            .map(|m| m.log_time_ns)
+    }
+
+    /// When the supervisor first published a state for which `pred` holds.
+    pub fn state_time(&self, pred: impl Fn(&serde_json::Value) -> bool) -> Option<u64> {
+        self.topic(topics::STATE)
+            .find(|m| pred(&m.value))
+            .map(|m| m.log_time_ns)
+    }
+
     /// Samples recorded before the shutdown began (which stops actuator-proc first) that no
     /// DAC write answered.
     pub fn samples_without_dac_write(&self) -> Vec<u64> {
-        let t_end = self.event_time("shutting down").unwrap_or(u64::MAX);
+        let t_end = self
+            .event_time_of(flexdamp_msg::EventKind::Shutdown)
+            .unwrap_or(u64::MAX);
         let answered: std::collections::BTreeSet<u64> = self
             .topic(topics::ACTUATOR)
             .map(|m| int(&m.value, "seq"))

@@ -4,7 +4,7 @@
 
 use flexdamp_msg::operator::ProcessState;
 use flexdamp_msg::source;
-use flexdamp_msg::RigMode;
+use flexdamp_msg::{EventKind, RigMode};
 use recorder::{int, num, topics, Recording};
 use std::path::Path;
 use std::time::Duration;
@@ -231,12 +231,10 @@ fn status_reports_the_deployment_and_sigkill_of_the_estimator_recovers() {
     shut_down(&mut dep, &deployment, false);
 
     let (_, rec) = dep.recording();
-    let t_kill = rec
-        .event_time("operator: SIGKILL estimator-proc")
-        .expect("kill event");
+    let t_kill = rec.event_time_of(EventKind::Operator).expect("kill event");
     let t_back = rec
-        .event_time("estimator recovered")
-        .expect("recovery event");
+        .state_time(|st| int(st, "active_instance") == first + 1)
+        .expect("recovery: the restarted instance active");
     check_safe_then_recovered(&dep, &rec, t_kill, t_back, first + 1);
 }
 
@@ -323,11 +321,11 @@ fn sigstop_of_the_estimator_is_a_failure_and_sigcont_gives_no_second_controller(
     shut_down(&mut dep, &deployment, true);
     let (_, rec) = dep.recording();
     assert!(
-        rec.event_time("made no progress").is_some(),
+        rec.event_time_of(EventKind::Hung).is_some(),
         "the hang was not detected as such"
     );
     let t_back = rec
-        .event_time("estimator recovered")
+        .state_time(|st| int(st, "active_instance") == first + 1)
         .expect("recovery event");
     // The old instance never published again after the recovery.
     let late_old: usize = rec

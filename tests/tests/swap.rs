@@ -212,15 +212,16 @@ fn a_swap_to_an_invalid_design_is_refused_before_any_process_starts() {
     assert_eq!(s.active_controller.instance_id, first);
     assert!(s.swaps.is_empty());
     let rec = down(&mut dep, &deployment);
-    let started = rec
-        .topic(topics::EVENT)
-        .filter(|m| {
-            m.value["text"]
-                .as_str()
-                .is_some_and(|t| t.starts_with("estimator-proc started"))
-        })
-        .count();
-    assert_eq!(started, 1, "an estimator was started for a refused swap");
+    let started: std::collections::BTreeSet<u64> = rec
+        .topic(topics::HEARTBEAT)
+        .filter(|m| int(&m.value, "process") == u64::from(flexdamp_msg::process_kind::ESTIMATOR))
+        .map(|m| int(&m.value, "instance_id"))
+        .collect();
+    assert_eq!(
+        started.len(),
+        1,
+        "an estimator was started for a refused swap: instances {started:?}"
+    );
 }
 
 #[test]

@@ -10,35 +10,72 @@ use iceoryx2::prelude::*;
 use iceoryx2::service::port_factory::{event, publish_subscribe};
 use thiserror::Error;
 
-/// The services of a deployment.
-pub mod names {
-    /// sensor-proc → estimator-proc, actuator-proc: [`flexdamp_msg::SensorSample`] + event.
-    pub const SENSOR: &str = "rig/sensor";
-    /// estimator-proc → actuator-proc: [`flexdamp_msg::ControlCommand`] + event.
-    pub const COMMAND: &str = "rig/command";
-    /// actuator-proc → estimator-proc, supervisor: [`flexdamp_msg::ActuatorStatus`] + event.
-    pub const ACTUATOR: &str = "rig/actuator";
-    /// rig-sim → sensor-proc: [`flexdamp_msg::RawHardware`] (the DAQ's latched registers).
-    pub const HW_RAW: &str = "rig/hw/raw";
-    /// actuator-proc → rig-sim: [`flexdamp_msg::DacWrite`] (the DAC register) + event, so the
-    /// simulated amplifier follows a write at once, as hardware does.
-    pub const HW_DAC: &str = "rig/hw/dac";
-    /// sensor-proc → rig-sim: [`flexdamp_msg::LatchRequest`] + event (the DAQ's conversion
-    /// trigger, with the instant to convert at).
-    pub const HW_LATCH: &str = "rig/hw/latch";
-    /// rig-sim → anyone evaluating: [`flexdamp_msg::SimTruth`] (never fed back).
-    pub const SIM_TRUTH: &str = "rig/sim/truth";
-    /// anyone → rig-sim: [`flexdamp_msg::SimCommand`].
-    pub const SIM_COMMAND: &str = "rig/sim/command";
-    /// supervisor → every process: [`flexdamp_msg::SupervisorState`] (history 1) + event.
-    pub const SUPERVISOR_STATE: &str = "rig/supervisor/state";
-    /// supervisor → recorder: [`flexdamp_msg::SupervisorEvent`].
-    pub const SUPERVISOR_EVENT: &str = "rig/supervisor/event";
-    /// every process → supervisor, recorder: [`flexdamp_msg::Heartbeat`], ~10 Hz each.
-    pub const HEARTBEAT: &str = "rig/heartbeat";
-    /// `rig status|mode|move|…` → supervisor: request-response
-    /// [`flexdamp_msg::OperatorRequest`] → [`flexdamp_msg::OperatorResponse`].
-    pub const OPERATOR: &str = "rig/operator";
+/// The services of a deployment, defined once: each service's name (for [`names`]), its
+/// recording topic (for [`topics`]: the name under `/`), the message it carries, who
+/// publishes it and who subscribes. The recorder, the docs (checked by a test) and every
+/// process take names from here.
+macro_rules! service_table {
+    ($($(#[$doc:meta])* $id:ident = $name:literal : $msg:ty, $publishers:literal -> $subscribers:literal;)*) => {
+        /// The service names.
+        pub mod names {
+            $($(#[$doc])* pub const $id: &str = $name;)*
+        }
+
+        /// The recording topic of each service: its name under `/`.
+        pub mod topics {
+            $(pub const $id: &str = concat!("/", $name);)*
+        }
+
+        /// The whole table, as data.
+        pub fn services() -> Vec<ServiceInfo> {
+            vec![$(ServiceInfo {
+                name: $name,
+                topic: concat!("/", $name),
+                message: stringify!($msg),
+                publishers: $publishers,
+                subscribers: $subscribers,
+            },)*]
+        }
+    };
+}
+
+/// One row of the service table.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct ServiceInfo {
+    pub name: &'static str,
+    pub topic: &'static str,
+    /// The message type (in flexdamp_msg).
+    pub message: &'static str,
+    pub publishers: &'static str,
+    pub subscribers: &'static str,
+}
+
+service_table! {
+    /// The loop's samples (+ event).
+    SENSOR = "rig/sensor": SensorSample, "sensor-proc" -> "estimator-proc, actuator-proc, supervisor, recorder";
+    /// A controller's command for a sample (+ event).
+    COMMAND = "rig/command": ControlCommand, "estimator-proc (each instance)" -> "actuator-proc, supervisor, recorder";
+    /// What actuator-proc applied (+ event).
+    ACTUATOR = "rig/actuator": ActuatorStatus, "actuator-proc" -> "estimator-proc, recorder";
+    /// The DAQ's latched registers (the simulated rig's hardware bus).
+    HW_RAW = "rig/hw/raw": RawHardware, "rig-sim" -> "sensor-proc";
+    /// The DAC register (+ event, so the simulated amplifier follows a write at once, as
+    /// hardware does).
+    HW_DAC = "rig/hw/dac": DacWrite, "actuator-proc" -> "rig-sim";
+    /// The DAQ's conversion trigger, with the instant to convert at (+ event).
+    HW_LATCH = "rig/hw/latch": LatchRequest, "sensor-proc" -> "rig-sim";
+    /// The simulated rig's truth, for evaluation only (never fed back).
+    SIM_TRUTH = "rig/sim/truth": SimTruth, "rig-sim" -> "recorder, tests, benchmarks";
+    /// Commands to the simulated rig (strike, payload).
+    SIM_COMMAND = "rig/sim/command": SimCommand, "supervisor, tests" -> "rig-sim";
+    /// The one truth about what the rig does (history 1) (+ event).
+    SUPERVISOR_STATE = "rig/supervisor/state": SupervisorState, "supervisor" -> "estimator-proc, actuator-proc, recorder";
+    /// What the supervisor did or saw.
+    SUPERVISOR_EVENT = "rig/supervisor/event": SupervisorEvent, "supervisor" -> "recorder";
+    /// Proof of progress, ~10 Hz from every process's loop.
+    HEARTBEAT = "rig/heartbeat": Heartbeat, "every process" -> "supervisor, recorder";
+    /// Operator requests → replies (request-response).
+    OPERATOR = "rig/operator": OperatorRequest, "rig status|mode|move|impulse|kill|swap|down" -> "supervisor";
 }
 
 /// A subscriber's buffer on the loop's services: a loop process uses the newest sample only,
