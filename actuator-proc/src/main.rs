@@ -10,7 +10,7 @@
 
 use anyhow::Result;
 use clap::Parser;
-use flexdamp_control::pipeline::{ActuatorStage, Decision};
+use flexdamp_control::pipeline::{ActuatorStage, Answer, Decision};
 use flexdamp_control::rig_io::RigIo;
 use flexdamp_msg::{
     process_kind, ActuatorStatus, ControlCommand, Heartbeat, SensorSample, SupervisorState,
@@ -59,6 +59,12 @@ fn heartbeat(
 fn main() -> Result<()> {
     let args = Args::parse();
     let ctx = ProcessContext::start("actuator-proc", args.common.config.as_deref())?;
+    let mut io = SimRigIo::new(&ctx.node)?;
+    run(&ctx, &args, &mut io)
+}
+
+/// The loop on any rig: only [`RigIo`] is asked of it.
+fn run<R: RigIo>(ctx: &ProcessContext, args: &Args, io: &mut R) -> Result<()> {
     let cfg = &ctx.cfg;
     let node = &ctx.node;
     let samples = subscriber::<SensorSample>(node, names::SENSOR)?;
@@ -72,7 +78,6 @@ fn main() -> Result<()> {
     let waitset = waitset()?;
     let _g1 = attach(&waitset, &sensor_listener)?;
     let _g2 = attach(&waitset, &command_listener)?;
-    let mut io = SimRigIo::new(node)?;
     let mut stage = if args.common.supervised {
         ActuatorStage::supervised(cfg)
     } else {
@@ -85,26 +90,23 @@ fn main() -> Result<()> {
     let mut last_write_ns = now_ns();
     let mut writes = 0u64;
     let mut last_seq = 0u64;
-    let write = |d: Decision,
-                 t_sample: u64,
-                 t_rx: u64,
-                 io: &mut SimRigIo,
-                 hist: &mut hdrhistogram::Histogram<u64>| {
-        io.tag(d.seq, d.source);
-        io.write_dac(d.dac_code);
-        let t = now_ns();
-        if t_sample > 0 && t >= t_sample {
-            let _ = hist.record((t - t_sample).max(1));
-        }
-        let _ = status.send_copy(ActuatorStatus {
-            t_sample_ns: t_sample,
-            t_received_ns: t_rx,
-            t_dac_written_ns: t,
-            ..d.status()
-        });
-        let _ = status_event.notify();
-        t
-    };
+    // After each DAC write: its latency and its status, with the timestamps of the sample
+    // it answers.
+    let written =
+        |d: &Decision, t_sample: u64, t_rx: u64, hist: &mut hdrhistogram::Histogram<u64>| {
+            let t = now_ns();
+            if t_sample > 0 && t >= t_sample {
+                let _ = hist.record((t - t_sample).max(1));
+            }
+            let _ = status.send_copy(ActuatorStatus {
+                t_sample_ns: t_sample,
+                t_received_ns: t_rx,
+                t_dac_written_ns: t,
+                ..d.status()
+            });
+            let _ = status_event.notify();
+            t
+        };
     tracing::info!(
         supervised = args.common.supervised,
         active_instance = stage.active_instance,
@@ -136,39 +138,37 @@ fn main() -> Result<()> {
             newest_sample_t = s.t_sample_ns;
             newest_rx = now;
             last_seq = s.seq;
-            if let Some(dec) = stage.on_sample(&s, now) {
-                last_write_ns = write(dec, t_prev, rx_prev, &mut io, &mut hist);
+            stage.sample_arrived(io, &s, now, |d, a| {
+                let (t_sample, t_rx) = match a {
+                    Answer::Late => (t_prev, rx_prev),
+                    _ => (newest_sample_t, newest_rx),
+                };
+                last_write_ns = written(d, t_sample, t_rx, &mut hist);
                 writes += 1;
-            }
-            // OFF and SAFE_HOLD answer at once: no command is awaited.
-            if let Some(dec) = stage.immediate(now) {
-                last_write_ns = write(dec, newest_sample_t, newest_rx, &mut io, &mut hist);
-                writes += 1;
-            }
+            });
         }
         while let Ok(Some(c)) = commands.receive() {
-            if let Some(dec) = stage.on_command(&c) {
-                last_write_ns = write(dec, c.t_sample_ns, newest_rx, &mut io, &mut hist);
+            stage.command_arrived(io, &c, |d, _| {
+                last_write_ns = written(d, c.t_sample_ns, newest_rx, &mut hist);
                 writes += 1;
-            }
+            });
         }
         let now = now_ns();
-        if let Some(dec) = stage.on_timeout(now) {
-            last_write_ns = write(dec, newest_sample_t, newest_rx, &mut io, &mut hist);
+        let since = last_write_ns;
+        stage.time_passed(io, now, since, |d, a| {
+            let (t_sample, t_rx) = match a {
+                Answer::KeepAlive => (0, 0),
+                _ => (newest_sample_t, newest_rx),
+            };
+            last_write_ns = written(d, t_sample, t_rx, &mut hist);
             writes += 1;
-        } else if stage.sensor_stale(now) && now.saturating_sub(last_write_ns) >= period_ns {
-            // No sensor data: keep the amplifier at 0 V rather than leave the last value.
-            let dec = stage.keepalive_zero();
-            last_write_ns = write(dec, 0, 0, &mut io, &mut hist);
-            writes += 1;
-        }
+        });
         if let Some(hb) = beat.due(now) {
             let _ = heartbeats.send_copy(heartbeat(hb, &stage, writes, last_seq, &hist));
         }
     }
-    io.tag(0, flexdamp_msg::source::ZERO);
-    io.write_dac(stage.zero());
-    // The last word: the DAC is at 0 V (seq 0: it answers no sample).
+    // The last word: the DAC at 0 V (seq 0: it answers no sample).
+    stage.keepalive_zero().write_to(io);
     let _ = status.send_copy(ActuatorStatus {
         t_dac_written_ns: now_ns(),
         source: flexdamp_msg::source::ZERO,

@@ -9,14 +9,14 @@
 
 use anyhow::{Context, Result};
 use clap::Parser;
-use flexdamp_control::rig_io::{IoScaling, RawReading, RigIo};
+use flexdamp_control::rig_io::RawReading;
 use flexdamp_msg::{process_kind, Heartbeat};
-use flexdamp_msg::{sim_command, DacWrite, LatchRequest, RawHardware, SimCommand, SimTruth};
+use flexdamp_msg::{DacWrite, LatchRequest, RawHardware, SimCommand, SimTruth};
 use flexdamp_runtime::health::HeartbeatClock;
 use flexdamp_runtime::ipc::{attach, listener, names, notifier, publisher, subscriber, waitset};
 use flexdamp_runtime::process::{CommonArgs, ProcessContext};
 use flexdamp_runtime::rt::now_ns;
-use flexdamp_sim::plant::TruthPlant;
+use flexdamp_sim::rig::{SimCommandError, SimEvent, SimRig};
 use iceoryx2::prelude::*;
 use std::time::Duration;
 
@@ -31,36 +31,6 @@ struct Args {
     /// Seed of the sensor noise.
     #[arg(long, default_value_t = 1)]
     seed: u64,
-}
-
-/// The inputs at `t` from the stored conversions that bracket it, linearly interpolated
-/// (encoder and torque counts both vary smoothly between two steps of the simulation).
-fn interpolate(history: &[(u64, RawReading)], t: u64) -> Option<RawReading> {
-    let before = history
-        .iter()
-        .filter(|(ti, _)| *ti > 0 && *ti <= t)
-        .max_by_key(|(ti, _)| *ti)?;
-    let after = history
-        .iter()
-        .filter(|(ti, _)| *ti >= t)
-        .min_by_key(|(ti, _)| *ti);
-    let Some(after) = after else {
-        return Some(before.1);
-    };
-    if after.0 == before.0 {
-        return Some(before.1);
-    }
-    let w = (t - before.0) as f64 / (after.0 - before.0) as f64;
-    let lerp = |a: f64, b: f64| a + w * (b - a);
-    Some(RawReading {
-        encoder_counts: lerp(
-            before.1.encoder_counts as f64,
-            after.1.encoder_counts as f64,
-        )
-        .round() as i64,
-        torque_counts: lerp(before.1.torque_counts as f64, after.1.torque_counts as f64).round()
-            as i32,
-    })
 }
 
 fn main() -> Result<()> {
@@ -81,20 +51,16 @@ fn main() -> Result<()> {
     let waitset = waitset()?;
     let _g1 = attach(&waitset, &dac_listener)?;
     let _g2 = attach(&waitset, &latch_listener)?;
-    let mut plant = TruthPlant::new(cfg, args.added_mass_g * 1e-3, args.seed)
+    // The plant is checked before the process takes real-time priority; the rig's clock
+    // starts once it has it, as the loop does.
+    flexdamp_sim::plant::TruthPlant::new(cfg, args.added_mass_g * 1e-3, args.seed)
         .context("building the truth plant")?;
-    let scaling = IoScaling::from_config(cfg);
     ctx.enter_realtime_from(&args.common);
+    let mut rig = SimRig::new(cfg, args.added_mass_g * 1e-3, args.seed, now_ns())
+        .context("building the truth plant")?;
     let period_ns = (1e9 / cfg.deployment.sim_rate_hz) as u64;
     let watchdog_ns = (cfg.deployment.dac_watchdog_s * 1e9) as u64;
-    let mut plant_ns = now_ns(); // the wall time the plant's state belongs to
-                                 // The inputs converted at each step, for conversions requested for an instant already
-                                 // simulated (the process woke late; the DAQ's timer did not).
-    let mut history = [(0u64, RawReading::default()); 64];
-    let mut history_next = 0usize;
-    let mut next_tick = plant_ns + period_ns;
-    let (mut writes, mut trips, mut last_write_ns, mut watchdog_active) =
-        (0u64, 0u64, plant_ns, true);
+    let mut next_tick = rig.plant_ns() + period_ns;
     tracing::info!(
         rate_hz = cfg.deployment.sim_rate_hz,
         added_mass_g = args.added_mass_g,
@@ -112,7 +78,7 @@ fn main() -> Result<()> {
             Duration::from_nanos(wait),
         );
         let now = now_ns();
-        // Conversions asked for an instant not yet simulated are done at that instant.
+        let trips_before = rig.watchdog_trips();
         let mut requests = [0u64; 8];
         let mut n_requests = 0;
         while let Ok(Some(r)) = latch_sub.receive() {
@@ -123,62 +89,29 @@ fn main() -> Result<()> {
         }
         let mut answers = [(0u64, RawReading::default()); 8];
         for (i, &t_req) in requests[..n_requests].iter().enumerate() {
-            if t_req > plant_ns && t_req <= now {
-                plant.advance((t_req - plant_ns) as f64 * 1e-9);
-                plant_ns = t_req;
-                answers[i] = (t_req, plant.read());
-            } else {
-                // Already simulated past it (the process woke late; a DAQ's timer does not):
-                // interpolate between the two stored conversions around the instant.
-                answers[i] = (
-                    t_req,
-                    interpolate(&history, t_req).unwrap_or_else(|| plant.read()),
-                );
-            }
+            answers[i] = (t_req, rig.on_latch(t_req, now));
         }
-        // The plant runs up to this instant with the value the DAC held until now — but the
-        // amplifier's watchdog is hardware: if the DAC went unrefreshed past its timeout during
-        // the interval (this process stalled with the others), the output fell to 0 V at the
-        // timeout, not when this process woke.
-        if now > plant_ns {
-            let trip_at = last_write_ns + watchdog_ns;
-            if !watchdog_active && trip_at < now {
-                if trip_at > plant_ns {
-                    plant.advance((trip_at - plant_ns) as f64 * 1e-9);
-                    plant_ns = trip_at;
-                }
-                plant.write_dac(scaling.dac_code(0.0));
-                trips += 1;
-                watchdog_active = true;
-                tracing::warn!(
-                    "amplifier watchdog: DAC not refreshed for {} ms, output 0 V",
-                    watchdog_ns / 1_000_000
-                );
-            }
-            plant.advance((now - plant_ns) as f64 * 1e-9);
-            plant_ns = now;
+        rig.advance_to(now);
+        if rig.watchdog_trips() > trips_before {
+            tracing::warn!(
+                "amplifier watchdog: DAC not refreshed for {} ms, output 0 V",
+                watchdog_ns / 1_000_000
+            );
         }
         let _ = dac;
         while let Ok(Some(w)) = dac_sub.receive() {
-            plant.write_dac(w.code);
-            writes += 1;
-            last_write_ns = now;
-            watchdog_active = false;
+            rig.on_dac_write(w.code, now);
         }
         while let Ok(Some(c)) = cmd_sub.receive() {
-            match c.kind {
-                sim_command::STRIKE if c.value.is_finite() => {
-                    plant.strike(c.value, cfg.beam.length_m)
+            match rig.on_command(&c) {
+                Ok(SimEvent::PayloadChanged { added_mass_kg }) => {
+                    tracing::info!(added_mass_kg, "payload changed")
                 }
-                sim_command::ADDED_MASS => match TruthPlant::new(cfg, c.value, args.seed) {
-                    Ok(mut p) => {
-                        p.take_state_from(&plant);
-                        plant = p;
-                        tracing::info!(added_mass_kg = c.value, "payload changed");
-                    }
-                    Err(err) => tracing::error!("refused payload change: {err}"),
-                },
-                other => tracing::warn!(kind = other, "unknown or invalid sim command ignored"),
+                Ok(SimEvent::Struck { .. }) => {}
+                Err(SimCommandError::Payload(err)) => {
+                    tracing::error!("refused payload change: {err}")
+                }
+                Err(_) => tracing::warn!(kind = c.kind, "unknown or invalid sim command ignored"),
             }
         }
         let tick = now >= next_tick;
@@ -198,34 +131,20 @@ fn main() -> Result<()> {
             let _ = raw_event.notify();
         }
         if tick {
-            let raw = plant.read();
-            history[history_next] = (now, raw);
-            history_next = (history_next + 1) % history.len();
-        }
-        if tick {
-            let _ = truth_pub.send_copy(SimTruth {
-                t_ns: now,
-                sim_time_s: plant.time_s(),
-                angle_rad: plant.joint_angle_rad(),
-                tip_deflection_m: plant.tip_deflection_m(),
-                dac_v: plant.dac_voltage_v(),
-                dac_writes: writes,
-                watchdog_trips: trips,
-                watchdog_active: u32::from(watchdog_active),
-                _reserved: 0,
-            });
+            rig.record_conversion(now);
+            let _ = truth_pub.send_copy(rig.truth(now));
         }
         if let Some(hb) = beat.due(now) {
             let _ = heartbeats.send_copy(Heartbeat {
-                loops: writes,
-                refused: trips,
+                loops: rig.dac_writes(),
+                refused: rig.watchdog_trips(),
                 ..hb
             });
         }
     }
     tracing::info!(
-        dac_writes = writes,
-        watchdog_trips = trips,
+        dac_writes = rig.dac_writes(),
+        watchdog_trips = rig.watchdog_trips(),
         "rig-sim stopped"
     );
     Ok(())

@@ -26,11 +26,16 @@ struct Args {
 fn main() -> Result<()> {
     let args = Args::parse();
     let ctx = ProcessContext::start("sensor-proc", args.common.config.as_deref())?;
+    let mut io = SimRigIo::new(&ctx.node)?;
+    run(&ctx, &args, &mut io)
+}
+
+/// The loop on any rig: only [`RigIo`] is asked of it.
+fn run<R: RigIo>(ctx: &ProcessContext, args: &Args, io: &mut R) -> Result<()> {
     let cfg = &ctx.cfg;
     let samples = publisher::<SensorSample>(&ctx.node, names::SENSOR)?;
     let heartbeats = publisher::<Heartbeat>(&ctx.node, names::HEARTBEAT)?;
     let notifier = notifier(&ctx.node, names::SENSOR)?;
-    let mut io = SimRigIo::new(&ctx.node)?;
     let mut stage = SensorStage::new(cfg);
     let mut beat = HeartbeatClock::new(process_kind::SENSOR, 0);
     ctx.enter_realtime_from(&args.common);
@@ -43,10 +48,7 @@ fn main() -> Result<()> {
         // The index from time zero: the sample's number on the global grid.
         let tick = clock.wait(0);
         // One timestamp per cycle: the deadline, the instant the DAQ converts at.
-        io.convert_at(tick.deadline_ns);
-        let raw = io.read();
-        let t = io.last_update_ns().max(1);
-        let mut sample = stage.sample(raw, t, tick.index);
+        let mut sample = stage.acquire(io, tick.deadline_ns, tick.index);
         sample.t_woke_ns = tick.woke_ns;
         if samples.send_copy(sample).is_ok() {
             published += 1;
@@ -71,7 +73,7 @@ fn main() -> Result<()> {
     tracing::info!(
         published,
         missed_periods = clock.missed,
-        stale_reads = io.stale_reads,
+        stale_reads = io.stale_reads(),
         "sensor-proc stopped"
     );
     Ok(())

@@ -219,8 +219,7 @@ fn histogram() -> Result<hdrhistogram::Histogram<u64>> {
 /// single-process baseline running the same stages with no IPC, and the loop's own wake-up
 /// jitter. All latencies count from the loop's deadline (the instant the inputs are converted).
 pub fn latency(rate_hz: f64, seconds: f64, as_json: bool) -> Result<()> {
-    use flexdamp_control::pipeline::{ActuatorStage, EstimatorStage, SensorStage};
-    use flexdamp_control::rig_io::RigIo;
+    use flexdamp_control::pipeline::{ActuatorStage, EstimatorStage, Loop, SensorStage};
     use flexdamp_msg::{source, ActuatorStatus, SensorSample};
     use flexdamp_runtime::ipc::{names, pubsub, Deployment};
     let mut cfg = flexdamp_model::config::RigConfig::paper();
@@ -235,29 +234,28 @@ pub fn latency(rate_hz: f64, seconds: f64, as_json: bool) -> Result<()> {
     let design = flexdamp_sim::experiment::preset_design(&cfg, "h2-tuned")?;
     let period_ns = (1e9 / rate_hz).round() as u64;
 
-    // (b) The single-process baseline: the same stages, one after the other, no IPC.
+    // (b) The single-process baseline: the same stages in the same order, no IPC.
     let mut base = histogram()?;
     let mut base_jitter = histogram()?;
-    let mut plant = flexdamp_sim::plant::TruthPlant::new(&cfg, 0.0, 1)?;
-    let mut sensor = SensorStage::new(&cfg);
-    let mut estimator = EstimatorStage::new(&cfg, Some(&design), 1)?;
-    let mut actuator = ActuatorStage::new(&cfg, 1);
     let start = flexdamp_runtime::rt::now_ns();
+    let mut rig = flexdamp_sim::rig::SimRig::new(&cfg, 0.0, 1, start)?;
+    let mut lp = Loop::new(
+        SensorStage::new(&cfg),
+        EstimatorStage::new(&cfg, Some(&design), 1)?,
+        ActuatorStage::new(&cfg, 1),
+    );
     let mut clock = flexdamp_runtime::rt::PeriodicClock::new(period_ns);
     let mut base_missed = 0u64;
     while flexdamp_runtime::rt::now_ns() < start + (seconds * 1e9) as u64 {
         let tick = clock.wait(start);
-        let raw = plant.read();
-        let s = sensor.sample(raw, tick.deadline_ns, tick.index);
-        let _ = actuator.on_sample(&s, flexdamp_runtime::rt::now_ns());
-        let cmd = estimator.on_sample(&s, flexdamp_runtime::rt::now_ns());
-        if let Some(d) = actuator.on_command(&cmd) {
-            plant.write_dac(d.dac_code);
+        let rec = lp.run_sample(&mut rig, tick.index, tick.deadline_ns, None);
+        if rec.answer.is_some_and(|d| d.source == source::CONTROLLER) {
             let _ = base.record((flexdamp_runtime::rt::now_ns() - tick.deadline_ns).max(1));
-            estimator.on_status(&d.status());
         }
         let _ = base_jitter.record((tick.woke_ns - tick.deadline_ns).max(1));
-        plant.advance(1.0 / rate_hz);
+        // The plant runs to the next deadline outside the measured span: the pipeline's
+        // rig-sim does it in a process of its own.
+        rig.advance_to(tick.deadline_ns + period_ns);
     }
     base_missed += clock.missed;
 

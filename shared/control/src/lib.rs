@@ -391,6 +391,20 @@ impl JointController {
         u_applied_v: f64,
         periods: u32,
     ) -> ControlOutput {
+        self.step_measured(t_s, y.map(|y| y[0]), y, u_applied_v, periods)
+    }
+
+    /// [`JointController::step_with`] when the angle is good but the torque is not (the wrist
+    /// sensor at full scale): PD, which needs only the angle, acts on `angle_rad`; the
+    /// estimator, which needs both, gets `y` (`None`: it only predicts). Real-time: yes.
+    pub fn step_measured(
+        &mut self,
+        t_s: f64,
+        angle_rad: Option<f64>,
+        y: Option<[f64; 2]>,
+        u_applied_v: f64,
+        periods: u32,
+    ) -> ControlOutput {
         let setpoint = self.motion.end_rad;
         if let Some(d) = self.damping.as_mut() {
             if !self.started {
@@ -422,11 +436,11 @@ impl JointController {
         }
         let reference = self.motion.reference(t_s);
         self.pd_periods = self.pd_periods.saturating_add(periods.clamp(1, 100));
-        let u_pd = match y {
-            Some(y) => {
+        let u_pd = match angle_rad {
+            Some(angle) => {
                 let dt = self.ts_s * f64::from(self.pd_periods.min(100));
                 self.pd_periods = 0;
-                self.pd.step(y[0], reference, dt)
+                self.pd.step(angle, reference, dt)
             }
             None => self.pd.hold(reference),
         };

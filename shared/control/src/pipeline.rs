@@ -1,8 +1,10 @@
 //! The per-sample logic of each loop process, pure and IPC-free, so it is unit-tested and
 //! proven allocation-free without processes: [`SensorStage`] (sensor-proc), [`EstimatorStage`]
 //! (estimator-proc), [`ActuatorStage`] (actuator-proc). The binaries only move messages.
+//! [`Loop`] chains the three in one process, in the order the processes run them: the offline
+//! experiment, the bench's baseline and the allocation test all run it.
 
-use crate::rig_io::{IoScaling, RawReading};
+use crate::rig_io::{DacTag, IoScaling, RawReading, RigIo};
 use crate::{
     estimator_input_v, Actuation, ActuatorLaw, ControlMode, ControlOutput, ControllerError,
     CubicMove, JointController,
@@ -86,6 +88,21 @@ impl SensorStage {
             flags: f,
         }
     }
+
+    /// sensor-proc's acquisition: the rig converted at the deadline `t_convert_ns`, stamped
+    /// with the instant its registers really belong to (an older one if the read was stale,
+    /// so that [`flags::TIME_INVALID`] catches a repeat). Real-time: yes (blocks only as
+    /// long as the [`RigIo`] does).
+    pub fn acquire<R: RigIo + ?Sized>(
+        &mut self,
+        io: &mut R,
+        t_convert_ns: u64,
+        seq: u64,
+    ) -> SensorSample {
+        let reading = io.read_at(t_convert_ns);
+        // 0 is "no time": a rig that never answered still yields a sample, flagged.
+        self.sample(reading.raw, reading.t_converted_ns.max(1), seq)
+    }
 }
 
 /// Largest wrist torque accepted as data (N·m): beyond any reading of this rig's sensor axis.
@@ -94,12 +111,18 @@ pub const TORQUE_LIMIT_NM: f64 = 100.0;
 /// Whether a sample may be used as data by a controller: not flagged, and — whatever the
 /// flags say, since a sample on the bus may be corrupt — finite and in range. Real-time: yes.
 pub fn usable(s: &SensorSample) -> bool {
-    s.flags & (flags::ANGLE_INVALID | flags::TORQUE_INVALID | flags::FROZEN | flags::TIME_INVALID)
-        == 0
-        && s.angle_rad.is_finite()
-        && s.angle_rad.abs() <= ANGLE_LIMIT_RAD
+    angle_usable(s)
+        && s.flags & flags::TORQUE_INVALID == 0
         && s.torque_nm.is_finite()
         && s.torque_nm.abs() <= TORQUE_LIMIT_NM
+}
+
+/// Whether a sample's joint angle may be used as data, whatever its torque: the wrist sensor
+/// at full scale says nothing about the encoder. Real-time: yes.
+pub fn angle_usable(s: &SensorSample) -> bool {
+    s.flags & (flags::ANGLE_INVALID | flags::FROZEN | flags::TIME_INVALID) == 0
+        && s.angle_rad.is_finite()
+        && s.angle_rad.abs() <= ANGLE_LIMIT_RAD
 }
 
 /// estimator-proc's step: tare during the rest, the move, the controller; one command per
@@ -361,7 +384,8 @@ impl EstimatorStage {
         };
         let u_prev = self.input_since_last();
         let y = usable(s).then_some([self.last_angle, self.last_torque]);
-        let mut out: ControlOutput = self.ctl.step_with(t, y, u_prev, periods);
+        let angle = angle_usable(s).then_some(s.angle_rad);
+        let mut out: ControlOutput = self.ctl.step_measured(t, angle, y, u_prev, periods);
         if self.supervised {
             let applied_now = self.mode.applies_commands()
                 && self
@@ -437,6 +461,19 @@ impl Decision {
         }
     }
 
+    /// What the DAC write is recorded with. Real-time: yes.
+    pub fn tag(&self) -> DacTag {
+        DacTag {
+            seq: self.seq,
+            source: self.source,
+        }
+    }
+
+    /// Writes this decision to the rig's DAC. Real-time: yes.
+    pub fn write_to<R: RigIo + ?Sized>(&self, io: &mut R) {
+        io.write_dac(self.dac_code, self.tag());
+    }
+
     /// The status actuator-proc publishes for this write (the timestamps are the caller's).
     /// Real-time: yes.
     pub fn status(&self) -> ActuatorStatus {
@@ -471,6 +508,8 @@ pub struct ActuatorStage {
     speed: f64,
     deadline_ns: u64,
     stale_ns: u64,
+    /// How often 0 V is rewritten while the sensor data are stale: once a period.
+    keepalive_ns: u64,
     /// Samples answered by the safe action instead of a command.
     pub safe_actions: u64,
     /// Commands refused (wrong instance, stale sample, or duplicate).
@@ -497,6 +536,7 @@ impl ActuatorStage {
             speed: 0.0,
             deadline_ns: (cfg.deployment.command_deadline_s * 1e9) as u64,
             stale_ns: (cfg.deployment.sensor_stale_s * 1e9) as u64,
+            keepalive_ns: (1e9 / cfg.model.sample_rate_hz) as u64,
             safe_actions: 0,
             refused: 0,
             supervised: false,
@@ -696,5 +736,180 @@ impl ActuatorStage {
     /// 0 V, for shutdown. Real-time: yes.
     pub fn zero(&self) -> i32 {
         self.law.scaling.dac_code(0.0)
+    }
+
+    /// A sample arrived at `rx_ns`: the previous sample's late safe action if it went
+    /// unanswered, then this sample's answer if its mode awaits no command (OFF, SAFE_HOLD),
+    /// each written to the rig and then told to `written`. Real-time: yes.
+    pub fn sample_arrived<R: RigIo + ?Sized>(
+        &mut self,
+        io: &mut R,
+        s: &SensorSample,
+        rx_ns: u64,
+        mut written: impl FnMut(&Decision, Answer),
+    ) {
+        if let Some(d) = self.on_sample(s, rx_ns) {
+            d.write_to(io);
+            written(&d, Answer::Late);
+        }
+        if let Some(d) = self.immediate(rx_ns) {
+            d.write_to(io);
+            written(&d, Answer::Immediate);
+        }
+    }
+
+    /// A command arrived: written to the rig if [`ActuatorStage::on_command`] accepts it.
+    /// Real-time: yes.
+    pub fn command_arrived<R: RigIo + ?Sized>(
+        &mut self,
+        io: &mut R,
+        c: &ControlCommand,
+        mut written: impl FnMut(&Decision, Answer),
+    ) {
+        if let Some(d) = self.on_command(c) {
+            d.write_to(io);
+            written(&d, Answer::Command);
+        }
+    }
+
+    /// Time passed to `now_ns` with no sample or command: past the pending sample's deadline,
+    /// its safe action; with stale sensor data and no write for a period since
+    /// `last_write_ns`, 0 V again, so that the amplifier holds 0 V rather than the last value.
+    /// Real-time: yes.
+    pub fn time_passed<R: RigIo + ?Sized>(
+        &mut self,
+        io: &mut R,
+        now_ns: u64,
+        last_write_ns: u64,
+        mut written: impl FnMut(&Decision, Answer),
+    ) {
+        if let Some(d) = self.on_timeout(now_ns) {
+            d.write_to(io);
+            written(&d, Answer::Deadline);
+        } else if self.sensor_stale(now_ns)
+            && now_ns.saturating_sub(last_write_ns) >= self.keepalive_ns
+        {
+            let d = self.keepalive_zero();
+            d.write_to(io);
+            written(&d, Answer::KeepAlive);
+        }
+    }
+}
+
+/// Which of actuator-proc's writes a [`Decision`] was: each answers a different sample, so
+/// its status carries that sample's timestamps.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Answer {
+    /// The previous sample's safe action, written when the next sample arrived unanswered.
+    Late,
+    /// OFF's 0 V or SAFE_HOLD's local hold, written on the sample's arrival.
+    Immediate,
+    /// The active controller's command.
+    Command,
+    /// The safe action at the pending sample's deadline.
+    Deadline,
+    /// 0 V answering no sample (the sensor data are stale).
+    KeepAlive,
+}
+
+/// Whether the estimator's command reaches the actuator in [`Loop::run_sample_with`]. A lost
+/// one (a controller dead, late, or descheduled) leaves the sample to the actuator's deadline.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum CommandPath {
+    Delivered,
+    Lost,
+}
+
+/// What one sample produced in a [`Loop`].
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct SampleRecord {
+    pub sample: SensorSample,
+    pub command: ControlCommand,
+    /// The previous sample's safe action, written late when this one arrived.
+    pub late: Option<Decision>,
+    /// The DAC write that answered this sample: OFF's or SAFE_HOLD's at once, the
+    /// controller's, or the deadline's safe action.
+    pub answer: Option<Decision>,
+}
+
+impl SampleRecord {
+    /// DAC writes made for this sample (the late answer included).
+    pub fn writes(&self) -> u64 {
+        u64::from(self.late.is_some()) + u64::from(self.answer.is_some())
+    }
+}
+
+/// The three stages chained in one process, in the order the processes run them when every
+/// message arrives at once: sensor-proc acquires; actuator-proc gets the sample (a late safe
+/// action for the previous one, OFF / SAFE_HOLD answered at once); estimator-proc computes
+/// the command; actuator-proc applies it, or at the deadline its safe action; estimator-proc
+/// gets the statuses before the next sample. One timestamp per cycle: the conversion
+/// instant, which is also when every message is received.
+#[derive(Debug, Clone)]
+pub struct Loop {
+    pub sensor: SensorStage,
+    pub estimator: EstimatorStage,
+    pub actuator: ActuatorStage,
+}
+
+impl Loop {
+    pub fn new(sensor: SensorStage, estimator: EstimatorStage, actuator: ActuatorStage) -> Self {
+        Loop {
+            sensor,
+            estimator,
+            actuator,
+        }
+    }
+
+    /// One sample, number `seq`, converted at `t_ns`; `state` is the supervisor's, if it
+    /// published one. Real-time: yes.
+    pub fn run_sample<R: RigIo + ?Sized>(
+        &mut self,
+        io: &mut R,
+        seq: u64,
+        t_ns: u64,
+        state: Option<&SupervisorState>,
+    ) -> SampleRecord {
+        self.run_sample_with(io, seq, t_ns, state, CommandPath::Delivered)
+    }
+
+    /// [`Loop::run_sample`], the command's delivery chosen. Real-time: yes.
+    pub fn run_sample_with<R: RigIo + ?Sized>(
+        &mut self,
+        io: &mut R,
+        seq: u64,
+        t_ns: u64,
+        state: Option<&SupervisorState>,
+        path: CommandPath,
+    ) -> SampleRecord {
+        if let Some(st) = state {
+            self.estimator.on_state(st);
+            self.actuator.on_state(st);
+        }
+        let sample = self.sensor.acquire(io, t_ns, seq);
+        let (mut late, mut answer) = (None, None);
+        let mut keep = |d: &Decision, a: Answer| match a {
+            Answer::Late => late = Some(*d),
+            Answer::Immediate | Answer::Command | Answer::Deadline => answer = Some(*d),
+            // Not with a sample just received: its data are fresh.
+            Answer::KeepAlive => {}
+        };
+        self.actuator.sample_arrived(io, &sample, t_ns, &mut keep);
+        let command = self.estimator.on_sample(&sample, t_ns);
+        if path == CommandPath::Delivered {
+            self.actuator.command_arrived(io, &command, &mut keep);
+        }
+        // No write yet (lost, refused): the deadline passes.
+        let deadline = t_ns + self.actuator.deadline_ns;
+        self.actuator.time_passed(io, deadline, t_ns, &mut keep);
+        for d in [late, answer].into_iter().flatten() {
+            self.estimator.on_status(&d.status());
+        }
+        SampleRecord {
+            sample,
+            command,
+            late,
+            answer,
+        }
     }
 }

@@ -15,13 +15,44 @@ pub struct RawReading {
     pub torque_counts: i32,
 }
 
-/// The hardware interface: read the sensors, write the DAC register.
+/// What a read returns: the registers and the instant they were converted at.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub struct Reading {
+    pub raw: RawReading,
+    /// When the registers were converted (ns, CLOCK_MONOTONIC). The asked instant for a fresh
+    /// reading; for a stale one, the older instant the registers really belong to, so the
+    /// sample is stamped with the time its values describe.
+    pub t_converted_ns: u64,
+    /// Whether the registers were converted for this read. A stale reading repeats the
+    /// newest registers the hardware had (it did not answer in time).
+    pub fresh: bool,
+}
+
+/// What a DAC write is recorded with: the sample it answers (0 = none, a keep-alive) and
+/// who decided it (`flexdamp_msg::source`). Hardware without a record ignores it.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub struct DacTag {
+    pub seq: u64,
+    pub source: u32,
+}
+
+/// The hardware interface, the whole of what the loop processes ask of the rig: a DAQ driver
+/// implements this and nothing else changes.
 pub trait RigIo {
-    /// Real-time: yes. Latch and read all sensors at once.
-    fn read(&mut self) -> RawReading;
+    /// Real-time: yes. Convert all sensors at `t_convert_ns` (the loop's deadline: a
+    /// hardware-timed DAQ converts at its timer's instant, whatever the process is doing) and
+    /// read them. May block as long as a conversion takes, never longer than the hardware's
+    /// own timeout; past it, returns the newest registers it has with `fresh = false`.
+    fn read_at(&mut self, t_convert_ns: u64) -> Reading;
+
     /// Real-time: yes. Write the DAC register (signed code); the amplifier follows it until
     /// the next write (or its watchdog drops it to zero).
-    fn write_dac(&mut self, code: i32);
+    fn write_dac(&mut self, code: i32, tag: DacTag);
+
+    /// Reads that found no new conversion (`fresh = false`) since start.
+    fn stale_reads(&self) -> u64 {
+        0
+    }
 }
 
 /// Unit conversions of the I/O boundary.

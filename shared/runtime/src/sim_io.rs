@@ -3,7 +3,7 @@
 //! the same trait on the hardware and nothing else in the processes would change.
 
 use crate::ipc::{listener, names, notifier, publisher, subscriber, IpcError, IpcNode};
-use flexdamp_control::rig_io::{RawReading, RigIo};
+use flexdamp_control::rig_io::{DacTag, RawReading, Reading, RigIo};
 use flexdamp_msg::{DacWrite, LatchRequest, RawHardware};
 use iceoryx2::port::listener::Listener;
 use iceoryx2::port::notifier::Notifier;
@@ -19,12 +19,9 @@ pub struct SimRigIo {
     latch: Notifier<ipc::Service>,
     latch_pub: Publisher<ipc::Service, LatchRequest, ()>,
     raw_event: Listener<ipc::Service>,
-    convert_at_ns: u64,
     last: RawHardware,
     /// Reads that found no new register values since the previous read.
-    pub stale_reads: u64,
-    tag_seq: u64,
-    tag_source: u32,
+    stale_reads: u64,
 }
 
 impl SimRigIo {
@@ -36,29 +33,9 @@ impl SimRigIo {
             latch: notifier(node, names::HW_LATCH)?,
             latch_pub: publisher::<LatchRequest>(node, names::HW_LATCH)?,
             raw_event: listener(node, names::HW_RAW)?,
-            convert_at_ns: 0,
             last: RawHardware::default(),
             stale_reads: 0,
-            tag_seq: 0,
-            tag_source: 0,
         })
-    }
-
-    /// The sample number and source recorded with the next DAC write. Real-time: yes.
-    pub fn tag(&mut self, seq: u64, source: u32) {
-        self.tag_seq = seq;
-        self.tag_source = source;
-    }
-
-    /// The instant the next [`RigIo::read`] asks the DAQ to convert at (the loop's deadline);
-    /// 0 = now. Real-time: yes.
-    pub fn convert_at(&mut self, t_ns: u64) {
-        self.convert_at_ns = t_ns;
-    }
-
-    /// Time stamp of the newest register values (ns, rig-sim's clock = CLOCK_MONOTONIC).
-    pub fn last_update_ns(&self) -> u64 {
-        self.last.t_ns
     }
 }
 
@@ -71,10 +48,11 @@ impl RigIo for SimRigIo {
     /// most [`LATCH_TIMEOUT_NS`] in all — for registers latched after the trigger; past that
     /// it takes the newest it has (counted as a stale read). Real-time: yes (no allocation; it
     /// blocks only as a DAQ's conversion does).
-    fn read(&mut self) -> RawReading {
+    fn read_at(&mut self, t_convert_ns: u64) -> Reading {
         let now = crate::rt::now_ns();
-        let requested = if self.convert_at_ns > 0 {
-            self.convert_at_ns.min(now)
+        // An instant not yet reached cannot have been converted: the DAQ converts now.
+        let requested = if t_convert_ns > 0 {
+            t_convert_ns.min(now)
         } else {
             now
         };
@@ -104,19 +82,27 @@ impl RigIo for SimRigIo {
         if !fresh {
             self.stale_reads += 1;
         }
-        RawReading {
-            encoder_counts: self.last.encoder_counts,
-            torque_counts: self.last.torque_counts,
+        Reading {
+            raw: RawReading {
+                encoder_counts: self.last.encoder_counts,
+                torque_counts: self.last.torque_counts,
+            },
+            t_converted_ns: self.last.t_ns,
+            fresh,
         }
     }
 
-    fn write_dac(&mut self, code: i32) {
+    fn write_dac(&mut self, code: i32, tag: DacTag) {
         let _ = self.dac.send_copy(DacWrite {
-            seq: self.tag_seq,
+            seq: tag.seq,
             t_written_ns: crate::rt::now_ns(),
             code,
-            source: self.tag_source,
+            source: tag.source,
         });
         let _ = self.dac_event.notify();
+    }
+
+    fn stale_reads(&self) -> u64 {
+        self.stale_reads
     }
 }

@@ -1,15 +1,17 @@
 //! The offline experiment of Section 4: PD move, then damping, on the truth plant, for every
 //! preset and payload; and the identification of Table 6. The loop here is the loop the
-//! real-time processes run, one sample at a time: read the rig, control, actuate.
+//! real-time processes run ([`Loop`]), one sample at a time, on the simulated rig
+//! ([`SimRig`]) in the same process.
 
 use crate::metrics::{identify_free_decay, settling_time, FreeDecay, Settling};
-use crate::plant::TruthPlant;
-use flexdamp_control::rig_io::{IoScaling, RigIo};
-use flexdamp_control::{ActuatorLaw, ControlMode, CubicMove, JointController};
+use crate::rig::SimRig;
+use flexdamp_control::pipeline::{ActuatorStage, EstimatorStage, Loop, SensorStage};
+use flexdamp_control::rig_io::IoScaling;
 use flexdamp_model::config::RigConfig;
 use flexdamp_model::synthesis::{
     h2_design, lqr_design, ControllerDesign, DesignSet, DesignSetError, DiscreteModel,
 };
+use flexdamp_msg::RigMode;
 use serde::Serialize;
 
 /// The damping presets, in the order the experiment reports them.
@@ -101,47 +103,41 @@ pub fn run(
     seed: u64,
 ) -> Result<RunResult, Box<dyn std::error::Error + Send + Sync>> {
     let ts = 1.0 / cfg.model.sample_rate_hz;
-    let mut plant = TruthPlant::new(cfg, added_mass_g * 1e-3, seed)?;
+    let period_ns = (1e9 / cfg.model.sample_rate_hz).round() as u64;
+    // Sample n is number n + 1 on the grid: 0 means "no time" to the sensor stage.
+    let t_ns = |n: usize| (n as u64 + 1) * period_ns;
+    let mut rig = SimRig::new(cfg, added_mass_g * 1e-3, seed, t_ns(0))?;
     let scaling = IoScaling::from_config(cfg);
-    let law = ActuatorLaw::new(cfg);
-    let motion = CubicMove {
-        start_rad: 0.0,
-        end_rad: cfg.pd.move_angle_deg.to_radians(),
-        t0_s: 0.0,
-        duration_s: cfg.pd.move_duration_s,
-    };
-    let mut ctl = JointController::new(cfg, design, motion)?;
+    let instance = 1;
+    let mut lp = Loop::new(
+        SensorStage::new(cfg),
+        EstimatorStage::new(cfg, design, instance)?,
+        ActuatorStage::new(cfg, instance),
+    );
     let hold = (cfg.experiment.hold_before_s / ts).round() as usize;
     let total = hold + (cfg.experiment.duration_s / ts).round() as usize;
     let mut trace = Trace::default();
-    let mut tare_sum = 0.0;
-    let mut tare = 0.0;
-    let mut applied = 0.0;
     let mut saturated = 0usize;
     for n in 0..=total {
         let t = (n as f64 - hold as f64) * ts;
-        let raw = plant.read();
-        let theta = scaling.joint_angle_rad(raw.encoder_counts);
-        let tau_raw = scaling.wrist_torque_nm(raw.torque_counts);
-        if n < hold {
-            tare_sum += tau_raw;
-            tare = tare_sum / (n + 1) as f64;
-        }
-        let tau = tau_raw - tare;
-        let out = ctl.step(t, [theta, tau], applied);
-        let act = law.apply(&out);
-        plant.write_dac(act.dac_code);
-        applied = act.estimator_input_v();
+        let rec = lp.run_sample(&mut rig, n as u64 + 1, t_ns(n), None);
         if t >= 0.0 {
+            let (tare, _) = lp.estimator.tare();
+            let answer = rec
+                .answer
+                .ok_or("a sample of the offline loop went unanswered")?;
             trace.t_s.push(t);
-            trace.joint_angle_rad.push(theta);
-            trace.tip_deflection_m.push(plant.tip_deflection_m());
-            trace.wrist_torque_nm.push(tau);
-            trace.voltage_v.push(act.applied_v);
-            trace.damping.push(out.mode == ControlMode::Damping);
-            saturated += usize::from(act.saturated);
+            trace.joint_angle_rad.push(rec.sample.angle_rad);
+            trace.tip_deflection_m.push(rig.plant().tip_deflection_m());
+            // The record is the sensor's reading, at full scale where it saturates; the
+            // controllers were not fed it then.
+            trace
+                .wrist_torque_nm
+                .push(scaling.wrist_torque_nm(rec.sample.torque_counts) - tare);
+            trace.voltage_v.push(answer.applied_v);
+            trace.damping.push(lp.estimator.mode() == RigMode::Damping);
+            saturated += usize::from(answer.saturated);
         }
-        plant.advance(ts);
     }
     let torque_final = tail_mean(&trace.wrist_torque_nm, 0.5 / ts);
     let torque_vib: Vec<f64> = trace

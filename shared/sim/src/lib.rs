@@ -1,9 +1,12 @@
-//! The simulated world: the truth plant (richer than any design model), the offline
-//! experiment of the paper's Section 4, and the metrics a run is judged by.
+//! The simulated world: the truth plant (richer than any design model), the simulated rig's
+//! hardware around it ([`rig::SimRig`]: the DAQ's conversions, the amplifier's watchdog), the
+//! offline experiment of the paper's Section 4, and the metrics a run is judged by.
 //!
-//! Owns the simulation and its evaluation. Must not touch IPC or processes: rig-sim moves the
-//! truth plant's inputs and outputs over iceoryx2, the experiment runs it in one process. The
-//! plant's step is allocation-free; the experiment and the metrics are not real-time.
+//! Owns the simulation and its evaluation. Must not touch IPC, processes or clocks, and must
+//! not log: rig-sim moves the simulated rig's inputs and outputs over iceoryx2 and passes it
+//! the time; the experiment runs it in one process, on the loop's own sample clock. The
+//! plant's and the rig's steps are allocation-free; the experiment and the metrics are not
+//! real-time.
 
 // `!(x > 0.0)` is how this crate says "not a positive number, NaN included": the negated
 // comparison is the point, not an accident.
@@ -12,3 +15,4 @@
 pub mod experiment;
 pub mod metrics;
 pub mod plant;
+pub mod rig;

@@ -9,7 +9,7 @@
 //!
 //! Allocation-free after [`TruthPlant::new`]: every buffer is sized there.
 
-use flexdamp_control::rig_io::{IoScaling, RawReading, RigIo};
+use flexdamp_control::rig_io::{IoScaling, RawReading};
 use flexdamp_model::config::{ConfigError, RigConfig};
 use flexdamp_model::physical::{PhysicalModel, PointMass};
 use nalgebra::{DMatrix, DVector};
@@ -261,8 +261,11 @@ impl TruthPlant {
     }
 }
 
-impl RigIo for TruthPlant {
-    fn read(&mut self) -> RawReading {
+impl TruthPlant {
+    /// The sensors converted now, as the DAQ's registers hold them: the encoder's counts and
+    /// the wrist torque with the sensor's bias, noise and quantization. Draws one noise sample,
+    /// so the number of conversions is part of a seeded run. Real-time: yes.
+    pub fn read_sensors(&mut self) -> RawReading {
         let counts = (self.pos[0] / self.scaling.rad_per_count).floor();
         let noise: f64 = StandardNormal.sample(&mut self.rng);
         let tau = self.wrist_torque_nm() + self.bias_nm + self.noise_std_nm * noise;
@@ -274,7 +277,8 @@ impl RigIo for TruthPlant {
         }
     }
 
-    fn write_dac(&mut self, code: i32) {
+    /// The DAC register, held until the next write. Real-time: yes.
+    pub fn write_dac(&mut self, code: i32) {
         self.dac_code = code.clamp(self.scaling.dac_min_code, self.scaling.dac_max_code);
     }
 }

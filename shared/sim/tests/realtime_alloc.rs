@@ -1,12 +1,13 @@
-//! The real-time path allocates nothing: one loop iteration of the rig's control — read the
-//! rig, convert to SI, controller step (estimator + PD or damping), actuator law, DAC write,
-//! and the simulated plant's advance — runs thousands of times under a counting allocator.
+//! The real-time path allocates nothing: the loop the processes run ([`Loop`]: sensor-proc's
+//! acquisition, estimator-proc's controller step, actuator-proc's acceptance, law, watchdog
+//! and DAC write) on the simulated rig (its conversions, its plant's advance, a strike) runs
+//! thousands of times under a counting allocator.
 
-use flexdamp_control::rig_io::{IoScaling, RigIo};
-use flexdamp_control::{ActuatorLaw, ControlMode, CubicMove, JointController};
+use flexdamp_control::pipeline::{ActuatorStage, CommandPath, EstimatorStage, Loop, SensorStage};
 use flexdamp_model::config::RigConfig;
+use flexdamp_msg::{sim_command, RigMode, SimCommand, SupervisorState};
 use flexdamp_sim::experiment::preset_design;
-use flexdamp_sim::plant::TruthPlant;
+use flexdamp_sim::rig::SimRig;
 use std::alloc::{GlobalAlloc, Layout, System};
 use std::cell::Cell;
 use std::sync::atomic::{AtomicUsize, Ordering};
@@ -41,49 +42,36 @@ static GLOBAL: Counting = Counting;
 // The counter is shared: the tests take turns.
 static TURN: std::sync::Mutex<()> = std::sync::Mutex::new(());
 
-/// Each process's own step: sensor-proc's conversion and validation, estimator-proc's
-/// controller step, actuator-proc's acceptance, law and watchdog — the code between the IPC
-/// calls of each loop.
+const PERIOD: u64 = 5_000_000;
+
+/// Standalone, with every tenth command lost: the actuator's deadline path runs too.
 #[test]
 fn each_process_step_allocates_nothing() {
     let _turn = TURN.lock().unwrap_or_else(|e| e.into_inner());
     ALLOCATIONS.store(0, Ordering::SeqCst);
-    use flexdamp_control::pipeline::{ActuatorStage, EstimatorStage, SensorStage};
-    use flexdamp_control::rig_io::RawReading;
     let cfg = RigConfig::paper();
     let design = preset_design(&cfg, "h2-paper").unwrap();
-    let mut sensor = SensorStage::new(&cfg);
-    let mut estimator = EstimatorStage::new(&cfg, Some(&design), 1).unwrap();
-    let mut actuator = ActuatorStage::new(&cfg, 1);
-    let mut plant = TruthPlant::new(&cfg, 0.0, 2).unwrap();
-    let period = 5_000_000u64;
+    let mut lp = Loop::new(
+        SensorStage::new(&cfg),
+        EstimatorStage::new(&cfg, Some(&design), 1).unwrap(),
+        ActuatorStage::new(&cfg, 1),
+    );
+    let mut rig = SimRig::new(&cfg, 0.0, 2, PERIOD).unwrap();
     let mut writes = 0;
     ARMED.with(|a| a.set(true));
     for n in 1..3000u64 {
-        let t = n * period;
-        let raw: RawReading = plant.read();
-        let sample = sensor.sample(raw, t, n);
-        if let Some(d) = actuator.on_sample(&sample, t + 10_000) {
-            plant.write_dac(d.dac_code);
-            writes += 1;
-        }
-        let cmd = estimator.on_sample(&sample, t + 20_000);
-        // Every tenth command is lost: the actuator's watchdog path runs too.
-        let decision = if n % 10 == 0 {
-            actuator.on_timeout(t + 20_000 + 10_000_000)
+        let path = if n % 10 == 0 {
+            CommandPath::Lost
         } else {
-            actuator.on_command(&cmd)
+            CommandPath::Delivered
         };
-        if let Some(d) = decision {
-            plant.write_dac(d.dac_code);
-            writes += 1;
-            estimator.on_status(&d.status());
-        }
-        plant.advance(0.005);
+        writes += lp
+            .run_sample_with(&mut rig, n, n * PERIOD, None, path)
+            .writes();
     }
     ARMED.with(|a| a.set(false));
     assert!(writes >= 2990, "one write per sample: {writes}");
-    assert!(actuator.safe_actions > 250);
+    assert!(lp.actuator.safe_actions > 250);
     assert_eq!(
         ALLOCATIONS.load(Ordering::SeqCst),
         0,
@@ -91,42 +79,32 @@ fn each_process_step_allocates_nothing() {
     );
 }
 
+/// The offline experiment's loop: the move, the switch to damping, a strike of the tip.
 #[test]
 fn one_loop_iteration_allocates_nothing() {
     let _turn = TURN.lock().unwrap_or_else(|e| e.into_inner());
     ALLOCATIONS.store(0, Ordering::SeqCst);
     let cfg = RigConfig::paper();
     let design = preset_design(&cfg, "h2-tuned").unwrap();
-    let mut plant = TruthPlant::new(&cfg, 0.03, 1).unwrap();
-    let scaling = IoScaling::from_config(&cfg);
-    let law = ActuatorLaw::new(&cfg);
-    let motion = CubicMove {
-        start_rad: 0.0,
-        end_rad: 0.7,
-        t0_s: 0.0,
-        duration_s: 0.3,
-    };
-    let mut ctl = JointController::new(&cfg, Some(&design), motion).unwrap();
-    let ts = 1.0 / cfg.model.sample_rate_hz;
-    let mut applied = 0.0;
+    let mut lp = Loop::new(
+        SensorStage::new(&cfg),
+        EstimatorStage::new(&cfg, Some(&design), 1).unwrap(),
+        ActuatorStage::new(&cfg, 1),
+    );
+    let mut rig = SimRig::new(&cfg, 0.03, 1, PERIOD).unwrap();
     let mut damping_steps = 0;
+    let strike = SimCommand {
+        kind: sim_command::STRIKE,
+        value: 0.5,
+        ..Default::default()
+    };
     ARMED.with(|a| a.set(true));
-    for n in 0..2000 {
-        let t = n as f64 * ts;
-        let raw = plant.read();
-        let y = [
-            scaling.joint_angle_rad(raw.encoder_counts),
-            scaling.wrist_torque_nm(raw.torque_counts),
-        ];
-        let out = ctl.step(t, y, applied);
-        let act = law.apply(&out);
-        plant.write_dac(act.dac_code);
-        applied = act.estimator_input_v();
-        damping_steps += usize::from(out.mode == ControlMode::Damping);
+    for n in 1..2000u64 {
+        let rec = lp.run_sample(&mut rig, n, n * PERIOD, None);
+        damping_steps += usize::from(rec.command.mode == 1);
         if n == 1000 {
-            plant.strike(0.5, cfg.beam.length_m);
+            let _ = rig.on_command(&strike);
         }
-        plant.advance(ts);
     }
     ARMED.with(|a| a.set(false));
     assert!(damping_steps > 1000, "the damping path ran");
@@ -143,45 +121,45 @@ fn one_loop_iteration_allocates_nothing() {
     assert_eq!(ALLOCATIONS.load(Ordering::SeqCst), 1);
 }
 
-/// The same steps under a supervisor — its state read every sample, the scheduled PD →
+/// The same loop under a supervisor — its state read every sample, the scheduled PD →
 /// DAMPING switch, SAFE_HOLD and OFF answered at once, an instance switch — and each
 /// process's heartbeat (the actuator's with its latency percentiles).
 #[test]
 fn supervised_steps_and_heartbeats_allocate_nothing() {
     let _turn = TURN.lock().unwrap_or_else(|e| e.into_inner());
     ALLOCATIONS.store(0, Ordering::SeqCst);
-    use flexdamp_control::pipeline::{ActuatorStage, EstimatorStage, SensorStage};
-    use flexdamp_msg::{process_kind, RigMode, SupervisorState};
+    use flexdamp_msg::process_kind;
     use flexdamp_runtime::health::{with_latency, HeartbeatClock};
     let cfg = RigConfig::paper();
     let design = preset_design(&cfg, "h2-tuned").unwrap();
-    let mut sensor = SensorStage::new(&cfg);
-    let mut est = EstimatorStage::supervised(&cfg, Some(&design), 1).unwrap();
-    let mut act = ActuatorStage::supervised(&cfg);
-    let mut plant = TruthPlant::new(&cfg, 0.0, 3).unwrap();
+    let mut lp = Loop::new(
+        SensorStage::new(&cfg),
+        EstimatorStage::supervised(&cfg, Some(&design), 1).unwrap(),
+        ActuatorStage::supervised(&cfg),
+    );
+    let mut rig = SimRig::new(&cfg, 0.0, 3, PERIOD).unwrap();
     let mut hist = hdrhistogram::Histogram::<u64>::new_with_bounds(1, 10_000_000_000, 3).unwrap();
     let mut beats = [
         HeartbeatClock::new(process_kind::SENSOR, 0),
         HeartbeatClock::new(process_kind::ESTIMATOR, 1),
         HeartbeatClock::new(process_kind::ACTUATOR, 0),
     ];
-    let period = 5_000_000u64;
     let mut st = SupervisorState {
         mode: RigMode::Pd as u32,
         next_mode: RigMode::Damping as u32,
-        mode_switch_ns: 340 * period,
+        mode_switch_ns: 340 * PERIOD,
         active_instance: 1,
         move_id: 1,
         move_from_rad: 0.0,
         move_to_rad: 0.7,
-        move_t0_ns: 280 * period,
+        move_t0_ns: 280 * PERIOD,
         move_duration_s: 0.3,
         ..Default::default()
     };
-    let (mut writes, mut sent, mut damping) = (0u64, 0u64, 0u64);
+    let (mut writes, mut sent, mut damping, mut off) = (0u64, 0u64, 0u64, 0u64);
     ARMED.with(|a| a.set(true));
     for n in 1..3000u64 {
-        let t = n * period;
+        let t = n * PERIOD;
         match n {
             1500 => {
                 st.mode = RigMode::SafeHold as u32;
@@ -200,26 +178,12 @@ fn supervised_steps_and_heartbeats_allocate_nothing() {
             }
             _ => {}
         }
-        est.on_state(&st);
-        act.on_state(&st);
-        let sample = sensor.sample(plant.read(), t, n);
-        for d in [act.on_sample(&sample, t), act.immediate(t)]
-            .into_iter()
-            .flatten()
-        {
-            plant.write_dac(d.dac_code);
-            writes += 1;
-        }
-        let cmd = est.on_sample(&sample, t + 20_000);
-        damping += u64::from(est.mode() == RigMode::Damping);
-        if let Some(d) = act
-            .on_command(&cmd)
-            .or_else(|| act.on_timeout(t + 10_000_000))
-        {
-            plant.write_dac(d.dac_code);
-            writes += 1;
+        let rec = lp.run_sample(&mut rig, n, t, Some(&st));
+        writes += rec.writes();
+        damping += u64::from(lp.estimator.mode() == RigMode::Damping);
+        if let Some(d) = rec.answer {
             let _ = hist.record(30_000 + n);
-            est.on_status(&d.status());
+            off += u64::from(d.source == flexdamp_msg::source::ZERO);
         }
         for b in &mut beats {
             if let Some(hb) = b.due(t) {
@@ -228,11 +192,11 @@ fn supervised_steps_and_heartbeats_allocate_nothing() {
                 std::hint::black_box(hb);
             }
         }
-        plant.advance(0.005);
     }
     ARMED.with(|a| a.set(false));
     assert!(writes >= 2990, "one write per sample: {writes}");
     assert!(damping > 1000, "the damping path ran: {damping}");
+    assert!(off >= 99, "OFF answered at once: {off}");
     assert!(sent > 200, "heartbeats sent: {sent}");
     assert_eq!(
         ALLOCATIONS.load(Ordering::SeqCst),

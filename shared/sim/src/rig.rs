@@ -1,0 +1,254 @@
+//! The simulated rig's hardware around the truth plant: the DAQ converting at an instant, the
+//! amplifier's watchdog, and what an operator can do to the rig (strike the tip, change the
+//! payload). A pure step: every method is given the time, nothing here reads a clock, touches
+//! IPC or logs. rig-sim moves its inputs and outputs over iceoryx2; in one process (the
+//! offline experiment, the bench's baseline) it is the [`RigIo`] the loop reads and writes.
+//!
+//! Time is CLOCK_MONOTONIC nanoseconds; the plant's state belongs to [`SimRig::plant_ns`],
+//! which only moves forward. A conversion asked for an instant already simulated (the process
+//! woke late; a DAQ's timer does not) is interpolated between the stored conversions around it.
+
+use crate::plant::TruthPlant;
+use flexdamp_control::rig_io::{DacTag, IoScaling, RawReading, Reading, RigIo};
+use flexdamp_model::config::{ConfigError, RigConfig};
+use flexdamp_msg::{sim_command, SimCommand, SimTruth};
+
+/// Stored conversions, at rig-sim's rate (1 kHz): 64 ms of them, longer than any wake-up
+/// delay after which a latch answer is still of use.
+const HISTORY: usize = 64;
+
+/// The simulated DAQ card, amplifier and beam.
+#[derive(Debug, Clone)]
+pub struct SimRig {
+    plant: TruthPlant,
+    /// For a payload change, which builds a new plant (not real-time).
+    cfg: RigConfig,
+    seed: u64,
+    added_mass_kg: f64,
+    zero_code: i32,
+    plant_ns: u64,
+    watchdog_ns: u64,
+    last_write_ns: u64,
+    /// The amplifier holds 0 V: its watchdog tripped, or no write has come yet.
+    watchdog_active: bool,
+    writes: u64,
+    trips: u64,
+    history: [(u64, RawReading); HISTORY],
+    history_next: usize,
+}
+
+/// What a [`SimCommand`] did.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum SimEvent {
+    Struck { impulse_n_s: f64 },
+    PayloadChanged { added_mass_kg: f64 },
+}
+
+/// Why a [`SimCommand`] was refused; the rig is unchanged.
+#[derive(Debug, thiserror::Error)]
+pub enum SimCommandError {
+    #[error("unknown sim command kind {kind}")]
+    Unknown { kind: u32 },
+    #[error("sim command kind {kind} needs a finite value, got {value}")]
+    InvalidValue { kind: u32, value: f64 },
+    #[error("refused payload change: {0}")]
+    Payload(#[from] ConfigError),
+}
+
+impl SimRig {
+    /// The rig at `now_ns` with `added_mass_kg` on the beam, its sensor noise seeded with
+    /// `seed`; the amplifier at 0 V until the first DAC write. Not real-time (allocates).
+    pub fn new(
+        cfg: &RigConfig,
+        added_mass_kg: f64,
+        seed: u64,
+        now_ns: u64,
+    ) -> Result<Self, ConfigError> {
+        Ok(SimRig {
+            plant: TruthPlant::new(cfg, added_mass_kg, seed)?,
+            cfg: cfg.clone(),
+            seed,
+            added_mass_kg,
+            zero_code: IoScaling::from_config(cfg).dac_code(0.0),
+            plant_ns: now_ns,
+            watchdog_ns: (cfg.deployment.dac_watchdog_s * 1e9) as u64,
+            last_write_ns: now_ns,
+            watchdog_active: true,
+            writes: 0,
+            trips: 0,
+            history: [(0, RawReading::default()); HISTORY],
+            history_next: 0,
+        })
+    }
+
+    /// Simulates up to `now_ns` with the DAC value held. The amplifier's watchdog is
+    /// hardware: if the DAC went unrefreshed past its timeout inside the interval (rig-sim
+    /// stalled with the others), the output fell to 0 V at the timeout, not at `now_ns`.
+    /// Real-time: yes.
+    pub fn advance_to(&mut self, now_ns: u64) {
+        if now_ns <= self.plant_ns {
+            return;
+        }
+        let trip_at = self.last_write_ns + self.watchdog_ns;
+        if !self.watchdog_active && trip_at < now_ns {
+            if trip_at > self.plant_ns {
+                self.plant.advance((trip_at - self.plant_ns) as f64 * 1e-9);
+                self.plant_ns = trip_at;
+            }
+            self.plant.write_dac(self.zero_code);
+            self.trips += 1;
+            self.watchdog_active = true;
+        }
+        self.plant.advance((now_ns - self.plant_ns) as f64 * 1e-9);
+        self.plant_ns = now_ns;
+    }
+
+    /// A latch request for `t_req_ns` handled at `now_ns`: the inputs converted at `t_req_ns`.
+    /// An instant not yet simulated, up to `now_ns`, is simulated to and converted; one
+    /// already simulated is interpolated between the stored conversions around it (the newest
+    /// if none is later; a fresh conversion if none is stored). A request beyond `now_ns` is
+    /// not simulated ahead: it gets the newest stored conversion. Real-time: yes.
+    pub fn on_latch(&mut self, t_req_ns: u64, now_ns: u64) -> RawReading {
+        if t_req_ns > self.plant_ns && t_req_ns <= now_ns {
+            self.advance_to(t_req_ns);
+            self.plant.read_sensors()
+        } else {
+            interpolate(&self.history, t_req_ns).unwrap_or_else(|| self.plant.read_sensors())
+        }
+    }
+
+    /// rig-sim's periodic conversion at `now_ns`, stored for later latch requests and
+    /// returned. Real-time: yes.
+    pub fn record_conversion(&mut self, now_ns: u64) -> RawReading {
+        self.advance_to(now_ns);
+        let raw = self.plant.read_sensors();
+        self.history[self.history_next] = (now_ns, raw);
+        self.history_next = (self.history_next + 1) % HISTORY;
+        raw
+    }
+
+    /// A DAC write arriving at `now_ns`: the plant runs to that instant with the old value,
+    /// then follows the new one; the watchdog restarts. Real-time: yes.
+    pub fn on_dac_write(&mut self, code: i32, now_ns: u64) {
+        self.advance_to(now_ns);
+        self.plant.write_dac(code);
+        self.writes += 1;
+        self.last_write_ns = now_ns.max(self.plant_ns);
+        self.watchdog_active = false;
+    }
+
+    /// A strike (real-time: yes) or a payload change (not real-time: builds a new plant,
+    /// which continues from this one's state). Anything else is refused and changes nothing.
+    pub fn on_command(&mut self, c: &SimCommand) -> Result<SimEvent, SimCommandError> {
+        match c.kind {
+            sim_command::STRIKE if c.value.is_finite() => {
+                self.plant.strike(c.value, self.cfg.beam.length_m);
+                Ok(SimEvent::Struck {
+                    impulse_n_s: c.value,
+                })
+            }
+            sim_command::STRIKE => Err(SimCommandError::InvalidValue {
+                kind: c.kind,
+                value: c.value,
+            }),
+            sim_command::ADDED_MASS => {
+                let mut p = TruthPlant::new(&self.cfg, c.value, self.seed)?;
+                p.take_state_from(&self.plant);
+                self.plant = p;
+                self.added_mass_kg = c.value;
+                Ok(SimEvent::PayloadChanged {
+                    added_mass_kg: c.value,
+                })
+            }
+            kind => Err(SimCommandError::Unknown { kind }),
+        }
+    }
+
+    /// What the simulation knows and no sensor shows, at `now_ns` (the plant's state is at
+    /// [`SimRig::plant_ns`]). Real-time: yes.
+    pub fn truth(&self, now_ns: u64) -> SimTruth {
+        SimTruth {
+            t_ns: now_ns,
+            sim_time_s: self.plant.time_s(),
+            angle_rad: self.plant.joint_angle_rad(),
+            tip_deflection_m: self.plant.tip_deflection_m(),
+            dac_v: self.plant.dac_voltage_v(),
+            dac_writes: self.writes,
+            watchdog_trips: self.trips,
+            watchdog_active: u32::from(self.watchdog_active),
+            _reserved: 0,
+        }
+    }
+
+    /// The instant the plant's state belongs to (ns).
+    pub fn plant_ns(&self) -> u64 {
+        self.plant_ns
+    }
+
+    pub fn plant(&self) -> &TruthPlant {
+        &self.plant
+    }
+
+    pub fn added_mass_kg(&self) -> f64 {
+        self.added_mass_kg
+    }
+
+    pub fn dac_writes(&self) -> u64 {
+        self.writes
+    }
+
+    pub fn watchdog_trips(&self) -> u64 {
+        self.trips
+    }
+
+    pub fn watchdog_active(&self) -> bool {
+        self.watchdog_active
+    }
+}
+
+/// In one process the rig's clock is the loop's: reading at an instant simulates up to it, and
+/// a DAC write takes effect at the newest instant simulated — the loop's, with no latency.
+impl RigIo for SimRig {
+    fn read_at(&mut self, t_convert_ns: u64) -> Reading {
+        let now = t_convert_ns.max(self.plant_ns);
+        Reading {
+            raw: self.on_latch(t_convert_ns, now),
+            t_converted_ns: t_convert_ns,
+            fresh: true,
+        }
+    }
+
+    fn write_dac(&mut self, code: i32, _tag: DacTag) {
+        self.on_dac_write(code, self.plant_ns);
+    }
+}
+
+/// The inputs at `t` from the stored conversions that bracket it, linearly interpolated
+/// (encoder and torque counts both vary smoothly between two steps of the simulation).
+fn interpolate(history: &[(u64, RawReading)], t: u64) -> Option<RawReading> {
+    let before = history
+        .iter()
+        .filter(|(ti, _)| *ti > 0 && *ti <= t)
+        .max_by_key(|(ti, _)| *ti)?;
+    let after = history
+        .iter()
+        .filter(|(ti, _)| *ti >= t)
+        .min_by_key(|(ti, _)| *ti);
+    let Some(after) = after else {
+        return Some(before.1);
+    };
+    if after.0 == before.0 {
+        return Some(before.1);
+    }
+    let w = (t - before.0) as f64 / (after.0 - before.0) as f64;
+    let lerp = |a: f64, b: f64| a + w * (b - a);
+    Some(RawReading {
+        encoder_counts: lerp(
+            before.1.encoder_counts as f64,
+            after.1.encoder_counts as f64,
+        )
+        .round() as i64,
+        torque_counts: lerp(before.1.torque_counts as f64, after.1.torque_counts as f64).round()
+            as i32,
+    })
+}
