@@ -39,7 +39,10 @@ pub fn live_run(rec: &Recording, controller: &str, added_mass_g: f64) -> Result<
     }
     let mut damping: BTreeMap<u64, bool> = BTreeMap::new();
     for m in rec.topic(topics::COMMAND) {
-        damping.insert(int(&m.value, "seq"), int(&m.value, "mode") == 1);
+        damping.insert(
+            int(&m.value, "seq"),
+            int(&m.value, "law") == flexdamp_msg::ControlLaw::Damping as u64,
+        );
     }
     let mut trace = Trace::default();
     let mut k = 0usize;

@@ -10,6 +10,10 @@
 //! stalled supervisor delays a restart, never a sample.
 
 use crate::deploy::{resolve, Deployment, ProcessSpec};
+use crate::sup::operator::{
+    active_ready_for_swap, check_impulse, kill_target, no_swap_in_progress, swap_installs_damping,
+    KillCandidate,
+};
 use crate::sup::procs::{ControllerChoice, Failure, Proc, ProcState, ProcTable};
 use crate::sup::schedule::{Action, ExperimentPlan, ProcessView, Schedule};
 use crate::sup::swap::{Criteria, Retiring, Swap, SwapFailure, SwapStep, RETIRE_AFTER_SAMPLES};
@@ -414,7 +418,8 @@ impl Supervisor {
             if let (Some(prev), Ok(ProcessKind::Sensor)) =
                 (before, ProcessKind::try_from(h.process))
             {
-                self.sensor_rate_hz = loop_rate_ema(self.sensor_rate_hz, &prev, &h);
+                self.sensor_rate_hz =
+                    crate::sup::health::loop_rate_ema(self.sensor_rate_hz, &prev, &h);
             }
             self.table.on_heartbeat(&h, now);
         }
@@ -587,9 +592,7 @@ impl Supervisor {
     fn swap_controller(&self, c: &ControllerRef) -> Result<ControllerChoice, String> {
         let (args, design) = match c {
             ControllerRef::Preset(name) => {
-                if name == "pd" {
-                    return Err("a swap installs a damping controller; pd has none".into());
-                }
+                swap_installs_damping(c)?;
                 let d = flexdamp_sim::experiment::preset_design(&self.cfg, name)
                     .map_err(|e| format!("preset {name:?}: {e}"))?;
                 (vec!["--controller".to_string(), name.to_string()], d)
@@ -611,11 +614,9 @@ impl Supervisor {
 
     fn start_swap(&mut self, c: &ControllerRef) -> Reply {
         let refuse = |reason: String| Reply::Refused { reason };
-        if let Some(sw) = &self.swap {
-            return refuse(format!(
-                "swap {} is in progress (to instance {})",
-                sw.id, sw.new_instance
-            ));
+        if let Err(why) = no_swap_in_progress(self.swap.as_ref().map(|sw| (sw.id, sw.new_instance)))
+        {
+            return refuse(why);
         }
         let choice = match self.swap_controller(c) {
             Ok(v) => v,
@@ -625,10 +626,12 @@ impl Supervisor {
             }
         };
         let old = self.schedule.active_instance();
-        if !self.table.ready(old) || self.schedule.pending_instance().is_some() {
-            return refuse(format!(
-                "the active instance {old} is not running and ready"
-            ));
+        if let Err(why) = active_ready_for_swap(
+            old,
+            self.table.ready(old),
+            self.schedule.pending_instance().is_some(),
+        ) {
+            return refuse(why);
         }
         let Some((spec, config_path)) = self
             .table
@@ -816,23 +819,14 @@ impl Supervisor {
     }
 
     fn kill(&mut self, target: &ProcessTarget) -> Reply {
-        // estimator-proc alone = the active instance.
-        let instance = match (target.name.as_str(), target.instance) {
-            (_, Some(n)) => Some(n),
-            ("estimator-proc", None) => Some(self.schedule.active_instance()),
-            _ => None,
-        };
-        let Some(i) = self.table.rows.iter().rposition(|p| {
-            p.name() == target.name && p.child.is_some() && instance.is_none_or(|n| p.instance == n)
-        }) else {
-            let names: Vec<_> = ProcessKind::LAUNCH_ORDER.iter().map(|k| k.name()).collect();
-            return Reply::Refused {
-                reason: format!(
-                    "no running process {:?}: expected one of {}",
-                    target.to_string(),
-                    names.join(", ")
-                ),
-            };
+        let rows = self.table.rows.iter().map(|p| KillCandidate {
+            name: p.name(),
+            instance: p.instance,
+            running: p.child.is_some(),
+        });
+        let i = match kill_target(target, rows, self.schedule.active_instance()) {
+            Ok(i) => i,
+            Err(reason) => return Reply::Refused { reason },
         };
         let pid = self.table.rows[i].pid;
         self.event(
@@ -865,12 +859,10 @@ impl Supervisor {
                 }))
             }
             Request::Impulse { impulse_ns } => {
-                let v = *impulse_ns;
-                if !(v.is_finite() && v.abs() <= 1.0) {
-                    return Reply::Refused {
-                        reason: format!("impulse {v} N·s: expected within ±1 N·s"),
-                    };
-                }
+                let v = match check_impulse(*impulse_ns) {
+                    Ok(v) => v,
+                    Err(reason) => return Reply::Refused { reason },
+                };
                 let sent = self.ipc().sim_pub.send_copy(SimCommand {
                     kind: flexdamp_msg::sim_command::STRIKE,
                     _reserved: 0,
@@ -1053,19 +1045,6 @@ impl Supervisor {
 
     pub fn deployment(&self) -> &Deployment {
         &self.dep
-    }
-}
-
-/// The loop rate from two heartbeats of sensor-proc, smoothed (EMA, Hz).
-fn loop_rate_ema(ema: f64, prev: &Heartbeat, h: &Heartbeat) -> f64 {
-    if prev.t_ns == 0 || h.t_ns <= prev.t_ns {
-        return ema;
-    }
-    let rate = h.loops.saturating_sub(prev.loops) as f64 / ((h.t_ns - prev.t_ns) as f64 * 1e-9);
-    if ema == 0.0 {
-        rate
-    } else {
-        0.8 * ema + 0.2 * rate
     }
 }
 

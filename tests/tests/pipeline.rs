@@ -84,7 +84,11 @@ fn start_all(dep: &mut TestDeployment, controller: &str) {
 
 /// Settling of the tip from the move's start (the first damping command minus the move time).
 fn pipeline_settling(dep: &TestDeployment, obs: &Observed) -> Option<f64> {
-    let switch = obs.commands.iter().find(|c| c.mode == 1)?.t_sample_ns;
+    let switch = obs
+        .commands
+        .iter()
+        .find(|c| c.law == flexdamp_msg::ControlLaw::Damping as u32)?
+        .t_sample_ns;
     let t0 = switch.saturating_sub((dep.cfg.pd.move_duration_s * 1e9) as u64);
     let (t, s): (Vec<f64>, Vec<f64>) = obs
         .truth
@@ -217,7 +221,9 @@ fn sigkill_of_the_estimator_puts_the_actuator_into_safe_hold() {
         // SIGKILL during damping, 1.5 s after the damping controller took over.
         if kill_seq.is_none() {
             if let (Some(first), Some(last)) = (
-                obs.commands.iter().find(|c| c.mode == 1),
+                obs.commands
+                    .iter()
+                    .find(|c| c.law == flexdamp_msg::ControlLaw::Damping as u32),
                 obs.samples.last(),
             ) {
                 if last.t_sample_ns > first.t_sample_ns + 1_500_000_000 {

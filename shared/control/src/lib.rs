@@ -260,22 +260,14 @@ impl DampingController {
     }
 }
 
-/// What a loop runs now.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
-#[serde(rename_all = "lowercase")]
-pub enum ControlMode {
-    /// PD joint control on the move's reference (or holding its end).
-    Pd,
-    /// The damping controller.
-    Damping,
-}
+pub use flexdamp_msg::ControlLaw;
 
 /// One sample's output of [`JointController::step`].
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct ControlOutput {
     /// Requested voltage, before friction compensation and saturation.
     pub u_request_v: f64,
-    pub mode: ControlMode,
+    pub law: ControlLaw,
     /// Estimated joint speed (rad/s), for the actuator's friction compensation.
     pub estimated_speed_rad_s: f64,
 }
@@ -295,7 +287,7 @@ pub struct JointController {
     pd_periods: u32,
     /// Switch to damping by itself when the move ends.
     pub auto_damping: bool,
-    mode: ControlMode,
+    law: ControlLaw,
     started: bool,
 }
 
@@ -324,7 +316,7 @@ impl JointController {
             watchdog_periods: ((cfg.deployment.dac_watchdog_s / ts_s).ceil() as u32).max(1),
             pd_periods: 0,
             auto_damping: design.is_some(),
-            mode: ControlMode::Pd,
+            law: ControlLaw::Pd,
             started: false,
         })
     }
@@ -344,16 +336,16 @@ impl JointController {
         self.motion = motion;
     }
 
-    pub fn mode(&self) -> ControlMode {
-        self.mode
+    pub fn law(&self) -> ControlLaw {
+        self.law
     }
 
-    /// Requests a mode; damping without a design stays PD. Real-time: yes.
-    pub fn set_mode(&mut self, mode: ControlMode) {
-        self.mode = if self.damping.is_some() {
-            mode
+    /// Requests a law; damping without a design stays PD. Real-time: yes.
+    pub fn set_law(&mut self, law: ControlLaw) {
+        self.law = if self.damping.is_some() {
+            law
         } else {
-            ControlMode::Pd
+            ControlLaw::Pd
         };
     }
 
@@ -431,8 +423,8 @@ impl JointController {
                 None => d.predict(held(periods)),
             }
         }
-        if self.auto_damping && self.mode == ControlMode::Pd && self.motion.finished(t_s) {
-            self.set_mode(ControlMode::Damping);
+        if self.auto_damping && self.law == ControlLaw::Pd && self.motion.finished(t_s) {
+            self.set_law(ControlLaw::Damping);
         }
         let reference = self.motion.reference(t_s);
         self.pd_periods = self.pd_periods.saturating_add(periods.clamp(1, 100));
@@ -444,15 +436,15 @@ impl JointController {
             }
             None => self.pd.hold(reference),
         };
-        match (self.mode, self.damping.as_ref()) {
-            (ControlMode::Damping, Some(d)) => ControlOutput {
+        match (self.law, self.damping.as_ref()) {
+            (ControlLaw::Damping, Some(d)) => ControlOutput {
                 u_request_v: d.command(),
-                mode: ControlMode::Damping,
+                law: ControlLaw::Damping,
                 estimated_speed_rad_s: d.estimated_joint_speed(),
             },
             _ => ControlOutput {
                 u_request_v: u_pd,
-                mode: ControlMode::Pd,
+                law: ControlLaw::Pd,
                 estimated_speed_rad_s: self
                     .damping
                     .as_ref()
@@ -523,8 +515,7 @@ impl ActuatorLaw {
             0.0
         };
         let mut compensation_v = 0.0;
-        if out.mode == ControlMode::Damping && out.estimated_speed_rad_s.abs() > self.deadband_rad_s
-        {
+        if out.law == ControlLaw::Damping && out.estimated_speed_rad_s.abs() > self.deadband_rad_s {
             compensation_v = self.friction_compensation_v * out.estimated_speed_rad_s.signum();
             u += compensation_v;
         }

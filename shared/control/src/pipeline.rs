@@ -6,7 +6,7 @@
 
 use crate::rig_io::{DacTag, IoScaling, RawReading, RigIo};
 use crate::{
-    estimator_input_v, Actuation, ActuatorLaw, ControlMode, ControlOutput, ControllerError,
+    estimator_input_v, Actuation, ActuatorLaw, ControlLaw, ControlOutput, ControllerError,
     CubicMove, JointController,
 };
 use flexdamp_model::config::RigConfig;
@@ -346,10 +346,10 @@ impl EstimatorStage {
             self.mode = self
                 .state
                 .map_or(RigMode::Off, |st| st.mode_at(s.t_sample_ns));
-            self.ctl.set_mode(if self.mode == RigMode::Damping {
-                ControlMode::Damping
+            self.ctl.set_law(if self.mode == RigMode::Damping {
+                ControlLaw::Damping
             } else {
-                ControlMode::Pd
+                ControlLaw::Pd
             });
             let moving = self
                 .state
@@ -405,9 +405,9 @@ impl EstimatorStage {
             out.u_request_v += self.bumpless_offset;
         }
         if !self.supervised {
-            self.mode = match out.mode {
-                ControlMode::Pd => RigMode::Pd,
-                ControlMode::Damping => RigMode::Damping,
+            self.mode = match out.law {
+                ControlLaw::Pd => RigMode::Pd,
+                ControlLaw::Damping => RigMode::Damping,
             };
         }
         self.predicted_input_v = self.law.apply(&out).estimator_input_v();
@@ -427,7 +427,7 @@ impl EstimatorStage {
             estimated_speed_rad_s: out.estimated_speed_rad_s,
             setpoint_rad: self.setpoint_rad,
             innovation,
-            mode: u32::from(out.mode == ControlMode::Damping),
+            law: out.law as u32,
             _reserved: 0,
         }
     }
@@ -649,11 +649,7 @@ impl ActuatorStage {
         self.hold_target = None;
         let out = ControlOutput {
             u_request_v: c.u_request_v,
-            mode: if c.mode == 1 {
-                ControlMode::Damping
-            } else {
-                ControlMode::Pd
-            },
+            law: ControlLaw::from_wire(c.law),
             estimated_speed_rad_s: if c.estimated_speed_rad_s.is_finite() {
                 c.estimated_speed_rad_s
             } else {
@@ -711,7 +707,7 @@ impl ActuatorStage {
         let target = *self.hold_target.get_or_insert(angle);
         let out = ControlOutput {
             u_request_v: self.kp * (target - angle) - self.kd * self.speed,
-            mode: ControlMode::Pd,
+            law: ControlLaw::Pd,
             estimated_speed_rad_s: 0.0,
         };
         let a = self.law.apply(&out);

@@ -57,10 +57,49 @@ pub mod source {
     pub const ZERO: u32 = 2;
 }
 
+/// The control law a loop runs: what estimator-proc computed a command with. Not the rig's
+/// [`RigMode`]: in every mode that applies commands, the law is PD during a move and damping
+/// after it.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "lowercase")]
+#[repr(u32)]
+pub enum ControlLaw {
+    /// PD joint control on the move's reference (or holding its end).
+    Pd = 0,
+    /// The damping controller.
+    Damping = 1,
+}
+
+impl ControlLaw {
+    /// The law of a wire value; an unknown one is PD (the joint controller alone, which
+    /// needs no design). Real-time: yes.
+    pub fn from_wire(v: u32) -> ControlLaw {
+        ControlLaw::try_from(v).unwrap_or(ControlLaw::Pd)
+    }
+
+    pub fn name(self) -> &'static str {
+        match self {
+            ControlLaw::Pd => "pd",
+            ControlLaw::Damping => "damping",
+        }
+    }
+}
+
+impl TryFrom<u32> for ControlLaw {
+    type Error = u32;
+    fn try_from(v: u32) -> Result<Self, u32> {
+        match v {
+            0 => Ok(ControlLaw::Pd),
+            1 => Ok(ControlLaw::Damping),
+            other => Err(other),
+        }
+    }
+}
+
 /// A controller's command for one sample, published by estimator-proc.
 #[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend, serde::Serialize)]
 #[repr(C)]
-#[type_name("rig_ControlCommand_v1")]
+#[type_name("rig_ControlCommand_v2")]
 pub struct ControlCommand {
     /// Which estimator-proc instance computed it; actuator-proc applies only the active one's.
     pub instance_id: u64,
@@ -77,8 +116,8 @@ pub struct ControlCommand {
     pub setpoint_rad: f64,
     /// Norm of the estimator's innovation, for readiness checks.
     pub innovation: f64,
-    /// 0 = PD, 1 = damping.
-    pub mode: u32,
+    /// [`ControlLaw`] as u32.
+    pub law: u32,
     pub _reserved: u32,
 }
 

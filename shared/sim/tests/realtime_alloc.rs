@@ -101,7 +101,7 @@ fn one_loop_iteration_allocates_nothing() {
     ARMED.with(|a| a.set(true));
     for n in 1..2000u64 {
         let rec = lp.run_sample(&mut rig, n, n * PERIOD, None);
-        damping_steps += usize::from(rec.command.mode == 1);
+        damping_steps += usize::from(rec.command.law == flexdamp_msg::ControlLaw::Damping as u32);
         if n == 1000 {
             let _ = rig.on_command(&strike);
         }

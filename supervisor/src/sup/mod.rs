@@ -1,9 +1,12 @@
 //! The supervisor's decisions, one job per module, each a pure machine unit-tested without
-//! processes: the process table and its restart policy ([`procs`]), the schedule of modes,
-//! moves, re-homing and takeover ([`schedule`]), the swap's phases and readiness judge
-//! ([`swap`]), the shutdown order ([`shutdown`]). `up.rs` is the thin shell that receives,
+//! processes: the process table and its restart policy ([`procs`]), heartbeats and hang
+//! detection ([`health`]), the schedule of modes, moves, re-homing and takeover
+//! ([`schedule`]), the swap's phases and readiness judge ([`swap`]), the operator's requests
+//! ([`operator`]), the shutdown order ([`shutdown`]). `up.rs` is the thin shell that receives,
 //! asks them, and performs what they decide (spawn, kill, publish).
 
+pub mod health;
+pub mod operator;
 pub mod procs;
 pub mod schedule;
 pub mod shutdown;

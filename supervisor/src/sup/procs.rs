@@ -1,6 +1,6 @@
 //! The process table: one row per process incarnation the supervisor started (estimator-proc
 //! may have two, the active one and a swap's shadow), what it knows of each from its
-//! heartbeats, and the restart policy (exponential backoff up to `max_restarts`, or never).
+//! heartbeats ([`crate::sup::health`]), and the restart policy (exponential backoff up to `max_restarts`, or never).
 //! The policy decisions are pure functions of the row, the spec and the time; spawning is
 //! [`flexdamp_runtime::launch::Launch`], the one launcher.
 
@@ -140,20 +140,6 @@ impl Proc {
         matches!(self.state, ProcState::Backoff(at) if now_ns >= at)
     }
 
-    /// Pure: how long it has been silent (ms) if past its deadline: `start_timeout_ns` for
-    /// its first heartbeat, `timeout_ns` between two.
-    pub fn silent_ms(&self, now_ns: u64, timeout_ns: u64, start_timeout_ns: u64) -> Option<u64> {
-        if self.state != ProcState::Running || self.child.is_none() {
-            return None;
-        }
-        let silent = if self.last_beat_ns == 0 {
-            now_ns.saturating_sub(self.started_ns) > start_timeout_ns
-        } else {
-            now_ns.saturating_sub(self.last_beat_ns) > timeout_ns
-        };
-        silent.then(|| now_ns.saturating_sub(self.last_beat_ns.max(self.started_ns)) / 1_000_000)
-    }
-
     pub fn status(&self, now_ns: u64) -> ProcessStatus {
         ProcessStatus {
             name: self.name().to_string(),
@@ -196,27 +182,6 @@ impl ProcTable {
             .find(|p| p.kind == kind)
             .map(|p| p.last_hb)
             .unwrap_or_default()
-    }
-
-    /// A heartbeat received at `now_ns`, credited to the running row of its pid.
-    pub fn on_heartbeat(&mut self, h: &Heartbeat, now_ns: u64) -> Option<&mut Proc> {
-        let p = self
-            .rows
-            .iter_mut()
-            .find(|p| u64::from(p.pid) == h.pid && p.state == ProcState::Running)?;
-        p.last_beat_ns = now_ns;
-        p.last_hb = *h;
-        Some(p)
-    }
-
-    /// The supervisor itself was descheduled: the heartbeats it missed say nothing, so every
-    /// process that has beaten counts as having beaten now.
-    pub fn forgive_stall(&mut self, now_ns: u64) {
-        for p in &mut self.rows {
-            if p.last_beat_ns > 0 {
-                p.last_beat_ns = now_ns;
-            }
-        }
     }
 
     /// Whether every process but the loop clock has beaten: the loop clock may start.
@@ -264,12 +229,12 @@ impl ProcessView for ProcTable {
 }
 
 #[cfg(test)]
-mod tests {
+pub(crate) mod tests {
     use super::*;
 
     const S: u64 = 1_000_000_000;
 
-    fn spec(restart: Restart, max_restarts: u32) -> ProcessSpec {
+    pub(crate) fn spec(restart: Restart, max_restarts: u32) -> ProcessSpec {
         ProcessSpec {
             binary: "x".into(),
             config: String::new(),
@@ -283,7 +248,7 @@ mod tests {
         }
     }
 
-    fn row(kind: ProcessKind, restart: Restart, max: u32) -> Proc {
+    pub(crate) fn row(kind: ProcessKind, restart: Restart, max: u32) -> Proc {
         Proc::new(
             kind,
             spec(restart, max),
@@ -327,34 +292,6 @@ mod tests {
         p.state = ProcState::Backoff(7 * S);
         assert!(!p.restart_due(7 * S - 1));
         assert!(p.restart_due(7 * S));
-    }
-
-    #[test]
-    fn silence_is_judged_against_the_start_deadline_then_the_heartbeat_deadline() {
-        let mut p = row(ProcessKind::Estimator, Restart::Always, 3);
-        // Not running (no child): never hung.
-        assert_eq!(p.silent_ms(100 * S, S, 5 * S), None);
-        p.state = ProcState::Running;
-        p.child = Some(
-            std::process::Command::new("true")
-                .spawn()
-                .expect("true(1) starts"),
-        );
-        p.started_ns = 10 * S;
-        assert_eq!(p.silent_ms(14 * S, S, 5 * S), None);
-        assert_eq!(p.silent_ms(16 * S, S, 5 * S), Some(6_000));
-        p.last_beat_ns = 16 * S;
-        assert_eq!(p.silent_ms(16 * S + S / 2, S, 5 * S), None);
-        assert_eq!(p.silent_ms(17 * S + 1, S, 5 * S), Some(1_000));
-        let mut t = ProcTable {
-            rows: vec![p],
-            ready_samples: 10,
-        };
-        t.forgive_stall(30 * S);
-        assert_eq!(t.rows[0].silent_ms(30 * S + S / 2, S, 5 * S), None);
-        if let Some(mut c) = t.rows[0].child.take() {
-            let _ = c.wait();
-        }
     }
 
     #[test]

@@ -14,7 +14,7 @@
 //! it. A failure of either instance mid-swap is judged by [`Swap::on_failure`].
 
 use flexdamp_msg::operator::{SwapPhase, SwapRecord, SwapStatus};
-use flexdamp_msg::ControlCommand;
+use flexdamp_msg::{ControlCommand, ControlLaw};
 use std::collections::BTreeMap;
 
 /// Samples between the newest sample and the switch: far enough ahead that the state reaches
@@ -215,10 +215,11 @@ fn judge(old: &ControlCommand, new: &ControlCommand, k: &Criteria) -> Result<(),
     if !(new.u_request_v.is_finite() && new.innovation.is_finite()) {
         return Err("the new instance's command or innovation is not finite".into());
     }
-    if new.mode != old.mode {
+    if new.law != old.law {
         return Err(format!(
-            "the new instance runs mode {} where the active one runs {}",
-            new.mode, old.mode
+            "the new instance runs {} where the active one runs {}",
+            ControlLaw::from_wire(new.law).name(),
+            ControlLaw::from_wire(old.law).name()
         ));
     }
     if (new.setpoint_rad - old.setpoint_rad).abs() > 1e-9 {

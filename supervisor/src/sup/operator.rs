@@ -1,0 +1,165 @@
+//! The operator's requests, judged: what is refused and why, before anything is done. Pure:
+//! the shell (`up.rs`) hands in what it knows and performs what is allowed.
+
+use flexdamp_msg::operator::{ControllerRef, ProcessTarget};
+use flexdamp_msg::ProcessKind;
+
+/// The largest strike `rig impulse` gives the simulated tip (N·s).
+pub const MAX_IMPULSE_NS: f64 = 1.0;
+
+/// A strike of `v` N·s, or why not.
+pub fn check_impulse(v: f64) -> Result<f64, String> {
+    if v.is_finite() && v.abs() <= MAX_IMPULSE_NS {
+        Ok(v)
+    } else {
+        Err(format!(
+            "impulse {v} N·s: expected within ±{MAX_IMPULSE_NS} N·s"
+        ))
+    }
+}
+
+/// One row of the process table as `rig kill` sees it.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct KillCandidate<'a> {
+    pub name: &'a str,
+    pub instance: u64,
+    /// Has a live child.
+    pub running: bool,
+}
+
+/// The row `rig kill` targets: the newest running row of that name; estimator-proc alone
+/// means the active instance, `estimator-proc#N` instance N.
+pub fn kill_target<'a>(
+    target: &ProcessTarget,
+    rows: impl DoubleEndedIterator<Item = KillCandidate<'a>> + ExactSizeIterator,
+    active_instance: u64,
+) -> Result<usize, String> {
+    let instance = match (target.name.as_str(), target.instance) {
+        (_, Some(n)) => Some(n),
+        ("estimator-proc", None) => Some(active_instance),
+        _ => None,
+    };
+    let n = rows.len();
+    rows.rev()
+        .position(|r| {
+            r.name == target.name && r.running && instance.is_none_or(|i| r.instance == i)
+        })
+        .map(|from_end| n - 1 - from_end)
+        .ok_or_else(|| {
+            let names: Vec<_> = ProcessKind::LAUNCH_ORDER.iter().map(|k| k.name()).collect();
+            format!(
+                "no running process {:?}: expected one of {}",
+                target.to_string(),
+                names.join(", ")
+            )
+        })
+}
+
+/// A swap is refused while another is in progress (`(id, to_instance)`).
+pub fn no_swap_in_progress(in_progress: Option<(u64, u64)>) -> Result<(), String> {
+    match in_progress {
+        Some((id, to)) => Err(format!("swap {id} is in progress (to instance {to})")),
+        None => Ok(()),
+    }
+}
+
+/// A swap replaces a damping controller with another: pd has none to install.
+pub fn swap_installs_damping(controller: &ControllerRef) -> Result<(), String> {
+    match controller {
+        ControllerRef::Preset(n) if n == "pd" => {
+            Err("a swap installs a damping controller; pd has none".into())
+        }
+        _ => Ok(()),
+    }
+}
+
+/// A swap starts only from a running, ready active instance, with no takeover pending.
+pub fn active_ready_for_swap(
+    active_instance: u64,
+    active_ready: bool,
+    takeover_pending: bool,
+) -> Result<(), String> {
+    if active_ready && !takeover_pending {
+        Ok(())
+    } else {
+        Err(format!(
+            "the active instance {active_instance} is not running and ready"
+        ))
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn rows() -> Vec<KillCandidate<'static>> {
+        vec![
+            KillCandidate {
+                name: "rig-sim",
+                instance: 0,
+                running: true,
+            },
+            KillCandidate {
+                name: "estimator-proc",
+                instance: 7,
+                running: true,
+            },
+            KillCandidate {
+                name: "estimator-proc",
+                instance: 8,
+                running: true,
+            },
+            KillCandidate {
+                name: "sensor-proc",
+                instance: 0,
+                running: false,
+            },
+        ]
+    }
+
+    #[test]
+    fn kill_targets_the_active_estimator_a_named_instance_or_refuses() {
+        let t = |s: &str| ProcessTarget::parse(s).unwrap();
+        let r = rows();
+        assert_eq!(
+            kill_target(&t("estimator-proc"), r.iter().copied(), 7),
+            Ok(1)
+        );
+        assert_eq!(
+            kill_target(&t("estimator-proc#8"), r.iter().copied(), 7),
+            Ok(2)
+        );
+        assert_eq!(kill_target(&t("rig-sim"), r.iter().copied(), 7), Ok(0));
+        for bad in ["sensor-proc", "estimator-proc#9", "rocket"] {
+            let e = kill_target(&t(bad), r.iter().copied(), 7).unwrap_err();
+            assert!(e.contains("expected one of recorder, rig-sim"), "{e}");
+        }
+    }
+
+    #[test]
+    fn impulses_beyond_the_limit_or_not_finite_are_refused() {
+        assert_eq!(check_impulse(0.05), Ok(0.05));
+        assert_eq!(check_impulse(-1.0), Ok(-1.0));
+        for v in [1.01, f64::NAN, f64::INFINITY] {
+            assert!(check_impulse(v).unwrap_err().contains("±1 N·s"));
+        }
+    }
+
+    #[test]
+    fn a_swap_starts_only_from_a_ready_rig_with_none_in_progress() {
+        assert!(no_swap_in_progress(None).is_ok());
+        assert!(no_swap_in_progress(Some((3, 9)))
+            .unwrap_err()
+            .contains("swap 3 is in progress (to instance 9)"));
+        assert!(swap_installs_damping(&ControllerRef::Preset("h2-tuned".into())).is_ok());
+        assert!(swap_installs_damping(&ControllerRef::Design("/x.bin".into())).is_ok());
+        assert!(swap_installs_damping(&ControllerRef::Preset("pd".into()))
+            .unwrap_err()
+            .contains("pd has none"));
+        assert!(active_ready_for_swap(1, true, false).is_ok());
+        assert!(active_ready_for_swap(1, false, false)
+            .unwrap_err()
+            .contains("instance 1 is not running and ready"));
+        assert!(active_ready_for_swap(1, true, true).is_err());
+    }
+}
