@@ -221,7 +221,7 @@ fn histogram() -> Result<hdrhistogram::Histogram<u64>> {
 pub fn latency(rate_hz: f64, seconds: f64, as_json: bool) -> Result<()> {
     use flexdamp_control::pipeline::{ActuatorStage, EstimatorStage, Loop, SensorStage};
     use flexdamp_msg::{source, ActuatorStatus, SensorSample};
-    use flexdamp_runtime::ipc::{names, pubsub, Deployment};
+    use flexdamp_runtime::ipc::{names, pubsub, Domain};
     let mut cfg = flexdamp_model::config::RigConfig::paper();
     cfg.model.sample_rate_hz = rate_hz;
     cfg.deployment.command_deadline_s = 1.5 / rate_hz;
@@ -261,7 +261,7 @@ pub fn latency(rate_hz: f64, seconds: f64, as_json: bool) -> Result<()> {
 
     // (a) The pipeline: four processes over iceoryx2.
     let mut launched = crate::launch::Launched::start(cfg.clone(), "h2-tuned", &dir)?;
-    let dep = Deployment::new(&cfg.deployment)?;
+    let dep = Domain::new(&cfg.deployment)?;
     let node = dep.node("bench-observer")?;
     let status = pubsub::<ActuatorStatus>(&node, names::ACTUATOR)?
         .subscriber_builder()

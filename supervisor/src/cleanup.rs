@@ -22,7 +22,7 @@ fn walk(dir: &Path, prefix: &str, out: &mut Vec<String>) {
 }
 
 /// The files of the deployment still present; empty folders of its root path are removed.
-pub fn remove_and_list(d: &flexdamp_runtime::ipc::Deployment) -> Vec<String> {
+pub fn remove_and_list(d: &flexdamp_runtime::ipc::Domain) -> Vec<String> {
     leftovers(&d.prefix, Path::new(&d.root_path))
 }
 

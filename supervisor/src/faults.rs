@@ -85,7 +85,7 @@ struct Seen {
 }
 
 impl Observer {
-    fn new(d: &flexdamp_runtime::ipc::Deployment) -> Result<Self> {
+    fn new(d: &flexdamp_runtime::ipc::Domain) -> Result<Self> {
         let node = d.node(&format!("faults-{}", std::process::id()))?;
         Ok(Observer {
             truth: subscriber_with_buffer::<SimTruth>(&node, names::SIM_TRUTH, RECORDER_BUFFER)?,
@@ -440,7 +440,7 @@ pub fn campaign(trials: usize, seed: u64, json: bool) -> Result<()> {
         scratch.cfg.clone(),
         scratch.cfg.deployment.prefix.clone(),
     );
-    let ipc = flexdamp_runtime::ipc::Deployment::new(&cfg.deployment)?;
+    let ipc = flexdamp_runtime::ipc::Domain::new(&cfg.deployment)?;
     let mut c = Campaign {
         scratch,
         child: None,

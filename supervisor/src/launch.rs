@@ -84,7 +84,7 @@ impl Launched {
         }
         self.children.clear();
         if let Ok(cfg) = flexdamp_model::config::RigConfig::load(&self.config_path) {
-            if let Ok(d) = flexdamp_runtime::ipc::Deployment::new(&cfg.deployment) {
+            if let Ok(d) = flexdamp_runtime::ipc::Domain::new(&cfg.deployment) {
                 d.remove_global_segment_after_shutdown();
             }
         }

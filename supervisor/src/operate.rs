@@ -117,7 +117,7 @@ impl OperatorClient {
             .map(Path::to_path_buf)
             .unwrap_or_else(|| ".".into());
         let cfg = dep.rig_config(&base)?;
-        let d = flexdamp_runtime::ipc::Deployment::new(&cfg.deployment)?;
+        let d = flexdamp_runtime::ipc::Domain::new(&cfg.deployment)?;
         let prefix = cfg.deployment.prefix.clone();
         let none = || {
             anyhow!(

@@ -66,7 +66,7 @@ pub struct UpReport {
 }
 
 struct Ipc {
-    deployment: ipc::Deployment,
+    deployment: ipc::Domain,
     _node: ipc::IpcNode,
     state_pub: ipc::Publisher<SupervisorState>,
     event_pub: ipc::Publisher<SupervisorEvent>,
@@ -191,7 +191,7 @@ impl Supervisor {
             };
             rows.push(Proc::new(kind, spec, config_path, controller.clone()));
         }
-        let deployment = ipc::Deployment::new(&cfg.deployment)?;
+        let deployment = ipc::Domain::new(&cfg.deployment)?;
         deployment.clean_dead_nodes();
         let node = deployment.node("supervisor")?;
         let server = ipc::operator_server(&node).map_err(|e| {

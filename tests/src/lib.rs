@@ -312,7 +312,7 @@ impl TestDeployment {
     /// iceoryx2 keeps a deployment's node counter segment after its last node; with every
     /// process of the test's deployment stopped, it goes too.
     fn remove_global_segment(&self) {
-        if let Ok(d) = flexdamp_runtime::ipc::Deployment::new(&self.cfg.deployment) {
+        if let Ok(d) = flexdamp_runtime::ipc::Domain::new(&self.cfg.deployment) {
             d.remove_global_segment_after_shutdown();
         }
     }

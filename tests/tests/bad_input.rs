@@ -216,7 +216,7 @@ struct OldSensorSample {
 fn a_process_of_another_message_layout_is_refused_with_the_cause() {
     let _serial = tests::serial();
     let dep = TestDeployment::new("layout", |_| {});
-    let d = flexdamp_runtime::ipc::Deployment::new(&dep.cfg.deployment).unwrap();
+    let d = flexdamp_runtime::ipc::Domain::new(&dep.cfg.deployment).unwrap();
     let node = d.node("old-build").unwrap();
     // The "old build" owns the sensor service with its layout...
     let old = flexdamp_runtime::ipc::pubsub::<OldSensorSample>(

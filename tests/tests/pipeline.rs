@@ -2,7 +2,7 @@
 //! and actuator-proc as separate OS processes over real iceoryx2 shared memory.
 
 use flexdamp_msg::{source, ActuatorStatus, ControlCommand, SensorSample, SimTruth};
-use flexdamp_runtime::ipc::{names, pubsub, Deployment};
+use flexdamp_runtime::ipc::{names, pubsub, Domain};
 use flexdamp_sim::experiment::{preset_design, run};
 use flexdamp_sim::metrics::settling_time;
 use std::collections::BTreeMap;
@@ -25,7 +25,7 @@ fn observe(
     seconds: f64,
     mut during: impl FnMut(f64, &Observed, &mut TestDeployment) -> bool,
 ) -> Observed {
-    let d = Deployment::new(&dep.cfg.deployment).unwrap();
+    let d = Domain::new(&dep.cfg.deployment).unwrap();
     let node = d.node("test-observer").unwrap();
     let truth = pubsub::<SimTruth>(&node, names::SIM_TRUTH)
         .unwrap()

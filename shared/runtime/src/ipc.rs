@@ -99,9 +99,12 @@ fn err(what: impl Into<String>, e: impl Debug) -> IpcError {
     }
 }
 
-/// A deployment's iceoryx2 configuration.
+/// A deployment's iceoryx2 domain: its configuration (prefix and root path) and the cleanup
+/// of what its nodes leave behind. Named after iceoryx2's own word for it, so that it is not
+/// mistaken for the deployment file (`rig`'s `deploy::Deployment`) or the configuration
+/// section it is built from ([`flexdamp_model::config::DeploymentConfig`]).
 #[derive(Debug, Clone)]
-pub struct Deployment {
+pub struct Domain {
     pub config: iceoryx2::config::Config,
     pub prefix: String,
     pub root_path: String,
@@ -111,7 +114,7 @@ pub type PubSub<T> = publish_subscribe::PortFactory<ipc::Service, T, ()>;
 pub type Event = event::PortFactory<ipc::Service>;
 pub type IpcNode = Node<ipc::Service>;
 
-impl Deployment {
+impl Domain {
     /// Builds the iceoryx2 configuration for a deployment's prefix and root path.
     pub fn new(d: &DeploymentConfig) -> Result<Self, IpcError> {
         let mut config = iceoryx2::config::Config::global_config().clone();
@@ -139,7 +142,7 @@ impl Deployment {
             )
         })?;
         config.global.set_root_path(&path);
-        Ok(Deployment {
+        Ok(Domain {
             config,
             prefix: d.prefix.clone(),
             root_path: root,
@@ -162,6 +165,10 @@ impl Deployment {
     /// Only for the one who stopped every process of the deployment (the supervisor at the end
     /// of its shutdown, a test after its processes): a process still running would lose its
     /// node counter. Returns whether a segment was removed.
+    ///
+    /// iceoryx2 0.10 offers this removal only as `iceoryx2::testing::remove_global_mgmt_segment`
+    /// (no other public API reaches the segment); it is called here, the one place, rather
+    /// than rebuilding iceoryx2's internal segment name by hand.
     pub fn remove_global_segment_after_shutdown(&self) -> bool {
         // SAFETY: the caller has stopped every process of this deployment (see above); the
         // segment holds only a counter for naming new nodes, so a concurrent late starter
@@ -519,7 +526,7 @@ pub fn operator_server(node: &IpcNode) -> Result<OperatorServer, IpcError> {
 
 /// Whether a supervisor's operator service exists in the deployment, asked without creating a
 /// node (a node would leave the deployment's management segment behind). Not real-time.
-pub fn operator_service_exists(d: &Deployment) -> bool {
+pub fn operator_service_exists(d: &Domain) -> bool {
     use iceoryx2::service::Service as _;
     let Ok(name) = service_name(names::OPERATOR) else {
         return false;

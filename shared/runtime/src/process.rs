@@ -41,7 +41,7 @@ pub fn load_config(path: Option<&Path>) -> Result<RigConfig, ConfigError> {
 pub struct ProcessContext {
     pub cfg: RigConfig,
     pub term: Arc<AtomicBool>,
-    pub deployment: crate::ipc::Deployment,
+    pub deployment: crate::ipc::Domain,
     pub node: crate::ipc::IpcNode,
 }
 
@@ -64,7 +64,7 @@ impl ProcessContext {
         init_logging();
         let cfg = load_config(config)?;
         let term = termination_flag()?;
-        let deployment = crate::ipc::Deployment::new(&cfg.deployment)?;
+        let deployment = crate::ipc::Domain::new(&cfg.deployment)?;
         let cleaned = deployment.clean_dead_nodes();
         if cleaned > 0 {
             tracing::info!(

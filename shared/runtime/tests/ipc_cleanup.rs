@@ -1,7 +1,7 @@
 //! Cleanup of what a killed process leaves in the deployment's root path.
 
 use flexdamp_model::config::RigConfig;
-use flexdamp_runtime::ipc::Deployment;
+use flexdamp_runtime::ipc::Domain;
 use std::path::Path;
 
 fn node_dir(root: &Path, prefix: &str, id: &str, pid: u32) -> std::path::PathBuf {
@@ -25,7 +25,7 @@ fn a_node_killed_mid_creation_is_removed_and_a_live_one_kept() {
     let mut cfg = RigConfig::paper();
     cfg.deployment.prefix = "cleanup_".into();
     cfg.deployment.root_path = format!("{}/", root.display());
-    let dep = Deployment::new(&cfg.deployment).unwrap();
+    let dep = Domain::new(&cfg.deployment).unwrap();
     // A pid that has certainly exited: a child we waited for.
     let mut child = std::process::Command::new("true").spawn().unwrap();
     let dead_pid = child.id();
