@@ -79,9 +79,9 @@ fn run<R: RigIo>(ctx: &ProcessContext, args: &Args, io: &mut R) -> Result<()> {
     let _g1 = attach(&waitset, &sensor_listener)?;
     let _g2 = attach(&waitset, &command_listener)?;
     let mut stage = if args.common.supervised {
-        ActuatorStage::supervised(cfg)
+        ActuatorStage::new(cfg)
     } else {
-        ActuatorStage::new(cfg, args.active.unwrap_or(cfg.deployment.active_instance))
+        ActuatorStage::standalone(cfg, args.active.unwrap_or(cfg.deployment.active_instance))
     };
     let mut hist = hdrhistogram::Histogram::<u64>::new_with_bounds(1, 10_000_000_000, 3)?;
     let mut beat = HeartbeatClock::new(process_kind::ACTUATOR, 0);

@@ -65,9 +65,9 @@ fn main() -> Result<()> {
     let cfg0 = flexdamp_runtime::process::load_config(args.common.config.as_deref())?;
     let design = load_design(&args, &cfg0)?;
     let mut stage = if args.common.supervised {
-        EstimatorStage::supervised(&cfg0, design.as_ref(), args.instance)
-    } else {
         EstimatorStage::new(&cfg0, design.as_ref(), args.instance)
+    } else {
+        EstimatorStage::standalone(&cfg0, design.as_ref(), args.instance)
     }
     .context("refusing to start")?;
     let ctx = ProcessContext::start(

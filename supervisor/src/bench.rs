@@ -241,8 +241,8 @@ pub fn latency(rate_hz: f64, seconds: f64, as_json: bool) -> Result<()> {
     let mut rig = flexdamp_sim::rig::SimRig::new(&cfg, 0.0, 1, start)?;
     let mut lp = Loop::new(
         SensorStage::new(&cfg),
-        EstimatorStage::new(&cfg, Some(&design), 1)?,
-        ActuatorStage::new(&cfg, 1),
+        EstimatorStage::standalone(&cfg, Some(&design), 1)?,
+        ActuatorStage::standalone(&cfg, 1),
     );
     let mut clock = flexdamp_runtime::rt::PeriodicClock::new(period_ns);
     let mut base_missed = 0u64;

@@ -285,8 +285,6 @@ pub struct JointController {
     watchdog_periods: u32,
     /// Periods since PD's last usable measurement (the speed's finite difference spans them).
     pd_periods: u32,
-    /// Switch to damping by itself when the move ends.
-    pub auto_damping: bool,
     law: ControlLaw,
     started: bool,
 }
@@ -315,7 +313,6 @@ impl JointController {
             ts_s,
             watchdog_periods: ((cfg.deployment.dac_watchdog_s / ts_s).ceil() as u32).max(1),
             pd_periods: 0,
-            auto_damping: design.is_some(),
             law: ControlLaw::Pd,
             started: false,
         })
@@ -422,9 +419,6 @@ impl JointController {
                 Some(y) => d.update([y[0] - setpoint, y[1]], held(periods)),
                 None => d.predict(held(periods)),
             }
-        }
-        if self.auto_damping && self.law == ControlLaw::Pd && self.motion.finished(t_s) {
-            self.set_law(ControlLaw::Damping);
         }
         let reference = self.motion.reference(t_s);
         self.pd_periods = self.pd_periods.saturating_add(periods.clamp(1, 100));

@@ -131,8 +131,6 @@ pub fn angle_usable(s: &SensorSample) -> bool {
 pub struct EstimatorStage {
     ctl: JointController,
     instance_id: u64,
-    hold_s: f64,
-    first_t_ns: Option<u64>,
     tare_sum: f64,
     tare_n: u32,
     /// The voltage actuator-proc reports on the DAC (bumpless transfer starts from it).
@@ -150,9 +148,10 @@ pub struct EstimatorStage {
     predicted_input_v: f64,
     status_seq: Option<u64>,
     period_ns: u64,
-    /// Under a supervisor: time is the sample clock itself, moves and modes come from its
-    /// [`SupervisorState`], and nothing moves before the first state arrives.
-    supervised: bool,
+    /// Without a supervisor: the schedule of its own, turned into a [`SupervisorState`] at
+    /// the first sample. Either way time is the sample clock, moves and modes come from a
+    /// state, and nothing moves before one arrives.
+    plan: Option<LocalPlan>,
     state: Option<SupervisorState>,
     move_id: u64,
     /// No more tare samples (the first move began).
@@ -166,28 +165,29 @@ pub struct EstimatorStage {
 }
 
 impl EstimatorStage {
-    /// Not real-time (loads and validates the design).
+    /// The stage under a schedule from outside (the supervisor's [`SupervisorState`], see
+    /// [`EstimatorStage::on_state`]): OFF until the first state arrives, then its mode, its
+    /// moves, its active instance. Not real-time (loads and validates the design).
     pub fn new(
         cfg: &RigConfig,
         design: Option<&ControllerDesign>,
         instance_id: u64,
     ) -> Result<Self, ControllerError> {
+        // Nothing planned yet: hold where the joint is found (set at the first sample).
         let motion = CubicMove {
             start_rad: 0.0,
-            end_rad: cfg.pd.move_angle_deg.to_radians(),
+            end_rad: 0.0,
             t0_s: 0.0,
             duration_s: cfg.pd.move_duration_s,
         };
         Ok(EstimatorStage {
             ctl: JointController::new(cfg, design, motion)?,
             instance_id,
-            hold_s: cfg.experiment.hold_before_s,
-            first_t_ns: None,
             tare_sum: 0.0,
             tare_n: 0,
             applied_v: 0.0,
             input_v: 0.0,
-            setpoint_rad: motion.end_rad,
+            setpoint_rad: f64::NAN,
             last_angle: 0.0,
             last_torque: 0.0,
             law: ActuatorLaw::new(cfg),
@@ -196,46 +196,37 @@ impl EstimatorStage {
             predicted_input_v: 0.0,
             status_seq: None,
             period_ns: (1e9 / cfg.model.sample_rate_hz) as u64,
-            supervised: false,
+            plan: None,
             state: None,
             move_id: 0,
             tare_locked: false,
-            mode: RigMode::Pd,
-            was_applied: true,
+            mode: RigMode::Off,
+            was_applied: false,
             bumpless_offset: 0.0,
             bumpless_decay: (-1.0 / (cfg.model.sample_rate_hz * cfg.damping.bumpless_tau_s)).exp(),
         })
     }
 
-    /// The stage under a supervisor (see [`EstimatorStage::on_state`]). Not real-time.
-    pub fn supervised(
+    /// The stage on a schedule of its own ([`LocalPlan::experiment`]): the paper's experiment
+    /// — rest (tare) for `experiment.hold_before_s` from the first sample, the PD move, the
+    /// damping controller from the move's end if there is a design. The same code as under
+    /// a supervisor, fed the state a supervisor would publish for that experiment. Not
+    /// real-time.
+    pub fn standalone(
         cfg: &RigConfig,
         design: Option<&ControllerDesign>,
         instance_id: u64,
     ) -> Result<Self, ControllerError> {
         let mut st = EstimatorStage::new(cfg, design, instance_id)?;
-        st.supervised = true;
-        st.ctl.auto_damping = false;
-        st.mode = RigMode::Off;
-        st.was_applied = false;
-        st.hold_s = 0.0;
-        // Nothing planned yet: hold where the joint is found (set at the first sample).
-        st.ctl.set_motion(CubicMove {
-            start_rad: 0.0,
-            end_rad: 0.0,
-            t0_s: 0.0,
-            duration_s: cfg.pd.move_duration_s,
-        });
-        st.setpoint_rad = f64::NAN;
+        st.plan = Some(LocalPlan::experiment(cfg, design.is_some()));
+        // It drives the DAC from its first sample: there is no predecessor to take over from.
+        st.was_applied = true;
         Ok(st)
     }
 
     /// The supervisor's state: a new move starts when its id changes; the tare it hands on
     /// replaces ours. Real-time: yes.
     pub fn on_state(&mut self, st: &SupervisorState) {
-        if !self.supervised {
-            return;
-        }
         if st.move_id != self.move_id && st.move_id != 0 {
             self.move_id = st.move_id;
             let motion = CubicMove {
@@ -325,44 +316,35 @@ impl EstimatorStage {
     /// One sample → one command. An unusable sample (flagged) is not used as data: the
     /// controller runs on the last good values. Real-time: yes.
     pub fn on_sample(&mut self, s: &SensorSample, t_received_ns: u64) -> ControlCommand {
-        let t0 = *self.first_t_ns.get_or_insert(s.t_sample_ns);
-        // Standalone: time from the move's start, the rest (tare) lasting hold_s. Supervised:
-        // the sample clock, the rest lasting until the first move's start.
-        let t = if self.supervised {
-            s.t_sample_ns as f64 * 1e-9
-        } else {
-            (s.t_sample_ns.saturating_sub(t0)) as f64 * 1e-9 - self.hold_s
-        };
-        if self.supervised {
-            if self.setpoint_rad.is_nan() && usable(s) {
-                // First sight of the joint, no move yet: hold it there.
-                self.ctl.set_motion(CubicMove {
-                    start_rad: s.angle_rad,
-                    end_rad: s.angle_rad,
-                    ..*self.ctl.motion()
-                });
-                self.setpoint_rad = s.angle_rad;
-            }
-            self.mode = self
-                .state
-                .map_or(RigMode::Off, |st| st.mode_at(s.t_sample_ns));
-            self.ctl.set_law(if self.mode == RigMode::Damping {
-                ControlLaw::Damping
-            } else {
-                ControlLaw::Pd
-            });
-            let moving = self
-                .state
-                .is_some_and(|st| st.move_id != 0 && s.t_sample_ns >= st.move_t0_ns);
-            if moving && !self.tare_locked {
-                self.tare_locked = true;
-            }
+        if let Some(plan) = self.plan.take() {
+            self.on_state(&plan.state(s.t_sample_ns, self.instance_id));
         }
-        let in_rest = if self.supervised {
-            !self.tare_locked
+        let t = s.t_sample_ns as f64 * 1e-9;
+        if self.setpoint_rad.is_nan() && usable(s) {
+            // First sight of the joint, no move yet: hold it there.
+            self.ctl.set_motion(CubicMove {
+                start_rad: s.angle_rad,
+                end_rad: s.angle_rad,
+                ..*self.ctl.motion()
+            });
+            self.setpoint_rad = s.angle_rad;
+        }
+        self.mode = self
+            .state
+            .map_or(RigMode::Off, |st| st.mode_at(s.t_sample_ns));
+        self.ctl.set_law(if self.mode == RigMode::Damping {
+            ControlLaw::Damping
         } else {
-            t < 0.0
-        };
+            ControlLaw::Pd
+        });
+        // The rest (tare) lasts until the first move starts.
+        let moving = self
+            .state
+            .is_some_and(|st| st.move_id != 0 && s.t_sample_ns >= st.move_t0_ns);
+        if moving && !self.tare_locked {
+            self.tare_locked = true;
+        }
+        let in_rest = !self.tare_locked;
         if usable(s) {
             self.last_angle = s.angle_rad;
             if in_rest {
@@ -386,30 +368,22 @@ impl EstimatorStage {
         let y = usable(s).then_some([self.last_angle, self.last_torque]);
         let angle = angle_usable(s).then_some(s.angle_rad);
         let mut out: ControlOutput = self.ctl.step_measured(t, angle, y, u_prev, periods);
-        if self.supervised {
-            let applied_now = self.mode.applies_commands()
-                && self
-                    .state
-                    .is_some_and(|st| st.instance_at(s.seq) == self.instance_id);
-            if applied_now && !self.was_applied {
-                // Taking over (swap, recovery, end of a hold): start from the voltage that
-                // was applied, not from a jump to our own command.
-                let offset = self.applied_v - self.law.apply(&out).applied_v;
-                self.bumpless_offset = if offset.is_finite() { offset } else { 0.0 };
-            } else if applied_now {
-                self.bumpless_offset *= self.bumpless_decay;
-            } else {
-                self.bumpless_offset = 0.0;
-            }
-            self.was_applied = applied_now;
-            out.u_request_v += self.bumpless_offset;
+        let applied_now = self.mode.applies_commands()
+            && self
+                .state
+                .is_some_and(|st| st.instance_at(s.seq) == self.instance_id);
+        if applied_now && !self.was_applied {
+            // Taking over (swap, recovery, end of a hold): start from the voltage that
+            // was applied, not from a jump to our own command.
+            let offset = self.applied_v - self.law.apply(&out).applied_v;
+            self.bumpless_offset = if offset.is_finite() { offset } else { 0.0 };
+        } else if applied_now {
+            self.bumpless_offset *= self.bumpless_decay;
+        } else {
+            self.bumpless_offset = 0.0;
         }
-        if !self.supervised {
-            self.mode = match out.law {
-                ControlLaw::Pd => RigMode::Pd,
-                ControlLaw::Damping => RigMode::Damping,
-            };
-        }
+        self.was_applied = applied_now;
+        out.u_request_v += self.bumpless_offset;
         self.predicted_input_v = self.law.apply(&out).estimator_input_v();
         self.last_seq = Some(s.seq);
         self.last_t_ns = s.t_sample_ns;
@@ -429,6 +403,73 @@ impl EstimatorStage {
             innovation,
             law: out.law as u32,
             _reserved: 0,
+        }
+    }
+}
+
+/// The schedule of a stage that runs without a supervisor: the paper's experiment, as the
+/// supervisor's schedule would publish it (a rest, the move, damping from its end). One
+/// behaviour for every stage: standalone is a local schedule, not a second code path.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct LocalPlan {
+    /// The rest before the move (ns).
+    pub hold_ns: u64,
+    pub move_from_rad: f64,
+    pub move_to_rad: f64,
+    pub move_duration_s: f64,
+    /// PD → DAMPING at the move's end.
+    pub damping_after: bool,
+}
+
+impl LocalPlan {
+    /// The paper's experiment of the configuration: from the joint's zero, `pd.move_angle_deg`
+    /// in `pd.move_duration_s` after `experiment.hold_before_s`. Not real-time.
+    pub fn experiment(cfg: &RigConfig, has_design: bool) -> Self {
+        LocalPlan {
+            hold_ns: (cfg.experiment.hold_before_s * 1e9).round() as u64,
+            move_from_rad: 0.0,
+            move_to_rad: cfg.pd.move_angle_deg.to_radians(),
+            move_duration_s: cfg.pd.move_duration_s,
+            damping_after: has_design,
+        }
+    }
+
+    /// The state for a loop whose first sample is at `t_first_ns`, instance `instance`
+    /// active. Real-time: yes.
+    pub fn state(&self, t_first_ns: u64, instance: u64) -> SupervisorState {
+        let t0 = t_first_ns + self.hold_ns;
+        let (next_mode, switch_ns) = if self.damping_after {
+            (
+                RigMode::Damping,
+                t0 + (self.move_duration_s * 1e9).round() as u64,
+            )
+        } else {
+            (RigMode::Pd, 0)
+        };
+        SupervisorState {
+            revision: 1,
+            mode: RigMode::Pd as u32,
+            next_mode: next_mode as u32,
+            mode_switch_ns: switch_ns,
+            active_instance: instance,
+            move_id: 1,
+            move_from_rad: self.move_from_rad,
+            move_to_rad: self.move_to_rad,
+            move_t0_ns: t0,
+            move_duration_s: self.move_duration_s,
+            ..SupervisorState::default()
+        }
+    }
+
+    /// The state of an actuator without a supervisor: `instance`'s commands applied from the
+    /// start. Real-time: yes.
+    pub fn actuator_state(instance: u64) -> SupervisorState {
+        SupervisorState {
+            revision: 1,
+            mode: RigMode::Damping as u32,
+            next_mode: RigMode::Damping as u32,
+            active_instance: instance,
+            ..SupervisorState::default()
         }
     }
 }
@@ -514,17 +555,17 @@ pub struct ActuatorStage {
     pub safe_actions: u64,
     /// Commands refused (wrong instance, stale sample, or duplicate).
     pub refused: u64,
-    /// Under a supervisor: mode and active instance from its [`SupervisorState`]; OFF until
-    /// the first state arrives.
-    supervised: bool,
+    /// Mode and active instance, from the supervisor's [`SupervisorState`] (or a local one,
+    /// [`ActuatorStage::standalone`]); OFF until a state arrives.
     state: Option<SupervisorState>,
 }
 
 impl ActuatorStage {
-    pub fn new(cfg: &RigConfig, active_instance: u64) -> Self {
+    /// The stage under a supervisor: OFF until its first state. Not real-time.
+    pub fn new(cfg: &RigConfig) -> Self {
         ActuatorStage {
             law: ActuatorLaw::new(cfg),
-            active_instance,
+            active_instance: 0,
             newest: None,
             newest_rx_ns: 0,
             written_seq: None,
@@ -539,41 +580,32 @@ impl ActuatorStage {
             keepalive_ns: (1e9 / cfg.model.sample_rate_hz) as u64,
             safe_actions: 0,
             refused: 0,
-            supervised: false,
             state: None,
         }
     }
 
-    /// The stage under a supervisor. Not real-time.
-    pub fn supervised(cfg: &RigConfig) -> Self {
-        let mut st = ActuatorStage::new(cfg, 0);
-        st.supervised = true;
+    /// The stage without a supervisor: `active_instance`'s commands applied from the start
+    /// ([`LocalPlan::actuator_state`]). Not real-time.
+    pub fn standalone(cfg: &RigConfig, active_instance: u64) -> Self {
+        let mut st = ActuatorStage::new(cfg);
+        st.on_state(&LocalPlan::actuator_state(active_instance));
+        st.active_instance = active_instance;
         st
     }
 
     /// The supervisor's state. Real-time: yes.
     pub fn on_state(&mut self, st: &SupervisorState) {
-        if self.supervised {
-            self.state = Some(*st);
-        }
+        self.state = Some(*st);
     }
 
-    /// The mode a sample is handled in: the supervisor's, OFF under a supervisor not yet
-    /// heard, and always "apply the active instance" standalone. Real-time: yes.
+    /// The mode a sample is handled in: the state's, OFF before any. Real-time: yes.
     pub fn mode_for(&self, s: &SensorSample) -> RigMode {
-        match (self.supervised, self.state) {
-            (false, _) => RigMode::Damping,
-            (true, None) => RigMode::Off,
-            (true, Some(st)) => st.mode_at(s.t_sample_ns),
-        }
+        self.state
+            .map_or(RigMode::Off, |st| st.mode_at(s.t_sample_ns))
     }
 
     fn active_for(&self, seq: u64) -> u64 {
-        match (self.supervised, self.state) {
-            (true, Some(st)) => st.instance_at(seq),
-            (true, None) => 0,
-            (false, _) => self.active_instance,
-        }
+        self.state.map_or(0, |st| st.instance_at(seq))
     }
 
     /// The newest sample's answer when its mode applies no command (OFF: 0 V; SAFE_HOLD: the

@@ -78,8 +78,8 @@ impl RigIo for MemoryRig {
 fn pd_loop(cfg: &RigConfig) -> Loop {
     Loop::new(
         SensorStage::new(cfg),
-        EstimatorStage::new(cfg, None, 4).unwrap(),
-        ActuatorStage::new(cfg, 4),
+        EstimatorStage::standalone(cfg, None, 4).unwrap(),
+        ActuatorStage::standalone(cfg, 4),
     )
 }
 
@@ -138,7 +138,7 @@ fn the_actuators_writes_reach_any_rig_io_with_their_tags() {
     let cfg = RigConfig::paper();
     let mut rig = MemoryRig::new(&cfg);
     let mut sensor = SensorStage::new(&cfg);
-    let mut act = ActuatorStage::new(&cfg, 4);
+    let mut act = ActuatorStage::standalone(&cfg, 4);
     let mut seen = Vec::new();
     let t = 10 * PERIOD;
     let s = sensor.acquire(&mut rig, t, 10);

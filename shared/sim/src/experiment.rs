@@ -111,8 +111,8 @@ pub fn run(
     let instance = 1;
     let mut lp = Loop::new(
         SensorStage::new(cfg),
-        EstimatorStage::new(cfg, design, instance)?,
-        ActuatorStage::new(cfg, instance),
+        EstimatorStage::standalone(cfg, design, instance)?,
+        ActuatorStage::standalone(cfg, instance),
     );
     let hold = (cfg.experiment.hold_before_s / ts).round() as usize;
     let total = hold + (cfg.experiment.duration_s / ts).round() as usize;

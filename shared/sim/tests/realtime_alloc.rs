@@ -53,8 +53,8 @@ fn each_process_step_allocates_nothing() {
     let design = preset_design(&cfg, "h2-paper").unwrap();
     let mut lp = Loop::new(
         SensorStage::new(&cfg),
-        EstimatorStage::new(&cfg, Some(&design), 1).unwrap(),
-        ActuatorStage::new(&cfg, 1),
+        EstimatorStage::standalone(&cfg, Some(&design), 1).unwrap(),
+        ActuatorStage::standalone(&cfg, 1),
     );
     let mut rig = SimRig::new(&cfg, 0.0, 2, PERIOD).unwrap();
     let mut writes = 0;
@@ -88,8 +88,8 @@ fn one_loop_iteration_allocates_nothing() {
     let design = preset_design(&cfg, "h2-tuned").unwrap();
     let mut lp = Loop::new(
         SensorStage::new(&cfg),
-        EstimatorStage::new(&cfg, Some(&design), 1).unwrap(),
-        ActuatorStage::new(&cfg, 1),
+        EstimatorStage::standalone(&cfg, Some(&design), 1).unwrap(),
+        ActuatorStage::standalone(&cfg, 1),
     );
     let mut rig = SimRig::new(&cfg, 0.03, 1, PERIOD).unwrap();
     let mut damping_steps = 0;
@@ -134,8 +134,8 @@ fn supervised_steps_and_heartbeats_allocate_nothing() {
     let design = preset_design(&cfg, "h2-tuned").unwrap();
     let mut lp = Loop::new(
         SensorStage::new(&cfg),
-        EstimatorStage::supervised(&cfg, Some(&design), 1).unwrap(),
-        ActuatorStage::supervised(&cfg),
+        EstimatorStage::new(&cfg, Some(&design), 1).unwrap(),
+        ActuatorStage::new(&cfg),
     );
     let mut rig = SimRig::new(&cfg, 0.0, 3, PERIOD).unwrap();
     let mut hist = hdrhistogram::Histogram::<u64>::new_with_bounds(1, 10_000_000_000, 3).unwrap();

@@ -40,7 +40,7 @@ fn mode_and_instance_switch_at_the_named_sample() {
 #[test]
 fn supervised_actuator_is_off_until_told_and_follows_the_state() {
     let cfg = RigConfig::paper();
-    let mut act = ActuatorStage::supervised(&cfg);
+    let mut act = ActuatorStage::new(&cfg);
     // No state yet: 0 V at once, no command accepted.
     assert!(act.on_sample(&sample(1, 0.0), 1).is_none());
     let d = act.immediate(2).expect("OFF answers at once");
@@ -96,7 +96,7 @@ fn supervised_actuator_is_off_until_told_and_follows_the_state() {
 fn supervised_estimator_follows_the_move_and_takes_the_tare_it_is_given() {
     let cfg = RigConfig::paper();
     let design = preset_design(&cfg, "h2-tuned").unwrap();
-    let mut est = EstimatorStage::supervised(&cfg, Some(&design), 7).unwrap();
+    let mut est = EstimatorStage::new(&cfg, Some(&design), 7).unwrap();
     // Before any state: OFF, holding where the joint is found.
     let mut first = sample(1, 0.2);
     first.torque_nm = 0.05;
@@ -135,7 +135,7 @@ fn supervised_estimator_follows_the_move_and_takes_the_tare_it_is_given() {
     }
     assert_eq!(est.mode(), RigMode::Damping, "damping from the move's end");
     // A successor takes the tare from the state.
-    let mut next = EstimatorStage::supervised(&cfg, Some(&design), 8).unwrap();
+    let mut next = EstimatorStage::new(&cfg, Some(&design), 8).unwrap();
     next.on_state(&SupervisorState {
         torque_tare_nm: 0.05,
         tare_valid: 1,
@@ -159,9 +159,9 @@ fn supervised_estimator_follows_the_move_and_takes_the_tare_it_is_given() {
 fn estimator_is_fed_the_applied_voltage_less_the_compensation() {
     let cfg = RigConfig::paper();
     let d = preset_design(&cfg, "h2-paper").unwrap();
-    let mut with = EstimatorStage::new(&cfg, Some(&d), 1).unwrap();
-    let mut without = EstimatorStage::new(&cfg, Some(&d), 1).unwrap();
-    let mut plain = EstimatorStage::new(&cfg, Some(&d), 1).unwrap();
+    let mut with = EstimatorStage::standalone(&cfg, Some(&d), 1).unwrap();
+    let mut without = EstimatorStage::standalone(&cfg, Some(&d), 1).unwrap();
+    let mut plain = EstimatorStage::standalone(&cfg, Some(&d), 1).unwrap();
     for seq in 1..200u64 {
         let s = sample(seq, 1e-3 * (seq as f64 * 0.1).sin());
         let a = with.on_sample(&s, s.t_sample_ns);
@@ -192,4 +192,51 @@ fn estimator_is_fed_the_applied_voltage_less_the_compensation() {
             ..Default::default()
         });
     }
+}
+
+/// Standalone is not a second behaviour: a stage on its own schedule sends, sample for
+/// sample, the commands of a stage fed the same schedule from outside (as a supervisor
+/// would publish it), and the PD → DAMPING switch comes from the schedule alone.
+#[test]
+fn standalone_is_the_supervised_stage_on_a_local_schedule() {
+    use flexdamp_control::pipeline::{ActuatorStage, LocalPlan, Loop, SensorStage};
+    use flexdamp_sim::rig::SimRig;
+    const PERIOD: u64 = 5_000_000;
+    let cfg = RigConfig::paper();
+    let design = preset_design(&cfg, "h2-tuned").unwrap();
+    let mut local = Loop::new(
+        SensorStage::new(&cfg),
+        EstimatorStage::standalone(&cfg, Some(&design), 1).unwrap(),
+        ActuatorStage::standalone(&cfg, 1),
+    );
+    let mut fed = Loop::new(
+        SensorStage::new(&cfg),
+        EstimatorStage::new(&cfg, Some(&design), 1).unwrap(),
+        ActuatorStage::new(&cfg),
+    );
+    let state = LocalPlan::experiment(&cfg, true).state(PERIOD, 1);
+    let (mut rig_a, mut rig_b) = (
+        SimRig::new(&cfg, 0.0, 3, PERIOD).unwrap(),
+        SimRig::new(&cfg, 0.0, 3, PERIOD).unwrap(),
+    );
+    let mut laws = Vec::new();
+    for n in 1..=600u64 {
+        let t = n * PERIOD;
+        let a = local.run_sample(&mut rig_a, n, t, None);
+        let b = fed.run_sample(&mut rig_b, n, t, (n == 1).then_some(&state));
+        assert_eq!(a.command, b.command, "sample {n}");
+        assert_eq!(a.answer, b.answer, "sample {n}");
+        laws.push(a.command.law);
+    }
+    // PD through the rest and the move, damping from the move's end on.
+    let switch = laws
+        .iter()
+        .position(|&l| l == 1)
+        .expect("damping after the move");
+    let end_ns = state.mode_switch_ns;
+    assert_eq!(
+        (switch as u64 + 1) * PERIOD,
+        end_ns.div_ceil(PERIOD) * PERIOD
+    );
+    assert!(laws[switch..].iter().all(|&l| l == 1));
 }
