@@ -5,6 +5,7 @@
 
 use anyhow::{Context, Result};
 use flexdamp_model::config::{ConfigError, RigConfig};
+use flexdamp_msg::ProcessKind;
 use serde::{Deserialize, Serialize};
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
@@ -12,15 +13,18 @@ use std::path::{Path, PathBuf};
 /// The embedded default deployment.
 pub const DEFAULT_DEPLOYMENT: &str = include_str!("../assets/deployment.toml");
 
-/// The processes of a deployment, in launch order (the loop clock last, so that every
-/// subscriber is there for its first sample).
-pub const PROCESSES: [&str; 5] = [
-    "recorder",
-    "rig-sim",
-    "actuator-proc",
-    "estimator-proc",
-    "sensor-proc",
-];
+/// The processes of a deployment (the `[process.NAME]` keys), in launch order: the names of
+/// [`ProcessKind::LAUNCH_ORDER`], the one list.
+pub const PROCESSES: [&str; 5] = {
+    let o = ProcessKind::LAUNCH_ORDER;
+    [
+        o[0].name(),
+        o[1].name(),
+        o[2].name(),
+        o[3].name(),
+        o[4].name(),
+    ]
+};
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "lowercase")]

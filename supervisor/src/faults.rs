@@ -12,6 +12,7 @@
 
 use anyhow::{anyhow, bail, Result};
 use flexdamp_msg::operator::{ControllerRef, ProcessState, Request, StatusReport};
+use flexdamp_msg::ProcessKind;
 use flexdamp_msg::{source, ActuatorStatus, RigMode, SensorSample, SimTruth, SupervisorState};
 use flexdamp_runtime::ipc::{self, names, publisher, subscriber_with_buffer, RECORDER_BUFFER};
 use flexdamp_runtime::rt::now_ns;
@@ -266,11 +267,7 @@ fn inject(
 ) -> Result<String> {
     use rustix::process::Signal;
     if let Some(name) = fault.strip_prefix("kill ") {
-        if let Some(pid) = PROCESSES_KILLABLE
-            .iter()
-            .find(|p| **p == name)
-            .and_then(|n| c.pid_of(n))
-        {
+        if let Some(pid) = ProcessKind::from_name(name).and_then(|k| c.pid_of(k.name())) {
             signal(pid, Signal::KILL);
             return Ok(format!("SIGKILL {name} (pid {pid})"));
         }
@@ -415,14 +412,6 @@ fn inject(
         other => bail!("unknown fault class {other}"),
     }
 }
-
-const PROCESSES_KILLABLE: [&str; 5] = [
-    "rig-sim",
-    "sensor-proc",
-    "estimator-proc",
-    "actuator-proc",
-    "recorder",
-];
 
 pub fn campaign(trials: usize, seed: u64, json: bool) -> Result<()> {
     // A campaign kills each process many times: no restart limit, a short backoff.

@@ -2,8 +2,10 @@
 //!
 //! Owns argument parsing and presentation (tables, JSON), the deployment description, and the
 //! supervisor: launching, watching and restarting the processes, the rig's mode, the operator
-//! commands. The numbers come from `shared`. Must not compute anything itself that a process
-//! of the pipeline also computes, and never sits on the real-time path.
+//! commands. The numbers come from the `shared/` crates (flexdamp-design, -model, -sim); the
+//! decisions are the pure machines of `sup/`, performed by the shell in `up.rs`. Must not
+//! compute anything itself that a process of the pipeline also computes, and never sits on
+//! the real-time path.
 
 mod bench;
 mod cleanup;

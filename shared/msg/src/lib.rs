@@ -47,14 +47,37 @@ pub struct SensorSample {
     pub flags: u32,
 }
 
-/// Source of a DAC value.
-pub mod source {
+/// Source of a DAC value: who decided what the DAC outputs.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "snake_case")]
+#[repr(u32)]
+pub enum Source {
     /// The active controller's command.
-    pub const CONTROLLER: u32 = 0;
+    Controller = 0,
     /// actuator-proc's own safe action: hold the joint by a local PD.
-    pub const SAFE_HOLD: u32 = 1;
+    SafeHold = 1,
     /// actuator-proc's last resort: 0 V.
-    pub const ZERO: u32 = 2;
+    Zero = 2,
+}
+
+impl TryFrom<u32> for Source {
+    type Error = u32;
+    fn try_from(v: u32) -> Result<Self, u32> {
+        match v {
+            0 => Ok(Source::Controller),
+            1 => Ok(Source::SafeHold),
+            2 => Ok(Source::Zero),
+            other => Err(other),
+        }
+    }
+}
+
+/// [`Source`] as wire values.
+pub mod source {
+    use super::Source;
+    pub const CONTROLLER: u32 = Source::Controller as u32;
+    pub const SAFE_HOLD: u32 = Source::SafeHold as u32;
+    pub const ZERO: u32 = Source::Zero as u32;
 }
 
 /// The control law a loop runs: what estimator-proc computed a command with. Not the rig's
@@ -136,7 +159,7 @@ pub struct ActuatorStatus {
     pub applied_v: f64,
     /// The friction compensation inside `applied_v` (V); the estimator is fed the difference.
     pub compensation_v: f64,
-    /// [`source`] of the value.
+    /// [`Source`] of the value, as u32.
     pub source: u32,
     pub saturated: u32,
 }
@@ -192,12 +215,33 @@ pub struct SimTruth {
     pub _reserved: u32,
 }
 
-/// Commands to the simulated rig.
-pub mod sim_command {
+/// What a [`SimCommand`] asks of the simulated rig.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "snake_case")]
+#[repr(u32)]
+pub enum SimCommandKind {
     /// Strike the tip: value = impulse (N·s).
-    pub const STRIKE: u32 = 1;
+    Strike = 1,
     /// Set the added mass: value = kg (rebuilds the plant, keeping its state where it can).
-    pub const ADDED_MASS: u32 = 2;
+    AddedMass = 2,
+}
+
+impl TryFrom<u32> for SimCommandKind {
+    type Error = u32;
+    fn try_from(v: u32) -> Result<Self, u32> {
+        match v {
+            1 => Ok(SimCommandKind::Strike),
+            2 => Ok(SimCommandKind::AddedMass),
+            other => Err(other),
+        }
+    }
+}
+
+/// [`SimCommandKind`] as wire values.
+pub mod sim_command {
+    use super::SimCommandKind;
+    pub const STRIKE: u32 = SimCommandKind::Strike as u32;
+    pub const ADDED_MASS: u32 = SimCommandKind::AddedMass as u32;
 }
 
 /// A command to rig-sim.
@@ -205,6 +249,7 @@ pub mod sim_command {
 #[repr(C)]
 #[type_name("rig_SimCommand_v1")]
 pub struct SimCommand {
+    /// [`SimCommandKind`] as u32.
     pub kind: u32,
     pub _reserved: u32,
     pub value: f64,
@@ -353,7 +398,7 @@ impl ProcessKind {
     ];
 
     /// The process's (and its binary's) name.
-    pub fn name(self) -> &'static str {
+    pub const fn name(self) -> &'static str {
         match self {
             ProcessKind::RigSim => "rig-sim",
             ProcessKind::Sensor => "sensor-proc",
@@ -609,4 +654,50 @@ fn fixed_text<const N: usize>(s: &str) -> ([u8; N], u32) {
 fn text_of(buf: &[u8], len: u32) -> &str {
     let n = (len as usize).min(buf.len());
     core::str::from_utf8(&buf[..n]).unwrap_or("<invalid utf-8>")
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn every_wire_enum_round_trips_and_refuses_unknown_values() {
+        for m in RigMode::ALL {
+            assert_eq!(RigMode::try_from(m as u32), Ok(m));
+        }
+        assert_eq!(RigMode::try_from(4), Err(4));
+        // The loop's decoding holds safe on a value it does not know.
+        assert_eq!(RigMode::from_wire(99), RigMode::SafeHold);
+        for k in ProcessKind::LAUNCH_ORDER {
+            assert_eq!(ProcessKind::try_from(k as u32), Ok(k));
+            assert_eq!(ProcessKind::from_name(k.name()), Some(k));
+        }
+        assert_eq!(ProcessKind::try_from(5), Err(5));
+        for k in EventKind::ALL {
+            assert_eq!(EventKind::try_from(k as u32), Ok(k));
+        }
+        assert_eq!(EventKind::try_from(0), Err(0));
+        for l in [ControlLaw::Pd, ControlLaw::Damping] {
+            assert_eq!(ControlLaw::try_from(l as u32), Ok(l));
+        }
+        assert_eq!(ControlLaw::try_from(2), Err(2));
+        assert_eq!(ControlLaw::from_wire(7), ControlLaw::Pd);
+        for s in [Source::Controller, Source::SafeHold, Source::Zero] {
+            assert_eq!(Source::try_from(s as u32), Ok(s));
+        }
+        assert_eq!(Source::try_from(3), Err(3));
+        for k in [SimCommandKind::Strike, SimCommandKind::AddedMass] {
+            assert_eq!(SimCommandKind::try_from(k as u32), Ok(k));
+        }
+        assert_eq!(SimCommandKind::try_from(0), Err(0));
+    }
+
+    #[test]
+    fn the_process_names_are_the_deployment_files_keys_and_serde_names() {
+        for k in ProcessKind::LAUNCH_ORDER {
+            let json = serde_json::to_string(&k).unwrap();
+            assert_eq!(json, format!("\"{}\"", k.name()));
+        }
+        assert_eq!(ProcessKind::LAUNCH_ORDER.last(), Some(&ProcessKind::Sensor));
+    }
 }
