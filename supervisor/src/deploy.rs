@@ -68,6 +68,9 @@ pub struct Deployment {
     pub swap_innovation_floor: f64,
     pub swap_request_limit_factor: f64,
     pub swap_timeout_s: f64,
+    /// After a swap the replaced instance runs on in shadow this long (s), so that a
+    /// fallback to it is immediate.
+    pub swap_probation_s: f64,
     pub process: BTreeMap<String, ProcessSpec>,
 }
 
@@ -243,6 +246,7 @@ impl Deployment {
                 100.0,
             ),
             ("swap_timeout_s", self.swap_timeout_s, 0.05, 600.0),
+            ("swap_probation_s", self.swap_probation_s, 0.0, 3600.0),
         ] {
             if !(v.is_finite() && v >= lo && v <= hi) {
                 return Err(invalid(k, v, &format!("a number from {lo} to {hi}")));

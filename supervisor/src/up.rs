@@ -10,6 +10,7 @@
 //! stalled supervisor delays a restart, never a sample.
 
 use crate::deploy::{resolve, Deployment, ProcessSpec};
+use crate::sup::assurance::{Assurance, Thresholds, Trip};
 use crate::sup::operator::{
     active_ready_for_swap, check_impulse, kill_target, no_swap_in_progress, swap_installs_damping,
     KillCandidate,
@@ -20,14 +21,14 @@ use crate::sup::swap::{Criteria, Retiring, Swap, SwapFailure, SwapStep, RETIRE_A
 use anyhow::{bail, Context, Result};
 use flexdamp_model::config::RigConfig;
 use flexdamp_msg::operator::{
-    ActiveController, ControllerRef, DeadlineMisses, LatencyUs, ProcessTarget, Reply, Request,
-    StatusReport, SwapRecord,
+    ActiveController, ControllerRef, DeadlineMisses, FallbackRecord, LatencyUs, ProbationStatus,
+    ProcessTarget, Reply, Request, StatusReport, SwapRecord,
 };
 use flexdamp_msg::{
-    ControlCommand, EventKind, Heartbeat, OperatorResponse, ProcessKind, RigMode, SensorSample,
-    SimCommand, SupervisorEvent, SupervisorState,
+    ActuatorStatus, ControlCommand, EventKind, Heartbeat, OperatorResponse, ProcessKind, RigMode,
+    SensorSample, SimCommand, SupervisorEvent, SupervisorState,
 };
-use flexdamp_runtime::ipc::{self, names, publisher, subscriber};
+use flexdamp_runtime::ipc::{self, names, publisher};
 use flexdamp_runtime::launch::Launch;
 use flexdamp_runtime::rt::now_ns;
 use std::path::{Path, PathBuf};
@@ -73,6 +74,7 @@ struct Ipc {
     sim_pub: ipc::Publisher<SimCommand>,
     heartbeats: ipc::Subscriber<Heartbeat>,
     samples: ipc::Subscriber<SensorSample>,
+    statuses: ipc::Subscriber<ActuatorStatus>,
     commands: ipc::Subscriber<ControlCommand>,
     server: ipc::OperatorServer,
 }
@@ -89,7 +91,13 @@ pub struct Supervisor {
     schedule: Schedule,
     table: ProcTable,
     swap: Option<Swap>,
+    /// The instance a swap replaced: on probation in shadow until `from_seq`, then stopped.
     retiring: Option<Retiring>,
+    /// Its controller, while it is on probation (a fallback may return to it).
+    probation: Option<String>,
+    assurance: Assurance,
+    fallbacks: Vec<FallbackRecord>,
+    probation_samples: u64,
     swaps: Vec<SwapRecord>,
     next_swap_id: u64,
     criteria: Criteria,
@@ -209,7 +217,16 @@ impl Supervisor {
                 names::HEARTBEAT,
                 ipc::RECORDER_BUFFER,
             )?,
-            samples: subscriber::<SensorSample>(&node, names::SENSOR)?,
+            samples: ipc::subscriber_with_buffer::<SensorSample>(
+                &node,
+                names::SENSOR,
+                ipc::RECORDER_BUFFER,
+            )?,
+            statuses: ipc::subscriber_with_buffer::<ActuatorStatus>(
+                &node,
+                names::ACTUATOR,
+                ipc::RECORDER_BUFFER,
+            )?,
             commands: ipc::subscriber_with_buffer::<ControlCommand>(
                 &node,
                 names::COMMAND,
@@ -236,6 +253,11 @@ impl Supervisor {
             max_request_v: dep.swap_request_limit_factor * cfg.voltage_limit_v(),
             timeout_ns: (dep.swap_timeout_s * 1e9) as u64,
         };
+        let assurance = Assurance::new(Thresholds::for_rig(
+            cfg.torque_sensor.noise_std_nm,
+            cfg.voltage_limit_v(),
+        ));
+        let probation_samples = (dep.swap_probation_s * cfg.model.sample_rate_hz).round() as u64;
         Ok(Supervisor {
             criteria,
             table: ProcTable {
@@ -250,6 +272,10 @@ impl Supervisor {
             schedule,
             swap: None,
             retiring: None,
+            probation: None,
+            assurance,
+            fallbacks: Vec::new(),
+            probation_samples,
             swaps: Vec::new(),
             next_swap_id: 1,
             next_instance: instance_base(),
@@ -640,6 +666,10 @@ impl Supervisor {
         else {
             return refuse("no active estimator".into());
         };
+        // One swap at a time, one instance on probation at a time: a new swap ends it.
+        if let Some(r) = self.retiring {
+            self.end_probation(r.instance);
+        }
         let id = self.next_swap_id;
         let name = choice.name.clone();
         let mut shadow = Proc::new(ProcessKind::Estimator, spec, config_path, choice);
@@ -672,6 +702,103 @@ impl Supervisor {
             id,
             instance: new,
             message: format!("swap {id} started: instance {new} ({name}) in shadow"),
+        }
+    }
+
+    /// Stops the instance on probation (its time is up, or another swap starts).
+    fn end_probation(&mut self, instance: u64) {
+        self.retiring = None;
+        self.probation = None;
+        self.stop_retired(instance);
+    }
+
+    /// The monitors judged the applied loop unsafe: back to the instance on probation if
+    /// there is one (a swap to it, ready at once, bumpless as any swap), else SAFE_HOLD.
+    fn fall_back(&mut self, trip: Trip) {
+        let now = now_ns();
+        let from_instance = self.schedule.active_instance();
+        let from_controller = self.active_controller_name();
+        if let Some(sw) = self.swap.as_ref() {
+            if sw.rollback {
+                // Already falling back.
+                return;
+            }
+            self.abort_swap(format!("the loop was judged unsafe ({})", trip.monitor));
+        }
+        let target = match (self.retiring, self.probation.clone()) {
+            (Some(r), Some(controller)) if self.table.estimator(r.instance).is_some() => {
+                Some((r.instance, controller))
+            }
+            _ => None,
+        };
+        let (to, to_instance) = match target {
+            Some((instance, controller)) => {
+                self.retiring = None;
+                self.probation = None;
+                if let Some(p) = self.table.estimator_mut(instance) {
+                    p.retired = false;
+                }
+                let id = self.next_swap_id;
+                self.next_swap_id += 1;
+                self.swap = Some(Swap::rollback(
+                    id,
+                    from_instance,
+                    instance,
+                    from_controller.clone(),
+                    controller.clone(),
+                    now,
+                ));
+                (controller, Some(instance))
+            }
+            None => {
+                let why = format!("assurance: {}", trip.monitor);
+                self.with_schedule(|s, _, _, now, out| {
+                    s.set_mode(RigMode::SafeHold, &why, now, out)
+                });
+                ("safe_hold".to_string(), None)
+            }
+        };
+        let text = format!(
+            "fallback: {from_controller} (instance {from_instance}) → {to}: {} ({}; detected in {:.0} ms)",
+            trip.monitor, trip.reason, trip.detect_ms
+        );
+        self.event(EventKind::Fallback, &text);
+        self.fallbacks.push(FallbackRecord {
+            time_s: now.saturating_sub(self.start_ns) as f64 * 1e-9,
+            from_controller,
+            from_instance,
+            to,
+            to_instance,
+            monitor: trip.monitor.to_string(),
+            reason: trip.reason,
+            detect_ms: trip.detect_ms,
+        });
+        self.assurance.rearm();
+    }
+
+    /// Feeds the monitors every sample and applied voltage since the last tick.
+    fn assurance_tick(&mut self, samples: &[SensorSample]) {
+        let mut applied = Vec::new();
+        if let Some(ipc) = &self.ipc {
+            while let Ok(Some(st)) = ipc.statuses.receive() {
+                if st.seq != 0 {
+                    applied.push(st.applied_v);
+                }
+            }
+        }
+        for v in applied {
+            self.assurance.on_applied(v);
+        }
+        let mut trip = None;
+        for s in samples {
+            let st = self.schedule.state();
+            let (mode, instance) = (st.mode_at(s.t_sample_ns), st.instance_at(s.seq));
+            if let Some(t) = self.assurance.on_sample(s, mode, instance) {
+                trip = Some(t);
+            }
+        }
+        if let Some(t) = trip {
+            self.fall_back(t);
         }
     }
 
@@ -726,8 +853,7 @@ impl Supervisor {
         let newest_seq = self.last_sample.map(|s| s.seq);
         let period_ns = (1e9 / self.cfg.model.sample_rate_hz) as u64;
         if let Some(r) = self.retiring.filter(|r| r.due(newest_seq)) {
-            self.retiring = None;
-            self.stop_retired(r.instance);
+            self.end_probation(r.instance);
         }
         let Some(sw) = self.swap.as_mut() else {
             return;
@@ -754,24 +880,41 @@ impl Supervisor {
                 // The sample grid is global: sample `at` was taken at at × period.
                 self.swaps
                     .push(sw.record("switched".into(), Some(at_seq * period_ns)));
+                // A fallback's bad instance is stopped; a swap's replaced one stays in shadow on
+                // probation, so that a fallback to it is immediate. Either way not at once: the
+                // old instance's exit (unmapping its locked memory) takes a core for
+                // milliseconds, and at the same real-time priority as the new instance it would
+                // delay the new instance's first commands. It is stopped at least 20 samples
+                // later, demoted to normal scheduling first.
+                let keep = if sw.rollback {
+                    RETIRE_AFTER_SAMPLES
+                } else {
+                    self.probation_samples.max(RETIRE_AFTER_SAMPLES)
+                };
                 self.event(
                     EventKind::Swap,
                     &format!(
-                        "swap {}: switched to instance {} ({}) at sample {at_seq}; instance {} stops",
-                        sw.id, sw.new_instance, sw.to_controller, sw.old_instance
+                        "swap {}: switched to instance {} ({}) at sample {at_seq}; instance {} {}",
+                        sw.id,
+                        sw.new_instance,
+                        sw.to_controller,
+                        sw.old_instance,
+                        if sw.rollback {
+                            "stops".to_string()
+                        } else {
+                            format!("stays in shadow on probation for {keep} samples")
+                        }
                     ),
                 );
-                // Not at once: the old instance's exit (unmapping its locked memory) takes a
-                // core for milliseconds, and at the same real-time priority as the new
-                // instance it would delay the new instance's first commands. It is stopped
-                // 20 samples later, demoted to normal scheduling first.
                 if let Some(p) = self.table.estimator_mut(sw.old_instance) {
                     p.retired = true;
                 }
+                self.probation = (!sw.rollback).then(|| sw.from_controller.clone());
                 self.retiring = Some(Retiring {
                     instance: sw.old_instance,
-                    from_seq: at_seq + RETIRE_AFTER_SAMPLES,
+                    from_seq: at_seq + keep,
                 });
+                self.assurance.rearm();
             }
             SwapStep::Abort(why) => self.abort_swap(why),
         }
@@ -813,6 +956,18 @@ impl Supervisor {
             swap: self.swap.as_ref().map(|sw| sw.status(now)),
             swaps_total: self.swaps.len(),
             swaps: self.swaps[self.swaps.len().saturating_sub(STATUS_TAIL)..].to_vec(),
+            probation: match (&self.probation, self.retiring) {
+                (Some(controller), Some(r)) => Some(ProbationStatus {
+                    instance: r.instance,
+                    controller: controller.clone(),
+                    samples_left: r
+                        .from_seq
+                        .saturating_sub(self.last_sample.map_or(0, |s| s.seq)),
+                }),
+                _ => None,
+            },
+            fallbacks_total: self.fallbacks.len(),
+            fallbacks: self.fallbacks[self.fallbacks.len().saturating_sub(STATUS_TAIL)..].to_vec(),
             recording: self.recordings.last().map(|p| p.display().to_string()),
             run_dir: self.run_dir.display().to_string(),
         }
@@ -924,15 +1079,16 @@ impl Supervisor {
                 now.saturating_sub(last_tick) as f64 * 1e-9 > self.dep.heartbeat_timeout_s * 0.5;
             last_tick = now;
             self.drain_heartbeats();
-            let mut newest = None;
+            let mut samples = Vec::new();
             if let Some(ipc) = &self.ipc {
                 while let Ok(Some(s)) = ipc.samples.receive() {
-                    newest = Some(*s);
+                    samples.push(*s);
                 }
             }
-            if newest.is_some() {
-                self.last_sample = newest;
+            if let Some(s) = samples.last() {
+                self.last_sample = Some(*s);
             }
+            self.assurance_tick(&samples);
             self.reap();
             self.check_hangs(stalled);
             self.restarts_due();

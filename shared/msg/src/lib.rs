@@ -493,10 +493,12 @@ pub enum EventKind {
     GiveUp = 8,
     Shutdown = 9,
     Swap = 10,
+    /// The runtime monitors judged the closed loop unsafe: fallback.
+    Fallback = 11,
 }
 
 impl EventKind {
-    pub const ALL: [EventKind; 10] = [
+    pub const ALL: [EventKind; 11] = [
         EventKind::Started,
         EventKind::Exited,
         EventKind::Hung,
@@ -507,6 +509,7 @@ impl EventKind {
         EventKind::GiveUp,
         EventKind::Shutdown,
         EventKind::Swap,
+        EventKind::Fallback,
     ];
 
     pub fn name(self) -> &'static str {
@@ -521,6 +524,7 @@ impl EventKind {
             EventKind::GiveUp => "give_up",
             EventKind::Shutdown => "shutdown",
             EventKind::Swap => "swap",
+            EventKind::Fallback => "fallback",
         }
     }
 
@@ -528,7 +532,7 @@ impl EventKind {
     pub fn is_failure(self) -> bool {
         matches!(
             self,
-            EventKind::Exited | EventKind::Hung | EventKind::GiveUp
+            EventKind::Exited | EventKind::Hung | EventKind::GiveUp | EventKind::Fallback
         )
     }
 }
@@ -553,6 +557,7 @@ pub mod event_kind {
     pub const GIVE_UP: u32 = EventKind::GiveUp as u32;
     pub const SHUTDOWN: u32 = EventKind::Shutdown as u32;
     pub const SWAP: u32 = EventKind::Swap as u32;
+    pub const FALLBACK: u32 = EventKind::Fallback as u32;
     pub fn name(kind: u32) -> &'static str {
         EventKind::try_from(kind).map_or("unknown", EventKind::name)
     }

@@ -216,6 +216,34 @@ pub struct SwapRecord {
     pub switch_seq: Option<u64>,
 }
 
+/// A fallback the runtime monitors caused.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct FallbackRecord {
+    /// Since the supervisor started (s).
+    pub time_s: f64,
+    pub from_controller: String,
+    pub from_instance: u64,
+    /// The controller the rig returned to, or "safe_hold".
+    pub to: String,
+    pub to_instance: Option<u64>,
+    /// Which monitor tripped: "vibration_growth" or "saturation".
+    pub monitor: String,
+    pub reason: String,
+    /// From the onset the monitor saw to its trip (ms).
+    pub detect_ms: f64,
+}
+
+/// The instance a swap replaced, running on in shadow until its probation ends.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ProbationStatus {
+    pub instance: u64,
+    pub controller: String,
+    /// Samples left before it is stopped.
+    pub samples_left: u64,
+}
+
 /// `rig status`: the supervisor's view of the deployment.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
@@ -243,6 +271,11 @@ pub struct StatusReport {
     pub swaps_total: usize,
     /// The newest swaps only.
     pub swaps: Vec<SwapRecord>,
+    /// The replaced instance on probation, if any.
+    pub probation: Option<ProbationStatus>,
+    pub fallbacks_total: usize,
+    /// The newest fallbacks only.
+    pub fallbacks: Vec<FallbackRecord>,
     pub recording: Option<String>,
     pub run_dir: String,
 }

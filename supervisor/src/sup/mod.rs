@@ -5,6 +5,7 @@
 //! ([`operator`]), the shutdown order ([`shutdown`]). `up.rs` is the thin shell that receives,
 //! asks them, and performs what they decide (spawn, kill, publish).
 
+pub mod assurance;
 pub mod health;
 pub mod operator;
 pub mod procs;

@@ -47,6 +47,9 @@ pub struct Swap {
     pub switch_seq: Option<u64>,
     /// Why the last sample did not count.
     pub last_reason: String,
+    /// A fallback to the instance on probation: ready at once (it has run in shadow all
+    /// along), and the instance it replaces is stopped, not put on probation.
+    pub rollback: bool,
     pending: BTreeMap<u64, (Option<ControlCommand>, Option<ControlCommand>)>,
 }
 
@@ -111,6 +114,7 @@ impl Swap {
             good: 0,
             switch_seq: None,
             last_reason: "no command from the new instance yet".into(),
+            rollback: false,
             pending: BTreeMap::new(),
         }
     }
@@ -142,7 +146,30 @@ impl Swap {
     }
 
     pub fn ready(&self, k: &Criteria) -> bool {
-        self.good >= k.ready_samples
+        self.rollback || self.good >= k.ready_samples
+    }
+
+    /// A fallback from `from_instance` to the instance on probation: it switches at the next
+    /// sample boundary without a shadow phase.
+    pub fn rollback(
+        id: u64,
+        from_instance: u64,
+        to_instance: u64,
+        from_controller: String,
+        to_controller: String,
+        now_ns: u64,
+    ) -> Self {
+        let mut s = Swap::new(
+            id,
+            from_instance,
+            to_instance,
+            from_controller,
+            to_controller,
+            now_ns,
+        );
+        s.rollback = true;
+        s.last_reason = "a fallback: the instance on probation is ready".into();
+        s
     }
 
     /// The next phase, given the newest sample number and the time.

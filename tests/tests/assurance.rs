@@ -1,0 +1,156 @@
+//! Runtime assurance across processes (issue 13): a valid design for a wrong model, swapped
+//! in live and struck, is rolled back to the replaced instance (on probation in shadow) and
+//! the tip is damped again; a good swap and a strike raise no fallback. Real processes, the
+//! real swap, the real monitors.
+
+use flexdamp_model::config::RigConfig;
+use recorder::{int, num, topics, Recording};
+use std::path::Path;
+use std::time::Duration;
+use tests::{stalled_between, TestDeployment};
+
+fn down(dep: &mut TestDeployment, deployment: &Path) -> Recording {
+    let out = dep.rig(&["down", "--config", deployment.to_str().unwrap()]);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    assert!(
+        dep.wait_output("rig", Duration::from_secs(30)).is_some(),
+        "rig up did not exit"
+    );
+    dep.recording().1
+}
+
+/// The largest |tip deflection| the truth shows between two instants (m).
+fn tip_max(rec: &Recording, from_ns: u64, to_ns: u64) -> f64 {
+    rec.topic(topics::TRUTH)
+        .filter(|m| {
+            let t = int(&m.value, "t_ns");
+            t >= from_ns && t < to_ns
+        })
+        .map(|m| num(&m.value, "tip_deflection_m").abs())
+        .fold(0.0, f64::max)
+}
+
+#[test]
+fn a_wrong_model_swapped_in_and_struck_is_rolled_back_and_the_tip_damped_again() {
+    let _serial = tests::serial();
+    let mut dep = TestDeployment::new("asr", |_| {});
+    let deployment = dep.start_supervisor("");
+    let cfg = deployment.to_str().unwrap().to_string();
+    // A design that is valid and stable on its own model, made for a beam whose first mode
+    // is 40 % below the rig's.
+    let mut wrong = RigConfig::paper();
+    wrong.beam.first_mode_hz *= 0.6;
+    let wrong_toml = dep.dir.join("wrong.toml");
+    std::fs::write(&wrong_toml, wrong.to_toml()).unwrap();
+    let wrong_bin = dep.dir.join("wrong.bin");
+    let out = dep.rig(&[
+        "design",
+        "--config",
+        wrong_toml.to_str().unwrap(),
+        "--out",
+        wrong_bin.to_str().unwrap(),
+    ]);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let first = dep
+        .status(&deployment)
+        .unwrap()
+        .active_controller
+        .instance_id;
+    let out = dep.rig(&[
+        "swap",
+        "--design",
+        wrong_bin.to_str().unwrap(),
+        "--config",
+        &cfg,
+    ]);
+    let switched = out.status.success();
+    if switched {
+        let s = dep.status(&deployment).unwrap();
+        assert_ne!(s.active_controller.instance_id, first);
+        let p = s
+            .probation
+            .as_ref()
+            .expect("the replaced instance on probation");
+        assert_eq!(p.instance, first);
+        let out = dep.rig(&["impulse", "--config", &cfg]);
+        assert!(out.status.success());
+        let s = dep
+            .wait_status(&deployment, Duration::from_secs(10), |s| {
+                s.fallbacks_total > 0
+                    && s.active_controller.instance_id == first
+                    && s.swap.is_none()
+            })
+            .unwrap_or_else(|| panic!("no fallback to the replaced instance\n{}", dep.logs()));
+        let f = &s.fallbacks[0];
+        assert_eq!(f.to, "h2-tuned");
+        assert_eq!(f.to_instance, Some(first));
+        assert_ne!(f.from_instance, first);
+        assert!(
+            ["vibration_growth", "saturation"].contains(&f.monitor.as_str()),
+            "{f:?}"
+        );
+        assert!(f.detect_ms > 0.0 && !f.reason.is_empty(), "{f:?}");
+        assert_eq!(s.active_controller.controller, "h2-tuned");
+        // Let the good controller damp the vibration, then look at the tip.
+        std::thread::sleep(Duration::from_secs(7));
+    } else {
+        // Refused before the switch is the other acceptable outcome: nothing changed.
+        let s = dep.status(&deployment).unwrap();
+        assert_eq!(s.active_controller.instance_id, first);
+    }
+    let rec = down(&mut dep, &deployment);
+    if switched {
+        let t_strike = rec
+            .event_time_of(flexdamp_msg::EventKind::Operator)
+            .expect("the strike's event");
+        let t_back = rec
+            .event_time_of(flexdamp_msg::EventKind::Fallback)
+            .expect("the fallback's event");
+        assert!(t_back > t_strike);
+        // The record says who drove the DAC: after the fallback's switch, the first instance.
+        let late_bad = rec
+            .topic(topics::ACTUATOR)
+            .filter(|m| m.log_time_ns > t_back + 500_000_000)
+            .filter(|m| int(&m.value, "instance_id") != first && int(&m.value, "source") == 0)
+            .count();
+        assert_eq!(late_bad, 0, "the rolled-back instance still drove the DAC");
+        let period_ns = (1e9 / dep.cfg.model.sample_rate_hz) as u64;
+        let (from, to) = (t_strike + 4_000_000_000, t_strike + 6_000_000_000);
+        if !stalled_between(&rec, t_strike, to, period_ns) {
+            let tip = tip_max(&rec, from, to);
+            assert!(tip < 5e-3, "tip {:.1} mm 4–6 s after the strike", tip * 1e3);
+        }
+    }
+}
+
+#[test]
+fn a_good_swap_and_a_strike_raise_no_fallback() {
+    let _serial = tests::serial();
+    let mut dep = TestDeployment::new("asg", |_| {});
+    let deployment = dep.start_supervisor("");
+    let cfg = deployment.to_str().unwrap().to_string();
+    let out = dep.rig(&["swap", "--controller", "lqr-tuned", "--config", &cfg]);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let out = dep.rig(&["impulse", "--impulse", "0.05", "--config", &cfg]);
+    assert!(out.status.success());
+    std::thread::sleep(Duration::from_secs(5));
+    let s = dep.status(&deployment).unwrap();
+    assert_eq!(s.fallbacks_total, 0, "false alarm: {:?}", s.fallbacks);
+    assert_eq!(s.active_controller.controller, "lqr-tuned");
+    let rec = down(&mut dep, &deployment);
+    assert!(rec
+        .event_time_of(flexdamp_msg::EventKind::Fallback)
+        .is_none());
+}
