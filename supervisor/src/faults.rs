@@ -215,8 +215,12 @@ impl Campaign {
         self.status().is_some_and(|s| {
             s.mode == RigMode::Damping
                 && s.swap.is_none()
-                && s.processes.len() == 5
                 && s.processes.iter().all(|p| p.state == ProcessState::Running)
+                // Every process of the deployment; a swap's replaced instance on probation
+                // runs beside them.
+                && ProcessKind::LAUNCH_ORDER
+                    .iter()
+                    .all(|k| s.processes.iter().any(|p| p.name == k.name()))
         })
     }
 
@@ -538,7 +542,55 @@ pub fn campaign(trials: usize, seed: u64, json: bool) -> Result<()> {
     let leftovers = crate::cleanup::leftovers(&tag, Path::new(&cfg.deployment.root_path));
     let period_ns = (1e9 / cfg.model.sample_rate_hz).round() as u64;
     let gaps = recording_gaps(&dir.join("runs"), &results, period_ns)?;
-    report(&results, &gaps, &leftovers, limit, trials, seed, json)
+    let alarms = false_alarms(&dir.join("runs"))?;
+    report(
+        &results,
+        &Findings {
+            gaps: &gaps,
+            leftovers: &leftovers,
+            false_alarms: &alarms,
+        },
+        limit,
+        trials,
+        seed,
+        json,
+    )
+}
+
+/// What the campaign found beyond the trials themselves.
+struct Findings<'a> {
+    gaps: &'a [(u64, u64)],
+    leftovers: &'a [String],
+    /// Fallbacks of the runtime monitors: every fault class here is a process fault, under a
+    /// good controller, so each one is a false alarm.
+    false_alarms: &'a [String],
+}
+
+/// The runtime monitors' fallbacks in every recording of the campaign, in words.
+fn false_alarms(runs: &Path) -> Result<Vec<String>> {
+    let mut out = Vec::new();
+    let mut files: Vec<PathBuf> = Vec::new();
+    for run in std::fs::read_dir(runs)?.flatten() {
+        for f in std::fs::read_dir(run.path())?.flatten() {
+            if f.path().extension().is_some_and(|e| e == "mcap") {
+                files.push(f.path());
+            }
+        }
+    }
+    files.sort();
+    for f in &files {
+        let Ok(rec) = recorder::Recording::read_partial(f) else {
+            continue;
+        };
+        out.extend(
+            rec.topic(recorder::topics::EVENT)
+                .filter(|m| {
+                    m.value["kind"].as_str() == Some(flexdamp_msg::EventKind::Fallback.name())
+                })
+                .map(|m| m.value["text"].as_str().unwrap_or("").to_string()),
+        );
+    }
+    Ok(out)
 }
 
 /// Per trial: samples missing from the recordings in its window, and how many of them no
@@ -622,13 +674,13 @@ fn recording_gaps(runs: &Path, trials: &[Trial], period_ns: u64) -> Result<Vec<(
 
 fn report(
     results: &[Trial],
-    gaps: &[(u64, u64)],
-    leftovers: &[String],
+    found: &Findings,
     limit: f64,
     trials: usize,
     seed: u64,
     json: bool,
 ) -> Result<()> {
+    let (gaps, leftovers) = (found.gaps, found.leftovers);
     let mut classes = Vec::new();
     for class in CLASSES {
         let rs: Vec<&Trial> = results.iter().filter(|t| t.fault == class).collect();
@@ -666,6 +718,8 @@ fn report(
         "classes": classes,
         "leftover_files": leftovers,
         "recording_gaps_unannotated": unexplained,
+        "false_alarms": found.false_alarms.len(),
+        "false_alarm_events": found.false_alarms,
         "lost": lost,
         "details": results,
     });
@@ -704,11 +758,15 @@ fn report(
             );
         }
         println!(
-            "{} of {} trials survived; voltage limit {limit:.2} V; unannotated recording gaps: {unexplained}; files left behind: {}",
+            "{} of {} trials survived; voltage limit {limit:.2} V; unannotated recording gaps: {unexplained}; files left behind: {}; false alarms of the runtime monitors: {}",
             results.len() - lost.len(),
             results.len(),
-            leftovers.len()
+            leftovers.len(),
+            found.false_alarms.len()
         );
+        for a in found.false_alarms {
+            println!("  false alarm: {a}");
+        }
         for f in leftovers {
             println!("  left behind: {f}");
         }
@@ -730,6 +788,12 @@ fn report(
     }
     if unexplained > 0 {
         bail!("{unexplained} samples missing from the recordings without an annotation");
+    }
+    if !found.false_alarms.is_empty() {
+        bail!(
+            "{} false alarms of the runtime monitors during process faults",
+            found.false_alarms.len()
+        );
     }
     Ok(())
 }

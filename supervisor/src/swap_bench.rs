@@ -33,7 +33,7 @@ pub fn bench(swaps: usize, presets: (&str, &str), json: bool) -> Result<()> {
         let _ = c.call(&Request::Down);
     }
     crate::deploy::wait_or_kill(child, Duration::from_secs(30));
-    let (records, pids) = result?;
+    let (records, pids, false_alarms) = result?;
     let leftovers =
         crate::cleanup::leftovers(&cfg.deployment.prefix, Path::new(&cfg.deployment.root_path));
     let alive: Vec<u64> = pids
@@ -45,10 +45,18 @@ pub fn bench(swaps: usize, presets: (&str, &str), json: bool) -> Result<()> {
         })
         .collect();
     let run_dir = scratch.latest_run()?;
-    report(cfg, &run_dir, &records, &leftovers, &alive, json)
+    report(
+        cfg,
+        &run_dir,
+        &records,
+        &leftovers,
+        &alive,
+        false_alarms,
+        json,
+    )
 }
 
-type RunOutcome = (Vec<SwapRecord>, Vec<u64>);
+type RunOutcome = (Vec<SwapRecord>, Vec<u64>, usize);
 
 fn run(
     dep: &Path,
@@ -93,11 +101,17 @@ fn run(
     // shutdown, so that the last switch is measured like the others (not the shutdown's OFF).
     std::thread::sleep(Duration::from_millis(300));
     let s = status(dep).ok_or_else(|| anyhow!("no status after the swaps"))?;
-    let estimators = s.estimators().count();
+    // The active one, and the one the last swap replaced while it is on probation.
+    let on_probation = s.probation.as_ref().map(|p| p.instance);
+    let estimators = s
+        .estimators()
+        .filter(|p| Some(p.instance_id) != on_probation)
+        .count();
     if estimators != 1 {
-        bail!("{estimators} estimator-proc instances after the swaps, expected 1");
+        bail!("{estimators} estimator-proc instances after the swaps besides the one on probation, expected 1");
     }
-    Ok((records, pids))
+    // Good presets only: any fallback of the runtime monitors is a false alarm.
+    Ok((records, pids, s.fallbacks_total))
 }
 
 fn report(
@@ -106,6 +120,7 @@ fn report(
     records: &[SwapRecord],
     leftovers: &[String],
     alive: &[u64],
+    false_alarms: usize,
     json: bool,
 ) -> Result<()> {
     let rec = recorder::Recording::read(&run_dir.join("recording.mcap"))?;
@@ -130,6 +145,7 @@ fn report(
         "jump_over_previous_step_max_pct_of_limit": 100.0 * pct(&excess, 1.0) / limit,
         "missed_updates": missed_updates,
         "processes_left_running": alive,
+        "false_alarms": false_alarms,
         "leftover_files": leftovers,
         "switches_applied_by_the_new_instance": jumps.iter().filter(|j| j.applied_instance == j.to_instance).count(),
         "switches_unmeasured": unmeasured,
@@ -167,7 +183,7 @@ fn report(
             100.0 * pct(&excess, 1.0) / limit
         );
         println!(
-            "samples without a DAC write: {missed_updates}; processes left running: {}; files left: {}",
+            "samples without a DAC write: {missed_updates}; processes left running: {}; files left: {}; false alarms of the runtime monitors: {false_alarms}",
             alive.len(),
             leftovers.len()
         );

@@ -66,4 +66,5 @@ fn every_fault_class_is_survived() {
     }
     assert!(v["leftover_files"].as_array().unwrap().is_empty());
     assert_eq!(v["recording_gaps_unannotated"], 0);
+    assert_eq!(v["false_alarms"], 0, "{}", v["false_alarm_events"]);
 }

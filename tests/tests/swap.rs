@@ -363,6 +363,10 @@ fn twenty_swaps_in_a_row_miss_no_update_and_leak_nothing() {
         );
     }
     assert_eq!(v["missed_updates"], 0);
+    assert_eq!(
+        v["false_alarms"], 0,
+        "the runtime monitors tripped on good presets"
+    );
     assert!(v["processes_left_running"].as_array().unwrap().is_empty());
     assert!(v["leftover_files"].as_array().unwrap().is_empty());
     // Bumpless: at every switch the new instance answered, the voltage steps no more than it
