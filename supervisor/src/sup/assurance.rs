@@ -10,7 +10,9 @@
 //!   `growth_windows` windows by at least `growth_ratio` each and by `growth_total` in all.
 //!   A strike is one jump followed by decay; a move runs under PD, which is not judged.
 //! - **Sustained saturation**: the applied voltage at the limit for more than
-//!   `saturation_fraction` of each of `saturation_windows` windows in a row. A good damping
+//!   `saturation_fraction` of each of `saturation_windows` windows in a row, or of one
+//!   window in which the vibration did not decay (to less than `saturated_decay` of the
+//!   window before). A good damping
 //!   design stays far from it (1.1 V peak after a 0.05 N·s strike on the paper's rig,
 //!   against 5.32 V); a diverging or limit-cycling one reaches it every cycle (a design for a
 //!   beam 40 % softer than the rig's: a 370 mm limit cycle at the limit 13–19 % of the time).
@@ -34,6 +36,9 @@ pub struct Thresholds {
     pub saturated_v: f64,
     pub saturation_fraction: f64,
     pub saturation_windows: u32,
+    /// A saturated window whose RMS is at least this fraction of the previous one's trips at
+    /// once (the loop is at its limit and not damping).
+    pub saturated_decay: f64,
 }
 
 impl Thresholds {
@@ -49,6 +54,7 @@ impl Thresholds {
             saturated_v: 0.98 * voltage_limit_v,
             saturation_fraction: 0.1,
             saturation_windows: 2,
+            saturated_decay: 0.8,
         }
     }
 }
@@ -169,6 +175,13 @@ impl Assurance {
 
     fn judge(&mut self, w: &Window, now_ns: u64) -> Option<Trip> {
         let since = |t0: u64| now_ns.saturating_sub(t0) as f64 / 1e6;
+        let rms = w.rms();
+        // Saturated while the vibration does not decay: a damping loop at its limit that
+        // is not winning. A good loop saturated by a hard strike decays at once (h2-tuned:
+        // to a third within 0.5 s).
+        let not_decaying = self
+            .last_rms
+            .is_some_and(|p| p > self.k.floor_nm && rms >= self.k.saturated_decay * p);
         if w.statuses > 0
             && f64::from(w.saturated) > self.k.saturation_fraction * f64::from(w.statuses)
         {
@@ -176,16 +189,20 @@ impl Assurance {
                 self.saturated_t0_ns = w.t0_ns;
             }
             self.saturated_windows += 1;
-            if self.saturated_windows >= self.k.saturation_windows {
+            if self.saturated_windows >= self.k.saturation_windows || not_decaying {
+                let why = if not_decaying {
+                    format!("while the vibration did not decay ({:.4} N·m RMS)", rms)
+                } else {
+                    format!(
+                        "in {} windows of {:.1} s in a row",
+                        self.saturated_windows, self.k.window_s
+                    )
+                };
                 let trip = Trip {
                     monitor: "saturation",
                     reason: format!(
-                        "the applied voltage reached the limit ({:.2} V) in {} windows of {:.1} s in a row of damping ({} of {} samples in the last)",
-                        self.k.saturated_v,
-                        self.saturated_windows,
-                        self.k.window_s,
-                        w.saturated,
-                        w.statuses
+                        "the applied voltage reached the limit ({:.2} V) in {} of {} samples of damping {why}",
+                        self.k.saturated_v, w.saturated, w.statuses
                     ),
                     detect_ms: since(self.saturated_t0_ns),
                 };
@@ -195,7 +212,6 @@ impl Assurance {
         } else {
             self.saturated_windows = 0;
         }
-        let rms = w.rms();
         let prev = self.last_rms.replace(rms);
         match prev {
             Some(p) if rms > self.k.floor_nm && p > 0.0 && rms >= self.k.growth_ratio * p => {
@@ -305,6 +321,20 @@ mod tests {
         // 0.1 s at the limit in every second: never two windows in a row.
         let brief = |t: f64| if t.fract() < 0.1 { 5.32 } else { 0.5 };
         assert_eq!(run(|_| 0.0, brief, 10.0), None);
+        // A hard strike on a good loop: at the limit for 0.15 s while the vibration decays.
+        let a = |t: f64| {
+            if t < 2.0 {
+                0.0
+            } else {
+                2.0 * (-(t - 2.0) / 0.4).exp()
+            }
+        };
+        let u = |t: f64| if (2.0..2.15).contains(&t) { 5.32 } else { 0.5 };
+        assert_eq!(run(a, u, 10.0), None);
+        // At the limit and not decaying: one window after the first saturated one.
+        let (trip, t) = run(|_| 0.3, cycle, 5.0).expect("a trip");
+        assert_eq!(trip.monitor, "saturation");
+        assert!(t <= 1.05, "tripped at {t} s");
     }
 
     #[test]
