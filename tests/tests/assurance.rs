@@ -64,6 +64,8 @@ fn a_wrong_model_swapped_in_and_struck_is_rolled_back_and_the_tip_damped_again()
         .unwrap()
         .active_controller
         .instance_id;
+    // The move's vibration damped first: the swap happens at rest, as an operator's would.
+    std::thread::sleep(Duration::from_secs(3));
     let out = dep.rig(&[
         "swap",
         "--design",
@@ -94,7 +96,8 @@ fn a_wrong_model_swapped_in_and_struck_is_rolled_back_and_the_tip_damped_again()
         assert_eq!(f.to_instance, Some(first));
         assert_ne!(f.from_instance, first);
         assert!(
-            ["vibration_growth", "saturation"].contains(&f.monitor.as_str()),
+            ["vibration_growth", "persistent_vibration", "saturation"]
+                .contains(&f.monitor.as_str()),
             "{f:?}"
         );
         assert!(f.detect_ms > 0.0 && !f.reason.is_empty(), "{f:?}");

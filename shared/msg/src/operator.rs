@@ -227,7 +227,7 @@ pub struct FallbackRecord {
     /// The controller the rig returned to, or "safe_hold".
     pub to: String,
     pub to_instance: Option<u64>,
-    /// Which monitor tripped: "vibration_growth" or "saturation".
+    /// Which monitor tripped: "vibration_growth", "persistent_vibration" or "saturation".
     pub monitor: String,
     pub reason: String,
     /// From the onset the monitor saw to its trip (ms).

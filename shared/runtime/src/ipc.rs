@@ -179,6 +179,27 @@ impl Domain {
         }
     }
 
+    /// The pids of the live nodes of this deployment named `name` (a process's role), `own`
+    /// excluded.
+    pub fn alive_nodes_named(&self, name: &str, own: &IpcNode) -> Vec<i32> {
+        use iceoryx2::node::NodeView;
+        let mine = own.id().value();
+        let mut out = Vec::new();
+        let _ = Node::<ipc::Service>::list(&self.config, |state| {
+            if let NodeState::Alive(view) = state {
+                if view.id().value() != mine {
+                    if let Some(d) = view.details() {
+                        if d.name().as_str() == name {
+                            out.push(d.process_id().value());
+                        }
+                    }
+                }
+            }
+            CallbackProgression::Continue
+        });
+        out
+    }
+
     /// Whether any node of this deployment other than `own` is alive.
     pub fn others_alive(&self, own: &IpcNode) -> bool {
         let mine = own.id().value();

@@ -54,7 +54,25 @@ pub enum StartError {
     Ipc(#[from] crate::ipc::IpcError),
     #[error("installing the signal handlers: {0}")]
     Signals(#[from] std::io::Error),
+    #[error(
+        "deployment {prefix:?} (root path {root:?}) already runs {role} (pid {pid}): refusing to \
+         start a second copy — one loop has one clock, one DAQ and one actuator; stop that one \
+         first, or give this one another deployment.prefix"
+    )]
+    Duplicate {
+        role: String,
+        pid: i32,
+        prefix: String,
+        root: String,
+    },
 }
+
+/// The roles of a deployment that exactly one process may hold: each is the single writer of
+/// its services (sensor-proc: the samples and the conversion trigger; rig-sim: the DAQ's
+/// registers and the truth; actuator-proc: the DAC writes and the actuator status).
+/// estimator-proc is not among them: a swap runs two instances, and actuator-proc obeys only
+/// the active one.
+pub const SINGLE_ROLES: [&str; 3] = ["sensor-proc", "rig-sim", "actuator-proc"];
 
 impl ProcessContext {
     /// Logging, configuration (`--config` or the default), SIGTERM/SIGINT flag, the
@@ -73,6 +91,18 @@ impl ProcessContext {
             );
         }
         let node = deployment.node(node_name)?;
+        // After our own node exists, so that of two copies started at once neither misses
+        // the other (both refuse; the supervisor's restart brings one back).
+        if SINGLE_ROLES.contains(&node_name) {
+            if let Some(&pid) = deployment.alive_nodes_named(node_name, &node).first() {
+                return Err(StartError::Duplicate {
+                    role: node_name.to_string(),
+                    pid,
+                    prefix: cfg.deployment.prefix.clone(),
+                    root: cfg.deployment.root_path.clone(),
+                });
+            }
+        }
         Ok(ProcessContext {
             cfg,
             term,

@@ -9,6 +9,12 @@
 //!   `floor_nm` (a multiple of the sensor's noise), grows window after window for
 //!   `growth_windows` windows by at least `growth_ratio` each and by `growth_total` in all.
 //!   A strike is one jump followed by decay; a move runs under PD, which is not judged.
+//! - **Persistent vibration**: the same RMS, above `persist_floor_nm` (75× the sensor's
+//!   noise, about a 10 mm swing of the paper's tip), not halved over `persist_windows`
+//!   windows (2 s). A restarted estimator still converging damps a vibration of 0.12 N·m
+//!   slowly (seen in the fault campaign): below the floor, it is not judged. Every preset damps a strike by far more than that (75 % within 0.6 s); a loop
+//!   on a wrong model can hold a steady limit cycle (36 mm at 0.7 V, seen live) that neither
+//!   grows nor saturates.
 //! - **Sustained saturation**: the applied voltage at the limit for more than
 //!   `saturation_fraction` of each of `saturation_windows` windows in a row, or of one
 //!   window in which the vibration did not decay (to less than `saturated_decay` of the
@@ -32,6 +38,9 @@ pub struct Thresholds {
     pub growth_ratio: f64,
     pub growth_windows: u32,
     pub growth_total: f64,
+    /// RMS above this (N·m) must halve within `persist_windows` windows.
+    pub persist_floor_nm: f64,
+    pub persist_windows: usize,
     /// |u| at or above this (V) counts as saturated.
     pub saturated_v: f64,
     pub saturation_fraction: f64,
@@ -51,6 +60,8 @@ impl Thresholds {
             growth_ratio: 1.05,
             growth_windows: 4,
             growth_total: 1.5,
+            persist_floor_nm: (75.0 * torque_noise_std_nm).max(1e-3),
+            persist_windows: 4,
             saturated_v: 0.98 * voltage_limit_v,
             saturation_fraction: 0.1,
             saturation_windows: 2,
@@ -97,6 +108,8 @@ pub struct Assurance {
     current: Option<Window>,
     /// The previous complete window's RMS.
     last_rms: Option<f64>,
+    /// The RMS of the newest windows, oldest first, and when the oldest began.
+    history: std::collections::VecDeque<(u64, f64)>,
     streak: u32,
     streak_growth: f64,
     streak_t0_ns: u64,
@@ -113,6 +126,7 @@ impl Assurance {
             k,
             current: None,
             last_rms: None,
+            history: std::collections::VecDeque::with_capacity(8),
             streak: 0,
             streak_growth: 1.0,
             streak_t0_ns: 0,
@@ -126,6 +140,7 @@ impl Assurance {
     pub fn rearm(&mut self) {
         self.current = None;
         self.last_rms = None;
+        self.history.clear();
         self.streak = 0;
         self.streak_growth = 1.0;
         self.saturated_windows = 0;
@@ -213,6 +228,30 @@ impl Assurance {
             self.saturated_windows = 0;
         }
         let prev = self.last_rms.replace(rms);
+        if self.history.len() > self.k.persist_windows {
+            self.history.pop_front();
+        }
+        self.history.push_back((w.t0_ns, rms));
+        if self.history.len() > self.k.persist_windows {
+            let (t_old, old) = self.history[0];
+            if self
+                .history
+                .iter()
+                .all(|&(_, r)| r > self.k.persist_floor_nm)
+                && rms > 0.5 * old
+            {
+                let trip = Trip {
+                    monitor: "persistent_vibration",
+                    reason: format!(
+                        "the wrist torque's vibration stayed at {:.3} N·m RMS (from {:.3}) over {} windows of {:.1} s under damping: not damped",
+                        rms, old, self.k.persist_windows, self.k.window_s
+                    ),
+                    detect_ms: since(t_old),
+                };
+                self.rearm();
+                return Some(trip);
+            }
+        }
         match prev {
             Some(p) if rms > self.k.floor_nm && p > 0.0 && rms >= self.k.growth_ratio * p => {
                 if self.streak == 0 {
@@ -290,9 +329,18 @@ mod tests {
             }
         };
         assert_eq!(run(a, |t| 1.0 * (-t).exp(), 10.0), None);
-        // Noise alone, and a small steady limit cycle, neither.
+        // Noise alone, and a small steady limit cycle (a good loop's friction), neither.
         assert_eq!(run(|_| 0.0, |_| 0.3, 10.0), None);
         assert_eq!(run(|_| 0.02, |_| 0.3, 20.0), None);
+        // The slowest preset's decay (75 % in 0.6 s) after a hard strike: no trip either.
+        let slow = |t: f64| {
+            if t < 1.0 {
+                0.0
+            } else {
+                2.0 * (-(t - 1.0) / 0.43).exp()
+            }
+        };
+        assert_eq!(run(slow, |_| 1.0, 10.0), None);
     }
 
     #[test]
@@ -307,6 +355,17 @@ mod tests {
             "{}",
             trip.detect_ms
         );
+    }
+
+    #[test]
+    fn a_steady_large_vibration_trips_as_not_damped() {
+        // 36 mm at 0.7 V, neither growing nor saturated: what a wrong model held live.
+        let (trip, t) = run(|_| 0.7, |_| 0.7, 10.0).expect("a trip");
+        assert_eq!(trip.monitor, "persistent_vibration");
+        assert!(t <= 2.6, "tripped at {t} s");
+        assert!(trip.detect_ms >= 2000.0, "{}", trip.detect_ms);
+        // A restarted estimator converging on a 0.12 N·m vibration: under the floor.
+        assert_eq!(run(|t| 0.17 * (1.0 - 0.02 * t), |_| 0.7, 10.0), None);
     }
 
     #[test]
