@@ -11,7 +11,7 @@
 //! tip stayed bounded, and the rig recovered within the timeout.
 
 use anyhow::{anyhow, bail, Result};
-use flexdamp_msg::operator::{ControllerRef, ProcessState, Request, StatusReport};
+use flexdamp_msg::operator::{ControllerRef, ProcessState, Reply, Request, StatusReport};
 use flexdamp_msg::ProcessKind;
 use flexdamp_msg::{source, ActuatorStatus, RigMode, SensorSample, SimTruth, SupervisorState};
 use flexdamp_runtime::ipc::{self, names, publisher, subscriber_with_buffer, RECORDER_BUFFER};
@@ -22,7 +22,7 @@ use std::process::Child;
 use std::time::Duration;
 
 /// The fault classes, in the order trials cycle through them.
-pub const CLASSES: [&str; 15] = [
+pub const CLASSES: [&str; 16] = [
     "kill rig-sim",
     "kill sensor-proc",
     "kill estimator-proc",
@@ -38,7 +38,12 @@ pub const CLASSES: [&str; 15] = [
     "two faults at once",
     "corrupt sensor data",
     "cpu load burst",
+    "a wrong-model design swapped in",
 ];
+
+/// The classes that are faults of the control loop, not of a process: the runtime monitors
+/// must fall back in them (elsewhere a fallback is a false alarm).
+const CONTROL_FAULTS: [&str; 1] = ["a wrong-model design swapped in"];
 
 /// The tip may not swing beyond this (m): the paper's move itself reaches about 0.2 m.
 const TIP_BOUND_M: f64 = 0.35;
@@ -171,6 +176,9 @@ struct Campaign {
     scratch: crate::deploy::Scratch,
     child: Option<Child>,
     deployments: usize,
+    /// A control fault's trial recovers only once this instance (the good one it replaced)
+    /// is active again.
+    expect_active: Option<u64>,
 }
 
 impl Drop for Campaign {
@@ -390,6 +398,45 @@ fn inject(
             }
             Ok(format!("10 corrupt samples ({kind}) on the sensor bus"))
         }
+        "a wrong-model design swapped in" => {
+            // Valid and stable on its own model: a beam whose first mode is 40 % below the
+            // rig's. The readiness judge, at rest, cannot tell; the monitors must.
+            let path = c.scratch.dir.join("wrong-model.bin");
+            if !path.exists() {
+                let mut wrong = flexdamp_model::config::RigConfig::paper();
+                wrong.beam.first_mode_hz *= 0.6;
+                let d = flexdamp_sim::experiment::preset_design(&wrong, "h2-tuned")
+                    .map_err(|e| anyhow!("designing the wrong model: {e}"))?;
+                std::fs::write(&path, bincode::serialize(&d)?)?;
+            }
+            let client = c.client()?;
+            let before = client.status()?.active_controller.instance_id;
+            let reply = client.call(&Request::Swap {
+                controller: ControllerRef::Design(path.display().to_string()),
+            })?;
+            c.expect_active = Some(before);
+            let Reply::SwapStarted { id, .. } = reply else {
+                return Ok(format!(
+                    "the wrong-model design was refused before the switch: {}",
+                    crate::operate::message(&reply)
+                ));
+            };
+            // Once it is switched in, a strike: vibration for it to mishandle.
+            let end = now_ns() + 5_000_000_000;
+            while now_ns() < end {
+                observe_for(obs, seen, t_fault, 20);
+                if client
+                    .status()
+                    .is_ok_and(|s| s.swap_record(id).is_some_and(|r| r.switched))
+                {
+                    break;
+                }
+            }
+            c.request(&Request::Impulse { impulse_ns: 0.02 });
+            Ok(format!(
+                "swap {id} to a design for a first mode 40 % low, then a 0.02 N·s strike"
+            ))
+        }
         "cpu load burst" => {
             let ms = rng.gen_range(300..1500);
             let stop = std::sync::Arc::new(std::sync::atomic::AtomicBool::new(false));
@@ -438,6 +485,7 @@ pub fn campaign(trials: usize, seed: u64, json: bool) -> Result<()> {
         scratch,
         child: None,
         deployments: 0,
+        expect_active: None,
     };
     c.start_rig()?;
     let mut obs = Observer::new(&ipc)?;
@@ -482,13 +530,21 @@ pub fn campaign(trials: usize, seed: u64, json: bool) -> Result<()> {
         let mut t_recovered = None;
         while now_ns() < deadline {
             obs.poll(&mut seen, t_fault);
-            if obs.damping() && c.all_running() {
+            let back = c
+                .expect_active
+                .is_none_or(|i| obs.state.is_some_and(|st| st.active_instance == i));
+            if back && obs.damping() && c.all_running() {
                 t_recovered = Some(now_ns());
                 break;
             }
             std::thread::sleep(Duration::from_millis(5));
         }
         observe_for(&mut obs, &mut seen, t_fault, 200);
+        if c.expect_active.take().is_some() {
+            // A control fault reaches the output by design: the rig is safe again once the
+            // good controller drives the DAC.
+            seen.t_safe = t_recovered;
+        }
         let mut why = Vec::new();
         if seen.non_finite {
             why.push("a non-finite output".to_string());
@@ -542,7 +598,12 @@ pub fn campaign(trials: usize, seed: u64, json: bool) -> Result<()> {
     let leftovers = crate::cleanup::leftovers(&tag, Path::new(&cfg.deployment.root_path));
     let period_ns = (1e9 / cfg.model.sample_rate_hz).round() as u64;
     let gaps = recording_gaps(&dir.join("runs"), &results, period_ns)?;
-    let alarms = false_alarms(&dir.join("runs"))?;
+    let windows: Vec<(u64, u64)> = results
+        .iter()
+        .filter(|t| CONTROL_FAULTS.contains(&t.fault.as_str()))
+        .map(|t| (t.t_fault_ns, t.t_end_ns))
+        .collect();
+    let alarms = false_alarms(&dir.join("runs"), &windows)?;
     report(
         &results,
         &Findings {
@@ -561,13 +622,14 @@ pub fn campaign(trials: usize, seed: u64, json: bool) -> Result<()> {
 struct Findings<'a> {
     gaps: &'a [(u64, u64)],
     leftovers: &'a [String],
-    /// Fallbacks of the runtime monitors: every fault class here is a process fault, under a
-    /// good controller, so each one is a false alarm.
+    /// Fallbacks of the runtime monitors outside the control-fault trials: there the
+    /// controller is good, so each one is a false alarm.
     false_alarms: &'a [String],
 }
 
-/// The runtime monitors' fallbacks in every recording of the campaign, in words.
-fn false_alarms(runs: &Path) -> Result<Vec<String>> {
+/// The runtime monitors' fallbacks in every recording of the campaign outside the windows of
+/// the control-fault trials (`(t_fault, t_end)`), in words.
+fn false_alarms(runs: &Path, control_windows: &[(u64, u64)]) -> Result<Vec<String>> {
     let mut out = Vec::new();
     let mut files: Vec<PathBuf> = Vec::new();
     for run in std::fs::read_dir(runs)?.flatten() {
@@ -586,6 +648,10 @@ fn false_alarms(runs: &Path) -> Result<Vec<String>> {
             rec.topic(recorder::topics::EVENT)
                 .filter(|m| {
                     m.value["kind"].as_str() == Some(flexdamp_msg::EventKind::Fallback.name())
+                })
+                .filter(|m| {
+                    let t = recorder::int(&m.value, "t_ns");
+                    !control_windows.iter().any(|&(a, b)| (a..=b).contains(&t))
                 })
                 .map(|m| m.value["text"].as_str().unwrap_or("").to_string()),
         );

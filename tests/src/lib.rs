@@ -378,4 +378,4 @@ pub fn stalled_between(
 }
 
 /// The fault classes of `rig faults` (one trial each makes the short campaign).
-pub const FAULT_CLASSES: usize = 15;
+pub const FAULT_CLASSES: usize = 16;
