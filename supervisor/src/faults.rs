@@ -618,6 +618,20 @@ pub fn campaign(trials: usize, seed: u64, json: bool) -> Result<()> {
     )
 }
 
+/// Every recording of the campaign's runs, in order.
+fn recordings(runs: &Path) -> Result<Vec<PathBuf>> {
+    let mut files: Vec<PathBuf> = Vec::new();
+    for run in std::fs::read_dir(runs)?.flatten() {
+        for f in std::fs::read_dir(run.path())?.flatten() {
+            if f.path().extension().is_some_and(|e| e == "mcap") {
+                files.push(f.path());
+            }
+        }
+    }
+    files.sort();
+    Ok(files)
+}
+
 /// What the campaign found beyond the trials themselves.
 struct Findings<'a> {
     gaps: &'a [(u64, u64)],
@@ -631,15 +645,7 @@ struct Findings<'a> {
 /// the control-fault trials (`(t_fault, t_end)`), in words.
 fn false_alarms(runs: &Path, control_windows: &[(u64, u64)]) -> Result<Vec<String>> {
     let mut out = Vec::new();
-    let mut files: Vec<PathBuf> = Vec::new();
-    for run in std::fs::read_dir(runs)?.flatten() {
-        for f in std::fs::read_dir(run.path())?.flatten() {
-            if f.path().extension().is_some_and(|e| e == "mcap") {
-                files.push(f.path());
-            }
-        }
-    }
-    files.sort();
+    let files = recordings(runs)?;
     for f in &files {
         let Ok(rec) = recorder::Recording::read_partial(f) else {
             continue;
@@ -664,15 +670,7 @@ fn false_alarms(runs: &Path, control_windows: &[(u64, u64)]) -> Result<Vec<Strin
 fn recording_gaps(runs: &Path, trials: &[Trial], period_ns: u64) -> Result<Vec<(u64, u64)>> {
     let mut seqs: Vec<(u64, u64)> = Vec::new(); // (t_sample, seq)
     let mut annotated: Vec<(u64, u64)> = Vec::new(); // seq ranges explained
-    let mut files: Vec<PathBuf> = Vec::new();
-    for run in std::fs::read_dir(runs)?.flatten() {
-        for f in std::fs::read_dir(run.path())?.flatten() {
-            if f.path().extension().is_some_and(|e| e == "mcap") {
-                files.push(f.path());
-            }
-        }
-    }
-    files.sort();
+    let files = recordings(runs)?;
     let mut file_bounds = Vec::new();
     for f in &files {
         // A recorder killed mid-write leaves a file cut short: what it holds up to the cut

@@ -93,8 +93,6 @@ pub struct Supervisor {
     swap: Option<Swap>,
     /// The instance a swap replaced: on probation in shadow until `from_seq`, then stopped.
     retiring: Option<Retiring>,
-    /// Its controller, while it is on probation (a fallback may return to it).
-    probation: Option<String>,
     assurance: Assurance,
     fallbacks: Vec<FallbackRecord>,
     probation_samples: u64,
@@ -272,7 +270,6 @@ impl Supervisor {
             schedule,
             swap: None,
             retiring: None,
-            probation: None,
             assurance,
             fallbacks: Vec::new(),
             probation_samples,
@@ -435,19 +432,12 @@ impl Supervisor {
             }
         }
         for h in beats {
-            let before = self
-                .table
-                .rows
-                .iter()
-                .find(|p| u64::from(p.pid) == h.pid && p.state == ProcState::Running)
-                .map(|p| p.last_hb);
-            if let (Some(prev), Ok(ProcessKind::Sensor)) =
-                (before, ProcessKind::try_from(h.process))
+            let prev = self.table.on_heartbeat(&h, now);
+            if let (Some(prev), Ok(ProcessKind::Sensor)) = (prev, ProcessKind::try_from(h.process))
             {
                 self.sensor_rate_hz =
                     crate::sup::health::loop_rate_ema(self.sensor_rate_hz, &prev, &h);
             }
-            self.table.on_heartbeat(&h, now);
         }
     }
 
@@ -667,8 +657,8 @@ impl Supervisor {
             return refuse("no active estimator".into());
         };
         // One swap at a time, one instance on probation at a time: a new swap ends it.
-        if let Some(r) = self.retiring {
-            self.end_probation(r.instance);
+        if let Some(instance) = self.retiring.as_ref().map(|r| r.instance) {
+            self.end_probation(instance);
         }
         let id = self.next_swap_id;
         let name = choice.name.clone();
@@ -708,7 +698,6 @@ impl Supervisor {
     /// Stops the instance on probation (its time is up, or another swap starts).
     fn end_probation(&mut self, instance: u64) {
         self.retiring = None;
-        self.probation = None;
         self.stop_retired(instance);
     }
 
@@ -725,16 +714,13 @@ impl Supervisor {
             }
             self.abort_swap(format!("the loop was judged unsafe ({})", trip.monitor));
         }
-        let target = match (self.retiring, self.probation.clone()) {
-            (Some(r), Some(controller)) if self.table.estimator(r.instance).is_some() => {
-                Some((r.instance, controller))
-            }
-            _ => None,
-        };
+        let target = self.retiring.as_ref().and_then(|r| {
+            r.fallback_target(self.table.estimator(r.instance).is_some())
+                .map(|(i, c)| (i, c.to_string()))
+        });
         let (to, to_instance) = match target {
             Some((instance, controller)) => {
                 self.retiring = None;
-                self.probation = None;
                 if let Some(p) = self.table.estimator_mut(instance) {
                     p.retired = false;
                 }
@@ -852,8 +838,13 @@ impl Supervisor {
         let crit = self.criteria;
         let newest_seq = self.last_sample.map(|s| s.seq);
         let period_ns = (1e9 / self.cfg.model.sample_rate_hz) as u64;
-        if let Some(r) = self.retiring.filter(|r| r.due(newest_seq)) {
-            self.end_probation(r.instance);
+        if let Some(instance) = self
+            .retiring
+            .as_ref()
+            .filter(|r| r.due(newest_seq))
+            .map(|r| r.instance)
+        {
+            self.end_probation(instance);
         }
         let Some(sw) = self.swap.as_mut() else {
             return;
@@ -909,10 +900,10 @@ impl Supervisor {
                 if let Some(p) = self.table.estimator_mut(sw.old_instance) {
                     p.retired = true;
                 }
-                self.probation = (!sw.rollback).then(|| sw.from_controller.clone());
                 self.retiring = Some(Retiring {
                     instance: sw.old_instance,
                     from_seq: at_seq + keep,
+                    on_probation: (!sw.rollback).then(|| sw.from_controller.clone()),
                 });
                 self.assurance.rearm();
             }
@@ -956,16 +947,15 @@ impl Supervisor {
             swap: self.swap.as_ref().map(|sw| sw.status(now)),
             swaps_total: self.swaps.len(),
             swaps: self.swaps[self.swaps.len().saturating_sub(STATUS_TAIL)..].to_vec(),
-            probation: match (&self.probation, self.retiring) {
-                (Some(controller), Some(r)) => Some(ProbationStatus {
+            probation: self.retiring.as_ref().and_then(|r| {
+                Some(ProbationStatus {
                     instance: r.instance,
-                    controller: controller.clone(),
+                    controller: r.on_probation.clone()?,
                     samples_left: r
                         .from_seq
                         .saturating_sub(self.last_sample.map_or(0, |s| s.seq)),
-                }),
-                _ => None,
-            },
+                })
+            }),
             fallbacks_total: self.fallbacks.len(),
             fallbacks: self.fallbacks[self.fallbacks.len().saturating_sub(STATUS_TAIL)..].to_vec(),
             recording: self.recordings.last().map(|p| p.display().to_string()),
@@ -974,12 +964,17 @@ impl Supervisor {
     }
 
     fn kill(&mut self, target: &ProcessTarget) -> Reply {
-        let rows = self.table.rows.iter().map(|p| KillCandidate {
-            name: p.name(),
-            instance: p.instance,
-            running: p.child.is_some(),
-        });
-        let i = match kill_target(target, rows, self.schedule.active_instance()) {
+        let rows: Vec<_> = self
+            .table
+            .rows
+            .iter()
+            .map(|p| KillCandidate {
+                name: p.name(),
+                instance: p.instance,
+                running: p.child.is_some(),
+            })
+            .collect();
+        let i = match kill_target(target, &rows, self.schedule.active_instance()) {
             Ok(i) => i,
             Err(reason) => return Reply::Refused { reason },
         };

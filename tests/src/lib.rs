@@ -278,6 +278,23 @@ impl TestDeployment {
         deployment
     }
 
+    /// `rig down` to the supervisor of `deployment`, its `rig up` waited for, and the newest
+    /// run's recording.
+    pub fn down(&mut self, deployment: &Path) -> recorder::Recording {
+        let out = self.rig(&["down", "--config", deployment.to_str().unwrap()]);
+        assert!(
+            out.status.success(),
+            "{}",
+            String::from_utf8_lossy(&out.stderr)
+        );
+        assert!(
+            self.wait_output("rig", std::time::Duration::from_secs(30))
+                .is_some(),
+            "rig up did not exit"
+        );
+        self.recording().1
+    }
+
     /// The newest run's recording, read whole.
     pub fn recording(&self) -> (PathBuf, recorder::Recording) {
         let run = std::fs::read_dir(self.dir.join("runs"))

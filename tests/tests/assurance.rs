@@ -5,23 +5,8 @@
 
 use flexdamp_model::config::RigConfig;
 use recorder::{int, num, topics, Recording};
-use std::path::Path;
 use std::time::Duration;
 use tests::{stalled_between, TestDeployment};
-
-fn down(dep: &mut TestDeployment, deployment: &Path) -> Recording {
-    let out = dep.rig(&["down", "--config", deployment.to_str().unwrap()]);
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
-    assert!(
-        dep.wait_output("rig", Duration::from_secs(30)).is_some(),
-        "rig up did not exit"
-    );
-    dep.recording().1
-}
 
 /// The largest |tip deflection| the truth shows between two instants (m).
 fn tip_max(rec: &Recording, from_ns: u64, to_ns: u64) -> f64 {
@@ -109,7 +94,7 @@ fn a_wrong_model_swapped_in_and_struck_is_rolled_back_and_the_tip_damped_again()
         let s = dep.status(&deployment).unwrap();
         assert_eq!(s.active_controller.instance_id, first);
     }
-    let rec = down(&mut dep, &deployment);
+    let rec = dep.down(&deployment);
     if switched {
         let t_strike = rec
             .event_time_of(flexdamp_msg::EventKind::Operator)
@@ -152,7 +137,7 @@ fn a_good_swap_and_a_strike_raise_no_fallback() {
     let s = dep.status(&deployment).unwrap();
     assert_eq!(s.fallbacks_total, 0, "false alarm: {:?}", s.fallbacks);
     assert_eq!(s.active_controller.controller, "lqr-tuned");
-    let rec = down(&mut dep, &deployment);
+    let rec = dep.down(&deployment);
     assert!(rec
         .event_time_of(flexdamp_msg::EventKind::Fallback)
         .is_none());

@@ -19,19 +19,10 @@ fn active(dep: &TestDeployment, deployment: &Path) -> u64 {
 }
 
 fn down(dep: &mut TestDeployment, deployment: &Path) -> Recording {
-    let out = dep.rig(&["down", "--config", deployment.to_str().unwrap()]);
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
-    assert!(
-        dep.wait_output("rig", Duration::from_secs(30)).is_some(),
-        "rig up did not exit"
-    );
+    let rec = dep.down(deployment);
     let left = dep.leftovers();
     assert!(left.is_empty(), "left behind: {left:?}");
-    dep.recording().1
+    rec
 }
 
 #[test]

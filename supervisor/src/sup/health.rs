@@ -24,14 +24,14 @@ impl Proc {
 
 impl ProcTable {
     /// A heartbeat received at `now_ns`, credited to the running row of its pid.
-    pub fn on_heartbeat(&mut self, h: &Heartbeat, now_ns: u64) -> Option<&mut Proc> {
+    /// Returns the heartbeat it replaces (the row's previous one).
+    pub fn on_heartbeat(&mut self, h: &Heartbeat, now_ns: u64) -> Option<Heartbeat> {
         let p = self
             .rows
             .iter_mut()
             .find(|p| u64::from(p.pid) == h.pid && p.state == ProcState::Running)?;
         p.last_beat_ns = now_ns;
-        p.last_hb = *h;
-        Some(p)
+        Some(std::mem::replace(&mut p.last_hb, *h))
     }
 
     /// The supervisor itself was descheduled: the heartbeats it missed say nothing, so every

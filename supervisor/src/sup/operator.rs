@@ -29,9 +29,9 @@ pub struct KillCandidate<'a> {
 
 /// The row `rig kill` targets: the newest running row of that name; estimator-proc alone
 /// means the active instance, `estimator-proc#N` instance N.
-pub fn kill_target<'a>(
+pub fn kill_target(
     target: &ProcessTarget,
-    rows: impl DoubleEndedIterator<Item = KillCandidate<'a>> + ExactSizeIterator,
+    rows: &[KillCandidate],
     active_instance: u64,
 ) -> Result<usize, String> {
     let instance = match (target.name.as_str(), target.instance) {
@@ -39,12 +39,10 @@ pub fn kill_target<'a>(
         ("estimator-proc", None) => Some(active_instance),
         _ => None,
     };
-    let n = rows.len();
-    rows.rev()
-        .position(|r| {
+    rows.iter()
+        .rposition(|r| {
             r.name == target.name && r.running && instance.is_none_or(|i| r.instance == i)
         })
-        .map(|from_end| n - 1 - from_end)
         .ok_or_else(|| {
             let names: Vec<_> = ProcessKind::LAUNCH_ORDER.iter().map(|k| k.name()).collect();
             format!(
@@ -121,17 +119,11 @@ mod tests {
     fn kill_targets_the_active_estimator_a_named_instance_or_refuses() {
         let t = |s: &str| ProcessTarget::parse(s).unwrap();
         let r = rows();
-        assert_eq!(
-            kill_target(&t("estimator-proc"), r.iter().copied(), 7),
-            Ok(1)
-        );
-        assert_eq!(
-            kill_target(&t("estimator-proc#8"), r.iter().copied(), 7),
-            Ok(2)
-        );
-        assert_eq!(kill_target(&t("rig-sim"), r.iter().copied(), 7), Ok(0));
+        assert_eq!(kill_target(&t("estimator-proc"), &r, 7), Ok(1));
+        assert_eq!(kill_target(&t("estimator-proc#8"), &r, 7), Ok(2));
+        assert_eq!(kill_target(&t("rig-sim"), &r, 7), Ok(0));
         for bad in ["sensor-proc", "estimator-proc#9", "rocket"] {
-            let e = kill_target(&t(bad), r.iter().copied(), 7).unwrap_err();
+            let e = kill_target(&t(bad), &r, 7).unwrap_err();
             assert!(e.contains("expected one of recorder, rig-sim"), "{e}");
         }
     }

@@ -81,17 +81,29 @@ pub enum SwapFailure {
     ActiveLost,
 }
 
-/// An instance a swap replaced, stopped once the loop is `from_seq` samples on.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+/// An instance a swap replaced, stopped once the loop is `from_seq` samples on. Until then,
+/// after a swap (not a fallback), it is on probation: a fallback may return to it.
+#[derive(Debug, Clone, PartialEq, Eq)]
 pub struct Retiring {
     pub instance: u64,
     pub from_seq: u64,
+    /// Its controller, while it is on probation.
+    pub on_probation: Option<String>,
 }
 
 impl Retiring {
     /// The instance to stop now, given the newest sample.
     pub fn due(&self, newest_seq: Option<u64>) -> bool {
         newest_seq.is_some_and(|s| s >= self.from_seq)
+    }
+
+    /// Where a fallback goes: this instance and its controller if it is on probation and
+    /// still running (`running`), else nowhere (SAFE_HOLD).
+    pub fn fallback_target(&self, running: bool) -> Option<(u64, &str)> {
+        self.on_probation
+            .as_deref()
+            .filter(|_| running)
+            .map(|c| (self.instance, c))
     }
 }
 
@@ -375,8 +387,27 @@ mod tests {
         let r = Retiring {
             instance: 1,
             from_seq: 33,
+            on_probation: None,
         };
         assert!(!r.due(None) && !r.due(Some(32)) && r.due(Some(33)));
+    }
+
+    #[test]
+    fn a_fallback_returns_to_the_instance_on_probation_or_nowhere() {
+        let probation = Retiring {
+            instance: 7,
+            from_seq: 2000,
+            on_probation: Some("h2-tuned".into()),
+        };
+        assert_eq!(probation.fallback_target(true), Some((7, "h2-tuned")));
+        // It died meanwhile: nothing to return to (SAFE_HOLD).
+        assert_eq!(probation.fallback_target(false), None);
+        // The bad instance a fallback replaced is only being stopped.
+        let stopping = Retiring {
+            on_probation: None,
+            ..probation
+        };
+        assert_eq!(stopping.fallback_target(true), None);
     }
 
     #[test]
