@@ -34,6 +34,10 @@ struct Args {
     /// A design file written by `rig design --out FILE` (overrides --controller).
     #[arg(long)]
     design: Option<PathBuf>,
+    /// Fault injection (a deployment with `fault_injection = true` passes it): SIGUSR1
+    /// overwrites the estimate with NaN, a corrupted estimator for the monitors to catch.
+    #[arg(long)]
+    fault_injection: bool,
 }
 
 fn load_design(
@@ -85,6 +89,11 @@ fn main() -> Result<()> {
     let waitset = waitset()?;
     let _guard = attach(&waitset, &listener)?;
     let mut beat = HeartbeatClock::new(process_kind::ESTIMATOR, args.instance);
+    let corrupt = if args.fault_injection {
+        Some(flexdamp_runtime::process::fault_injection_flag()?)
+    } else {
+        None
+    };
     ctx.enter_realtime_from(&args.common);
     tracing::info!(
         instance = args.instance,
@@ -126,6 +135,14 @@ fn main() -> Result<()> {
         }
         while let Ok(Some(st)) = statuses.receive() {
             stage.on_status(&st);
+        }
+        if corrupt
+            .as_ref()
+            .is_some_and(|f| f.swap(false, std::sync::atomic::Ordering::Relaxed))
+        {
+            if let Some(d) = stage.controller_mut().damping_mut() {
+                d.corrupt_estimate();
+            }
         }
         let mut newest: Option<ControlCommand> = None;
         while let Ok(Some(s)) = samples.receive() {

@@ -108,6 +108,12 @@ fn main() -> Result<()> {
                     tracing::info!(added_mass_kg, "payload changed")
                 }
                 Ok(SimEvent::Struck { .. }) => {}
+                Ok(SimEvent::TorqueFault(f)) => tracing::warn!(
+                    sign_flip = f.sign_flip,
+                    stuck = f.stuck.is_some(),
+                    bias_counts = f.bias_counts,
+                    "fault injection: the wrist-torque channel"
+                ),
                 Err(SimCommandError::Payload(err)) => {
                     tracing::error!("refused payload change: {err}")
                 }

@@ -71,6 +71,9 @@ pub struct Deployment {
     /// After a swap the replaced instance runs on in shadow this long (s), so that a
     /// fallback to it is immediate.
     pub swap_probation_s: f64,
+    /// `rig inject` may corrupt the loop (tests and campaigns only).
+    pub fault_injection: bool,
+    pub assurance: crate::sup::assurance::AssuranceConfig,
     pub process: BTreeMap<String, ProcessSpec>,
 }
 
@@ -251,6 +254,13 @@ impl Deployment {
             if !(v.is_finite() && v >= lo && v <= hi) {
                 return Err(invalid(k, v, &format!("a number from {lo} to {hi}")));
             }
+        }
+        if let Err((key, value, expected)) = self.assurance.validate() {
+            return Err(ConfigError::Invalid {
+                key,
+                value,
+                expected,
+            });
         }
         let known = self.controller == "pd"
             || flexdamp_sim::experiment::PRESETS.contains(&self.controller.as_str());

@@ -135,6 +135,14 @@ enum Command {
         #[arg(long)]
         config: Option<PathBuf>,
     },
+    /// Fault injection into the loop (the deployment must set `fault_injection = true`):
+    /// sign-flip, stuck, bias:NM (the wrist-torque channel), estimator (the active
+    /// instance's estimate corrupted), clear (the sensor faults repaired).
+    Inject {
+        fault: String,
+        #[arg(long)]
+        config: Option<PathBuf>,
+    },
     /// Swap the damping controller live: a new estimator-proc instance runs in shadow until
     /// ready, then takes over at a sample boundary (bumpless); the old one stops.
     Swap {
@@ -265,6 +273,12 @@ fn main() -> ExitCode {
             },
         ),
         Command::Kill { process, config } => operate::kill(config.as_deref(), &process),
+        Command::Inject { fault, config } => {
+            match flexdamp_msg::operator::InjectedFault::parse(&fault) {
+                Ok(fault) => operate::simple(config.as_deref(), &Request::InjectFault { fault }),
+                Err(e) => Err(anyhow::anyhow!("rig inject: {e}")),
+            }
+        }
         Command::Swap {
             controller,
             design,

@@ -226,6 +226,24 @@ pub fn status(config: Option<&Path>, json: bool) -> Result<()> {
             p.heartbeat_age_ms.map_or("-".into(), |a| format!("{a:.0}")),
         );
     }
+    for f in &v.foreign {
+        println!(
+            "FOREIGN {:<8} {:>8}  not launched by this supervisor, seen at {:.1} s: {}",
+            f.node, f.pid, f.seen_s, f.action
+        );
+    }
+    if let Some(f) = v.fallbacks.last() {
+        println!(
+            "fallbacks {}; last at {:.1} s: {} (instance {}) → {}: {} ({:.0} ms)",
+            v.fallbacks_total,
+            f.time_s,
+            f.from_controller,
+            f.from_instance,
+            f.to,
+            f.monitor,
+            f.detect_ms
+        );
+    }
     Ok(())
 }
 

@@ -10,7 +10,7 @@
 //! stalled supervisor delays a restart, never a sample.
 
 use crate::deploy::{resolve, Deployment, ProcessSpec};
-use crate::sup::assurance::{Assurance, Thresholds, Trip};
+use crate::sup::assurance::{Assurance, Plan, Thresholds, Trip};
 use crate::sup::operator::{
     active_ready_for_swap, check_impulse, kill_target, no_swap_in_progress, swap_installs_damping,
     KillCandidate,
@@ -68,7 +68,7 @@ pub struct UpReport {
 
 struct Ipc {
     deployment: ipc::Domain,
-    _node: ipc::IpcNode,
+    node: ipc::IpcNode,
     state_pub: ipc::Publisher<SupervisorState>,
     event_pub: ipc::Publisher<SupervisorEvent>,
     sim_pub: ipc::Publisher<SimCommand>,
@@ -77,6 +77,20 @@ struct Ipc {
     statuses: ipc::Subscriber<ActuatorStatus>,
     commands: ipc::Subscriber<ControlCommand>,
     server: ipc::OperatorServer,
+}
+
+/// The deployment's nodes are listed for foreign loop processes this often (a look at the
+/// shared-memory node directory; not every tick).
+const FOREIGN_EVERY_NS: u64 = 500_000_000;
+/// A foreign loop process still there this long after its SIGTERM is killed.
+const FOREIGN_KILL_AFTER_NS: u64 = 2_000_000_000;
+
+/// A request's result as the operator's reply.
+fn outcome(r: Result<String, String>) -> Reply {
+    match r {
+        Ok(message) => Reply::Done { message },
+        Err(reason) => Reply::Refused { reason },
+    }
 }
 
 /// The shell: it owns the processes and the IPC, feeds the pure machines (the
@@ -95,6 +109,9 @@ pub struct Supervisor {
     retiring: Option<Retiring>,
     assurance: Assurance,
     fallbacks: Vec<FallbackRecord>,
+    foreign: crate::sup::foreign::Foreign,
+    /// The deployment's nodes are listed this often (ns); `foreign_next_ns` is the next.
+    foreign_next_ns: u64,
     probation_samples: u64,
     swaps: Vec<SwapRecord>,
     next_swap_id: u64,
@@ -232,7 +249,7 @@ impl Supervisor {
             )?,
             server,
             deployment,
-            _node: node,
+            node,
         };
         let schedule = Schedule::new(
             u64::from(std::process::id()),
@@ -252,8 +269,11 @@ impl Supervisor {
             timeout_ns: (dep.swap_timeout_s * 1e9) as u64,
         };
         let assurance = Assurance::new(Thresholds::for_rig(
+            &dep.assurance,
             cfg.torque_sensor.noise_std_nm,
+            cfg.torque_sensor.resolution_nm,
             cfg.voltage_limit_v(),
+            cfg.model.sample_rate_hz,
         ));
         let probation_samples = (dep.swap_probation_s * cfg.model.sample_rate_hz).round() as u64;
         Ok(Supervisor {
@@ -272,6 +292,8 @@ impl Supervisor {
             retiring: None,
             assurance,
             fallbacks: Vec::new(),
+            foreign: crate::sup::foreign::Foreign::new(FOREIGN_KILL_AFTER_NS),
+            foreign_next_ns: 0,
             probation_samples,
             swaps: Vec::new(),
             next_swap_id: 1,
@@ -362,6 +384,9 @@ impl Supervisor {
                 self.next_instance += 1;
                 args.extend(["--instance".into(), instance.to_string()]);
                 args.extend(p.controller.args.iter().cloned());
+                if self.dep.fault_injection {
+                    args.push("--fault-injection".into());
+                }
             }
             ProcessKind::RigSim => {
                 args.extend([
@@ -431,13 +456,26 @@ impl Supervisor {
                 beats.push(*h);
             }
         }
+        let mut trip = None;
         for h in beats {
+            if h.process == flexdamp_msg::process_kind::ESTIMATOR {
+                let active = h.instance_id == self.schedule.active_instance();
+                if let Some(t) =
+                    self.assurance
+                        .on_estimator_beat(h.instance_id, active, h.innovation, h.t_ns)
+                {
+                    trip = Some(t);
+                }
+            }
             let prev = self.table.on_heartbeat(&h, now);
             if let (Some(prev), Ok(ProcessKind::Sensor)) = (prev, ProcessKind::try_from(h.process))
             {
                 self.sensor_rate_hz =
                     crate::sup::health::loop_rate_ema(self.sensor_rate_hz, &prev, &h);
             }
+        }
+        if let Some(t) = trip {
+            self.fall_back(t);
         }
     }
 
@@ -701,8 +739,9 @@ impl Supervisor {
         self.stop_retired(instance);
     }
 
-    /// The monitors judged the applied loop unsafe: back to the instance on probation if
-    /// there is one (a swap to it, ready at once, bumpless as any swap), else SAFE_HOLD.
+    /// The monitors judged the applied loop unsafe: the trip's reaction, planned with the
+    /// instance on probation (if it still runs): a bumpless swap back to it, the encoder-only
+    /// PD, or the broken instance restarted.
     fn fall_back(&mut self, trip: Trip) {
         let now = now_ns();
         let from_instance = self.schedule.active_instance();
@@ -714,12 +753,21 @@ impl Supervisor {
             }
             self.abort_swap(format!("the loop was judged unsafe ({})", trip.monitor));
         }
-        let target = self.retiring.as_ref().and_then(|r| {
+        let probation = self.retiring.as_ref().and_then(|r| {
             r.fallback_target(self.table.estimator(r.instance).is_some())
                 .map(|(i, c)| (i, c.to_string()))
         });
-        let (to, to_instance) = match target {
-            Some((instance, controller)) => {
+        let plan = crate::sup::assurance::plan(
+            trip.reaction,
+            probation.as_ref().map(|(i, c)| (*i, c.as_str())),
+        );
+        let why = format!("assurance: {}", trip.monitor);
+        let (to, to_instance) = match plan {
+            Plan::Rollback {
+                instance,
+                controller,
+            } => {
+                let controller = controller.to_string();
                 self.retiring = None;
                 if let Some(p) = self.table.estimator_mut(instance) {
                     p.retired = false;
@@ -736,12 +784,20 @@ impl Supervisor {
                 ));
                 (controller, Some(instance))
             }
-            None => {
-                let why = format!("assurance: {}", trip.monitor);
-                self.with_schedule(|s, _, _, now, out| {
-                    s.set_mode(RigMode::SafeHold, &why, now, out)
-                });
-                ("safe_hold".to_string(), None)
+            Plan::Baseline => {
+                self.with_schedule(|s, _, _, now, out| s.set_mode(RigMode::Pd, &why, now, out));
+                ("pd".to_string(), Some(from_instance))
+            }
+            Plan::Restart => {
+                // Its loss holds the rig safe; the restarted instance takes the schedule on.
+                if let Some(c) = self
+                    .table
+                    .estimator_mut(from_instance)
+                    .and_then(|p| p.child.as_mut())
+                {
+                    let _ = c.kill();
+                }
+                ("restart".to_string(), None)
             }
         };
         let text = format!(
@@ -762,6 +818,111 @@ impl Supervisor {
         self.assurance.rearm();
     }
 
+    /// Looks for loop processes the supervisor did not launch; asks them to stop, then kills.
+    fn foreign_tick(&mut self) {
+        let now = now_ns();
+        if now < self.foreign_next_ns {
+            return;
+        }
+        self.foreign_next_ns = now + FOREIGN_EVERY_NS;
+        let Some(ipc) = &self.ipc else { return };
+        let nodes = ipc.deployment.alive_nodes(&ipc.node);
+        let me = std::process::id();
+        let table = &self.table;
+        let actions = self.foreign.on_nodes(
+            &nodes,
+            |pid| pid == me || table.rows.iter().any(|p| p.pid == pid && p.child.is_some()),
+            now,
+        );
+        for a in actions {
+            use crate::sup::foreign::Action;
+            let (node, pid, sig, what) = match &a {
+                Action::Term { node, pid } => {
+                    (node, *pid, rustix::process::Signal::TERM, "SIGTERM")
+                }
+                Action::Kill { node, pid } => {
+                    (node, *pid, rustix::process::Signal::KILL, "SIGKILL")
+                }
+            };
+            if let Some(p) = rustix::process::Pid::from_raw(pid as i32) {
+                let _ = rustix::process::kill_process(p, sig);
+            }
+            let text = format!(
+                "foreign process in the loop: node {node:?} (pid {pid}) was not launched by this supervisor: {what}"
+            );
+            self.event(EventKind::Foreign, &text);
+        }
+    }
+
+    /// `rig inject`: a fault of the loop, where the deployment allows it.
+    fn inject(&mut self, fault: &flexdamp_msg::operator::InjectedFault) -> Reply {
+        use flexdamp_msg::operator::InjectedFault as F;
+        use flexdamp_msg::sim_command;
+        if !self.dep.fault_injection {
+            return Reply::Refused {
+                reason: "fault injection is off in this deployment (set fault_injection = true in its file)".into(),
+            };
+        }
+        let (kind, value, what) = match *fault {
+            F::TorqueSignFlip => (
+                sim_command::TORQUE_SIGN_FLIP,
+                0.0,
+                "the wrist-torque channel's sign flipped".to_string(),
+            ),
+            F::TorqueStuck => (
+                sim_command::TORQUE_STUCK,
+                0.0,
+                "the wrist-torque reading stuck".to_string(),
+            ),
+            F::TorqueBias { nm } => {
+                if !(nm.is_finite() && nm.abs() <= 4.41) {
+                    return Reply::Refused {
+                        reason: format!(
+                            "bias {nm} N·m: expected a finite value within the sensor's ±4.41 N·m"
+                        ),
+                    };
+                }
+                (
+                    sim_command::TORQUE_BIAS,
+                    nm,
+                    format!("a {nm:+} N·m bias on the wrist torque"),
+                )
+            }
+            F::ClearSensor => (
+                sim_command::CLEAR_SENSOR_FAULTS,
+                0.0,
+                "the sensor faults cleared".to_string(),
+            ),
+            F::EstimatorState => {
+                let active = self.schedule.active_instance();
+                let Some(pid) = self.table.estimator(active).map(|p| p.pid) else {
+                    return Reply::Refused {
+                        reason: format!("no running active instance ({active}) to corrupt"),
+                    };
+                };
+                let sent = rustix::process::Pid::from_raw(pid as i32)
+                    .map(|p| rustix::process::kill_process(p, rustix::process::Signal::USR1));
+                let text = format!("fault injection: instance {active}'s estimate corrupted (NaN)");
+                self.event(EventKind::Operator, &text);
+                return outcome(match sent {
+                    Some(Ok(())) => Ok(text),
+                    _ => Err(format!("could not signal instance {active} (pid {pid})")),
+                });
+            }
+        };
+        let sent = self.ipc().sim_pub.send_copy(SimCommand {
+            kind,
+            _reserved: 0,
+            value,
+        });
+        let text = format!("fault injection: {what}");
+        self.event(EventKind::Operator, &text);
+        outcome(match sent {
+            Ok(_) => Ok(text),
+            Err(e) => Err(format!("could not reach rig-sim: {e:?}")),
+        })
+    }
+
     /// Feeds the monitors every sample and applied voltage since the last tick.
     fn assurance_tick(&mut self, samples: &[SensorSample]) {
         let mut applied = Vec::new();
@@ -779,7 +940,8 @@ impl Supervisor {
         for s in samples {
             let st = self.schedule.state();
             let (mode, instance) = (st.mode_at(s.t_sample_ns), st.instance_at(s.seq));
-            if let Some(t) = self.assurance.on_sample(s, mode, instance) {
+            let tare = (st.tare_valid != 0).then_some(st.torque_tare_nm);
+            if let Some(t) = self.assurance.on_sample(s, mode, instance, tare) {
                 trip = Some(t);
             }
         }
@@ -956,6 +1118,17 @@ impl Supervisor {
                         .saturating_sub(self.last_sample.map_or(0, |s| s.seq)),
                 })
             }),
+            foreign: self
+                .foreign
+                .seen
+                .iter()
+                .map(|(pid, f)| flexdamp_msg::operator::ForeignNode {
+                    node: f.node.clone(),
+                    pid: *pid,
+                    seen_s: f.first_ns.saturating_sub(self.start_ns) as f64 * 1e-9,
+                    action: if f.killed { "sigkill" } else { "sigterm" }.to_string(),
+                })
+                .collect(),
             fallbacks_total: self.fallbacks.len(),
             fallbacks: self.fallbacks[self.fallbacks.len().saturating_sub(STATUS_TAIL)..].to_vec(),
             recording: self.recordings.last().map(|p| p.display().to_string()),
@@ -992,10 +1165,6 @@ impl Supervisor {
     }
 
     fn handle(&mut self, req: &Request) -> Reply {
-        let outcome = |r: Result<String, String>| match r {
-            Ok(message) => Reply::Done { message },
-            Err(reason) => Reply::Refused { reason },
-        };
         match req {
             Request::Status => Reply::Status(Box::new(self.status_report())),
             Request::Mode { mode } => {
@@ -1028,6 +1197,7 @@ impl Supervisor {
                 })
             }
             Request::Kill { target } => self.kill(target),
+            Request::InjectFault { fault } => self.inject(fault),
             Request::Swap { controller } => {
                 self.event(EventKind::Operator, &format!("operator: swap {controller}"));
                 self.start_swap(controller)
@@ -1084,6 +1254,7 @@ impl Supervisor {
                 self.last_sample = Some(*s);
             }
             self.assurance_tick(&samples);
+            self.foreign_tick();
             self.reap();
             self.check_hangs(stalled);
             self.restarts_due();
@@ -1156,7 +1327,9 @@ impl Supervisor {
         let ipc = self.ipc.take();
         let deployment = ipc.map(|i| {
             let Ipc {
-                deployment, _node, ..
+                deployment,
+                node: _node,
+                ..
             } = i;
             // While our own node still exists: listing nodes with none left would create the
             // deployment's management files again.

@@ -249,6 +249,13 @@ impl DampingController {
         [self.innov[0], self.innov[1]]
     }
 
+    /// Fault injection only: the estimate x̂ overwritten with NaN, as a memory fault can leave
+    /// it. NaN is sticky through the recursion, so every command after it is non-finite until
+    /// the instance is restarted. Real-time: yes.
+    pub fn corrupt_estimate(&mut self) {
+        self.xhat.fill(f64::NAN);
+    }
+
     /// The estimate x̂. Real-time: yes.
     pub fn state(&self) -> &[f64] {
         self.xhat.as_slice()
@@ -344,6 +351,10 @@ impl JointController {
         } else {
             ControlLaw::Pd
         };
+    }
+
+    pub fn damping_mut(&mut self) -> Option<&mut DampingController> {
+        self.damping.as_mut()
     }
 
     pub fn damping(&self) -> Option<&DampingController> {

@@ -666,10 +666,13 @@ impl ActuatorStage {
     pub fn on_command(&mut self, c: &ControlCommand) -> Option<Decision> {
         let newest = self.newest?;
         self.active_instance = self.active_for(newest.seq);
+        // A non-finite request is no command (a corrupt estimator): refused, so the sample
+        // gets the safe hold at its deadline rather than 0 V and a free joint.
         if c.instance_id != self.active_instance
             || !self.mode_for(&newest).applies_commands()
             || c.seq != newest.seq
             || self.written_seq == Some(c.seq)
+            || !c.u_request_v.is_finite()
         {
             self.refused += 1;
             return None;

@@ -178,3 +178,34 @@ fn the_actuators_writes_reach_any_rig_io_with_their_tags() {
     let rec = lp.run_sample_with(&mut rig, 11, 11 * PERIOD, None, CommandPath::Lost);
     assert_eq!(rec.answer.map(|d| d.source), Some(source::SAFE_HOLD));
 }
+
+#[test]
+fn a_non_finite_command_is_refused_and_the_sample_held_safe() {
+    let cfg = RigConfig::paper();
+    let mut rig = MemoryRig::new(&cfg);
+    let mut sensor = SensorStage::new(&cfg);
+    let mut act = ActuatorStage::standalone(&cfg, 4);
+    let mut seen = Vec::new();
+    let t = 10 * PERIOD;
+    let s = sensor.acquire(&mut rig, t, 10);
+    act.sample_arrived(&mut rig, &s, t, |d, a| seen.push((d.seq, a, d.source)));
+    for u in [f64::NAN, f64::INFINITY] {
+        let c = flexdamp_msg::ControlCommand {
+            instance_id: 4,
+            seq: 10,
+            t_sample_ns: t,
+            u_request_v: u,
+            ..Default::default()
+        };
+        act.command_arrived(&mut rig, &c, |d, a| seen.push((d.seq, a, d.source)));
+    }
+    assert!(
+        seen.is_empty(),
+        "a non-finite command was applied: {seen:?}"
+    );
+    let deadline = t + (cfg.deployment.command_deadline_s * 1e9) as u64;
+    act.time_passed(&mut rig, deadline, t, |d, a| {
+        seen.push((d.seq, a, d.source))
+    });
+    assert_eq!(seen, [(10, Answer::Deadline, source::SAFE_HOLD)]);
+}

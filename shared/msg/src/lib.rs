@@ -224,6 +224,14 @@ pub enum SimCommandKind {
     Strike = 1,
     /// Set the added mass: value = kg (rebuilds the plant, keeping its state where it can).
     AddedMass = 2,
+    /// Fault injection, a miswired channel: the wrist-torque reading changes sign.
+    TorqueSignFlip = 3,
+    /// Fault injection: the wrist-torque reading stays at its value of the moment.
+    TorqueStuck = 4,
+    /// Fault injection, a bias step: value = N·m added to the wrist-torque reading.
+    TorqueBias = 5,
+    /// Clears the injected sensor faults.
+    ClearSensorFaults = 6,
 }
 
 impl TryFrom<u32> for SimCommandKind {
@@ -232,6 +240,10 @@ impl TryFrom<u32> for SimCommandKind {
         match v {
             1 => Ok(SimCommandKind::Strike),
             2 => Ok(SimCommandKind::AddedMass),
+            3 => Ok(SimCommandKind::TorqueSignFlip),
+            4 => Ok(SimCommandKind::TorqueStuck),
+            5 => Ok(SimCommandKind::TorqueBias),
+            6 => Ok(SimCommandKind::ClearSensorFaults),
             other => Err(other),
         }
     }
@@ -242,6 +254,10 @@ pub mod sim_command {
     use super::SimCommandKind;
     pub const STRIKE: u32 = SimCommandKind::Strike as u32;
     pub const ADDED_MASS: u32 = SimCommandKind::AddedMass as u32;
+    pub const TORQUE_SIGN_FLIP: u32 = SimCommandKind::TorqueSignFlip as u32;
+    pub const TORQUE_STUCK: u32 = SimCommandKind::TorqueStuck as u32;
+    pub const TORQUE_BIAS: u32 = SimCommandKind::TorqueBias as u32;
+    pub const CLEAR_SENSOR_FAULTS: u32 = SimCommandKind::ClearSensorFaults as u32;
 }
 
 /// A command to rig-sim.
@@ -495,10 +511,12 @@ pub enum EventKind {
     Swap = 10,
     /// The runtime monitors judged the closed loop unsafe: fallback.
     Fallback = 11,
+    /// A process not launched by the supervisor holds a loop role in the deployment.
+    Foreign = 12,
 }
 
 impl EventKind {
-    pub const ALL: [EventKind; 11] = [
+    pub const ALL: [EventKind; 12] = [
         EventKind::Started,
         EventKind::Exited,
         EventKind::Hung,
@@ -510,6 +528,7 @@ impl EventKind {
         EventKind::Shutdown,
         EventKind::Swap,
         EventKind::Fallback,
+        EventKind::Foreign,
     ];
 
     pub fn name(self) -> &'static str {
@@ -525,6 +544,7 @@ impl EventKind {
             EventKind::Shutdown => "shutdown",
             EventKind::Swap => "swap",
             EventKind::Fallback => "fallback",
+            EventKind::Foreign => "foreign",
         }
     }
 
@@ -532,7 +552,11 @@ impl EventKind {
     pub fn is_failure(self) -> bool {
         matches!(
             self,
-            EventKind::Exited | EventKind::Hung | EventKind::GiveUp | EventKind::Fallback
+            EventKind::Exited
+                | EventKind::Hung
+                | EventKind::GiveUp
+                | EventKind::Fallback
+                | EventKind::Foreign
         )
     }
 }

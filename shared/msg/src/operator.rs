@@ -93,7 +93,46 @@ pub enum Request {
     Swap {
         controller: ControllerRef,
     },
+    /// Fault injection into the loop, for tests and campaigns: refused unless the
+    /// deployment sets `fault_injection = true`.
+    InjectFault {
+        fault: InjectedFault,
+    },
     Down,
+}
+
+/// A fault of the control loop that a deployment with `fault_injection = true` injects.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case", deny_unknown_fields)]
+pub enum InjectedFault {
+    /// The wrist-torque channel changes sign (a miswired or reconfigured amplifier).
+    TorqueSignFlip,
+    /// The wrist-torque reading stays at its value of the moment.
+    TorqueStuck,
+    /// A bias step of `nm` N·m on the wrist-torque reading.
+    TorqueBias { nm: f64 },
+    /// The active estimator instance's estimate overwritten with NaN.
+    EstimatorState,
+    /// The sensor faults cleared (the channel repaired).
+    ClearSensor,
+}
+
+impl InjectedFault {
+    /// `sign-flip`, `stuck`, `bias:NM`, `estimator`, `clear`.
+    pub fn parse(s: &str) -> Result<Self, String> {
+        match s {
+            "sign-flip" => Ok(InjectedFault::TorqueSignFlip),
+            "stuck" => Ok(InjectedFault::TorqueStuck),
+            "estimator" => Ok(InjectedFault::EstimatorState),
+            "clear" => Ok(InjectedFault::ClearSensor),
+            other => match other.strip_prefix("bias:").map(str::parse::<f64>) {
+                Some(Ok(nm)) if nm.is_finite() => Ok(InjectedFault::TorqueBias { nm }),
+                _ => Err(format!(
+                    "fault {other:?}: expected sign-flip, stuck, bias:NM (N·m, finite), estimator or clear"
+                )),
+            },
+        }
+    }
 }
 
 /// What the supervisor answers.
@@ -224,14 +263,29 @@ pub struct FallbackRecord {
     pub time_s: f64,
     pub from_controller: String,
     pub from_instance: u64,
-    /// The controller the rig returned to, or "safe_hold".
+    /// Where the rig went: the controller it returned to (the instance on probation), "pd"
+    /// (the encoder-only baseline) or "restart" (the broken instance restarted fresh).
     pub to: String,
     pub to_instance: Option<u64>,
-    /// Which monitor tripped: "vibration_growth", "persistent_vibration" or "saturation".
+    /// Which monitor tripped: "vibration_growth", "persistent_vibration", "saturation",
+    /// "sensor_stuck", "torque_offset" or "estimate_not_finite".
     pub monitor: String,
     pub reason: String,
     /// From the onset the monitor saw to its trip (ms).
     pub detect_ms: f64,
+}
+
+/// A process of the deployment's loop that the supervisor did not launch.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ForeignNode {
+    /// Its iceoryx2 node's name: the role it claims.
+    pub node: String,
+    pub pid: u32,
+    /// When the supervisor first saw it (s since it started).
+    pub seen_s: f64,
+    /// What the supervisor did: "sigterm", then "sigkill" if it stayed.
+    pub action: String,
 }
 
 /// The instance a swap replaced, running on in shadow until its probation ends.
@@ -276,6 +330,8 @@ pub struct StatusReport {
     pub fallbacks_total: usize,
     /// The newest fallbacks only.
     pub fallbacks: Vec<FallbackRecord>,
+    /// Processes holding a loop role in this deployment that the supervisor did not launch.
+    pub foreign: Vec<ForeignNode>,
     pub recording: Option<String>,
     pub run_dir: String,
 }

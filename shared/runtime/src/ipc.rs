@@ -200,6 +200,24 @@ impl Domain {
         out
     }
 
+    /// The live nodes of this deployment other than `own`: name and pid.
+    pub fn alive_nodes(&self, own: &IpcNode) -> Vec<(String, u32)> {
+        use iceoryx2::node::NodeView;
+        let mine = own.id().value();
+        let mut out = Vec::new();
+        let _ = Node::<ipc::Service>::list(&self.config, |state| {
+            if let NodeState::Alive(view) = state {
+                if view.id().value() != mine {
+                    if let Some(d) = view.details() {
+                        out.push((d.name().as_str().to_string(), d.process_id().value() as u32));
+                    }
+                }
+            }
+            CallbackProgression::Continue
+        });
+        out
+    }
+
     /// Whether any node of this deployment other than `own` is alive.
     pub fn others_alive(&self, own: &IpcNode) -> bool {
         let mine = own.id().value();

@@ -32,6 +32,15 @@ pub fn termination_flag() -> std::io::Result<Arc<AtomicBool>> {
     Ok(flag)
 }
 
+/// Fault injection, for a deployment that enables it: a flag raised by SIGUSR1, which the
+/// loop polls and lowers. Without this call SIGUSR1 keeps its default action (the process
+/// ends), so a process not started for fault injection is never corrupted by one.
+pub fn fault_injection_flag() -> std::io::Result<Arc<AtomicBool>> {
+    let flag = Arc::new(AtomicBool::new(false));
+    signal_hook::flag::register(signal_hook::consts::SIGUSR1, Arc::clone(&flag))?;
+    Ok(flag)
+}
+
 /// The configuration from `--config`, or the embedded default.
 pub fn load_config(path: Option<&Path>) -> Result<RigConfig, ConfigError> {
     RigConfig::load_or_default(path)

@@ -35,13 +35,45 @@ pub struct SimRig {
     trips: u64,
     history: [(u64, RawReading); HISTORY],
     history_next: usize,
+    /// Injected faults of the wrist-torque channel (fault injection only).
+    torque_fault: TorqueFault,
+}
+
+/// A fault of the wrist-torque channel, as the DAQ would deliver it: applied to every
+/// conversion the card hands out, never to the plant.
+#[derive(Debug, Clone, Copy, Default, PartialEq)]
+pub struct TorqueFault {
+    pub sign_flip: bool,
+    /// Stuck: `Some(None)` until the next conversion, then held at that conversion's counts.
+    pub stuck: Option<Option<i32>>,
+    pub bias_counts: i32,
+}
+
+impl TorqueFault {
+    fn apply(&mut self, mut raw: RawReading) -> RawReading {
+        if let Some(held) = self.stuck.as_mut() {
+            raw.torque_counts = *held.get_or_insert(raw.torque_counts);
+            return raw;
+        }
+        if self.sign_flip {
+            raw.torque_counts = raw.torque_counts.saturating_neg();
+        }
+        raw.torque_counts = raw.torque_counts.saturating_add(self.bias_counts);
+        raw
+    }
 }
 
 /// What a [`SimCommand`] did.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub enum SimEvent {
-    Struck { impulse_n_s: f64 },
-    PayloadChanged { added_mass_kg: f64 },
+    Struck {
+        impulse_n_s: f64,
+    },
+    PayloadChanged {
+        added_mass_kg: f64,
+    },
+    /// The wrist-torque channel's injected fault changed.
+    TorqueFault(TorqueFault),
 }
 
 /// Why a [`SimCommand`] was refused; the rig is unchanged.
@@ -78,6 +110,7 @@ impl SimRig {
             trips: 0,
             history: [(0, RawReading::default()); HISTORY],
             history_next: 0,
+            torque_fault: TorqueFault::default(),
         })
     }
 
@@ -109,12 +142,13 @@ impl SimRig {
     /// if none is later; a fresh conversion if none is stored). A request beyond `now_ns` is
     /// not simulated ahead: it gets the newest stored conversion. Real-time: yes.
     pub fn on_latch(&mut self, t_req_ns: u64, now_ns: u64) -> RawReading {
-        if t_req_ns > self.plant_ns && t_req_ns <= now_ns {
+        let raw = if t_req_ns > self.plant_ns && t_req_ns <= now_ns {
             self.advance_to(t_req_ns);
             self.plant.read_sensors()
         } else {
             interpolate(&self.history, t_req_ns).unwrap_or_else(|| self.plant.read_sensors())
-        }
+        };
+        self.torque_fault.apply(raw)
     }
 
     /// rig-sim's periodic conversion at `now_ns`, stored for later latch requests and
@@ -124,7 +158,7 @@ impl SimRig {
         let raw = self.plant.read_sensors();
         self.history[self.history_next] = (now_ns, raw);
         self.history_next = (self.history_next + 1) % HISTORY;
-        raw
+        self.torque_fault.apply(raw)
     }
 
     /// A DAC write arriving at `now_ns`: the plant runs to that instant with the old value,
@@ -160,8 +194,42 @@ impl SimRig {
                     added_mass_kg: c.value,
                 })
             }
+            sim_command::TORQUE_SIGN_FLIP => {
+                self.torque_fault.sign_flip = true;
+                Ok(SimEvent::TorqueFault(self.torque_fault))
+            }
+            sim_command::TORQUE_STUCK => {
+                self.torque_fault.stuck = Some(None);
+                Ok(SimEvent::TorqueFault(self.torque_fault))
+            }
+            sim_command::TORQUE_BIAS
+                if c.value.is_finite() && c.value.abs() <= self.torque_range_nm() =>
+            {
+                let per_count = IoScaling::from_config(&self.cfg).nm_per_count;
+                self.torque_fault.bias_counts = (c.value / per_count).round() as i32;
+                Ok(SimEvent::TorqueFault(self.torque_fault))
+            }
+            sim_command::TORQUE_BIAS => Err(SimCommandError::InvalidValue {
+                kind: c.kind,
+                value: c.value,
+            }),
+            sim_command::CLEAR_SENSOR_FAULTS => {
+                self.torque_fault = TorqueFault::default();
+                Ok(SimEvent::TorqueFault(self.torque_fault))
+            }
             kind => Err(SimCommandError::Unknown { kind }),
         }
+    }
+
+    /// The torque sensor's range (N·m): a bias beyond it is refused.
+    fn torque_range_nm(&self) -> f64 {
+        let s = IoScaling::from_config(&self.cfg);
+        s.torque_max_counts as f64 * s.nm_per_count
+    }
+
+    /// The wrist-torque channel's injected fault.
+    pub fn torque_fault(&self) -> TorqueFault {
+        self.torque_fault
     }
 
     /// What the simulation knows and no sensor shows, at `now_ns` (the plant's state is at

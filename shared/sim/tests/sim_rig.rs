@@ -244,3 +244,61 @@ fn unknown_or_invalid_commands_are_refused_with_a_reason() {
         (before.angle_rad, before.tip_deflection_m, before.sim_time_s)
     );
 }
+
+#[test]
+fn injected_torque_faults_change_the_reading_and_never_the_plant() {
+    let cfg = cfg();
+    let per_count = IoScaling::from_config(&cfg).nm_per_count;
+    let mut faulty = SimRig::new(&cfg, 0.0, 9, T0).unwrap();
+    let mut good = SimRig::new(&cfg, 0.0, 9, T0).unwrap();
+    let cmd = |rig: &mut SimRig, kind, value| {
+        rig.on_command(&SimCommand {
+            kind,
+            value,
+            ..Default::default()
+        })
+        .unwrap()
+    };
+    for rig in [&mut faulty, &mut good] {
+        cmd(rig, sim_command::STRIKE, 0.05);
+    }
+    let read = |rig: &mut SimRig, ms: u64| rig.record_conversion(T0 + ms * MS).torque_counts;
+    // Same seed, same instants: the same readings until a fault.
+    assert_eq!(read(&mut faulty, 5), read(&mut good, 5));
+    cmd(&mut faulty, sim_command::TORQUE_SIGN_FLIP, 0.0);
+    let (f, g) = (read(&mut faulty, 10), read(&mut good, 10));
+    assert!(g != 0 && f == -g, "sign flip: {f} against {g}");
+    cmd(&mut faulty, sim_command::CLEAR_SENSOR_FAULTS, 0.0);
+    cmd(&mut faulty, sim_command::TORQUE_BIAS, 0.2);
+    let (f, g) = (read(&mut faulty, 15), read(&mut good, 15));
+    assert_eq!(f - g, (0.2 / per_count).round() as i32);
+    cmd(&mut faulty, sim_command::CLEAR_SENSOR_FAULTS, 0.0);
+    cmd(&mut faulty, sim_command::TORQUE_STUCK, 0.0);
+    let held = read(&mut faulty, 20);
+    assert_eq!(held, read(&mut good, 20));
+    let later: Vec<i32> = (21..60).map(|ms| read(&mut faulty, ms)).collect();
+    assert!(
+        later.iter().all(|&c| c == held),
+        "stuck at {held}: {later:?}"
+    );
+    let moving: Vec<i32> = (21..60).map(|ms| read(&mut good, ms)).collect();
+    assert!(moving.iter().any(|&c| c != held));
+    // The plant is the same beam throughout.
+    assert_eq!(
+        faulty.truth(T0 + 60 * MS).tip_deflection_m,
+        good.truth(T0 + 60 * MS).tip_deflection_m
+    );
+    // A bias beyond the sensor's range, or not finite, is refused.
+    for v in [f64::NAN, 1e3] {
+        let e = faulty
+            .on_command(&SimCommand {
+                kind: sim_command::TORQUE_BIAS,
+                value: v,
+                ..Default::default()
+            })
+            .unwrap_err();
+        assert!(matches!(e, SimCommandError::InvalidValue { .. }), "{e:?}");
+    }
+    cmd(&mut faulty, sim_command::CLEAR_SENSOR_FAULTS, 0.0);
+    assert_eq!(read(&mut faulty, 61), read(&mut good, 61));
+}

@@ -23,15 +23,159 @@
 //!   against 5.32 V); a diverging or limit-cycling one reaches it every cycle (a design for a
 //!   beam 40 % softer than the rig's: a 370 mm limit cycle at the limit 13–19 % of the time).
 //!
+//! - **Stuck torque sensor**: the wrist torque's counts identical for `stuck_samples`
+//!   samples in a row under damping. A live sensor's noise (2 mN·m against a 1.1 mN·m
+//!   count) makes two equal readings in a row a 1-in-6 event and 40 in a row impossible
+//!   (10⁻³²); a stuck channel repeats exactly. The damping loop then acts on a frozen
+//!   measurement: the sensor is suspect, not the design, so the loop falls back to the
+//!   encoder-only PD (the Simplex baseline), whichever instance is on probation.
+//! - **Torque offset**: the wrist torque's mean, over `offset_windows` windows in a row under
+//!   damping, further than `offset_nm` from the tare. The paper's beam moves in the
+//!   horizontal plane, so at rest under damping its root torque is the tare; a vibration's
+//!   window mean is a fraction of its amplitude and below its RMS (a window spans more
+//!   than a cycle), so only a mean beyond the window's RMS counts. A bias step (a sensor or its amplifier drifting) shifts the mean for good: PD.
+//! - **Estimate not finite**: the active instance's heartbeat reports a non-finite innovation
+//!   for `nonfinite_beats` beats in a row: its internal state is corrupt (actuator-proc
+//!   meanwhile refuses its non-finite commands and holds). The design is not at fault, the
+//!   instance is: back to the instance on probation, else the instance is restarted fresh
+//!   (SAFE_HOLD until it is ready, then the schedule resumes).
+//!
+//! Each trip names its [`Reaction`]; [`plan`] turns it into the fallback the shell performs.
+//!
 //! Pure: fed samples, applied voltages and the mode; returns a [`Trip`]. It is re-armed
 //! ([`Assurance::rearm`]) whenever the applied instance or the mode changes, and judges a
 //! window only when the whole window ran in DAMPING under the same instance.
 
 use flexdamp_msg::{RigMode, SensorSample};
 
-/// The monitors' thresholds.
+/// What a trip says about the cause, and so where the loop goes.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Reaction {
+    /// The closed loop misbehaves (the design, or a cause unknown): the instance on
+    /// probation, else the encoder-only PD.
+    Rollback,
+    /// The wrist-torque measurement is suspect: every damping design uses it, so the
+    /// encoder-only PD.
+    Baseline,
+    /// The active instance is broken, not its design: the instance on probation, else the
+    /// instance restarted fresh.
+    Restart,
+}
+
+/// The fallback the shell performs.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub enum Plan<'a> {
+    /// A bumpless swap back to this instance (on probation in shadow) and controller.
+    Rollback { instance: u64, controller: &'a str },
+    /// The mode becomes PD: the paper's joint PD on the encoder, no damping.
+    Baseline,
+    /// The active instance is killed; the supervisor holds safe and restarts it.
+    Restart,
+}
+
+/// Where a trip sends the loop, given the instance on probation (running) if any.
+pub fn plan(reaction: Reaction, probation: Option<(u64, &str)>) -> Plan<'_> {
+    match (reaction, probation) {
+        (Reaction::Baseline, _) => Plan::Baseline,
+        (_, Some((instance, controller))) => Plan::Rollback {
+            instance,
+            controller,
+        },
+        (Reaction::Rollback, None) => Plan::Baseline,
+        (Reaction::Restart, None) => Plan::Restart,
+    }
+}
+
+/// The monitors' thresholds, as the deployment's `[assurance]` table sets them: levels in
+/// multiples of the torque sensor's noise, so one table fits any sensor.
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct AssuranceConfig {
+    /// No monitor judges anything (a rig under manual test).
+    pub enabled: bool,
+    pub window_s: f64,
+    pub growth_floor_noise: f64,
+    pub growth_ratio: f64,
+    pub growth_windows: u32,
+    pub growth_total: f64,
+    pub persist_floor_noise: f64,
+    pub persist_windows: usize,
+    /// Fraction of the voltage limit counted as saturated.
+    pub saturation_level: f64,
+    pub saturation_fraction: f64,
+    pub saturation_windows: u32,
+    pub saturated_decay: f64,
+    /// A stuck torque reading trips after this long (s), and never before a run whose
+    /// chance under the sensor's noise is below 10⁻¹².
+    pub stuck_s: f64,
+    /// 0 disables the offset monitor (a rig whose beam moves against gravity).
+    pub offset_floor_noise: f64,
+    pub offset_windows: u32,
+    pub nonfinite_beats: u32,
+}
+
+impl Default for AssuranceConfig {
+    fn default() -> Self {
+        AssuranceConfig {
+            enabled: true,
+            window_s: 0.5,
+            growth_floor_noise: 5.0,
+            growth_ratio: 1.05,
+            growth_windows: 4,
+            growth_total: 1.5,
+            persist_floor_noise: 75.0,
+            persist_windows: 4,
+            saturation_level: 0.98,
+            saturation_fraction: 0.1,
+            saturation_windows: 2,
+            saturated_decay: 0.8,
+            stuck_s: 0.2,
+            offset_floor_noise: 25.0,
+            offset_windows: 4,
+            nonfinite_beats: 2,
+        }
+    }
+}
+
+impl AssuranceConfig {
+    /// Every key in its range, or the key, its value and the range.
+    pub fn validate(&self) -> Result<(), (String, String, String)> {
+        let bad = |k: &str, v: String, e: &str| Err((format!("assurance.{k}"), v, e.to_string()));
+        for (k, v, lo, hi) in [
+            ("window_s", self.window_s, 0.05, 10.0),
+            ("growth_floor_noise", self.growth_floor_noise, 0.0, 1e6),
+            ("growth_ratio", self.growth_ratio, 1.0, 100.0),
+            ("growth_total", self.growth_total, 1.0, 1e6),
+            ("persist_floor_noise", self.persist_floor_noise, 0.0, 1e6),
+            ("saturation_level", self.saturation_level, 0.5, 1.0),
+            ("saturation_fraction", self.saturation_fraction, 0.0, 1.0),
+            ("saturated_decay", self.saturated_decay, 0.0, 10.0),
+            ("stuck_s", self.stuck_s, 0.0, 60.0),
+            ("offset_floor_noise", self.offset_floor_noise, 0.0, 1e6),
+        ] {
+            if !(v.is_finite() && v >= lo && v <= hi) {
+                return bad(k, format!("{v:?}"), &format!("a number from {lo} to {hi}"));
+            }
+        }
+        for (k, v) in [
+            ("growth_windows", self.growth_windows),
+            ("saturation_windows", self.saturation_windows),
+            ("offset_windows", self.offset_windows),
+            ("nonfinite_beats", self.nonfinite_beats),
+            ("persist_windows", self.persist_windows as u32),
+        ] {
+            if !(1..=100).contains(&v) {
+                return bad(k, v.to_string(), "a whole number from 1 to 100");
+            }
+        }
+        Ok(())
+    }
+}
+
+/// The monitors' thresholds, in the rig's units.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Thresholds {
+    pub enabled: bool,
     pub window_s: f64,
     /// RMS below this (N·m) is noise: never judged as growth.
     pub floor_nm: f64,
@@ -48,24 +192,53 @@ pub struct Thresholds {
     /// A saturated window whose RMS is at least this fraction of the previous one's trips at
     /// once (the loop is at its limit and not damping).
     pub saturated_decay: f64,
+    pub stuck_samples: u32,
+    /// |window mean − tare| beyond this (N·m) counts as an offset; ∞ disables.
+    pub offset_nm: f64,
+    pub offset_windows: u32,
+    pub nonfinite_beats: u32,
 }
 
 impl Thresholds {
-    /// From the rig: the floor at 5× the torque sensor's noise (a window's RMS of pure noise
-    /// is the noise's standard deviation), saturation at 98 % of the voltage limit.
-    pub fn for_rig(torque_noise_std_nm: f64, voltage_limit_v: f64) -> Self {
+    /// From the rig and the deployment's table: the growth floor at 5× the torque sensor's
+    /// noise (a window's RMS of pure noise is the noise's standard deviation), saturation at
+    /// 98 % of the voltage limit, a stuck reading after 0.2 s (and never sooner than a run
+    /// of equal readings with a chance below 10⁻¹² under the noise, quantized at
+    /// `torque_resolution_nm`), an offset at 25× the noise.
+    pub fn for_rig(
+        c: &AssuranceConfig,
+        torque_noise_std_nm: f64,
+        torque_resolution_nm: f64,
+        voltage_limit_v: f64,
+        sample_rate_hz: f64,
+    ) -> Self {
+        // Two readings of Gaussian noise σ quantized at q agree with chance ≈ q / (σ √(4π)).
+        let p_same = (torque_resolution_nm
+            / (torque_noise_std_nm * (4.0 * std::f64::consts::PI).sqrt()))
+        .clamp(1e-6, 0.9);
+        let by_chance = (1e-12f64.ln() / p_same.ln()).ceil();
+        let stuck_samples = (c.stuck_s * sample_rate_hz).ceil().max(by_chance).max(2.0) as u32;
         Thresholds {
-            window_s: 0.5,
-            floor_nm: (5.0 * torque_noise_std_nm).max(1e-4),
-            growth_ratio: 1.05,
-            growth_windows: 4,
-            growth_total: 1.5,
-            persist_floor_nm: (75.0 * torque_noise_std_nm).max(1e-3),
-            persist_windows: 4,
-            saturated_v: 0.98 * voltage_limit_v,
-            saturation_fraction: 0.1,
-            saturation_windows: 2,
-            saturated_decay: 0.8,
+            enabled: c.enabled,
+            window_s: c.window_s,
+            floor_nm: (c.growth_floor_noise * torque_noise_std_nm).max(1e-4),
+            growth_ratio: c.growth_ratio,
+            growth_windows: c.growth_windows,
+            growth_total: c.growth_total,
+            persist_floor_nm: (c.persist_floor_noise * torque_noise_std_nm).max(1e-3),
+            persist_windows: c.persist_windows,
+            saturated_v: c.saturation_level * voltage_limit_v,
+            saturation_fraction: c.saturation_fraction,
+            saturation_windows: c.saturation_windows,
+            saturated_decay: c.saturated_decay,
+            stuck_samples,
+            offset_nm: if c.offset_floor_noise > 0.0 {
+                (c.offset_floor_noise * torque_noise_std_nm).max(1e-4)
+            } else {
+                f64::INFINITY
+            },
+            offset_windows: c.offset_windows,
+            nonfinite_beats: c.nonfinite_beats,
         }
     }
 }
@@ -74,6 +247,7 @@ impl Thresholds {
 #[derive(Debug, Clone, PartialEq)]
 pub struct Trip {
     pub monitor: &'static str,
+    pub reaction: Reaction,
     pub reason: String,
     /// From the onset the monitor saw (the start of the first bad window) to the trip (ms).
     pub detect_ms: f64,
@@ -91,6 +265,13 @@ struct Window {
 }
 
 impl Window {
+    fn mean(&self) -> f64 {
+        if self.n == 0 {
+            return 0.0;
+        }
+        self.sum / f64::from(self.n)
+    }
+
     fn rms(&self) -> f64 {
         if self.n < 2 {
             return 0.0;
@@ -117,6 +298,15 @@ pub struct Assurance {
     saturated_t0_ns: u64,
     /// The instance and mode the current window runs under.
     under: Option<(u64, RigMode)>,
+    /// The torque counts of the last usable sample under damping, how many in a row, and
+    /// since when.
+    stuck: Option<(i32, u32, u64)>,
+    /// The tare the current window is judged against.
+    tare: Option<f64>,
+    offset_streak: u32,
+    offset_t0_ns: u64,
+    /// Beats in a row with a non-finite innovation from the active instance, and the first's time.
+    nonfinite: (u32, u64),
 }
 
 impl Assurance {
@@ -133,6 +323,11 @@ impl Assurance {
             saturated_windows: 0,
             saturated_t0_ns: 0,
             under: None,
+            stuck: None,
+            tare: None,
+            offset_streak: 0,
+            offset_t0_ns: 0,
+            nonfinite: (0, 0),
         }
     }
 
@@ -145,6 +340,43 @@ impl Assurance {
         self.streak_growth = 1.0;
         self.saturated_windows = 0;
         self.under = None;
+        self.stuck = None;
+        self.offset_streak = 0;
+        self.nonfinite = (0, 0);
+    }
+
+    /// A heartbeat of estimator instance `instance`, active or not, at `t_ns`: its innovation.
+    pub fn on_estimator_beat(
+        &mut self,
+        instance: u64,
+        active: bool,
+        innovation: f64,
+        t_ns: u64,
+    ) -> Option<Trip> {
+        if !self.k.enabled || !active || innovation.is_finite() {
+            if active {
+                self.nonfinite = (0, 0);
+            }
+            return None;
+        }
+        if self.nonfinite.0 == 0 {
+            self.nonfinite.1 = t_ns;
+        }
+        self.nonfinite.0 += 1;
+        if self.nonfinite.0 < self.k.nonfinite_beats {
+            return None;
+        }
+        let trip = Trip {
+            monitor: "estimate_not_finite",
+            reaction: Reaction::Restart,
+            reason: format!(
+                "instance {instance} reported a non-finite innovation in {} heartbeats in a row: its estimate is corrupt",
+                self.nonfinite.0
+            ),
+            detect_ms: t_ns.saturating_sub(self.nonfinite.1) as f64 / 1e6,
+        };
+        self.rearm();
+        Some(trip)
     }
 
     /// An applied voltage (actuator-proc's status for a sample).
@@ -159,13 +391,42 @@ impl Assurance {
 
     /// A sample, in the mode and under the instance that answered it. Returns a trip when a
     /// window closes on a verdict.
-    pub fn on_sample(&mut self, s: &SensorSample, mode: RigMode, instance: u64) -> Option<Trip> {
+    /// `tare`: the wrist-torque tare the loop uses, once measured.
+    pub fn on_sample(
+        &mut self,
+        s: &SensorSample,
+        mode: RigMode,
+        instance: u64,
+        tare: Option<f64>,
+    ) -> Option<Trip> {
         if self.under != Some((instance, mode)) {
             self.rearm();
             self.under = Some((instance, mode));
         }
-        if mode != RigMode::Damping || !flexdamp_control::pipeline::usable(s) {
+        if !self.k.enabled || mode != RigMode::Damping || !flexdamp_control::pipeline::usable(s) {
             return None;
+        }
+        if self.tare != tare {
+            self.offset_streak = 0;
+            self.tare = tare;
+        }
+        let run = match self.stuck {
+            Some((c, n, t0)) if c == s.torque_counts => (c, n + 1, t0),
+            _ => (s.torque_counts, 1, s.t_sample_ns),
+        };
+        self.stuck = Some(run);
+        if run.1 >= self.k.stuck_samples {
+            let trip = Trip {
+                monitor: "sensor_stuck",
+                reaction: Reaction::Baseline,
+                reason: format!(
+                    "the wrist torque read {} counts ({:.4} N·m) in {} samples in a row under damping: the sensor is stuck",
+                    run.0, s.torque_nm, run.1
+                ),
+                detect_ms: s.t_sample_ns.saturating_sub(run.2) as f64 / 1e6,
+            };
+            self.rearm();
+            return Some(trip);
         }
         let w = self.current.get_or_insert(Window {
             t0_ns: s.t_sample_ns,
@@ -191,6 +452,35 @@ impl Assurance {
     fn judge(&mut self, w: &Window, now_ns: u64) -> Option<Trip> {
         let since = |t0: u64| now_ns.saturating_sub(t0) as f64 / 1e6;
         let rms = w.rms();
+        match self.tare {
+            // An offset, not a vibration's window mean (which stays below its RMS).
+            Some(tare)
+                if (w.mean() - tare).abs() > self.k.offset_nm && (w.mean() - tare).abs() > rms =>
+            {
+                if self.offset_streak == 0 {
+                    self.offset_t0_ns = w.t0_ns;
+                }
+                self.offset_streak += 1;
+                if self.offset_streak >= self.k.offset_windows {
+                    let trip = Trip {
+                        monitor: "torque_offset",
+                        reaction: Reaction::Baseline,
+                        reason: format!(
+                            "the wrist torque's mean stayed {:+.3} N·m from its tare ({:.3} N·m) over {} windows of {:.1} s under damping, beyond {:.3} N·m: a bias",
+                            w.mean() - tare,
+                            tare,
+                            self.offset_streak,
+                            self.k.window_s,
+                            self.k.offset_nm
+                        ),
+                        detect_ms: since(self.offset_t0_ns),
+                    };
+                    self.rearm();
+                    return Some(trip);
+                }
+            }
+            _ => self.offset_streak = 0,
+        }
         // Saturated while the vibration does not decay: a damping loop at its limit that
         // is not winning. A good loop saturated by a hard strike decays at once (h2-tuned:
         // to a third within 0.5 s).
@@ -215,6 +505,7 @@ impl Assurance {
                 };
                 let trip = Trip {
                     monitor: "saturation",
+                    reaction: Reaction::Rollback,
                     reason: format!(
                         "the applied voltage reached the limit ({:.2} V) in {} of {} samples of damping {why}",
                         self.k.saturated_v, w.saturated, w.statuses
@@ -242,6 +533,7 @@ impl Assurance {
             {
                 let trip = Trip {
                     monitor: "persistent_vibration",
+                    reaction: Reaction::Rollback,
                     reason: format!(
                         "the wrist torque's vibration stayed at {:.3} N·m RMS (from {:.3}) over {} windows of {:.1} s under damping: not damped",
                         rms, old, self.k.persist_windows, self.k.window_s
@@ -269,6 +561,7 @@ impl Assurance {
         if self.streak >= self.k.growth_windows && self.streak_growth >= self.k.growth_total {
             let trip = Trip {
                 monitor: "vibration_growth",
+                reaction: Reaction::Rollback,
                 reason: format!(
                     "the wrist torque's vibration grew {:.2}× over {} windows of {:.1} s (now {:.4} N·m RMS) under damping",
                     self.streak_growth, self.streak, self.k.window_s, rms
@@ -289,7 +582,7 @@ mod tests {
     const P: u64 = 5_000_000;
 
     fn k() -> Thresholds {
-        Thresholds::for_rig(0.002, 5.32)
+        Thresholds::for_rig(&AssuranceConfig::default(), 0.002, 1.1e-3, 5.32, 200.0)
     }
 
     fn sample(n: u64, torque: f64) -> SensorSample {
@@ -298,6 +591,7 @@ mod tests {
             t_sample_ns: n * P,
             t_woke_ns: n * P,
             torque_nm: torque,
+            torque_counts: (torque / 1.1e-3).round() as i32,
             ..SensorSample::default()
         }
     }
@@ -311,7 +605,7 @@ mod tests {
             let noise = 0.002 * ((n * 7919 % 1000) as f64 / 500.0 - 1.0);
             let tq = 0.3 + a(t) * (2.0 * std::f64::consts::PI * 2.5 * t).sin() + noise;
             m.on_applied(u(t));
-            if let Some(trip) = m.on_sample(&sample(n, tq), RigMode::Damping, 7) {
+            if let Some(trip) = m.on_sample(&sample(n, tq), RigMode::Damping, 7, Some(0.3)) {
                 return Some((trip, t));
             }
         }
@@ -402,16 +696,138 @@ mod tests {
         // Saturated under PD (a move): never judged.
         for n in 1..=600 {
             m.on_applied(5.32);
-            assert_eq!(m.on_sample(&sample(n, 0.0), RigMode::Pd, 7), None);
+            assert_eq!(m.on_sample(&sample(n, 0.0), RigMode::Pd, 7, None), None);
         }
         // A change of instance every 0.4 s (a takeover) starts the window over each time.
         for n in 601..=1400 {
             m.on_applied(5.32);
             let instance = 7 + (n / 80);
+            let noise = 0.002 * ((n * 7919 % 1000) as f64 / 500.0 - 1.0);
             assert_eq!(
-                m.on_sample(&sample(n, 0.0), RigMode::Damping, instance),
+                m.on_sample(&sample(n, noise), RigMode::Damping, instance, None),
                 None
             );
         }
+    }
+
+    /// Feeds `torque(t)` under damping with the tare at 0.3 N·m; the first trip and its time.
+    fn run_torque(torque: impl Fn(f64, f64) -> f64, seconds: f64) -> Option<(Trip, f64)> {
+        let mut m = Assurance::new(k());
+        for n in 1..=(seconds * 200.0) as u64 {
+            let t = n as f64 * 0.005;
+            let noise = 0.002 * ((n * 7919 % 1000) as f64 / 500.0 - 1.0);
+            m.on_applied(0.3);
+            if let Some(trip) =
+                m.on_sample(&sample(n, torque(t, noise)), RigMode::Damping, 7, Some(0.3))
+            {
+                return Some((trip, t));
+            }
+        }
+        None
+    }
+
+    #[test]
+    fn a_stuck_torque_reading_trips_in_a_fifth_of_a_second_a_live_one_never() {
+        assert_eq!(k().stuck_samples, 40);
+        // Live: noise on the tare, and a slow vibration whose neighbouring samples can agree.
+        assert_eq!(run_torque(|_, e| 0.3 + e, 20.0), None);
+        let slow = |t: f64, e: f64| 0.3 + 0.05 * (0.2 * t).sin() + e;
+        assert_eq!(run_torque(slow, 20.0), None);
+        // Stuck at 2 s at whatever it read.
+        let stuck = |t: f64, e: f64| if t < 2.0 { 0.3 + e } else { 0.3011 };
+        let (trip, t) = run_torque(stuck, 5.0).expect("a trip");
+        assert_eq!(
+            (trip.monitor, trip.reaction),
+            ("sensor_stuck", Reaction::Baseline)
+        );
+        assert!((2.15..2.3).contains(&t), "tripped at {t} s");
+        assert!(trip.detect_ms >= 195.0, "{}", trip.detect_ms);
+    }
+
+    #[test]
+    fn a_bias_step_trips_as_an_offset_a_strike_does_not() {
+        let bias = |t: f64, e: f64| 0.3 + e + if t > 3.0 { 0.2 } else { 0.0 };
+        let (trip, t) = run_torque(bias, 10.0).expect("a trip");
+        assert_eq!(
+            (trip.monitor, trip.reaction),
+            ("torque_offset", Reaction::Baseline)
+        );
+        assert!((4.9..5.6).contains(&t), "tripped at {t} s");
+        assert!(trip.reason.contains("+0.200"), "{}", trip.reason);
+        // A hard strike on a good loop: 2 N·m decaying in 0.4 s, its windows' means swing.
+        let strike = |t: f64, e: f64| {
+            let a = if t < 2.0 {
+                0.0
+            } else {
+                2.0 * (-(t - 2.0) / 0.4).exp()
+            };
+            0.3 + e + a * (2.0 * std::f64::consts::PI * 2.9 * (t - 2.0)).sin()
+        };
+        assert_eq!(run_torque(strike, 10.0), None);
+        // Off when the deployment says so (a rig moving against gravity).
+        let c = AssuranceConfig {
+            offset_floor_noise: 0.0,
+            ..AssuranceConfig::default()
+        };
+        assert_eq!(
+            Thresholds::for_rig(&c, 0.002, 1.1e-3, 5.32, 200.0).offset_nm,
+            f64::INFINITY
+        );
+    }
+
+    #[test]
+    fn a_non_finite_estimate_of_the_active_instance_trips_a_shadows_does_not() {
+        let mut m = Assurance::new(k());
+        assert_eq!(m.on_estimator_beat(8, false, f64::NAN, 1), None);
+        assert_eq!(m.on_estimator_beat(8, false, f64::NAN, 2), None);
+        assert_eq!(m.on_estimator_beat(7, true, 0.01, 3), None);
+        assert_eq!(m.on_estimator_beat(7, true, f64::NAN, 100_000_000), None);
+        // A finite beat in between starts the count over.
+        assert_eq!(m.on_estimator_beat(7, true, 0.02, 200_000_000), None);
+        assert_eq!(m.on_estimator_beat(7, true, f64::NAN, 300_000_000), None);
+        let trip = m
+            .on_estimator_beat(7, true, f64::INFINITY, 400_000_000)
+            .expect("a trip");
+        assert_eq!(
+            (trip.monitor, trip.reaction),
+            ("estimate_not_finite", Reaction::Restart)
+        );
+        assert_eq!(trip.detect_ms, 100.0);
+    }
+
+    #[test]
+    fn each_reaction_has_its_fallback() {
+        let p = Some((4, "h2-tuned"));
+        let back = Plan::Rollback {
+            instance: 4,
+            controller: "h2-tuned",
+        };
+        assert_eq!(plan(Reaction::Rollback, p), back);
+        assert_eq!(plan(Reaction::Restart, p), back);
+        // A suspect sensor: no damping design helps, the one on probation neither.
+        assert_eq!(plan(Reaction::Baseline, p), Plan::Baseline);
+        assert_eq!(plan(Reaction::Baseline, None), Plan::Baseline);
+        assert_eq!(plan(Reaction::Rollback, None), Plan::Baseline);
+        assert_eq!(plan(Reaction::Restart, None), Plan::Restart);
+    }
+
+    #[test]
+    fn the_table_is_checked_key_by_key() {
+        assert_eq!(AssuranceConfig::default().validate(), Ok(()));
+        let bad = AssuranceConfig {
+            growth_ratio: 0.5,
+            ..AssuranceConfig::default()
+        };
+        let (key, value, expected) = bad.validate().unwrap_err();
+        assert_eq!(
+            (key.as_str(), value.as_str()),
+            ("assurance.growth_ratio", "0.5")
+        );
+        assert!(expected.contains("1 to 100"), "{expected}");
+        let bad = AssuranceConfig {
+            offset_windows: 0,
+            ..AssuranceConfig::default()
+        };
+        assert_eq!(bad.validate().unwrap_err().0, "assurance.offset_windows");
     }
 }
