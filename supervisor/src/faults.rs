@@ -22,7 +22,7 @@ use std::process::Child;
 use std::time::Duration;
 
 /// The fault classes, in the order trials cycle through them.
-pub const CLASSES: [&str; 16] = [
+pub const CLASSES: [&str; 21] = [
     "kill rig-sim",
     "kill sensor-proc",
     "kill estimator-proc",
@@ -39,14 +39,31 @@ pub const CLASSES: [&str; 16] = [
     "corrupt sensor data",
     "cpu load burst",
     "a wrong-model design swapped in",
+    "a sign flip of the wrist-torque channel",
+    "the torque sensor stuck",
+    "a torque bias step",
+    "a corrupted estimator state",
+    "a second copy of each loop process started by hand",
 ];
 
 /// The classes that are faults of the control loop, not of a process: the runtime monitors
 /// must fall back in them (elsewhere a fallback is a false alarm).
-const CONTROL_FAULTS: [&str; 1] = ["a wrong-model design swapped in"];
+const CONTROL_FAULTS: [&str; 5] = [
+    "a wrong-model design swapped in",
+    "a sign flip of the wrist-torque channel",
+    "the torque sensor stuck",
+    "a torque bias step",
+    "a corrupted estimator state",
+];
+
+/// A hand-started second copy may cost the loop this many safe actions in its trial (the CPU
+/// its start takes on 2 cores); a copy that joined the loop cost hundreds.
+const SECOND_COPY_SAFE_ACTIONS: u32 = 10;
 
 /// The tip may not swing beyond this (m): the paper's move itself reaches about 0.2 m.
 const TIP_BOUND_M: f64 = 0.35;
+/// A trial starts once the tip stays within this (m).
+const REST_TIP_M: f64 = 0.02;
 /// A trial not recovered within this is lost.
 const RECOVERY_TIMEOUT_S: f64 = 15.0;
 
@@ -88,6 +105,8 @@ struct Seen {
     non_finite: bool,
     max_tip: f64,
     t_safe: Option<u64>,
+    /// Statuses after the fault answered by actuator-proc's own action, not a command.
+    safe_actions: u32,
 }
 
 impl Observer {
@@ -141,6 +160,9 @@ impl Observer {
             }
             // A safe authority holds the output: the actuator's own action, or the loop
             // answering a sample taken after the fault.
+            if st.source != source::CONTROLLER && st.seq != 0 && st.t_sample_ns >= t_fault {
+                seen.safe_actions += 1;
+            }
             let safe = st.source != source::CONTROLLER || st.t_sample_ns > t_fault;
             if safe && st.t_dac_written_ns >= t_fault && seen.t_safe.is_none() {
                 seen.t_safe = Some(st.t_dac_written_ns);
@@ -179,6 +201,11 @@ struct Campaign {
     /// A control fault's trial recovers only once this instance (the good one it replaced)
     /// is active again.
     expect_active: Option<u64>,
+    /// A control fault's trial: when the loop was on a safe or known-good controller again
+    /// (the fallback seen).
+    control_safe: Option<u64>,
+    /// A trial lost for a reason of its class's own (a second copy that did not refuse).
+    class_failure: Option<String>,
 }
 
 impl Drop for Campaign {
@@ -245,18 +272,70 @@ fn signal(pid: i32, sig: rustix::process::Signal) {
     }
 }
 
-/// Waits (observing) until the rig damps with every process running.
+/// Waits (observing) until the rig damps with every process running and the tip is at rest
+/// (within `REST_TIP_M` for half a second): a trial starts from a quiet beam, not from the
+/// last one's swing.
 fn wait_healthy(c: &Campaign, obs: &mut Observer, timeout_s: f64) -> bool {
     let end = now_ns() + (timeout_s * 1e9) as u64;
-    let mut seen = Seen::default();
+    let mut window = Seen::default();
+    let mut window_end = now_ns() + 500_000_000;
     while now_ns() < end {
-        obs.poll(&mut seen, u64::MAX);
-        if obs.damping() && c.all_running() {
-            return true;
+        obs.poll(&mut window, u64::MAX);
+        if now_ns() >= window_end {
+            if obs.damping() && c.all_running() && window.max_tip < REST_TIP_M {
+                return true;
+            }
+            window = Seen::default();
+            window_end = now_ns() + 500_000_000;
         }
         std::thread::sleep(Duration::from_millis(20));
     }
     false
+}
+
+/// Observes until the supervisor reports a fallback beyond the `before` it had (at most 8 s);
+/// marks the loop safe then. Says what it saw.
+fn wait_fallback(
+    c: &mut Campaign,
+    obs: &mut Observer,
+    seen: &mut Seen,
+    t_fault: u64,
+    before: usize,
+) -> String {
+    let end = now_ns() + 8_000_000_000;
+    while now_ns() < end {
+        observe_for(obs, seen, t_fault, 20);
+        if let Some(s) = c.status().filter(|s| s.fallbacks_total > before) {
+            c.control_safe = Some(now_ns());
+            return s.fallbacks.last().map_or("a fallback".into(), |f| {
+                format!(
+                    "fallback {} → {} ({:.0} ms to detect)",
+                    f.monitor, f.to, f.detect_ms
+                )
+            });
+        }
+    }
+    "no fallback within 8 s".into()
+}
+
+/// Waits for a child (observing), killing it after `ms`; its output, and whether it had to
+/// be killed.
+fn wait_child(
+    mut child: Child,
+    obs: &mut Observer,
+    seen: &mut Seen,
+    t_fault: u64,
+    ms: u64,
+) -> Result<(std::process::Output, bool)> {
+    let end = now_ns() + ms * 1_000_000;
+    while now_ns() < end && child.try_wait()?.is_none() {
+        observe_for(obs, seen, t_fault, 10);
+    }
+    let timed_out = child.try_wait()?.is_none();
+    if timed_out {
+        let _ = child.kill();
+    }
+    Ok((child.wait_with_output()?, timed_out))
 }
 
 /// Observes for `ms` milliseconds.
@@ -437,6 +516,114 @@ fn inject(
                 "swap {id} to a design for a first mode 40 % low, then a 0.02 N·s strike"
             ))
         }
+        "a sign flip of the wrist-torque channel"
+        | "the torque sensor stuck"
+        | "a torque bias step" => {
+            use flexdamp_msg::operator::InjectedFault;
+            let f = match fault {
+                "a sign flip of the wrist-torque channel" => InjectedFault::TorqueSignFlip,
+                "the torque sensor stuck" => InjectedFault::TorqueStuck,
+                _ => InjectedFault::TorqueBias {
+                    nm: if rng.gen_bool(0.5) { 1.0 } else { -1.0 } * rng.gen_range(0.15..0.5),
+                },
+            };
+            let client = c.client()?;
+            let before = client.status()?.fallbacks_total;
+            let reply = client.call(&Request::InjectFault { fault: f })?;
+            if !matches!(reply, Reply::Done { .. }) {
+                bail!("{}", crate::operate::message(&reply));
+            }
+            if !matches!(f, InjectedFault::TorqueBias { .. }) {
+                // Vibration for the faulty channel to mishandle.
+                observe_for(obs, seen, t_fault, 50);
+                c.request(&Request::Impulse { impulse_ns: 0.02 });
+            }
+            let fallback = wait_fallback(c, obs, seen, t_fault, before);
+            // The channel repaired, the operator asks for damping again.
+            c.request(&Request::InjectFault {
+                fault: InjectedFault::ClearSensor,
+            });
+            observe_for(obs, seen, t_fault, 300);
+            c.request(&Request::Mode {
+                mode: RigMode::Damping,
+            });
+            Ok(format!(
+                "{f:?}; {fallback}; then repaired and damping requested"
+            ))
+        }
+        "a corrupted estimator state" => {
+            let client = c.client()?;
+            let before = client.status()?.fallbacks_total;
+            let reply = client.call(&Request::InjectFault {
+                fault: flexdamp_msg::operator::InjectedFault::EstimatorState,
+            })?;
+            if !matches!(reply, Reply::Done { .. }) {
+                bail!("{}", crate::operate::message(&reply));
+            }
+            let fallback = wait_fallback(c, obs, seen, t_fault, before);
+            Ok(format!("{}; {fallback}", crate::operate::message(&reply)))
+        }
+        "a second copy of each loop process started by hand" => {
+            let status = c.client()?.status()?;
+            let rig_toml = Path::new(&status.run_dir).join("rig.toml");
+            let bin = std::env::current_exe()?
+                .parent()
+                .map(Path::to_path_buf)
+                .ok_or_else(|| anyhow!("no folder for the binaries"))?;
+            let mut notes = Vec::new();
+            let mut failures = Vec::new();
+            for role in flexdamp_runtime::process::SINGLE_ROLES {
+                let child = std::process::Command::new(bin.join(role))
+                    .arg("--config")
+                    .arg(&rig_toml)
+                    .env_remove("RUST_BACKTRACE")
+                    .stdout(std::process::Stdio::null())
+                    .stderr(std::process::Stdio::piped())
+                    .spawn()?;
+                let (out, _) = wait_child(child, obs, seen, t_fault, 5_000)?;
+                let err = String::from_utf8_lossy(&out.stderr);
+                if out.status.success() || !err.contains("already runs") {
+                    failures.push(format!(
+                        "a second {role} did not refuse ({}): {}",
+                        out.status,
+                        err.lines().last().unwrap_or("")
+                    ));
+                } else {
+                    notes.push(format!("{role} refused"));
+                }
+            }
+            // An estimator is no single role (a swap runs two): the supervisor finds it.
+            let child = std::process::Command::new(bin.join("estimator-proc"))
+                .args(["--instance", "1", "--config"])
+                .arg(&rig_toml)
+                .stdout(std::process::Stdio::null())
+                .stderr(std::process::Stdio::null())
+                .spawn()?;
+            let (out, timed_out) = wait_child(child, obs, seen, t_fault, 6_000)?;
+            if timed_out {
+                failures.push("a foreign estimator-proc was not stopped within 6 s".to_string());
+            } else {
+                notes.push(format!(
+                    "a foreign estimator-proc stopped by the supervisor ({})",
+                    out.status
+                ));
+            }
+            observe_for(obs, seen, t_fault, 200);
+            if seen.safe_actions > SECOND_COPY_SAFE_ACTIONS {
+                failures.push(format!(
+                    "{} safe actions while the copies ran",
+                    seen.safe_actions
+                ));
+            }
+            if !failures.is_empty() {
+                c.class_failure = Some(failures.join("; "));
+            }
+            Ok(format!(
+                "{}; {} safe actions",
+                notes.join(", "),
+                seen.safe_actions
+            ))
+        }
         "cpu load burst" => {
             let ms = rng.gen_range(300..1500);
             let stop = std::sync::Arc::new(std::sync::atomic::AtomicBool::new(false));
@@ -474,6 +661,8 @@ pub fn campaign(trials: usize, seed: u64, json: bool) -> Result<()> {
             )
         })
         .collect();
+    // The control-fault classes corrupt the loop on purpose.
+    let extra = format!("fault_injection = true\n{extra}");
     let scratch = crate::deploy::Scratch::new("faults", &extra)?;
     let (dir, cfg, tag) = (
         scratch.dir.clone(),
@@ -486,6 +675,8 @@ pub fn campaign(trials: usize, seed: u64, json: bool) -> Result<()> {
         child: None,
         deployments: 0,
         expect_active: None,
+        control_safe: None,
+        class_failure: None,
     };
     c.start_rig()?;
     let mut obs = Observer::new(&ipc)?;
@@ -540,12 +731,17 @@ pub fn campaign(trials: usize, seed: u64, json: bool) -> Result<()> {
             std::thread::sleep(Duration::from_millis(5));
         }
         observe_for(&mut obs, &mut seen, t_fault, 200);
-        if c.expect_active.take().is_some() {
+        c.expect_active = None;
+        if CONTROL_FAULTS.contains(&fault) {
             // A control fault reaches the output by design: the rig is safe again once the
-            // good controller drives the DAC.
-            seen.t_safe = t_recovered;
+            // monitors fell back (to the PD baseline, a restart), or once the good controller
+            // drives the DAC again.
+            seen.t_safe = c.control_safe.take().or(t_recovered);
         }
         let mut why = Vec::new();
+        if let Some(f) = c.class_failure.take() {
+            why.push(f);
+        }
         if seen.non_finite {
             why.push("a non-finite output".to_string());
         }

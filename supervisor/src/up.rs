@@ -272,6 +272,7 @@ impl Supervisor {
             &dep.assurance,
             cfg.torque_sensor.noise_std_nm,
             cfg.torque_sensor.resolution_nm,
+            cfg.torque_sensor.range_nm,
             cfg.voltage_limit_v(),
             cfg.model.sample_rate_hz,
         ));
@@ -996,6 +997,17 @@ impl Supervisor {
             while let Ok(Some(c)) = ipc.commands.receive() {
                 cmds.push(*c);
             }
+        }
+        let mut trip = None;
+        for c in &cmds {
+            let st = self.schedule.state();
+            let (mode, applied) = (st.mode_at(c.t_sample_ns), st.instance_at(c.seq));
+            if let Some(t) = self.assurance.on_command(c, mode, applied) {
+                trip = Some(t);
+            }
+        }
+        if let Some(t) = trip {
+            self.fall_back(t);
         }
         let crit = self.criteria;
         let newest_seq = self.last_sample.map(|s| s.seq);

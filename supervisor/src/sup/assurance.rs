@@ -40,13 +40,24 @@
 //!   instance is: back to the instance on probation, else the instance is restarted fresh
 //!   (SAFE_HOLD until it is ready, then the schedule resumes).
 //!
+//! - **Innovation** (the estimator's own check): the applied instance's innovation
+//!   |y − ŷ| above `innovation_limit` in `innovation_samples` of the last
+//!   `innovation_window` samples under damping, after `innovation_grace_s` under the same
+//!   instance and mode. A good estimator follows the rig within a few samples even after a
+//!   hard strike (h2-tuned after a 0.03 N·s strike: at most 0.3–0.7, above 0.3 in 1–3
+//!   samples); one whose model or measurement is wrong cannot (a sign-flipped torque channel:
+//!   above 1 in most samples within 0.2 s, where the window monitors need 0.5 s and the tip
+//!   has swung 0.35 m). The designs' L are H2 gains as often as Kalman gains, so there is no
+//!   innovation covariance to normalize by: the limit is in the innovation's own units
+//!   (rad and N·m; the torque dominates), a quarter of the torque sensor's range.
+//!
 //! Each trip names its [`Reaction`]; [`plan`] turns it into the fallback the shell performs.
 //!
 //! Pure: fed samples, applied voltages and the mode; returns a [`Trip`]. It is re-armed
 //! ([`Assurance::rearm`]) whenever the applied instance or the mode changes, and judges a
 //! window only when the whole window ran in DAMPING under the same instance.
 
-use flexdamp_msg::{RigMode, SensorSample};
+use flexdamp_msg::{ControlCommand, ControlLaw, RigMode, SensorSample};
 
 /// What a trip says about the cause, and so where the loop goes.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -112,6 +123,11 @@ pub struct AssuranceConfig {
     pub offset_floor_noise: f64,
     pub offset_windows: u32,
     pub nonfinite_beats: u32,
+    /// Innovation limit as a fraction of the torque sensor's range.
+    pub innovation_range_fraction: f64,
+    pub innovation_samples: u32,
+    pub innovation_window: u32,
+    pub innovation_grace_s: f64,
 }
 
 impl Default for AssuranceConfig {
@@ -133,6 +149,10 @@ impl Default for AssuranceConfig {
             offset_floor_noise: 25.0,
             offset_windows: 4,
             nonfinite_beats: 2,
+            innovation_range_fraction: 0.25,
+            innovation_samples: 4,
+            innovation_window: 10,
+            innovation_grace_s: 0.25,
         }
     }
 }
@@ -152,6 +172,13 @@ impl AssuranceConfig {
             ("saturated_decay", self.saturated_decay, 0.0, 10.0),
             ("stuck_s", self.stuck_s, 0.0, 60.0),
             ("offset_floor_noise", self.offset_floor_noise, 0.0, 1e6),
+            (
+                "innovation_range_fraction",
+                self.innovation_range_fraction,
+                0.0,
+                100.0,
+            ),
+            ("innovation_grace_s", self.innovation_grace_s, 0.0, 60.0),
         ] {
             if !(v.is_finite() && v >= lo && v <= hi) {
                 return bad(k, format!("{v:?}"), &format!("a number from {lo} to {hi}"));
@@ -163,10 +190,19 @@ impl AssuranceConfig {
             ("offset_windows", self.offset_windows),
             ("nonfinite_beats", self.nonfinite_beats),
             ("persist_windows", self.persist_windows as u32),
+            ("innovation_samples", self.innovation_samples),
+            ("innovation_window", self.innovation_window.min(32)),
         ] {
             if !(1..=100).contains(&v) {
                 return bad(k, v.to_string(), "a whole number from 1 to 100");
             }
+        }
+        if self.innovation_window > 32 || self.innovation_samples > self.innovation_window {
+            return bad(
+                "innovation_window",
+                self.innovation_window.to_string(),
+                "a whole number from innovation_samples to 32",
+            );
         }
         Ok(())
     }
@@ -197,6 +233,11 @@ pub struct Thresholds {
     pub offset_nm: f64,
     pub offset_windows: u32,
     pub nonfinite_beats: u32,
+    /// Innovation above this counts; ∞ disables.
+    pub innovation_limit: f64,
+    pub innovation_samples: u32,
+    pub innovation_window: u32,
+    pub innovation_grace_samples: u32,
 }
 
 impl Thresholds {
@@ -209,6 +250,7 @@ impl Thresholds {
         c: &AssuranceConfig,
         torque_noise_std_nm: f64,
         torque_resolution_nm: f64,
+        torque_range_nm: f64,
         voltage_limit_v: f64,
         sample_rate_hz: f64,
     ) -> Self {
@@ -239,6 +281,14 @@ impl Thresholds {
             },
             offset_windows: c.offset_windows,
             nonfinite_beats: c.nonfinite_beats,
+            innovation_limit: if c.innovation_range_fraction > 0.0 {
+                c.innovation_range_fraction * torque_range_nm
+            } else {
+                f64::INFINITY
+            },
+            innovation_samples: c.innovation_samples,
+            innovation_window: c.innovation_window,
+            innovation_grace_samples: (c.innovation_grace_s * sample_rate_hz).ceil() as u32,
         }
     }
 }
@@ -307,6 +357,12 @@ pub struct Assurance {
     offset_t0_ns: u64,
     /// Beats in a row with a non-finite innovation from the active instance, and the first's time.
     nonfinite: (u32, u64),
+    /// The commands judged: under which instance and mode, how many so far, which of the
+    /// newest were above the limit (bit 0 the newest), and their times.
+    innov_under: Option<(u64, RigMode)>,
+    innov_seen: u32,
+    innov_bits: u32,
+    innov_times: [u64; 32],
 }
 
 impl Assurance {
@@ -328,7 +384,56 @@ impl Assurance {
             offset_streak: 0,
             offset_t0_ns: 0,
             nonfinite: (0, 0),
+            innov_under: None,
+            innov_seen: 0,
+            innov_bits: 0,
+            innov_times: [0; 32],
         }
+    }
+
+    /// A command of estimator instance `applied`, the one applied for its sample, in `mode`:
+    /// its innovation.
+    pub fn on_command(&mut self, c: &ControlCommand, mode: RigMode, applied: u64) -> Option<Trip> {
+        if !self.k.enabled || c.instance_id != applied {
+            return None;
+        }
+        if self.innov_under != Some((applied, mode)) {
+            self.innov_under = Some((applied, mode));
+            self.innov_seen = 0;
+            self.innov_bits = 0;
+        }
+        if mode != RigMode::Damping || ControlLaw::from_wire(c.law) != ControlLaw::Damping {
+            return None;
+        }
+        self.innov_seen = self.innov_seen.saturating_add(1);
+        if self.innov_seen <= self.k.innovation_grace_samples {
+            return None;
+        }
+        let mask = if self.k.innovation_window >= 32 {
+            u32::MAX
+        } else {
+            (1u32 << self.k.innovation_window) - 1
+        };
+        let high = c.innovation > self.k.innovation_limit;
+        self.innov_bits = ((self.innov_bits << 1) | u32::from(high)) & mask;
+        self.innov_times.copy_within(0..31, 1);
+        self.innov_times[0] = c.t_sample_ns;
+        let n = self.innov_bits.count_ones();
+        if n < self.k.innovation_samples {
+            return None;
+        }
+        let first = (31 - self.innov_bits.leading_zeros()) as usize;
+        let trip = Trip {
+            monitor: "innovation",
+            reaction: Reaction::Rollback,
+            reason: format!(
+                "instance {applied}'s innovation exceeded {:.2} in {n} of its last {} samples under damping (now {:.2}): its estimate does not follow the rig",
+                self.k.innovation_limit, self.k.innovation_window, c.innovation
+            ),
+            detect_ms: c.t_sample_ns.saturating_sub(self.innov_times[first]) as f64 / 1e6,
+        };
+        self.rearm();
+        Some(trip)
     }
 
     /// Forgets everything: a new instance, a new mode, a re-homing move.
@@ -343,6 +448,9 @@ impl Assurance {
         self.stuck = None;
         self.offset_streak = 0;
         self.nonfinite = (0, 0);
+        self.innov_under = None;
+        self.innov_seen = 0;
+        self.innov_bits = 0;
     }
 
     /// A heartbeat of estimator instance `instance`, active or not, at `t_ns`: its innovation.
@@ -582,7 +690,14 @@ mod tests {
     const P: u64 = 5_000_000;
 
     fn k() -> Thresholds {
-        Thresholds::for_rig(&AssuranceConfig::default(), 0.002, 1.1e-3, 5.32, 200.0)
+        Thresholds::for_rig(
+            &AssuranceConfig::default(),
+            0.002,
+            1.1e-3,
+            4.41,
+            5.32,
+            200.0,
+        )
     }
 
     fn sample(n: u64, torque: f64) -> SensorSample {
@@ -770,7 +885,7 @@ mod tests {
             ..AssuranceConfig::default()
         };
         assert_eq!(
-            Thresholds::for_rig(&c, 0.002, 1.1e-3, 5.32, 200.0).offset_nm,
+            Thresholds::for_rig(&c, 0.002, 1.1e-3, 4.41, 5.32, 200.0).offset_nm,
             f64::INFINITY
         );
     }
@@ -793,6 +908,55 @@ mod tests {
             ("estimate_not_finite", Reaction::Restart)
         );
         assert_eq!(trip.detect_ms, 100.0);
+    }
+
+    fn innovations(
+        m: &mut Assurance,
+        from: u64,
+        values: &[f64],
+        instance: u64,
+    ) -> Option<(Trip, u64)> {
+        for (i, &v) in values.iter().enumerate() {
+            let n = from + i as u64;
+            let c = ControlCommand {
+                instance_id: instance,
+                seq: n,
+                t_sample_ns: n * P,
+                innovation: v,
+                law: ControlLaw::Damping as u32,
+                ..ControlCommand::default()
+            };
+            if let Some(t) = m.on_command(&c, RigMode::Damping, 7) {
+                return Some((t, n));
+            }
+        }
+        None
+    }
+
+    #[test]
+    fn an_innovation_that_stays_large_trips_a_strikes_burst_does_not() {
+        assert!((k().innovation_limit - 1.1025).abs() < 1e-9);
+        let mut m = Assurance::new(k());
+        // A hard strike on a good estimator, after the grace: a burst that decays.
+        let mut strike = vec![0.01; 60];
+        strike.extend([1.4, 1.2, 0.9, 0.6, 0.4, 0.2, 0.1, 0.05, 0.02]);
+        strike.extend(vec![0.01; 100]);
+        assert_eq!(innovations(&mut m, 1, &strike, 7), None);
+        // A shadow's innovations, however large, are not the loop's.
+        assert_eq!(innovations(&mut m, 200, &[5.0; 40], 8), None);
+        // A sign-flipped channel: large in most samples.
+        let flip = [0.3, 0.2, 0.8, 1.6, 0.7, 2.5, 0.9, 1.6, 4.6, 1.5, 5.1];
+        let (trip, n) = innovations(&mut m, 300, &flip, 7).expect("a trip");
+        assert_eq!(
+            (trip.monitor, trip.reaction),
+            ("innovation", Reaction::Rollback)
+        );
+        assert_eq!(n, 308);
+        assert_eq!(trip.detect_ms, 25.0);
+        // Right after a takeover the grace holds: a converging estimator is not judged.
+        let mut m = Assurance::new(k());
+        assert_eq!(innovations(&mut m, 1, &[3.0; 50], 7), None);
+        assert!(innovations(&mut m, 51, &[3.0; 4], 7).is_some());
     }
 
     #[test]
