@@ -651,7 +651,19 @@ fn inject(
     }
 }
 
-pub fn campaign(trials: usize, seed: u64, json: bool) -> Result<()> {
+pub fn campaign(trials: usize, seed: u64, json: bool, only: Option<&str>) -> Result<()> {
+    let classes: Vec<&'static str> = CLASSES
+        .iter()
+        .copied()
+        .filter(|c| only.is_none_or(|o| c.contains(o)))
+        .collect();
+    if classes.is_empty() {
+        bail!(
+            "--only {:?}: no fault class contains it (the classes: {})",
+            only.unwrap_or(""),
+            CLASSES.join("; ")
+        );
+    }
     // A campaign kills each process many times: no restart limit, a short backoff.
     let extra: String = crate::deploy::PROCESSES
         .iter()
@@ -692,7 +704,7 @@ pub fn campaign(trials: usize, seed: u64, json: bool) -> Result<()> {
     });
     let mut results = Vec::new();
     for index in 0..trials {
-        let fault = CLASSES[index % CLASSES.len()];
+        let fault = classes[index % classes.len()];
         if let Some(b) = &bar {
             b.set_message(fault);
         }

@@ -181,6 +181,9 @@ enum Command {
         seed: u64,
         #[arg(long)]
         json: bool,
+        /// Only the classes whose name contains this (e.g. "torque", "kill").
+        #[arg(long)]
+        only: Option<String>,
     },
     /// Benchmarks.
     Bench {
@@ -285,7 +288,12 @@ fn main() -> ExitCode {
             config,
         } => operate::swap(config.as_deref(), controller.as_deref(), design.as_deref()),
         Command::Down { config } => operate::simple(config.as_deref(), &Request::Down),
-        Command::Faults { trials, seed, json } => faults::campaign(trials, seed, json),
+        Command::Faults {
+            trials,
+            seed,
+            json,
+            only,
+        } => faults::campaign(trials, seed, json, only.as_deref()),
         Command::Plot { file, out } => recording_cmd::plot(&file, &out),
         Command::Export { file, csv } => recording_cmd::export_csv(&file, &csv),
         Command::Config { config } => design_cmd::config(config.as_deref()),

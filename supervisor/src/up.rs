@@ -786,7 +786,7 @@ impl Supervisor {
                 (controller, Some(instance))
             }
             Plan::Baseline => {
-                self.with_schedule(|s, _, _, now, out| s.set_mode(RigMode::Pd, &why, now, out));
+                self.with_schedule(|s, _, last, now, out| s.fall_to_baseline(&why, now, last, out));
                 ("pd".to_string(), Some(from_instance))
             }
             Plan::Restart => {

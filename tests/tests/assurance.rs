@@ -142,3 +142,93 @@ fn a_good_swap_and_a_strike_raise_no_fallback() {
         .event_time_of(flexdamp_msg::EventKind::Fallback)
         .is_none());
 }
+
+#[test]
+fn moves_and_payload_changes_raise_no_fallback_a_stuck_sensor_falls_back_to_pd() {
+    let _serial = tests::serial();
+    let mut dep = TestDeployment::new("asf", |_| {});
+    let deployment = dep.start_supervisor("fault_injection = true\n");
+    let cfg = deployment.to_str().unwrap().to_string();
+    let ok = |out: std::process::Output| {
+        assert!(
+            out.status.success(),
+            "{}",
+            String::from_utf8_lossy(&out.stderr)
+        );
+        String::from_utf8_lossy(&out.stdout).to_string()
+    };
+    // A sequence of moves, each damped at its end, and a strike.
+    for to in ["30", "-10", "20", "0"] {
+        ok(dep.rig(&["move", "--to", to, "--config", &cfg]));
+        std::thread::sleep(Duration::from_millis(1500));
+    }
+    // The payload changes within the design range (the paper's 0–300 g) as the rig runs.
+    let ipc = flexdamp_runtime::ipc::Domain::new(&dep.cfg.deployment).unwrap();
+    let node = ipc.node("asf-payload").unwrap();
+    let sim = flexdamp_runtime::ipc::publisher::<flexdamp_msg::SimCommand>(
+        &node,
+        flexdamp_runtime::ipc::names::SIM_COMMAND,
+    )
+    .unwrap();
+    for grams in [150.0, 300.0] {
+        sim.send_copy(flexdamp_msg::SimCommand {
+            kind: flexdamp_msg::sim_command::ADDED_MASS,
+            _reserved: 0,
+            value: grams * 1e-3,
+        })
+        .unwrap();
+        std::thread::sleep(Duration::from_millis(500));
+        ok(dep.rig(&["impulse", "--impulse", "0.03", "--config", &cfg]));
+        ok(dep.rig(&["move", "--to", "15", "--config", &cfg]));
+        std::thread::sleep(Duration::from_secs(3));
+    }
+    drop(sim);
+    drop(node);
+    let s = dep.status(&deployment).unwrap();
+    assert_eq!(s.fallbacks_total, 0, "false alarm: {:?}", s.fallbacks);
+    assert_eq!(s.mode, flexdamp_msg::RigMode::Damping);
+    // A stuck torque sensor during a vibration: the loop falls back to the encoder-only PD.
+    ok(dep.rig(&["inject", "stuck", "--config", &cfg]));
+    ok(dep.rig(&["impulse", "--impulse", "0.02", "--config", &cfg]));
+    let s = dep.wait_status(&deployment, Duration::from_secs(5), |s| {
+        s.fallbacks_total > 0
+    });
+    let s = s.unwrap_or_else(|| panic!("no fallback\n{}", dep.logs()));
+    let f = &s.fallbacks[0];
+    assert_eq!(
+        (f.monitor.as_str(), f.to.as_str()),
+        ("sensor_stuck", "pd"),
+        "{f:?}"
+    );
+    assert_eq!(s.mode, flexdamp_msg::RigMode::Pd);
+    // Repaired, damping again.
+    ok(dep.rig(&["inject", "clear", "--config", &cfg]));
+    ok(dep.rig(&["mode", "damping", "--config", &cfg]));
+    let rec = dep.down(&deployment);
+    assert!(rec
+        .event_time_of(flexdamp_msg::EventKind::Fallback)
+        .is_some());
+}
+
+#[test]
+fn fault_injection_is_refused_unless_the_deployment_enables_it() {
+    let _serial = tests::serial();
+    let mut dep = TestDeployment::new("asn", |_| {});
+    let deployment = dep.start_supervisor("");
+    let cfg = deployment.to_str().unwrap().to_string();
+    for fault in ["stuck", "sign-flip", "bias:0.2", "estimator"] {
+        let out = dep.rig(&["inject", fault, "--config", &cfg]);
+        assert!(!out.status.success(), "{fault} was injected");
+        let err = String::from_utf8_lossy(&out.stderr);
+        assert!(err.contains("fault_injection = true"), "{err}");
+    }
+    let out = dep.rig(&["inject", "bias:x", "--config", &cfg]);
+    assert!(!out.status.success());
+    assert!(String::from_utf8_lossy(&out.stderr).contains("bias:NM"));
+    let s = dep.status(&deployment).unwrap();
+    assert_eq!(
+        (s.fallbacks_total, s.mode),
+        (0, flexdamp_msg::RigMode::Damping)
+    );
+    dep.down(&deployment);
+}

@@ -432,6 +432,53 @@ impl Schedule {
         self.experiment_t0_ns = Some(self.state.move_t0_ns);
     }
 
+    /// A fallback to the PD baseline (runtime assurance): PD from where the joint is now back
+    /// to the setpoint in [`REHOME_S`], a cubic move, so the drift a bad torque channel caused
+    /// is undone smoothly rather than snapped back at the voltage limit. Damping is not
+    /// re-engaged at its end: after a fallback the operator decides. Any automatic recovery
+    /// in progress ends.
+    pub fn fall_to_baseline(
+        &mut self,
+        why: &str,
+        now_ns: u64,
+        last_sample: Option<&SensorSample>,
+        out: &mut Vec<Action>,
+    ) {
+        self.resume = None;
+        self.rehome_after_ns = None;
+        let Some(s) = last_sample.filter(|s| flexdamp_control::pipeline::usable(s)) else {
+            self.set_mode(RigMode::Pd, why, now_ns, out);
+            return;
+        };
+        let to = if self.state.move_id == 0 {
+            s.angle_rad
+        } else {
+            self.state.move_to_rad
+        };
+        let before = self.state.mode_at(now_ns);
+        self.state.move_id += 1;
+        self.state.move_from_rad = s.angle_rad;
+        self.state.move_to_rad = to;
+        self.state.move_t0_ns = now_ns;
+        self.state.move_duration_s = REHOME_S;
+        self.state.mode = RigMode::Pd as u32;
+        self.state.next_mode = RigMode::Pd as u32;
+        self.state.mode_switch_ns = 0;
+        self.publish(now_ns, out);
+        if before != RigMode::Pd {
+            self.transition(format!("mode {} → pd ({why})", before.name()), out);
+        }
+        out.push(Action::Event(
+            EventKind::Move,
+            format!(
+                "move {}: {:.2}° → {:.2}° in {REHOME_S} s ({why}: back to the setpoint under PD)",
+                self.state.move_id,
+                s.angle_rad.to_degrees(),
+                to.to_degrees()
+            ),
+        ));
+    }
+
     /// The operator asks for a mode; DAMPING needs a ready active instance with a design.
     pub fn request_mode(
         &mut self,
@@ -854,6 +901,39 @@ mod tests {
         s.tick(10 * S + 3, None, &v, &mut out);
         assert!(out.is_empty());
         assert_eq!(s.state().torque_tare_nm, 0.25);
+    }
+
+    #[test]
+    fn a_fall_to_the_baseline_moves_back_from_where_the_joint_drifted_and_stays_pd() {
+        let (mut s, v, _) = started();
+        let mut out = Vec::new();
+        s.tick(20 * S, Some(&sample(20 * S, 0.70)), &v, &mut out);
+        assert_eq!(s.mode_at(20 * S), RigMode::Damping);
+        let setpoint = s.state().move_to_rad;
+        let id = s.state().move_id;
+        let mut out = Vec::new();
+        // A bias drove the joint 8° off the setpoint.
+        let drifted = sample(21 * S, setpoint + 0.14);
+        s.fall_to_baseline("assurance: torque_offset", 21 * S, Some(&drifted), &mut out);
+        let st = *s.state();
+        assert_eq!(st.move_id, id + 1);
+        assert_eq!(
+            (st.move_from_rad, st.move_to_rad),
+            (setpoint + 0.14, setpoint)
+        );
+        assert_eq!(st.move_duration_s, REHOME_S);
+        for t in [21 * S, 23 * S, 60 * S] {
+            assert_eq!(s.mode_at(t), RigMode::Pd, "never back to damping by itself");
+        }
+        assert!(published(&out).len() == 1);
+        assert!(out.iter().any(
+            |a| matches!(a, Action::Event(EventKind::Move, t) if t.contains("back to the setpoint"))
+        ));
+        // Without a usable sample: PD where it is.
+        let (mut s, _, _) = started();
+        let mut out = Vec::new();
+        s.fall_to_baseline("x", 21 * S, None, &mut out);
+        assert_eq!(s.mode_at(22 * S), RigMode::Pd);
     }
 
     #[test]
