@@ -22,7 +22,7 @@ use std::process::Child;
 use std::time::Duration;
 
 /// The fault classes, in the order trials cycle through them.
-pub const CLASSES: [&str; 21] = [
+pub const CLASSES: [&str; 23] = [
     "kill rig-sim",
     "kill sensor-proc",
     "kill estimator-proc",
@@ -44,6 +44,8 @@ pub const CLASSES: [&str; 21] = [
     "a torque bias step",
     "a corrupted estimator state",
     "a second copy of each loop process started by hand",
+    "a payload change within the design range",
+    "a sequence of moves",
 ];
 
 /// The classes that are faults of the control loop, not of a process: the runtime monitors
@@ -91,6 +93,7 @@ struct Observer {
     states: ipc::Subscriber<SupervisorState>,
     samples: ipc::Subscriber<SensorSample>,
     rogue: ipc::Publisher<SensorSample>,
+    sim: ipc::Publisher<flexdamp_msg::SimCommand>,
     rogue_event: iceoryx2::port::notifier::Notifier<iceoryx2::service::ipc::Service>,
     state: Option<SupervisorState>,
     last_sample: Option<SensorSample>,
@@ -126,6 +129,7 @@ impl Observer {
             )?,
             samples: subscriber_with_buffer::<SensorSample>(&node, names::SENSOR, RECORDER_BUFFER)?,
             rogue: publisher::<SensorSample>(&node, names::SENSOR)?,
+            sim: publisher::<flexdamp_msg::SimCommand>(&node, names::SIM_COMMAND)?,
             rogue_event: flexdamp_runtime::ipc::notifier(&node, names::SENSOR)?,
             _node: node,
             state: None,
@@ -623,6 +627,45 @@ fn inject(
                 notes.join(", "),
                 seen.safe_actions
             ))
+        }
+        "a payload change within the design range" => {
+            // Not a fault: what a user does. Any fallback here is a false alarm.
+            let grams = rng.gen_range(50.0..300.0f64).round();
+            let payload = |obs: &Observer, kg: f64| {
+                let _ = obs.sim.send_copy(flexdamp_msg::SimCommand {
+                    kind: flexdamp_msg::sim_command::ADDED_MASS,
+                    _reserved: 0,
+                    value: kg,
+                });
+            };
+            payload(obs, grams * 1e-3);
+            observe_for(obs, seen, t_fault, 300);
+            c.request(&Request::Impulse { impulse_ns: 0.03 });
+            observe_for(obs, seen, t_fault, 3000);
+            payload(obs, 0.0);
+            observe_for(obs, seen, t_fault, 500);
+            Ok(format!(
+                "{grams} g added, a 0.03 N·s strike, 3 s, then back to 0 g"
+            ))
+        }
+        "a sequence of moves" => {
+            let home = c.status().map_or(0.0, |s| s.setpoint_deg);
+            let mut done = Vec::new();
+            for i in 0..4 {
+                let to = if i == 3 {
+                    home
+                } else {
+                    home + rng.gen_range(-30.0..30.0f64).round()
+                };
+                let duration_s = (rng.gen_range(0.3..1.0f64) * 10.0).round() / 10.0;
+                c.request(&Request::Move {
+                    to_rad: to.to_radians(),
+                    duration_s,
+                });
+                done.push(format!("{to:.0}° in {duration_s} s"));
+                observe_for(obs, seen, t_fault, 1500);
+            }
+            Ok(format!("moves to {}", done.join(", ")))
         }
         "cpu load burst" => {
             let ms = rng.gen_range(300..1500);

@@ -87,6 +87,15 @@ pub fn up(opts: &UpOptions) -> Result<()> {
                 .get("samples_missing")
                 .unwrap_or(&serde_json::Value::Null),
         );
+        println!(
+            "  runtime assurance: {} fallbacks{}",
+            report.fallbacks.len(),
+            report
+                .fallbacks
+                .iter()
+                .map(|f| format!("; {} at {:.1} s → {}", f.monitor, f.time_s, f.to))
+                .collect::<String>()
+        );
         if !report.leftover_files.is_empty() {
             println!("  left behind: {:?}", report.leftover_files);
         }

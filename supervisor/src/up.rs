@@ -63,6 +63,8 @@ pub struct UpReport {
     pub added_mass_g: f64,
     pub transitions: Vec<String>,
     pub restarts: u32,
+    /// The runtime monitors' fallbacks over the run: on a good run, false alarms.
+    pub fallbacks: Vec<FallbackRecord>,
     pub leftover_files: Vec<String>,
 }
 
@@ -1375,6 +1377,7 @@ impl Supervisor {
             added_mass_g: self.dep.added_mass_g,
             transitions: self.schedule.transitions().to_vec(),
             restarts: self.table.rows.iter().map(|p| p.restarts).sum(),
+            fallbacks: self.fallbacks.clone(),
             leftover_files,
         }
     }

@@ -395,4 +395,4 @@ pub fn stalled_between(
 }
 
 /// The fault classes of `rig faults` (one trial each makes the short campaign).
-pub const FAULT_CLASSES: usize = 21;
+pub const FAULT_CLASSES: usize = 23;

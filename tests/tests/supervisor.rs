@@ -51,6 +51,12 @@ fn rig_up_runs_the_experiment_records_every_sample_and_leaves_nothing() {
     let pd = doc["pd_alone_settling_s"].as_f64().unwrap();
     eprintln!("settling: live {live:.2} s, PD alone {pd:.2} s");
     assert!(doc["run"]["leftover_files"].as_array().unwrap().is_empty());
+    // The default run is a good one: a fallback of the runtime monitors is a false alarm.
+    assert_eq!(
+        doc["run"]["fallbacks"],
+        serde_json::json!([]),
+        "false alarm"
+    );
     let left = dep.leftovers();
     assert!(
         left.is_empty(),
