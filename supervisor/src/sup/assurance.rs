@@ -959,6 +959,60 @@ mod tests {
         assert!(innovations(&mut m, 51, &[3.0; 4], 7).is_some());
     }
 
+    /// The paper's experiment in the offline loop (the plant, the controller and the
+    /// actuator code the processes run), its samples and voltages fed to the monitors as the
+    /// supervisor would see them; the first trip.
+    fn replay(
+        design_for: impl Fn(&mut flexdamp_model::config::RigConfig),
+        added_g: f64,
+    ) -> Option<Trip> {
+        let mut cfg = flexdamp_model::config::RigConfig::paper();
+        cfg.experiment.duration_s = 10.0;
+        let mut model = cfg.clone();
+        design_for(&mut model);
+        let d = flexdamp_sim::experiment::preset_design(&model, "h2-tuned").unwrap();
+        let r = flexdamp_sim::experiment::run(&cfg, Some(&d), added_g, 3).unwrap();
+        let k = Thresholds::for_rig(
+            &AssuranceConfig::default(),
+            cfg.torque_sensor.noise_std_nm,
+            cfg.torque_sensor.resolution_nm,
+            cfg.torque_sensor.range_nm,
+            cfg.voltage_limit_v(),
+            cfg.model.sample_rate_hz,
+        );
+        let per_count = flexdamp_control::rig_io::IoScaling::from_config(&cfg).nm_per_count;
+        let mut m = Assurance::new(k);
+        let tr = &r.trace;
+        for i in 0..tr.t_s.len() {
+            let n = i as u64 + 1;
+            m.on_applied(tr.voltage_v[i]);
+            let s = SensorSample {
+                angle_rad: tr.joint_angle_rad[i],
+                torque_counts: (tr.wrist_torque_nm[i] / per_count).round() as i32,
+                ..sample(n, tr.wrist_torque_nm[i])
+            };
+            let mode = if tr.damping[i] {
+                RigMode::Damping
+            } else {
+                RigMode::Pd
+            };
+            if let Some(t) = m.on_sample(&s, mode, 1, Some(0.0)) {
+                return Some(t);
+            }
+        }
+        None
+    }
+
+    #[test]
+    fn the_paper_experiment_replayed_trips_on_a_wrong_model_never_on_a_good_one() {
+        // The rig's own design, with no payload and with the paper's heaviest (300 g).
+        assert_eq!(replay(|_| {}, 0.0), None);
+        assert_eq!(replay(|_| {}, 300.0), None);
+        // A design for a beam whose first mode is 40 % below the rig's.
+        let trip = replay(|m| m.beam.first_mode_hz *= 0.6, 0.0).expect("a trip");
+        assert_eq!(trip.reaction, Reaction::Rollback, "{trip:?}");
+    }
+
     #[test]
     fn each_reaction_has_its_fallback() {
         let p = Some((4, "h2-tuned"));
