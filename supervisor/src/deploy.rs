@@ -71,6 +71,9 @@ pub struct Deployment {
     /// After a swap the replaced instance runs on in shadow this long (s), so that a
     /// fallback to it is immediate.
     pub swap_probation_s: f64,
+    /// Before a swap, the new design must stabilize the rig's model (closed-loop spectral
+    /// radius < 1 with its own estimator).
+    pub swap_model_check: bool,
     /// `rig inject` may corrupt the loop (tests and campaigns only).
     pub fault_injection: bool,
     pub assurance: crate::sup::assurance::AssuranceConfig,

@@ -716,8 +716,9 @@ pub fn campaign(trials: usize, seed: u64, json: bool, only: Option<&str>) -> Res
             )
         })
         .collect();
-    // The control-fault classes corrupt the loop on purpose.
-    let extra = format!("fault_injection = true\n{extra}");
+    // The control-fault classes corrupt the loop on purpose; the wrong-model design is let
+    // through the pre-switch check, so that the runtime monitors must catch it.
+    let extra = format!("fault_injection = true\nswap_model_check = false\n{extra}");
     let scratch = crate::deploy::Scratch::new("faults", &extra)?;
     let (dir, cfg, tag) = (
         scratch.dir.clone(),

@@ -662,11 +662,54 @@ impl Supervisor {
         };
         flexdamp_control::JointController::new(&self.cfg, Some(&design), dummy_move())
             .map_err(|e| format!("refused: {e}"))?;
+        if self.dep.swap_model_check {
+            // The model the running controller works on (it is proven on this rig), else the
+            // rig's own model of the design's order; with neither, the monitors judge it live.
+            let shape = design.model.ad.shape();
+            let active = self
+                .table
+                .estimator(self.schedule.active_instance())
+                .map_or(&self.controller, |p| &p.controller);
+            let reference = self
+                .controller_model(active)
+                .filter(|m| m.ad.shape() == shape)
+                .or_else(|| {
+                    ["h2-tuned", "h2-paper"]
+                        .iter()
+                        .filter_map(|p| flexdamp_sim::experiment::preset_design(&self.cfg, p).ok())
+                        .map(|d| d.model)
+                        .find(|m| m.ad.shape() == shape)
+                });
+            if let Some(rig) = reference {
+                let rho = design.spectral_radius_on(&rig).map_err(|e| e.to_string());
+                crate::sup::operator::stabilizes_the_rig(&design.name, rho)?;
+            }
+        }
         Ok(ControllerChoice {
             args,
             name: design.name.clone(),
             has_design: true,
         })
+    }
+
+    /// The model a controller's estimator runs on: its preset's or its design file's.
+    fn controller_model(
+        &self,
+        c: &ControllerChoice,
+    ) -> Option<flexdamp_model::synthesis::DiscreteModel> {
+        match c.args.as_slice() {
+            [flag, name] if flag == "--controller" && name != "pd" => {
+                flexdamp_sim::experiment::preset_design(&self.cfg, name)
+                    .ok()
+                    .map(|d| d.model)
+            }
+            [flag, path] if flag == "--design" => {
+                flexdamp_model::synthesis::ControllerDesign::load(Path::new(path))
+                    .ok()
+                    .map(|d| d.model)
+            }
+            _ => None,
+        }
     }
 
     fn start_swap(&mut self, c: &ControllerRef) -> Reply {

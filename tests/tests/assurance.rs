@@ -23,7 +23,8 @@ fn tip_max(rec: &Recording, from_ns: u64, to_ns: u64) -> f64 {
 fn a_wrong_model_swapped_in_and_struck_is_rolled_back_and_the_tip_damped_again() {
     let _serial = tests::serial();
     let mut dep = TestDeployment::new("asr", |_| {});
-    let deployment = dep.start_supervisor("");
+    // Past the pre-switch check (its own test below): the monitors must catch it live.
+    let deployment = dep.start_supervisor("swap_model_check = false\n");
     let cfg = deployment.to_str().unwrap().to_string();
     // A design that is valid and stable on its own model, made for a beam whose first mode
     // is 40 % below the rig's.
@@ -59,6 +60,7 @@ fn a_wrong_model_swapped_in_and_struck_is_rolled_back_and_the_tip_damped_again()
         &cfg,
     ]);
     let switched = out.status.success();
+    let mut t_strike = 0;
     if switched {
         let s = dep.status(&deployment).unwrap();
         assert_ne!(s.active_controller.instance_id, first);
@@ -69,6 +71,9 @@ fn a_wrong_model_swapped_in_and_struck_is_rolled_back_and_the_tip_damped_again()
         assert_eq!(p.instance, first);
         let out = dep.rig(&["impulse", "--config", &cfg]);
         assert!(out.status.success());
+        // The strike is done when `rig impulse` returns (CLOCK_MONOTONIC, the recording's
+        // clock too).
+        t_strike = flexdamp_runtime::rt::now_ns();
         let s = dep
             .wait_status(&deployment, Duration::from_secs(10), |s| {
                 s.fallbacks_total > 0
@@ -81,8 +86,13 @@ fn a_wrong_model_swapped_in_and_struck_is_rolled_back_and_the_tip_damped_again()
         assert_eq!(f.to_instance, Some(first));
         assert_ne!(f.from_instance, first);
         assert!(
-            ["vibration_growth", "persistent_vibration", "saturation"]
-                .contains(&f.monitor.as_str()),
+            [
+                "vibration_growth",
+                "persistent_vibration",
+                "saturation",
+                "innovation"
+            ]
+            .contains(&f.monitor.as_str()),
             "{f:?}"
         );
         assert!(f.detect_ms > 0.0 && !f.reason.is_empty(), "{f:?}");
@@ -96,9 +106,6 @@ fn a_wrong_model_swapped_in_and_struck_is_rolled_back_and_the_tip_damped_again()
     }
     let rec = dep.down(&deployment);
     if switched {
-        let t_strike = rec
-            .event_time_of(flexdamp_msg::EventKind::Operator)
-            .expect("the strike's event");
         let t_back = rec
             .event_time_of(flexdamp_msg::EventKind::Fallback)
             .expect("the fallback's event");
@@ -117,6 +124,66 @@ fn a_wrong_model_swapped_in_and_struck_is_rolled_back_and_the_tip_damped_again()
             assert!(tip < 5e-3, "tip {:.1} mm 4–6 s after the strike", tip * 1e3);
         }
     }
+}
+
+#[test]
+fn a_design_that_does_not_stabilize_the_rigs_model_is_refused_before_the_switch() {
+    let _serial = tests::serial();
+    let mut dep = TestDeployment::new("asp", |_| {});
+    let deployment = dep.start_supervisor("");
+    let cfg = deployment.to_str().unwrap().to_string();
+    let mut wrong = RigConfig::paper();
+    wrong.beam.first_mode_hz *= 0.6;
+    let wrong_toml = dep.dir.join("wrong.toml");
+    std::fs::write(&wrong_toml, wrong.to_toml()).unwrap();
+    let wrong_bin = dep.dir.join("wrong.bin");
+    let out = dep.rig(&[
+        "design",
+        "--config",
+        wrong_toml.to_str().unwrap(),
+        "--out",
+        wrong_bin.to_str().unwrap(),
+    ]);
+    assert!(out.status.success());
+    let before = dep.status(&deployment).unwrap().active_controller;
+    let out = dep.rig(&[
+        "swap",
+        "--design",
+        wrong_bin.to_str().unwrap(),
+        "--config",
+        &cfg,
+    ]);
+    assert!(
+        !out.status.success(),
+        "the wrong-model design was swapped in"
+    );
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(
+        err.contains("does not stabilize this rig's model") && err.contains("spectral radius"),
+        "{err}"
+    );
+    let s = dep.status(&deployment).unwrap();
+    assert_eq!(s.active_controller, before, "the running controller stays");
+    assert!(s.swap.is_none() && s.fallbacks_total == 0);
+    // A good design file passes the same check.
+    let good_bin = dep.dir.join("good.bin");
+    assert!(dep
+        .rig(&["design", "--out", good_bin.to_str().unwrap()])
+        .status
+        .success());
+    let out = dep.rig(&[
+        "swap",
+        "--design",
+        good_bin.to_str().unwrap(),
+        "--config",
+        &cfg,
+    ]);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    dep.down(&deployment);
 }
 
 #[test]

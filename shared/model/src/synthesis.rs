@@ -229,6 +229,44 @@ impl ControllerDesign {
         })
     }
 
+    /// The spectral radius of this controller — its estimator running on its own model —
+    /// closed around another plant, `rig`: does a design made for one beam stabilize
+    /// another? With x̂ the controller's state, u = −K x̂, the rig x⁺ = A x + B u measured as
+    /// y⁺ = C x⁺ + D u, and the current estimator of eq (6) on (Aₖ, Bₖ, Cₖ, Dₖ):
+    ///
+    /// ```text
+    /// [x⁺]   [ A        −B K                                      ] [x]
+    /// [x̂⁺] = [ L C A    (I − L Cₖ)(Aₖ − Bₖ K) + L (Dₖ − C B − D) K ] [x̂]
+    /// ```
+    ///
+    /// which is A − B K, A − L C A (the separation principle) when the models agree.
+    pub fn spectral_radius_on(&self, rig: &DiscreteModel) -> Result<f64, DesignError> {
+        let m = &self.model;
+        let n = m.ad.nrows();
+        if rig.ad.shape() != m.ad.shape()
+            || rig.bd.shape() != m.bd.shape()
+            || rig.c.shape() != m.c.shape()
+            || rig.d.shape() != m.d.shape()
+        {
+            return Err(DesignError::DimensionMismatch {
+                name: "the rig's model",
+                expected: m.ad.shape(),
+                found: rig.ad.shape(),
+            });
+        }
+        let (k, l) = (&self.k, &self.l);
+        let eye = DMatrix::<f64>::identity(n, n);
+        let mut a = DMatrix::<f64>::zeros(2 * n, 2 * n);
+        a.view_mut((0, 0), (n, n)).copy_from(&rig.ad);
+        a.view_mut((0, n), (n, n)).copy_from(&(-(&rig.bd * k)));
+        a.view_mut((n, 0), (n, n))
+            .copy_from(&(l * &rig.c * &rig.ad));
+        let est =
+            (&eye - l * &m.c) * (&m.ad - &m.bd * k) + l * (&m.d - &rig.c * &rig.bd - &rig.d) * k;
+        a.view_mut((n, n), (n, n)).copy_from(&est);
+        flexdamp_design::spectral_radius(&a)
+    }
+
     /// Poles, spectral radius and H2 norm on the discretized generalized plant `plant`.
     pub fn report(&self, plant: &GeneralizedPlant) -> Result<DesignReport, DesignError> {
         let [a, ..] = closed_loop(plant, &self.k, &self.l)?;

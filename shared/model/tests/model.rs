@@ -168,3 +168,25 @@ fn paper_estimator_error_dynamics() {
         assert!(hh < hl, "H2 {hh} vs LQR {hl}");
     }
 }
+
+#[test]
+fn a_design_closed_around_another_rig_model() {
+    let cfg = RigConfig::paper();
+    let rig = DesignSet::new(&cfg).unwrap();
+    // On its own model: the separation principle, max(ρ(A − BK), ρ(A − LCA)).
+    for d in [&rig.lqr, &rig.h2] {
+        let m = &d.model;
+        let sep = spectral_radius(&(&m.ad - &m.bd * &d.k))
+            .unwrap()
+            .max(spectral_radius(&(&m.ad - &d.l * &m.c * &m.ad)).unwrap());
+        let on = d.spectral_radius_on(&rig.discrete).unwrap();
+        assert!((on - sep).abs() < 1e-9, "{on} against {sep}");
+    }
+    for factor in [0.6, 0.8, 1.25] {
+        let mut other = cfg.clone();
+        other.beam.first_mode_hz *= factor;
+        let d = DesignSet::new(&other).unwrap().h2;
+        let rho = d.spectral_radius_on(&rig.discrete).unwrap();
+        eprintln!("h2 for first mode ×{factor}: ρ on the rig's model {rho:.5}");
+    }
+}

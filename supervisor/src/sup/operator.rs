@@ -86,9 +86,35 @@ pub fn active_ready_for_swap(
     }
 }
 
+/// Before a swap starts (`swap_model_check`): the new design, its estimator on its own model,
+/// closed around the rig's model, must be stable (`rho` from
+/// `ControllerDesign::spectral_radius_on`). A design made for another beam fails here, at
+/// rest, where no live judge can tell: the running controller stays.
+pub fn stabilizes_the_rig(name: &str, rho: Result<f64, String>) -> Result<(), String> {
+    match rho {
+        Ok(r) if r.is_finite() && r < 1.0 => Ok(()),
+        Ok(r) => Err(format!(
+            "design {name:?} does not stabilize this rig's model: its closed loop around it has spectral radius {r:.5} (≥ 1); was it made for another beam or payload? The running controller stays (swap_model_check = false skips this check)"
+        )),
+        Err(e) => Err(format!(
+            "design {name:?} cannot be checked against this rig's model: {e}"
+        )),
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn a_design_unstable_on_the_rigs_model_is_refused_with_its_radius() {
+        assert_eq!(stabilizes_the_rig("h2", Ok(0.98)), Ok(()));
+        let e = stabilizes_the_rig("wrong", Ok(1.01667)).unwrap_err();
+        assert!(e.contains("\"wrong\"") && e.contains("1.01667"), "{e}");
+        assert!(stabilizes_the_rig("nan", Ok(f64::NAN)).is_err());
+        let e = stabilizes_the_rig("x", Err("shapes differ".into())).unwrap_err();
+        assert!(e.contains("shapes differ"), "{e}");
+    }
 
     fn rows() -> Vec<KillCandidate<'static>> {
         vec![
