@@ -149,7 +149,7 @@ fn run<R: RigIo>(ctx: &ProcessContext, args: &Args, io: &mut R) -> Result<()> {
         }
         while let Ok(Some(c)) = commands.receive() {
             stage.command_arrived(io, &c, |d, _| {
-                last_write_ns = written(d, c.t_sample_ns, newest_rx, &mut hist);
+                last_write_ns = written(d, c.t_sample_ns, now, &mut hist);
                 writes += 1;
             });
         }

@@ -1,7 +1,10 @@
 //! `rig-sim`: the simulated rig. Runs the truth plant in real time and exposes what a DAQ card
-//! would — encoder counts, raw wrist torque, the DAC register — over iceoryx2. Like hardware it
-//! reacts at once: a DAC write takes effect when it arrives (the plant is advanced to that
-//! instant first), a latch request is answered with the inputs converted at that instant. At
+//! would — encoder counts, raw wrist torque, the DAC register — over iceoryx2. Like a
+//! hardware-timed card it converts on the loop's grid and publishes registers stamped tₙ, as
+//! soon as they are known (once the write answering sample n − 1 is in: usually well before
+//! tₙ), so sensor-proc reads them at tₙ without a round trip. A DAC write takes effect when it
+//! arrives (the plant is advanced to that instant first); a latch request, the fallback for
+//! registers missing at tₙ, is answered with the inputs converted at that instant. At
 //! least every 1/`deployment.sim_rate_hz` it steps and publishes anyway. The amplifier's
 //! hardware watchdog drops the output to 0 V when the DAC is not refreshed for
 //! `deployment.dac_watchdog_s`. Strikes the tip or changes the payload on command.
@@ -60,14 +63,34 @@ fn main() -> Result<()> {
         .context("building the truth plant")?;
     let period_ns = (1e9 / cfg.deployment.sim_rate_hz) as u64;
     let watchdog_ns = (cfg.deployment.dac_watchdog_s * 1e9) as u64;
-    let mut next_tick = rig.plant_ns() + period_ns;
+    // The periodic steps fall between the loop's grid instants, never on one: at a grid
+    // instant the loop runs, and a step there would take a core from it.
+    let grid_ns = (1e9 / cfg.model.sample_rate_hz).round() as u64;
+    let mut next_tick = (rig.plant_ns() / grid_ns + 1) * grid_ns + grid_ns / 2;
+    let period_ns = period_ns.min(grid_ns).max(1);
     tracing::info!(
         rate_hz = cfg.deployment.sim_rate_hz,
         added_mass_g = args.added_mass_g,
         "rig-sim running"
     );
+    let mut last_write_seq: Option<u64> = None;
+    let publish_grid = |c: Option<(u64, RawReading)>| {
+        if let Some((t_ns, raw)) = c {
+            let _ = raw_pub.send_copy(RawHardware {
+                t_ns,
+                encoder_counts: raw.encoder_counts,
+                torque_counts: raw.torque_counts,
+                dac_code: 0,
+            });
+            let _ = raw_event.notify();
+        }
+    };
     while !ctx.terminating() {
-        let wait = next_tick.saturating_sub(now_ns()).max(1);
+        // Awake at the next grid instant too: the conversion is due then at the latest.
+        let wait = next_tick
+            .min(rig.next_grid_ns())
+            .saturating_sub(now_ns())
+            .max(1);
         let (mut latch, mut dac) = (false, false);
         let _ = waitset.wait_and_process_once_with_timeout(
             |_| {
@@ -99,9 +122,16 @@ fn main() -> Result<()> {
             );
         }
         let _ = dac;
+        // The grid conversion that came due before this wake's writes took effect.
+        publish_grid(rig.convert_on_grid(now, None));
         while let Ok(Some(w)) = dac_sub.receive() {
             rig.on_dac_write(w.code, now);
+            if w.seq > 0 {
+                last_write_seq = Some(w.seq);
+            }
         }
+        // The write answering the previous sample is in: the next conversion is known now.
+        publish_grid(rig.convert_on_grid(now, last_write_seq));
         while let Ok(Some(c)) = cmd_sub.receive() {
             match rig.on_command(&c) {
                 Ok(SimEvent::PayloadChanged { added_mass_kg }) => {

@@ -50,6 +50,7 @@ fn run<R: RigIo>(ctx: &ProcessContext, args: &Args, io: &mut R) -> Result<()> {
         // One timestamp per cycle: the deadline, the instant the DAQ converts at.
         let mut sample = stage.acquire(io, tick.deadline_ns, tick.index);
         sample.t_woke_ns = tick.woke_ns;
+        sample.t_published_ns = flexdamp_runtime::rt::now_ns();
         if samples.send_copy(sample).is_ok() {
             published += 1;
             last_seq = tick.index;
@@ -59,6 +60,7 @@ fn run<R: RigIo>(ctx: &ProcessContext, args: &Args, io: &mut R) -> Result<()> {
             let _ = heartbeats.send_copy(Heartbeat {
                 loops: published,
                 missed: clock.missed,
+                refused: io.latch_reads(),
                 last_seq,
                 ..hb
             });
@@ -74,6 +76,7 @@ fn run<R: RigIo>(ctx: &ProcessContext, args: &Args, io: &mut R) -> Result<()> {
         published,
         missed_periods = clock.missed,
         stale_reads = io.stale_reads(),
+        latch_reads = io.latch_reads(),
         "sensor-proc stopped"
     );
     Ok(())

@@ -34,8 +34,14 @@ pub struct Launched {
 
 impl Launched {
     /// Writes `cfg` into `dir` and starts rig-sim, actuator-proc, estimator-proc (with
-    /// `controller`) and sensor-proc. Their logs go to `dir`.
-    pub fn start(cfg: RigConfig, controller: &str, dir: &Path) -> Result<Self> {
+    /// `controller`) and sensor-proc, each with the extra arguments `placed` gives for its
+    /// name (its priority and CPU, say). Their logs go to `dir`.
+    pub fn start(
+        cfg: RigConfig,
+        controller: &str,
+        dir: &Path,
+        placed: &dyn Fn(&str) -> Vec<String>,
+    ) -> Result<Self> {
         cfg.validate()?;
         std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
         let config_path = dir.join("rig.toml");
@@ -45,24 +51,31 @@ impl Launched {
             config_path,
             children: Vec::new(),
         };
-        l.spawn("rig-sim", &[])?;
-        l.spawn("actuator-proc", &[])?;
+        l.spawn("rig-sim", &[], placed)?;
+        l.spawn("actuator-proc", &[], placed)?;
         l.spawn(
             "estimator-proc",
             &["--controller", controller, "--instance", "1"],
+            placed,
         )?;
         std::thread::sleep(std::time::Duration::from_millis(300));
-        l.spawn("sensor-proc", &[])?;
+        l.spawn("sensor-proc", &[], placed)?;
         Ok(l)
     }
 
-    fn spawn(&mut self, name: &str, args: &[&str]) -> Result<()> {
+    fn spawn(
+        &mut self,
+        name: &str,
+        args: &[&str],
+        placed: &dyn Fn(&str) -> Vec<String>,
+    ) -> Result<()> {
         let child = Launch::new(sibling(name)?, self.dir.join(format!("{name}.log")))
             .args([
                 "--config".to_string(),
                 self.config_path.display().to_string(),
             ])
             .args(args.iter().copied())
+            .args(placed(name))
             .spawn()
             .with_context(|| format!("starting {name}"))?;
         self.children.push((name.to_string(), child));

@@ -13,6 +13,7 @@ mod deploy;
 mod design_cmd;
 mod experiment_cmd;
 mod faults;
+mod latency_bench;
 mod launch;
 mod operate;
 mod plots;
@@ -223,8 +224,13 @@ enum BenchCommand {
     },
     /// Sensor→DAC latency of the pipeline beside a single-process baseline and the wake jitter.
     Latency {
-        #[arg(long, default_value_t = 200.0)]
-        rate: f64,
+        /// The deployment whose priorities, CPUs and memory locking are measured (the
+        /// embedded one by default).
+        #[arg(long)]
+        config: Option<PathBuf>,
+        /// The loop rate (default: the deployment's).
+        #[arg(long)]
+        rate: Option<f64>,
         #[arg(long, default_value_t = 30.0)]
         seconds: f64,
         #[arg(long)]
@@ -320,10 +326,11 @@ fn main() -> ExitCode {
                 only,
             } => bench::design(json, !no_scipy, seconds, only.as_deref()),
             BenchCommand::Latency {
+                config,
                 rate,
                 seconds,
                 json,
-            } => bench::latency(rate, seconds, json),
+            } => latency_bench::latency(config.as_deref(), rate, seconds, json),
             BenchCommand::Swap {
                 swaps,
                 from,

@@ -73,6 +73,7 @@ impl SensorStage {
             seq,
             t_sample_ns: t_ns,
             t_woke_ns: t_ns,
+            t_published_ns: t_ns,
             angle_rad: if f & flags::ANGLE_INVALID == 0 {
                 angle
             } else {

@@ -53,6 +53,12 @@ pub trait RigIo {
     fn stale_reads(&self) -> u64 {
         0
     }
+
+    /// Reads that had to trigger a conversion and wait for it (a DAQ that had not converted
+    /// on its own clock by the deadline) since start.
+    fn latch_reads(&self) -> u64 {
+        0
+    }
 }
 
 /// Unit conversions of the I/O boundary.

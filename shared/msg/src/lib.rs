@@ -28,7 +28,7 @@ pub mod flags {
 /// One sample of the loop, published by sensor-proc at the loop rate.
 #[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend, serde::Serialize)]
 #[repr(C)]
-#[type_name("rig_SensorSample_v2")]
+#[type_name("rig_SensorSample_v3")]
 pub struct SensorSample {
     /// Loop sequence number, +1 per period (missed periods skip numbers).
     pub seq: u64,
@@ -37,6 +37,8 @@ pub struct SensorSample {
     /// When sensor-proc actually woke for this deadline (ns): minus `t_sample_ns`, the loop's
     /// wake-up jitter.
     pub t_woke_ns: u64,
+    /// When sensor-proc published it (ns): minus `t_woke_ns`, the acquisition.
+    pub t_published_ns: u64,
     /// Joint angle (rad) from the encoder.
     pub angle_rad: f64,
     /// Wrist torque about the joint axis (N·m), untared.
@@ -153,6 +155,8 @@ pub struct ActuatorStatus {
     /// Instance whose command was applied (0 if none).
     pub instance_id: u64,
     pub t_sample_ns: u64,
+    /// When actuator-proc received what it answers: the command, or for its own action the
+    /// sample (ns).
     pub t_received_ns: u64,
     pub t_dac_written_ns: u64,
     /// The voltage the DAC outputs now (V).
@@ -475,7 +479,8 @@ pub struct Heartbeat {
     /// Missed periods (sensor), samples answered by the safe action (actuator), records lost
     /// (recorder).
     pub missed: u64,
-    /// Commands refused (actuator), amplifier watchdog trips (rig-sim).
+    /// Commands refused (actuator), amplifier watchdog trips (rig-sim), reads whose DAQ
+    /// registers were missing at the deadline and took the latch handshake (sensor).
     pub refused: u64,
     /// Newest sample sequence number handled.
     pub last_seq: u64,

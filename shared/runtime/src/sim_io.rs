@@ -1,5 +1,6 @@
 //! [`RigIo`] for the simulated rig: the DAQ registers arrive from rig-sim over iceoryx2
-//! (`rig/hw/raw`), DAC writes go back to it (`rig/hw/dac`). A real DAQ driver would implement
+//! (`rig/hw/raw`), stamped with the grid instant they were converted at, before it; DAC
+//! writes go back to it (`rig/hw/dac`). A real DAQ driver would implement
 //! the same trait on the hardware and nothing else in the processes would change.
 
 use crate::ipc::{listener, names, notifier, publisher, subscriber, IpcError, IpcNode};
@@ -22,6 +23,8 @@ pub struct SimRigIo {
     last: RawHardware,
     /// Reads that found no new register values since the previous read.
     stale_reads: u64,
+    /// Reads whose registers were not there at the deadline: the latch handshake.
+    latch_reads: u64,
 }
 
 impl SimRigIo {
@@ -35,6 +38,7 @@ impl SimRigIo {
             raw_event: listener(node, names::HW_RAW)?,
             last: RawHardware::default(),
             stale_reads: 0,
+            latch_reads: 0,
         })
     }
 }
@@ -44,10 +48,12 @@ impl SimRigIo {
 const LATCH_TIMEOUT_NS: u64 = 1_000_000;
 
 impl RigIo for SimRigIo {
-    /// Triggers a conversion (the latch event), then blocks on rig-sim's register event — at
-    /// most [`LATCH_TIMEOUT_NS`] in all — for registers latched after the trigger; past that
-    /// it takes the newest it has (counted as a stale read). Real-time: yes (no allocation; it
-    /// blocks only as a DAQ's conversion does).
+    /// The registers rig-sim converted at `t_convert_ns` on its grid, read without waiting
+    /// (a hardware-timed DAQ has them at the deadline). Missing — rig-sim stalled, or the
+    /// instant is off its grid — the fallback, counted: trigger a conversion (the latch
+    /// event) and block on rig-sim's register event, at most [`LATCH_TIMEOUT_NS`] in all,
+    /// for registers latched after the trigger; past that the newest it has (a stale read).
+    /// Real-time: yes (no allocation; it blocks only as a DAQ's conversion does).
     fn read_at(&mut self, t_convert_ns: u64) -> Reading {
         let now = crate::rt::now_ns();
         // An instant not yet reached cannot have been converted: the DAQ converts now.
@@ -56,12 +62,28 @@ impl RigIo for SimRigIo {
         } else {
             now
         };
-        // rig-sim publishes registers only to answer requests: whatever arrives after ours is
-        // its answer (converted at `requested`, or at its newest step before it).
+        let mut on_grid = None;
         while let Ok(Some(s)) = self.raw.receive() {
+            if s.t_ns == requested {
+                on_grid = Some(*s);
+            }
             self.last = *s;
         }
         let _ = self.raw_event.try_wait(|_| {});
+        if let Some(r) = on_grid {
+            self.last = r;
+            return Reading {
+                raw: RawReading {
+                    encoder_counts: r.encoder_counts,
+                    torque_counts: r.torque_counts,
+                },
+                t_converted_ns: r.t_ns,
+                fresh: true,
+            };
+        }
+        self.latch_reads += 1;
+        // rig-sim answers the request after its grid registers: whatever arrives after ours
+        // is its answer (converted at `requested`, or at its newest step before it).
         let _ = self.latch_pub.send_copy(LatchRequest { t_ns: requested });
         let _ = self.latch.notify();
         let mut fresh = false;
@@ -104,5 +126,9 @@ impl RigIo for SimRigIo {
 
     fn stale_reads(&self) -> u64 {
         self.stale_reads
+    }
+
+    fn latch_reads(&self) -> u64 {
+        self.latch_reads
     }
 }

@@ -7,6 +7,15 @@
 //! Time is CLOCK_MONOTONIC nanoseconds; the plant's state belongs to [`SimRig::plant_ns`],
 //! which only moves forward. A conversion asked for an instant already simulated (the process
 //! woke late; a DAQ's timer does not) is interpolated between the stored conversions around it.
+//!
+//! **Hardware-timed conversions** ([`SimRig::convert_on_grid`]): like a DAQ card that converts
+//! on its own clock, the rig converts at every instant tₙ = n·T of the loop's grid and hands
+//! out registers stamped tₙ. The DAC holds its value between writes, so the conversion at tₙ
+//! is known as soon as the last write before tₙ has arrived: the write answering sample n − 1
+//! (tagged with its sequence number n − 1). The rig then runs ahead to tₙ and converts at
+//! once, before tₙ, and the loop reads the registers at tₙ without waking anyone. A write that
+//! arrives after tₙ took effect after the conversion, as on the real card; without a write,
+//! the conversion happens when tₙ is reached.
 
 use crate::plant::TruthPlant;
 use flexdamp_control::rig_io::{DacTag, IoScaling, RawReading, Reading, RigIo};
@@ -37,6 +46,10 @@ pub struct SimRig {
     history_next: usize,
     /// Injected faults of the wrist-torque channel (fault injection only).
     torque_fault: TorqueFault,
+    /// The loop's sample period (ns): the grid of hardware-timed conversions.
+    grid_ns: u64,
+    /// The newest grid instant converted (0: none yet).
+    grid_done_ns: u64,
 }
 
 /// A fault of the wrist-torque channel, as the DAQ would deliver it: applied to every
@@ -111,6 +124,8 @@ impl SimRig {
             history: [(0, RawReading::default()); HISTORY],
             history_next: 0,
             torque_fault: TorqueFault::default(),
+            grid_ns: ((1e9 / cfg.model.sample_rate_hz).round() as u64).max(1),
+            grid_done_ns: 0,
         })
     }
 
@@ -151,14 +166,61 @@ impl SimRig {
         self.torque_fault.apply(raw)
     }
 
-    /// rig-sim's periodic conversion at `now_ns`, stored for later latch requests and
-    /// returned. Real-time: yes.
+    /// rig-sim's periodic conversion at `now_ns` (or at the plant's instant, if a grid
+    /// conversion ran it ahead), stored for later latch requests and returned. Real-time: yes.
     pub fn record_conversion(&mut self, now_ns: u64) -> RawReading {
         self.advance_to(now_ns);
         let raw = self.plant.read_sensors();
-        self.history[self.history_next] = (now_ns, raw);
-        self.history_next = (self.history_next + 1) % HISTORY;
+        self.store(self.plant_ns, raw);
         self.torque_fault.apply(raw)
+    }
+
+    fn store(&mut self, t_ns: u64, raw: RawReading) {
+        self.history[self.history_next] = (t_ns, raw);
+        self.history_next = (self.history_next + 1) % HISTORY;
+    }
+
+    /// The next grid instant to convert at, after the newest converted (the first grid
+    /// instant after the plant's, at the start).
+    pub fn next_grid_ns(&self) -> u64 {
+        let after = if self.grid_done_ns > 0 {
+            self.grid_done_ns
+        } else {
+            self.plant_ns
+        };
+        (after / self.grid_ns + 1) * self.grid_ns
+    }
+
+    /// A hardware-timed conversion, if one is due at `now_ns`: at the next grid instant tₙ
+    /// once the write answering sample n − 1 has arrived (`last_write_seq`, the newest DAC
+    /// write's tag) — ahead of tₙ, the DAC holding its value until then — or once tₙ is
+    /// reached (the newest grid instant then, after a stall). Returns (tₙ, registers).
+    /// Real-time: yes.
+    pub fn convert_on_grid(
+        &mut self,
+        now_ns: u64,
+        last_write_seq: Option<u64>,
+    ) -> Option<(u64, RawReading)> {
+        let next = self.next_grid_ns();
+        let t_n = if now_ns >= next {
+            (now_ns / self.grid_ns) * self.grid_ns
+        } else if last_write_seq.is_some_and(|s| s.saturating_add(1) >= next / self.grid_ns) {
+            next
+        } else {
+            return None;
+        };
+        let raw = if t_n >= self.plant_ns {
+            self.advance_to(t_n);
+            let raw = self.plant.read_sensors();
+            self.store(t_n, raw);
+            raw
+        } else {
+            // Already simulated past it (a DAC write arrived after tₙ and before this
+            // call): the conversions around it.
+            interpolate(&self.history, t_n).unwrap_or_else(|| self.plant.read_sensors())
+        };
+        self.grid_done_ns = t_n;
+        Some((t_n, self.torque_fault.apply(raw)))
     }
 
     /// A DAC write arriving at `now_ns`: the plant runs to that instant with the old value,
@@ -236,7 +298,8 @@ impl SimRig {
     /// [`SimRig::plant_ns`]). Real-time: yes.
     pub fn truth(&self, now_ns: u64) -> SimTruth {
         SimTruth {
-            t_ns: now_ns,
+            // The plant's own instant: ahead of now after a grid conversion ran it ahead.
+            t_ns: now_ns.max(self.plant_ns),
             sim_time_s: self.plant.time_s(),
             angle_rad: self.plant.joint_angle_rad(),
             tip_deflection_m: self.plant.tip_deflection_m(),

@@ -105,6 +105,8 @@ fn one_loop_iteration_allocates_nothing() {
         if n == 1000 {
             let _ = rig.on_command(&strike);
         }
+        // rig-sim's hardware-timed conversion of the next grid instant, ahead of it.
+        let _ = rig.convert_on_grid(n * PERIOD + PERIOD / 2, Some(n));
     }
     ARMED.with(|a| a.set(false));
     assert!(damping_steps > 1000, "the damping path ran");

@@ -302,3 +302,55 @@ fn injected_torque_faults_change_the_reading_and_never_the_plant() {
     cmd(&mut faulty, sim_command::CLEAR_SENSOR_FAULTS, 0.0);
     assert_eq!(read(&mut faulty, 61), read(&mut good, 61));
 }
+
+/// The rig converting on the loop's grid, against a reference rig stepped to the same
+/// instants by hand: same seed, same writes at the same instants, one conversion each.
+#[test]
+fn grid_conversions_equal_the_plant_at_the_grid_instant_ahead_of_it_or_after_a_late_write() {
+    let cfg = cfg();
+    let grid = (1e9 / cfg.model.sample_rate_hz).round() as u64;
+    let t0 = 1000 * grid;
+    let mut rig = SimRig::new(&cfg, 0.0, 9, t0).unwrap();
+    let mut reference = SimRig::new(&cfg, 0.0, 9, t0).unwrap();
+    for r in [&mut rig, &mut reference] {
+        r.on_command(&SimCommand {
+            kind: sim_command::STRIKE,
+            value: 0.05,
+            ..Default::default()
+        })
+        .unwrap();
+    }
+    // Nothing is due before the first grid instant without a write.
+    assert_eq!(rig.next_grid_ns(), t0 + grid);
+    assert!(rig.convert_on_grid(t0 + grid / 2, None).is_none());
+    // Sample 1000's answer arrives 0.3 periods after it: the conversion at t₁₀₀₁ is known at
+    // once, before t₁₀₀₁, and equals the plant there with the DAC held.
+    let (t_w, code) = (t0 + 3 * grid / 10, code(&cfg, 2.0));
+    rig.on_dac_write(code, t_w);
+    let (t_n, raw) = rig.convert_on_grid(t_w, Some(1000)).expect("known ahead");
+    assert_eq!(t_n, t0 + grid);
+    reference.on_dac_write(code, t_w);
+    reference.advance_to(t0 + grid);
+    let expected = reference.record_conversion(t0 + grid);
+    assert_eq!(raw, expected);
+    assert_ne!(raw.torque_counts, 0, "the strike shows in the torque");
+    // Converted once: nothing more is due until the next instant.
+    assert!(rig.convert_on_grid(t0 + grid, Some(1000)).is_none());
+    // Sample 1001's answer is late: it arrives after t₁₀₀₂. The conversion at t₁₀₀₂ comes
+    // due first, with the DAC still at the old value, as on a card converting on its clock.
+    let t_late = t0 + 2 * grid + grid / 10;
+    let (t_n, raw) = rig.convert_on_grid(t_late, None).expect("due");
+    assert_eq!(t_n, t0 + 2 * grid);
+    reference.advance_to(t0 + 2 * grid);
+    assert_eq!(raw, reference.record_conversion(t0 + 2 * grid));
+    rig.on_dac_write(code, t_late);
+    reference.on_dac_write(code, t_late);
+    // After a stall of several periods, the newest instant due.
+    let t_stall = t0 + 7 * grid + grid / 3;
+    let (t_n, raw) = rig.convert_on_grid(t_stall, None).expect("due");
+    assert_eq!(t_n, t0 + 7 * grid);
+    reference.advance_to(t0 + 7 * grid);
+    assert_eq!(raw, reference.record_conversion(t0 + 7 * grid));
+    // The truth is stamped with the plant's own instant, even when it ran ahead.
+    assert_eq!(rig.truth(t0).t_ns, rig.plant_ns());
+}
