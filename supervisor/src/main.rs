@@ -93,6 +93,10 @@ enum Command {
         /// Where the run folder is made (overrides the deployment's runs_dir).
         #[arg(long)]
         runs_dir: Option<PathBuf>,
+        /// The loop rate (Hz), overriding the deployment's sensor-proc rate_hz: the presets
+        /// are designed for it, and a design file must be made for it.
+        #[arg(long)]
+        rate: Option<f64>,
         /// Logs of the supervisor and every process as JSON lines.
         #[arg(long)]
         log_json: bool,
@@ -253,6 +257,7 @@ fn main() -> ExitCode {
             json,
             rig_config,
             runs_dir,
+            rate,
             log_json: _,
         } => operate::up(&up::UpOptions {
             config,
@@ -261,6 +266,7 @@ fn main() -> ExitCode {
             json,
             rig_config,
             runs_dir,
+            rate_hz: rate,
         }),
         Command::Deployment => {
             print!("{}", deploy::DEFAULT_DEPLOYMENT);

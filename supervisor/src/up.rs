@@ -46,6 +46,8 @@ pub struct UpOptions {
     /// Overrides of the deployment (the tests' own prefix, say).
     pub rig_config: Option<PathBuf>,
     pub runs_dir: Option<PathBuf>,
+    /// The loop rate (Hz), overriding the deployment's.
+    pub rate_hz: Option<f64>,
 }
 
 const TICK: std::time::Duration = std::time::Duration::from_millis(2);
@@ -153,6 +155,14 @@ impl Supervisor {
             }
             None => dep.rig_config(&base)?,
         };
+        let mut cfg = cfg;
+        if let Some(r) = opts.rate_hz {
+            // The simulation steps at least as often as the loop samples.
+            cfg.model.sample_rate_hz = r;
+            if r.is_finite() {
+                cfg.deployment.sim_rate_hz = cfg.deployment.sim_rate_hz.max(r);
+            }
+        }
         cfg.validate()?;
         let runs = opts
             .runs_dir

@@ -417,3 +417,60 @@ fn operator_commands_move_strike_and_switch_modes() {
         "tip speed {before} m/s before, {after} m/s after the strike"
     );
 }
+
+/// Issue 14: the loop at 1 kHz from one command, the presets designed for it; the live tip
+/// settles within 25 % of the offline experiment at 1 kHz (a run that met a machine stall
+/// in the damping phase is held only to settling at all).
+#[test]
+fn rig_up_at_1_khz_settles_like_the_offline_experiment_at_1_khz() {
+    let _serial = tests::serial();
+    let dep = TestDeployment::new("up1k", |_| {});
+    let deployment = dep.deployment_file("");
+    let out = dep.rig(&[
+        "up",
+        "--config",
+        deployment.to_str().unwrap(),
+        "--rate",
+        "1000",
+        "--duration",
+        "3",
+        "--json",
+    ]);
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    assert!(
+        out.status.success(),
+        "rig up --rate 1000 failed: {stdout}\n{}\n{}",
+        String::from_utf8_lossy(&out.stderr),
+        dep.logs()
+    );
+    let doc: serde_json::Value = serde_json::from_str(&stdout).expect("rig up --json");
+    assert_eq!(doc["settling"]["settled"], true, "not settled: {doc:#}");
+    let live = doc["settling_s"].as_f64().unwrap();
+    let mut cfg = dep.cfg.clone();
+    cfg.model.sample_rate_hz = 1000.0;
+    let d = flexdamp_sim::experiment::preset_design(&cfg, "h2-tuned").unwrap();
+    let offline = flexdamp_sim::experiment::run(&cfg, Some(&d), 0.0, 1)
+        .unwrap()
+        .settling
+        .unwrap()
+        .seconds;
+    let rec = Recording::read(Path::new(doc["recording"].as_str().unwrap())).unwrap();
+    let samples: Vec<u64> = rec
+        .topic(topics::SENSOR)
+        .map(|m| int(&m.value, "seq"))
+        .collect();
+    let span = samples.last().unwrap_or(&0) - samples.first().unwrap_or(&0);
+    assert!(
+        span > 2500,
+        "the loop ran at 1 kHz: {span} sample numbers over the run"
+    );
+    eprintln!("settling at 1 kHz: live {live:.3} s, offline {offline:.3} s");
+    let stalled = stalled_between(&rec, 0, u64::MAX, 1_000_000);
+    if !stalled {
+        assert!(
+            (live - offline).abs() <= 0.25 * offline,
+            "live {live:.3} s against offline {offline:.3} s at 1 kHz"
+        );
+    }
+    assert!(doc["run"]["leftover_files"].as_array().unwrap().is_empty());
+}
