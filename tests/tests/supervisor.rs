@@ -455,17 +455,21 @@ fn rig_up_at_1_khz_settles_like_the_offline_experiment_at_1_khz() {
         .unwrap()
         .seconds;
     let rec = Recording::read(Path::new(doc["recording"].as_str().unwrap())).unwrap();
-    let samples: Vec<u64> = rec
+    let samples: Vec<(u64, u64)> = rec
         .topic(topics::SENSOR)
-        .map(|m| int(&m.value, "seq"))
+        .map(|m| (int(&m.value, "seq"), int(&m.value, "t_sample_ns")))
         .collect();
-    let span = samples.last().unwrap_or(&0) - samples.first().unwrap_or(&0);
+    let (first, last) = (
+        samples.first().copied().unwrap_or_default(),
+        samples.last().copied().unwrap_or_default(),
+    );
+    let span = last.0.saturating_sub(first.0);
     assert!(
         span > 2500,
         "the loop ran at 1 kHz: {span} sample numbers over the run"
     );
     eprintln!("settling at 1 kHz: live {live:.3} s, offline {offline:.3} s");
-    let stalled = stalled_between(&rec, 0, u64::MAX, 1_000_000);
+    let stalled = stalled_between(&rec, first.1, last.1, 1_000_000);
     if !stalled {
         assert!(
             (live - offline).abs() <= 0.25 * offline,
