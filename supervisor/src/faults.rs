@@ -297,6 +297,22 @@ fn wait_healthy(c: &Campaign, obs: &mut Observer, timeout_s: f64) -> bool {
     false
 }
 
+/// `rig inject`: the fault injected, or why not; the fallbacks counted before it and what
+/// the supervisor said.
+fn inject_fault(
+    c: &Campaign,
+    fault: flexdamp_msg::operator::InjectedFault,
+) -> Result<(usize, String)> {
+    let client = c.client()?;
+    let before = client.status()?.fallbacks_total;
+    let reply = client.call(&Request::InjectFault { fault })?;
+    let said = crate::operate::message(&reply);
+    if !matches!(reply, Reply::Done { .. }) {
+        bail!("{said}");
+    }
+    Ok((before, said))
+}
+
 /// Observes until the supervisor reports a fallback beyond the `before` it had (at most 8 s);
 /// marks the loop safe then. Says what it saw.
 fn wait_fallback(
@@ -531,12 +547,7 @@ fn inject(
                     nm: if rng.gen_bool(0.5) { 1.0 } else { -1.0 } * rng.gen_range(0.15..0.5),
                 },
             };
-            let client = c.client()?;
-            let before = client.status()?.fallbacks_total;
-            let reply = client.call(&Request::InjectFault { fault: f })?;
-            if !matches!(reply, Reply::Done { .. }) {
-                bail!("{}", crate::operate::message(&reply));
-            }
+            let (before, _) = inject_fault(c, f)?;
             if !matches!(f, InjectedFault::TorqueBias { .. }) {
                 // Vibration for the faulty channel to mishandle.
                 observe_for(obs, seen, t_fault, 50);
@@ -556,16 +567,10 @@ fn inject(
             ))
         }
         "a corrupted estimator state" => {
-            let client = c.client()?;
-            let before = client.status()?.fallbacks_total;
-            let reply = client.call(&Request::InjectFault {
-                fault: flexdamp_msg::operator::InjectedFault::EstimatorState,
-            })?;
-            if !matches!(reply, Reply::Done { .. }) {
-                bail!("{}", crate::operate::message(&reply));
-            }
+            let (before, done) =
+                inject_fault(c, flexdamp_msg::operator::InjectedFault::EstimatorState)?;
             let fallback = wait_fallback(c, obs, seen, t_fault, before);
-            Ok(format!("{}; {fallback}", crate::operate::message(&reply)))
+            Ok(format!("{done}; {fallback}"))
         }
         "a second copy of each loop process started by hand" => {
             let status = c.client()?.status()?;

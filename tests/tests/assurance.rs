@@ -19,15 +19,9 @@ fn tip_max(rec: &Recording, from_ns: u64, to_ns: u64) -> f64 {
         .fold(0.0, f64::max)
 }
 
-#[test]
-fn a_wrong_model_swapped_in_and_struck_is_rolled_back_and_the_tip_damped_again() {
-    let _serial = tests::serial();
-    let mut dep = TestDeployment::new("asr", |_| {});
-    // Past the pre-switch check (its own test below): the monitors must catch it live.
-    let deployment = dep.start_supervisor("swap_model_check = false\n");
-    let cfg = deployment.to_str().unwrap().to_string();
-    // A design that is valid and stable on its own model, made for a beam whose first mode
-    // is 40 % below the rig's.
+/// A design file that is valid and stable on its own model, made with `rig design` for a
+/// beam whose first mode is 40 % below the rig's.
+fn wrong_model_design(dep: &TestDeployment) -> std::path::PathBuf {
     let mut wrong = RigConfig::paper();
     wrong.beam.first_mode_hz *= 0.6;
     let wrong_toml = dep.dir.join("wrong.toml");
@@ -45,6 +39,17 @@ fn a_wrong_model_swapped_in_and_struck_is_rolled_back_and_the_tip_damped_again()
         "{}",
         String::from_utf8_lossy(&out.stderr)
     );
+    wrong_bin
+}
+
+#[test]
+fn a_wrong_model_swapped_in_and_struck_is_rolled_back_and_the_tip_damped_again() {
+    let _serial = tests::serial();
+    let mut dep = TestDeployment::new("asr", |_| {});
+    // Past the pre-switch check (its own test below): the monitors must catch it live.
+    let deployment = dep.start_supervisor("swap_model_check = false\n");
+    let cfg = deployment.to_str().unwrap().to_string();
+    let wrong_bin = wrong_model_design(&dep);
     let first = dep
         .status(&deployment)
         .unwrap()
@@ -132,19 +137,7 @@ fn a_design_that_does_not_stabilize_the_rigs_model_is_refused_before_the_switch(
     let mut dep = TestDeployment::new("asp", |_| {});
     let deployment = dep.start_supervisor("");
     let cfg = deployment.to_str().unwrap().to_string();
-    let mut wrong = RigConfig::paper();
-    wrong.beam.first_mode_hz *= 0.6;
-    let wrong_toml = dep.dir.join("wrong.toml");
-    std::fs::write(&wrong_toml, wrong.to_toml()).unwrap();
-    let wrong_bin = dep.dir.join("wrong.bin");
-    let out = dep.rig(&[
-        "design",
-        "--config",
-        wrong_toml.to_str().unwrap(),
-        "--out",
-        wrong_bin.to_str().unwrap(),
-    ]);
-    assert!(out.status.success());
+    let wrong_bin = wrong_model_design(&dep);
     let before = dep.status(&deployment).unwrap().active_controller;
     let out = dep.rig(&[
         "swap",

@@ -10,27 +10,28 @@ use std::path::Path;
 use std::time::Duration;
 use tests::{stalled_between, TestDeployment};
 
+/// `rig up --duration 3 --json` on the test's deployment, with `extra` arguments; its report.
+fn rig_up_json(dep: &TestDeployment, extra: &[&str]) -> serde_json::Value {
+    let deployment = dep.deployment_file("");
+    let mut args = vec!["up", "--config", deployment.to_str().unwrap()];
+    args.extend_from_slice(extra);
+    args.extend(["--duration", "3", "--json"]);
+    let out = dep.rig(&args);
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    assert!(
+        out.status.success(),
+        "rig up {extra:?} failed: {stdout}\n{}\n{}",
+        String::from_utf8_lossy(&out.stderr),
+        dep.logs()
+    );
+    serde_json::from_str(&stdout).expect("rig up --json")
+}
+
 #[test]
 fn rig_up_runs_the_experiment_records_every_sample_and_leaves_nothing() {
     let _serial = tests::serial();
     let dep = TestDeployment::new("up", |_| {});
-    let deployment = dep.deployment_file("");
-    let out = dep.rig(&[
-        "up",
-        "--config",
-        deployment.to_str().unwrap(),
-        "--duration",
-        "3",
-        "--json",
-    ]);
-    let stdout = String::from_utf8_lossy(&out.stdout);
-    assert!(
-        out.status.success(),
-        "rig up failed: {stdout}\n{}\n{}",
-        String::from_utf8_lossy(&out.stderr),
-        dep.logs()
-    );
-    let doc: serde_json::Value = serde_json::from_str(&stdout).expect("rig up --json");
+    let doc = rig_up_json(&dep, &[]);
     let transitions: Vec<&str> = doc["run"]["transitions"]
         .as_array()
         .unwrap()
@@ -425,25 +426,7 @@ fn operator_commands_move_strike_and_switch_modes() {
 fn rig_up_at_1_khz_settles_like_the_offline_experiment_at_1_khz() {
     let _serial = tests::serial();
     let dep = TestDeployment::new("up1k", |_| {});
-    let deployment = dep.deployment_file("");
-    let out = dep.rig(&[
-        "up",
-        "--config",
-        deployment.to_str().unwrap(),
-        "--rate",
-        "1000",
-        "--duration",
-        "3",
-        "--json",
-    ]);
-    let stdout = String::from_utf8_lossy(&out.stdout);
-    assert!(
-        out.status.success(),
-        "rig up --rate 1000 failed: {stdout}\n{}\n{}",
-        String::from_utf8_lossy(&out.stderr),
-        dep.logs()
-    );
-    let doc: serde_json::Value = serde_json::from_str(&stdout).expect("rig up --json");
+    let doc = rig_up_json(&dep, &["--rate", "1000"]);
     assert_eq!(doc["settling"]["settled"], true, "not settled: {doc:#}");
     let live = doc["settling_s"].as_f64().unwrap();
     let mut cfg = dep.cfg.clone();

@@ -182,22 +182,11 @@ impl Domain {
     /// The pids of the live nodes of this deployment named `name` (a process's role), `own`
     /// excluded.
     pub fn alive_nodes_named(&self, name: &str, own: &IpcNode) -> Vec<i32> {
-        use iceoryx2::node::NodeView;
-        let mine = own.id().value();
-        let mut out = Vec::new();
-        let _ = Node::<ipc::Service>::list(&self.config, |state| {
-            if let NodeState::Alive(view) = state {
-                if view.id().value() != mine {
-                    if let Some(d) = view.details() {
-                        if d.name().as_str() == name {
-                            out.push(d.process_id().value());
-                        }
-                    }
-                }
-            }
-            CallbackProgression::Continue
-        });
-        out
+        self.alive_nodes(own)
+            .into_iter()
+            .filter(|(n, _)| n == name)
+            .map(|(_, pid)| pid as i32)
+            .collect()
     }
 
     /// The live nodes of this deployment other than `own`: name and pid.

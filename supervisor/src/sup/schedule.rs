@@ -333,7 +333,30 @@ impl Schedule {
             duration_s,
             delay_s,
         } = m;
+        // PD → DAMPING at the first sample at or after the reference's end.
+        let then = if self.active_has_design(view) {
+            RigMode::Damping
+        } else {
+            RigMode::Pd
+        };
         let t0 = now_ns + (delay_s * 1e9) as u64;
+        self.begin_move((from, to_rad), t0, duration_s, then, why, why, now_ns, out);
+    }
+
+    /// A PD move from `from_to.0` to `from_to.1` starting at `t0_ns`, then `then` at its
+    /// end; the state published, the mode change and the move reported.
+    #[allow(clippy::too_many_arguments)]
+    fn begin_move(
+        &mut self,
+        (from, to_rad): (f64, f64),
+        t0: u64,
+        duration_s: f64,
+        then: RigMode,
+        why: &str,
+        move_why: &str,
+        now_ns: u64,
+        out: &mut Vec<Action>,
+    ) {
         self.state.move_id += 1;
         self.state.move_from_rad = from;
         self.state.move_to_rad = to_rad;
@@ -341,14 +364,12 @@ impl Schedule {
         self.state.move_duration_s = duration_s;
         let before = self.state.mode_at(now_ns);
         self.state.mode = RigMode::Pd as u32;
-        if self.active_has_design(view) {
-            // PD → DAMPING at the first sample at or after the reference's end.
-            self.state.next_mode = RigMode::Damping as u32;
-            self.state.mode_switch_ns = t0 + (duration_s * 1e9) as u64;
+        self.state.next_mode = then as u32;
+        self.state.mode_switch_ns = if then == RigMode::Pd {
+            0
         } else {
-            self.state.next_mode = RigMode::Pd as u32;
-            self.state.mode_switch_ns = 0;
-        }
+            t0 + (duration_s * 1e9) as u64
+        };
         self.publish(now_ns, out);
         if before != RigMode::Pd {
             self.transition(format!("mode {} → pd ({why})", before.name()), out);
@@ -356,7 +377,7 @@ impl Schedule {
         out.push(Action::Event(
             EventKind::Move,
             format!(
-                "move {}: {:.2}° → {:.2}° in {duration_s} s ({why})",
+                "move {}: {:.2}° → {:.2}° in {duration_s} s ({move_why})",
                 self.state.move_id,
                 from.to_degrees(),
                 to_rad.to_degrees()
@@ -455,28 +476,16 @@ impl Schedule {
         } else {
             self.state.move_to_rad
         };
-        let before = self.state.mode_at(now_ns);
-        self.state.move_id += 1;
-        self.state.move_from_rad = s.angle_rad;
-        self.state.move_to_rad = to;
-        self.state.move_t0_ns = now_ns;
-        self.state.move_duration_s = REHOME_S;
-        self.state.mode = RigMode::Pd as u32;
-        self.state.next_mode = RigMode::Pd as u32;
-        self.state.mode_switch_ns = 0;
-        self.publish(now_ns, out);
-        if before != RigMode::Pd {
-            self.transition(format!("mode {} → pd ({why})", before.name()), out);
-        }
-        out.push(Action::Event(
-            EventKind::Move,
-            format!(
-                "move {}: {:.2}° → {:.2}° in {REHOME_S} s ({why}: back to the setpoint under PD)",
-                self.state.move_id,
-                s.angle_rad.to_degrees(),
-                to.to_degrees()
-            ),
-        ));
+        self.begin_move(
+            (s.angle_rad, to),
+            now_ns,
+            REHOME_S,
+            RigMode::Pd,
+            why,
+            &format!("{why}: back to the setpoint under PD"),
+            now_ns,
+            out,
+        );
     }
 
     /// The operator asks for a mode; DAMPING needs a ready active instance with a design.
