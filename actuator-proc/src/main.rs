@@ -6,7 +6,8 @@
 //! data are stale too. Under a supervisor, the mode (OFF → 0 V, SAFE_HOLD → the local hold)
 //! and the active instance come from its state, switching at a sample boundary.
 //! Never beyond the voltage limit. Keeps the sensor→DAC latency histogram, reported in its
-//! heartbeat. Must not run the estimator.
+//! heartbeat. With `--spin-us` it polls for the command around the grid instant instead of
+//! waiting for the wake-up; the deadline bounds the spin. Must not run the estimator.
 
 use anyhow::Result;
 use clap::Parser;
@@ -17,8 +18,8 @@ use flexdamp_msg::{
 };
 use flexdamp_runtime::health::{with_latency, HeartbeatClock};
 use flexdamp_runtime::ipc::{attach, listener, names, notifier, publisher, subscriber, waitset};
-use flexdamp_runtime::process::{CommonArgs, ProcessContext};
-use flexdamp_runtime::rt::now_ns;
+use flexdamp_runtime::process::{CommonArgs, ProcessContext, SpinArgs};
+use flexdamp_runtime::rt::{now_ns, sleep_until, spin_until, Wait};
 use flexdamp_runtime::sim_io::SimRigIo;
 use iceoryx2::prelude::*;
 use std::time::Duration;
@@ -28,6 +29,8 @@ use std::time::Duration;
 struct Args {
     #[command(flatten)]
     common: CommonArgs,
+    #[command(flatten)]
+    spin: SpinArgs,
     /// The controller instance to accept when not supervised (default:
     /// deployment.active_instance).
     #[arg(long)]
@@ -114,20 +117,52 @@ fn run<R: RigIo>(ctx: &ProcessContext, args: &Args, io: &mut R) -> Result<()> {
     );
     let mut newest_sample_t = 0u64;
     let mut newest_rx = 0u64;
+    let mut answered_seq = 0u64;
+    let spin = args.spin.window();
+    // Spin windows entered, and those an input arrived in.
+    let (mut spins, mut spin_hits) = (0u64, 0u64);
     while !ctx.terminating() {
         let now = now_ns();
         let timeout = stage
             .time_to_deadline(now)
             .unwrap_or(period_ns)
             .clamp(1, period_ns);
-        let _ = waitset.wait_and_process_once_with_timeout(
-            |_| {
+        // The input awaited next: the newest sample's command, else the next sample.
+        // With no lead the window opens only once the sample is in: on a core shared with
+        // sensor-proc, a spin before the sample would starve it.
+        let expected = if newest_sample_t == 0 {
+            None
+        } else if answered_seq < last_seq {
+            Some(newest_sample_t)
+        } else if spin.lead_ns > 0 {
+            Some(newest_sample_t.saturating_add(period_ns))
+        } else {
+            None
+        };
+        match spin.plan(now, expected, timeout) {
+            Wait::Spin { until_ns } => {
+                spins += 1;
+                if spin_until(until_ns, || {
+                    samples.has_samples().unwrap_or(false)
+                        || commands.has_samples().unwrap_or(false)
+                }) {
+                    spin_hits += 1;
+                }
                 let _ = sensor_listener.try_wait(|_| {});
                 let _ = command_listener.try_wait(|_| {});
-                CallbackProgression::Continue
-            },
-            Duration::from_nanos(timeout),
-        );
+            }
+            Wait::Sleep { until_ns } => sleep_until(until_ns),
+            Wait::Block { timeout_ns } => {
+                let _ = waitset.wait_and_process_once_with_timeout(
+                    |_| {
+                        let _ = sensor_listener.try_wait(|_| {});
+                        let _ = command_listener.try_wait(|_| {});
+                        CallbackProgression::Continue
+                    },
+                    Duration::from_nanos(timeout_ns),
+                );
+            }
+        }
         while let Ok(Some(st)) = states.receive() {
             stage.on_state(&st);
         }
@@ -148,6 +183,7 @@ fn run<R: RigIo>(ctx: &ProcessContext, args: &Args, io: &mut R) -> Result<()> {
             });
         }
         while let Ok(Some(c)) = commands.receive() {
+            answered_seq = answered_seq.max(c.seq);
             stage.command_arrived(io, &c, |d, _| {
                 last_write_ns = written(d, c.t_sample_ns, now, &mut hist);
                 writes += 1;
@@ -163,12 +199,14 @@ fn run<R: RigIo>(ctx: &ProcessContext, args: &Args, io: &mut R) -> Result<()> {
             last_write_ns = written(d, t_sample, t_rx, &mut hist);
             writes += 1;
         });
+        io.flush();
         if let Some(hb) = beat.due(now) {
             let _ = heartbeats.send_copy(heartbeat(hb, &stage, writes, last_seq, &hist));
         }
     }
     // The last word: the DAC at 0 V (seq 0: it answers no sample).
     stage.keepalive_zero().write_to(io);
+    io.flush();
     let _ = status.send_copy(ActuatorStatus {
         t_dac_written_ns: now_ns(),
         source: flexdamp_msg::source::ZERO,
@@ -184,6 +222,8 @@ fn run<R: RigIo>(ctx: &ProcessContext, args: &Args, io: &mut R) -> Result<()> {
     ));
     tracing::info!(
         writes,
+        spins,
+        spin_hits,
         safe_actions = stage.safe_actions,
         refused = stage.refused,
         latency_p50_us = hist.value_at_quantile(0.5) as f64 / 1e3,

@@ -3,7 +3,8 @@
 //! in every mode, fed the applied voltage actuator-proc reports) and publishes a
 //! `ControlCommand` with its instance id, the sample's sequence number and timestamps.
 //! Under a supervisor (`--supervised`) the mode and the moves come from its state, and a
-//! heartbeat reports progress, mode and the torque tare.
+//! heartbeat reports progress, mode and the torque tare. With `--spin-us` it polls for the
+//! next sample around its grid instant instead of waiting for the wake-up.
 //! Must not touch the rig's hardware.
 
 use anyhow::{bail, Context, Result};
@@ -14,17 +15,22 @@ use flexdamp_msg::{process_kind, ActuatorStatus, ControlCommand, Heartbeat, Sens
 use flexdamp_msg::{RigMode, SupervisorState};
 use flexdamp_runtime::health::HeartbeatClock;
 use flexdamp_runtime::ipc::{attach, listener, names, notifier, publisher, subscriber, waitset};
-use flexdamp_runtime::process::{CommonArgs, ProcessContext};
-use flexdamp_runtime::rt::now_ns;
+use flexdamp_runtime::process::{CommonArgs, ProcessContext, SpinArgs};
+use flexdamp_runtime::rt::{now_ns, sleep_until, spin_until, Wait};
 use iceoryx2::prelude::*;
 use std::path::PathBuf;
 use std::time::Duration;
+
+/// With no sample due, the loop still looks at its supervisor's state this often.
+const IDLE_WAIT_NS: u64 = 50_000_000;
 
 #[derive(Parser)]
 #[command(about = "Estimator and controller")]
 struct Args {
     #[command(flatten)]
     common: CommonArgs,
+    #[command(flatten)]
+    spin: SpinArgs,
     /// This instance's id (actuator-proc applies only the active instance's commands).
     #[arg(long, default_value_t = 1)]
     instance: u64,
@@ -101,6 +107,12 @@ fn main() -> Result<()> {
         supervised = args.common.supervised,
         "estimator-proc running"
     );
+    // The next sample is due one period after the last one's grid instant.
+    let period_ns = (1e9 / cfg0.model.sample_rate_hz).round() as u64;
+    let spin = args.spin.window();
+    let mut expected: Option<u64> = None;
+    // Spin windows entered, and those the sample arrived in.
+    let (mut spins, mut spin_hits) = (0u64, 0u64);
     let mut published = 0u64;
     let mut last_seq = 0u64;
     let mut last_mode = stage.mode();
@@ -122,14 +134,26 @@ fn main() -> Result<()> {
         });
     };
     while !ctx.terminating() {
-        let _ = waitset.wait_and_process_once_with_timeout(
-            |_| {
-                // Drain the notifications, or the WaitSet wakes at once again.
+        match spin.plan(now_ns(), expected, IDLE_WAIT_NS) {
+            Wait::Spin { until_ns } => {
+                spins += 1;
+                if spin_until(until_ns, || samples.has_samples().unwrap_or(false)) {
+                    spin_hits += 1;
+                }
                 let _ = listener.try_wait(|_| {});
-                CallbackProgression::Continue
-            },
-            Duration::from_millis(50),
-        );
+            }
+            Wait::Sleep { until_ns } => sleep_until(until_ns),
+            Wait::Block { timeout_ns } => {
+                let _ = waitset.wait_and_process_once_with_timeout(
+                    |_| {
+                        // Drain the notifications, or the WaitSet wakes at once again.
+                        let _ = listener.try_wait(|_| {});
+                        CallbackProgression::Continue
+                    },
+                    Duration::from_nanos(timeout_ns),
+                );
+            }
+        }
         while let Ok(Some(st)) = states.receive() {
             stage.on_state(&st);
         }
@@ -147,6 +171,7 @@ fn main() -> Result<()> {
         let mut newest: Option<ControlCommand> = None;
         while let Ok(Some(s)) = samples.receive() {
             newest = Some(stage.on_sample(&s, now_ns()));
+            expected = Some(s.t_sample_ns.saturating_add(period_ns));
         }
         if let Some(mut cmd) = newest {
             cmd.t_published_ns = now_ns();
@@ -169,6 +194,8 @@ fn main() -> Result<()> {
     tracing::info!(
         instance = args.instance,
         published,
+        spins,
+        spin_hits,
         mode = RigMode::name(stage.mode()),
         "estimator-proc stopped"
     );

@@ -125,7 +125,9 @@ fn main() -> Result<()> {
         // The grid conversion that came due before this wake's writes took effect.
         publish_grid(rig.convert_on_grid(now, None));
         while let Ok(Some(w)) = dac_sub.receive() {
-            rig.on_dac_write(w.code, now);
+            // The amplifier follows the register from the instant it was written, not from
+            // when this process woke to see it.
+            rig.on_dac_write(w.code, w.t_written_ns.clamp(1, now));
             if w.seq > 0 {
                 last_write_seq = Some(w.seq);
             }

@@ -45,10 +45,38 @@ pub struct ProcessSpec {
     pub rate_hz: Option<f64>,
     pub priority: i32,
     pub cpu: i32,
+    /// estimator-proc and actuator-proc: the bounded spin window around the grid instant of
+    /// their next input (µs; 0 = always block). See `flexdamp_runtime::rt::SpinWindow`.
+    #[serde(default)]
+    pub spin_us: f64,
+    #[serde(default)]
+    pub spin_lead_us: f64,
     pub restart: Restart,
     pub max_restarts: u32,
     pub backoff_initial_s: f64,
     pub backoff_max_s: f64,
+}
+
+impl ProcessSpec {
+    /// The command-line options that place a loop process: its priority, its CPU and its
+    /// spin window. `rig up` and `rig bench latency` start processes with the same ones.
+    pub fn placement_args(&self) -> Vec<String> {
+        let mut args = vec![
+            "--priority".into(),
+            self.priority.to_string(),
+            "--cpu".into(),
+            self.cpu.to_string(),
+        ];
+        if self.spin_us > 0.0 {
+            args.extend([
+                "--spin-us".into(),
+                self.spin_us.to_string(),
+                "--spin-lead-us".into(),
+                self.spin_lead_us.to_string(),
+            ]);
+        }
+        args
+    }
 }
 
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -194,6 +222,18 @@ impl Deployment {
                     p.backoff_max_s,
                     "at least backoff_initial_s",
                 ));
+            }
+            for (k, v) in [("spin_us", p.spin_us), ("spin_lead_us", p.spin_lead_us)] {
+                if !(v.is_finite() && (0.0..=100_000.0).contains(&v)) {
+                    return Err(invalid(key(k), v, "0 to 100000 µs"));
+                }
+                if v > 0.0 && !matches!(name, "estimator-proc" | "actuator-proc") {
+                    return Err(invalid(
+                        key(k),
+                        v,
+                        "0: only estimator-proc and actuator-proc wait for an input on the grid",
+                    ));
+                }
             }
             match (name, p.rate_hz) {
                 ("rig-sim", Some(r)) if !(r.is_finite() && (1000.0..=100_000.0).contains(&r)) => {
@@ -403,6 +443,26 @@ mod tests {
     }
 
     #[test]
+    fn the_spin_window_reaches_the_command_line_only_where_it_is_set() {
+        let d = Deployment::embedded().unwrap();
+        let a = d.spec("actuator-proc").placement_args();
+        assert!(a.windows(2).any(|w| w[0] == "--spin-us" && w[1] == "300"));
+        assert!(a
+            .windows(2)
+            .any(|w| w[0] == "--spin-lead-us" && w[1] == "50"));
+        assert!(!d
+            .spec("estimator-proc")
+            .placement_args()
+            .contains(&"--spin-us".to_string()));
+        let off =
+            Deployment::from_toml_str("[process.actuator-proc]\nspin_us = 0.0\n", "test").unwrap();
+        assert_eq!(
+            off.spec("actuator-proc").placement_args(),
+            ["--priority", "82", "--cpu", "0"]
+        );
+    }
+
+    #[test]
     fn a_file_overrides_only_what_it_names() {
         let d = Deployment::from_toml_str(
             "controller = \"lqr-tuned\"\n[process.estimator-proc]\npriority = 40\n",
@@ -424,6 +484,14 @@ mod tests {
             (
                 "[process.actuator-proc]\nrate_hz = 500.0\n",
                 "process.actuator-proc.rate_hz",
+            ),
+            (
+                "[process.sensor-proc]\nspin_us = 100.0\n",
+                "process.sensor-proc.spin_us",
+            ),
+            (
+                "[process.actuator-proc]\nspin_lead_us = -5.0\n",
+                "process.actuator-proc.spin_lead_us",
             ),
             ("[process.nonsense]\nbinary = \"x\"\n", "process.nonsense"),
             ("controller = \"fast\"\n", "controller"),

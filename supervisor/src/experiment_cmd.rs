@@ -191,3 +191,173 @@ fn row(label: &str, cells: impl Iterator<Item = String>, width: usize) {
     }
     println!();
 }
+
+/// The masses of `--sweep-mass START:STOP:STEP` (g).
+#[derive(Debug, Clone, PartialEq)]
+pub struct MassSweepArg(pub Vec<f64>);
+
+/// Parses `START:STOP:STEP` (g): 0 ≤ START ≤ STOP ≤ 2000, STEP > 0, at most 500 masses;
+/// STOP is included when the steps land on it.
+pub fn parse_mass_sweep(text: &str) -> Result<MassSweepArg, String> {
+    let parts: Vec<&str> = text.split(':').collect();
+    let [a, b, c] = parts.as_slice() else {
+        return Err(format!(
+            "--sweep-mass {text:?}: expected START:STOP:STEP in grams, e.g. 0:300:10"
+        ));
+    };
+    let num = |name: &str, s: &str| {
+        s.trim()
+            .parse::<f64>()
+            .ok()
+            .filter(|v| v.is_finite())
+            .ok_or_else(|| format!("--sweep-mass {name} = {s:?}: expected a number of grams"))
+    };
+    let (start, stop, step) = (num("START", a)?, num("STOP", b)?, num("STEP", c)?);
+    if !(0.0..=2000.0).contains(&start) || !(start..=2000.0).contains(&stop) {
+        return Err(format!(
+            "--sweep-mass {text:?}: expected 0 ≤ START ≤ STOP ≤ 2000 g"
+        ));
+    }
+    if step <= 0.0 {
+        return Err(format!("--sweep-mass STEP = {step}: expected a step > 0 g"));
+    }
+    let count = ((stop - start) / step + 1e-9).floor() as usize + 1;
+    if count > 500 {
+        return Err(format!(
+            "--sweep-mass {text:?}: {count} masses; expected at most 500 (a larger STEP)"
+        ));
+    }
+    Ok(MassSweepArg(
+        (0..count).map(|i| start + i as f64 * step).collect(),
+    ))
+}
+
+/// `rig experiment --sweep-mass`: the robustness map, as a table, JSON and a figure.
+pub fn sweep(
+    config: Option<&Path>,
+    as_json: bool,
+    plots: Option<&Path>,
+    seed: u64,
+    masses: &[f64],
+) -> Result<()> {
+    let cfg = RigConfig::load_or_default(config)?;
+    let bar = if as_json {
+        indicatif::ProgressBar::hidden()
+    } else {
+        indicatif::ProgressBar::new(0)
+    };
+    bar.set_style(
+        indicatif::ProgressStyle::with_template("{prefix} [{bar:30}] {pos}/{len} runs")
+            .map_err(|e| anyhow!("{e}"))?
+            .progress_chars("=> "),
+    );
+    bar.set_prefix("mass sweep");
+    let started = std::time::Instant::now();
+    let sweep = flexdamp_sim::experiment::sweep_mass(&cfg, masses, seed, |done, total| {
+        bar.set_length(total as u64);
+        bar.set_position(done as u64);
+    })
+    .map_err(|e| anyhow!("{e}"))?;
+    bar.finish_and_clear();
+    let elapsed = started.elapsed().as_secs_f64();
+    if let Some(dir) = plots {
+        std::fs::create_dir_all(dir)
+            .map_err(|e| anyhow!("cannot create plot folder {}: {e}", dir.display()))?;
+        crate::plots::sweep_figure(
+            &dir.join("sweep_mass.png"),
+            &sweep,
+            cfg.experiment.duration_s,
+        )?;
+    }
+    if as_json {
+        let mut v = serde_json::to_value(&sweep)?;
+        v["elapsed_s"] = json!(elapsed);
+        v["seed"] = json!(seed);
+        println!("{}", serde_json::to_string_pretty(&v)?);
+        return Ok(());
+    }
+    let names: Vec<&str> = std::iter::once("pd").chain(PRESETS).collect();
+    println!("Tip settling time (s; '>' never settled in the record) and closed-loop spectral radius, by added mass");
+    print!("  {:>8}", "mass (g)");
+    for n in &names {
+        print!("{:>22}", n);
+    }
+    println!();
+    for &m in masses {
+        print!("  {m:>8.1}");
+        for n in &names {
+            let cell = sweep
+                .points
+                .iter()
+                .find(|p| p.controller == *n && p.added_mass_g == m)
+                .map(|p| {
+                    let s = p
+                        .settling_s
+                        .map_or(format!(">{:.1}", cfg.experiment.duration_s), |s| {
+                            format!("{s:.2}")
+                        });
+                    match p.spectral_radius {
+                        Some(r) => format!("{s} ρ {r:.5}"),
+                        None => s,
+                    }
+                })
+                .unwrap_or_default();
+            print!("{cell:>22}");
+        }
+        println!();
+    }
+    println!();
+    for e in &sweep.edges {
+        match (e.unstable_from_g, e.max_spectral_radius) {
+            (Some(m), _) => println!("  {:<10} unstable from {m} g", e.controller),
+            (None, Some(r)) => println!(
+                "  {:<10} stable over the sweep (largest ρ {r:.5})",
+                e.controller
+            ),
+            (None, None) => println!(
+                "  {:<10} no spectral radius (PD's law has no state-space form here; see its runs)",
+                e.controller
+            ),
+        }
+    }
+    println!(
+        "\n{} runs in {:.1} s (seed {seed})",
+        sweep.points.len(),
+        elapsed
+    );
+    if let Some(dir) = plots {
+        println!("figure written to {}", dir.join("sweep_mass.png").display());
+    }
+    Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_mass_sweep_parses_inclusive_and_bad_ones_name_the_part() {
+        assert_eq!(
+            parse_mass_sweep("0:300:10").unwrap().0.len(),
+            31,
+            "0, 10, …, 300"
+        );
+        assert_eq!(parse_mass_sweep("50:50:5").unwrap().0, vec![50.0]);
+        assert_eq!(
+            parse_mass_sweep("0:25:10").unwrap().0,
+            vec![0.0, 10.0, 20.0]
+        );
+        for (bad, needle) in [
+            ("0:300", "START:STOP:STEP"),
+            ("0:x:10", "STOP"),
+            ("0:300:0", "STEP"),
+            ("300:0:10", "START ≤ STOP"),
+            ("-5:10:1", "START ≤ STOP"),
+            ("0:2000:1", "at most 500"),
+            ("0:NaN:1", "STOP"),
+        ] {
+            let e = parse_mass_sweep(bad).unwrap_err();
+            assert!(e.contains(needle), "{bad}: {e}");
+        }
+    }
+}

@@ -136,16 +136,16 @@ pub fn latency(
     cfg.validate()?;
     let design = flexdamp_sim::experiment::preset_design(&cfg, "h2-tuned")?;
     let period_ns = (1e9 / rate_hz).round() as u64;
-    let placement: BTreeMap<String, (i32, i32)> =
+    let placement: BTreeMap<String, crate::deploy::ProcessSpec> =
         ["rig-sim", "sensor-proc", "estimator-proc", "actuator-proc"]
             .iter()
-            .map(|n| {
-                let s = dep.spec(n);
-                (n.to_string(), (s.priority, s.cpu))
-            })
+            .map(|n| (n.to_string(), dep.spec(n).clone()))
             .collect();
     let lock = cfg.deployment.lock_memory;
-    let (sensor_prio, sensor_cpu) = placement["sensor-proc"];
+    let (sensor_prio, sensor_cpu) = {
+        let s = &placement["sensor-proc"];
+        (s.priority, s.cpu)
+    };
 
     // (b) The single-process baseline: the same stages in the same order, no IPC, at
     // sensor-proc's priority and CPU.
@@ -189,13 +189,10 @@ pub fn latency(
 
     // (a) The pipeline: four processes over iceoryx2, placed as the deployment says.
     let placed = |name: &str| -> Vec<String> {
-        let (p, c) = placement.get(name).copied().unwrap_or((0, -1));
-        vec![
-            "--priority".into(),
-            p.to_string(),
-            "--cpu".into(),
-            c.to_string(),
-        ]
+        placement
+            .get(name)
+            .map(crate::deploy::ProcessSpec::placement_args)
+            .unwrap_or_default()
     };
     let mut launched = crate::launch::Launched::start(cfg.clone(), "h2-tuned", &dir, &placed)?;
     let ipc = Domain::new(&cfg.deployment)?;
@@ -272,7 +269,9 @@ pub fn latency(
     b.finish_and_clear();
     let latch_reads = latch_reads.1.saturating_sub(latch_reads.0.unwrap_or(0));
     launched.stop();
-    let _ = std::fs::remove_dir_all(&dir);
+    if std::env::var_os("RIG_BENCH_KEEP").is_none() {
+        let _ = std::fs::remove_dir_all(&dir);
+    }
     let q = |h: &Histogram<u64>, q: f64| h.value_at_quantile(q) as f64 / 1e3;
     let out = json!({
         "rate_hz": rate_hz,
@@ -280,7 +279,14 @@ pub fn latency(
         "deployment": config.map_or("embedded".to_string(), |p| p.display().to_string()),
         "placement": placement
             .iter()
-            .map(|(n, (p, c))| (n.clone(), json!({"priority": p, "cpu": c})))
+            .map(|(n, s)| {
+                let mut p = json!({"priority": s.priority, "cpu": s.cpu});
+                if s.spin_us > 0.0 {
+                    p["spin_us"] = json!(s.spin_us);
+                    p["spin_lead_us"] = json!(s.spin_lead_us);
+                }
+                (n.clone(), p)
+            })
             .collect::<serde_json::Map<_, _>>(),
         "lock_memory": lock,
         "baseline_warnings": warnings,

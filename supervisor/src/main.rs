@@ -12,6 +12,7 @@ mod cleanup;
 mod deploy;
 mod design_cmd;
 mod experiment_cmd;
+use experiment_cmd::MassSweepArg;
 mod faults;
 mod latency_bench;
 mod launch;
@@ -71,6 +72,11 @@ enum Command {
         /// Seed of the sensor noise (run i uses seed + i).
         #[arg(long, default_value_t = 1)]
         seed: u64,
+        /// The robustness map instead of the paper's tables: PD alone and every preset at
+        /// every added mass START:STOP:STEP (g), with settling, residual and the closed-loop
+        /// spectral radius; --plots writes sweep_mass.png.
+        #[arg(long, value_name = "START:STOP:STEP", value_parser = experiment_cmd::parse_mass_sweep)]
+        sweep_mass: Option<MassSweepArg>,
     },
     /// Run the deployment (supervisor in the foreground). With no arguments: the paper's
     /// experiment on the simulated rig — PD move, automatic switch to damping — then the
@@ -323,6 +329,14 @@ fn main() -> ExitCode {
             json,
             plots,
             seed,
+            sweep_mass: Some(masses),
+        } => experiment_cmd::sweep(config.as_deref(), json, plots.as_deref(), seed, &masses.0),
+        Command::Experiment {
+            config,
+            json,
+            plots,
+            seed,
+            sweep_mass: None,
         } => experiment_cmd::experiment(config.as_deref(), json, plots.as_deref(), seed),
         Command::Bench { what } => match what {
             BenchCommand::Design {

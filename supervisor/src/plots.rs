@@ -230,3 +230,125 @@ fn fmt(r: &RunResult) -> String {
         None => "-".into(),
     }
 }
+
+/// `sweep_mass.png`: the robustness map. Top, the tip's settling time against added mass, one
+/// line per controller (a run that never settled is drawn at the record's length, hollow);
+/// bottom, each design's closed-loop spectral radius on the physical model at that payload,
+/// with the stability limit ρ = 1.
+pub fn sweep_figure(
+    path: &Path,
+    sweep: &flexdamp_sim::experiment::MassSweep,
+    record_s: f64,
+) -> Result<()> {
+    register_font()?;
+    let e = |e: &dyn std::fmt::Display| anyhow!("plot: {e}");
+    let masses = &sweep.added_masses_g;
+    let (m0, m1) = (
+        masses.first().copied().unwrap_or(0.0),
+        masses
+            .last()
+            .copied()
+            .unwrap_or(1.0)
+            .max(masses.first().copied().unwrap_or(0.0) + 1.0),
+    );
+    let root = BitMapBackend::new(path, (1000, 800)).into_drawing_area();
+    root.fill(&WHITE).map_err(|x| e(&x))?;
+    let root = root
+        .titled(
+            "robustness to the payload: settling and stability",
+            ("sans-serif", 20),
+        )
+        .map_err(|x| e(&x))?;
+    let (top, bottom) = root.split_vertically(430);
+    let names: Vec<&str> = std::iter::once("pd").chain(PRESETS).collect();
+    let colors = [
+        RGBColor(120, 120, 120),
+        RGBColor(200, 40, 40),
+        BLUE,
+        GREEN,
+        MAGENTA,
+    ];
+    let series = |name: &str, f: &dyn Fn(&flexdamp_sim::experiment::SweepPoint) -> Option<f64>| {
+        sweep
+            .points
+            .iter()
+            .filter(|p| p.controller == name)
+            .filter_map(|p| f(p).map(|y| (p.added_mass_g, y)))
+            .collect::<Vec<_>>()
+    };
+    let mut chart = ChartBuilder::on(&top)
+        .margin(8)
+        .x_label_area_size(32)
+        .y_label_area_size(64)
+        .build_cartesian_2d(m0..m1, 0.0..record_s * 1.05)
+        .map_err(|x| e(&x))?;
+    chart
+        .configure_mesh()
+        .x_desc("added mass (g)")
+        .y_desc("tip settling time (s)")
+        .label_style(("sans-serif", 14))
+        .draw()
+        .map_err(|x| e(&x))?;
+    for (i, name) in names.iter().enumerate() {
+        let c = colors[i % colors.len()];
+        let pts = series(name, &|p| Some(p.settling_s.unwrap_or(record_s)));
+        chart
+            .draw_series(LineSeries::new(pts.clone(), c.stroke_width(2)))
+            .map_err(|x| e(&x))?
+            .label(*name)
+            .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 18, y)], c.stroke_width(2)));
+        let unsettled = series(name, &|p| p.settling_s.is_none().then_some(record_s));
+        chart
+            .draw_series(
+                unsettled
+                    .into_iter()
+                    .map(|xy| Circle::new(xy, 4, c.stroke_width(2))),
+            )
+            .map_err(|x| e(&x))?;
+    }
+    chart
+        .configure_series_labels()
+        .position(SeriesLabelPosition::UpperLeft)
+        .background_style(WHITE.mix(0.8))
+        .border_style(BLACK.mix(0.4))
+        .label_font(("sans-serif", 14))
+        .draw()
+        .map_err(|x| e(&x))?;
+
+    let rhos: Vec<f64> = sweep
+        .points
+        .iter()
+        .filter_map(|p| p.spectral_radius)
+        .collect();
+    let lo = rhos.iter().copied().fold(1.0_f64, f64::min);
+    let hi = rhos.iter().copied().fold(1.0_f64, f64::max);
+    let pad = 0.1 * (hi - lo).max(1e-3);
+    let mut chart = ChartBuilder::on(&bottom)
+        .margin(8)
+        .x_label_area_size(32)
+        .y_label_area_size(64)
+        .build_cartesian_2d(m0..m1, (lo - pad)..(hi + pad))
+        .map_err(|x| e(&x))?;
+    chart
+        .configure_mesh()
+        .x_desc("added mass (g)")
+        .y_desc("closed-loop spectral radius")
+        .label_style(("sans-serif", 14))
+        .draw()
+        .map_err(|x| e(&x))?;
+    chart
+        .draw_series(LineSeries::new([(m0, 1.0), (m1, 1.0)], BLACK.mix(0.5)))
+        .map_err(|x| e(&x))?;
+    for (i, name) in names.iter().enumerate().skip(1) {
+        let c = colors[i % colors.len()];
+        chart
+            .draw_series(LineSeries::new(
+                series(name, &|p| p.spectral_radius),
+                c.stroke_width(2),
+            ))
+            .map_err(|x| e(&x))?;
+    }
+    root.present()
+        .map_err(|x| anyhow!("writing {}: {x}", path.display()))?;
+    Ok(())
+}

@@ -385,11 +385,8 @@ impl Supervisor {
             "--config".into(),
             p.config_path.display().to_string(),
             "--supervised".into(),
-            "--priority".into(),
-            p.spec.priority.to_string(),
-            "--cpu".into(),
-            p.spec.cpu.to_string(),
         ];
+        args.extend(p.spec.placement_args());
         let mut instance = 0;
         match kind {
             ProcessKind::Estimator => {

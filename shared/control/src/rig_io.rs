@@ -49,6 +49,12 @@ pub trait RigIo {
     /// the next write (or its watchdog drops it to zero).
     fn write_dac(&mut self, code: i32, tag: DacTag);
 
+    /// Real-time: yes. Tell hardware that must be told that registers were written (the
+    /// simulated rig's DAC event, which wakes its process); a memory-mapped DAQ needs
+    /// nothing. Called once per loop iteration, after the DAC write is timed and reported,
+    /// so the wake-up it costs is not on the sample's path.
+    fn flush(&mut self) {}
+
     /// Reads that found no new conversion (`fresh = false`) since start.
     fn stale_reads(&self) -> u64 {
         0

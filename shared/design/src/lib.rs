@@ -1,7 +1,8 @@
-//! Design numerics: discretization, Riccati and Stein equations, LQR, Kalman and H2 designs.
+//! Design numerics: discretization, Riccati and Stein equations, LQR, Kalman and H2 designs,
+//! the H∞ norm.
 //!
 //! `nalgebra::DMatrix<f64>` at the boundary, names and sign conventions as in MATLAB and
-//! python-control (`c2d_zoh`, `dare`, `dlqr`, `dlqry`, `dlyap`, `h2_norm`). Design-time code:
+//! python-control (`c2d_zoh`, `dare`, `dlqr`, `dlqry`, `dlyap`, `h2_norm`, `hinf_norm`). Design-time code:
 //! it allocates freely and must never be called from a real-time loop. Every function checks
 //! its input and returns a [`DesignError`] rather than panicking or returning a wrong matrix.
 //!
@@ -15,6 +16,7 @@ mod check;
 mod error;
 mod estimator;
 mod h2;
+mod hinf;
 mod lyap;
 mod riccati;
 
@@ -28,5 +30,6 @@ pub use h2::{
     closed_loop, closed_loop_h2_norm, estimator_h2_norm, h2syn, state_feedback_h2_norm,
     GeneralizedPlant, H2Design,
 };
+pub use hinf::hinf_norm;
 pub use lyap::{dlyap, h2_norm};
 pub use riccati::{dare, dare_solve, dlqr, dlqry, DareSolution, UNIT_CIRCLE_MARGIN};

@@ -162,6 +162,26 @@ pub struct CommonArgs {
     pub cpu: Option<i32>,
 }
 
+/// The bounded spin window of a stage whose input is predictable from the grid
+/// ([`crate::rt::SpinWindow`]): estimator-proc and actuator-proc.
+#[derive(clap::Args, Debug, Clone, Default)]
+pub struct SpinArgs {
+    /// Poll for the next input from --spin-lead-us before its grid instant to --spin-us
+    /// after it, instead of blocking (0 = always block). Only on a core that does not run
+    /// the stage feeding this one: a spinning stage starves what runs below it.
+    #[arg(long, default_value_t = 0.0)]
+    pub spin_us: f64,
+    /// How long before the grid instant the spin window opens (µs).
+    #[arg(long, default_value_t = 0.0)]
+    pub spin_lead_us: f64,
+}
+
+impl SpinArgs {
+    pub fn window(&self) -> crate::rt::SpinWindow {
+        crate::rt::SpinWindow::from_us(self.spin_lead_us, self.spin_us)
+    }
+}
+
 impl ProcessContext {
     /// Real-time settings from the common options. Not real-time.
     pub fn enter_realtime_from(&self, args: &CommonArgs) {

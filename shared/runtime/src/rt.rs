@@ -137,3 +137,166 @@ pub fn apply_realtime(lock_memory: bool, priority: i32, cpu: i32) -> RealtimeRep
     }
     report
 }
+
+/// A bounded spin window around a grid instant: where the next input's arrival is
+/// predictable from the sampling grid, a stage that polls from shortly before it until
+/// shortly after it sees the input as soon as it is published, without a wake-up. Outside
+/// the window it blocks. A spinning stage never spins on the core that feeds it (it would
+/// starve it), so the window is a deployment choice, off by default.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub struct SpinWindow {
+    /// How long before the grid instant the window opens (ns).
+    pub lead_ns: u64,
+    /// How long after the grid instant it closes (ns); 0 = never spin.
+    pub length_ns: u64,
+}
+
+/// How a stage waits for its next input ([`SpinWindow::plan`]).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Wait {
+    /// Poll until the input arrives or this instant passes (ns, CLOCK_MONOTONIC).
+    Spin { until_ns: u64 },
+    /// Block on the stage's events for at most this long (ns).
+    Block { timeout_ns: u64 },
+    /// Sleep to this instant, when the window opens (ns, CLOCK_MONOTONIC), on the clock
+    /// alone: nothing is due before it, and a blocking wait's timeout wakes too late to open
+    /// a window of tens of µs (measured: a WaitSet timeout came back 260 µs late here,
+    /// after the sample it was to wait for).
+    Sleep { until_ns: u64 },
+}
+
+impl SpinWindow {
+    /// From microseconds, as a deployment gives them; non-finite or negative is 0.
+    pub fn from_us(lead_us: f64, length_us: f64) -> Self {
+        let ns = |us: f64| {
+            if us.is_finite() && us > 0.0 {
+                (us * 1e3) as u64
+            } else {
+                0
+            }
+        };
+        SpinWindow {
+            lead_ns: ns(lead_us),
+            length_ns: ns(length_us),
+        }
+    }
+
+    /// How to wait at `now` for an input expected at the grid instant `expected_ns` (none
+    /// known yet: block), blocking at most `timeout_ns` (the stage's own deadline).
+    /// Real-time: yes.
+    pub fn plan(&self, now: u64, expected_ns: Option<u64>, timeout_ns: u64) -> Wait {
+        let Some(t) = expected_ns.filter(|_| self.length_ns > 0) else {
+            return Wait::Block { timeout_ns };
+        };
+        let open = t.saturating_sub(self.lead_ns);
+        let close = t.saturating_add(self.length_ns);
+        if now < open {
+            if open - now <= timeout_ns {
+                Wait::Sleep { until_ns: open }
+            } else {
+                Wait::Block { timeout_ns }
+            }
+        } else if now < close {
+            Wait::Spin {
+                until_ns: close.min(now.saturating_add(timeout_ns)),
+            }
+        } else {
+            Wait::Block { timeout_ns }
+        }
+    }
+}
+
+/// Sleeps to the absolute instant `until_ns` (CLOCK_MONOTONIC). Real-time: yes.
+pub fn sleep_until(until_ns: u64) {
+    while rustix::thread::clock_nanosleep_absolute(ClockId::Monotonic, &timespec(until_ns)).is_err()
+    {
+        // EINTR: sleep again to the same instant.
+    }
+}
+
+/// Polls `ready` until it holds or `until_ns` passes (CLOCK_MONOTONIC); whether it held.
+/// Real-time: yes (no syscall but the vDSO clock, no allocation).
+pub fn spin_until(until_ns: u64, mut ready: impl FnMut() -> bool) -> bool {
+    loop {
+        if ready() {
+            return true;
+        }
+        if now_ns() >= until_ns {
+            return false;
+        }
+        core::hint::spin_loop();
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    const W: SpinWindow = SpinWindow {
+        lead_ns: 50_000,
+        length_ns: 200_000,
+    };
+
+    #[test]
+    fn off_or_without_a_grid_it_always_blocks() {
+        let off = SpinWindow::default();
+        assert_eq!(
+            off.plan(1_000_000, Some(1_000_000), 500),
+            Wait::Block { timeout_ns: 500 }
+        );
+        assert_eq!(
+            W.plan(1_000_000, None, 500),
+            Wait::Block { timeout_ns: 500 }
+        );
+    }
+
+    #[test]
+    fn before_the_window_it_sleeps_until_the_window_opens() {
+        // Expected at 1 ms: the window opens at 0.95 ms.
+        assert_eq!(
+            W.plan(900_000, Some(1_000_000), 1_000_000),
+            Wait::Sleep { until_ns: 950_000 }
+        );
+        // The stage's own deadline comes first.
+        assert_eq!(
+            W.plan(900_000, Some(1_000_000), 20_000),
+            Wait::Block { timeout_ns: 20_000 }
+        );
+    }
+
+    #[test]
+    fn inside_the_window_it_spins_at_most_to_its_end_or_the_deadline() {
+        assert_eq!(
+            W.plan(960_000, Some(1_000_000), 1_000_000),
+            Wait::Spin {
+                until_ns: 1_200_000
+            }
+        );
+        assert_eq!(
+            W.plan(960_000, Some(1_000_000), 40_000),
+            Wait::Spin {
+                until_ns: 1_000_000
+            }
+        );
+    }
+
+    #[test]
+    fn after_the_window_it_blocks_again() {
+        assert_eq!(
+            W.plan(1_200_000, Some(1_000_000), 700),
+            Wait::Block { timeout_ns: 700 }
+        );
+    }
+
+    #[test]
+    fn microseconds_convert_and_nonsense_is_off() {
+        assert_eq!(
+            SpinWindow::from_us(50.0, 200.0),
+            SpinWindow {
+                lead_ns: 50_000,
+                length_ns: 200_000
+            }
+        );
+        assert_eq!(SpinWindow::from_us(f64::NAN, -3.0), SpinWindow::default());
+    }
+}

@@ -25,6 +25,8 @@ pub struct SimRigIo {
     stale_reads: u64,
     /// Reads whose registers were not there at the deadline: the latch handshake.
     latch_reads: u64,
+    /// A DAC write rig-sim has not been told of.
+    unflushed: bool,
 }
 
 impl SimRigIo {
@@ -39,6 +41,7 @@ impl SimRigIo {
             last: RawHardware::default(),
             stale_reads: 0,
             latch_reads: 0,
+            unflushed: false,
         })
     }
 }
@@ -121,7 +124,13 @@ impl RigIo for SimRigIo {
             code,
             source: tag.source,
         });
-        let _ = self.dac_event.notify();
+        self.unflushed = true;
+    }
+
+    fn flush(&mut self) {
+        if std::mem::take(&mut self.unflushed) {
+            let _ = self.dac_event.notify();
+        }
     }
 
     fn stale_reads(&self) -> u64 {

@@ -261,3 +261,135 @@ pub fn run_grid(
         frequencies,
     })
 }
+
+/// One point of the robustness map ([`sweep_mass`]).
+#[derive(Debug, Clone, Serialize)]
+pub struct SweepPoint {
+    pub controller: String,
+    pub added_mass_g: f64,
+    /// The paper's settling time of the tip (s from the move's start); None: never settled.
+    pub settling_s: Option<f64>,
+    pub residual_tip_m: f64,
+    pub peak_voltage_v: f64,
+    pub saturation_share: f64,
+    /// ρ of the design's closed loop, its estimator on its own model, around the physical
+    /// model of the design's order with the truth plant's masses at this payload
+    /// ([`ControllerDesign::spectral_radius_on`]). None for PD alone, whose law has no
+    /// state-space form here (its runs are the evidence).
+    pub spectral_radius: Option<f64>,
+}
+
+/// Where one controller's closed loop first goes unstable along the sweep.
+#[derive(Debug, Clone, Serialize)]
+pub struct StabilityEdge {
+    pub controller: String,
+    /// The first swept payload with ρ ≥ 1 (g); None: stable over the whole sweep.
+    pub unstable_from_g: Option<f64>,
+    /// The largest ρ over the sweep.
+    pub max_spectral_radius: Option<f64>,
+}
+
+/// `rig experiment --sweep-mass`: the robustness map.
+#[derive(Debug, Clone, Serialize)]
+pub struct MassSweep {
+    pub added_masses_g: Vec<f64>,
+    pub points: Vec<SweepPoint>,
+    pub edges: Vec<StabilityEdge>,
+}
+
+/// The discretized physical model of `modes` beam modes with the truth plant's point masses
+/// (the accelerometer at the tip, `added_mass_g` at `truth.added_mass_position`).
+pub fn truth_model_of_order(
+    cfg: &RigConfig,
+    modes: usize,
+    added_mass_g: f64,
+) -> Result<DiscreteModel, Box<dyn std::error::Error + Send + Sync>> {
+    use flexdamp_model::physical::{PhysicalModel, PointMass};
+    let t = &cfg.truth;
+    let model = PhysicalModel::with_masses(
+        cfg,
+        modes,
+        &[
+            PointMass {
+                mass_kg: t.accelerometer_mass_kg,
+                position: 1.0,
+            },
+            PointMass {
+                mass_kg: added_mass_g * 1e-3,
+                position: t.added_mass_position,
+            },
+        ],
+    )?;
+    Ok(DiscreteModel::from_continuous(
+        &model.state_space(),
+        1.0 / cfg.model.sample_rate_hz,
+    )?)
+}
+
+/// PD alone and every preset at every payload of `masses_g`: the experiment's run and the
+/// closed-loop spectral radius at each, and where each design first goes unstable.
+/// `progress(done, total)` after each run. Deterministic for a seed: run i uses seed + i.
+pub fn sweep_mass(
+    cfg: &RigConfig,
+    masses_g: &[f64],
+    seed: u64,
+    mut progress: impl FnMut(usize, usize),
+) -> Result<MassSweep, Box<dyn std::error::Error + Send + Sync>> {
+    let mut designs = Vec::new();
+    for p in PRESETS {
+        let d = preset_design(cfg, p)?;
+        // The order of the design's model: the physical model whose shape it has.
+        let modes = (1..=8)
+            .find(|&k| {
+                truth_model_of_order(cfg, k, 0.0).is_ok_and(|m| m.ad.shape() == d.model.ad.shape())
+            })
+            .ok_or_else(|| format!("the model of preset {p} has no physical order"))?;
+        designs.push((d, modes));
+    }
+    let total = masses_g.len() * (1 + designs.len());
+    let mut points = Vec::with_capacity(total);
+    let mut i = 0usize;
+    let point = |r: &RunResult, rho: Option<f64>| SweepPoint {
+        controller: r.controller.clone(),
+        added_mass_g: r.added_mass_g,
+        settling_s: r.settling.filter(|s| s.settled).map(|s| s.seconds),
+        residual_tip_m: r.residual_tip_m,
+        peak_voltage_v: r.peak_voltage_v,
+        saturation_share: r.saturation_share,
+        spectral_radius: rho,
+    };
+    for &m in masses_g {
+        let pd = run(cfg, None, m, seed.wrapping_add(i as u64))?;
+        points.push(point(&pd, None));
+        i += 1;
+        progress(i, total);
+        for (d, modes) in &designs {
+            let rho = d.spectral_radius_on(&truth_model_of_order(cfg, *modes, m)?)?;
+            let r = run(cfg, Some(d), m, seed.wrapping_add(i as u64))?;
+            points.push(point(&r, Some(rho)));
+            i += 1;
+            progress(i, total);
+        }
+    }
+    let edges = std::iter::once("pd")
+        .chain(PRESETS)
+        .map(|name| {
+            let mine = points.iter().filter(|p| p.controller == name);
+            StabilityEdge {
+                controller: name.to_string(),
+                unstable_from_g: mine
+                    .clone()
+                    .find(|p| p.spectral_radius.is_some_and(|r| r.is_nan() || r >= 1.0))
+                    .map(|p| p.added_mass_g),
+                max_spectral_radius: mine
+                    .filter_map(|p| p.spectral_radius)
+                    .fold(None, |a: Option<f64>, r| Some(a.map_or(r, |a| a.max(r)))),
+            }
+        })
+        .collect();
+    Ok(MassSweep {
+        added_masses_g: masses_g.to_vec(),
+        points,
+        edges,
+    })
+}

@@ -241,6 +241,8 @@ pub(crate) mod tests {
             rate_hz: None,
             priority: 0,
             cpu: -1,
+            spin_us: 0.0,
+            spin_lead_us: 0.0,
             restart,
             max_restarts,
             backoff_initial_s: 0.1,
