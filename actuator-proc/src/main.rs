@@ -117,7 +117,6 @@ fn run<R: RigIo>(ctx: &ProcessContext, args: &Args, io: &mut R) -> Result<()> {
     );
     let mut newest_sample_t = 0u64;
     let mut newest_rx = 0u64;
-    let mut answered_seq = 0u64;
     let spin = args.spin.window();
     // Spin windows entered, and those an input arrived in.
     let (mut spins, mut spin_hits) = (0u64, 0u64);
@@ -128,17 +127,10 @@ fn run<R: RigIo>(ctx: &ProcessContext, args: &Args, io: &mut R) -> Result<()> {
             .unwrap_or(period_ns)
             .clamp(1, period_ns);
         // The input awaited next: the newest sample's command, else the next sample.
-        // With no lead the window opens only once the sample is in: on a core shared with
-        // sensor-proc, a spin before the sample would starve it.
-        let expected = if newest_sample_t == 0 {
-            None
-        } else if answered_seq < last_seq {
-            Some(newest_sample_t)
-        } else if spin.lead_ns > 0 {
-            Some(newest_sample_t.saturating_add(period_ns))
-        } else {
-            None
-        };
+        // The input awaited next: the newest sample's command, else (with a lead) the next
+        // sample. With no lead the window opens only once the sample is in: on a core shared
+        // with sensor-proc, a spin before the sample would starve it.
+        let expected = stage.awaited_grid_ns(now, period_ns, spin.lead_ns > 0);
         match spin.plan(now, expected, timeout) {
             Wait::Spin { until_ns } => {
                 spins += 1;
@@ -183,7 +175,6 @@ fn run<R: RigIo>(ctx: &ProcessContext, args: &Args, io: &mut R) -> Result<()> {
             });
         }
         while let Ok(Some(c)) = commands.receive() {
-            answered_seq = answered_seq.max(c.seq);
             stage.command_arrived(io, &c, |d, _| {
                 last_write_ns = written(d, c.t_sample_ns, now, &mut hist);
                 writes += 1;

@@ -2,7 +2,10 @@
 //! (`rig bench latency` is in `latency_bench.rs`, `rig bench swap` in `swap_bench.rs`.)
 
 use anyhow::{bail, Context, Result};
-use flexdamp_design::{c2d_zoh, dare, dare_solve, dlqr, spectral_radius};
+use flexdamp_design::{
+    c2d_zoh, dare, dare_solve, dare_solve_with, dare_with, dlqr, spectral_radius, Kernels,
+    FAER_FROM_N,
+};
 use nalgebra::DMatrix;
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
@@ -30,7 +33,7 @@ fn randn(rng: &mut ChaCha8Rng, r: usize, c: usize) -> DMatrix<f64> {
 fn problems() -> Result<Vec<Problem>> {
     let mut rng = ChaCha8Rng::seed_from_u64(20261212);
     let mut out = Vec::new();
-    for n in [4usize, 8, 20, 50, 100] {
+    for n in [4usize, 8, 12, 16, 20, 30, 40, 50, 100] {
         let m = (n / 10).max(1);
         let a0 = randn(&mut rng, n, n);
         let a = &a0 * (1.02 / spectral_radius(&a0)?);
@@ -101,12 +104,21 @@ fn scipy_side(problems: &[Problem]) -> Result<Value> {
     Ok(serde_json::from_slice(&out.stdout)?)
 }
 
+/// One kernel set's figure of a case, for the table.
+fn kern(c: &Value, kernels: &str, key: &str) -> String {
+    match c["dare_by_kernels"][kernels][key].as_f64() {
+        Some(v) if key == "median_s" => format!("{:.1} µs", v * 1e6),
+        Some(v) => format!("{v:.1e}"),
+        None => "-".into(),
+    }
+}
+
 pub fn design(as_json: bool, with_scipy: bool, seconds: f64, only: Option<&str>) -> Result<()> {
     let mut problems = problems()?;
     if let Some(name) = only {
         problems.retain(|p| p.name == name);
         if problems.is_empty() {
-            bail!("--only {name}: no such problem (n4_m1, n8_m1, n20_m2, n50_m5, n100_m10)");
+            bail!("--only {name}: no such problem (n4_m1, n8_m1, n12_m1, n16_m1, n20_m2, n30_m3, n40_m4, n50_m5, n100_m10)");
         }
     }
     let mut cases = Vec::new();
@@ -116,6 +128,19 @@ pub fn design(as_json: bool, with_scipy: bool, seconds: f64, only: Option<&str>)
             Ok(())
         })?;
         let sol = dare_solve(&p.a, &p.b, &p.q, &p.r, None)?;
+        // Both kernel sets on the same problem, in the same run: what chose FAER_FROM_N.
+        let mut kernels = serde_json::Map::new();
+        for (name, k) in [("nalgebra", Kernels::Nalgebra), ("faer", Kernels::Faer)] {
+            let (med, _, _) = time(seconds / 2.0, || {
+                dare_with(&p.a, &p.b, &p.q, &p.r, None, k)?;
+                Ok(())
+            })?;
+            let s = dare_solve_with(&p.a, &p.b, &p.q, &p.r, None, k)?;
+            kernels.insert(
+                name.into(),
+                json!({"median_s": med, "rel_residual": s.relative_residual}),
+            );
+        }
         let (lqr_med, _, _) = time(seconds / 2.0, || {
             dlqr(&p.a, &p.b, &p.q, &p.r, None)?;
             Ok(())
@@ -133,6 +158,8 @@ pub fn design(as_json: bool, with_scipy: bool, seconds: f64, only: Option<&str>)
             "dare_calls": calls,
             "dare_rel_residual": sol.relative_residual,
             "dare_doubling_steps": sol.doubling_steps,
+            "dare_kernels": if p.a.nrows() >= FAER_FROM_N { "faer" } else { "nalgebra" },
+            "dare_by_kernels": kernels,
             "dlqr_median_s": lqr_med,
             "c2d_zoh_median_s": c2d_med,
         }));
@@ -157,6 +184,7 @@ pub fn design(as_json: bool, with_scipy: bool, seconds: f64, only: Option<&str>)
     if as_json {
         let out = json!({
             "cases": cases,
+            "faer_from_n": FAER_FROM_N,
             "scipy_version": scipy.as_ref().map(|s| s["scipy_version"].clone()),
             "numpy_version": scipy.as_ref().map(|s| s["numpy_version"].clone()),
         });
@@ -164,8 +192,19 @@ pub fn design(as_json: bool, with_scipy: bool, seconds: f64, only: Option<&str>)
         return Ok(());
     }
     println!(
-        "{:<9} {:>12} {:>12} {:>9} {:>11} {:>11} {:>12} {:>12}",
-        "problem", "dare", "scipy", "speedup", "resid", "scipy resid", "dlqr", "c2d_zoh"
+        "{:<9} {:>12} {:>12} {:>9} {:>11} {:>11} {:>12} {:>12} {:>12} {:>12} {:>10} {:>10}",
+        "problem",
+        "dare",
+        "scipy",
+        "speedup",
+        "resid",
+        "scipy resid",
+        "dlqr",
+        "c2d_zoh",
+        "nalgebra",
+        "faer",
+        "resid nal.",
+        "resid faer"
     );
     for c in &cases {
         let us = |k: &str| {
@@ -179,7 +218,7 @@ pub fn design(as_json: bool, with_scipy: bool, seconds: f64, only: Option<&str>)
                 .unwrap_or("-".into())
         };
         println!(
-            "{:<9} {:>12} {:>12} {:>9} {:>11} {:>11} {:>12} {:>12}",
+            "{:<9} {:>12} {:>12} {:>9} {:>11} {:>11} {:>12} {:>12} {:>12} {:>12} {:>10} {:>10}",
             c["name"].as_str().unwrap_or(""),
             us("dare_median_s"),
             us("scipy_dare_median_s"),
@@ -191,7 +230,12 @@ pub fn design(as_json: bool, with_scipy: bool, seconds: f64, only: Option<&str>)
             sci("scipy_rel_residual"),
             us("dlqr_median_s"),
             us("c2d_zoh_median_s"),
+            kern(c, "nalgebra", "median_s"),
+            kern(c, "faer", "median_s"),
+            kern(c, "nalgebra", "rel_residual"),
+            kern(c, "faer", "rel_residual"),
         );
     }
+    println!("dare runs its doubling on faer from n = {FAER_FROM_N} (nalgebra below)");
     Ok(())
 }

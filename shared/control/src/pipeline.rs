@@ -706,6 +706,21 @@ impl ActuatorStage {
         Some((self.newest_rx_ns + self.deadline_ns).saturating_sub(now_ns))
     }
 
+    /// The grid instant of the input this stage awaits next, for a spin window
+    /// (`flexdamp_runtime::rt::SpinWindow`): the newest sample's while no command of the
+    /// active instance has answered it (a shadow instance's command does not count), else
+    /// the next sample's when `ahead`, else none. Real-time: yes.
+    pub fn awaited_grid_ns(&self, now_ns: u64, period_ns: u64, ahead: bool) -> Option<u64> {
+        let s = self.newest?;
+        if self.time_to_deadline(now_ns).is_some() {
+            Some(s.t_sample_ns)
+        } else if ahead {
+            Some(s.t_sample_ns.saturating_add(period_ns))
+        } else {
+            None
+        }
+    }
+
     /// Called when time passes without a command: past the deadline, the pending sample gets
     /// the safe action; with no fresh sample at all, 0 V. Real-time: yes.
     pub fn on_timeout(&mut self, now_ns: u64) -> Option<Decision> {

@@ -209,3 +209,37 @@ fn a_non_finite_command_is_refused_and_the_sample_held_safe() {
     });
     assert_eq!(seen, [(10, Answer::Deadline, source::SAFE_HOLD)]);
 }
+
+/// What actuator-proc's spin window waits for: the newest sample's command from the active
+/// instance. A shadow instance's command (a live swap runs two) must not end the wait, or the
+/// actuator sleeps to the next window while the active command waits for it.
+#[test]
+fn the_awaited_input_is_the_active_instances_command_then_the_next_sample() {
+    let cfg = RigConfig::paper();
+    let mut rig = MemoryRig::new(&cfg);
+    let mut sensor = SensorStage::new(&cfg);
+    let mut act = ActuatorStage::standalone(&cfg, 4);
+    assert_eq!(act.awaited_grid_ns(0, PERIOD, true), None, "no sample yet");
+    let t = 10 * PERIOD;
+    let s = sensor.acquire(&mut rig, t, 10);
+    act.sample_arrived(&mut rig, &s, t, |_, _| {});
+    assert_eq!(act.awaited_grid_ns(t + 1, PERIOD, true), Some(t));
+    let command = |instance_id| flexdamp_msg::ControlCommand {
+        instance_id,
+        seq: 10,
+        t_sample_ns: t,
+        u_request_v: 0.5,
+        ..Default::default()
+    };
+    act.command_arrived(&mut rig, &command(5), |_, _| {});
+    assert_eq!(
+        act.awaited_grid_ns(t + 2, PERIOD, true),
+        Some(t),
+        "a shadow's command answered the sample"
+    );
+    let mut written = 0;
+    act.command_arrived(&mut rig, &command(4), |_, _| written += 1);
+    assert_eq!(written, 1);
+    assert_eq!(act.awaited_grid_ns(t + 3, PERIOD, true), Some(t + PERIOD));
+    assert_eq!(act.awaited_grid_ns(t + 3, PERIOD, false), None);
+}

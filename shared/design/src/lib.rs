@@ -6,7 +6,8 @@
 //! it allocates freely and must never be called from a real-time loop. Every function checks
 //! its input and returns a [`DesignError`] rather than panicking or returning a wrong matrix.
 //!
-//! Depends on nalgebra, thiserror and serde only: it must not pull in IPC, a command line, a
+//! Depends on nalgebra, faer (the dense kernels of large doubling steps), thiserror and serde
+//! only: it must not pull in IPC, a command line, a
 //! logger or signal handling, so that a user who wants `dare` compiles the numerics alone.
 
 #![allow(clippy::neg_cmp_op_on_partial_ord)]
@@ -32,4 +33,7 @@ pub use h2::{
 };
 pub use hinf::hinf_norm;
 pub use lyap::{dlyap, h2_norm};
-pub use riccati::{dare, dare_solve, dlqr, dlqry, DareSolution, UNIT_CIRCLE_MARGIN};
+pub use riccati::{
+    dare, dare_solve, dare_solve_with, dare_with, dlqr, dlqry, DareSolution, Kernels, FAER_FROM_N,
+    UNIT_CIRCLE_MARGIN,
+};

@@ -48,7 +48,7 @@ pub fn dare(
     r: &DMatrix<f64>,
     s: Option<&DMatrix<f64>>,
 ) -> Result<DMatrix<f64>, DesignError> {
-    dare_core(a, b, q, r, s, false).map(|sol| sol.x)
+    dare_core(a, b, q, r, s, false, Kernels::Auto).map(|sol| sol.x)
 }
 
 /// [`dare`] with the gain, closed-loop poles and accuracy diagnostics.
@@ -77,7 +77,49 @@ pub fn dare_solve(
     r: &DMatrix<f64>,
     s: Option<&DMatrix<f64>>,
 ) -> Result<DareSolution, DesignError> {
-    dare_core(a, b, q, r, s, true)
+    dare_core(a, b, q, r, s, true, Kernels::Auto)
+}
+
+/// The dense kernels the doubling steps of [`dare_solve`] run on. The answer is the same
+/// (the same iteration, the same checks); the time is not.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Kernels {
+    /// nalgebra below [`FAER_FROM_N`], faer from it.
+    Auto,
+    /// nalgebra (matrixmultiply products, its LU): the cheaper set-up for small matrices.
+    Nalgebra,
+    /// faer (its blocked LU and SIMD products), sequential: faster on large matrices.
+    Faer,
+}
+
+/// The order from which [`Kernels::Auto`] runs the doubling on faer: where faer's faster
+/// products and LU outweigh its set-up and the copies in and out (measured by
+/// `rig bench design`, both kernels at every n in one run; docs/benchmarks.md).
+pub const FAER_FROM_N: usize = 20;
+
+/// [`dare`] on the kernels given, for the benchmark that chose [`FAER_FROM_N`].
+pub fn dare_with(
+    a: &DMatrix<f64>,
+    b: &DMatrix<f64>,
+    q: &DMatrix<f64>,
+    r: &DMatrix<f64>,
+    s: Option<&DMatrix<f64>>,
+    kernels: Kernels,
+) -> Result<DMatrix<f64>, DesignError> {
+    dare_core(a, b, q, r, s, false, kernels).map(|sol| sol.x)
+}
+
+/// [`dare_solve`] on the kernels given, for the benchmark that chose [`FAER_FROM_N`] and for
+/// a user who wants one kernel set everywhere.
+pub fn dare_solve_with(
+    a: &DMatrix<f64>,
+    b: &DMatrix<f64>,
+    q: &DMatrix<f64>,
+    r: &DMatrix<f64>,
+    s: Option<&DMatrix<f64>>,
+    kernels: Kernels,
+) -> Result<DareSolution, DesignError> {
+    dare_core(a, b, q, r, s, true, kernels)
 }
 
 /// The solver; with `want_poles == false` the closed loop is certified stable by a cheap
@@ -89,6 +131,7 @@ fn dare_core(
     r: &DMatrix<f64>,
     s: Option<&DMatrix<f64>>,
     want_poles: bool,
+    kernels: Kernels,
 ) -> Result<DareSolution, DesignError> {
     let n = check::square("A", a)?;
     check::finite("A", a)?;
@@ -152,7 +195,16 @@ fn dare_core(
     let q_hat = check::symmetrize(&(&q - zs.transpose() * &zs));
     let g0 = z.transpose() * &z;
 
-    let sda = sda(a_hat, g0, q_hat);
+    let on_faer = match kernels {
+        Kernels::Auto => n >= FAER_FROM_N,
+        Kernels::Nalgebra => false,
+        Kernels::Faer => true,
+    };
+    let sda = if on_faer {
+        sda_faer(&a_hat, &g0, &q_hat)
+    } else {
+        sda(a_hat, g0, q_hat)
+    };
     let (mut x, doubling_steps) = match sda {
         Some(v) => v,
         None => return Err(diagnose_failure(a, b)?),
@@ -292,6 +344,43 @@ fn sda(
     None
 }
 
+/// [`sda`] on faer's kernels: the same steps, the same stopping rule.
+fn sda_faer(
+    a0: &DMatrix<f64>,
+    g0: &DMatrix<f64>,
+    h0: &DMatrix<f64>,
+) -> Option<(DMatrix<f64>, usize)> {
+    use faer::linalg::solvers::Solve;
+    use faer::Mat;
+    let n = a0.nrows();
+    let to_faer = |m: &DMatrix<f64>| Mat::<f64>::from_fn(n, n, |i, j| m[(i, j)]);
+    let symmetrize = |m: Mat<f64>| Mat::<f64>::from_fn(n, n, |i, j| 0.5 * (m[(i, j)] + m[(j, i)]));
+    let finite = |m: &Mat<f64>| (0..n).all(|j| (0..n).all(|i| m[(i, j)].is_finite()));
+    let (mut ak, mut gk, mut hk) = (to_faer(a0), to_faer(g0), to_faer(h0));
+    let eye = Mat::<f64>::identity(n, n);
+    for step in 1..=64 {
+        let w = &eye + &gk * &hk;
+        let lu = w.partial_piv_lu();
+        let v1 = lu.solve(&ak); // (I + GH)⁻¹ A
+        let v2 = lu.solve(&gk); // (I + GH)⁻¹ G
+        let h_next = symmetrize(&hk + ak.transpose() * (&hk * &v1));
+        let g_next = symmetrize(&gk + &ak * (&v2 * ak.transpose()));
+        let a_next = &ak * &v1;
+        if !(finite(&h_next) && finite(&a_next)) {
+            return None;
+        }
+        let change = (&h_next - &hk).norm_l2();
+        let size = h_next.norm_l2();
+        hk = h_next;
+        gk = g_next;
+        ak = a_next;
+        if change <= 1e-9 * size.max(f64::MIN_POSITIVE) || ak.norm_l2() <= f64::EPSILON * 1e-3 {
+            return Some((DMatrix::from_fn(n, n, |i, j| hk[(i, j)]), step));
+        }
+    }
+    None
+}
+
 /// Residual and gain of a candidate X on the scaled problem.
 struct Evaluation {
     k: DMatrix<f64>,
@@ -373,7 +462,7 @@ pub fn dlqr(
     r: &DMatrix<f64>,
     n: Option<&DMatrix<f64>>,
 ) -> Result<DMatrix<f64>, DesignError> {
-    dare_core(a, b, q, r, n, false).map(|sol| sol.k)
+    dare_core(a, b, q, r, n, false, Kernels::Auto).map(|sol| sol.k)
 }
 
 /// Output-weighted discrete LQR (eq 8 of the paper), as MATLAB's `dlqry(A, B, C, D, Q, R)`:

@@ -422,3 +422,32 @@ fn error_no_unique_solution_and_unstable() {
 
 // NoConvergence is provoked in shared/src/design/check.rs (`schur_iteration_bound_gives_no_convergence`),
 // where the iteration bound can be set.
+
+/// The doubling on faer's kernels and on nalgebra's is the same iteration: the same X to
+/// rounding, the same number of steps, on either side of FAER_FROM_N, unstable plants with
+/// cross terms included.
+#[test]
+fn dare_on_faer_and_on_nalgebra_agree() {
+    let mut g = rng(20261217);
+    for (n, m) in [(3usize, 1usize), (12, 2), (FAER_FROM_N, 3), (60, 6)] {
+        let a = with_radius(&mut g, n, 1.05);
+        let b = randn(&mut g, n, m);
+        let q = spd(&mut g, n, 1e-2);
+        let r = spd(&mut g, m, 1e-1);
+        let s = randn(&mut g, n, m) * 0.01;
+        let on = |k| dare_solve_with(&a, &b, &q, &r, Some(&s), k).unwrap();
+        let (x_n, x_f) = (on(Kernels::Nalgebra), on(Kernels::Faer));
+        let rel = (&x_n.x - &x_f.x).norm() / x_n.x.norm();
+        assert!(rel < 1e-10, "n = {n}: X differs by {rel:e}");
+        assert_eq!(x_n.doubling_steps, x_f.doubling_steps, "n = {n}");
+        assert!(
+            x_f.relative_residual < 1e-12,
+            "n = {n}: {}",
+            x_f.relative_residual
+        );
+        // Auto takes faer from FAER_FROM_N: its answer is one of the two.
+        let auto = dare(&a, &b, &q, &r, Some(&s)).unwrap();
+        let want = if n >= FAER_FROM_N { &x_f.x } else { &x_n.x };
+        assert!((&auto - want).norm() <= 1e-14 * want.norm(), "n = {n}");
+    }
+}
