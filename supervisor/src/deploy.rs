@@ -445,21 +445,26 @@ mod tests {
     #[test]
     fn the_spin_window_reaches_the_command_line_only_where_it_is_set() {
         let d = Deployment::embedded().unwrap();
-        let a = d.spec("actuator-proc").placement_args();
+        assert_eq!(
+            d.spec("actuator-proc").placement_args(),
+            ["--priority", "82", "--cpu", "1"],
+            "off by default"
+        );
+        let on = Deployment::from_toml_str(
+            "[process.actuator-proc]\ncpu = 0\nspin_us = 300.0\nspin_lead_us = 50.0\n",
+            "test",
+        )
+        .unwrap();
+        let a = on.spec("actuator-proc").placement_args();
         assert!(a.windows(2).any(|w| w[0] == "--spin-us" && w[1] == "300"));
         assert!(a
             .windows(2)
             .any(|w| w[0] == "--spin-lead-us" && w[1] == "50"));
-        assert!(!d
+        assert!(a.windows(2).any(|w| w[0] == "--cpu" && w[1] == "0"));
+        assert!(!on
             .spec("estimator-proc")
             .placement_args()
             .contains(&"--spin-us".to_string()));
-        let off =
-            Deployment::from_toml_str("[process.actuator-proc]\nspin_us = 0.0\n", "test").unwrap();
-        assert_eq!(
-            off.spec("actuator-proc").placement_args(),
-            ["--priority", "82", "--cpu", "0"]
-        );
     }
 
     #[test]
