@@ -8,13 +8,8 @@ use flexdamp_sim::experiment::{
 use serde_json::json;
 use std::path::Path;
 
-pub fn experiment(
-    config: Option<&Path>,
-    as_json: bool,
-    plots: Option<&Path>,
-    seed: u64,
-) -> Result<()> {
-    let cfg = RigConfig::load_or_default(config)?;
+/// The runs' progress bar (hidden under `--json`).
+fn runs_bar(as_json: bool, prefix: &'static str) -> Result<indicatif::ProgressBar> {
     let bar = if as_json {
         indicatif::ProgressBar::hidden()
     } else {
@@ -25,7 +20,18 @@ pub fn experiment(
             .map_err(|e| anyhow!("{e}"))?
             .progress_chars("=> "),
     );
-    bar.set_prefix("experiment");
+    bar.set_prefix(prefix);
+    Ok(bar)
+}
+
+pub fn experiment(
+    config: Option<&Path>,
+    as_json: bool,
+    plots: Option<&Path>,
+    seed: u64,
+) -> Result<()> {
+    let cfg = RigConfig::load_or_default(config)?;
+    let bar = runs_bar(as_json, "experiment")?;
     let started = std::time::Instant::now();
     let report = run_grid(&cfg, seed, |done, total| {
         bar.set_length(total as u64);
@@ -241,17 +247,7 @@ pub fn sweep(
     masses: &[f64],
 ) -> Result<()> {
     let cfg = RigConfig::load_or_default(config)?;
-    let bar = if as_json {
-        indicatif::ProgressBar::hidden()
-    } else {
-        indicatif::ProgressBar::new(0)
-    };
-    bar.set_style(
-        indicatif::ProgressStyle::with_template("{prefix} [{bar:30}] {pos}/{len} runs")
-            .map_err(|e| anyhow!("{e}"))?
-            .progress_chars("=> "),
-    );
-    bar.set_prefix("mass sweep");
+    let bar = runs_bar(as_json, "mass sweep")?;
     let started = std::time::Instant::now();
     let sweep = flexdamp_sim::experiment::sweep_mass(&cfg, masses, seed, |done, total| {
         bar.set_length(total as u64);

@@ -57,6 +57,24 @@ pub(crate) fn matrix(
     finite(name, m)
 }
 
+/// The shapes and finiteness of a state-space quadruple (A n × n, B n × m, C p × n,
+/// D p × m); returns (n, m, p).
+pub(crate) fn state_space(
+    a: &DMatrix<f64>,
+    b: &DMatrix<f64>,
+    c: &DMatrix<f64>,
+    d: &DMatrix<f64>,
+) -> Result<(usize, usize, usize), DesignError> {
+    let n = square("A", a)?;
+    matrix("A", a, (n, n))?;
+    let m = b.ncols();
+    matrix("B", b, (n, m))?;
+    let p = c.nrows();
+    matrix("C", c, (p, n))?;
+    matrix("D", d, (p, m))?;
+    Ok((n, m, p))
+}
+
 /// Symmetry with a tolerance scaled by the matrix's norm (not bare machine epsilon), then the
 /// symmetric part, so that rounding in the caller's arithmetic is forgiven but a real asymmetry
 /// is not.

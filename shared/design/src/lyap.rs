@@ -94,13 +94,7 @@ pub fn h2_norm(
     c: &DMatrix<f64>,
     d: &DMatrix<f64>,
 ) -> Result<f64, DesignError> {
-    let n = check::square("A", a)?;
-    check::matrix("A", a, (n, n))?;
-    let m = b.ncols();
-    check::matrix("B", b, (n, m))?;
-    let p = c.nrows();
-    check::matrix("C", c, (p, n))?;
-    check::matrix("D", d, (p, m))?;
+    check::state_space(a, b, c, d)?;
     let rho = check::spectral_radius(a)?;
     if rho >= 1.0 {
         return Err(DesignError::Unstable {
