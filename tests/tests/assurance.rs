@@ -123,10 +123,18 @@ fn a_wrong_model_swapped_in_and_struck_is_rolled_back_and_the_tip_damped_again()
             .count();
         assert_eq!(late_bad, 0, "the rolled-back instance still drove the DAC");
         let period_ns = (1e9 / dep.cfg.model.sample_rate_hz) as u64;
-        let (from, to) = (t_strike + 4_000_000_000, t_strike + 6_000_000_000);
-        if !stalled_between(&rec, t_strike, to, period_ns) {
+        // The window counts from the rollback, not the strike: detection takes 3–4.5 s on a
+        // wrong model (the monitors wait for growth to be proven), and what this test claims
+        // is that the good controller damps the tip once it is back in control.
+        let (from, to) = (t_back + 2_000_000_000, t_back + 4_000_000_000);
+        if !stalled_between(&rec, t_back, to, period_ns) {
             let tip = tip_max(&rec, from, to);
-            assert!(tip < 5e-3, "tip {:.1} mm 4–6 s after the strike", tip * 1e3);
+            assert!(
+                tip < 5e-3,
+                "tip {:.1} mm 2–4 s after the rollback ({:.2} s after the strike)",
+                tip * 1e3,
+                (t_back - t_strike) as f64 * 1e-9
+            );
         }
     }
 }
