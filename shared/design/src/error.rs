@@ -59,6 +59,10 @@ pub enum DesignError {
         "the system is not stable (spectral radius {spectral_radius}); its H2 norm is infinite"
     )]
     Unstable { spectral_radius: f64 },
+    /// No stabilizing controller achieves ‖T_zw‖∞ < γ (an H∞ synthesis at a γ below the
+    /// optimum): the Riccati conditions fail at this γ.
+    #[error("no stabilizing controller achieves ‖T_zw‖∞ < γ = {gamma}: {condition}")]
+    Infeasible { gamma: f64, condition: &'static str },
     /// An eigenvalue or Schur iteration did not converge.
     #[error("the {what} did not converge")]
     NoConvergence { what: &'static str },

@@ -1,5 +1,5 @@
 //! Design numerics: discretization, Riccati and Stein equations, LQR, Kalman and H2 designs,
-//! the H∞ norm.
+//! the H∞ norm and H∞ synthesis.
 //!
 //! `nalgebra::DMatrix<f64>` at the boundary, names and sign conventions as in MATLAB and
 //! python-control (`c2d_zoh`, `dare`, `dlqr`, `dlqry`, `dlyap`, `h2_norm`, `hinf_norm`). Design-time code:
@@ -18,6 +18,7 @@ mod error;
 mod estimator;
 mod h2;
 mod hinf;
+mod hinfsyn;
 mod lyap;
 mod riccati;
 
@@ -32,6 +33,9 @@ pub use h2::{
     GeneralizedPlant, H2Design,
 };
 pub use hinf::hinf_norm;
+pub use hinfsyn::{
+    closed_loop_general, hinfsyn, hinfsyn_gamma, HinfDesign, HinfObserver, HINFSYN_TOLERANCE,
+};
 pub use lyap::{dlyap, h2_norm};
 pub use riccati::{
     dare, dare_solve, dare_solve_with, dare_with, dlqr, dlqry, DareSolution, Kernels, FAER_FROM_N,

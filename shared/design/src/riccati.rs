@@ -274,6 +274,156 @@ fn dare_core(
     })
 }
 
+/// The stabilizing solution of the same DARE for a symmetric **indefinite** but invertible R
+/// (the H∞ Riccati equations, whose R carries −γ² blocks), with K = (BᵀXB + R)⁻¹(BᵀXA + Sᵀ).
+/// R⁻¹ comes from an LU factor, and G = B R⁻¹ Bᵀ is then indefinite. The doubling of
+/// [`dare_solve`] is not used: its iterates are the finite-horizon game's Riccati recursion,
+/// which can pass through a conjugate point (I + GH singular) at some horizon 2ᵏ even when
+/// the infinite-horizon stabilizing solution exists; it did so on half of the SLICOT cases.
+/// The stable deflating subspace of the symplectic pencil comes instead from the matrix sign
+/// function of its Cayley transform ([`sign_function_dare`]), then the same Newton polish.
+/// Internal: the caller has checked shapes and finiteness.
+pub(crate) fn dare_indefinite(
+    a: &DMatrix<f64>,
+    b: &DMatrix<f64>,
+    q: &DMatrix<f64>,
+    r: &DMatrix<f64>,
+    s: &DMatrix<f64>,
+) -> Result<(DMatrix<f64>, DMatrix<f64>), DesignError> {
+    let n = a.nrows();
+    let m = b.ncols();
+    let q = check::symmetrize(q);
+    let r = check::symmetrize(r);
+    // Scale by |R_ii|^{-1/2} where it is not zero: the same conditioning reason as dare_solve.
+    let dscale = nalgebra::DVector::<f64>::from_fn(m, |i, _| {
+        let rii = r[(i, i)].abs();
+        if rii > 0.0 {
+            1.0 / rii.sqrt()
+        } else {
+            1.0
+        }
+    });
+    let bs = scale_columns(b, &dscale);
+    let ss = scale_columns(s, &dscale);
+    let rs = DMatrix::from_fn(m, m, |i, j| r[(i, j)] * dscale[i] * dscale[j]);
+    let singular = DesignError::SingularR {
+        name: "R",
+        rcond: 0.0,
+    };
+    let lu = rs.clone().lu();
+    let rinv_bt = lu.solve(&bs.transpose()).ok_or(singular.clone())?;
+    let rinv_st = lu.solve(&ss.transpose()).ok_or(singular)?;
+    let a_hat = a - &bs * &rinv_st;
+    let g0 = check::symmetrize(&(&bs * &rinv_bt));
+    let q_hat = check::symmetrize(&(&q - &ss * &rinv_st));
+    let mut x =
+        sign_function_dare(&a_hat, &g0, &q_hat).ok_or(DesignError::NoStabilizingSolution {
+            reason:
+                "the sign iteration failed: the pencil has eigenvalues on or near the unit circle",
+            spectral_radius: f64::NAN,
+        })?;
+    let mut eval = Evaluation::new(a, &bs, &q, &rs, &ss, &x)?;
+    for _ in 0..3 {
+        if !(eval.relative_residual > 1e-15 * (n as f64)) {
+            break;
+        }
+        let ac = a - &bs * &eval.k;
+        let Ok(e) = super::dlyap(&ac.transpose(), &eval.residual) else {
+            break;
+        };
+        let candidate = check::symmetrize(&(&x + e));
+        match Evaluation::new(a, &bs, &q, &rs, &ss, &candidate) {
+            Ok(next) if next.relative_residual < eval.relative_residual => {
+                x = candidate;
+                eval = next;
+            }
+            _ => break,
+        }
+    }
+    let rho = check::spectral_radius(&(a - &bs * &eval.k))?;
+    if !(rho < 1.0 - UNIT_CIRCLE_MARGIN) {
+        return Err(DesignError::NoStabilizingSolution {
+            reason: "the closed loop A − BK has eigenvalues on or too near the unit circle",
+            spectral_radius: rho,
+        });
+    }
+    if !(eval.relative_residual < 1e-8) {
+        return Err(DesignError::NoStabilizingSolution {
+            reason: "the Riccati residual could not be brought below 1e-8",
+            spectral_radius: rho,
+        });
+    }
+    let k = DMatrix::from_fn(m, n, |i, j| eval.k[(i, j)] * dscale[i]);
+    Ok((x, k))
+}
+
+/// The stabilizing solution of X = Ĥ + ÂᵀX(I + GX)⁻¹Â from the symplectic pencil
+/// L − λM, L = [Â 0; −Ĥ I], M = [I G; 0 Âᵀ], whose stable deflating subspace is the range of
+/// [I; X]. The Cayley map s = (λ − 1)/(λ + 1) sends |λ| < 1 to Re s < 0, so with
+/// 𝓗 = (L + M)⁻¹(L − M) the subspace is the kernel of sign(𝓗) + I (Roberts 1971, Gardiner &
+/// Laub 1986). sign(𝓗) comes from Newton's iteration Z ← (Z/c + cZ⁻¹)/2 with determinant
+/// scaling c = |det Z|^{1/2n}, and X from the least-squares solution of
+/// [W₁₂; W₂₂] X = −[W₁₁; W₂₁], W = sign(𝓗) + I. `None` if a matrix on the way is singular or
+/// the iteration does not converge (eigenvalues on or too near the unit circle).
+fn sign_function_dare(
+    a: &DMatrix<f64>,
+    g: &DMatrix<f64>,
+    h: &DMatrix<f64>,
+) -> Option<DMatrix<f64>> {
+    let n = a.nrows();
+    let mut l = DMatrix::<f64>::zeros(2 * n, 2 * n);
+    l.view_mut((0, 0), (n, n)).copy_from(a);
+    l.view_mut((n, 0), (n, n)).copy_from(&-h);
+    l.view_mut((n, n), (n, n)).fill_with_identity();
+    let mut m = DMatrix::<f64>::zeros(2 * n, 2 * n);
+    m.view_mut((0, 0), (n, n)).fill_with_identity();
+    m.view_mut((0, n), (n, n)).copy_from(g);
+    m.view_mut((n, n), (n, n)).copy_from(&a.transpose());
+    let mut z = (&l + &m).lu().solve(&(&l - &m))?;
+    let mut scaling = true;
+    let mut converged = false;
+    for _ in 0..100 {
+        let lu = z.clone().lu();
+        let zinv = lu.try_inverse()?;
+        let c = if scaling {
+            let u = z.clone().lu().u();
+            let ln_det: f64 = (0..2 * n).map(|i| u[(i, i)].abs().ln()).sum();
+            let c = (ln_det / (2 * n) as f64).exp();
+            if c.is_finite() && c > 0.0 {
+                c
+            } else {
+                1.0
+            }
+        } else {
+            1.0
+        };
+        let next = (&z / c + &zinv * c) * 0.5;
+        if !next.iter().all(|v| v.is_finite()) {
+            return None;
+        }
+        let change = (&next - &z).norm() / next.norm().max(f64::MIN_POSITIVE);
+        z = next;
+        if change < 1e-2 {
+            scaling = false; // near convergence the scaling would slow the quadratic phase
+        }
+        if change < 1e-13 {
+            converged = true;
+            break;
+        }
+    }
+    if !converged {
+        return None;
+    }
+    let w = z + DMatrix::<f64>::identity(2 * n, 2 * n);
+    let mut lhs = DMatrix::<f64>::zeros(2 * n, n);
+    lhs.copy_from(&w.view((0, n), (2 * n, n)));
+    let rhs = -w.view((0, 0), (2 * n, n)).into_owned();
+    let x = lhs.svd(true, true).solve(&rhs, 1e-14).ok()?;
+    x.iter()
+        .all(|v| v.is_finite())
+        .then(|| check::symmetrize(&x))
+}
+
 /// An upper bound on ρ(M) from ρ(M) ≤ ‖M^(2^j)‖^(1/2^j), by normalized squarings until the
 /// bound certifies ρ < 1 − margin (at most 12, i.e. 4096 steps of the recursion): a few matrix
 /// products instead of a Schur decomposition. Rigorous (any norm bounds the spectral radius);
@@ -329,6 +479,7 @@ fn sda(
         if !(h_next.iter().all(|v| v.is_finite()) && a_next.iter().all(|v| v.is_finite())) {
             return None;
         }
+
         let change = (&h_next - &hk).norm();
         let size = h_next.norm();
         hk = h_next;
