@@ -34,7 +34,7 @@ struct Args {
     /// This instance's id (actuator-proc applies only the active instance's commands).
     #[arg(long, default_value_t = 1)]
     instance: u64,
-    /// `pd` (no damping controller) or a preset: lqr-paper, h2-paper, lqr-tuned, h2-tuned.
+    /// `pd` (no damping controller) or a preset: lqr-paper, h2-paper, lqr-tuned, h2-tuned, hinf-robust.
     #[arg(long, default_value = "h2-tuned")]
     controller: String,
     /// A design file written by `rig design --out FILE` (overrides --controller).

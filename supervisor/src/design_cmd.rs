@@ -57,6 +57,14 @@ pub fn design(path: Option<&Path>, as_json: bool) -> Result<()> {
         .into_iter()
         .map(|d| d.report(&set.plant).map(|r| (d, r)))
         .collect::<Result<_, _>>()?;
+    let (_, hinf) = flexdamp_sim::experiment::hinf_robust(&cfg)?;
+    let hc = &cfg.tuned.hinf;
+    // Small gain: stable for |δ| < 1/‖T_ΔΔ‖∞, i.e. masses m₀ ± m_Δ/‖T_ΔΔ‖∞.
+    let reach_g = hc.mass_radius_g / hinf.uncertainty_gain;
+    let guaranteed_g = [
+        (hc.mass_center_g - reach_g).max(0.0),
+        hc.mass_center_g + reach_g,
+    ];
     let m = &set.model;
     if as_json {
         let per: serde_json::Map<String, serde_json::Value> = designs
@@ -92,6 +100,13 @@ pub fn design(path: Option<&Path>, as_json: bool) -> Result<()> {
             "designs": per,
             "lqr": per.get("lqr"),
             "h2": per.get("h2"),
+            "hinf_robust": {
+                "gamma_opt": hinf.gamma_opt,
+                "gamma": hinf.gamma,
+                "closed_loop_hinf_norm": hinf.closed_loop_norm,
+                "uncertainty_gain": hinf.uncertainty_gain,
+                "guaranteed_added_mass_g": guaranteed_g,
+            },
         });
         println!("{}", serde_json::to_string_pretty(&out)?);
         return Ok(());
@@ -152,6 +167,18 @@ pub fn design(path: Option<&Path>, as_json: bool) -> Result<()> {
             r.h2_norm
         );
     }
+    println!(
+        "\nH∞ robust preset (hinf-robust: tuned model, {} ± {} g at {:.2} L as the uncertainty)",
+        hc.mass_center_g, hc.mass_radius_g, cfg.truth.added_mass_position
+    );
+    println!(
+        "  optimal γ {:.6e}; designed at γ {:.6e} ({}×); closed-loop ‖T_zw‖∞ {:.6e}",
+        hinf.gamma_opt, hinf.gamma, hc.gamma_backoff, hinf.closed_loop_norm
+    );
+    println!(
+        "  uncertainty loop ‖T_ΔΔ‖∞ = {:.4}: stability guaranteed for added masses {:.0}–{:.0} g",
+        hinf.uncertainty_gain, guaranteed_g[0], guaranteed_g[1]
+    );
     Ok(())
 }
 

@@ -56,7 +56,7 @@ enum Command {
         /// Write one preset's design as a design file (bincode) for `estimator-proc --design`.
         #[arg(long)]
         out: Option<PathBuf>,
-        /// The preset written by --out (lqr-paper, h2-paper, lqr-tuned, h2-tuned).
+        /// The preset written by --out (lqr-paper, h2-paper, lqr-tuned, h2-tuned, hinf-robust).
         #[arg(long, default_value = "h2-tuned")]
         preset: String,
     },
@@ -157,7 +157,7 @@ enum Command {
     /// Swap the damping controller live: a new estimator-proc instance runs in shadow until
     /// ready, then takes over at a sample boundary (bumpless); the old one stops.
     Swap {
-        /// A preset: lqr-paper, h2-paper, lqr-tuned, h2-tuned.
+        /// A preset: lqr-paper, h2-paper, lqr-tuned, h2-tuned, hinf-robust.
         #[arg(long)]
         controller: Option<String>,
         /// A design file written by `rig design --out FILE`.

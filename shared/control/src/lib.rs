@@ -16,9 +16,8 @@
 pub mod pipeline;
 pub mod rig_io;
 
-use flexdamp_design::spectral_radius;
 use flexdamp_model::config::RigConfig;
-use flexdamp_model::synthesis::ControllerDesign;
+use flexdamp_model::synthesis::{ControllerDesign, WorstCase};
 use nalgebra::{DMatrix, DVector};
 use thiserror::Error;
 
@@ -134,9 +133,19 @@ pub struct DampingController {
     d: DVector<f64>,
     l: DMatrix<f64>,
     k: DVector<f64>,
+    /// The H∞ central controller's worst-case terms (all zero for LQR and H2 designs).
+    k_nu: DVector<f64>,
+    w: DMatrix<f64>,
+    v: DMatrix<f64>,
+    e: DMatrix<f64>,
     xhat: DVector<f64>,
     pred: DVector<f64>,
+    /// B₁ times the disturbance expected over the next period (zero for LQR and H2).
+    dhat: DVector<f64>,
+    /// The measurement residual y − C x̄ − D u, reported to the monitors.
     innov: DVector<f64>,
+    /// The filter's innovation ν = innov − E x̄, which drives the estimate and the command.
+    nu: DVector<f64>,
     velocity_index: usize,
 }
 
@@ -171,11 +180,31 @@ impl DampingController {
                 return Err(ControllerError::NonFinite { name, what });
             }
         }
-        let feedback = &m.ad - &m.bd * &design.k;
-        let estimator = &m.ad - &design.l * &m.c * &m.ad;
-        let rho = spectral_radius(&feedback)
-            .unwrap_or(f64::INFINITY)
-            .max(spectral_radius(&estimator).unwrap_or(f64::INFINITY));
+        let wc = design
+            .worst_case
+            .clone()
+            .unwrap_or_else(|| WorstCase::none(nx));
+        let terms: [(&'static str, &DMatrix<f64>, (usize, usize)); 4] = [
+            ("K_nu", &wc.k_nu, (1, 2)),
+            ("W", &wc.w, (nx, nx)),
+            ("V", &wc.v, (nx, 2)),
+            ("E", &wc.e, (2, nx)),
+        ];
+        for (what, mat, expected) in terms {
+            if mat.shape() != expected {
+                return Err(ControllerError::Dimension {
+                    name,
+                    what,
+                    expected,
+                    found: mat.shape(),
+                });
+            }
+            if !mat.iter().all(|v| v.is_finite()) {
+                return Err(ControllerError::NonFinite { name, what });
+            }
+        }
+        // The loop on its own model: A − BK and A − LCA for the paper's observer.
+        let rho = design.spectral_radius_on(m).unwrap_or(f64::INFINITY);
         if !(rho < 1.0) {
             return Err(ControllerError::Unstable { name, rho });
         }
@@ -186,9 +215,15 @@ impl DampingController {
             d: m.d.column(0).into_owned(),
             l: design.l.clone(),
             k: design.k.row(0).transpose(),
+            k_nu: wc.k_nu.row(0).transpose(),
+            w: wc.w,
+            v: wc.v,
+            e: wc.e,
             xhat: DVector::zeros(nx),
             pred: DVector::zeros(nx),
+            dhat: DVector::zeros(nx),
             innov: DVector::zeros(2),
+            nu: DVector::zeros(2),
             velocity_index: nx / 2,
         })
     }
@@ -196,47 +231,61 @@ impl DampingController {
     /// Sets the estimate (e.g. all zeros at rest). Real-time: yes.
     pub fn reset(&mut self) {
         self.xhat.fill(0.0);
+        self.dhat.fill(0.0);
+        self.nu.fill(0.0);
     }
 
     /// Starts the angle estimate at a measured offset from the setpoint (the other states at
     /// rest), so a controller that starts with the joint away from its setpoint — a restarted
     /// estimator, say — does not begin by estimating a phantom motion. Real-time: yes.
     pub fn start_at_angle(&mut self, angle_from_setpoint_rad: f64) {
-        self.xhat.fill(0.0);
+        self.reset();
         self.xhat[0] = angle_from_setpoint_rad;
     }
 
     /// Shifts the angle coordinate when the setpoint moves by `delta_rad` (θ is a pure
-    /// integrator in the model, so the shift is exact). Real-time: yes.
+    /// integrator in the model, so the shift is exact; d̂ = W x̂ + V ν shifts with x̂).
+    /// Real-time: yes.
     pub fn shift_setpoint(&mut self, delta_rad: f64) {
         self.xhat[0] -= delta_rad;
+        self.dhat.axpy(-delta_rad, &self.w.column(0), 1.0);
     }
 
     /// Eq (6): x̂ ← A x̂ + B u + L (y − C (A x̂ + B u) − D u), with `u_applied` the voltage that
-    /// acted over the last period and `y` = [θ − θ_setpoint, τ] sampled at its end.
+    /// acted over the last period and `y` = [θ − θ_setpoint, τ] sampled at its end. An H∞
+    /// design adds its worst-case terms ([`flexdamp_model::synthesis::WorstCase`]).
     /// Real-time: yes.
     pub fn update(&mut self, y: [f64; 2], u_applied: f64) {
-        self.pred.gemv(1.0, &self.a, &self.xhat, 0.0);
+        self.pred.copy_from(&self.dhat);
+        self.pred.gemv(1.0, &self.a, &self.xhat, 1.0);
         self.pred.axpy(u_applied, &self.b, 1.0);
         self.innov[0] = y[0];
         self.innov[1] = y[1];
         self.innov.gemv(-1.0, &self.c, &self.pred, 1.0);
         self.innov.axpy(-u_applied, &self.d, 1.0);
+        self.nu.copy_from(&self.innov);
+        self.nu.gemv(-1.0, &self.e, &self.pred, 1.0);
         self.xhat.copy_from(&self.pred);
-        self.xhat.gemv(1.0, &self.l, &self.innov, 1.0);
+        self.xhat.gemv(1.0, &self.l, &self.nu, 1.0);
+        self.dhat.gemv(1.0, &self.w, &self.xhat, 0.0);
+        self.dhat.gemv(1.0, &self.v, &self.nu, 1.0);
     }
 
-    /// Time update only, x̂ ← A x̂ + B u: for a period whose sample never came (the loop missed
-    /// a deadline), so the model keeps step with the plant. Real-time: yes.
+    /// Time update only, x̂ ← A x̂ + B u (+ d̂): for a period whose sample never came (the loop
+    /// missed a deadline), so the model keeps step with the plant. Real-time: yes.
     pub fn predict(&mut self, u_applied: f64) {
-        self.pred.gemv(1.0, &self.a, &self.xhat, 0.0);
+        self.pred.copy_from(&self.dhat);
+        self.pred.gemv(1.0, &self.a, &self.xhat, 1.0);
         self.pred.axpy(u_applied, &self.b, 1.0);
         self.xhat.copy_from(&self.pred);
+        self.nu.fill(0.0);
+        self.dhat.gemv(1.0, &self.w, &self.xhat, 0.0);
     }
 
-    /// u = −K x̂ (before friction compensation and saturation). Real-time: yes.
+    /// u = −K x̂ + K_ν ν (before friction compensation and saturation; K_ν = 0 but for H∞).
+    /// Real-time: yes.
     pub fn command(&self) -> f64 {
-        -self.k.dot(&self.xhat)
+        -self.k.dot(&self.xhat) + self.k_nu.dot(&self.nu)
     }
 
     /// The estimated joint speed θ̇̂ (rad/s), for friction compensation. Real-time: yes.
@@ -254,6 +303,7 @@ impl DampingController {
     /// the instance is restarted. Real-time: yes.
     pub fn corrupt_estimate(&mut self) {
         self.xhat.fill(f64::NAN);
+        self.dhat.fill(f64::NAN);
     }
 
     /// The estimate x̂. Real-time: yes.

@@ -263,6 +263,46 @@ pub struct TunedConfig {
     pub tip_mass_kg: f64,
     pub lqr: LqrConfig,
     pub h2: H2Config,
+    /// The robust preset `hinf-robust` (absent in a configuration file: the defaults).
+    #[serde(default)]
+    pub hinf: HinfConfig,
+}
+
+/// The robust preset `hinf-robust`: H∞ synthesis on the tuned design model with the added
+/// mass as an uncertainty (docs/model.md §11).
+///
+/// The added mass m at `truth.added_mass_position` ξ adds m c cᵀ to the mass matrix, with
+/// c = [ξL, φ₁(ξ), …, φₙ(ξ)], and m ξL cᵀ to the torque row. Writing m = m₀ + δ·m_Δ with
+/// |δ| ≤ 1 pulls δ out as a feedback w_Δ = −δ z_Δ around the nominal model (m₀ the centre):
+/// a force c·w_Δ on the modes, z_Δ = m_Δ cᵀẍ. ‖T_{z_Δ w_Δ}‖∞ < 1 then guarantees stability
+/// for every mass in the range (small gain; conservative for a real, constant δ).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct HinfConfig {
+    /// The centre m₀ of the added-mass range (g).
+    pub mass_center_g: f64,
+    /// Its half-width m_Δ (g): the design holds for m₀ ± m_Δ.
+    pub mass_radius_g: f64,
+    /// Weight on z_Δ: above 1 asks for margin beyond the range.
+    pub uncertainty_weight: f64,
+    /// Scale of the performance outputs (the tuned H2 criterion, `tuned.h2`) against the
+    /// uncertainty channel.
+    pub performance_weight: f64,
+    /// The level designed for, as a multiple of the optimal γ: the central controller at the
+    /// optimum itself has unbounded gains.
+    pub gamma_backoff: f64,
+}
+
+impl Default for HinfConfig {
+    fn default() -> Self {
+        HinfConfig {
+            mass_center_g: 50.0,
+            mass_radius_g: 50.0,
+            uncertainty_weight: 1.0,
+            performance_weight: 1e-3,
+            gamma_backoff: 1.1,
+        }
+    }
 }
 
 /// How the processes of one deployment find each other and run (issue 4).
@@ -436,6 +476,7 @@ impl RigConfig {
                     input_disturbance: 1.0,
                 },
                 h2: H2Config::paper(),
+                hinf: HinfConfig::default(),
             },
             deployment: DeploymentConfig {
                 prefix: "rig_".into(),
@@ -789,6 +830,41 @@ impl RigConfig {
         non_negative("tuned.tip_mass_kg", tu.tip_mass_kg, "a finite mass ≥ 0 kg")?;
         validate_lqr("tuned.lqr", &tu.lqr)?;
         validate_h2("tuned.h2", &tu.h2)?;
+        let hi = &tu.hinf;
+        non_negative(
+            "tuned.hinf.mass_center_g",
+            hi.mass_center_g,
+            "a finite mass ≥ 0 g",
+        )?;
+        positive(
+            "tuned.hinf.mass_radius_g",
+            hi.mass_radius_g,
+            "a finite half-width > 0 g",
+        )?;
+        if !(hi.mass_radius_g <= hi.mass_center_g) {
+            return Err(invalid(
+                "tuned.hinf.mass_radius_g",
+                hi.mass_radius_g,
+                "at most tuned.hinf.mass_center_g (no negative mass in the range)",
+            ));
+        }
+        positive(
+            "tuned.hinf.uncertainty_weight",
+            hi.uncertainty_weight,
+            "a finite weight > 0",
+        )?;
+        positive(
+            "tuned.hinf.performance_weight",
+            hi.performance_weight,
+            "a finite weight > 0",
+        )?;
+        if !(hi.gamma_backoff >= 1.01 && hi.gamma_backoff.is_finite()) {
+            return Err(invalid(
+                "tuned.hinf.gamma_backoff",
+                hi.gamma_backoff,
+                "a finite multiple of the optimal γ ≥ 1.01",
+            ));
+        }
         let d = &self.deployment;
         if d.prefix.is_empty()
             || d.prefix.len() > 64

@@ -190,3 +190,51 @@ fn a_design_closed_around_another_rig_model() {
         eprintln!("h2 for first mode ×{factor}: ρ on the rig's model {rho:.5}");
     }
 }
+
+#[test]
+fn the_robust_preset_holds_its_level_and_is_stable_over_its_mass_range() {
+    use flexdamp_model::physical::{PhysicalModel, PointMass};
+    use flexdamp_model::synthesis::{hinf_design, DesignKind, DiscreteModel};
+    let mut cfg = RigConfig::paper();
+    cfg.model.modes = cfg.tuned.modes;
+    cfg.h2 = cfg.tuned.h2.clone();
+    let (d, r) = hinf_design(&cfg).unwrap();
+    eprintln!(
+        "hinf-robust: γ_opt {:.5}, designed at γ {:.5}, ‖T_zw‖∞ {:.5}, ‖T_ΔΔ‖∞ {:.4}",
+        r.gamma_opt, r.gamma, r.closed_loop_norm, r.uncertainty_gain
+    );
+    assert_eq!(d.kind, DesignKind::Hinf);
+    assert!(d.worst_case.is_some());
+    let backoff = cfg.tuned.hinf.gamma_backoff;
+    assert!((r.gamma / (r.gamma_opt * backoff) - 1.0).abs() < 1e-12);
+    assert!(r.closed_loop_norm < r.gamma);
+    // On the nominal model and on every added mass of the range (0–100 g, ξ as the truth's),
+    // the controller running its own model keeps the loop stable.
+    let own = d.spectral_radius_on(&d.model).unwrap();
+    assert!(own < 1.0, "own model ρ = {own}");
+    let ts = 1.0 / cfg.model.sample_rate_hz;
+    for g in (0..=100).step_by(10) {
+        let m = PhysicalModel::with_masses(
+            &cfg,
+            cfg.model.modes,
+            &[
+                PointMass {
+                    mass_kg: cfg.truth.accelerometer_mass_kg,
+                    position: 1.0,
+                },
+                PointMass {
+                    mass_kg: g as f64 * 1e-3,
+                    position: cfg.truth.added_mass_position,
+                },
+            ],
+        )
+        .unwrap();
+        let dm = DiscreteModel::from_continuous(&m.state_space(), ts).unwrap();
+        let rho = d.spectral_radius_on(&dm).unwrap();
+        assert!(rho < 1.0, "{g} g: ρ = {rho}");
+    }
+    // The report closes the same loop on the H2 criterion: finite, stable.
+    let set = DesignSet::new(&cfg).unwrap();
+    let rep = d.report(&set.plant).unwrap();
+    assert!(rep.closed_loop_spectral_radius < 1.0 && rep.h2_norm.is_finite());
+}

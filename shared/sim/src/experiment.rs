@@ -9,21 +9,31 @@ use flexdamp_control::pipeline::{ActuatorStage, EstimatorStage, Loop, SensorStag
 use flexdamp_control::rig_io::IoScaling;
 use flexdamp_model::config::RigConfig;
 use flexdamp_model::synthesis::{
-    h2_design, lqr_design, ControllerDesign, DesignSet, DesignSetError, DiscreteModel,
+    h2_design, hinf_design, lqr_design, ControllerDesign, DesignSet, DesignSetError, DiscreteModel,
+    HinfReport,
 };
 use flexdamp_msg::RigMode;
 use serde::Serialize;
 
 /// The damping presets, in the order the experiment reports them.
-pub const PRESETS: [&str; 4] = ["lqr-paper", "h2-paper", "lqr-tuned", "h2-tuned"];
+pub const PRESETS: [&str; 5] = [
+    "lqr-paper",
+    "h2-paper",
+    "lqr-tuned",
+    "h2-tuned",
+    "hinf-robust",
+];
 
 /// The design of a preset: the paper's weights on the nominal one-mode model (`*-paper`, from
-/// `[model]`, `[lqr]`, `[h2]`), or the tuned weights on the tuned design model (`[tuned]`).
+/// `[model]`, `[lqr]`, `[h2]`), the tuned weights on the tuned design model (`[tuned]`), or
+/// the robust H∞ design on the tuned modes and weights with the added mass as an uncertainty
+/// (`hinf-robust`, `[tuned.hinf]`).
 pub fn preset_design(cfg: &RigConfig, name: &str) -> Result<ControllerDesign, DesignSetError> {
     let stage = |stage| move |source| DesignSetError::Design { stage, source };
     let mut d = match name {
         "lqr-paper" => DesignSet::new(cfg)?.lqr,
         "h2-paper" => DesignSet::new(cfg)?.h2,
+        "hinf-robust" => hinf_robust(cfg)?.0,
         "lqr-tuned" | "h2-tuned" => {
             let mut c = cfg.clone();
             c.model.modes = cfg.tuned.modes;
@@ -52,6 +62,17 @@ pub fn preset_design(cfg: &RigConfig, name: &str) -> Result<ControllerDesign, De
     };
     d.name = name.to_string();
     Ok(d)
+}
+
+/// The `hinf-robust` preset and its synthesis figures: [`hinf_design`] on the tuned design
+/// model's modes and H2 criterion (`tuned.modes`, `tuned.h2`) with `[tuned.hinf]`.
+pub fn hinf_robust(cfg: &RigConfig) -> Result<(ControllerDesign, HinfReport), DesignSetError> {
+    let mut c = cfg.clone();
+    c.model.modes = cfg.tuned.modes;
+    c.h2 = cfg.tuned.h2.clone();
+    let (mut d, r) = hinf_design(&c)?;
+    d.name = "hinf-robust".into();
+    Ok((d, r))
 }
 
 /// The window at the end of a run over which [`RunResult::residual_tip_m`] is taken (s).

@@ -85,36 +85,40 @@ fn one_loop_iteration_allocates_nothing() {
     let _turn = TURN.lock().unwrap_or_else(|e| e.into_inner());
     ALLOCATIONS.store(0, Ordering::SeqCst);
     let cfg = RigConfig::paper();
-    let design = preset_design(&cfg, "h2-tuned").unwrap();
-    let mut lp = Loop::new(
-        SensorStage::new(&cfg),
-        EstimatorStage::standalone(&cfg, Some(&design), 1).unwrap(),
-        ActuatorStage::standalone(&cfg, 1),
-    );
-    let mut rig = SimRig::new(&cfg, 0.03, 1, PERIOD).unwrap();
-    let mut damping_steps = 0;
-    let strike = SimCommand {
-        kind: sim_command::STRIKE,
-        value: 0.5,
-        ..Default::default()
-    };
-    ARMED.with(|a| a.set(true));
-    for n in 1..2000u64 {
-        let rec = lp.run_sample(&mut rig, n, n * PERIOD, None);
-        damping_steps += usize::from(rec.command.law == flexdamp_msg::ControlLaw::Damping as u32);
-        if n == 1000 {
-            let _ = rig.on_command(&strike);
+    // The paper's observer and the H∞ central controller with its worst-case terms.
+    for preset in ["h2-tuned", "hinf-robust"] {
+        let design = preset_design(&cfg, preset).unwrap();
+        let mut lp = Loop::new(
+            SensorStage::new(&cfg),
+            EstimatorStage::standalone(&cfg, Some(&design), 1).unwrap(),
+            ActuatorStage::standalone(&cfg, 1),
+        );
+        let mut rig = SimRig::new(&cfg, 0.03, 1, PERIOD).unwrap();
+        let mut damping_steps = 0;
+        let strike = SimCommand {
+            kind: sim_command::STRIKE,
+            value: 0.5,
+            ..Default::default()
+        };
+        ARMED.with(|a| a.set(true));
+        for n in 1..2000u64 {
+            let rec = lp.run_sample(&mut rig, n, n * PERIOD, None);
+            damping_steps +=
+                usize::from(rec.command.law == flexdamp_msg::ControlLaw::Damping as u32);
+            if n == 1000 {
+                let _ = rig.on_command(&strike);
+            }
+            // rig-sim's hardware-timed conversion of the next grid instant, ahead of it.
+            let _ = rig.convert_on_grid(n * PERIOD + PERIOD / 2, Some(n));
         }
-        // rig-sim's hardware-timed conversion of the next grid instant, ahead of it.
-        let _ = rig.convert_on_grid(n * PERIOD + PERIOD / 2, Some(n));
+        ARMED.with(|a| a.set(false));
+        assert!(damping_steps > 1000, "{preset}: the damping path ran");
+        assert_eq!(
+            ALLOCATIONS.load(Ordering::SeqCst),
+            0,
+            "{preset}: allocations on the real-time path"
+        );
     }
-    ARMED.with(|a| a.set(false));
-    assert!(damping_steps > 1000, "the damping path ran");
-    assert_eq!(
-        ALLOCATIONS.load(Ordering::SeqCst),
-        0,
-        "allocations on the real-time path"
-    );
     // The counter itself counts: one deliberate allocation while armed.
     ARMED.with(|a| a.set(true));
     let v = std::hint::black_box(vec![1u8; 16]);
