@@ -13,6 +13,11 @@ by 1/s^2 (or the standard deviation by 1/s). "W on degree states" also scales W'
 theta-dot entries; "W and V exchanged" makes the filter trust the model (W = I, V = the first
 two printed entries).
 
+Two readings change the designs but not the rig, so they run as design files (`rig design
+--out`, then `rig experiment --design`) on the consistent truth plant: the torque constant
+taken literally (4.1e-4 N.m/A, as torque and back-EMF constant, in the design model only),
+and the LQR whose cost on y = Cx + Du drops the D u term (`[lqr] cost_feedthrough = false`).
+
 Only the standard library is used. Nothing is written outside a temporary folder.
 """
 import json
@@ -59,6 +64,40 @@ def settling(cfg_text, folder, tag):
     return rows
 
 
+def set_key(text, section, key, value):
+    head, rest = text.split(f"[{section}]\n", 1)
+    body, tail = rest.split("\n[", 1)
+    lines = [f"{key} = {value}" if l.split(" = ")[0] == key else l for l in body.split("\n")]
+    if not any(l.startswith(f"{key} = ") for l in lines):
+        lines.insert(0, f"{key} = {value}")
+    return f"{head}[{section}]\n" + "\n".join(lines) + f"\n[{tail}"
+
+
+def design_readings(base, folder):
+    """Settling of lqr-paper and h2-paper designed under a reading, run on the base truth."""
+    lit = set_key(set_key(base, "motor", "torque_constant_nm_per_a", "0.00041"),
+                  "motor", "back_emf_v_s_per_rad", "0.00041")
+    nod = set_key(base, "lqr", "cost_feedthrough", "false")
+    files = []
+    for tag, text, presets in [("literal-ki", lit, ["lqr-paper", "h2-paper"]),
+                               ("no-d-cost", nod, ["lqr-paper"])]:
+        cfg = os.path.join(folder, f"{tag}.toml")
+        with open(cfg, "w") as f:
+            f.write(text)
+        for p in presets:
+            out = os.path.join(folder, f"{tag}-{p}.bin")
+            subprocess.run([RIG, "design", "--config", cfg, "--out", out, "--preset", p],
+                           capture_output=True, text=True, check=True)
+            files.append(out)
+    cmd = [RIG, "experiment", "--json"] + [a for f in files for a in ("--design", f)]
+    out = subprocess.run(cmd, capture_output=True, text=True, check=True)
+    rows = {}
+    for s in json.loads(out.stdout)["settling"]:
+        cell = s["settling_s"] if s["settled"] else float("inf")
+        rows.setdefault(s["controller"], []).append(cell)
+    return rows
+
+
 def main():
     base = subprocess.run([RIG, "config"], capture_output=True, text=True, check=True).stdout
     readings = []
@@ -77,6 +116,10 @@ def main():
         for i, (name, st, sq, w, v) in enumerate(readings):
             r = settling(config(base, st, sq, w, v), folder, f"r{i}")
             print(f"{name:<44} {fmt(r['lqr-paper']):<25} {fmt(r['h2-paper']):<25}")
+        d = design_readings(base, folder)
+        print(f"{'Ki = 4.1e-4 N.m/A literally (designs only)':<44} "
+              f"{fmt(d['literal-ki-lqr-paper']):<25} {fmt(d['literal-ki-h2-paper']):<25}")
+        print(f"{'LQR cost without the D u term':<44} {fmt(d['no-d-cost-lqr-paper']):<25}")
         r = settling(base, folder, "pd")
         print(f"{'PD alone':<44} {fmt(r['pd']):<25}")
 

@@ -2,6 +2,7 @@
 
 use anyhow::{anyhow, Result};
 use flexdamp_model::config::RigConfig;
+use flexdamp_model::synthesis::ControllerDesign;
 use flexdamp_sim::experiment::{
     paper_table6, paper_table7, run_grid, ExperimentReport, RunResult, PRESETS, RESIDUAL_WINDOW_S,
 };
@@ -24,16 +25,48 @@ fn runs_bar(as_json: bool, prefix: &'static str) -> Result<indicatif::ProgressBa
     Ok(bar)
 }
 
+/// The design files of `rig experiment --design FILE`, each named after its file's stem and
+/// validated as estimator-proc would load it; a name already taken is refused.
+fn load_designs(paths: &[std::path::PathBuf]) -> Result<Vec<ControllerDesign>> {
+    let mut out: Vec<ControllerDesign> = Vec::new();
+    for path in paths {
+        let mut d = ControllerDesign::load(path)?;
+        let name = path
+            .file_stem()
+            .map(|s| s.to_string_lossy().into_owned())
+            .unwrap_or_default();
+        if name.is_empty()
+            || name == "pd"
+            || PRESETS.contains(&name.as_str())
+            || out.iter().any(|o| o.name == name)
+        {
+            return Err(anyhow!(
+                "--design {}: the name {name:?} (the file's stem) is taken; expected a name \
+                 other than pd, the presets ({}) and the other design files",
+                path.display(),
+                PRESETS.join(", ")
+            ));
+        }
+        d.name = name;
+        flexdamp_control::DampingController::new(&d)
+            .map_err(|e| anyhow!("--design {}: {e}", path.display()))?;
+        out.push(d);
+    }
+    Ok(out)
+}
+
 pub fn experiment(
     config: Option<&Path>,
     as_json: bool,
     plots: Option<&Path>,
     seed: u64,
+    design_files: &[std::path::PathBuf],
 ) -> Result<()> {
     let cfg = RigConfig::load_or_default(config)?;
+    let extra = load_designs(design_files)?;
     let bar = runs_bar(as_json, "experiment")?;
     let started = std::time::Instant::now();
-    let report = run_grid(&cfg, seed, |done, total| {
+    let report = run_grid(&cfg, &extra, seed, |done, total| {
         bar.set_length(total as u64);
         bar.set_position(done as u64);
     })
@@ -50,7 +83,7 @@ pub fn experiment(
         );
         return Ok(());
     }
-    print_tables(&cfg, &report);
+    print_tables(&cfg, &report, &extra);
     println!(
         "\n{} runs in {:.2} s (seed {seed})",
         report.settling.len(),
@@ -93,7 +126,7 @@ fn fmt_settling(s: Option<flexdamp_sim::metrics::Settling>) -> String {
     }
 }
 
-fn print_tables(cfg: &RigConfig, r: &ExperimentReport) {
+fn print_tables(cfg: &RigConfig, r: &ExperimentReport, extra: &[ControllerDesign]) {
     let masses = &cfg.experiment.added_masses_g;
     println!("Table 6: first-mode frequency identified from the PD-alone free decay (Hz)");
     row("", masses.iter().map(|m| format!("{m} g")), 14);
@@ -118,7 +151,10 @@ fn print_tables(cfg: &RigConfig, r: &ExperimentReport) {
         print!("{:>22}", format!("{m} g"));
     }
     println!();
-    let names: Vec<&str> = std::iter::once("pd").chain(PRESETS).collect();
+    let names: Vec<&str> = std::iter::once("pd")
+        .chain(PRESETS)
+        .chain(extra.iter().map(|d| d.name.as_str()))
+        .collect();
     for &name in &names {
         print!("  {:<22}", name);
         for m in masses {

@@ -77,6 +77,10 @@ enum Command {
         /// spectral radius; --plots writes sweep_mass.png.
         #[arg(long, value_name = "START:STOP:STEP", value_parser = experiment_cmd::parse_mass_sweep)]
         sweep_mass: Option<MassSweepArg>,
+        /// A design file (`rig design --out FILE`) run beside the presets on the truth plant,
+        /// named after its file's stem; repeatable. Not with --sweep-mass.
+        #[arg(long = "design", value_name = "FILE", conflicts_with = "sweep_mass")]
+        designs: Vec<PathBuf>,
     },
     /// Run the deployment (supervisor in the foreground). With no arguments: the paper's
     /// experiment on the simulated rig — PD move, automatic switch to damping — then the
@@ -330,6 +334,7 @@ fn main() -> ExitCode {
             plots,
             seed,
             sweep_mass: Some(masses),
+            ..
         } => experiment_cmd::sweep(config.as_deref(), json, plots.as_deref(), seed, &masses.0),
         Command::Experiment {
             config,
@@ -337,7 +342,8 @@ fn main() -> ExitCode {
             plots,
             seed,
             sweep_mass: None,
-        } => experiment_cmd::experiment(config.as_deref(), json, plots.as_deref(), seed),
+            designs,
+        } => experiment_cmd::experiment(config.as_deref(), json, plots.as_deref(), seed, &designs),
         Command::Bench { what } => match what {
             BenchCommand::Design {
                 json,

@@ -47,7 +47,8 @@ fn swap_once(attempt: u32, last: bool) -> bool {
     let second = first + 1;
     let out = dep.rig(&["impulse", "--impulse", "0.05", "--config", &cfg]);
     assert!(out.status.success());
-    let out = dep.rig(&["swap", "--controller", "h2-tuned", "--config", &cfg]);
+    // To the H∞ central controller: its worst-case terms run in the real estimator-proc.
+    let out = dep.rig(&["swap", "--controller", "hinf-robust", "--config", &cfg]);
     let stdout = String::from_utf8_lossy(&out.stdout);
     assert!(
         out.status.success(),
@@ -55,12 +56,12 @@ fn swap_once(attempt: u32, last: bool) -> bool {
         String::from_utf8_lossy(&out.stderr)
     );
     assert!(
-        stdout.contains(&format!("switched to instance {second} (h2-tuned)")),
+        stdout.contains(&format!("switched to instance {second} (hinf-robust)")),
         "{stdout}"
     );
     let s = dep.status(&deployment).unwrap();
     assert_eq!(s.active_controller.instance_id, second);
-    assert_eq!(s.active_controller.controller, "h2-tuned");
+    assert_eq!(s.active_controller.controller, "hinf-robust");
     assert_eq!(s.swaps.len(), 1, "swap history: {s:#?}");
     assert!(s.swap.is_none());
     std::thread::sleep(Duration::from_millis(2500));

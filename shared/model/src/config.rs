@@ -119,6 +119,15 @@ pub struct LqrConfig {
     /// Variance (V²) of a disturbance voltage entering with u — friction and unmodelled
     /// torque look like this — added to W as σ² B_d B_dᵀ (paper: 0).
     pub input_disturbance: f64,
+    /// Whether eq (8)'s cost on y = C x + D u keeps the D u term (MATLAB's `dlqry`; default
+    /// true). False weighs y = C x only, a reading of the paper that docs/model.md §7 item 13
+    /// tests (`tools/paper_readings.py`).
+    #[serde(default = "default_true")]
+    pub cost_feedthrough: bool,
+}
+
+fn default_true() -> bool {
+    true
 }
 
 /// The seven H2 weights of Section 4.3 (constant, "all-pass" filters); the plant they build is
@@ -340,6 +349,7 @@ impl LqrConfig {
             process_noise: [1e6, 3e6, 1.5e6, 2e6],
             measurement_noise: [1.0, 1.0],
             input_disturbance: 0.0,
+            cost_feedthrough: true,
         }
     }
 }
@@ -474,6 +484,7 @@ impl RigConfig {
                     process_noise: [1e-8, 1e-6, 1e-4, 1e-4],
                     measurement_noise: [1e-9, 4e-6],
                     input_disturbance: 1.0,
+                    cost_feedthrough: true,
                 },
                 h2: H2Config::paper(),
                 hinf: HinfConfig::default(),

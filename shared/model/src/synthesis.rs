@@ -129,7 +129,12 @@ pub fn lqr_design(cfg: &RigConfig, dm: &DiscreteModel) -> Result<ControllerDesig
     let w = &cfg.lqr;
     let q = DMatrix::from_diagonal(&nalgebra::DVector::from_column_slice(&w.q_output));
     let r = DMatrix::from_element(1, 1, w.r);
-    let k = dlqry(&dm.ad, &dm.bd, &dm.c, &dm.d, &q, &r)?;
+    let d = if w.cost_feedthrough {
+        dm.d.clone()
+    } else {
+        DMatrix::zeros(dm.d.nrows(), dm.d.ncols())
+    };
+    let k = dlqry(&dm.ad, &dm.bd, &dm.c, &d, &q, &r)?;
     let mut wd = DMatrix::zeros(nx, nx);
     for i in 0..nq {
         wd[(i, i)] = if i == 0 {

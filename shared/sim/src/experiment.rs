@@ -248,6 +248,7 @@ pub struct FrequencyResult {
 /// called after each run. Deterministic for a given seed: run i uses seed + i.
 pub fn run_grid(
     cfg: &RigConfig,
+    extra: &[ControllerDesign],
     seed: u64,
     mut progress: impl FnMut(usize, usize),
 ) -> Result<ExperimentReport, Box<dyn std::error::Error + Send + Sync>> {
@@ -255,6 +256,7 @@ pub fn run_grid(
     for p in PRESETS {
         designs.push(preset_design(cfg, p)?);
     }
+    designs.extend(extra.iter().cloned());
     let masses = &cfg.experiment.added_masses_g;
     let total = masses.len() * (1 + designs.len());
     let mut settling = Vec::new();

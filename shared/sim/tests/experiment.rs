@@ -152,9 +152,9 @@ fn h2_tuned_settles_within_30_percent_of_pd() {
 fn same_seed_same_numbers() {
     let mut cfg = RigConfig::paper();
     cfg.experiment.added_masses_g = vec![0.0, 60.0];
-    let a = run_grid(&cfg, 42, |_, _| {}).unwrap();
-    let b = run_grid(&cfg, 42, |_, _| {}).unwrap();
-    let c = run_grid(&cfg, 43, |_, _| {}).unwrap();
+    let a = run_grid(&cfg, &[], 42, |_, _| {}).unwrap();
+    let b = run_grid(&cfg, &[], 42, |_, _| {}).unwrap();
+    let c = run_grid(&cfg, &[], 43, |_, _| {}).unwrap();
     let key = |r: &flexdamp_sim::experiment::ExperimentReport| {
         r.settling
             .iter()
