@@ -67,7 +67,9 @@ pub fn dare(
 ///    steps, which is why it stays usable near the unit circle.
 /// 3. Up to three Newton (Hewer) corrections, each one Stein equation
 ///    (A − BK)ᵀ E (A − BK) − E + Res(X) = 0, polish X until the residual stops falling,
-///    recovering the digits that doubling loses on ill-conditioned problems.
+///    recovering the digits that doubling loses on ill-conditioned problems. They run only
+///    when the relative residual exceeds 10⁻¹³·n: below it a correction (a complex Schur
+///    form, half the solver's time at n = 20) was measured to gain nothing.
 /// 4. The answer is checked, not assumed: ρ(A − BK) < 1 − [`UNIT_CIRCLE_MARGIN`], else an
 ///    error. When the iteration fails, the PBH test says whether (A, B) was not stabilizable.
 pub fn dare_solve(
@@ -95,7 +97,7 @@ pub enum Kernels {
 /// The order from which [`Kernels::Auto`] runs the doubling on faer: where faer's faster
 /// products and LU outweigh its set-up and the copies in and out (measured by
 /// `rig bench design`, both kernels at every n in one run; docs/benchmarks.md).
-pub const FAER_FROM_N: usize = 20;
+pub const FAER_FROM_N: usize = 16;
 
 /// [`dare`] on the kernels given, for the benchmark that chose [`FAER_FROM_N`].
 pub fn dare_with(
@@ -216,7 +218,7 @@ fn dare_core(
         Err(_) => return Err(diagnose_failure(a, b)?),
     };
     let mut newton_steps = 0;
-    while newton_steps < 3 && eval.relative_residual > 1e-15 * (n as f64) {
+    while newton_steps < 3 && eval.relative_residual > 1e-13 * (n as f64) {
         let ac = a - &bs * &eval.k;
         let e = match super::dlyap(&ac.transpose(), &eval.residual) {
             Ok(e) => e,
@@ -488,7 +490,12 @@ fn sda(
         // The error of H after a step is about the square of the change in it (quadratic
         // convergence, error ~ ρ^(2^k)): a change of 1e-9 leaves ~1e-18. The caller checks the
         // residual and polishes by Newton if this ever falls short.
-        if change <= 1e-9 * size.max(f64::MIN_POSITIVE) || ak.norm() <= f64::EPSILON * 1e-3 {
+        let an = ak.norm();
+        let next = an * an * (1.0 + gk.norm() * size);
+        if change <= 1e-9 * size.max(f64::MIN_POSITIVE)
+            || next <= 1e-15
+            || an <= f64::EPSILON * 1e-3
+        {
             return Some((hk, step));
         }
     }
@@ -525,7 +532,14 @@ fn sda_faer(
         hk = h_next;
         gk = g_next;
         ak = a_next;
-        if change <= 1e-9 * size.max(f64::MIN_POSITIVE) || ak.norm_l2() <= f64::EPSILON * 1e-3 {
+        // The next step would add about Aₖᵀ H (I + G H)⁻¹ Aₖ: when that is below 10⁻¹⁵ of H,
+        // it is not taken (one step in seven, at n = 50).
+        let an = ak.norm_l2();
+        let next = an * an * (1.0 + gk.norm_l2() * size);
+        if change <= 1e-9 * size.max(f64::MIN_POSITIVE)
+            || next <= 1e-15
+            || an <= f64::EPSILON * 1e-3
+        {
             return Some((DMatrix::from_fn(n, n, |i, j| hk[(i, j)]), step));
         }
     }
