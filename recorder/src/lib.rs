@@ -26,15 +26,60 @@ pub mod topics {
     pub const GAP: &str = "/rig/recorder/gap";
     /// The recorder's final counts.
     pub const SUMMARY: &str = "/rig/recorder/summary";
+    /// The supervisor's events as `foxglove.Log`, for Foxglove's Log panel.
+    pub const LOG: &str = "/rig/log";
 }
+
+/// The `foxglove.Log` message (github.com/foxglove/schemas), JSON-encoded.
+#[derive(Debug, Clone, Serialize)]
+pub struct FoxgloveLog<'a> {
+    pub timestamp: FoxgloveTime,
+    /// 1 DEBUG, 2 INFO, 3 WARNING, 4 ERROR, 5 FATAL.
+    pub level: u8,
+    pub message: &'a str,
+    /// Who logged it.
+    pub name: &'a str,
+    pub file: &'a str,
+    pub line: u32,
+}
+
+/// `foxglove.Time`.
+#[derive(Debug, Clone, Copy, Serialize)]
+pub struct FoxgloveTime {
+    pub sec: u64,
+    pub nsec: u32,
+}
+
+impl FoxgloveTime {
+    /// The wall-clock time of a CLOCK_MONOTONIC instant, by the run's anchor (or the
+    /// monotonic time itself when there is none).
+    pub fn of(t_monotonic_ns: u64, anchor: Option<&RunInfo>) -> Self {
+        let ns = match anchor {
+            Some(r) => {
+                let wall0 = (r.started_unix_s * 1e9) as i128;
+                (wall0 + t_monotonic_ns as i128 - r.started_monotonic_ns as i128).max(0) as u128
+            }
+            None => t_monotonic_ns as u128,
+        };
+        FoxgloveTime {
+            sec: (ns / 1_000_000_000) as u64,
+            nsec: (ns % 1_000_000_000) as u32,
+        }
+    }
+}
+
+/// The `foxglove.Log` jsonschema, as the foxglove/schemas repository publishes it.
+pub const FOXGLOVE_LOG_SCHEMA: &str = r#"{"title":"foxglove.Log","description":"A log message","type":"object","properties":{"timestamp":{"type":"object","title":"time","properties":{"sec":{"type":"integer","minimum":0},"nsec":{"type":"integer","minimum":0,"maximum":999999999}},"description":"Timestamp of log message"},"level":{"title":"foxglove.LogLevel","description":"Log level","oneOf":[{"title":"UNKNOWN","const":0},{"title":"DEBUG","const":1},{"title":"INFO","const":2},{"title":"WARNING","const":3},{"title":"ERROR","const":4},{"title":"FATAL","const":5}]},"message":{"type":"string","description":"Log message"},"name":{"type":"string","description":"Process or node name"},"file":{"type":"string","description":"Filename"},"line":{"type":"integer","minimum":0,"description":"Line number in the file"}}}"#;
 
 /// A jsonschema for a flat struct of numbers, from its serialized default: integer fields
 /// serialize as integers and float fields as floats, so the schema follows the type itself.
+/// Every field is `required` and no other is allowed; the wire codes of an enum field are
+/// listed (`enum`) and named (`description`) from the enum itself ([`wire_enums`]).
 pub fn flat_schema<T: Serialize + Default>(title: &str) -> String {
     let value = serde_json::to_value(T::default()).unwrap_or(serde_json::Value::Null);
-    let mut props = serde_json::Map::new();
-    if let serde_json::Value::Object(fields) = value {
-        for (k, v) in fields {
+    let mut fields = Vec::new();
+    if let serde_json::Value::Object(o) = value {
+        for (k, v) in o {
             let ty = match v {
                 serde_json::Value::Number(n) if n.is_f64() => "number",
                 serde_json::Value::Number(_) => "integer",
@@ -42,19 +87,145 @@ pub fn flat_schema<T: Serialize + Default>(title: &str) -> String {
                 serde_json::Value::String(_) => "string",
                 _ => "object",
             };
-            props.insert(k, serde_json::json!({ "type": ty }));
+            fields.push((k, ty));
         }
     }
-    serde_json::json!({ "title": title, "type": "object", "properties": props }).to_string()
+    let fields: Vec<(&str, &str)> = fields.iter().map(|(k, t)| (k.as_str(), *t)).collect();
+    schema(title, &fields)
 }
 
-/// A jsonschema from explicit `(field, type)` pairs, for the messages that are not flat numbers.
+/// A jsonschema from `(field, type)` pairs: every field required, no other allowed, and the
+/// enum fields of [`wire_enums`] described.
 pub fn schema(title: &str, fields: &[(&str, &str)]) -> String {
+    let enums = wire_enums(title);
     let props: serde_json::Map<String, serde_json::Value> = fields
         .iter()
-        .map(|(k, t)| (k.to_string(), serde_json::json!({ "type": t })))
+        .map(|(k, t)| {
+            let mut p = serde_json::json!({ "type": t });
+            if let Some((_, name, codes)) = enums.iter().find(|(f, _, _)| f == k) {
+                p["enum"] = codes.iter().map(|(c, _)| *c).collect::<Vec<u32>>().into();
+                let named: Vec<String> = codes.iter().map(|(c, n)| format!("{c} = {n}")).collect();
+                p["description"] = format!("{name}: {}", named.join(", ")).into();
+            }
+            (k.to_string(), p)
+        })
         .collect();
-    serde_json::json!({ "title": title, "type": "object", "properties": props }).to_string()
+    let required: Vec<&str> = fields.iter().map(|(k, _)| *k).collect();
+    serde_json::json!({
+        "title": title,
+        "type": "object",
+        "properties": props,
+        "required": required,
+        "additionalProperties": false,
+    })
+    .to_string()
+}
+
+/// One enum-coded field: (field, the enum's name, [(wire code, name)]).
+pub type WireEnum = (&'static str, &'static str, Vec<(u32, &'static str)>);
+
+/// The enum-coded fields of each recorded message, from the enums of `flexdamp_msg` (so a new
+/// variant is described without touching this).
+pub fn wire_enums(title: &str) -> Vec<WireEnum> {
+    use flexdamp_msg::{ControlLaw, ProcessKind, RigMode, Source};
+    let modes = || -> Vec<(u32, &'static str)> {
+        RigMode::ALL.iter().map(|m| (*m as u32, m.name())).collect()
+    };
+    match title {
+        "ControlCommand" => vec![(
+            "law",
+            "ControlLaw",
+            [ControlLaw::Pd, ControlLaw::Damping]
+                .iter()
+                .map(|l| (*l as u32, l.name()))
+                .collect(),
+        )],
+        "ActuatorStatus" => vec![(
+            "source",
+            "Source",
+            [Source::Controller, Source::SafeHold, Source::Zero]
+                .iter()
+                .map(|s| {
+                    let name = match s {
+                        Source::Controller => "controller",
+                        Source::SafeHold => "safe_hold",
+                        Source::Zero => "zero",
+                    };
+                    (*s as u32, name)
+                })
+                .collect(),
+        )],
+        "SupervisorState" => vec![
+            ("mode", "RigMode", modes()),
+            ("next_mode", "RigMode", modes()),
+        ],
+        "Heartbeat" => {
+            let mut kinds: Vec<(u32, &'static str)> = ProcessKind::LAUNCH_ORDER
+                .iter()
+                .map(|k| (*k as u32, k.name()))
+                .collect();
+            kinds.sort();
+            vec![
+                ("process", "ProcessKind", kinds),
+                ("mode", "RigMode (estimator-proc's; others 0)", modes()),
+            ]
+        }
+        _ => Vec::new(),
+    }
+}
+
+/// The name of the MCAP metadata record that says what ran.
+pub const RUN_METADATA: &str = "run";
+
+/// What ran: written by the supervisor into the run folder (`run.json`), read by the recorder
+/// (`--run-info FILE`), recorded as the MCAP metadata record [`RUN_METADATA`] (each field as
+/// text, and the whole as JSON under `json`), and read back by [`Recording::read`]. The
+/// recording's log times are CLOCK_MONOTONIC; `started_unix_s` and `started_monotonic_ns`,
+/// taken together, anchor them to the wall clock.
+#[derive(Debug, Clone, PartialEq, Serialize, serde::Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct RunInfo {
+    /// The controller the deployment started with: `pd`, a preset, or a design file's name.
+    pub controller: String,
+    /// The estimator-proc instance that runs it (later instances: the recording's events).
+    pub instance: u64,
+    /// The simulated rig's added mass (g); 0 on a real rig.
+    pub added_mass_g: f64,
+    pub deployment_prefix: String,
+    pub sample_rate_hz: f64,
+    /// The project version (`CARGO_PKG_VERSION`) of the supervisor that ran.
+    pub version: String,
+    /// Wall-clock time of the start (s since the Unix epoch, UTC).
+    pub started_unix_s: f64,
+    /// CLOCK_MONOTONIC at the same instant (ns): the log-time anchor.
+    pub started_monotonic_ns: u64,
+    /// Files attached to the recording (the run's rig.toml and deployment file).
+    pub attachments: Vec<String>,
+}
+
+impl RunInfo {
+    fn to_metadata(&self) -> BTreeMap<String, String> {
+        let mut m = BTreeMap::new();
+        m.insert("controller".into(), self.controller.clone());
+        m.insert("instance".into(), self.instance.to_string());
+        m.insert("added_mass_g".into(), self.added_mass_g.to_string());
+        m.insert("deployment_prefix".into(), self.deployment_prefix.clone());
+        m.insert("sample_rate_hz".into(), self.sample_rate_hz.to_string());
+        m.insert("version".into(), self.version.clone());
+        m.insert(
+            "started_unix_s".into(),
+            format!("{:.6}", self.started_unix_s),
+        );
+        m.insert(
+            "started_monotonic_ns".into(),
+            self.started_monotonic_ns.to_string(),
+        );
+        m.insert(
+            "json".into(),
+            serde_json::to_string(self).unwrap_or_default(),
+        );
+        m
+    }
 }
 
 /// Writes a recording. A message that cannot be written is counted, never dropped silently.
@@ -72,7 +243,7 @@ impl RecordingWriter {
     pub fn create(path: &Path) -> Result<Self> {
         let file = File::create(path).with_context(|| format!("creating {}", path.display()))?;
         let writer = mcap::WriteOptions::new()
-            .compression(None)
+            .compression(Some(mcap::Compression::Lz4))
             .profile("")
             .library("rig recorder")
             .create(BufWriter::new(file))
@@ -123,11 +294,59 @@ impl RecordingWriter {
         }
     }
 
+    /// Records what ran, as the metadata record [`RUN_METADATA`]; written at the start, so a
+    /// recording cut short still says it.
+    pub fn run_info(&mut self, info: &RunInfo) -> Result<()> {
+        self.writer
+            .write_metadata(&mcap::records::Metadata {
+                name: RUN_METADATA.into(),
+                metadata: info.to_metadata(),
+            })
+            .context("writing the run's metadata")
+    }
+
+    /// Attaches a file (the run's configuration, say) under its file name.
+    pub fn attach_file(&mut self, path: &Path, media_type: &str, log_time_ns: u64) -> Result<()> {
+        let data = std::fs::read(path).with_context(|| format!("reading {}", path.display()))?;
+        let name = path
+            .file_name()
+            .map(|n| n.to_string_lossy().into_owned())
+            .unwrap_or_default();
+        self.writer
+            .attach(&mcap::Attachment {
+                log_time: log_time_ns,
+                create_time: log_time_ns,
+                name,
+                media_type: media_type.into(),
+                data: std::borrow::Cow::Owned(data),
+            })
+            .with_context(|| format!("attaching {}", path.display()))
+    }
+
     /// Writes the summary section and closes the file.
     pub fn finish(mut self) -> Result<()> {
         self.writer.finish().context("finishing the MCAP file")?;
         Ok(())
     }
+}
+
+/// The first [`RUN_METADATA`] record of an MCAP file, if it has one that parses (the records
+/// before a cut are read; what follows it is not needed).
+fn run_info_of(bytes: &[u8]) -> Option<RunInfo> {
+    let reader = mcap::read::LinearReader::new(bytes).ok()?;
+    for record in reader {
+        match record {
+            Ok(mcap::records::Record::Metadata(m)) if m.name == RUN_METADATA => {
+                return m
+                    .metadata
+                    .get("json")
+                    .and_then(|j| serde_json::from_str(j).ok());
+            }
+            Ok(_) => {}
+            Err(_) => return None,
+        }
+    }
+    None
 }
 
 /// One message of a recording.
@@ -138,6 +357,9 @@ pub struct Message {
     pub value: serde_json::Value,
 }
 
+/// The eight bytes every MCAP file begins (and ends) with: 0x89, "MCAP0", CR, LF.
+pub const MCAP_MAGIC: &[u8; 8] = b"\x89MCAP0\r\n";
+
 /// A whole recording in memory, in file order.
 #[derive(Debug, Clone, Default)]
 pub struct Recording {
@@ -145,6 +367,14 @@ pub struct Recording {
     /// The file ended before its summary: its recorder was killed (what it had written to
     /// complete chunks is here; the rest went with it).
     pub truncated: bool,
+    /// What ran, from the metadata record [`RUN_METADATA`]; None in a recording without it.
+    pub run: Option<RunInfo>,
+    /// The names of the attached files, from the summary (empty when the file was cut short).
+    pub attachments: Vec<String>,
+    /// Each chunk's compression, from the summary ("" for none).
+    pub chunk_compression: Vec<String>,
+    /// Each channel's schema (topic → the schema's text), from the summary.
+    pub schemas: BTreeMap<String, String>,
 }
 
 impl Recording {
@@ -162,6 +392,27 @@ impl Recording {
 
     fn read_impl(path: &Path, partial: bool) -> Result<Self> {
         let bytes = std::fs::read(path).with_context(|| format!("reading {}", path.display()))?;
+        // Refused before anything is parsed: without this, a text file read "partially" came
+        // back as a recording cut short with no message in it.
+        if !bytes.starts_with(MCAP_MAGIC) {
+            let found: String = bytes
+                .iter()
+                .take(MCAP_MAGIC.len())
+                .map(|b| format!("{b:02x}"))
+                .collect::<Vec<_>>()
+                .join(" ");
+            anyhow::bail!(
+                "{} is not an MCAP recording: it does not begin with the MCAP magic \
+                 (89 4d 43 41 50 30 0d 0a) but with {} ({} bytes in all)",
+                path.display(),
+                if found.is_empty() {
+                    "nothing".to_string()
+                } else {
+                    found
+                },
+                bytes.len()
+            );
+        }
         let stream = mcap::MessageStream::new(&bytes)
             .with_context(|| format!("{} is not an MCAP file", path.display()))?;
         let mut messages = Vec::new();
@@ -194,9 +445,44 @@ impl Recording {
                 value,
             });
         }
+        let summary = mcap::Summary::read(&bytes).ok().flatten();
         Ok(Recording {
             messages,
             truncated,
+            run: run_info_of(&bytes),
+            attachments: summary
+                .as_ref()
+                .map(|s| {
+                    s.attachment_indexes
+                        .iter()
+                        .map(|a| a.name.clone())
+                        .collect()
+                })
+                .unwrap_or_default(),
+            chunk_compression: summary
+                .as_ref()
+                .map(|s| {
+                    s.chunk_indexes
+                        .iter()
+                        .map(|c| c.compression.clone())
+                        .collect()
+                })
+                .unwrap_or_default(),
+            schemas: summary
+                .as_ref()
+                .map(|s| {
+                    s.channels
+                        .values()
+                        .filter_map(|c| {
+                            let schema = c.schema.as_ref()?;
+                            Some((
+                                c.topic.clone(),
+                                String::from_utf8_lossy(&schema.data).into_owned(),
+                            ))
+                        })
+                        .collect()
+                })
+                .unwrap_or_default(),
         })
     }
 
@@ -262,4 +548,74 @@ pub fn num(v: &serde_json::Value, field: &str) -> f64 {
 /// An integer field of a JSON message (0 when absent).
 pub fn int(v: &serde_json::Value, field: &str) -> u64 {
     v.get(field).and_then(|x| x.as_u64()).unwrap_or(0)
+}
+
+#[cfg(test)]
+mod schemas {
+    #[test]
+    fn every_field_is_required_nothing_else_allowed_and_enum_codes_are_named() {
+        let v: serde_json::Value = serde_json::from_str(&super::flat_schema::<
+            flexdamp_msg::SupervisorState,
+        >("SupervisorState"))
+        .unwrap();
+        let props = v["properties"].as_object().unwrap();
+        let required: Vec<&str> = v["required"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .map(|r| r.as_str().unwrap())
+            .collect();
+        assert_eq!(required.len(), props.len());
+        assert!(props.keys().all(|k| required.contains(&k.as_str())));
+        assert_eq!(v["additionalProperties"], false);
+        assert_eq!(
+            v["properties"]["mode"]["enum"],
+            serde_json::json!([0, 1, 2, 3])
+        );
+        let d = v["properties"]["mode"]["description"].as_str().unwrap();
+        assert!(d.contains("0 = off") && d.contains("3 = safe_hold"), "{d}");
+        let c: serde_json::Value = serde_json::from_str(&super::flat_schema::<
+            flexdamp_msg::ControlCommand,
+        >("ControlCommand"))
+        .unwrap();
+        let d = c["properties"]["law"]["description"].as_str().unwrap();
+        assert!(d.starts_with("ControlLaw: 0 = pd, 1 = damping"), "{d}");
+    }
+}
+
+#[cfg(test)]
+mod not_a_recording {
+    use super::Recording;
+
+    #[test]
+    fn text_empty_and_random_files_are_refused_with_the_bytes_found() {
+        let dir = std::env::temp_dir().join(format!("rec-magic-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let cases: [(&str, Vec<u8>); 4] = [
+            ("text.txt", b"time,value\n0,1\n".to_vec()),
+            ("empty.mcap", Vec::new()),
+            (
+                "random.mcap",
+                (0..4096u32)
+                    .map(|i| (i.wrapping_mul(2654435761) >> 13) as u8)
+                    .collect(),
+            ),
+            ("short.mcap", b"\x89MCA".to_vec()),
+        ];
+        for (name, bytes) in cases {
+            let path = dir.join(name);
+            std::fs::write(&path, &bytes).unwrap();
+            for partial in [false, true] {
+                let err = Recording::read_impl(&path, partial)
+                    .unwrap_err()
+                    .to_string();
+                assert!(err.contains("is not an MCAP recording"), "{name}: {err}");
+                assert!(
+                    err.contains(&format!("{} bytes in all", bytes.len())),
+                    "{err}"
+                );
+            }
+        }
+        std::fs::remove_dir_all(&dir).unwrap();
+    }
 }

@@ -6,7 +6,7 @@
 //! be written is counted; the counts go into the file's last message, the log and the
 //! heartbeat. Must not publish anything the loop consumes.
 
-use anyhow::Result;
+use anyhow::{Context, Result};
 use clap::Parser;
 use flexdamp_msg::{
     event_kind, process_kind, ActuatorStatus, ControlCommand, Heartbeat, SensorSample, SimTruth,
@@ -16,7 +16,7 @@ use flexdamp_runtime::health::HeartbeatClock;
 use flexdamp_runtime::ipc::{names, publisher, subscriber_with_buffer, RECORDER_BUFFER};
 use flexdamp_runtime::process::{CommonArgs, ProcessContext};
 use flexdamp_runtime::rt::now_ns;
-use recorder::{flat_schema, schema, topics, RecordingWriter};
+use recorder::{flat_schema, schema, topics, RecordingWriter, RunInfo};
 use serde::Serialize;
 use std::path::PathBuf;
 use std::time::Duration;
@@ -29,6 +29,10 @@ struct Args {
     /// The MCAP file to write.
     #[arg(long)]
     out: PathBuf,
+    /// What ran (`recorder::RunInfo` as JSON, the supervisor's `run.json`): recorded as the
+    /// file's `run` metadata, with the files it lists attached.
+    #[arg(long)]
+    run_info: Option<PathBuf>,
 }
 
 #[derive(Serialize)]
@@ -102,6 +106,23 @@ fn main() -> Result<()> {
         std::fs::create_dir_all(dir)?;
     }
     let mut rec = RecordingWriter::create(&args.out)?;
+    let mut run_info: Option<RunInfo> = None;
+    if let Some(path) = &args.run_info {
+        let text = std::fs::read_to_string(path)
+            .with_context(|| format!("reading the run information {}", path.display()))?;
+        let info: RunInfo = serde_json::from_str(&text)
+            .with_context(|| format!("{} is not a run information file", path.display()))?;
+        rec.run_info(&info)?;
+        for file in &info.attachments {
+            let media = if file.ends_with(".toml") {
+                "application/toml"
+            } else {
+                "application/octet-stream"
+            };
+            rec.attach_file(std::path::Path::new(file), media, now_ns())?;
+        }
+        run_info = Some(info);
+    }
     rec.channel(
         topics::SENSOR,
         "rig.SensorSample",
@@ -153,6 +174,7 @@ fn main() -> Result<()> {
             ],
         ),
     )?;
+    rec.channel(topics::LOG, "foxglove.Log", recorder::FOXGLOVE_LOG_SCHEMA)?;
     rec.channel(
         topics::SUMMARY,
         "rig.RecorderSummary",
@@ -211,6 +233,22 @@ fn main() -> Result<()> {
                     t_ns: e.t_ns,
                     kind: event_kind::name(e.kind),
                     text: e.text(),
+                },
+            );
+            let failure = flexdamp_msg::EventKind::ALL
+                .iter()
+                .find(|k| **k as u32 == e.kind)
+                .is_some_and(|k| k.is_failure());
+            rec.write(
+                topics::LOG,
+                e.t_ns,
+                &recorder::FoxgloveLog {
+                    timestamp: recorder::FoxgloveTime::of(e.t_ns, run_info.as_ref()),
+                    level: if failure { 3 } else { 2 },
+                    message: e.text(),
+                    name: "supervisor",
+                    file: event_kind::name(e.kind),
+                    line: 0,
                 },
             );
         }

@@ -122,7 +122,18 @@ pub fn design(as_json: bool, with_scipy: bool, seconds: f64, only: Option<&str>)
         }
     }
     let mut cases = Vec::new();
+    let bar = if as_json {
+        indicatif::ProgressBar::hidden()
+    } else {
+        indicatif::ProgressBar::new(problems.len() as u64)
+    };
+    bar.set_style(
+        indicatif::ProgressStyle::with_template("dare {bar:40} {pos}/{len} problems {msg}")
+            .unwrap_or_else(|_| indicatif::ProgressStyle::default_bar()),
+    );
     for p in &problems {
+        bar.set_message(p.name.clone());
+        bar.inc(1);
         let (dare_med, dare_min, calls) = time(seconds, || {
             dare(&p.a, &p.b, &p.q, &p.r, None)?;
             Ok(())
@@ -164,11 +175,13 @@ pub fn design(as_json: bool, with_scipy: bool, seconds: f64, only: Option<&str>)
             "c2d_zoh_median_s": c2d_med,
         }));
     }
+    bar.set_message("scipy");
     let scipy = if with_scipy {
         Some(scipy_side(&problems)?)
     } else {
         None
     };
+    bar.finish_and_clear();
     if let Some(s) = &scipy {
         for (c, sc) in cases
             .iter_mut()

@@ -14,6 +14,7 @@ mod design_cmd;
 mod experiment_cmd;
 use experiment_cmd::MassSweepArg;
 mod faults;
+mod install;
 mod latency_bench;
 mod launch;
 mod operate;
@@ -175,6 +176,20 @@ enum Command {
         #[arg(long)]
         config: Option<PathBuf>,
     },
+    /// Install the deployment as a service: `--systemd` writes a systemd unit that runs
+    /// `rig up --keep-running` with Restart=on-failure, the notify watchdog, LimitRTPRIO and
+    /// LimitMEMLOCK. Starts and enables nothing.
+    Install {
+        /// A systemd unit (the one kind of install there is).
+        #[arg(long)]
+        systemd: bool,
+        /// The folder the unit file goes into.
+        #[arg(long, default_value = "/etc/systemd/system")]
+        prefix: PathBuf,
+        /// The deployment the service runs (absent: the embedded one, from this folder).
+        #[arg(long)]
+        config: Option<PathBuf>,
+    },
     /// Figures like Figures 8–15 from a recording: the live run beside the offline PD-alone run.
     Plot {
         file: PathBuf,
@@ -310,6 +325,11 @@ fn main() -> ExitCode {
             config,
         } => operate::swap(config.as_deref(), controller.as_deref(), design.as_deref()),
         Command::Down { config } => operate::simple(config.as_deref(), &Request::Down),
+        Command::Install {
+            systemd,
+            prefix,
+            config,
+        } => install::command(systemd, &prefix, config.as_deref()),
         Command::Faults {
             trials,
             seed,

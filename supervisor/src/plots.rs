@@ -6,6 +6,7 @@ use anyhow::{anyhow, Result};
 use flexdamp_model::config::RigConfig;
 use flexdamp_sim::experiment::{ExperimentReport, RunResult, PRESETS};
 use plotters::prelude::*;
+use plotters::style::text_anchor::{HPos, Pos, VPos};
 use std::path::Path;
 
 static FONT: &[u8] = include_bytes!("../assets/DejaVuSans.ttf");
@@ -15,8 +16,44 @@ fn register_font() -> Result<()> {
         .map_err(|_| anyhow!("the embedded font could not be loaded"))
 }
 
+/// What every figure of a set shares: the y axes (the same across the set, so panels compare
+/// by eye), the limits drawn, and when the move ends.
+#[derive(Debug, Clone, Copy)]
+pub struct FigureFrame {
+    pub tip_mm: (f64, f64),
+    pub torque_nm: (f64, f64),
+    pub voltage_v: (f64, f64),
+    /// The DAC's ± limit (V).
+    pub voltage_limit_v: f64,
+    /// The torque sensor's ± full scale (N·m).
+    pub torque_range_nm: f64,
+    /// The move's end, from its start (s).
+    pub move_end_s: f64,
+}
+
+impl FigureFrame {
+    /// Axes that hold every run of `runs` and the limits.
+    pub fn for_runs(cfg: &RigConfig, runs: &[&RunResult]) -> Self {
+        let tip: Vec<Vec<f64>> = runs
+            .iter()
+            .map(|r| r.trace.tip_deflection_m.iter().map(|x| x * 1e3).collect())
+            .collect();
+        let tip_refs: Vec<&[f64]> = tip.iter().map(Vec::as_slice).collect();
+        let lim = cfg.voltage_limit_v();
+        let range_nm = cfg.torque_sensor.range_nm;
+        FigureFrame {
+            tip_mm: range(&tip_refs),
+            torque_nm: (-1.08 * range_nm, 1.08 * range_nm),
+            voltage_v: (-1.08 * lim, 1.08 * lim),
+            voltage_limit_v: lim,
+            torque_range_nm: range_nm,
+            move_end_s: cfg.pd.move_duration_s,
+        }
+    }
+}
+
 /// Writes `pd_vs_<preset>_<mass>g.png` for every preset and payload, and `tip_<mass>g.png`
-/// with every controller's tip displacement.
+/// with every controller's tip displacement, one small panel each; all on the same axes.
 pub fn experiment_figures(cfg: &RigConfig, report: &ExperimentReport, dir: &Path) -> Result<()> {
     std::fs::create_dir_all(dir)
         .map_err(|e| anyhow!("cannot create plot folder {}: {e}", dir.display()))?;
@@ -27,19 +64,24 @@ pub fn experiment_figures(cfg: &RigConfig, report: &ExperimentReport, dir: &Path
             .iter()
             .find(|r| r.controller == name && r.added_mass_g == m)
     };
+    let all: Vec<&RunResult> = report.settling.iter().collect();
+    let frame = FigureFrame::for_runs(cfg, &all);
     for &m in &cfg.experiment.added_masses_g {
         let Some(pd) = find("pd", m) else { continue };
         for p in PRESETS {
             if let Some(d) = find(p, m) {
                 let path = dir.join(format!("pd_vs_{p}_{}g.png", m.round()));
-                comparison(&path, pd, d, cfg.voltage_limit_v())?;
+                comparison(&path, pd, d, &frame)?;
             }
         }
-        let runs: Vec<&RunResult> = std::iter::once("pd")
-            .chain(PRESETS)
-            .filter_map(|n| find(n, m))
-            .collect();
-        overview(&dir.join(format!("tip_{}g.png", m.round())), &runs, m)?;
+        let runs: Vec<&RunResult> = PRESETS.iter().filter_map(|n| find(n, m)).collect();
+        overview(
+            &dir.join(format!("tip_{}g.png", m.round())),
+            pd,
+            &runs,
+            m,
+            &frame,
+        )?;
     }
     Ok(())
 }
@@ -60,76 +102,152 @@ fn range(series: &[&[f64]]) -> (f64, f64) {
 
 type Panel<'a> = (&'a str, &'a [f64]);
 
+const COLORS: [RGBColor; 6] = [
+    RGBColor(120, 120, 120),
+    RGBColor(200, 40, 40),
+    RGBColor(30, 90, 200),
+    RGBColor(20, 140, 60),
+    RGBColor(170, 40, 170),
+    RGBColor(220, 130, 0),
+];
+
+/// What one panel draws besides its lines.
+struct PanelSpec<'a> {
+    ylabel: &'a str,
+    y: (f64, f64),
+    /// ± bounds drawn dashed: (value, label).
+    bounds: Option<(f64, &'a str)>,
+    /// Vertical markers: (time, label).
+    marks: &'a [(f64, &'a str)],
+    /// Colour index of each line.
+    colors: &'a [usize],
+    /// Width of the legend strip right of the plot (pixels); 0: no legend.
+    legend_px: u32,
+}
+
 fn panel(
     area: &DrawingArea<BitMapBackend, plotters::coord::Shift>,
     t: &[f64],
-    ylabel: &str,
     lines: &[Panel],
-    limit: Option<f64>,
+    spec: &PanelSpec,
 ) -> Result<()> {
-    let ys: Vec<&[f64]> = lines.iter().map(|l| l.1).collect();
-    let (lo, hi) = range(&ys);
-    let (lo, hi) = match limit {
-        Some(l) => (lo.min(-l * 1.05), hi.max(l * 1.05)),
-        None => (lo, hi),
-    };
+    let e = |x: &dyn std::fmt::Display| anyhow!("plot: {x}");
+    let (w, _) = area.dim_in_pixel();
+    let (plot, legend) = area.split_horizontally(w.saturating_sub(spec.legend_px));
     let t_end = t.last().copied().unwrap_or(1.0);
-    let mut chart = ChartBuilder::on(area)
+    let (lo, hi) = spec.y;
+    let mut chart = ChartBuilder::on(&plot)
         .margin(8)
         .x_label_area_size(32)
         .y_label_area_size(64)
         .build_cartesian_2d(0.0..t_end, lo..hi)
-        .map_err(|e| anyhow!("plot: {e}"))?;
+        .map_err(|x| e(&x))?;
     chart
         .configure_mesh()
-        .x_desc("time (s)")
-        .y_desc(ylabel)
+        .x_desc("time from the move's start (s)")
+        .y_desc(spec.ylabel)
         .label_style(("sans-serif", 14))
         .draw()
-        .map_err(|e| anyhow!("plot: {e}"))?;
-    let colors = [
-        RGBColor(120, 120, 120),
-        RGBColor(200, 40, 40),
-        BLUE,
-        GREEN,
-        MAGENTA,
-    ];
-    for (i, (name, y)) in lines.iter().enumerate() {
-        let c = colors[i % colors.len()];
+        .map_err(|x| e(&x))?;
+    if let Some((b, label)) = spec.bounds {
+        for v in [b, -b] {
+            chart
+                .draw_series(DashedLineSeries::new(
+                    [(0.0, v), (t_end, v)],
+                    6,
+                    4,
+                    BLACK.mix(0.5).stroke_width(1),
+                ))
+                .map_err(|x| e(&x))?;
+        }
+        chart
+            .draw_series(std::iter::once(Text::new(
+                label.to_string(),
+                (t_end * 0.995, b),
+                ("sans-serif", 13)
+                    .into_font()
+                    .color(&BLACK.mix(0.7))
+                    .pos(Pos::new(HPos::Right, VPos::Bottom)),
+            )))
+            .map_err(|x| e(&x))?;
+    }
+    for (x, label) in spec.marks {
+        chart
+            .draw_series(DashedLineSeries::new(
+                [(*x, lo), (*x, hi)],
+                3,
+                3,
+                BLACK.mix(0.45).stroke_width(1),
+            ))
+            .map_err(|x| e(&x))?;
+        chart
+            .draw_series(std::iter::once(Text::new(
+                label.to_string(),
+                (*x, hi),
+                ("sans-serif", 12)
+                    .into_font()
+                    .color(&BLACK.mix(0.7))
+                    .pos(Pos::new(HPos::Left, VPos::Top)),
+            )))
+            .map_err(|x| e(&x))?;
+    }
+    for (i, (_, y)) in lines.iter().enumerate() {
+        let c = COLORS[spec.colors.get(i).copied().unwrap_or(i) % COLORS.len()];
         chart
             .draw_series(LineSeries::new(
                 t.iter().copied().zip(y.iter().copied()),
                 c.stroke_width(2),
             ))
-            .map_err(|e| anyhow!("plot: {e}"))?
-            .label(*name)
-            .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 18, y)], c.stroke_width(2)));
+            .map_err(|x| e(&x))?;
     }
-    if let Some(l) = limit {
-        for v in [l, -l] {
-            chart
-                .draw_series(LineSeries::new([(0.0, v), (t_end, v)], BLACK.mix(0.3)))
-                .map_err(|e| anyhow!("plot: {e}"))?;
+    // The legend beside the plot, never over the data (the residual is at the right end).
+    if spec.legend_px > 0 {
+        for (i, (name, _)) in lines.iter().enumerate() {
+            let c = COLORS[spec.colors.get(i).copied().unwrap_or(i) % COLORS.len()];
+            let y = 24 + 22 * i as i32;
+            legend
+                .draw(&PathElement::new(vec![(6, y), (28, y)], c.stroke_width(3)))
+                .map_err(|x| e(&x))?;
+            legend
+                .draw(&Text::new(
+                    name.to_string(),
+                    (34, y - 8),
+                    ("sans-serif", 14),
+                ))
+                .map_err(|x| e(&x))?;
         }
     }
-    chart
-        .configure_series_labels()
-        .background_style(WHITE.mix(0.8))
-        .border_style(BLACK.mix(0.4))
-        .label_font(("sans-serif", 14))
-        .draw()
-        .map_err(|e| anyhow!("plot: {e}"))?;
     Ok(())
 }
 
-/// One comparison figure (tip, wrist torque, voltage): `d` beside the PD-alone run.
-pub fn comparison_figure(path: &Path, pd: &RunResult, d: &RunResult, limit_v: f64) -> Result<()> {
-    register_font()?;
-    comparison(path, pd, d, limit_v)
+/// The move's end and, when the run has one, the switch to damping.
+fn marks(d: &RunResult, frame: &FigureFrame) -> Vec<(f64, &'static str)> {
+    let mut m = vec![(frame.move_end_s, "move ends")];
+    if let Some(i) = d.trace.damping.iter().position(|on| *on) {
+        let t = d.trace.t_s[i];
+        if (t - frame.move_end_s).abs() > 0.02 {
+            m.push((t, "damping on"));
+        } else {
+            m[0] = (frame.move_end_s, "move ends, damping on");
+        }
+    }
+    m
 }
 
-fn comparison(path: &Path, pd: &RunResult, d: &RunResult, limit_v: f64) -> Result<()> {
-    let root = BitMapBackend::new(path, (1000, 900)).into_drawing_area();
+/// One comparison figure (tip, wrist torque, voltage): `d` beside the PD-alone run, on the
+/// axes of `frame`.
+pub fn comparison_figure(
+    path: &Path,
+    pd: &RunResult,
+    d: &RunResult,
+    frame: &FigureFrame,
+) -> Result<()> {
+    register_font()?;
+    comparison(path, pd, d, frame)
+}
+
+fn comparison(path: &Path, pd: &RunResult, d: &RunResult, frame: &FigureFrame) -> Result<()> {
+    let root = BitMapBackend::new(path, (1100, 900)).into_drawing_area();
     root.fill(&WHITE).map_err(|e| anyhow!("plot: {e}"))?;
     let title = format!(
         "{} vs PD alone, {} g added  (settling: {} {}, PD {})",
@@ -150,74 +268,112 @@ fn comparison(path: &Path, pd: &RunResult, d: &RunResult, limit_v: f64) -> Resul
         mm(&pd.trace.tip_deflection_m),
         mm(&d.trace.tip_deflection_m),
     );
+    let marks = marks(d, frame);
+    let colors = [0, 1];
+    let v_label = format!("±{:.2} V DAC limit", frame.voltage_limit_v);
+    let tau_label = format!("±{:.2} N·m sensor range", frame.torque_range_nm);
+    let name = d.controller.as_str();
     panel(
         &areas[0],
         t,
-        "tip displacement (mm)",
-        &[("PD alone", &tip_pd), (&d.controller, &tip_d)],
-        None,
+        &[("PD alone", &tip_pd), (name, &tip_d)],
+        &PanelSpec {
+            ylabel: "tip displacement (mm)",
+            y: frame.tip_mm,
+            bounds: None,
+            marks: &marks,
+            colors: &colors,
+            legend_px: 190,
+        },
     )?;
     panel(
         &areas[1],
         t,
-        "wrist torque (N·m)",
         &[
             ("PD alone", &pd.trace.wrist_torque_nm[..n]),
-            (&d.controller, &d.trace.wrist_torque_nm[..n]),
+            (name, &d.trace.wrist_torque_nm[..n]),
         ],
-        None,
+        &PanelSpec {
+            ylabel: "wrist torque (N·m)",
+            y: frame.torque_nm,
+            bounds: Some((frame.torque_range_nm, &tau_label)),
+            marks: &marks,
+            colors: &colors,
+            legend_px: 190,
+        },
     )?;
     panel(
         &areas[2],
         t,
-        "voltage (V)",
         &[
             ("PD alone", &pd.trace.voltage_v[..n]),
-            (&d.controller, &d.trace.voltage_v[..n]),
+            (name, &d.trace.voltage_v[..n]),
         ],
-        Some(limit_v),
+        &PanelSpec {
+            ylabel: "voltage (V)",
+            y: frame.voltage_v,
+            bounds: Some((frame.voltage_limit_v, &v_label)),
+            marks: &marks,
+            colors: &colors,
+            legend_px: 190,
+        },
     )?;
     root.present()
         .map_err(|e| anyhow!("writing {}: {e}", path.display()))?;
     Ok(())
 }
 
-fn overview(path: &Path, runs: &[&RunResult], mass_g: f64) -> Result<()> {
-    let Some(first) = runs.first() else {
+/// Small multiples: one panel per controller, PD alone in grey behind it, all on one axis.
+fn overview(
+    path: &Path,
+    pd: &RunResult,
+    runs: &[&RunResult],
+    mass_g: f64,
+    frame: &FigureFrame,
+) -> Result<()> {
+    if runs.is_empty() {
         return Ok(());
-    };
-    let root = BitMapBackend::new(path, (1000, 450)).into_drawing_area();
+    }
+    let cols = 2;
+    let rows = runs.len().div_ceil(cols);
+    let root = BitMapBackend::new(path, (1100, 60 + 280 * rows as u32)).into_drawing_area();
     root.fill(&WHITE).map_err(|e| anyhow!("plot: {e}"))?;
     let root = root
         .titled(
-            &format!("tip displacement, {mass_g} g added"),
+            &format!(
+                "tip displacement, {mass_g} g added: each controller beside PD alone ({})",
+                fmt(pd)
+            ),
             ("sans-serif", 20),
         )
         .map_err(|e| anyhow!("plot: {e}"))?;
-    let n = runs.iter().map(|r| r.trace.t_s.len()).min().unwrap_or(0);
-    let series: Vec<(String, Vec<f64>)> = runs
-        .iter()
-        .map(|r| {
-            (
-                format!("{} ({})", r.controller, fmt(r)),
-                r.trace.tip_deflection_m[..n]
-                    .iter()
-                    .map(|x| x * 1e3)
-                    .collect(),
-            )
-        })
-        .collect();
-    let lines: Vec<Panel> = series
-        .iter()
-        .map(|(n, y)| (n.as_str(), y.as_slice()))
-        .collect();
-    panel(
-        &root,
-        &first.trace.t_s[..n],
-        "tip displacement (mm)",
-        &lines,
-        None,
-    )?;
+    let cells = root.split_evenly((rows, cols));
+    for (cell, r) in cells.iter().zip(runs) {
+        let n = pd.trace.t_s.len().min(r.trace.t_s.len());
+        let mm = |v: &[f64]| v[..n].iter().map(|x| x * 1e3).collect::<Vec<_>>();
+        let (tip_pd, tip_r) = (
+            mm(&pd.trace.tip_deflection_m),
+            mm(&r.trace.tip_deflection_m),
+        );
+        let label = format!("{} ({})", r.controller, fmt(r));
+        let marks = marks(r, frame);
+        let cell = cell
+            .titled(&label, ("sans-serif", 16))
+            .map_err(|e| anyhow!("plot: {e}"))?;
+        panel(
+            &cell,
+            &pd.trace.t_s[..n],
+            &[("PD alone", &tip_pd), (&r.controller, &tip_r)],
+            &PanelSpec {
+                ylabel: "tip (mm)",
+                y: frame.tip_mm,
+                bounds: None,
+                marks: &marks,
+                colors: &[0, 1],
+                legend_px: 0,
+            },
+        )?;
+    }
     root.present()
         .map_err(|e| anyhow!("writing {}: {e}", path.display()))?;
     Ok(())
@@ -261,13 +417,7 @@ pub fn sweep_figure(
         .map_err(|x| e(&x))?;
     let (top, bottom) = root.split_vertically(430);
     let names: Vec<&str> = std::iter::once("pd").chain(PRESETS).collect();
-    let colors = [
-        RGBColor(120, 120, 120),
-        RGBColor(200, 40, 40),
-        BLUE,
-        GREEN,
-        MAGENTA,
-    ];
+    let colors = COLORS;
     let series = |name: &str, f: &dyn Fn(&flexdamp_sim::experiment::SweepPoint) -> Option<f64>| {
         sweep
             .points

@@ -103,7 +103,6 @@ pub fn config_beside(file: &Path) -> Result<RigConfig> {
     }
 }
 
-/// `rig plot FILE --out DIR`: the live run beside the offline PD-alone run of its rig.
 fn read_noting_truncation(file: &Path) -> Result<Recording> {
     let rec = Recording::read_partial(file)?;
     if rec.truncated {
@@ -116,22 +115,38 @@ fn read_noting_truncation(file: &Path) -> Result<Recording> {
     Ok(rec)
 }
 
+/// `rig plot FILE --out DIR`: the live run beside the offline PD-alone run of its rig, at the
+/// added mass the recording's metadata names.
 pub fn plot(file: &Path, out: &Path) -> Result<()> {
     let rec = read_noting_truncation(file)?;
     let cfg = config_beside(file)?;
-    let live = live_run(&rec, "live", 0.0)?;
-    let pd = flexdamp_sim::experiment::run(&cfg, None, 0.0, 1)
+    // The label and the comparison's payload from what the recording says ran.
+    let (label, added_mass_g) = match &rec.run {
+        Some(r) => (format!("{} (live)", r.controller), r.added_mass_g),
+        None => {
+            eprintln!(
+                "rig: {} does not say what ran (no `run` metadata): labelled \"live\", compared at 0 g",
+                file.display()
+            );
+            ("live".to_string(), 0.0)
+        }
+    };
+    let live = live_run(&rec, &label, added_mass_g)?;
+    let pd = flexdamp_sim::experiment::run(&cfg, None, added_mass_g, 1)
         .map_err(|e| anyhow!("the offline PD-alone run: {e}"))?;
     std::fs::create_dir_all(out).with_context(|| format!("creating {}", out.display()))?;
     let path = out.join("live_vs_pd.png");
-    crate::plots::comparison_figure(&path, &pd, &live, cfg.voltage_limit_v())?;
+    let frame = crate::plots::FigureFrame::for_runs(&cfg, &[&pd, &live]);
+    crate::plots::comparison_figure(&path, &pd, &live, &frame)?;
     println!("{}", path.display());
     Ok(())
 }
 
+/// One CSV field: a string as itself (the csv crate quotes it if it must), null as empty,
+/// anything else as its JSON text.
 fn cell(v: &serde_json::Value) -> String {
     match v {
-        serde_json::Value::String(s) => format!("\"{}\"", s.replace('"', "\"\"")),
+        serde_json::Value::String(s) => s.clone(),
         serde_json::Value::Null => String::new(),
         other => other.to_string(),
     }
@@ -152,23 +167,21 @@ pub fn export_csv(file: &Path, dir: &Path) -> Result<()> {
                 }
             }
         }
-        let mut text = String::from("log_time_ns");
-        for c in &columns {
-            text.push(',');
-            text.push_str(c);
-        }
-        text.push('\n');
-        for m in rec.topic(&topic) {
-            text.push_str(&m.log_time_ns.to_string());
-            for c in &columns {
-                text.push(',');
-                text.push_str(&m.value.get(c).map(cell).unwrap_or_default());
-            }
-            text.push('\n');
-        }
         let name = topic.trim_start_matches('/').replace('/', "_");
         let path = dir.join(format!("{name}.csv"));
-        std::fs::write(&path, text).with_context(|| format!("writing {}", path.display()))?;
+        let writing = || format!("writing {}", path.display());
+        let mut w = csv::Writer::from_path(&path).with_context(writing)?;
+        w.write_record(std::iter::once("log_time_ns").chain(columns.iter().map(String::as_str)))
+            .with_context(writing)?;
+        for m in rec.topic(&topic) {
+            let row = std::iter::once(m.log_time_ns.to_string()).chain(
+                columns
+                    .iter()
+                    .map(|c| m.value.get(c).map(cell).unwrap_or_default()),
+            );
+            w.write_record(row).with_context(writing)?;
+        }
+        w.flush().with_context(writing)?;
         println!("{} ({count} rows)", path.display());
     }
     Ok(())

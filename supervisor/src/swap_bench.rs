@@ -27,7 +27,7 @@ pub fn bench(swaps: usize, presets: (&str, &str), json: bool) -> Result<()> {
         crate::deploy::Scratch::new("swapbench", &format!("controller = {:?}\n", presets.0))?;
     let (cfg, dep) = (&scratch.cfg, &scratch.file);
     let mut child = scratch.spawn_up("rig-up.log")?;
-    let result = run(dep, swaps, presets, &mut child);
+    let result = run(dep, swaps, presets, &mut child, json);
     // Whatever happened: down, and wait.
     if let Ok(c) = crate::operate::OperatorClient::connect(Some(dep)) {
         let _ = c.call(&Request::Down);
@@ -63,6 +63,7 @@ fn run(
     swaps: usize,
     presets: (&str, &str),
     child: &mut std::process::Child,
+    hidden_bar: bool,
 ) -> Result<RunOutcome> {
     let t = Instant::now();
     loop {
@@ -81,7 +82,17 @@ fn run(
     }
     let mut pids = Vec::new();
     let mut records = Vec::new();
+    let bar = if hidden_bar {
+        indicatif::ProgressBar::hidden()
+    } else {
+        indicatif::ProgressBar::new(swaps as u64)
+    };
+    bar.set_style(
+        indicatif::ProgressStyle::with_template("swaps {bar:40} {pos}/{len} {elapsed}")
+            .unwrap_or_else(|_| indicatif::ProgressStyle::default_bar()),
+    );
     for i in 0..swaps {
+        bar.set_position(i as u64);
         let to = if i % 2 == 0 { presets.1 } else { presets.0 };
         let rec = crate::operate::swap_and_wait(
             Some(dep),
@@ -97,6 +108,7 @@ fn run(
             }
         }
     }
+    bar.finish_and_clear();
     // Let the last switch happen and the rig run on under the new instance before the
     // shutdown, so that the last switch is measured like the others (not the shutdown's OFF).
     std::thread::sleep(Duration::from_millis(300));

@@ -128,6 +128,28 @@ pub struct Supervisor {
     /// The loop rate from sensor-proc's heartbeats (EMA, Hz).
     sensor_rate_hz: f64,
     term: Arc<AtomicBool>,
+    /// The systemd notify protocol (a no-op without `NOTIFY_SOCKET`).
+    notify: crate::sup::notify::Notify,
+}
+
+/// Sends the notify protocol's decisions to systemd (`NOTIFY_SOCKET`); without the socket,
+/// or if it is gone, nothing happens: the supervisor does not depend on a service manager.
+fn send_notices(notices: &[crate::sup::notify::Notice]) {
+    use crate::sup::notify::Notice;
+    use sd_notify::NotifyState;
+    if notices.is_empty() {
+        return;
+    }
+    let states: Vec<NotifyState> = notices
+        .iter()
+        .map(|n| match n {
+            Notice::Ready => NotifyState::Ready,
+            Notice::Status(s) => NotifyState::Status(s.as_str()),
+            Notice::Watchdog => NotifyState::Watchdog,
+            Notice::Stopping => NotifyState::Stopping,
+        })
+        .collect();
+    let _ = sd_notify::notify(false, &states);
 }
 
 fn binary_path(spec: &ProcessSpec) -> Result<PathBuf> {
@@ -288,6 +310,34 @@ impl Supervisor {
             cfg.voltage_limit_v(),
             cfg.model.sample_rate_hz,
         ));
+        // What ran, for the recording's metadata and attachments (`recorder --run-info`): the
+        // effective deployment beside the rig.toml already written.
+        let deployment_path = run_dir.join("deployment.toml");
+        std::fs::write(
+            &deployment_path,
+            toml::to_string_pretty(&dep).context("writing the run's deployment file")?,
+        )?;
+        let run_info = recorder::RunInfo {
+            controller: controller.name.clone(),
+            instance: schedule.active_instance(),
+            added_mass_g: dep.added_mass_g,
+            deployment_prefix: cfg.deployment.prefix.clone(),
+            sample_rate_hz: cfg.model.sample_rate_hz,
+            version: env!("CARGO_PKG_VERSION").to_string(),
+            started_unix_s: std::time::SystemTime::now()
+                .duration_since(std::time::UNIX_EPOCH)
+                .map(|d| d.as_secs_f64())
+                .unwrap_or(0.0),
+            started_monotonic_ns: now_ns(),
+            attachments: vec![
+                config_path.display().to_string(),
+                deployment_path.display().to_string(),
+            ],
+        };
+        std::fs::write(
+            run_dir.join("run.json"),
+            serde_json::to_string_pretty(&run_info)?,
+        )?;
         let probation_samples = (dep.swap_probation_s * cfg.model.sample_rate_hz).round() as u64;
         Ok(Supervisor {
             criteria,
@@ -317,6 +367,10 @@ impl Supervisor {
             down_requested: false,
             sensor_rate_hz: 0.0,
             term,
+            notify: crate::sup::notify::Notify::new({
+                let mut usec = 0;
+                sd_notify::watchdog_enabled(false, &mut usec).then_some(usec)
+            }),
         })
     }
 
@@ -414,6 +468,10 @@ impl Supervisor {
                         .join(format!("recording-{}.mcap", self.recordings.len()))
                 };
                 args.extend(["--out".into(), file.display().to_string()]);
+                args.extend([
+                    "--run-info".into(),
+                    self.run_dir.join("run.json").display().to_string(),
+                ]);
                 self.recordings.push(file);
             }
             ProcessKind::Sensor | ProcessKind::Actuator => {}
@@ -1328,6 +1386,8 @@ impl Supervisor {
                 self.perform(vec![Action::Publish(st)]);
             }
             self.with_schedule(|s, table, last, now, out| s.tick(now, last, table, out));
+            let notices = self.notify.tick(now, self.schedule.mode_at(now));
+            send_notices(&notices);
             self.serve();
             if self.term.load(Ordering::Relaxed) || self.down_requested {
                 break;
@@ -1367,6 +1427,7 @@ impl Supervisor {
     /// ports, dead nodes, and empty folders of the root path. Returns the files of the prefix
     /// that are still there.
     pub fn shutdown(&mut self) -> Vec<String> {
+        send_notices(&self.notify.stopping());
         self.event(EventKind::Shutdown, "shutting down: actuator first");
         if self.schedule.mode_at(now_ns()) != RigMode::Off {
             self.with_schedule(|s, _, _, now, out| s.set_mode(RigMode::Off, "shutdown", now, out));

@@ -163,10 +163,16 @@ impl TestDeployment {
 
     /// Starts `rig` in the background (`rig up --keep-running`, say); stderr to a log file.
     pub fn spawn_rig(&mut self, args: &[&str]) -> u32 {
+        self.spawn_rig_with_env(args, &[])
+    }
+
+    /// [`TestDeployment::spawn_rig`] with more environment variables (`NOTIFY_SOCKET`, say).
+    pub fn spawn_rig_with_env(&mut self, args: &[&str], env: &[(&str, &str)]) -> u32 {
         let log = std::fs::File::create(self.dir.join(format!("rig-{}.log", self.children.len())))
             .expect("log file");
         let child = Command::new(binary("rig"))
             .args(args)
+            .envs(env.iter().copied())
             .stdout(Stdio::piped())
             .stderr(log)
             .spawn()

@@ -92,6 +92,51 @@ fn rig_up_runs_the_experiment_records_every_sample_and_leaves_nothing() {
     assert_eq!(holes, int(&sensor_last.value, "missed"));
     let summary = rec.topic(topics::SUMMARY).last().expect("summary");
     assert_eq!(int(&summary.value, "write_errors"), 0);
+    // The recording says what ran, carries the run's configuration, and is compressed.
+    let run = rec.run.as_ref().expect("the recording's `run` metadata");
+    assert_eq!(run.controller, "h2-tuned");
+    assert_eq!(run.added_mass_g, 0.0, "the default deployment adds no mass");
+    assert_eq!(run.deployment_prefix, dep.cfg.deployment.prefix);
+    assert_eq!(run.version, env!("CARGO_PKG_VERSION"));
+    assert!(
+        run.started_unix_s > 1.7e9 && run.started_monotonic_ns > 0,
+        "{run:?}"
+    );
+    assert_eq!(rec.attachments, ["rig.toml", "deployment.toml"]);
+    // Every channel's schema requires its fields and allows no other.
+    assert!(rec.schemas.len() >= 9, "{:?}", rec.schemas.keys());
+    for (topic, text) in &rec.schemas {
+        let v: serde_json::Value = serde_json::from_str(text).unwrap();
+        if topic == topics::LOG {
+            assert_eq!(v["title"], "foxglove.Log");
+            continue;
+        }
+        assert!(
+            v["required"].as_array().is_some_and(|r| !r.is_empty()),
+            "{topic}: {text}"
+        );
+        assert_eq!(v["additionalProperties"], false, "{topic}");
+    }
+    // Every supervisor event is also a foxglove.Log, stamped with the wall clock.
+    let events = rec.topic(topics::EVENT).count();
+    let logs: Vec<&serde_json::Value> = rec.topic(topics::LOG).map(|m| &m.value).collect();
+    assert!(
+        events > 3 && logs.len() == events,
+        "{events} events, {} logs",
+        logs.len()
+    );
+    for l in &logs {
+        assert!(int(&l["timestamp"], "sec") as f64 > 1.7e9, "{l}");
+        assert!(
+            [2, 3].contains(&int(l, "level")) && l["message"].as_str().is_some(),
+            "{l}"
+        );
+    }
+    assert!(
+        !rec.chunk_compression.is_empty() && rec.chunk_compression.iter().all(|c| c == "lz4"),
+        "{:?}",
+        rec.chunk_compression
+    );
     // Every mode transition is recorded.
     for t in &transitions {
         assert!(
@@ -460,4 +505,40 @@ fn rig_up_at_1_khz_settles_like_the_offline_experiment_at_1_khz() {
         );
     }
     assert!(doc["run"]["leftover_files"].as_array().unwrap().is_empty());
+}
+
+/// `rig export` and `rig plot` refuse a file that is not a recording, before writing anything:
+/// a text file, an empty file and random bytes each give a non-zero exit and one line naming
+/// the file and what it begins with.
+#[test]
+fn a_file_that_is_not_a_recording_is_refused_by_export_and_plot() {
+    let _serial = tests::serial();
+    let dep = TestDeployment::new("notrec", |_| {});
+    let random: Vec<u8> = (0..8192u32)
+        .map(|i| (i.wrapping_mul(2654435761) >> 11) as u8)
+        .collect();
+    for (name, bytes) in [
+        ("text.txt", b"this is not a recording\n".to_vec()),
+        ("empty.mcap", Vec::new()),
+        ("random.mcap", random),
+    ] {
+        let file = dep.dir.join(name);
+        std::fs::write(&file, &bytes).unwrap();
+        let out_dir = dep.dir.join(format!("{name}.out"));
+        for cmd in ["export", "plot"] {
+            let flag = if cmd == "export" { "--csv" } else { "--out" };
+            let out = dep.rig(&[cmd, file.to_str().unwrap(), flag, out_dir.to_str().unwrap()]);
+            let err = String::from_utf8_lossy(&out.stderr);
+            assert!(!out.status.success(), "rig {cmd} {name} succeeded: {err}");
+            assert!(
+                err.contains("is not an MCAP recording") && err.contains(name),
+                "rig {cmd} {name}: {err}"
+            );
+            assert!(
+                !out_dir.exists(),
+                "rig {cmd} {name} wrote {}",
+                out_dir.display()
+            );
+        }
+    }
 }

@@ -16,11 +16,10 @@ pub const STANDARD_GRAVITY: f64 = 9.80665;
 /// Why a configuration was refused.
 #[derive(Debug, Error)]
 pub enum ConfigError {
-    #[error("cannot read configuration file {path}: {source}")]
-    Io {
-        path: String,
-        source: std::io::Error,
-    },
+    // `cause`, not `source`: the message already says it, and an error chain would say it
+    // twice.
+    #[error("cannot read configuration file {path}: {cause}")]
+    Io { path: String, cause: std::io::Error },
     /// Syntax, unknown key or wrong type; the parser's message names the key and the line.
     #[error("invalid configuration{origin}: {message}")]
     Parse { origin: String, message: String },
@@ -314,6 +313,62 @@ impl Default for HinfConfig {
     }
 }
 
+/// Lays `over` onto `base` key by key; refuses a key `base` lacks (naming it in full, with the
+/// keys it could have been) and a table where a value belongs or the reverse.
+fn overlay(base: &mut toml::Table, over: toml::Table, prefix: &str) -> Result<(), String> {
+    for (key, value) in over {
+        let name = if prefix.is_empty() {
+            key.clone()
+        } else {
+            format!("{prefix}.{key}")
+        };
+        let Some(slot) = base.get_mut(&key) else {
+            let known: Vec<&str> = base.keys().map(String::as_str).collect();
+            return Err(format!(
+                "unknown key `{name}`: expected one of {}",
+                known.join(", ")
+            ));
+        };
+        match (slot, value) {
+            (toml::Value::Table(b), toml::Value::Table(o)) => overlay(b, o, &name)?,
+            (toml::Value::Table(_), v) => {
+                return Err(format!(
+                    "`{name}`: expected a table (a [{name}] section), found the {} {v}",
+                    v.type_str()
+                ))
+            }
+            (slot, toml::Value::Table(_)) => {
+                return Err(format!(
+                    "`{name}`: expected {}, found a table",
+                    with_article(slot.type_str())
+                ))
+            }
+            // A whole number where a float belongs is that float (TOML writes 200 for 200.0).
+            (slot @ toml::Value::Float(_), toml::Value::Integer(i)) => {
+                *slot = toml::Value::Float(i as f64)
+            }
+            (slot, v) if std::mem::discriminant(slot) != std::mem::discriminant(&v) => {
+                return Err(format!(
+                    "`{name}`: expected {}, found the {} {v}",
+                    with_article(slot.type_str()),
+                    v.type_str()
+                ))
+            }
+            (slot, v) => *slot = v,
+        }
+    }
+    Ok(())
+}
+
+fn with_article(kind: &str) -> String {
+    let article = if kind.starts_with(['a', 'e', 'i', 'o', 'u']) {
+        "an"
+    } else {
+        "a"
+    };
+    format!("{article} {kind}")
+}
+
 /// How the processes of one deployment find each other and run (issue 4).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
@@ -512,24 +567,37 @@ impl RigConfig {
 
     /// Parses and validates a TOML text. Every section and key must be present: a file is the
     /// whole rig, so a misspelt key can never silently fall back to a default.
+    ///
+    /// The text is an **overlay** on the paper's rig ([`RigConfig::paper`]), as deployment
+    /// files are: every key is optional, and a key given replaces the default's. A key the
+    /// configuration does not have, or a value of the wrong kind (a table for a number, say),
+    /// is refused with its full dotted name; a syntax error with its line and column.
     pub fn from_toml_str(text: &str, origin: &str) -> Result<Self, ConfigError> {
-        let cfg: RigConfig = toml::from_str(text).map_err(|e| ConfigError::Parse {
-            origin: if origin.is_empty() {
-                String::new()
-            } else {
-                format!(" in {origin}")
-            },
-            message: e.to_string(),
-        })?;
+        let origin = if origin.is_empty() {
+            String::new()
+        } else {
+            format!(" in {origin}")
+        };
+        let parse = |message: String| ConfigError::Parse {
+            origin: origin.clone(),
+            message,
+        };
+        let over: toml::Table = toml::from_str(text).map_err(|e| parse(e.to_string()))?;
+        let mut base = toml::Table::try_from(Self::paper())
+            .map_err(|e| parse(format!("the embedded default does not serialize: {e}")))?;
+        overlay(&mut base, over, "").map_err(parse)?;
+        let cfg: RigConfig = toml::Value::Table(base)
+            .try_into()
+            .map_err(|e: toml::de::Error| parse(e.to_string()))?;
         cfg.validate()?;
         Ok(cfg)
     }
 
     /// Reads, parses and validates a file.
     pub fn load(path: &Path) -> Result<Self, ConfigError> {
-        let text = std::fs::read_to_string(path).map_err(|source| ConfigError::Io {
+        let text = std::fs::read_to_string(path).map_err(|cause| ConfigError::Io {
             path: path.display().to_string(),
-            source,
+            cause,
         })?;
         Self::from_toml_str(&text, &path.display().to_string())
     }

@@ -250,11 +250,10 @@ pub fn h2_design(
 /// Why a design file cannot be read.
 #[derive(Debug, thiserror::Error)]
 pub enum DesignFileError {
-    #[error("reading design file {path}: {source}")]
-    Read {
-        path: String,
-        source: std::io::Error,
-    },
+    // `cause`, not `source`: the message already says it, and an error chain would say it
+    // twice.
+    #[error("reading design file {path}: {cause}")]
+    Read { path: String, cause: std::io::Error },
     #[error("{path} is not a design file (written by `rig design --out FILE`): {detail}")]
     Format { path: String, detail: String },
 }
@@ -262,9 +261,9 @@ pub enum DesignFileError {
 impl ControllerDesign {
     /// Reads a design file written by `rig design --out FILE`. Not real-time.
     pub fn load(path: &std::path::Path) -> Result<Self, DesignFileError> {
-        let bytes = std::fs::read(path).map_err(|source| DesignFileError::Read {
+        let bytes = std::fs::read(path).map_err(|cause| DesignFileError::Read {
             path: path.display().to_string(),
-            source,
+            cause,
         })?;
         bincode::deserialize(&bytes).map_err(|e| DesignFileError::Format {
             path: path.display().to_string(),
@@ -443,10 +442,10 @@ pub struct DesignSet {
 pub enum DesignSetError {
     #[error(transparent)]
     Config(#[from] crate::config::ConfigError),
-    #[error("{stage}: {source}")]
+    #[error("{stage}: {cause}")]
     Design {
         stage: &'static str,
-        source: DesignError,
+        cause: DesignError,
     },
 }
 
@@ -455,7 +454,7 @@ impl DesignSet {
         let model = PhysicalModel::from_config(cfg)?;
         let continuous = model.state_space();
         let ts = 1.0 / cfg.model.sample_rate_hz;
-        let stage = |stage| move |source| DesignSetError::Design { stage, source };
+        let stage = |stage| move |cause| DesignSetError::Design { stage, cause };
         let discrete =
             DiscreteModel::from_continuous(&continuous, ts).map_err(stage("discretization"))?;
         let plant = h2_plant(cfg, &model, &continuous)
@@ -578,7 +577,7 @@ pub struct HinfReport {
 pub fn hinf_design(cfg: &RigConfig) -> Result<(ControllerDesign, HinfReport), DesignSetError> {
     use crate::physical::PointMass;
     use flexdamp_design::{hinf_norm, hinfsyn, hinfsyn_gamma};
-    let stage = |stage| move |source| DesignSetError::Design { stage, source };
+    let stage = |stage| move |cause| DesignSetError::Design { stage, cause };
     let hc = &cfg.tuned.hinf;
     let xi = cfg.truth.added_mass_position;
     let masses = |extra_kg: f64| {

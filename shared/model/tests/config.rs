@@ -39,10 +39,42 @@ fn wrong_type_is_refused_with_the_value() {
 }
 
 #[test]
-fn missing_key_is_refused() {
+fn a_missing_key_takes_the_default() {
     let text = default_toml().replace("resistance_ohm = 3.4\n", "");
-    let e = err_of(&text);
-    assert!(e.contains("resistance_ohm"), "{e}");
+    let cfg = RigConfig::from_toml_str(&text, "test.toml").unwrap();
+    assert_eq!(cfg, RigConfig::paper());
+}
+
+/// A configuration file is an overlay, as a deployment file is: only what differs.
+#[test]
+fn a_partial_file_overlays_the_default() {
+    let cfg = RigConfig::from_toml_str(
+        "[beam]\nlength_m = 0.7\n\n[model]\nsample_rate_hz = 1000\n\n[tuned.hinf]\nmass_radius_g = 40.0\n",
+        "partial.toml",
+    )
+    .unwrap();
+    let mut want = RigConfig::paper();
+    want.beam.length_m = 0.7;
+    want.model.sample_rate_hz = 1000.0;
+    want.tuned.hinf.mass_radius_g = 40.0;
+    assert_eq!(cfg, want);
+    assert_eq!(
+        RigConfig::from_toml_str("", "empty.toml").unwrap(),
+        RigConfig::paper()
+    );
+}
+
+#[test]
+fn a_table_where_a_value_belongs_is_refused_with_the_key() {
+    let e = err_of("[beam.length_m]\nx = 1.0\n");
+    assert!(e.contains("`beam.length_m`: expected a float, found a table"), "{e}");
+    let e = err_of("beam = 3\n");
+    assert!(e.contains("`beam`: expected a table"), "{e}");
+    let e = err_of("[tuned]\nmodes = \"two\"\n");
+    assert!(
+        e.contains("`tuned.modes`: expected an integer") && e.contains("two"),
+        "{e}"
+    );
 }
 
 #[test]

@@ -29,7 +29,7 @@ pub const PRESETS: [&str; 5] = [
 /// the robust H∞ design on the tuned modes and weights with the added mass as an uncertainty
 /// (`hinf-robust`, `[tuned.hinf]`).
 pub fn preset_design(cfg: &RigConfig, name: &str) -> Result<ControllerDesign, DesignSetError> {
-    let stage = |stage| move |source| DesignSetError::Design { stage, source };
+    let stage = |stage| move |cause| DesignSetError::Design { stage, cause };
     let mut d = match name {
         "lqr-paper" => DesignSet::new(cfg)?.lqr,
         "h2-paper" => DesignSet::new(cfg)?.h2,

@@ -9,6 +9,7 @@
 pub mod assurance;
 pub mod foreign;
 pub mod health;
+pub mod notify;
 pub mod operator;
 pub mod procs;
 pub mod schedule;
