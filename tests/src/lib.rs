@@ -166,7 +166,29 @@ impl TestDeployment {
         self.spawn_rig_with_env(args, &[])
     }
 
-    /// [`TestDeployment::spawn_rig`] with more environment variables (`NOTIFY_SOCKET`, say).
+    /// [`TestDeployment::spawn_rig`] as systemd starts a service: with more environment
+    /// variables (`NOTIFY_SOCKET`, `WATCHDOG_USEC`), and `WATCHDOG_PID` set to the process's
+    /// own pid (through `sh -c 'WATCHDOG_PID=$$ exec rig …'`: exec keeps the pid).
+    pub fn spawn_rig_as_service(&mut self, args: &[&str], env: &[(&str, &str)]) -> u32 {
+        let log = std::fs::File::create(self.dir.join(format!("rig-{}.log", self.children.len())))
+            .expect("log file");
+        let rig = binary("rig");
+        let child = Command::new("sh")
+            .arg("-c")
+            .arg("WATCHDOG_PID=$$ exec \"$0\" \"$@\"")
+            .arg(&rig)
+            .args(args)
+            .envs(env.iter().copied())
+            .stdout(Stdio::piped())
+            .stderr(log)
+            .spawn()
+            .unwrap_or_else(|e| panic!("spawning rig: {e}"));
+        let pid = child.id();
+        self.children.push(("rig".to_string(), child));
+        pid
+    }
+
+    /// [`TestDeployment::spawn_rig`] with more environment variables.
     pub fn spawn_rig_with_env(&mut self, args: &[&str], env: &[(&str, &str)]) -> u32 {
         let log = std::fs::File::create(self.dir.join(format!("rig-{}.log", self.children.len())))
             .expect("log file");

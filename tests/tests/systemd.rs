@@ -87,7 +87,7 @@ fn the_supervisor_says_ready_pings_the_watchdog_and_stops_pinging_when_hung() {
     let sock_path = dep.dir.join("notify.sock");
     let sock = UnixDatagram::bind(&sock_path).unwrap();
     // WatchdogSec=1s: a ping every 0.5 s.
-    dep.spawn_rig_with_env(
+    dep.spawn_rig_as_service(
         &[
             "up",
             "--config",

@@ -67,7 +67,10 @@ fn a_partial_file_overlays_the_default() {
 #[test]
 fn a_table_where_a_value_belongs_is_refused_with_the_key() {
     let e = err_of("[beam.length_m]\nx = 1.0\n");
-    assert!(e.contains("`beam.length_m`: expected a float, found a table"), "{e}");
+    assert!(
+        e.contains("`beam.length_m`: expected a float, found a table"),
+        "{e}"
+    );
     let e = err_of("beam = 3\n");
     assert!(e.contains("`beam`: expected a table"), "{e}");
     let e = err_of("[tuned]\nmodes = \"two\"\n");
