@@ -192,6 +192,12 @@ pub fn design(as_json: bool, with_scipy: bool, seconds: f64, only: Option<&str>)
             c["scipy_dare_median_s"] = json!(theirs);
             c["scipy_rel_residual"] = sc["rel_residual"].clone();
             c["speedup"] = json!(theirs / ours);
+            // Also by the fastest call of each side: on a VM that stalls at random, the
+            // minimum is the cost of the code itself (timeit's advice), the median is not.
+            let ours_min = c["dare_min_s"].as_f64().unwrap_or(f64::NAN);
+            let theirs_min = sc["min_s"].as_f64().unwrap_or(f64::NAN);
+            c["scipy_dare_min_s"] = json!(theirs_min);
+            c["speedup_min"] = json!(theirs_min / ours_min);
         }
     }
     if as_json {
@@ -205,11 +211,12 @@ pub fn design(as_json: bool, with_scipy: bool, seconds: f64, only: Option<&str>)
         return Ok(());
     }
     println!(
-        "{:<9} {:>12} {:>12} {:>9} {:>11} {:>11} {:>12} {:>12} {:>12} {:>12} {:>10} {:>10}",
+        "{:<9} {:>12} {:>12} {:>9} {:>9} {:>11} {:>11} {:>12} {:>12} {:>12} {:>12} {:>10} {:>10}",
         "problem",
         "dare",
         "scipy",
         "speedup",
+        "(by min)",
         "resid",
         "scipy resid",
         "dlqr",
@@ -230,15 +237,18 @@ pub fn design(as_json: bool, with_scipy: bool, seconds: f64, only: Option<&str>)
                 .map(|v| format!("{v:.1e}"))
                 .unwrap_or("-".into())
         };
+        let times = |k: &str| {
+            c[k].as_f64()
+                .map(|v| format!("{v:.1}×"))
+                .unwrap_or("-".into())
+        };
         println!(
-            "{:<9} {:>12} {:>12} {:>9} {:>11} {:>11} {:>12} {:>12} {:>12} {:>12} {:>10} {:>10}",
+            "{:<9} {:>12} {:>12} {:>9} {:>9} {:>11} {:>11} {:>12} {:>12} {:>12} {:>12} {:>10} {:>10}",
             c["name"].as_str().unwrap_or(""),
             us("dare_median_s"),
             us("scipy_dare_median_s"),
-            c["speedup"]
-                .as_f64()
-                .map(|v| format!("{v:.1}×"))
-                .unwrap_or("-".into()),
+            times("speedup"),
+            times("speedup_min"),
             sci("dare_rel_residual"),
             sci("scipy_rel_residual"),
             us("dlqr_median_s"),

@@ -25,10 +25,11 @@ fn malformed_rig_configurations_are_refused_naming_the_field() {
     let good = std::fs::read_to_string(&dep.config_path).unwrap();
     type Edit = Box<dyn Fn(&str) -> String>;
     let cases: [(&str, Edit, &str); 7] = [
+        // A missing key is no error: a configuration file is an overlay on the default.
         (
-            "missing key",
-            Box::new(|t: &str| t.replace("length_m = 0.6096\n", "")),
-            "length_m",
+            "a table for a number",
+            Box::new(|t: &str| t.replace("length_m = 0.6096", "length_m = { value = 0.6 }")),
+            "beam.length_m",
         ),
         (
             "wrong type",
