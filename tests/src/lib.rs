@@ -170,31 +170,27 @@ impl TestDeployment {
     /// variables (`NOTIFY_SOCKET`, `WATCHDOG_USEC`), and `WATCHDOG_PID` set to the process's
     /// own pid (through `sh -c 'WATCHDOG_PID=$$ exec rig …'`: exec keeps the pid).
     pub fn spawn_rig_as_service(&mut self, args: &[&str], env: &[(&str, &str)]) -> u32 {
-        let log = std::fs::File::create(self.dir.join(format!("rig-{}.log", self.children.len())))
-            .expect("log file");
-        let rig = binary("rig");
-        let child = Command::new("sh")
-            .arg("-c")
+        let mut cmd = Command::new("sh");
+        cmd.arg("-c")
             .arg("WATCHDOG_PID=$$ exec \"$0\" \"$@\"")
-            .arg(&rig)
+            .arg(binary("rig"))
             .args(args)
-            .envs(env.iter().copied())
-            .stdout(Stdio::piped())
-            .stderr(log)
-            .spawn()
-            .unwrap_or_else(|e| panic!("spawning rig: {e}"));
-        let pid = child.id();
-        self.children.push(("rig".to_string(), child));
-        pid
+            .envs(env.iter().copied());
+        self.spawn_as_rig(cmd)
     }
 
     /// [`TestDeployment::spawn_rig`] with more environment variables.
     pub fn spawn_rig_with_env(&mut self, args: &[&str], env: &[(&str, &str)]) -> u32 {
+        let mut cmd = Command::new(binary("rig"));
+        cmd.args(args).envs(env.iter().copied());
+        self.spawn_as_rig(cmd)
+    }
+
+    /// Spawns `cmd` as the child named "rig", stdout piped, stderr to a log file.
+    fn spawn_as_rig(&mut self, mut cmd: Command) -> u32 {
         let log = std::fs::File::create(self.dir.join(format!("rig-{}.log", self.children.len())))
             .expect("log file");
-        let child = Command::new(binary("rig"))
-            .args(args)
-            .envs(env.iter().copied())
+        let child = cmd
             .stdout(Stdio::piped())
             .stderr(log)
             .spawn()

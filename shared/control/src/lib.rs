@@ -159,38 +159,23 @@ impl DampingController {
         if nx < 4 || !nx.is_multiple_of(2) {
             return Err(ControllerError::States { name, found: nx });
         }
-        let shapes: [(&'static str, &DMatrix<f64>, (usize, usize)); 6] = [
+        let wc = design
+            .worst_case
+            .clone()
+            .unwrap_or_else(|| WorstCase::none(nx));
+        let shapes: [(&'static str, &DMatrix<f64>, (usize, usize)); 10] = [
             ("A", &m.ad, (nx, nx)),
             ("B", &m.bd, (nx, 1)),
             ("C", &m.c, (2, nx)),
             ("D", &m.d, (2, 1)),
             ("K", &design.k, (1, nx)),
             ("L", &design.l, (nx, 2)),
-        ];
-        for (what, mat, expected) in shapes {
-            if mat.shape() != expected {
-                return Err(ControllerError::Dimension {
-                    name,
-                    what,
-                    expected,
-                    found: mat.shape(),
-                });
-            }
-            if !mat.iter().all(|v| v.is_finite()) {
-                return Err(ControllerError::NonFinite { name, what });
-            }
-        }
-        let wc = design
-            .worst_case
-            .clone()
-            .unwrap_or_else(|| WorstCase::none(nx));
-        let terms: [(&'static str, &DMatrix<f64>, (usize, usize)); 4] = [
             ("K_nu", &wc.k_nu, (1, 2)),
             ("W", &wc.w, (nx, nx)),
             ("V", &wc.v, (nx, 2)),
             ("E", &wc.e, (2, nx)),
         ];
-        for (what, mat, expected) in terms {
+        for (what, mat, expected) in shapes {
             if mat.shape() != expected {
                 return Err(ControllerError::Dimension {
                     name,

@@ -217,26 +217,7 @@ fn dare_core(
         Ok(v) => v,
         Err(_) => return Err(diagnose_failure(a, b)?),
     };
-    let mut newton_steps = 0;
-    while newton_steps < 3 && eval.relative_residual > 1e-13 * (n as f64) {
-        let ac = a - &bs * &eval.k;
-        let e = match super::dlyap(&ac.transpose(), &eval.residual) {
-            Ok(e) => e,
-            Err(_) => break,
-        };
-        let candidate = check::symmetrize(&(&x + e));
-        let next = match Evaluation::new(a, &bs, &q, &rs, &ss, &candidate) {
-            Ok(v) => v,
-            Err(_) => break,
-        };
-        newton_steps += 1;
-        if next.relative_residual < eval.relative_residual {
-            x = candidate;
-            eval = next;
-        } else {
-            break;
-        }
-    }
+    let newton_steps = newton_polish(a, &bs, &q, &rs, &ss, &mut x, &mut eval, 1e-13 * n as f64);
 
     // 4. Check the answer.
     let ac = a - &bs * &eval.k;
@@ -325,23 +306,7 @@ pub(crate) fn dare_indefinite(
             spectral_radius: f64::NAN,
         })?;
     let mut eval = Evaluation::new(a, &bs, &q, &rs, &ss, &x)?;
-    for _ in 0..3 {
-        if !(eval.relative_residual > 1e-15 * (n as f64)) {
-            break;
-        }
-        let ac = a - &bs * &eval.k;
-        let Ok(e) = super::dlyap(&ac.transpose(), &eval.residual) else {
-            break;
-        };
-        let candidate = check::symmetrize(&(&x + e));
-        match Evaluation::new(a, &bs, &q, &rs, &ss, &candidate) {
-            Ok(next) if next.relative_residual < eval.relative_residual => {
-                x = candidate;
-                eval = next;
-            }
-            _ => break,
-        }
-    }
+    newton_polish(a, &bs, &q, &rs, &ss, &mut x, &mut eval, 1e-15 * n as f64);
     let rho = check::spectral_radius(&(a - &bs * &eval.k))?;
     if !(rho < 1.0 - UNIT_CIRCLE_MARGIN) {
         return Err(DesignError::NoStabilizingSolution {
@@ -490,16 +455,56 @@ fn sda(
         // The error of H after a step is about the square of the change in it (quadratic
         // convergence, error ~ ρ^(2^k)): a change of 1e-9 leaves ~1e-18. The caller checks the
         // residual and polishes by Newton if this ever falls short.
-        let an = ak.norm();
-        let next = an * an * (1.0 + gk.norm() * size);
-        if change <= 1e-9 * size.max(f64::MIN_POSITIVE)
-            || next <= 1e-15
-            || an <= f64::EPSILON * 1e-3
-        {
+        if doubling_converged(change, size, ak.norm(), gk.norm()) {
             return Some((hk, step));
         }
     }
     None
+}
+
+/// The doubling's stopping rule, on the Frobenius norms of the change in H, of H, of Aₖ and
+/// of Gₖ after a step: the change fell below 10⁻⁹ of H, or the next step would add about
+/// Aₖᵀ H (I + G H)⁻¹ Aₖ, below 10⁻¹⁵ (one step in seven saved at n = 50), or Aₖ vanished.
+fn doubling_converged(change: f64, size: f64, a_norm: f64, g_norm: f64) -> bool {
+    change <= 1e-9 * size.max(f64::MIN_POSITIVE)
+        || a_norm * a_norm * (1.0 + g_norm * size) <= 1e-15
+        || a_norm <= f64::EPSILON * 1e-3
+}
+
+/// Up to three Newton (Hewer) corrections of `x` while its relative residual exceeds
+/// `threshold`, each one Stein equation (A − BK)ᵀ E (A − BK) − E + Res(X) = 0, kept only if
+/// the residual falls. Returns the corrections tried. Shared by [`dare_solve`] and
+/// [`dare_indefinite`].
+#[allow(clippy::too_many_arguments)]
+fn newton_polish(
+    a: &DMatrix<f64>,
+    b: &DMatrix<f64>,
+    q: &DMatrix<f64>,
+    r: &DMatrix<f64>,
+    s: &DMatrix<f64>,
+    x: &mut DMatrix<f64>,
+    eval: &mut Evaluation,
+    threshold: f64,
+) -> usize {
+    let mut steps = 0;
+    while steps < 3 && eval.relative_residual > threshold {
+        let ac = a - b * &eval.k;
+        let Ok(e) = super::dlyap(&ac.transpose(), &eval.residual) else {
+            break;
+        };
+        let candidate = check::symmetrize(&(&*x + e));
+        let Ok(next) = Evaluation::new(a, b, q, r, s, &candidate) else {
+            break;
+        };
+        steps += 1;
+        if next.relative_residual < eval.relative_residual {
+            *x = candidate;
+            *eval = next;
+        } else {
+            break;
+        }
+    }
+    steps
 }
 
 /// [`sda`] on faer's kernels: the same steps, the same stopping rule.
@@ -532,14 +537,7 @@ fn sda_faer(
         hk = h_next;
         gk = g_next;
         ak = a_next;
-        // The next step would add about Aₖᵀ H (I + G H)⁻¹ Aₖ: when that is below 10⁻¹⁵ of H,
-        // it is not taken (one step in seven, at n = 50).
-        let an = ak.norm_l2();
-        let next = an * an * (1.0 + gk.norm_l2() * size);
-        if change <= 1e-9 * size.max(f64::MIN_POSITIVE)
-            || next <= 1e-15
-            || an <= f64::EPSILON * 1e-3
-        {
+        if doubling_converged(change, size, ak.norm_l2(), gk.norm_l2()) {
             return Some((DMatrix::from_fn(n, n, |i, j| hk[(i, j)]), step));
         }
     }
