@@ -6,11 +6,13 @@
 //! Off the real-time path: this crate allocates and does file I/O freely.
 
 use anyhow::{Context, Result};
-use serde::Serialize;
+use serde::{Deserialize as _, Serialize};
 use std::collections::BTreeMap;
 use std::fs::File;
 use std::io::BufWriter;
 use std::path::Path;
+
+pub mod live;
 
 /// The recording's topics.
 pub mod topics {
@@ -31,20 +33,85 @@ pub mod topics {
 }
 
 /// The `foxglove.Log` message (github.com/foxglove/schemas), JSON-encoded.
-#[derive(Debug, Clone, Serialize)]
-pub struct FoxgloveLog<'a> {
+#[derive(Debug, Clone, PartialEq, Serialize, serde::Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct FoxgloveLog {
     pub timestamp: FoxgloveTime,
     /// 1 DEBUG, 2 INFO, 3 WARNING, 4 ERROR, 5 FATAL.
     pub level: u8,
-    pub message: &'a str,
+    pub message: String,
     /// Who logged it.
-    pub name: &'a str,
-    pub file: &'a str,
+    pub name: String,
+    pub file: String,
     pub line: u32,
 }
 
+/// A supervisor event as recorded on [`topics::EVENT`]: the kind by name.
+#[derive(Debug, Clone, Default, PartialEq, Serialize, serde::Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct EventRecord {
+    pub t_ns: u64,
+    /// [`flexdamp_msg::EventKind::name`].
+    pub kind: String,
+    pub text: String,
+}
+
+/// A hole in a sequence, as recorded on [`topics::GAP`].
+#[derive(Debug, Clone, Default, PartialEq, Serialize, serde::Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct GapRecord {
+    /// The topic whose sequence has the hole.
+    pub topic: String,
+    pub after_seq: u64,
+    pub next_seq: u64,
+    pub missing: u64,
+}
+
+/// The recorder's final counts, the last message on [`topics::SUMMARY`].
+#[derive(Debug, Clone, Copy, Default, PartialEq, Serialize, serde::Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct RecorderSummary {
+    pub records_written: u64,
+    pub write_errors: u64,
+    pub sample_gaps: u64,
+    pub samples_missing: u64,
+    /// Periods sensor-proc itself reported missed (its last heartbeat): holes that are the
+    /// loop's, not the recorder's.
+    pub sensor_missed_periods: u64,
+    pub actuator_gaps: u64,
+    pub actuator_missing: u64,
+}
+
+/// A message type of the recording: the topic it is recorded on. [`Recording::decoded`]
+/// reads a topic back into its type, so that the writer and every reader share one struct.
+pub trait Recorded: serde::de::DeserializeOwned {
+    const TOPIC: &'static str;
+}
+
+macro_rules! recorded {
+    ($($t:ty => $topic:expr;)*) => {
+        $(impl Recorded for $t {
+            const TOPIC: &'static str = $topic;
+        })*
+    };
+}
+
+recorded! {
+    flexdamp_msg::SensorSample => topics::SENSOR;
+    flexdamp_msg::ControlCommand => topics::COMMAND;
+    flexdamp_msg::ActuatorStatus => topics::ACTUATOR;
+    flexdamp_msg::SupervisorState => topics::STATE;
+    flexdamp_msg::Heartbeat => topics::HEARTBEAT;
+    flexdamp_msg::SimTruth => topics::TRUTH;
+    EventRecord => topics::EVENT;
+    GapRecord => topics::GAP;
+    RecorderSummary => topics::SUMMARY;
+    FoxgloveLog => topics::LOG;
+}
+
 /// `foxglove.Time`.
-#[derive(Debug, Clone, Copy, Serialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, serde::Deserialize)]
+#[serde(deny_unknown_fields)]
 pub struct FoxgloveTime {
     pub sec: u64,
     pub nsec: u32,
@@ -54,22 +121,17 @@ impl FoxgloveTime {
     /// The wall-clock time of a CLOCK_MONOTONIC instant, by the run's anchor (or the
     /// monotonic time itself when there is none).
     pub fn of(t_monotonic_ns: u64, anchor: Option<&RunInfo>) -> Self {
-        let ns = match anchor {
-            Some(r) => {
-                let wall0 = (r.started_unix_s * 1e9) as i128;
-                (wall0 + t_monotonic_ns as i128 - r.started_monotonic_ns as i128).max(0) as u128
-            }
-            None => t_monotonic_ns as u128,
-        };
+        let ns = anchor.map_or(t_monotonic_ns, |r| r.wall_ns(t_monotonic_ns));
         FoxgloveTime {
-            sec: (ns / 1_000_000_000) as u64,
+            sec: ns / 1_000_000_000,
             nsec: (ns % 1_000_000_000) as u32,
         }
     }
 }
 
-/// The `foxglove.Log` jsonschema, as the foxglove/schemas repository publishes it.
-pub const FOXGLOVE_LOG_SCHEMA: &str = r#"{"title":"foxglove.Log","description":"A log message","type":"object","properties":{"timestamp":{"type":"object","title":"time","properties":{"sec":{"type":"integer","minimum":0},"nsec":{"type":"integer","minimum":0,"maximum":999999999}},"description":"Timestamp of log message"},"level":{"title":"foxglove.LogLevel","description":"Log level","oneOf":[{"title":"UNKNOWN","const":0},{"title":"DEBUG","const":1},{"title":"INFO","const":2},{"title":"WARNING","const":3},{"title":"ERROR","const":4},{"title":"FATAL","const":5}]},"message":{"type":"string","description":"Log message"},"name":{"type":"string","description":"Process or node name"},"file":{"type":"string","description":"Filename"},"line":{"type":"integer","minimum":0,"description":"Line number in the file"}}}"#;
+/// The `foxglove.Log` jsonschema, as the foxglove/schemas repository publishes it, with every
+/// field required and no other allowed, as for the rig's own channels.
+pub const FOXGLOVE_LOG_SCHEMA: &str = r#"{"title":"foxglove.Log","description":"A log message","type":"object","properties":{"timestamp":{"type":"object","title":"time","properties":{"sec":{"type":"integer","minimum":0},"nsec":{"type":"integer","minimum":0,"maximum":999999999}},"description":"Timestamp of log message"},"level":{"title":"foxglove.LogLevel","description":"Log level","oneOf":[{"title":"UNKNOWN","const":0},{"title":"DEBUG","const":1},{"title":"INFO","const":2},{"title":"WARNING","const":3},{"title":"ERROR","const":4},{"title":"FATAL","const":5}]},"message":{"type":"string","description":"Log message"},"name":{"type":"string","description":"Process or node name"},"file":{"type":"string","description":"Filename"},"line":{"type":"integer","minimum":0,"description":"Line number in the file"}},"required":["timestamp","level","message","name","file","line"],"additionalProperties":false}"#;
 
 /// A jsonschema for a flat struct of numbers, from its serialized default: integer fields
 /// serialize as integers and float fields as floats, so the schema follows the type itself.
@@ -204,6 +266,12 @@ pub struct RunInfo {
 }
 
 impl RunInfo {
+    /// The wall-clock time (ns since the Unix epoch) of a CLOCK_MONOTONIC instant of the run.
+    pub fn wall_ns(&self, t_monotonic_ns: u64) -> u64 {
+        let wall0 = (self.started_unix_s * 1e9) as i128;
+        (wall0 + t_monotonic_ns as i128 - self.started_monotonic_ns as i128).max(0) as u64
+    }
+
     fn to_metadata(&self) -> BTreeMap<String, String> {
         let mut m = BTreeMap::new();
         m.insert("controller".into(), self.controller.clone());
@@ -237,6 +305,10 @@ pub struct RecordingWriter {
     pub written: u64,
     /// Messages that could not be serialized or written.
     pub write_errors: u64,
+    /// The live view, fed the same channels and messages.
+    live: Option<live::LiveView>,
+    /// The wall-clock anchor of the log times, for the live view.
+    anchor: Option<RunInfo>,
 }
 
 impl RecordingWriter {
@@ -254,11 +326,26 @@ impl RecordingWriter {
             sequence: 0,
             written: 0,
             write_errors: 0,
+            live: None,
+            anchor: None,
         })
     }
 
-    /// Declares a topic with its jsonschema.
+    /// Serves every channel declared from now on live, too.
+    pub fn serve_live(&mut self, view: live::LiveView) {
+        self.live = Some(view);
+    }
+
+    /// The live view's port and the messages handed to it, when it runs.
+    pub fn live_stats(&self) -> Option<(u16, u64)> {
+        self.live.as_ref().map(|v| (v.port(), v.sent))
+    }
+
+    /// Declares a topic with its jsonschema (on the live view too, when it runs).
     pub fn channel(&mut self, topic: &str, schema_name: &str, schema_json: &str) -> Result<()> {
+        if let Some(v) = &mut self.live {
+            v.channel(topic, schema_name, schema_json)?;
+        }
         let schema = self
             .writer
             .add_schema(schema_name, "jsonschema", schema_json.as_bytes())
@@ -292,11 +379,21 @@ impl RecordingWriter {
             Ok(()) => self.written += 1,
             Err(_) => self.write_errors += 1,
         }
+        if let Some(v) = &mut self.live {
+            let wall = match &self.anchor {
+                Some(r) => r.wall_ns(log_time_ns),
+                None => std::time::SystemTime::now()
+                    .duration_since(std::time::UNIX_EPOCH)
+                    .map_or(0, |d| d.as_nanos() as u64),
+            };
+            v.log(topic, wall, &data);
+        }
     }
 
     /// Records what ran, as the metadata record [`RUN_METADATA`]; written at the start, so a
     /// recording cut short still says it.
     pub fn run_info(&mut self, info: &RunInfo) -> Result<()> {
+        self.anchor = Some(info.clone());
         self.writer
             .write_metadata(&mcap::records::Metadata {
                 name: RUN_METADATA.into(),
@@ -491,43 +588,78 @@ impl Recording {
         self.messages.iter().filter(move |m| m.topic == topic)
     }
 
+    /// The messages of `T`'s topic decoded into `T`, with their log times, in order. A
+    /// message that does not decode is an error naming the topic, its index and why.
+    pub fn decoded<T: Recorded>(&self) -> Result<Vec<(u64, T)>> {
+        self.topic(T::TOPIC)
+            .enumerate()
+            .map(|(i, m)| {
+                T::deserialize(&m.value)
+                    .map(|v| (m.log_time_ns, v))
+                    .with_context(|| format!("{} message {i}: {}", T::TOPIC, m.value))
+            })
+            .collect()
+    }
+
+    /// [`Recording::decoded`] without the log times.
+    pub fn all<T: Recorded>(&self) -> Result<Vec<T>> {
+        Ok(self.decoded::<T>()?.into_iter().map(|(_, v)| v).collect())
+    }
+
+    /// The supervisor's events (those that decode).
+    fn events(&self) -> impl Iterator<Item = (u64, EventRecord)> + '_ {
+        self.topic(topics::EVENT).filter_map(|m| {
+            EventRecord::deserialize(&m.value)
+                .ok()
+                .map(|e| (m.log_time_ns, e))
+        })
+    }
+
     /// When the first supervisor event whose text contains `needle` was recorded. The text is
     /// for people: this checks what a reader of the recording sees, and decides nothing.
     pub fn event_time(&self, needle: &str) -> Option<u64> {
-        self.topic(topics::EVENT)
-            .find(|m| m.value["text"].as_str().is_some_and(|t| t.contains(needle)))
-            .map(|m| m.log_time_ns)
+        self.events()
+            .find(|(_, e)| e.text.contains(needle))
+            .map(|(t, _)| t)
     }
 
     /// When the first supervisor event of that kind was recorded.
     pub fn event_time_of(&self, kind: flexdamp_msg::EventKind) -> Option<u64> {
-        self.topic(topics::EVENT)
-            .find(|m| m.value["kind"].as_str() == Some(kind.name()))
-            .map(|m| m.log_time_ns)
+        self.events()
+            .find(|(_, e)| e.kind == kind.name())
+            .map(|(t, _)| t)
     }
 
     /// When the supervisor first published a state for which `pred` holds.
-    pub fn state_time(&self, pred: impl Fn(&serde_json::Value) -> bool) -> Option<u64> {
+    pub fn state_time(&self, pred: impl Fn(&flexdamp_msg::SupervisorState) -> bool) -> Option<u64> {
         self.topic(topics::STATE)
-            .find(|m| pred(&m.value))
-            .map(|m| m.log_time_ns)
+            .filter_map(|m| {
+                flexdamp_msg::SupervisorState::deserialize(&m.value)
+                    .ok()
+                    .map(|s| (m.log_time_ns, s))
+            })
+            .find(|(_, s)| pred(s))
+            .map(|(t, _)| t)
     }
 
     /// Samples recorded before the shutdown began (which stops actuator-proc first) that no
     /// DAC write answered.
-    pub fn samples_without_dac_write(&self) -> Vec<u64> {
+    pub fn samples_without_dac_write(&self) -> Result<Vec<u64>> {
         let t_end = self
             .event_time_of(flexdamp_msg::EventKind::Shutdown)
             .unwrap_or(u64::MAX);
         let answered: std::collections::BTreeSet<u64> = self
-            .topic(topics::ACTUATOR)
-            .map(|m| int(&m.value, "seq"))
+            .all::<flexdamp_msg::ActuatorStatus>()?
+            .iter()
+            .map(|a| a.seq)
             .collect();
-        self.topic(topics::SENSOR)
-            .filter(|m| m.log_time_ns < t_end)
-            .map(|m| int(&m.value, "seq"))
+        Ok(self
+            .decoded::<flexdamp_msg::SensorSample>()?
+            .into_iter()
+            .filter(|(t, _)| *t < t_end)
+            .map(|(_, s)| s.seq)
             .filter(|s| !answered.contains(s))
-            .collect()
+            .collect())
     }
 
     /// The topics present, with their message counts.
@@ -538,16 +670,6 @@ impl Recording {
         }
         out
     }
-}
-
-/// A number field of a JSON message (NaN when absent).
-pub fn num(v: &serde_json::Value, field: &str) -> f64 {
-    v.get(field).and_then(|x| x.as_f64()).unwrap_or(f64::NAN)
-}
-
-/// An integer field of a JSON message (0 when absent).
-pub fn int(v: &serde_json::Value, field: &str) -> u64 {
-    v.get(field).and_then(|x| x.as_u64()).unwrap_or(0)
 }
 
 #[cfg(test)]

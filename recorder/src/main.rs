@@ -4,20 +4,24 @@
 //! real-time path and a stall here costs the loop nothing. Holes in the sample and actuator
 //! sequences are written into the recording as annotations and counted; a record that cannot
 //! be written is counted; the counts go into the file's last message, the log and the
-//! heartbeat. Must not publish anything the loop consumes.
+//! heartbeat. The processes' own warnings and errors (`rig/process/log`) and the supervisor's
+//! events become `foxglove.Log` records. With `--foxglove HOST:PORT` the same channels are
+//! served live over the Foxglove WebSocket protocol ([`recorder::live`]). Must not publish
+//! anything the loop consumes.
 
 use anyhow::{Context, Result};
 use clap::Parser;
 use flexdamp_msg::{
-    event_kind, process_kind, ActuatorStatus, ControlCommand, Heartbeat, SensorSample, SimTruth,
-    SupervisorEvent, SupervisorState,
+    event_kind, process_kind, ActuatorStatus, ControlCommand, Heartbeat, ProcessLog, SensorSample,
+    SimTruth, SupervisorEvent, SupervisorState,
 };
 use flexdamp_runtime::health::HeartbeatClock;
 use flexdamp_runtime::ipc::{names, publisher, subscriber_with_buffer, RECORDER_BUFFER};
 use flexdamp_runtime::process::{CommonArgs, ProcessContext};
 use flexdamp_runtime::rt::now_ns;
-use recorder::{flat_schema, schema, topics, RecordingWriter, RunInfo};
-use serde::Serialize;
+use recorder::{
+    flat_schema, topics, EventRecord, GapRecord, RecorderSummary, RecordingWriter, RunInfo,
+};
 use std::path::PathBuf;
 use std::time::Duration;
 
@@ -33,34 +37,9 @@ struct Args {
     /// file's `run` metadata, with the files it lists attached.
     #[arg(long)]
     run_info: Option<PathBuf>,
-}
-
-#[derive(Serialize)]
-struct EventJson<'a> {
-    t_ns: u64,
-    kind: &'static str,
-    text: &'a str,
-}
-
-#[derive(Serialize)]
-struct GapJson<'a> {
-    topic: &'a str,
-    after_seq: u64,
-    next_seq: u64,
-    missing: u64,
-}
-
-#[derive(Serialize, Default, Clone, Copy)]
-struct Summary {
-    records_written: u64,
-    write_errors: u64,
-    sample_gaps: u64,
-    samples_missing: u64,
-    /// Periods sensor-proc itself reported missed (its last heartbeat): holes that are the
-    /// loop's, not the recorder's.
-    sensor_missed_periods: u64,
-    actuator_gaps: u64,
-    actuator_missing: u64,
+    /// Serve the recorded channels live over the Foxglove WebSocket protocol on HOST:PORT.
+    #[arg(long)]
+    foxglove: Option<recorder::live::LiveAddr>,
 }
 
 /// Holes in a sequence that should increase by one.
@@ -100,12 +79,22 @@ fn main() -> Result<()> {
     let events = subscriber_with_buffer::<SupervisorEvent>(node, names::SUPERVISOR_EVENT, buf)?;
     let heartbeats_in = subscriber_with_buffer::<Heartbeat>(node, names::HEARTBEAT, buf)?;
     let truth = subscriber_with_buffer::<SimTruth>(node, names::SIM_TRUTH, buf)?;
+    let process_logs = subscriber_with_buffer::<ProcessLog>(node, names::PROCESS_LOG, 256)?;
     let heartbeats_out = publisher::<Heartbeat>(node, names::HEARTBEAT)?;
     let mut beat = HeartbeatClock::new(process_kind::RECORDER, 0);
     if let Some(dir) = args.out.parent() {
         std::fs::create_dir_all(dir)?;
     }
     let mut rec = RecordingWriter::create(&args.out)?;
+    if let Some(addr) = &args.foxglove {
+        let view = recorder::live::LiveView::start(addr, "rig")?;
+        tracing::info!(
+            "live view: Foxglove → Open connection → ws://{}:{}",
+            addr.host,
+            view.port()
+        );
+        rec.serve_live(view);
+    }
     let mut run_info: Option<RunInfo> = None;
     if let Some(path) = &args.run_info {
         let text = std::fs::read_to_string(path)
@@ -156,34 +145,20 @@ fn main() -> Result<()> {
     rec.channel(
         topics::EVENT,
         "rig.SupervisorEvent",
-        &schema(
-            "SupervisorEvent",
-            &[("t_ns", "integer"), ("kind", "string"), ("text", "string")],
-        ),
+        &flat_schema::<EventRecord>("SupervisorEvent"),
     )?;
-    rec.channel(
-        topics::GAP,
-        "rig.Gap",
-        &schema(
-            "Gap",
-            &[
-                ("topic", "string"),
-                ("after_seq", "integer"),
-                ("next_seq", "integer"),
-                ("missing", "integer"),
-            ],
-        ),
-    )?;
+    rec.channel(topics::GAP, "rig.Gap", &flat_schema::<GapRecord>("Gap"))?;
     rec.channel(topics::LOG, "foxglove.Log", recorder::FOXGLOVE_LOG_SCHEMA)?;
     rec.channel(
         topics::SUMMARY,
         "rig.RecorderSummary",
-        &flat_schema::<Summary>("RecorderSummary"),
+        &flat_schema::<RecorderSummary>("RecorderSummary"),
     )?;
     tracing::info!(out = %args.out.display(), "recorder running");
+
     let mut sample_seq = SeqTracker::default();
     let mut actuator_seq = SeqTracker::default();
-    let mut summary = Summary::default();
+    let mut summary = RecorderSummary::default();
     let mut draining_last = false;
     loop {
         let stop = ctx.terminating();
@@ -192,8 +167,8 @@ fn main() -> Result<()> {
                 rec.write(
                     topics::GAP,
                     s.t_sample_ns,
-                    &GapJson {
-                        topic: topics::SENSOR,
+                    &GapRecord {
+                        topic: topics::SENSOR.into(),
                         after_seq: a,
                         next_seq: b,
                         missing: b - a - 1,
@@ -211,8 +186,8 @@ fn main() -> Result<()> {
                     rec.write(
                         topics::GAP,
                         st.t_dac_written_ns,
-                        &GapJson {
-                            topic: topics::ACTUATOR,
+                        &GapRecord {
+                            topic: topics::ACTUATOR.into(),
                             after_seq: a,
                             next_seq: b,
                             missing: b - a - 1,
@@ -229,10 +204,10 @@ fn main() -> Result<()> {
             rec.write(
                 topics::EVENT,
                 e.t_ns,
-                &EventJson {
+                &EventRecord {
                     t_ns: e.t_ns,
-                    kind: event_kind::name(e.kind),
-                    text: e.text(),
+                    kind: event_kind::name(e.kind).into(),
+                    text: e.text().into(),
                 },
             );
             let failure = flexdamp_msg::EventKind::ALL
@@ -245,10 +220,24 @@ fn main() -> Result<()> {
                 &recorder::FoxgloveLog {
                     timestamp: recorder::FoxgloveTime::of(e.t_ns, run_info.as_ref()),
                     level: if failure { 3 } else { 2 },
-                    message: e.text(),
-                    name: "supervisor",
-                    file: event_kind::name(e.kind),
+                    message: e.text().into(),
+                    name: "supervisor".into(),
+                    file: event_kind::name(e.kind).into(),
                     line: 0,
+                },
+            );
+        }
+        while let Ok(Some(l)) = process_logs.receive() {
+            rec.write(
+                topics::LOG,
+                l.t_ns,
+                &recorder::FoxgloveLog {
+                    timestamp: recorder::FoxgloveTime::of(l.t_ns, run_info.as_ref()),
+                    level: l.level as u8,
+                    message: l.text().into(),
+                    name: l.process_name(),
+                    file: l.source().into(),
+                    line: l.line,
                 },
             );
         }
@@ -294,6 +283,7 @@ fn main() -> Result<()> {
     summary.records_written = rec.written;
     let written = rec.written;
     let errors = rec.write_errors;
+    let live = rec.live_stats();
     rec.finish()?;
     tracing::info!(
         out = %args.out.display(),
@@ -302,6 +292,7 @@ fn main() -> Result<()> {
         sample_gaps = summary.sample_gaps,
         samples_missing = summary.samples_missing,
         sensor_missed_periods = summary.sensor_missed_periods,
+        live_messages = live.map_or(0, |(_, n)| n),
         "recorder stopped"
     );
     Ok(())

@@ -88,6 +88,8 @@ pub struct Deployment {
     pub added_mass_g: f64,
     pub seed: u64,
     pub runs_dir: String,
+    /// The live view's HOST:PORT ("" = off).
+    pub foxglove: String,
     pub heartbeat_timeout_s: f64,
     pub start_timeout_s: f64,
     pub ready_samples: u64,
@@ -181,6 +183,16 @@ impl Deployment {
     }
 
     pub fn validate(&self) -> Result<(), ConfigError> {
+        if !self.foxglove.is_empty() {
+            use recorder::live::LiveAddr;
+            if let Err(why) = LiveAddr::parse_reason(&self.foxglove) {
+                return Err(invalid(
+                    "foxglove",
+                    &self.foxglove,
+                    &format!("{} ({why})", LiveAddr::EXPECTED),
+                ));
+            }
+        }
         for name in self.process.keys() {
             if !PROCESSES.contains(&name.as_str()) {
                 return Err(invalid(

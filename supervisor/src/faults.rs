@@ -907,16 +907,19 @@ fn false_alarms(runs: &Path, control_windows: &[(u64, u64)]) -> Result<Vec<Strin
         let Ok(rec) = recorder::Recording::read_partial(f) else {
             continue;
         };
+        let Ok(events) = rec.all::<recorder::EventRecord>() else {
+            continue;
+        };
         out.extend(
-            rec.topic(recorder::topics::EVENT)
-                .filter(|m| {
-                    m.value["kind"].as_str() == Some(flexdamp_msg::EventKind::Fallback.name())
+            events
+                .into_iter()
+                .filter(|e| e.kind == flexdamp_msg::EventKind::Fallback.name())
+                .filter(|e| {
+                    !control_windows
+                        .iter()
+                        .any(|&(a, b)| (a..=b).contains(&e.t_ns))
                 })
-                .filter(|m| {
-                    let t = recorder::int(&m.value, "t_ns");
-                    !control_windows.iter().any(|&(a, b)| (a..=b).contains(&t))
-                })
-                .map(|m| m.value["text"].as_str().unwrap_or("").to_string()),
+                .map(|e| e.text),
         );
     }
     Ok(out)
@@ -937,13 +940,14 @@ fn recording_gaps(runs: &Path, trials: &[Trial], period_ns: u64) -> Result<Vec<(
         };
         // sensor-proc's samples only: the campaign's own corrupt samples (on the same bus,
         // recorded too) repeat a sequence number; their times may be anything.
+        let (Ok(samples), Ok(gaps)) = (
+            rec.all::<flexdamp_msg::SensorSample>(),
+            rec.all::<recorder::GapRecord>(),
+        ) else {
+            continue;
+        };
         let mut s: Vec<(u64, u64)> = Vec::new();
-        for m in rec.topic(recorder::topics::SENSOR) {
-            let (t, q) = (
-                recorder::int(&m.value, "t_sample_ns"),
-                recorder::int(&m.value, "seq"),
-            );
-            let _ = t;
+        for q in samples.iter().map(|m| m.seq) {
             if s.last().is_none_or(|&(_, lq)| q > lq) {
                 // The sample's time on the global grid (a stale conversion repeats its time).
                 s.push((q * period_ns, q));
@@ -953,12 +957,9 @@ fn recording_gaps(runs: &Path, trials: &[Trial], period_ns: u64) -> Result<Vec<(
             file_bounds.push((a.1, b.1));
         }
         seqs.extend(s);
-        for g in rec.topic(recorder::topics::GAP) {
-            if g.value["topic"] == recorder::topics::SENSOR {
-                annotated.push((
-                    recorder::int(&g.value, "after_seq"),
-                    recorder::int(&g.value, "next_seq"),
-                ));
+        for g in gaps {
+            if g.topic == recorder::topics::SENSOR {
+                annotated.push((g.after_seq, g.next_seq));
             }
         }
     }

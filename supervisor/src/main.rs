@@ -111,6 +111,10 @@ enum Command {
         /// Logs of the supervisor and every process as JSON lines.
         #[arg(long)]
         log_json: bool,
+        /// Serve the rig's topics live to Foxglove on HOST:PORT (overrides the deployment's
+        /// `foxglove`): Foxglove → Open connection → ws://HOST:PORT.
+        #[arg(long, value_name = "HOST:PORT")]
+        foxglove: Option<recorder::live::LiveAddr>,
     },
     /// Print the embedded default deployment (TOML).
     Deployment,
@@ -284,6 +288,7 @@ fn main() -> ExitCode {
             runs_dir,
             rate,
             log_json: _,
+            foxglove,
         } => operate::up(&up::UpOptions {
             config,
             duration_s: duration,
@@ -292,6 +297,7 @@ fn main() -> ExitCode {
             rig_config,
             runs_dir,
             rate_hz: rate,
+            foxglove,
         }),
         Command::Deployment => {
             print!("{}", deploy::DEFAULT_DEPLOYMENT);

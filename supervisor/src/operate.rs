@@ -22,6 +22,9 @@ pub fn up(opts: &UpOptions) -> Result<()> {
             sup.config().model.sample_rate_hz,
             sup.run_dir().display()
         );
+        if let Some(url) = sup.live_view() {
+            println!("rig up: live view on {url} (Foxglove → Open connection)");
+        }
     }
     let outcome = sup.launch().and_then(|()| sup.run(opts));
     let leftovers = sup.shutdown();

@@ -21,6 +21,8 @@ fn register_font() -> Result<()> {
 #[derive(Debug, Clone, Copy)]
 pub struct FigureFrame {
     pub tip_mm: (f64, f64),
+    /// The tip accelerometer's axis (m/s²).
+    pub tip_acc_m_s2: (f64, f64),
     pub torque_nm: (f64, f64),
     pub voltage_v: (f64, f64),
     /// The DAC's ± limit (V).
@@ -39,10 +41,15 @@ impl FigureFrame {
             .map(|r| r.trace.tip_deflection_m.iter().map(|x| x * 1e3).collect())
             .collect();
         let tip_refs: Vec<&[f64]> = tip.iter().map(Vec::as_slice).collect();
+        let acc_refs: Vec<&[f64]> = runs
+            .iter()
+            .map(|r| r.trace.tip_acceleration_m_s2.as_slice())
+            .collect();
         let lim = cfg.voltage_limit_v();
         let range_nm = cfg.torque_sensor.range_nm;
         FigureFrame {
             tip_mm: range(&tip_refs),
+            tip_acc_m_s2: range(&acc_refs),
             torque_nm: (-1.08 * range_nm, 1.08 * range_nm),
             voltage_v: (-1.08 * lim, 1.08 * lim),
             voltage_limit_v: lim,
@@ -234,8 +241,8 @@ fn marks(d: &RunResult, frame: &FigureFrame) -> Vec<(f64, &'static str)> {
     m
 }
 
-/// One comparison figure (tip, wrist torque, voltage): `d` beside the PD-alone run, on the
-/// axes of `frame`.
+/// One comparison figure (tip displacement, the tip accelerometer, wrist torque, voltage): `d`
+/// beside the PD-alone run, on the axes of `frame`.
 pub fn comparison_figure(
     path: &Path,
     pd: &RunResult,
@@ -247,7 +254,7 @@ pub fn comparison_figure(
 }
 
 fn comparison(path: &Path, pd: &RunResult, d: &RunResult, frame: &FigureFrame) -> Result<()> {
-    let root = BitMapBackend::new(path, (1100, 900)).into_drawing_area();
+    let root = BitMapBackend::new(path, (1100, 1150)).into_drawing_area();
     root.fill(&WHITE).map_err(|e| anyhow!("plot: {e}"))?;
     let title = format!(
         "{} vs PD alone, {} g added  (settling: {} {}, PD {})",
@@ -260,7 +267,7 @@ fn comparison(path: &Path, pd: &RunResult, d: &RunResult, frame: &FigureFrame) -
     let root = root
         .titled(&title, ("sans-serif", 20))
         .map_err(|e| anyhow!("plot: {e}"))?;
-    let areas = root.split_evenly((3, 1));
+    let areas = root.split_evenly((4, 1));
     let n = pd.trace.t_s.len().min(d.trace.t_s.len());
     let t = &pd.trace.t_s[..n];
     let mm = |v: &[f64]| v[..n].iter().map(|x| x * 1e3).collect::<Vec<_>>();
@@ -286,8 +293,32 @@ fn comparison(path: &Path, pd: &RunResult, d: &RunResult, frame: &FigureFrame) -
             legend_px: 190,
         },
     )?;
+    // A recording made before the accelerometer was simulated has none: the panel stays
+    // empty rather than the figure failing.
+    let acc = |r: &RunResult| -> Vec<f64> {
+        let a = &r.trace.tip_acceleration_m_s2;
+        if a.len() >= n {
+            a[..n].to_vec()
+        } else {
+            Vec::new()
+        }
+    };
+    let (acc_pd, acc_d) = (acc(pd), acc(d));
     panel(
         &areas[1],
+        t,
+        &[("PD alone", &acc_pd), (name, &acc_d)],
+        &PanelSpec {
+            ylabel: "tip acceleration (m/s²)",
+            y: frame.tip_acc_m_s2,
+            bounds: None,
+            marks: &marks,
+            colors: &colors,
+            legend_px: 190,
+        },
+    )?;
+    panel(
+        &areas[2],
         t,
         &[
             ("PD alone", &pd.trace.wrist_torque_nm[..n]),
@@ -303,7 +334,7 @@ fn comparison(path: &Path, pd: &RunResult, d: &RunResult, frame: &FigureFrame) -
         },
     )?;
     panel(
-        &areas[2],
+        &areas[3],
         t,
         &[
             ("PD alone", &pd.trace.voltage_v[..n]),

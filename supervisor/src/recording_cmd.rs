@@ -4,70 +4,63 @@
 
 use anyhow::{anyhow, bail, Context, Result};
 use flexdamp_model::config::RigConfig;
+use flexdamp_msg::{ActuatorStatus, ControlCommand, SensorSample, SimTruth, SupervisorState};
 use flexdamp_sim::experiment::{tip_settling, RunResult, Trace};
-use recorder::{int, num, topics, Recording};
+use recorder::Recording;
 use std::collections::BTreeMap;
 use std::path::Path;
 
 /// The first move of a recording and the run from its start: tip (the simulated truth), wrist
 /// torque (tared as the controller tared it), applied voltage, damping or not, per sample.
 pub fn live_run(rec: &Recording, controller: &str, added_mass_g: f64) -> Result<RunResult> {
-    let state = rec
-        .topic(topics::STATE)
-        .find(|m| int(&m.value, "move_id") >= 1)
+    let states = rec.all::<SupervisorState>()?;
+    let state = states
+        .iter()
+        .find(|s| s.move_id >= 1)
         .ok_or_else(|| anyhow!("the recording holds no move (no supervisor state with a move)"))?;
-    let t0 = int(&state.value, "move_t0_ns");
-    let tare = rec
-        .topic(topics::STATE)
-        .filter(|m| int(&m.value, "tare_valid") == 1)
-        .map(|m| num(&m.value, "torque_tare_nm"))
-        .next()
-        .unwrap_or(0.0);
-    let truth: Vec<(u64, f64)> = rec
-        .topic(topics::TRUTH)
-        .map(|m| (int(&m.value, "t_ns"), num(&m.value, "tip_deflection_m")))
-        .collect();
+    let t0 = state.move_t0_ns;
+    let tare = states
+        .iter()
+        .find(|s| s.tare_valid == 1)
+        .map_or(0.0, |s| s.torque_tare_nm);
+    let truth = rec.all::<SimTruth>()?;
     if truth.is_empty() {
         bail!("the recording holds no simulated truth (tip deflection)");
     }
-    let mut applied: BTreeMap<u64, f64> = BTreeMap::new();
-    for m in rec.topic(topics::ACTUATOR) {
-        let seq = int(&m.value, "seq");
-        if seq != 0 {
-            applied.insert(seq, num(&m.value, "applied_v"));
-        }
-    }
-    let mut damping: BTreeMap<u64, bool> = BTreeMap::new();
-    for m in rec.topic(topics::COMMAND) {
-        damping.insert(
-            int(&m.value, "seq"),
-            int(&m.value, "law") == flexdamp_msg::ControlLaw::Damping as u64,
-        );
-    }
+    let applied: BTreeMap<u64, f64> = rec
+        .all::<ActuatorStatus>()?
+        .iter()
+        .filter(|a| a.seq != 0)
+        .map(|a| (a.seq, a.applied_v))
+        .collect();
+    let damping: BTreeMap<u64, bool> = rec
+        .all::<ControlCommand>()?
+        .iter()
+        .map(|c| (c.seq, c.law == flexdamp_msg::ControlLaw::Damping as u32))
+        .collect();
     let mut trace = Trace::default();
     let mut k = 0usize;
     let mut peak = 0.0_f64;
-    for m in rec.topic(topics::SENSOR) {
-        let t_ns = int(&m.value, "t_sample_ns");
-        if t_ns < t0 {
+    for s in rec.all::<SensorSample>()? {
+        if s.t_sample_ns < t0 {
             continue;
         }
-        while k + 1 < truth.len() && truth[k + 1].0 <= t_ns {
+        while k + 1 < truth.len() && truth[k + 1].t_ns <= s.t_sample_ns {
             k += 1;
         }
-        let seq = int(&m.value, "seq");
-        let v = applied.get(&seq).copied().unwrap_or(f64::NAN);
+        let v = applied.get(&s.seq).copied().unwrap_or(f64::NAN);
         peak = peak.max(v.abs());
-        trace.t_s.push((t_ns - t0) as f64 * 1e-9);
-        trace.joint_angle_rad.push(num(&m.value, "angle_rad"));
-        trace.tip_deflection_m.push(truth[k].1);
+        trace.t_s.push((s.t_sample_ns - t0) as f64 * 1e-9);
+        trace.joint_angle_rad.push(s.angle_rad);
+        trace.tip_deflection_m.push(truth[k].tip_deflection_m);
         trace
-            .wrist_torque_nm
-            .push(num(&m.value, "torque_nm") - tare);
+            .tip_acceleration_m_s2
+            .push(truth[k].tip_acceleration_m_s2);
+        trace.wrist_torque_nm.push(s.torque_nm - tare);
         trace.voltage_v.push(v);
         trace
             .damping
-            .push(damping.get(&seq).copied().unwrap_or(false));
+            .push(damping.get(&s.seq).copied().unwrap_or(false));
     }
     if trace.t_s.len() < 10 {
         bail!(
@@ -205,29 +198,27 @@ pub struct SwitchJump {
 /// Every instance switch the supervisor scheduled and committed in a recording, with the
 /// applied voltage around it; and how many switches could not be measured (a sample next to
 /// the switch is missing: the loop itself missed that period).
-pub fn switch_jumps(rec: &Recording) -> (Vec<SwitchJump>, usize) {
+pub fn switch_jumps(rec: &Recording) -> Result<(Vec<SwitchJump>, usize)> {
     let mut applied: BTreeMap<u64, f64> = BTreeMap::new();
     let mut by: BTreeMap<u64, u64> = BTreeMap::new();
-    for m in rec.topic(topics::ACTUATOR) {
-        let seq = int(&m.value, "seq");
-        if seq != 0 {
-            applied.insert(seq, num(&m.value, "applied_v"));
-            by.insert(seq, int(&m.value, "instance_id"));
+    for a in rec.all::<ActuatorStatus>()? {
+        if a.seq != 0 {
+            applied.insert(a.seq, a.applied_v);
+            by.insert(a.seq, a.instance_id);
         }
     }
-    let states: Vec<&serde_json::Value> = rec.topic(topics::STATE).map(|m| &m.value).collect();
+    let states = rec.all::<SupervisorState>()?;
     let mut out = Vec::new();
     let mut unmeasured = 0;
     for (i, st) in states.iter().enumerate() {
-        let at = int(st, "instance_switch_seq");
-        let to = int(st, "next_instance");
+        let (at, to) = (st.instance_switch_seq, st.next_instance);
         if at == 0 || to == 0 {
             continue;
         }
         let committed = states[i + 1..]
             .iter()
-            .find(|s| int(s, "instance_switch_seq") != at)
-            .is_some_and(|s| int(s, "active_instance") == to);
+            .find(|s| s.instance_switch_seq != at)
+            .is_some_and(|s| s.active_instance == to);
         if !committed {
             continue;
         }
@@ -241,12 +232,12 @@ pub fn switch_jumps(rec: &Recording) -> (Vec<SwitchJump>, usize) {
         };
         out.push(SwitchJump {
             seq: at,
-            from_instance: int(st, "active_instance"),
+            from_instance: st.active_instance,
             to_instance: to,
             jump_v: (u0 - u1).abs(),
             before_v: (u1 - u2).abs(),
             applied_instance: by.get(&at).copied().unwrap_or(0),
         });
     }
-    (out, unmeasured)
+    Ok((out, unmeasured))
 }

@@ -136,9 +136,9 @@ fn report(
     json: bool,
 ) -> Result<()> {
     let rec = recorder::Recording::read(&run_dir.join("recording.mcap"))?;
-    let (jumps, unmeasured) = crate::recording_cmd::switch_jumps(&rec);
+    let (jumps, unmeasured) = crate::recording_cmd::switch_jumps(&rec)?;
     let limit = cfg.voltage_limit_v();
-    let missed_updates = rec.samples_without_dac_write().len();
+    let missed_updates = rec.samples_without_dac_write()?.len();
     let to_switch: Vec<f64> = records
         .iter()
         .filter_map(|r| r.request_to_switch_ms)

@@ -48,6 +48,8 @@ pub struct UpOptions {
     pub runs_dir: Option<PathBuf>,
     /// The loop rate (Hz), overriding the deployment's.
     pub rate_hz: Option<f64>,
+    /// The live view's address, overriding the deployment's `foxglove`.
+    pub foxglove: Option<recorder::live::LiveAddr>,
 }
 
 const TICK: std::time::Duration = std::time::Duration::from_millis(2);
@@ -162,7 +164,10 @@ fn binary_path(spec: &ProcessSpec) -> Result<PathBuf> {
 impl Supervisor {
     /// Reads the deployment, prepares the run folder and the IPC. Not real-time.
     pub fn new(opts: &UpOptions, term: Arc<AtomicBool>) -> Result<Self> {
-        let dep = Deployment::load(opts.config.as_deref())?;
+        let mut dep = Deployment::load(opts.config.as_deref())?;
+        if let Some(addr) = &opts.foxglove {
+            dep.foxglove = addr.to_string();
+        }
         let base = opts
             .config
             .as_deref()
@@ -472,6 +477,9 @@ impl Supervisor {
                     "--run-info".into(),
                     self.run_dir.join("run.json").display().to_string(),
                 ]);
+                if !self.dep.foxglove.is_empty() {
+                    args.extend(["--foxglove".into(), self.dep.foxglove.clone()]);
+                }
                 self.recordings.push(file);
             }
             ProcessKind::Sensor | ProcessKind::Actuator => {}
@@ -1195,6 +1203,11 @@ impl Supervisor {
         }
     }
 
+    /// The live view's URL, when the deployment serves one.
+    pub fn live_view(&self) -> Option<String> {
+        (!self.dep.foxglove.is_empty()).then(|| format!("ws://{}", self.dep.foxglove))
+    }
+
     fn status_report(&self) -> StatusReport {
         let now = now_ns();
         let actuator = self.table.heartbeat(ProcessKind::Actuator);
@@ -1254,6 +1267,7 @@ impl Supervisor {
             fallbacks_total: self.fallbacks.len(),
             fallbacks: self.fallbacks[self.fallbacks.len().saturating_sub(STATUS_TAIL)..].to_vec(),
             recording: self.recordings.last().map(|p| p.display().to_string()),
+            live_view: self.live_view(),
             run_dir: self.run_dir.display().to_string(),
         }
     }

@@ -397,13 +397,10 @@ pub fn stalled_between(
     period_ns: u64,
 ) -> bool {
     let mut t: Vec<(u64, u64)> = rec
-        .topic(recorder::topics::SENSOR)
-        .map(|m| {
-            (
-                recorder::int(&m.value, "t_sample_ns"),
-                recorder::int(&m.value, "t_woke_ns"),
-            )
-        })
+        .all::<flexdamp_msg::SensorSample>()
+        .expect("the recording's samples decode")
+        .iter()
+        .map(|s| (s.t_sample_ns, s.t_woke_ns))
         .collect();
     t.sort_unstable();
     let inside = |ts: u64| ts + 3 * period_ns >= from_ns && ts <= to_ns + 3 * period_ns;

@@ -4,18 +4,18 @@
 //! real swap, the real monitors.
 
 use flexdamp_model::config::RigConfig;
-use recorder::{int, num, topics, Recording};
+use flexdamp_msg::{ActuatorStatus, SimTruth};
+use recorder::Recording;
 use std::time::Duration;
 use tests::{stalled_between, TestDeployment};
 
 /// The largest |tip deflection| the truth shows between two instants (m).
 fn tip_max(rec: &Recording, from_ns: u64, to_ns: u64) -> f64 {
-    rec.topic(topics::TRUTH)
-        .filter(|m| {
-            let t = int(&m.value, "t_ns");
-            t >= from_ns && t < to_ns
-        })
-        .map(|m| num(&m.value, "tip_deflection_m").abs())
+    rec.all::<SimTruth>()
+        .expect("the truth decodes")
+        .iter()
+        .filter(|t| t.t_ns >= from_ns && t.t_ns < to_ns)
+        .map(|t| t.tip_deflection_m.abs())
         .fold(0.0, f64::max)
 }
 
@@ -117,9 +117,11 @@ fn a_wrong_model_swapped_in_and_struck_is_rolled_back_and_the_tip_damped_again()
         assert!(t_back > t_strike);
         // The record says who drove the DAC: after the fallback's switch, the first instance.
         let late_bad = rec
-            .topic(topics::ACTUATOR)
-            .filter(|m| m.log_time_ns > t_back + 500_000_000)
-            .filter(|m| int(&m.value, "instance_id") != first && int(&m.value, "source") == 0)
+            .decoded::<ActuatorStatus>()
+            .unwrap()
+            .iter()
+            .filter(|(t, _)| *t > t_back + 500_000_000)
+            .filter(|(_, a)| a.instance_id != first && a.source == 0)
             .count();
         assert_eq!(late_bad, 0, "the rolled-back instance still drove the DAC");
         let period_ns = (1e9 / dep.cfg.model.sample_rate_hz) as u64;

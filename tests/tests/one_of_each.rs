@@ -4,7 +4,7 @@
 //! running loop is not disturbed. Real processes, real iceoryx2.
 
 use flexdamp_msg::source;
-use recorder::{int, topics};
+use flexdamp_msg::ActuatorStatus;
 use std::process::Command;
 use std::time::{Duration, Instant};
 use tests::{stalled_between, TestDeployment};
@@ -65,9 +65,11 @@ fn a_second_copy_of_a_loop_process_refuses_to_start() {
     let period_ns = (1e9 / dep.cfg.model.sample_rate_hz) as u64;
     if !stalled_between(&rec, t0, t1, period_ns) {
         let safe = rec
-            .topic(topics::ACTUATOR)
-            .filter(|m| (t0..t1).contains(&int(&m.value, "t_sample_ns")))
-            .filter(|m| int(&m.value, "source") != u64::from(source::CONTROLLER))
+            .all::<ActuatorStatus>()
+            .unwrap()
+            .iter()
+            .filter(|a| (t0..t1).contains(&a.t_sample_ns))
+            .filter(|a| a.source != source::CONTROLLER)
             .count();
         assert_eq!(
             safe, 0,

@@ -4,8 +4,9 @@
 
 use flexdamp_msg::operator::ProcessState;
 use flexdamp_msg::source;
+use flexdamp_msg::{ActuatorStatus, ControlCommand, Heartbeat, SensorSample, SimTruth};
 use flexdamp_msg::{EventKind, RigMode};
-use recorder::{int, num, topics, Recording};
+use recorder::{topics, FoxgloveLog, RecorderSummary, Recording};
 use std::path::Path;
 use std::time::Duration;
 use tests::{stalled_between, TestDeployment};
@@ -68,8 +69,10 @@ fn rig_up_runs_the_experiment_records_every_sample_and_leaves_nothing() {
     let (file, rec) = dep.recording();
     assert_eq!(doc["recording"].as_str().unwrap(), file.to_str().unwrap());
     let seqs: Vec<u64> = rec
-        .topic(topics::SENSOR)
-        .map(|m| int(&m.value, "seq"))
+        .all::<SensorSample>()
+        .unwrap()
+        .iter()
+        .map(|s| s.seq)
         .collect();
     assert!(seqs.len() > 400, "{} samples recorded", seqs.len());
     assert!(
@@ -77,21 +80,26 @@ fn rig_up_runs_the_experiment_records_every_sample_and_leaves_nothing() {
         "sample sequence numbers out of order"
     );
     let sensor_last = rec
-        .topic(topics::HEARTBEAT)
-        .filter(|m| int(&m.value, "process") == u64::from(flexdamp_msg::process_kind::SENSOR))
-        .last()
+        .all::<Heartbeat>()
+        .unwrap()
+        .into_iter()
+        .rfind(|h| h.process == flexdamp_msg::process_kind::SENSOR)
         .expect("sensor-proc's heartbeats");
     assert_eq!(
         seqs.len() as u64,
-        int(&sensor_last.value, "loops"),
+        sensor_last.loops,
         "the recording holds every sample sensor-proc published"
     );
-    assert_eq!(int(&sensor_last.value, "last_seq"), *seqs.last().unwrap());
+    assert_eq!(sensor_last.last_seq, *seqs.last().unwrap());
     // The holes in the numbering are exactly the periods sensor-proc itself missed.
     let holes: u64 = seqs.windows(2).map(|w| w[1] - w[0] - 1).sum();
-    assert_eq!(holes, int(&sensor_last.value, "missed"));
-    let summary = rec.topic(topics::SUMMARY).last().expect("summary");
-    assert_eq!(int(&summary.value, "write_errors"), 0);
+    assert_eq!(holes, sensor_last.missed);
+    let summary = *rec
+        .all::<RecorderSummary>()
+        .unwrap()
+        .last()
+        .expect("summary");
+    assert_eq!(summary.write_errors, 0);
     // The recording says what ran, carries the run's configuration, and is compressed.
     let run = rec.run.as_ref().expect("the recording's `run` metadata");
     assert_eq!(run.controller, "h2-tuned");
@@ -109,7 +117,6 @@ fn rig_up_runs_the_experiment_records_every_sample_and_leaves_nothing() {
         let v: serde_json::Value = serde_json::from_str(text).unwrap();
         if topic == topics::LOG {
             assert_eq!(v["title"], "foxglove.Log");
-            continue;
         }
         assert!(
             v["required"].as_array().is_some_and(|r| !r.is_empty()),
@@ -117,20 +124,24 @@ fn rig_up_runs_the_experiment_records_every_sample_and_leaves_nothing() {
         );
         assert_eq!(v["additionalProperties"], false, "{topic}");
     }
-    // Every supervisor event is also a foxglove.Log, stamped with the wall clock.
-    let events = rec.topic(topics::EVENT).count();
-    let logs: Vec<&serde_json::Value> = rec.topic(topics::LOG).map(|m| &m.value).collect();
+    // Every supervisor event is also a foxglove.Log, stamped with the wall clock (the
+    // processes' own warnings, if any, are the other logs).
+    let events = rec.all::<recorder::EventRecord>().unwrap();
+    let logs: Vec<FoxgloveLog> = rec
+        .all::<FoxgloveLog>()
+        .unwrap()
+        .into_iter()
+        .filter(|l| l.name == "supervisor")
+        .collect();
     assert!(
-        events > 3 && logs.len() == events,
-        "{events} events, {} logs",
+        events.len() > 3 && logs.len() == events.len(),
+        "{} events, {} logs",
+        events.len(),
         logs.len()
     );
-    for l in &logs {
-        assert!(int(&l["timestamp"], "sec") as f64 > 1.7e9, "{l}");
-        assert!(
-            [2, 3].contains(&int(l, "level")) && l["message"].as_str().is_some(),
-            "{l}"
-        );
+    for (l, e) in logs.iter().zip(&events) {
+        assert!(l.timestamp.sec as f64 > 1.7e9, "{l:?}");
+        assert!([2, 3].contains(&l.level) && l.message == e.text, "{l:?}");
     }
     assert!(
         !rec.chunk_compression.is_empty() && rec.chunk_compression.iter().all(|c| c == "lz4"),
@@ -146,8 +157,8 @@ fn rig_up_runs_the_experiment_records_every_sample_and_leaves_nothing() {
     }
     // Voltage never beyond the limit.
     let limit = dep.cfg.voltage_limit_v();
-    for m in rec.topic(topics::ACTUATOR) {
-        assert!(num(&m.value, "applied_v").abs() <= limit + 1e-9);
+    for a in rec.all::<ActuatorStatus>().unwrap() {
+        assert!(a.applied_v.abs() <= limit + 1e-9);
     }
 
     // plot and export work on it.
@@ -227,10 +238,9 @@ fn shut_down(dep: &mut TestDeployment, deployment: &Path, by_signal: bool) {
     let left = dep.leftovers();
     assert!(left.is_empty(), "left behind: {left:?}");
     let (_, rec) = dep.recording();
-    let last_truth = rec.topic(topics::TRUTH).last().expect("truth");
+    let last_truth = *rec.all::<SimTruth>().unwrap().last().expect("truth");
     assert_eq!(
-        num(&last_truth.value, "dac_v"),
-        0.0,
+        last_truth.dac_v, 0.0,
         "the amplifier was not at 0 V when the rig stopped"
     );
 }
@@ -285,7 +295,7 @@ fn status_reports_the_deployment_and_sigkill_of_the_estimator_recovers() {
     let (_, rec) = dep.recording();
     let t_kill = rec.event_time_of(EventKind::Operator).expect("kill event");
     let t_back = rec
-        .state_time(|st| int(st, "active_instance") == first + 1)
+        .state_time(|st| st.active_instance == first + 1)
         .expect("recovery: the restarted instance active");
     check_safe_then_recovered(&dep, &rec, t_kill, t_back, first + 1);
 }
@@ -301,28 +311,29 @@ fn check_safe_then_recovered(
     new_instance: u64,
 ) {
     let period_ns = (1e9 / dep.cfg.model.sample_rate_hz) as u64;
-    let statuses: Vec<&serde_json::Value> = rec
-        .topic(topics::ACTUATOR)
-        .map(|m| &m.value)
-        .filter(|v| int(v, "seq") != 0)
+    let statuses: Vec<ActuatorStatus> = rec
+        .all::<ActuatorStatus>()
+        .unwrap()
+        .into_iter()
+        .filter(|a| a.seq != 0)
         .collect();
-    let after: Vec<&&serde_json::Value> = statuses
+    let after: Vec<&ActuatorStatus> = statuses
         .iter()
-        .filter(|v| int(v, "t_sample_ns") > t_fault)
+        .filter(|a| a.t_sample_ns > t_fault)
         .collect();
-    let first_seq = int(after[0], "seq");
+    let first_seq = after[0].seq;
     let first_safe = after
         .iter()
-        .find(|v| int(v, "source") != u64::from(source::CONTROLLER))
+        .find(|a| a.source != source::CONTROLLER)
         .expect("a safe action after the fault");
-    let safe_seq = int(first_safe, "seq");
+    let safe_seq = first_safe.seq;
     assert!(
         safe_seq <= first_seq + 2,
         "safe action at sample {safe_seq}, {} samples after the fault",
         safe_seq - first_seq
     );
     // No sample without a DAC write (up to the shutdown, which stops actuator-proc first).
-    let unanswered = rec.samples_without_dac_write();
+    let unanswered = rec.samples_without_dac_write().unwrap();
     assert!(
         unanswered.len() <= 2,
         "samples without a DAC write: {unanswered:?}"
@@ -330,9 +341,9 @@ fn check_safe_then_recovered(
     // After recovery, only the new instance's commands are applied.
     let wrong: Vec<u64> = statuses
         .iter()
-        .filter(|v| int(v, "t_sample_ns") > t_back)
-        .filter(|v| int(v, "source") == u64::from(source::CONTROLLER))
-        .map(|v| int(v, "instance_id"))
+        .filter(|a| a.t_sample_ns > t_back)
+        .filter(|a| a.source == source::CONTROLLER)
+        .map(|a| a.instance_id)
         .filter(|&i| i != new_instance)
         .collect();
     assert!(
@@ -377,12 +388,14 @@ fn sigstop_of_the_estimator_is_a_failure_and_sigcont_gives_no_second_controller(
         "the hang was not detected as such"
     );
     let t_back = rec
-        .state_time(|st| int(st, "active_instance") == first + 1)
+        .state_time(|st| st.active_instance == first + 1)
         .expect("recovery event");
     // The old instance never published again after the recovery.
     let late_old: usize = rec
-        .topic(topics::COMMAND)
-        .filter(|m| int(&m.value, "instance_id") == first && m.log_time_ns > t_back)
+        .decoded::<ControlCommand>()
+        .unwrap()
+        .iter()
+        .filter(|(t, c)| c.instance_id == first && *t > t_back)
         .count();
     assert_eq!(late_old, 0, "the stopped instance published after SIGCONT");
     check_safe_then_recovered(&dep, &rec, t_stop, t_back, first + 1);
@@ -447,8 +460,10 @@ fn operator_commands_move_strike_and_switch_modes() {
     // once), well beyond the speeds of the vibration just before.
     let t_hit = rec.event_time("operator: impulse").unwrap();
     let tip: Vec<(u64, f64)> = rec
-        .topic(topics::TRUTH)
-        .map(|m| (m.log_time_ns, num(&m.value, "tip_deflection_m")))
+        .decoded::<SimTruth>()
+        .unwrap()
+        .iter()
+        .map(|(t, s)| (*t, s.tip_deflection_m))
         .collect();
     let speed = |from: u64, to: u64| {
         tip.windows(2)
@@ -484,8 +499,10 @@ fn rig_up_at_1_khz_settles_like_the_offline_experiment_at_1_khz() {
         .seconds;
     let rec = Recording::read(Path::new(doc["recording"].as_str().unwrap())).unwrap();
     let samples: Vec<(u64, u64)> = rec
-        .topic(topics::SENSOR)
-        .map(|m| (int(&m.value, "seq"), int(&m.value, "t_sample_ns")))
+        .all::<SensorSample>()
+        .unwrap()
+        .iter()
+        .map(|s| (s.seq, s.t_sample_ns))
         .collect();
     let (first, last) = (
         samples.first().copied().unwrap_or_default(),

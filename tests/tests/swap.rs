@@ -3,8 +3,9 @@
 
 use flexdamp_msg::operator::SwapPhase;
 use flexdamp_msg::{source, RigMode};
+use flexdamp_msg::{ActuatorStatus, ControlCommand, Heartbeat, SimTruth, SupervisorState};
 use flexdamp_sim::experiment::preset_design;
-use recorder::{int, num, topics, Recording};
+use recorder::Recording;
 use std::path::Path;
 use std::process::Command;
 use std::time::Duration;
@@ -68,24 +69,18 @@ fn swap_once(attempt: u32, last: bool) -> bool {
     let rec = down(&mut dep, &deployment);
 
     let limit = dep.cfg.voltage_limit_v();
-    let states: Vec<&serde_json::Value> = rec.topic(topics::STATE).map(|m| &m.value).collect();
-    let at = states
+    let at = rec
+        .all::<SupervisorState>()
+        .unwrap()
         .iter()
-        .map(|s| int(s, "instance_switch_seq"))
+        .map(|s| s.instance_switch_seq)
         .find(|&s| s != 0)
         .expect("a scheduled switch");
-    let applied: std::collections::BTreeMap<u64, (f64, u64, u64)> = rec
-        .topic(topics::ACTUATOR)
-        .map(|m| {
-            (
-                int(&m.value, "seq"),
-                (
-                    num(&m.value, "applied_v"),
-                    int(&m.value, "instance_id"),
-                    int(&m.value, "source"),
-                ),
-            )
-        })
+    let applied: std::collections::BTreeMap<u64, (f64, u64, u32)> = rec
+        .all::<ActuatorStatus>()
+        .unwrap()
+        .iter()
+        .map(|a| (a.seq, (a.applied_v, a.instance_id, a.source)))
         .collect();
     let period_ns = (1e9 / dep.cfg.model.sample_rate_hz) as u64;
     let t_switch = at * period_ns;
@@ -101,16 +96,12 @@ fn swap_once(attempt: u32, last: bool) -> bool {
         return false;
     }
     let (u0, by, src) = applied[&at];
-    if (by, src) != (second, u64::from(source::CONTROLLER)) && stalled && !last {
+    if (by, src) != (second, source::CONTROLLER) && stalled && !last {
         // The machine stalled at the switch and the actuator's deadline action answered the
         // switch sample: the transfer cannot be judged in this run.
         return false;
     }
-    assert_eq!(
-        (by, src),
-        (second, u64::from(source::CONTROLLER)),
-        "sample {at}"
-    );
+    assert_eq!((by, src), (second, source::CONTROLLER), "sample {at}");
     let (u1, by1, _) = applied[&(at - 1)];
     assert_eq!(
         by1, first,
@@ -123,22 +114,21 @@ fn swap_once(attempt: u32, last: bool) -> bool {
         jump - before <= 0.05 * limit,
         "jump {jump} V exceeds the step before ({before} V) by more than 5 % of {limit} V"
     );
-    assert!(
-        rec.samples_without_dac_write().is_empty(),
-        "{:?}",
-        rec.samples_without_dac_write()
-    );
+    let unanswered = rec.samples_without_dac_write().unwrap();
+    assert!(unanswered.is_empty(), "{unanswered:?}");
     // After the switch only the new instance drives the DAC.
     let late_old = applied
         .range(at..)
-        .filter(|(_, (_, i, s))| *s == u64::from(source::CONTROLLER) && *i != second)
+        .filter(|(_, (_, i, s))| *s == source::CONTROLLER && *i != second)
         .count();
     assert_eq!(late_old, 0);
     // The vibration keeps settling: the tip's amplitude in the last half second is well below
     // its amplitude just after the switch.
     let tip: Vec<(u64, f64)> = rec
-        .topic(topics::TRUTH)
-        .map(|m| (m.log_time_ns, num(&m.value, "tip_deflection_m").abs()))
+        .decoded::<SimTruth>()
+        .unwrap()
+        .iter()
+        .map(|(t, s)| (*t, s.tip_deflection_m.abs()))
         .collect();
     let peak = |a: u64, b: u64| {
         tip.iter()
@@ -205,9 +195,11 @@ fn a_swap_to_an_invalid_design_is_refused_before_any_process_starts() {
     assert!(s.swaps.is_empty());
     let rec = down(&mut dep, &deployment);
     let started: std::collections::BTreeSet<u64> = rec
-        .topic(topics::HEARTBEAT)
-        .filter(|m| int(&m.value, "process") == u64::from(flexdamp_msg::process_kind::ESTIMATOR))
-        .map(|m| int(&m.value, "instance_id"))
+        .all::<Heartbeat>()
+        .unwrap()
+        .iter()
+        .filter(|h| h.process == flexdamp_msg::process_kind::ESTIMATOR)
+        .map(|h| h.instance_id)
         .collect();
     assert_eq!(
         started.len(),
@@ -270,30 +262,25 @@ fn sigkill_of_the_new_instance_in_shadow_leaves_the_old_one_in_control() {
     );
     std::thread::sleep(Duration::from_millis(500));
     let rec = down(&mut dep, &deployment);
-    assert!(
-        rec.samples_without_dac_write().is_empty(),
-        "{:?}",
-        rec.samples_without_dac_write()
-    );
+    let unanswered = rec.samples_without_dac_write().unwrap();
+    assert!(unanswered.is_empty(), "{unanswered:?}");
     // Instance 1 answered every sample around the kill: no safe action, nothing from 2.
-    let around: Vec<(u64, u64)> = rec
-        .topic(topics::ACTUATOR)
-        .map(|m| &m.value)
-        .filter(|v| {
-            let t = int(v, "t_sample_ns");
-            t > t_kill - 500_000_000 && t < t_kill + 500_000_000
-        })
-        .map(|v| (int(v, "instance_id"), int(v, "source")))
+    let around: Vec<(u64, u32)> = rec
+        .all::<ActuatorStatus>()
+        .unwrap()
+        .iter()
+        .filter(|a| a.t_sample_ns > t_kill - 500_000_000 && a.t_sample_ns < t_kill + 500_000_000)
+        .map(|a| (a.instance_id, a.source))
         .collect();
     assert!(!around.is_empty());
     let others = around
         .iter()
-        .filter(|(i, s)| *s == u64::from(source::CONTROLLER) && *i != first)
+        .filter(|(i, s)| *s == source::CONTROLLER && *i != first)
         .count();
     assert_eq!(others, 0, "the shadow's commands were applied");
     let safe = around
         .iter()
-        .filter(|(_, s)| *s != u64::from(source::CONTROLLER))
+        .filter(|(_, s)| *s != source::CONTROLLER)
         .count();
     // A VM stall can make the actuator's own deadline run out; the kill itself must not.
     let period_ns = (1e9 / dep.cfg.model.sample_rate_hz) as u64;
@@ -342,10 +329,8 @@ fn twenty_swaps_in_a_row_miss_no_update_and_leak_nothing() {
             continue;
         }
         assert_eq!(applied, 0, "switch {j}: applied by instance {applied}");
-        let late = rec.topic(topics::COMMAND).any(|m| {
-            int(&m.value, "seq") == seq
-                && int(&m.value, "instance_id") == to
-                && int(&m.value, "t_published_ns") > int(&m.value, "t_sample_ns") + deadline_ns
+        let late = rec.all::<ControlCommand>().unwrap().iter().any(|c| {
+            c.seq == seq && c.instance_id == to && c.t_published_ns > c.t_sample_ns + deadline_ns
         });
         let t = seq * period_ns;
         assert!(

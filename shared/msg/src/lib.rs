@@ -26,7 +26,9 @@ pub mod flags {
 }
 
 /// One sample of the loop, published by sensor-proc at the loop rate.
-#[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend, serde::Serialize)]
+#[derive(
+    Debug, Clone, Copy, Default, PartialEq, ZeroCopySend, serde::Serialize, serde::Deserialize,
+)]
 #[repr(C)]
 #[type_name("rig_SensorSample_v3")]
 pub struct SensorSample {
@@ -122,7 +124,9 @@ impl TryFrom<u32> for ControlLaw {
 }
 
 /// A controller's command for one sample, published by estimator-proc.
-#[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend, serde::Serialize)]
+#[derive(
+    Debug, Clone, Copy, Default, PartialEq, ZeroCopySend, serde::Serialize, serde::Deserialize,
+)]
 #[repr(C)]
 #[type_name("rig_ControlCommand_v2")]
 pub struct ControlCommand {
@@ -147,7 +151,9 @@ pub struct ControlCommand {
 }
 
 /// What actuator-proc did with a sample, published once per DAC write.
-#[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend, serde::Serialize)]
+#[derive(
+    Debug, Clone, Copy, Default, PartialEq, ZeroCopySend, serde::Serialize, serde::Deserialize,
+)]
 #[repr(C)]
 #[type_name("rig_ActuatorStatus_v2")]
 pub struct ActuatorStatus {
@@ -201,14 +207,19 @@ pub struct LatchRequest {
 }
 
 /// The simulated rig's truth, for evaluation and recording only: never fed back.
-#[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend, serde::Serialize)]
+#[derive(
+    Debug, Clone, Copy, Default, PartialEq, ZeroCopySend, serde::Serialize, serde::Deserialize,
+)]
 #[repr(C)]
-#[type_name("rig_SimTruth_v1")]
+#[type_name("rig_SimTruth_v2")]
 pub struct SimTruth {
     pub t_ns: u64,
     pub sim_time_s: f64,
     pub angle_rad: f64,
+    /// The beam's elastic deflection at the tip (m).
     pub tip_deflection_m: f64,
+    /// The tip accelerometer: the tip's transverse acceleration (m/s²).
+    pub tip_acceleration_m_s2: f64,
     pub dac_v: f64,
     /// DAC writes received so far.
     pub dac_writes: u64,
@@ -337,7 +348,9 @@ impl TryFrom<u32> for RigMode {
 /// process that starts late gets it at once). Transitions are scheduled at a sample boundary:
 /// `next_mode` holds for samples taken at or after `mode_switch_ns`, `next_instance` for
 /// samples from `instance_switch_seq` on, so every process switches on the same sample.
-#[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend, serde::Serialize)]
+#[derive(
+    Debug, Clone, Copy, Default, PartialEq, ZeroCopySend, serde::Serialize, serde::Deserialize,
+)]
 #[repr(C)]
 #[type_name("rig_SupervisorState_v1")]
 pub struct SupervisorState {
@@ -459,7 +472,9 @@ pub mod process_kind {
 /// Proof of progress, sent from inside each process's loop about ten times a second: a
 /// process whose heartbeat stops (hung, SIGSTOPped) is failed after the supervisor's deadline.
 /// The counters' meaning per process is in their doc.
-#[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend, serde::Serialize)]
+#[derive(
+    Debug, Clone, Copy, Default, PartialEq, ZeroCopySend, serde::Serialize, serde::Deserialize,
+)]
 #[repr(C)]
 #[type_name("rig_Heartbeat_v2")]
 pub struct Heartbeat {
@@ -672,6 +687,116 @@ impl OperatorResponse {
 
     pub fn reply(&self) -> Result<operator::Reply, operator::DecodeError> {
         operator::decode(&self.payload, self.len)
+    }
+}
+
+/// Length of the text of a [`ProcessLog`].
+pub const LOG_TEXT_LEN: usize = 240;
+/// Length of the source (module path) of a [`ProcessLog`].
+pub const LOG_SOURCE_LEN: usize = 64;
+
+/// A process's own warning or error (a `tracing` event at WARN or above), forwarded off its
+/// loop by a thread of its own, for the recording's `foxglove.Log` channel. Not real-time.
+#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
+#[repr(C)]
+#[type_name("rig_ProcessLog_v1")]
+pub struct ProcessLog {
+    /// CLOCK_MONOTONIC (ns).
+    pub t_ns: u64,
+    pub pid: u32,
+    /// [`process_kind`] (the supervisor: [`ProcessLog::SUPERVISOR`]).
+    pub process: u32,
+    /// The estimator-proc instance (others: 0).
+    pub instance: u32,
+    /// [`LogLevel`].
+    pub level: u32,
+    /// The source line of the event (0: unknown).
+    pub line: u32,
+    pub text_len: u32,
+    pub source_len: u32,
+    pub _reserved: u32,
+    /// UTF-8, `text_len` bytes: the message and its fields.
+    pub text: [u8; LOG_TEXT_LEN],
+    /// UTF-8, `source_len` bytes: the module path.
+    pub source: [u8; LOG_SOURCE_LEN],
+}
+
+/// The level of a [`ProcessLog`], with `foxglove.LogLevel`'s codes.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "snake_case")]
+#[repr(u32)]
+pub enum LogLevel {
+    Debug = 1,
+    Info = 2,
+    Warning = 3,
+    Error = 4,
+}
+
+impl LogLevel {
+    pub const ALL: [LogLevel; 4] = [
+        LogLevel::Debug,
+        LogLevel::Info,
+        LogLevel::Warning,
+        LogLevel::Error,
+    ];
+}
+
+impl TryFrom<u32> for LogLevel {
+    type Error = u32;
+    fn try_from(v: u32) -> Result<Self, u32> {
+        Self::ALL.into_iter().find(|k| *k as u32 == v).ok_or(v)
+    }
+}
+
+impl ProcessLog {
+    /// The `process` code of the supervisor, which is no [`ProcessKind`].
+    pub const SUPERVISOR: u32 = 100;
+
+    /// The record with `text` and `source` cut (at character boundaries) to fit. Not
+    /// real-time.
+    pub fn new(
+        t_ns: u64,
+        process: u32,
+        instance: u32,
+        level: LogLevel,
+        source: &str,
+        line: u32,
+        text: &str,
+    ) -> Self {
+        let (text, text_len) = fixed_text::<LOG_TEXT_LEN>(text);
+        let (source, source_len) = fixed_text::<LOG_SOURCE_LEN>(source);
+        ProcessLog {
+            t_ns,
+            pid: std::process::id(),
+            process,
+            instance,
+            level: level as u32,
+            line,
+            text_len,
+            source_len,
+            _reserved: 0,
+            text,
+            source,
+        }
+    }
+
+    pub fn text(&self) -> &str {
+        text_of(&self.text, self.text_len)
+    }
+
+    pub fn source(&self) -> &str {
+        text_of(&self.source, self.source_len)
+    }
+
+    /// Who logged it: the process's name, with the instance of an estimator.
+    pub fn process_name(&self) -> String {
+        if self.process == Self::SUPERVISOR {
+            "supervisor".into()
+        } else if self.instance > 0 {
+            format!("{} #{}", process_kind::name(self.process), self.instance)
+        } else {
+            process_kind::name(self.process).into()
+        }
     }
 }
 

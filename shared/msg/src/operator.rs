@@ -333,6 +333,8 @@ pub struct StatusReport {
     /// Processes holding a loop role in this deployment that the supervisor did not launch.
     pub foreign: Vec<ForeignNode>,
     pub recording: Option<String>,
+    /// The live view's `ws://HOST:PORT`, when the deployment serves one.
+    pub live_view: Option<String>,
     pub run_dir: String,
 }
 

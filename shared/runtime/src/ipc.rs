@@ -74,6 +74,8 @@ service_table! {
     SUPERVISOR_EVENT = "rig/supervisor/event": SupervisorEvent, "supervisor" -> "recorder";
     /// Proof of progress, ~10 Hz from every process's loop.
     HEARTBEAT = "rig/heartbeat": Heartbeat, "every process" -> "supervisor, recorder";
+    /// The processes' own warnings and errors, forwarded off their loops.
+    PROCESS_LOG = "rig/process/log": ProcessLog, "every process (a thread of its own)" -> "recorder";
     /// Operator requests → replies (request-response).
     OPERATOR = "rig/operator": OperatorRequest, "rig status|mode|move|impulse|kill|swap|down" -> "supervisor";
 }
@@ -233,23 +235,11 @@ impl Domain {
         if self.others_alive(node) {
             return 0;
         }
-        let all = [
-            names::SENSOR,
-            names::COMMAND,
-            names::ACTUATOR,
-            names::HW_RAW,
-            names::HW_DAC,
-            names::HW_LATCH,
-            names::SIM_TRUTH,
-            names::SIM_COMMAND,
-            names::SUPERVISOR_STATE,
-            names::SUPERVISOR_EVENT,
-            names::HEARTBEAT,
-            names::OPERATOR,
-        ];
         let mut removed = 0;
-        for name in all {
-            let Ok(sn) = service_name(name) else { continue };
+        for service in services() {
+            let Ok(sn) = service_name(service.name) else {
+                continue;
+            };
             for pattern in [
                 MessagingPattern::PublishSubscribe,
                 MessagingPattern::Event,

@@ -13,6 +13,7 @@
 pub mod health;
 pub mod ipc;
 pub mod launch;
+pub mod logfwd;
 pub mod process;
 pub mod rt;
 pub mod sim_io;

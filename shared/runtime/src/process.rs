@@ -8,19 +8,23 @@ use std::sync::Arc;
 /// tracing to stderr, human-readable, or JSON when `RIG_LOG_JSON=1`; level from `RUST_LOG`
 /// (default info).
 pub fn init_logging() {
+    use tracing_subscriber::prelude::*;
     let filter = tracing_subscriber::EnvFilter::try_from_default_env()
         // iceoryx2 reports "no config file loaded" at warn level: it is the design here (the
         // deployment builds its config), so its logger is held to errors.
         .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("info,iceoryx2_bb_loggers=error"));
     let json = std::env::var("RIG_LOG_JSON").is_ok_and(|v| v == "1");
-    let builder = tracing_subscriber::fmt()
-        .with_env_filter(filter)
-        .with_writer(std::io::stderr);
-    let _ = if json {
-        builder.json().try_init()
+    let fmt = tracing_subscriber::fmt::layer().with_writer(std::io::stderr);
+    let fmt = if json {
+        fmt.json().boxed()
     } else {
-        builder.try_init()
+        fmt.boxed()
     };
+    let _ = tracing_subscriber::registry()
+        .with(filter)
+        .with(fmt)
+        .with(crate::logfwd::ForwardLayer)
+        .try_init();
 }
 
 /// A flag raised by SIGTERM or SIGINT; the loops poll it.
@@ -52,6 +56,8 @@ pub struct ProcessContext {
     pub term: Arc<AtomicBool>,
     pub deployment: crate::ipc::Domain,
     pub node: crate::ipc::IpcNode,
+    /// Publishes this process's warnings and errors for the recording.
+    pub logs: crate::logfwd::LogForwarder,
 }
 
 /// Why a process could not start.
@@ -112,11 +118,27 @@ impl ProcessContext {
                 });
             }
         }
+        let (kind, instance) = match node_name.strip_prefix("estimator-") {
+            Some(i) => (
+                flexdamp_msg::process_kind::ESTIMATOR,
+                i.parse().unwrap_or(0),
+            ),
+            None => (
+                flexdamp_msg::ProcessKind::LAUNCH_ORDER
+                    .into_iter()
+                    .find(|k| k.name() == node_name)
+                    .map_or(flexdamp_msg::ProcessLog::SUPERVISOR, |k| k as u32),
+                0,
+            ),
+        };
+        crate::logfwd::identify(kind, instance);
+        let logs = crate::logfwd::LogForwarder::start(&cfg.deployment, node_name);
         Ok(ProcessContext {
             cfg,
             term,
             deployment,
             node,
+            logs,
         })
     }
 

@@ -94,6 +94,8 @@ pub struct Trace {
     pub t_s: Vec<f64>,
     pub joint_angle_rad: Vec<f64>,
     pub tip_deflection_m: Vec<f64>,
+    /// The tip accelerometer (m/s²).
+    pub tip_acceleration_m_s2: Vec<f64>,
     pub wrist_torque_nm: Vec<f64>,
     pub voltage_v: Vec<f64>,
     pub damping: Vec<bool>,
@@ -150,6 +152,9 @@ pub fn run(
             trace.t_s.push(t);
             trace.joint_angle_rad.push(rec.sample.angle_rad);
             trace.tip_deflection_m.push(rig.plant().tip_deflection_m());
+            trace
+                .tip_acceleration_m_s2
+                .push(rig.plant().tip_acceleration_m_s2());
             // The record is the sensor's reading, at full scale where it saturates; the
             // controllers were not fed it then.
             trace

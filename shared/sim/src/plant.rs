@@ -38,6 +38,9 @@ pub struct TruthPlant {
     first_moment: f64,
     payload_row: DVector<f64>,
     tip_shape: DVector<f64>,
+    length_m: f64,
+    /// The tip accelerometer's reading at the end of the last [`TruthPlant::advance`].
+    tip_acc_m_s2: f64,
     max_step_s: f64,
     scaling: IoScaling,
     noise_std_nm: f64,
@@ -112,6 +115,8 @@ impl TruthPlant {
             first_moment: model.first_moment_kg_m,
             payload_row,
             tip_shape: model.tip_shape.clone(),
+            length_m: cfg.beam.length_m,
+            tip_acc_m_s2: 0.0,
             max_step_s: t.integration_step_s,
             scaling: IoScaling::from_config(cfg),
             noise_std_nm: cfg.torque_sensor.noise_std_nm,
@@ -178,6 +183,25 @@ impl TruthPlant {
             self.rk4(h);
         }
         self.time_s += dt_s;
+        self.tip_acc_m_s2 = self.tip_acceleration_now();
+    }
+
+    /// The accelerometer's reading for the state and DAC value of now: the tip's transverse
+    /// acceleration L·θ̈ + v̈(L) (m/s²), the joint's rotation and the beam's bending together,
+    /// as the paper's tip accelerometer (ideal: no noise, no bandwidth limit; gravity and the
+    /// centripetal term, along the beam, are not in its axis). Real-time: yes.
+    fn tip_acceleration_now(&mut self) -> f64 {
+        let (p, v) = (std::mem::take(&mut self.pos), std::mem::take(&mut self.vel));
+        self.accelerations(&p, &v);
+        self.pos = p;
+        self.vel = v;
+        self.length_m * self.acc[0] + self.tip_shape.dot(&self.acc.rows(1, self.nq - 1))
+    }
+
+    /// The tip accelerometer's reading at the end of the last [`TruthPlant::advance`]
+    /// (m/s²): what the paper's Figures 8–15 plot.
+    pub fn tip_acceleration_m_s2(&self) -> f64 {
+        self.tip_acc_m_s2
     }
 
     fn rk4(&mut self, h: f64) {
@@ -246,7 +270,7 @@ impl TruthPlant {
         self.vel[0]
     }
 
-    /// True elastic tip deflection v(L) (m): what the paper's accelerometer records.
+    /// True elastic tip deflection v(L) (m), relative to the rigid beam.
     pub fn tip_deflection_m(&self) -> f64 {
         self.tip_shape.dot(&self.pos.rows(1, self.nq - 1))
     }

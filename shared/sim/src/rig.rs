@@ -303,6 +303,7 @@ impl SimRig {
             sim_time_s: self.plant.time_s(),
             angle_rad: self.plant.joint_angle_rad(),
             tip_deflection_m: self.plant.tip_deflection_m(),
+            tip_acceleration_m_s2: self.plant.tip_acceleration_m_s2(),
             dac_v: self.plant.dac_voltage_v(),
             dac_writes: self.writes,
             watchdog_trips: self.trips,
