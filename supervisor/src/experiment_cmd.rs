@@ -4,7 +4,8 @@ use anyhow::{anyhow, Result};
 use flexdamp_model::config::RigConfig;
 use flexdamp_model::synthesis::ControllerDesign;
 use flexdamp_sim::experiment::{
-    paper_table6, paper_table7, run_grid, ExperimentReport, RunResult, PRESETS, RESIDUAL_WINDOW_S,
+    paper_table6, paper_table7, run_grid_shaped, ExperimentReport, RunResult, ShaperKind, TipRest,
+    PRESETS, RESIDUAL_WINDOW_S,
 };
 use serde_json::json;
 use std::path::Path;
@@ -55,18 +56,30 @@ fn load_designs(paths: &[std::path::PathBuf]) -> Result<Vec<ControllerDesign>> {
     Ok(out)
 }
 
-pub fn experiment(
-    config: Option<&Path>,
-    as_json: bool,
-    plots: Option<&Path>,
-    seed: u64,
-    design_files: &[std::path::PathBuf],
-) -> Result<()> {
-    let cfg = RigConfig::load_or_default(config)?;
-    let extra = load_designs(design_files)?;
+/// `rig experiment`'s options.
+pub struct ExperimentArgs<'a> {
+    pub config: Option<&'a Path>,
+    pub as_json: bool,
+    pub plots: Option<&'a Path>,
+    pub seed: u64,
+    pub design_files: &'a [std::path::PathBuf],
+    /// Overrides experiment.added_masses_g when not empty.
+    pub masses: &'a [f64],
+    pub shaper: ShaperKind,
+}
+
+pub fn experiment(a: &ExperimentArgs) -> Result<()> {
+    let (as_json, plots, seed) = (a.as_json, a.plots, a.seed);
+    let mut cfg = RigConfig::load_or_default(a.config)?;
+    if !a.masses.is_empty() {
+        cfg.experiment.added_masses_g = a.masses.to_vec();
+        cfg.validate()
+            .map_err(|e| anyhow!("--masses {:?}: {e}", a.masses))?;
+    }
+    let extra = load_designs(a.design_files)?;
     let bar = runs_bar(as_json, "experiment")?;
     let started = std::time::Instant::now();
-    let report = run_grid(&cfg, &extra, seed, |done, total| {
+    let report = run_grid_shaped(&cfg, &extra, seed, a.shaper, |done, total| {
         bar.set_length(total as u64);
         bar.set_position(done as u64);
     })
@@ -95,27 +108,70 @@ pub fn experiment(
     Ok(())
 }
 
-fn to_json(r: &ExperimentReport, elapsed: f64) -> serde_json::Value {
-    json!({
-        "settling": r.settling.iter().map(|s| json!({
-            "controller": s.controller,
-            "tip_mass_g": s.added_mass_g,
-            "settling_s": s.settling.map(|x| x.seconds),
-            "settled": s.settling.map(|x| x.settled),
-            "settling_torque_s": s.settling_torque.map(|x| x.seconds),
-            "peak_voltage": s.peak_voltage_v,
-            "saturation_share": s.saturation_share,
-            "residual_tip_m": s.residual_tip_m,
-            "paper_settling_s": paper_table7(&s.controller, s.added_mass_g),
-        })).collect::<Vec<_>>(),
-        "frequencies": r.frequencies.iter().map(|f| json!({
-            "tip_mass_g": f.added_mass_g,
-            "first_mode_hz": f.first_mode_hz,
-            "damping_ratio": f.damping_ratio,
-            "paper_first_mode_hz": paper_table6(f.added_mass_g),
-        })).collect::<Vec<_>>(),
-        "elapsed_s": elapsed,
-    })
+/// One run of `rig experiment --json`.
+#[derive(serde::Serialize)]
+struct RunRow<'a> {
+    controller: &'a str,
+    tip_mass_g: f64,
+    settling_s: Option<f64>,
+    settled: Option<bool>,
+    settling_torque_s: Option<f64>,
+    peak_voltage: f64,
+    saturation_share: f64,
+    residual_tip_m: f64,
+    #[serde(flatten)]
+    rest: TipRest,
+    shaping: &'a flexdamp_sim::experiment::MoveShaping,
+    paper_settling_s: Option<f64>,
+}
+
+/// One payload's identified mode in `rig experiment --json`.
+#[derive(serde::Serialize)]
+struct FrequencyRow {
+    tip_mass_g: f64,
+    first_mode_hz: Option<f64>,
+    damping_ratio: Option<f64>,
+    paper_first_mode_hz: Option<f64>,
+}
+
+#[derive(serde::Serialize)]
+struct ExperimentJson<'a> {
+    settling: Vec<RunRow<'a>>,
+    frequencies: Vec<FrequencyRow>,
+    elapsed_s: f64,
+}
+
+fn to_json(r: &ExperimentReport, elapsed: f64) -> ExperimentJson<'_> {
+    ExperimentJson {
+        settling: r
+            .settling
+            .iter()
+            .map(|s| RunRow {
+                controller: &s.controller,
+                tip_mass_g: s.added_mass_g,
+                settling_s: s.settling.map(|x| x.seconds),
+                settled: s.settling.map(|x| x.settled),
+                settling_torque_s: s.settling_torque.map(|x| x.seconds),
+                peak_voltage: s.peak_voltage_v,
+                saturation_share: s.saturation_share,
+                residual_tip_m: s.residual_tip_m,
+                rest: s.rest,
+                shaping: &s.shaping,
+                paper_settling_s: paper_table7(&s.controller, s.added_mass_g),
+            })
+            .collect(),
+        frequencies: r
+            .frequencies
+            .iter()
+            .map(|f| FrequencyRow {
+                tip_mass_g: f.added_mass_g,
+                first_mode_hz: f.first_mode_hz,
+                damping_ratio: f.damping_ratio,
+                paper_first_mode_hz: paper_table6(f.added_mass_g),
+            })
+            .collect(),
+        elapsed_s: elapsed,
+    }
 }
 
 fn fmt_settling(s: Option<flexdamp_sim::metrics::Settling>) -> String {
@@ -151,10 +207,16 @@ fn print_tables(cfg: &RigConfig, r: &ExperimentReport, extra: &[ControllerDesign
         print!("{:>22}", format!("{m} g"));
     }
     println!();
-    let names: Vec<&str> = std::iter::once("pd")
+    let mut names: Vec<&str> = std::iter::once("pd")
         .chain(PRESETS)
         .chain(extra.iter().map(|d| d.name.as_str()))
         .collect();
+    // The shaped runs, in the order they ran.
+    for s in &r.settling {
+        if s.shaping.kind != ShaperKind::None && !names.contains(&s.controller.as_str()) {
+            names.push(&s.controller);
+        }
+    }
     for &name in &names {
         print!("  {:<22}", name);
         for m in masses {
@@ -211,6 +273,27 @@ fn print_tables(cfg: &RigConfig, r: &ExperimentReport, extra: &[ControllerDesign
                 .unwrap_or_default()
         });
         row(name, cells, 22);
+    }
+    println!(
+        "\nThe tip at rest, from the move's start: within ±2 mm for good (s) [±1 mm] / peak \
+         |tip| during the move | after it (mm)"
+    );
+    for &name in &names {
+        let cells = masses.iter().map(|m| {
+            result(r, name, *m)
+                .map(|s| {
+                    let o = |v: Option<f64>| v.map_or(">end".into(), |v| format!("{v:.2}"));
+                    format!(
+                        "{} [{}] / {:.0}|{:.0}",
+                        o(s.rest.rest_s),
+                        o(s.rest.rest_1mm_s),
+                        s.rest.peak_tip_move_m * 1e3,
+                        s.rest.peak_tip_after_m * 1e3
+                    )
+                })
+                .unwrap_or_default()
+        });
+        row(name, cells, 24);
     }
 }
 

@@ -82,6 +82,19 @@ enum Command {
         /// named after its file's stem; repeatable. Not with --sweep-mass.
         #[arg(long = "design", value_name = "FILE", conflicts_with = "sweep_mass")]
         designs: Vec<PathBuf>,
+        /// The added masses to run (g), e.g. 0,45,100,150,200 (overrides
+        /// experiment.added_masses_g). Not with --sweep-mass.
+        #[arg(
+            long,
+            value_name = "LIST",
+            value_delimiter = ',',
+            conflicts_with = "sweep_mass"
+        )]
+        masses: Vec<f64>,
+        /// Also run every controller with its move shaped (zv, zvd, zvdd) for the first mode
+        /// identified from that payload's PD-alone wrist-torque decay: rows <controller>+<shaper>.
+        #[arg(long, value_name = "KIND", conflicts_with = "sweep_mass")]
+        shaper: Option<flexdamp_sim::experiment::ShaperKind>,
     },
     /// Run the deployment (supervisor in the foreground). With no arguments: the paper's
     /// experiment on the simulated rig — PD move, automatic switch to damping — then the
@@ -146,6 +159,15 @@ enum Command {
         /// Impulse (N·s).
         #[arg(long, default_value_t = 0.02, allow_hyphen_values = true)]
         impulse: f64,
+        #[arg(long)]
+        config: Option<PathBuf>,
+    },
+    /// Put a payload on the simulated beam while the rig runs: its added mass (g) at
+    /// `truth.added_mass_position`, replacing the one before.
+    Payload {
+        /// Added mass (g), 0 to 2000.
+        #[arg(long = "add-g", value_name = "G")]
+        add_g: f64,
         #[arg(long)]
         config: Option<PathBuf>,
     },
@@ -318,6 +340,12 @@ fn main() -> ExitCode {
                 impulse_ns: impulse,
             },
         ),
+        Command::Payload { add_g, config } => operate::simple(
+            config.as_deref(),
+            &Request::Payload {
+                added_mass_g: add_g,
+            },
+        ),
         Command::Kill { process, config } => operate::kill(config.as_deref(), &process),
         Command::Inject { fault, config } => {
             match flexdamp_msg::operator::InjectedFault::parse(&fault) {
@@ -369,7 +397,17 @@ fn main() -> ExitCode {
             seed,
             sweep_mass: None,
             designs,
-        } => experiment_cmd::experiment(config.as_deref(), json, plots.as_deref(), seed, &designs),
+            masses,
+            shaper,
+        } => experiment_cmd::experiment(&experiment_cmd::ExperimentArgs {
+            config: config.as_deref(),
+            as_json: json,
+            plots: plots.as_deref(),
+            seed,
+            design_files: &designs,
+            masses: &masses,
+            shaper: shaper.unwrap_or_default(),
+        }),
         Command::Bench { what } => match what {
             BenchCommand::Design {
                 json,

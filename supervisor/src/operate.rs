@@ -11,6 +11,23 @@ use flexdamp_msg::{OperatorRequest, RigMode};
 use std::path::Path;
 use std::time::Duration;
 
+/// What `rig up --json` prints.
+#[derive(serde::Serialize)]
+struct UpReport<'a> {
+    run: &'a crate::up::UpReport,
+    /// The live tip's settling time (s), when it settled.
+    settling_s: Option<f64>,
+    settling: Option<flexdamp_sim::metrics::Settling>,
+    /// The live tip's way to rest.
+    rest: Option<flexdamp_sim::experiment::TipRest>,
+    pd_alone_settling_s: Option<f64>,
+    pd_alone: Option<flexdamp_sim::metrics::Settling>,
+    pd_alone_rest: flexdamp_sim::experiment::TipRest,
+    peak_voltage: Option<f64>,
+    recording: &'a str,
+    recorder: Option<recorder::RecorderSummary>,
+}
+
 /// `rig up`.
 pub fn up(opts: &UpOptions) -> Result<()> {
     let term = flexdamp_runtime::process::termination_flag()?;
@@ -37,29 +54,28 @@ pub fn up(opts: &UpOptions) -> Result<()> {
         .ok_or_else(|| anyhow!("no recording was made"))?;
     let rec = recorder::Recording::read_partial(Path::new(&recording))?;
     let summary = rec
-        .topic(recorder::topics::SUMMARY)
-        .last()
-        .map(|m| m.value.clone())
-        .unwrap_or(serde_json::Value::Null);
+        .all::<recorder::RecorderSummary>()
+        .ok()
+        .and_then(|s| s.last().copied());
     let cfg = sup.config().clone();
     let dep = sup.deployment().clone();
     let live = crate::recording_cmd::live_run(&rec, &report.controller, dep.added_mass_g).ok();
     let pd = flexdamp_sim::experiment::run(&cfg, None, dep.added_mass_g, dep.seed)
         .map_err(|e| anyhow!("the offline PD-alone run: {e}"))?;
-    let settling = |r: &flexdamp_sim::experiment::RunResult| {
-        r.settling
-            .map(|s| serde_json::json!({"seconds": s.seconds, "settled": s.settled}))
+    let seconds =
+        |s: Option<flexdamp_sim::metrics::Settling>| s.filter(|s| s.settled).map(|s| s.seconds);
+    let doc = UpReport {
+        run: &report,
+        settling_s: seconds(live.as_ref().and_then(|r| r.settling)),
+        settling: live.as_ref().and_then(|r| r.settling),
+        rest: live.as_ref().map(|r| r.rest),
+        pd_alone_settling_s: seconds(pd.settling),
+        pd_alone: pd.settling,
+        pd_alone_rest: pd.rest,
+        peak_voltage: live.as_ref().map(|r| r.peak_voltage_v),
+        recording: &recording,
+        recorder: summary,
     };
-    let doc = serde_json::json!({
-        "run": report,
-        "settling_s": live.as_ref().and_then(|r| r.settling).filter(|s| s.settled).map(|s| s.seconds),
-        "settling": live.as_ref().map(settling),
-        "pd_alone_settling_s": pd.settling.filter(|s| s.settled).map(|s| s.seconds),
-        "pd_alone": settling(&pd),
-        "peak_voltage": live.as_ref().map(|r| r.peak_voltage_v),
-        "recording": recording,
-        "recorder": summary,
-    });
     if opts.json {
         println!("{}", serde_json::to_string_pretty(&doc)?);
     } else {
@@ -77,18 +93,26 @@ pub fn up(opts: &UpOptions) -> Result<()> {
             report.controller,
             fmt(pd.settling)
         );
+        if let Some(r) = live.as_ref().map(|r| r.rest) {
+            let o = |v: Option<f64>| v.map_or("not at rest".into(), |v| format!("{v:.2} s"));
+            println!(
+                "  tip at rest (±2 mm for good): {} [±1 mm: {}]; peak |tip| {:.0} mm during the \
+                 move, {:.0} mm after",
+                o(r.rest_s),
+                o(r.rest_1mm_s),
+                r.peak_tip_move_m * 1e3,
+                r.peak_tip_after_m * 1e3
+            );
+        }
+        let n = |f: fn(&recorder::RecorderSummary) -> u64| {
+            summary.as_ref().map_or("?".into(), |s| f(s).to_string())
+        };
         println!(
             "  recording: {} ({} records, {} write errors, {} samples missing)",
             recording,
-            summary
-                .get("records_written")
-                .unwrap_or(&serde_json::Value::Null),
-            summary
-                .get("write_errors")
-                .unwrap_or(&serde_json::Value::Null),
-            summary
-                .get("samples_missing")
-                .unwrap_or(&serde_json::Value::Null),
+            n(|s| s.records_written),
+            n(|s| s.write_errors),
+            n(|s| s.samples_missing),
         );
         println!(
             "  runtime assurance: {} fallbacks{}",

@@ -74,6 +74,12 @@ pub fn live_run(rec: &Recording, controller: &str, added_mass_g: f64) -> Result<
         .iter()
         .filter(|&&t| t >= t_end - flexdamp_sim::experiment::RESIDUAL_WINDOW_S)
         .count();
+    let shaping = flexdamp_sim::experiment::MoveShaping {
+        kind: state.shaper(),
+        mode_hz: state.move_shaper_hz,
+        damping_ratio: state.move_shaper_zeta,
+    };
+    let move_end_s = (state.move_end_ns() - t0) as f64 * 1e-9;
     Ok(RunResult {
         controller: controller.to_string(),
         added_mass_g,
@@ -82,6 +88,12 @@ pub fn live_run(rec: &Recording, controller: &str, added_mass_g: f64) -> Result<
         settling_torque: None,
         peak_voltage_v: peak,
         saturation_share: 0.0,
+        rest: flexdamp_sim::experiment::TipRest::of(
+            &trace.t_s,
+            &trace.tip_deflection_m,
+            move_end_s,
+        ),
+        shaping,
         trace,
     })
 }

@@ -1226,6 +1226,7 @@ impl Supervisor {
             },
             pending_instance: self.schedule.pending_instance(),
             loop_rate_hz: self.sensor_rate_hz,
+            added_mass_g: self.dep.added_mass_g,
             nominal_rate_hz: self.cfg.model.sample_rate_hz,
             latency_us: LatencyUs {
                 p50: actuator.latency_p50_ns as f64 / 1e3,
@@ -1329,6 +1330,28 @@ impl Supervisor {
                 );
                 outcome(match sent {
                     Ok(_) => Ok(format!("struck the tip with {v} N·s")),
+                    Err(e) => Err(format!("could not reach rig-sim: {e:?}")),
+                })
+            }
+            Request::Payload { added_mass_g } => {
+                let g = *added_mass_g;
+                let kg = match crate::sup::operator::check_payload(g) {
+                    Ok(kg) => kg,
+                    Err(reason) => return Reply::Refused { reason },
+                };
+                let sent = self.ipc().sim_pub.send_copy(SimCommand {
+                    kind: flexdamp_msg::sim_command::ADDED_MASS,
+                    _reserved: 0,
+                    value: kg,
+                });
+                self.event(
+                    EventKind::Operator,
+                    &format!("operator: payload {g} g added to the simulated beam"),
+                );
+                // A restarted rig-sim comes back with it.
+                self.dep.added_mass_g = g;
+                outcome(match sent {
+                    Ok(_) => Ok(format!("the simulated rig now carries {g} g")),
                     Err(e) => Err(format!("could not reach rig-sim: {e:?}")),
                 })
             }

@@ -445,6 +445,15 @@ fn operator_commands_move_strike_and_switch_modes() {
     assert!(String::from_utf8_lossy(&out.stderr).contains("expected within ±180°"));
     let out = dep.rig(&["kill", "nonsense", "--config", &cfg]);
     assert!(!out.status.success());
+    // A new payload on the running rig (issue 17's `rig payload`); a mass out of range is
+    // refused with its value.
+    ok(&dep, &["payload", "--add-g", "150"]);
+    let s = dep.status(&deployment).unwrap();
+    assert_eq!(s.added_mass_g, 150.0);
+    let out = dep.rig(&["payload", "--add-g", "5000", "--config", &cfg]);
+    assert!(!out.status.success());
+    assert!(String::from_utf8_lossy(&out.stderr).contains("5000 g: expected 0 to 2000 g"));
+    assert_eq!(dep.status(&deployment).unwrap().added_mass_g, 150.0);
     std::thread::sleep(Duration::from_millis(300));
     shut_down(&mut dep, &deployment, false);
     let (_, rec) = dep.recording();
@@ -453,6 +462,7 @@ fn operator_commands_move_strike_and_switch_modes() {
         "operator: impulse 0.05",
         "mode damping → safe_hold (operator)",
         "mode safe_hold → damping (operator)",
+        "operator: payload 150 g",
     ] {
         assert!(rec.event_time(needle).is_some(), "{needle:?} not recorded");
     }

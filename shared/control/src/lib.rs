@@ -15,6 +15,7 @@
 
 pub mod pipeline;
 pub mod rig_io;
+pub mod shaping;
 
 use flexdamp_model::config::RigConfig;
 use flexdamp_model::synthesis::{ControllerDesign, WorstCase};
@@ -321,6 +322,8 @@ pub struct JointController {
     pd: PdController,
     damping: Option<DampingController>,
     motion: CubicMove,
+    /// The move's input shaper (none: the cubic as it is).
+    shaper: shaping::Shaper,
     ts_s: f64,
     /// Whole periods after the last DAC write at which the amplifier's watchdog drops the
     /// output to 0 V (`deployment.dac_watchdog_s`).
@@ -352,6 +355,7 @@ impl JointController {
             pd: PdController::new(cfg, ts_s),
             damping: design.map(DampingController::new).transpose()?,
             motion,
+            shaper: shaping::Shaper::none(),
             ts_s,
             watchdog_periods: ((cfg.deployment.dac_watchdog_s / ts_s).ceil() as u32).max(1),
             pd_periods: 0,
@@ -368,11 +372,23 @@ impl JointController {
     /// Follows a new move from its `t0_s`; the damping estimate is shifted to the new
     /// setpoint (the move's end). Real-time: yes.
     pub fn set_motion(&mut self, motion: CubicMove) {
+        self.set_shaped_motion(motion, shaping::Shaper::none());
+    }
+
+    /// [`JointController::set_motion`] with the move convolved with `shaper`: it reaches
+    /// its end `shaper.duration_s()` later. Real-time: yes.
+    pub fn set_shaped_motion(&mut self, motion: CubicMove, shaper: shaping::Shaper) {
         let delta = motion.end_rad - self.motion.end_rad;
         if let Some(d) = self.damping.as_mut() {
             d.shift_setpoint(delta);
         }
         self.motion = motion;
+        self.shaper = shaper;
+    }
+
+    /// The move's shaper.
+    pub fn shaper(&self) -> &shaping::Shaper {
+        &self.shaper
     }
 
     pub fn law(&self) -> ControlLaw {
@@ -466,7 +482,7 @@ impl JointController {
                 None => d.predict(held(periods)),
             }
         }
-        let reference = self.motion.reference(t_s);
+        let reference = self.shaper.reference(&self.motion, t_s);
         self.pd_periods = self.pd_periods.saturating_add(periods.clamp(1, 100));
         let u_pd = match angle_rad {
             Some(angle) => {

@@ -218,8 +218,24 @@ impl EstimatorStage {
         design: Option<&ControllerDesign>,
         instance_id: u64,
     ) -> Result<Self, ControllerError> {
+        Self::standalone_with_plan(
+            cfg,
+            design,
+            instance_id,
+            LocalPlan::experiment(cfg, design.is_some()),
+        )
+    }
+
+    /// [`EstimatorStage::standalone`] on a plan of the caller's (a shaped move, say). Not
+    /// real-time.
+    pub fn standalone_with_plan(
+        cfg: &RigConfig,
+        design: Option<&ControllerDesign>,
+        instance_id: u64,
+        plan: LocalPlan,
+    ) -> Result<Self, ControllerError> {
         let mut st = EstimatorStage::new(cfg, design, instance_id)?;
-        st.plan = Some(LocalPlan::experiment(cfg, design.is_some()));
+        st.plan = Some(plan);
         // It drives the DAC from its first sample: there is no predecessor to take over from.
         st.was_applied = true;
         Ok(st)
@@ -237,7 +253,8 @@ impl EstimatorStage {
                 duration_s: st.move_duration_s.max(1e-3),
             };
             if motion.start_rad.is_finite() && motion.end_rad.is_finite() {
-                self.ctl.set_motion(motion);
+                self.ctl
+                    .set_shaped_motion(motion, crate::shaping::Shaper::of_state(st));
                 self.setpoint_rad = motion.end_rad;
             }
         }
@@ -323,11 +340,15 @@ impl EstimatorStage {
         let t = s.t_sample_ns as f64 * 1e-9;
         if self.setpoint_rad.is_nan() && usable(s) {
             // First sight of the joint, no move yet: hold it there.
-            self.ctl.set_motion(CubicMove {
-                start_rad: s.angle_rad,
-                end_rad: s.angle_rad,
-                ..*self.ctl.motion()
-            });
+            let shaper = *self.ctl.shaper();
+            self.ctl.set_shaped_motion(
+                CubicMove {
+                    start_rad: s.angle_rad,
+                    end_rad: s.angle_rad,
+                    ..*self.ctl.motion()
+                },
+                shaper,
+            );
             self.setpoint_rad = s.angle_rad;
         }
         self.mode = self
@@ -418,6 +439,8 @@ pub struct LocalPlan {
     pub move_from_rad: f64,
     pub move_to_rad: f64,
     pub move_duration_s: f64,
+    /// The move's input shaper and the mode it is made for (Hz, damping ratio).
+    pub shaper: (crate::shaping::ShaperKind, f64, f64),
     /// PD → DAMPING at the move's end.
     pub damping_after: bool,
 }
@@ -431,6 +454,7 @@ impl LocalPlan {
             move_from_rad: 0.0,
             move_to_rad: cfg.pd.move_angle_deg.to_radians(),
             move_duration_s: cfg.pd.move_duration_s,
+            shaper: (crate::shaping::ShaperKind::None, 0.0, 0.0),
             damping_after: has_design,
         }
     }
@@ -439,27 +463,27 @@ impl LocalPlan {
     /// active. Real-time: yes.
     pub fn state(&self, t_first_ns: u64, instance: u64) -> SupervisorState {
         let t0 = t_first_ns + self.hold_ns;
-        let (next_mode, switch_ns) = if self.damping_after {
-            (
-                RigMode::Damping,
-                t0 + (self.move_duration_s * 1e9).round() as u64,
-            )
-        } else {
-            (RigMode::Pd, 0)
-        };
-        SupervisorState {
+        let (kind, hz, zeta) = self.shaper;
+        let mut st = SupervisorState {
             revision: 1,
             mode: RigMode::Pd as u32,
-            next_mode: next_mode as u32,
-            mode_switch_ns: switch_ns,
+            next_mode: RigMode::Pd as u32,
             active_instance: instance,
             move_id: 1,
             move_from_rad: self.move_from_rad,
             move_to_rad: self.move_to_rad,
             move_t0_ns: t0,
             move_duration_s: self.move_duration_s,
+            move_shaper: kind as u32,
+            move_shaper_hz: hz,
+            move_shaper_zeta: zeta,
             ..SupervisorState::default()
+        };
+        if self.damping_after {
+            st.next_mode = RigMode::Damping as u32;
+            st.mode_switch_ns = st.move_end_ns();
         }
+        st
     }
 
     /// The state of an actuator without a supervisor: `instance`'s commands applied from the

@@ -352,7 +352,7 @@ impl TryFrom<u32> for RigMode {
     Debug, Clone, Copy, Default, PartialEq, ZeroCopySend, serde::Serialize, serde::Deserialize,
 )]
 #[repr(C)]
-#[type_name("rig_SupervisorState_v1")]
+#[type_name("rig_SupervisorState_v2")]
 pub struct SupervisorState {
     /// +1 per change.
     pub revision: u64,
@@ -379,10 +379,100 @@ pub struct SupervisorState {
     /// handed to its successors (a restarted estimator finds the beam moving and cannot tare).
     pub torque_tare_nm: f64,
     pub tare_valid: u32,
-    pub _reserved: u32,
+    /// The move's input shaper ([`ShaperKind`] as u32; 0 = none), for a mode of
+    /// `move_shaper_hz` and damping ratio `move_shaper_zeta`: the move lasts
+    /// `move_duration_s` + [`shaper_duration_s`] and damping starts after it.
+    pub move_shaper: u32,
+    pub move_shaper_hz: f64,
+    pub move_shaper_zeta: f64,
+}
+
+/// Which input shaper a move is convolved with (Singer & Seering 1990's family: one more
+/// impulse per order, half a damped period apart).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "snake_case")]
+#[repr(u32)]
+pub enum ShaperKind {
+    /// The move as it is.
+    #[default]
+    None = 0,
+    /// Zero vibration: two impulses, +½ damped period.
+    Zv = 1,
+    /// Zero vibration and derivative: three impulses, +1 damped period.
+    Zvd = 2,
+    /// Zero vibration, derivative and second derivative: four impulses, +1½ damped periods.
+    Zvdd = 3,
+}
+
+impl ShaperKind {
+    pub const ALL: [ShaperKind; 4] = [
+        ShaperKind::None,
+        ShaperKind::Zv,
+        ShaperKind::Zvd,
+        ShaperKind::Zvdd,
+    ];
+
+    pub const fn name(self) -> &'static str {
+        match self {
+            ShaperKind::None => "none",
+            ShaperKind::Zv => "zv",
+            ShaperKind::Zvd => "zvd",
+            ShaperKind::Zvdd => "zvdd",
+        }
+    }
+
+    /// Impulses after the first.
+    pub const fn order(self) -> u32 {
+        self as u32
+    }
+}
+
+impl TryFrom<u32> for ShaperKind {
+    type Error = u32;
+    fn try_from(v: u32) -> Result<Self, u32> {
+        Self::ALL.into_iter().find(|k| *k as u32 == v).ok_or(v)
+    }
+}
+
+impl std::str::FromStr for ShaperKind {
+    type Err = String;
+    fn from_str(s: &str) -> Result<Self, String> {
+        Self::ALL
+            .into_iter()
+            .find(|k| k.name() == s)
+            .ok_or_else(|| format!("{s:?}: expected one of none, zv, zvd, zvdd"))
+    }
+}
+
+/// Half a damped period of a mode (s): the spacing of a shaper's impulses. None for a mode
+/// no shaper can be built for (f ≤ 0, ζ outside [0, 1), not finite). Real-time: yes.
+pub fn shaper_half_period_s(f_hz: f64, zeta: f64) -> Option<f64> {
+    let ok = f_hz.is_finite() && f_hz > 0.0 && zeta.is_finite() && (0.0..1.0).contains(&zeta);
+    ok.then(|| 0.5 / (f_hz * (1.0 - zeta * zeta).sqrt()))
+}
+
+/// The time a shaper adds to a move (s); 0 for none or for a mode it cannot be built for.
+/// Real-time: yes.
+pub fn shaper_duration_s(kind: ShaperKind, f_hz: f64, zeta: f64) -> f64 {
+    match (kind, shaper_half_period_s(f_hz, zeta)) {
+        (ShaperKind::None, _) | (_, None) => 0.0,
+        (k, Some(h)) => f64::from(k.order()) * h,
+    }
 }
 
 impl SupervisorState {
+    /// The move's shaper ([`ShaperKind::None`] for an unknown code). Real-time: yes.
+    pub fn shaper(&self) -> ShaperKind {
+        ShaperKind::try_from(self.move_shaper).unwrap_or_default()
+    }
+
+    /// When the move, shaped, reaches its end (ns). Real-time: yes.
+    pub fn move_end_ns(&self) -> u64 {
+        let d = self.move_duration_s
+            + shaper_duration_s(self.shaper(), self.move_shaper_hz, self.move_shaper_zeta);
+        self.move_t0_ns + (d.max(0.0) * 1e9).round() as u64
+    }
+
     /// The mode for a sample taken at `t_sample_ns`. Real-time: yes.
     pub fn mode_at(&self, t_sample_ns: u64) -> RigMode {
         if self.mode_switch_ns != 0 && t_sample_ns >= self.mode_switch_ns {

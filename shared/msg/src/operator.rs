@@ -86,6 +86,11 @@ pub enum Request {
     Impulse {
         impulse_ns: f64,
     },
+    /// Change the simulated rig's added mass at run time (g), as an operator puts a new
+    /// payload on.
+    Payload {
+        added_mass_g: f64,
+    },
     /// SIGKILL a process (fault injection).
     Kill {
         target: ProcessTarget,
@@ -314,6 +319,8 @@ pub struct StatusReport {
     pub pending_instance: Option<u64>,
     pub loop_rate_hz: f64,
     pub nominal_rate_hz: f64,
+    /// The simulated rig's added mass (g), as last set (deployment, then `rig payload`).
+    pub added_mass_g: f64,
     pub latency_us: LatencyUs,
     pub deadline_misses: DeadlineMisses,
     pub setpoint_deg: f64,

@@ -88,6 +88,81 @@ pub fn residual_swing(v: &[f64], n: usize) -> f64 {
     tail.iter().map(|x| (x - mean).abs()).fold(0.0, f64::max)
 }
 
+/// The tip's way to rest, measured from the move's start (issue 17): what a user of a flexible
+/// payload waits for, where the paper's settling time (75 % attenuation) is near its floor.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Serialize, serde::Deserialize)]
+pub struct TipRest {
+    /// From then on the tip stays within ±[`REST_BAND_M`] of its final position (the mean over
+    /// the last [`RESIDUAL_WINDOW_S`]) (s); None: not at rest [`REST_HOLD_S`] before the
+    /// record's end.
+    pub rest_s: Option<f64>,
+    /// The same within ±1 mm.
+    pub rest_1mm_s: Option<f64>,
+    /// The largest |tip deflection| until the move (shaped or not) ends (m).
+    pub peak_tip_move_m: f64,
+    /// The largest |tip deflection| after it (m).
+    pub peak_tip_after_m: f64,
+}
+
+/// The band of [`TipRest::rest_s`] (m).
+pub const REST_BAND_M: f64 = 2e-3;
+/// How long a record must show the tip within its band after a rest time for it to count
+/// (s): a limit cycle passing through the band at the record's end is not at rest.
+pub const REST_HOLD_S: f64 = 1.0;
+
+impl TipRest {
+    /// Measured on a trace whose move ends at `move_end_s` (from the move's start).
+    pub fn of(t_s: &[f64], tip_m: &[f64], move_end_s: f64) -> Self {
+        let n = t_s.len().min(tip_m.len());
+        let (t_s, tip_m) = (&t_s[..n], &tip_m[..n]);
+        let dt = if n > 1 {
+            (t_s[n - 1] - t_s[0]) / (n - 1) as f64
+        } else {
+            1.0
+        };
+        let final_m = tail_mean(tip_m, RESIDUAL_WINDOW_S / dt);
+        let t_end = t_s.last().copied().unwrap_or(0.0);
+        let rest = |band: f64| -> Option<f64> {
+            let t = match tip_m.iter().rposition(|x| (x - final_m).abs() > band) {
+                None => t_s.first().copied(),
+                Some(i) if i + 1 < n => Some(t_s[i + 1]),
+                Some(_) => None,
+            }?;
+            // Within the band only at the record's very end is a crossing, not rest.
+            (t_end - t >= REST_HOLD_S).then_some(t)
+        };
+        let peak = |keep: &dyn Fn(f64) -> bool| {
+            t_s.iter()
+                .zip(tip_m)
+                .filter(|(t, _)| keep(**t))
+                .fold(0.0_f64, |m, (_, x)| m.max(x.abs()))
+        };
+        TipRest {
+            rest_s: rest(REST_BAND_M),
+            rest_1mm_s: rest(1e-3),
+            peak_tip_move_m: peak(&|t| t <= move_end_s),
+            peak_tip_after_m: peak(&|t| t > move_end_s),
+        }
+    }
+}
+
+pub use flexdamp_control::shaping::ShaperKind;
+
+/// The move's input shaper for a run: the kind and the mode it is made for.
+#[derive(Debug, Clone, Copy, PartialEq, Default, Serialize)]
+pub struct MoveShaping {
+    pub kind: flexdamp_control::shaping::ShaperKind,
+    pub mode_hz: f64,
+    pub damping_ratio: f64,
+}
+
+impl MoveShaping {
+    /// The time the shaper adds to the move (s).
+    pub fn duration_s(&self) -> f64 {
+        flexdamp_msg::shaper_duration_s(self.kind, self.mode_hz, self.damping_ratio)
+    }
+}
+
 /// The record of one run, one entry per sample.
 #[derive(Debug, Clone, Default, Serialize)]
 pub struct Trace {
@@ -113,6 +188,10 @@ pub struct RunResult {
     /// The tip's largest excursion from its mean over the last [`RESIDUAL_WINDOW_S`] (m): what
     /// the settling metric cannot see, a small limit cycle or a slow hunt of the joint.
     pub residual_tip_m: f64,
+    #[serde(flatten)]
+    pub rest: TipRest,
+    /// The move's shaping (none: the paper's cubic).
+    pub shaping: MoveShaping,
     #[serde(skip)]
     pub trace: Trace,
 }
@@ -125,6 +204,18 @@ pub fn run(
     added_mass_g: f64,
     seed: u64,
 ) -> Result<RunResult, Box<dyn std::error::Error + Send + Sync>> {
+    run_shaped(cfg, design, added_mass_g, seed, MoveShaping::default())
+}
+
+/// [`run`] with the move convolved with an input shaper; damping (with a design) starts when
+/// the shaped move ends.
+pub fn run_shaped(
+    cfg: &RigConfig,
+    design: Option<&ControllerDesign>,
+    added_mass_g: f64,
+    seed: u64,
+    shaping: MoveShaping,
+) -> Result<RunResult, Box<dyn std::error::Error + Send + Sync>> {
     let ts = 1.0 / cfg.model.sample_rate_hz;
     let period_ns = (1e9 / cfg.model.sample_rate_hz).round() as u64;
     // Sample n is number n + 1 on the grid: 0 means "no time" to the sensor stage.
@@ -132,9 +223,11 @@ pub fn run(
     let mut rig = SimRig::new(cfg, added_mass_g * 1e-3, seed, t_ns(0))?;
     let scaling = IoScaling::from_config(cfg);
     let instance = 1;
+    let mut plan = flexdamp_control::pipeline::LocalPlan::experiment(cfg, design.is_some());
+    plan.shaper = (shaping.kind, shaping.mode_hz, shaping.damping_ratio);
     let mut lp = Loop::new(
         SensorStage::new(cfg),
-        EstimatorStage::standalone(cfg, design, instance)?,
+        EstimatorStage::standalone_with_plan(cfg, design, instance, plan)?,
         ActuatorStage::standalone(cfg, instance),
     );
     let hold = (cfg.experiment.hold_before_s / ts).round() as usize;
@@ -183,6 +276,12 @@ pub fn run(
             &trace.tip_deflection_m,
             (RESIDUAL_WINDOW_S / ts).round() as usize,
         ),
+        rest: TipRest::of(
+            &trace.t_s,
+            &trace.tip_deflection_m,
+            cfg.pd.move_duration_s + shaping.duration_s(),
+        ),
+        shaping,
         trace,
     })
 }
@@ -201,6 +300,18 @@ fn tail_mean(v: &[f64], n: f64) -> f64 {
     } else {
         tail.iter().sum::<f64>() / tail.len() as f64
     }
+}
+
+/// The first mode identified from what the rig measures: the wrist torque's free decay
+/// (less its final mean) after a PD-alone move, from 0.3 s after the move's end.
+pub fn identify_first_mode_from_torque(cfg: &RigConfig, result: &RunResult) -> Option<FreeDecay> {
+    let t0 = cfg.pd.move_duration_s + 0.3;
+    let i0 = result.trace.t_s.iter().position(|&t| t >= t0)?;
+    let tau = &result.trace.wrist_torque_nm[i0..];
+    let dt = 1.0 / cfg.model.sample_rate_hz;
+    let mean = tail_mean(tau, RESIDUAL_WINDOW_S / dt);
+    let vib: Vec<f64> = tau.iter().map(|v| v - mean).collect();
+    identify_free_decay(&result.trace.t_s[i0..], &vib)
 }
 
 /// The first mode identified from the free decay after a PD-alone move (Table 6): the tip
@@ -255,6 +366,19 @@ pub fn run_grid(
     cfg: &RigConfig,
     extra: &[ControllerDesign],
     seed: u64,
+    progress: impl FnMut(usize, usize),
+) -> Result<ExperimentReport, Box<dyn std::error::Error + Send + Sync>> {
+    run_grid_shaped(cfg, extra, seed, ShaperKind::None, progress)
+}
+
+/// [`run_grid`], and with a `shaper` each controller again, its move shaped for the first
+/// mode identified from that payload's PD-alone free decay (Table 6's identification): the
+/// move after the one that identified the mode. Those runs are named `<controller>+<shaper>`.
+pub fn run_grid_shaped(
+    cfg: &RigConfig,
+    extra: &[ControllerDesign],
+    seed: u64,
+    shaper: ShaperKind,
     mut progress: impl FnMut(usize, usize),
 ) -> Result<ExperimentReport, Box<dyn std::error::Error + Send + Sync>> {
     let mut designs = Vec::new();
@@ -263,13 +387,15 @@ pub fn run_grid(
     }
     designs.extend(extra.iter().cloned());
     let masses = &cfg.experiment.added_masses_g;
-    let total = masses.len() * (1 + designs.len());
+    let per_mass = (1 + designs.len()) * if shaper == ShaperKind::None { 1 } else { 2 };
+    let total = masses.len() * per_mass;
     let mut settling = Vec::new();
     let mut frequencies = Vec::new();
     let mut i = 0;
     for &m in masses {
         let pd = run(cfg, None, m, seed.wrapping_add(i as u64))?;
         let fd = identify_first_mode(cfg, &pd);
+        let measured = identify_first_mode_from_torque(cfg, &pd);
         frequencies.push(FrequencyResult {
             added_mass_g: m,
             first_mode_hz: fd.map(|f| f.frequency_hz),
@@ -280,6 +406,29 @@ pub fn run_grid(
         progress(i, total);
         for d in &designs {
             settling.push(run(cfg, Some(d), m, seed.wrapping_add(i as u64))?);
+            i += 1;
+            progress(i, total);
+        }
+        if shaper == ShaperKind::None {
+            continue;
+        }
+        let Some(fd) = measured else {
+            return Err(format!(
+                "{m} g: no first mode identified from PD alone's free decay to shape the move for"
+            )
+            .into());
+        };
+        let zeta = fd.damping_ratio.clamp(0.0, 0.5);
+        let shaping = MoveShaping {
+            kind: shaper,
+            // The decay gives the damped frequency; a shaper is designed on the natural one.
+            mode_hz: fd.frequency_hz / (1.0 - zeta * zeta).sqrt(),
+            damping_ratio: zeta,
+        };
+        for d in std::iter::once(None).chain(designs.iter().map(Some)) {
+            let mut r = run_shaped(cfg, d, m, seed.wrapping_add(i as u64), shaping)?;
+            r.controller = format!("{}+{}", r.controller, shaper.name());
+            settling.push(r);
             i += 1;
             progress(i, total);
         }

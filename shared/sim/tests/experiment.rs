@@ -177,3 +177,75 @@ fn same_seed_same_numbers() {
         "the seed must reach the sensor noise"
     );
 }
+
+/// Issue 17: the tip at rest. A synthetic decay: the rest time is where the envelope crosses
+/// the band for good, and a record that ends outside the band has none.
+#[test]
+fn the_rest_time_is_where_the_tip_stays_within_its_band_for_good() {
+    use flexdamp_sim::experiment::TipRest;
+    let t: Vec<f64> = (0..1200).map(|i| i as f64 * 5e-3).collect();
+    // 50 mm decaying at 1/s, 2.5 Hz: |x| ≤ 2 mm for good after ln(25) = 3.22 s.
+    let x: Vec<f64> = t
+        .iter()
+        .map(|t| 0.05 * (-t).exp() * (2.0 * std::f64::consts::PI * 2.5 * t).cos())
+        .collect();
+    let r = TipRest::of(&t, &x, 0.3);
+    let rest = r.rest_s.unwrap();
+    assert!(
+        rest <= 25f64.ln() + 1e-9 && rest > 25f64.ln() - 0.2,
+        "{r:?}"
+    );
+    assert!(r.rest_1mm_s.unwrap() > rest);
+    assert!((r.peak_tip_move_m - 0.05).abs() < 1e-12);
+    assert!(r.peak_tip_after_m < 0.05);
+    // A limit cycle of 3 mm never comes to rest within 2 mm, but does within 5.
+    let cycle: Vec<f64> = t
+        .iter()
+        .map(|t| 3e-3 * (2.0 * std::f64::consts::PI * 2.5 * t).sin())
+        .collect();
+    let r = TipRest::of(&t, &cycle, 0.3);
+    assert_eq!((r.rest_s, r.rest_1mm_s), (None, None));
+}
+
+/// Issue 17: a move shaped (ZVD) for the first mode identified from the wrist torque's free
+/// decay after a PD-alone move brings the tip to rest sooner than the best damping preset,
+/// with half its swing or less during the move, within the voltage limit.
+#[test]
+fn a_move_shaped_for_the_mode_identified_from_the_wrist_torque_rests_sooner() {
+    use flexdamp_sim::experiment::{
+        identify_first_mode, identify_first_mode_from_torque, preset_design, run, run_shaped,
+        MoveShaping, ShaperKind,
+    };
+    let cfg = RigConfig::paper();
+    let h2 = preset_design(&cfg, "h2-tuned").unwrap();
+    for m in [0.0, 150.0] {
+        let pd = run(&cfg, None, m, 1).unwrap();
+        let tip = identify_first_mode(&cfg, &pd).unwrap();
+        let tau = identify_first_mode_from_torque(&cfg, &pd).unwrap();
+        assert!(
+            (tau.frequency_hz / tip.frequency_hz - 1.0).abs() < 0.02,
+            "{m} g: {} Hz from the torque, {} Hz from the tip",
+            tau.frequency_hz,
+            tip.frequency_hz
+        );
+        let zeta = tau.damping_ratio.clamp(0.0, 0.5);
+        let shaping = MoveShaping {
+            kind: ShaperKind::Zvd,
+            mode_hz: tau.frequency_hz / (1.0 - zeta * zeta).sqrt(),
+            damping_ratio: zeta,
+        };
+        let shaped = run_shaped(&cfg, None, m, 1, shaping).unwrap();
+        let damped = run(&cfg, Some(&h2), m, 1).unwrap();
+        let (s, d) = (shaped.rest, damped.rest);
+        eprintln!("{m} g: shaped {s:?}, h2-tuned {d:?}");
+        assert!(s.rest_s.unwrap() < d.rest_s.unwrap(), "{m} g");
+        assert!(s.peak_tip_move_m <= 0.5 * d.peak_tip_move_m, "{m} g");
+        assert!(shaped.peak_voltage_v <= cfg.voltage_limit_v() + 1e-9);
+        // The final position is the move's end: the shaped move lands where it should.
+        let angle = *shaped.trace.joint_angle_rad.last().unwrap();
+        assert!(
+            (angle - cfg.pd.move_angle_deg.to_radians()).abs() < 0.01,
+            "{angle}"
+        );
+    }
+}

@@ -18,6 +18,20 @@ pub fn check_impulse(v: f64) -> Result<f64, String> {
     }
 }
 
+/// The heaviest payload `rig payload` puts on the simulated beam (g).
+pub const MAX_ADDED_MASS_G: f64 = 2000.0;
+
+/// An added mass of `g` grams for the simulated rig, in kg, or why not.
+pub fn check_payload(g: f64) -> Result<f64, String> {
+    if g.is_finite() && (0.0..=MAX_ADDED_MASS_G).contains(&g) {
+        Ok(g * 1e-3)
+    } else {
+        Err(format!(
+            "added mass {g} g: expected 0 to {MAX_ADDED_MASS_G} g"
+        ))
+    }
+}
+
 /// One row of the process table as `rig kill` sees it.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub struct KillCandidate<'a> {
@@ -105,6 +119,19 @@ pub fn stabilizes_the_rig(name: &str, rho: Result<f64, String>) -> Result<(), St
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn a_payload_outside_the_rigs_range_is_refused_with_its_value() {
+        assert_eq!(check_payload(150.0), Ok(0.15));
+        assert_eq!(check_payload(0.0), Ok(0.0));
+        for g in [-1.0, 2000.5, f64::NAN, f64::INFINITY] {
+            let e = check_payload(g).unwrap_err();
+            assert!(
+                e.contains(&format!("{g} g")) && e.contains("0 to 2000 g"),
+                "{e}"
+            );
+        }
+    }
 
     #[test]
     fn a_design_unstable_on_the_rigs_model_is_refused_with_its_radius() {
