@@ -24,6 +24,7 @@ pub mod topics {
     pub const EVENT: &str = t::SUPERVISOR_EVENT;
     pub const HEARTBEAT: &str = t::HEARTBEAT;
     pub const TRUTH: &str = t::SIM_TRUTH;
+    pub const PAYLOAD: &str = t::PAYLOAD;
     /// A hole in a sequence: `{topic, after_seq, next_seq, missing}`.
     pub const GAP: &str = "/rig/recorder/gap";
     /// The recorder's final counts.
@@ -103,6 +104,7 @@ recorded! {
     flexdamp_msg::SupervisorState => topics::STATE;
     flexdamp_msg::Heartbeat => topics::HEARTBEAT;
     flexdamp_msg::SimTruth => topics::TRUTH;
+    flexdamp_msg::PayloadEstimate => topics::PAYLOAD;
     EventRecord => topics::EVENT;
     GapRecord => topics::GAP;
     RecorderSummary => topics::SUMMARY;

@@ -12,8 +12,8 @@
 use anyhow::{Context, Result};
 use clap::Parser;
 use flexdamp_msg::{
-    event_kind, process_kind, ActuatorStatus, ControlCommand, Heartbeat, ProcessLog, SensorSample,
-    SimTruth, SupervisorEvent, SupervisorState,
+    event_kind, process_kind, ActuatorStatus, ControlCommand, Heartbeat, PayloadEstimate,
+    ProcessLog, SensorSample, SimTruth, SupervisorEvent, SupervisorState,
 };
 use flexdamp_runtime::health::HeartbeatClock;
 use flexdamp_runtime::ipc::{names, publisher, subscriber_with_buffer, RECORDER_BUFFER};
@@ -80,6 +80,7 @@ fn main() -> Result<()> {
     let heartbeats_in = subscriber_with_buffer::<Heartbeat>(node, names::HEARTBEAT, buf)?;
     let truth = subscriber_with_buffer::<SimTruth>(node, names::SIM_TRUTH, buf)?;
     let process_logs = subscriber_with_buffer::<ProcessLog>(node, names::PROCESS_LOG, 256)?;
+    let payloads = subscriber_with_buffer::<PayloadEstimate>(node, names::PAYLOAD, 256)?;
     let heartbeats_out = publisher::<Heartbeat>(node, names::HEARTBEAT)?;
     let mut beat = HeartbeatClock::new(process_kind::RECORDER, 0);
     if let Some(dir) = args.out.parent() {
@@ -149,6 +150,11 @@ fn main() -> Result<()> {
     )?;
     rec.channel(topics::GAP, "rig.Gap", &flat_schema::<GapRecord>("Gap"))?;
     rec.channel(topics::LOG, "foxglove.Log", recorder::FOXGLOVE_LOG_SCHEMA)?;
+    rec.channel(
+        topics::PAYLOAD,
+        "rig.PayloadEstimate",
+        &flat_schema::<PayloadEstimate>("PayloadEstimate"),
+    )?;
     rec.channel(
         topics::SUMMARY,
         "rig.RecorderSummary",
@@ -226,6 +232,9 @@ fn main() -> Result<()> {
                     line: 0,
                 },
             );
+        }
+        while let Ok(Some(p)) = payloads.receive() {
+            rec.write(topics::PAYLOAD, p.t_ns, &*p);
         }
         while let Ok(Some(l)) = process_logs.receive() {
             rec.write(

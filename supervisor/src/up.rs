@@ -78,6 +78,7 @@ struct Ipc {
     state_pub: ipc::Publisher<SupervisorState>,
     event_pub: ipc::Publisher<SupervisorEvent>,
     sim_pub: ipc::Publisher<SimCommand>,
+    payload_pub: ipc::Publisher<flexdamp_msg::PayloadEstimate>,
     heartbeats: ipc::Subscriber<Heartbeat>,
     samples: ipc::Subscriber<SensorSample>,
     statuses: ipc::Subscriber<ActuatorStatus>,
@@ -124,6 +125,9 @@ pub struct Supervisor {
     criteria: Criteria,
     next_instance: u64,
     last_sample: Option<SensorSample>,
+    /// The online identification of the payload, fed every sample (off the loop: here).
+    payload_id: flexdamp_sim::ident::PayloadIdentifier,
+    payload: Option<flexdamp_msg::PayloadEstimate>,
     recordings: Vec<PathBuf>,
     start_ns: u64,
     down_requested: bool,
@@ -266,6 +270,7 @@ impl Supervisor {
             state_pub: publisher::<SupervisorState>(&node, names::SUPERVISOR_STATE)?,
             event_pub: publisher::<SupervisorEvent>(&node, names::SUPERVISOR_EVENT)?,
             sim_pub: publisher::<SimCommand>(&node, names::SIM_COMMAND)?,
+            payload_pub: publisher::<flexdamp_msg::PayloadEstimate>(&node, names::PAYLOAD)?,
             heartbeats: ipc::subscriber_with_buffer::<Heartbeat>(
                 &node,
                 names::HEARTBEAT,
@@ -344,6 +349,13 @@ impl Supervisor {
             serde_json::to_string_pretty(&run_info)?,
         )?;
         let probation_samples = (dep.swap_probation_s * cfg.model.sample_rate_hz).round() as u64;
+        let payload_id = flexdamp_sim::ident::PayloadIdentifier::new(
+            flexdamp_sim::ident::IdentConfig::for_rig(
+                cfg.model.sample_rate_hz,
+                cfg.torque_sensor.noise_std_nm,
+            ),
+            flexdamp_model::payload::PayloadMap::new(&cfg, cfg.truth.modes, 1000.0, 5.0)?,
+        );
         Ok(Supervisor {
             criteria,
             table: ProcTable {
@@ -367,6 +379,8 @@ impl Supervisor {
             next_swap_id: 1,
             next_instance: instance_base(),
             last_sample: None,
+            payload_id,
+            payload: None,
             recordings: Vec::new(),
             start_ns: now_ns(),
             down_requested: false,
@@ -1043,6 +1057,37 @@ impl Supervisor {
     }
 
     /// Feeds the monitors every sample and applied voltage since the last tick.
+    /// The samples into the payload identifier; a fit that counts is published. A hole in
+    /// the sequence or an unusable sample restarts its window (its model spans consecutive
+    /// samples); a torque at the sensor's full scale is left out of the fit, without a
+    /// reset (a fast move with a heavy payload reaches it).
+    fn identify(&mut self, samples: &[SensorSample]) {
+        use flexdamp_msg::flags;
+        let mut last = self.last_sample.map(|s| s.seq);
+        for s in samples {
+            let clipped_ok = s.flags & flags::TORQUE_SATURATED != 0
+                && flexdamp_control::pipeline::angle_usable(s)
+                && s.torque_nm.is_finite();
+            let ok = flexdamp_control::pipeline::usable(s) || clipped_ok;
+            if last.is_some_and(|l| s.seq != l + 1) || !ok {
+                self.payload_id.reset();
+            }
+            last = Some(s.seq);
+            if !ok {
+                continue;
+            }
+            if let Some(e) =
+                self.payload_id
+                    .push_clipped(s.t_sample_ns, s.angle_rad, s.torque_nm, clipped_ok)
+            {
+                self.payload = Some(e);
+                if let Some(ipc) = &self.ipc {
+                    let _ = ipc.payload_pub.send_copy(e);
+                }
+            }
+        }
+    }
+
     fn assurance_tick(&mut self, samples: &[SensorSample]) {
         let mut applied = Vec::new();
         if let Some(ipc) = &self.ipc {
@@ -1227,6 +1272,13 @@ impl Supervisor {
             pending_instance: self.schedule.pending_instance(),
             loop_rate_hz: self.sensor_rate_hz,
             added_mass_g: self.dep.added_mass_g,
+            payload: self.payload.map(|e| flexdamp_msg::operator::PayloadStatus {
+                first_mode_hz: e.first_mode_hz,
+                damping_ratio: e.damping_ratio,
+                added_mass_g: (e.mass_valid == 1).then_some(e.added_mass_g),
+                confidence: e.confidence,
+                updated_s: e.t_ns.saturating_sub(self.start_ns) as f64 * 1e-9,
+            }),
             nominal_rate_hz: self.cfg.model.sample_rate_hz,
             latency_us: LatencyUs {
                 p50: actuator.latency_p50_ns as f64 / 1e3,
@@ -1409,6 +1461,7 @@ impl Supervisor {
                     samples.push(*s);
                 }
             }
+            self.identify(&samples);
             if let Some(s) = samples.last() {
                 self.last_sample = Some(*s);
             }

@@ -10,5 +10,6 @@
 #![allow(clippy::neg_cmp_op_on_partial_ord)]
 
 pub mod config;
+pub mod payload;
 pub mod physical;
 pub mod synthesis;

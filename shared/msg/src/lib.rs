@@ -780,6 +780,28 @@ impl OperatorResponse {
     }
 }
 
+/// What the online identification believes of the payload (issue 17): the beam's first mode
+/// with its root driven, identified from the wrist torque against the encoder, and the added
+/// mass the model gives for it. Published by the supervisor when a fit counts.
+#[derive(
+    Debug, Clone, Copy, Default, PartialEq, ZeroCopySend, serde::Serialize, serde::Deserialize,
+)]
+#[repr(C)]
+#[type_name("rig_PayloadEstimate_v1")]
+pub struct PayloadEstimate {
+    /// Sample time of the fit (ns).
+    pub t_ns: u64,
+    pub first_mode_hz: f64,
+    pub damping_ratio: f64,
+    /// The added mass for that mode (g); meaningful when `mass_valid` is 1 (the mode lies
+    /// within the model's map).
+    pub added_mass_g: f64,
+    /// 0 (nothing to go on) to 1.
+    pub confidence: f64,
+    pub mass_valid: u32,
+    pub _reserved: u32,
+}
+
 /// Length of the text of a [`ProcessLog`].
 pub const LOG_TEXT_LEN: usize = 240;
 /// Length of the source (module path) of a [`ProcessLog`].

@@ -321,6 +321,8 @@ pub struct StatusReport {
     pub nominal_rate_hz: f64,
     /// The simulated rig's added mass (g), as last set (deployment, then `rig payload`).
     pub added_mass_g: f64,
+    /// What the online identification believes of the payload (None before its first fit).
+    pub payload: Option<PayloadStatus>,
     pub latency_us: LatencyUs,
     pub deadline_misses: DeadlineMisses,
     pub setpoint_deg: f64,
@@ -343,6 +345,20 @@ pub struct StatusReport {
     /// The live view's `ws://HOST:PORT`, when the deployment serves one.
     pub live_view: Option<String>,
     pub run_dir: String,
+}
+
+/// The payload estimate as `rig status` shows it.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct PayloadStatus {
+    /// The beam's first mode with its root driven (Hz).
+    pub first_mode_hz: f64,
+    pub damping_ratio: f64,
+    /// The added mass the model gives for it (g); None outside the model's map.
+    pub added_mass_g: Option<f64>,
+    /// 0 to 1.
+    pub confidence: f64,
+    /// When the estimate was made (s since the supervisor started).
+    pub updated_s: f64,
 }
 
 impl StatusReport {

@@ -74,6 +74,8 @@ service_table! {
     SUPERVISOR_EVENT = "rig/supervisor/event": SupervisorEvent, "supervisor" -> "recorder";
     /// Proof of progress, ~10 Hz from every process's loop.
     HEARTBEAT = "rig/heartbeat": Heartbeat, "every process" -> "supervisor, recorder";
+    /// The online identification's payload estimate, when a fit counts.
+    PAYLOAD = "rig/payload": PayloadEstimate, "supervisor" -> "recorder";
     /// The processes' own warnings and errors, forwarded off their loops.
     PROCESS_LOG = "rig/process/log": ProcessLog, "every process (a thread of its own)" -> "recorder";
     /// Operator requests → replies (request-response).

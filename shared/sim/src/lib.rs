@@ -13,6 +13,7 @@
 #![allow(clippy::neg_cmp_op_on_partial_ord)]
 
 pub mod experiment;
+pub mod ident;
 pub mod metrics;
 pub mod plant;
 pub mod rig;

@@ -1,0 +1,341 @@
+//! Online identification of the payload (issue 17): the beam's first mode from the measured
+//! wrist torque against the measured joint angle, and from it the added mass.
+//!
+//! Why this way: the torque the wrist sensor measures is the beam's answer to the joint's
+//! motion. Taking the encoder's angle as the input of an ARX model
+//! τ(k) = Σ aᵢ τ(k−i) + Σ bⱼ θ(k−j) (six poles, seven θ taps, both signals through one
+//! low-pass at 12 Hz) makes the poles of A(z) the beam's modes with its root driven, which
+//! depend on the payload and not on the controller. A frequency tracker on τ alone would
+//! follow the closed loop's modes; a free-decay fit needs the beam left ringing, and its tail,
+//! with the joint held, is biased low by the encoder's quantization. The fit is a batch least
+//! squares on the last [`IdentConfig::window_s`] (1.5 s), refitted every 0.1 s: a 13 × 13
+//! normal system, no forgetting factor to tune, and the spread of successive fits is a
+//! direct confidence.
+//!
+//! What it needs, measured (tests/ident.rs): the joint moving in the window (0.5° RMS) and
+//! the beam ringing at the window's end (0.1 N·m RMS). A PD move gives both: the mode within
+//! 0.04–1.3 % from 0 to 150 g (2.9 % at 200 g) and the mass within 19 g, 1.6 s after the
+//! move's start. Under a damping controller the ringing is gone within a cycle or two and
+//! the identifier stays unsure (it says so; it is never sure and wrong there): live, where
+//! every move ends in damping, it learns only from PD phases (a `pd` deployment, a PD hold
+//! that is struck). Known limitation: after a move shaped for another payload the little
+//! ringing left can give a confident fit 11 % low (measured at 100 g with a ZVD designed for
+//! 0 g), which is why nothing acts on the estimate automatically yet.
+//!
+//! Off the real-time path: allocates at construction, then works in place.
+
+use flexdamp_model::payload::PayloadMap;
+use nalgebra::{DMatrix, DVector};
+use std::collections::VecDeque;
+
+/// How the identifier fits.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct IdentConfig {
+    pub sample_rate_hz: f64,
+    /// The fit's window (s).
+    pub window_s: f64,
+    /// Refit this often (s).
+    pub every_s: f64,
+    /// The torque's vibration must exceed this RMS (N·m) for a fit to count: the sensor's
+    /// noise and resolution alone fit nothing.
+    pub min_rms_nm: f64,
+    /// The modes looked for (Hz): the first mode of any payload the map covers lies here.
+    pub band_hz: (f64, f64),
+    /// A fit whose first mode is damped more than this is not the beam's (its structural
+    /// damping is a few per cent): it is refused.
+    pub max_damping_ratio: f64,
+    /// The joint's motion in the window (RMS about its mean, rad) that a fit needs.
+    pub min_joint_rms_rad: f64,
+}
+
+impl IdentConfig {
+    /// For a loop at `sample_rate_hz` and a torque sensor of `noise_std_nm`. The vibration
+    /// must stand 50× above the sensor's noise: below that, the encoder's quantization, seen
+    /// through the joint's acceleration (one count over a period squared, times the payload's
+    /// inertia: ~0.03 N·m on the paper's rig), and the joint's stiction bias the fit towards
+    /// lower, more damped modes (measured on PD-alone decays: 3 % low at 0.2 N·m).
+    pub fn for_rig(sample_rate_hz: f64, noise_std_nm: f64) -> Self {
+        IdentConfig {
+            sample_rate_hz,
+            window_s: 1.5,
+            every_s: 0.1,
+            min_rms_nm: 50.0 * noise_std_nm,
+            band_hz: (0.5, 8.0),
+            max_damping_ratio: 0.12,
+            min_joint_rms_rad: 0.5f64.to_radians(),
+        }
+    }
+}
+
+/// One fit's first mode.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct ModeFit {
+    pub natural_hz: f64,
+    pub damping_ratio: f64,
+}
+
+pub use flexdamp_msg::PayloadEstimate;
+
+/// Orders of the ARX model: three modes of A(z) (the first beam modes, which the torque
+/// carries, and room for the filter's and the sensor's own dynamics); θ(k) … θ(k−6).
+const NA: usize = 6;
+const NB: usize = 7;
+/// The corner of the common low-pass (Hz): above any payload's first mode, below the
+/// quantization's band.
+const LOWPASS_HZ: f64 = 12.0;
+/// Samples after a clipped one whose filtered torque still carries it.
+const TAINT: usize = 12;
+/// How fast a held estimate's confidence fades (s).
+const HOLD_S: f64 = 5.0;
+/// Fits whose spread the confidence is taken over.
+const AGREEING: usize = 3;
+
+/// The online identifier: fed every sample (angle, torque), refits on its window.
+#[derive(Debug, Clone)]
+pub struct PayloadIdentifier {
+    cfg: IdentConfig,
+    map: PayloadMap,
+    /// (θ, τ) filtered, and whether τ is data (not clipped, not just after a clip).
+    window: VecDeque<(f64, f64, bool)>,
+    /// Samples still to mark as not data after a clipped one (the filter's memory).
+    tainted: usize,
+    capacity: usize,
+    every: usize,
+    since: usize,
+    fits: VecDeque<ModeFit>,
+    estimate: Option<PayloadEstimate>,
+    /// Two first-order low-passes in cascade on both signals ((θ, τ) per stage): filtering
+    /// both sides of A(q)τ = B(q)θ by one filter keeps the relation, and takes the
+    /// encoder's quantization (white in θ̈, up to Nyquist) out of the fit.
+    lowpass: [(f64, f64); 2],
+    alpha: f64,
+    primed: bool,
+    // Scratch of the normal equations.
+    ata: DMatrix<f64>,
+    atb: DVector<f64>,
+}
+
+impl PayloadIdentifier {
+    pub fn new(cfg: IdentConfig, map: PayloadMap) -> Self {
+        let capacity = (cfg.window_s * cfg.sample_rate_hz).round().max(40.0) as usize;
+        PayloadIdentifier {
+            cfg,
+            map,
+            window: VecDeque::with_capacity(capacity + 1),
+            tainted: 0,
+            capacity,
+            every: (cfg.every_s * cfg.sample_rate_hz).round().max(1.0) as usize,
+            since: 0,
+            fits: VecDeque::with_capacity(AGREEING + 1),
+            estimate: None,
+            lowpass: [(0.0, 0.0); 2],
+            alpha: 1.0 - (-2.0 * std::f64::consts::PI * LOWPASS_HZ / cfg.sample_rate_hz).exp(),
+            primed: false,
+            ata: DMatrix::zeros(NA + NB, NA + NB),
+            atb: DVector::zeros(NA + NB),
+        }
+    }
+
+    /// The newest estimate (None before the first fit that counted).
+    pub fn estimate(&self) -> Option<PayloadEstimate> {
+        self.estimate
+    }
+
+    /// Forgets the window and the fits (a gap in the samples: the model spans consecutive
+    /// samples only).
+    pub fn reset(&mut self) {
+        self.primed = false;
+        self.window.clear();
+        self.fits.clear();
+        self.since = 0;
+    }
+
+    /// One sample (angle in rad, torque in N·m, at `t_ns`); a refit when due. Returns the new
+    /// estimate when a fit counted.
+    pub fn push(&mut self, t_ns: u64, angle_rad: f64, torque_nm: f64) -> Option<PayloadEstimate> {
+        self.push_clipped(t_ns, angle_rad, torque_nm, false)
+    }
+
+    /// [`PayloadIdentifier::push`] of a sample whose torque is at the sensor's full scale
+    /// when `clipped`: its equations (and those of the filter's memory after it) are left
+    /// out of the fit, and the window goes on. Resetting instead would lose the move that a
+    /// heavy payload's fast move clips.
+    pub fn push_clipped(
+        &mut self,
+        t_ns: u64,
+        angle_rad: f64,
+        torque_nm: f64,
+        clipped: bool,
+    ) -> Option<PayloadEstimate> {
+        if !(angle_rad.is_finite() && torque_nm.is_finite()) {
+            self.reset();
+            return None;
+        }
+        if !self.primed {
+            self.lowpass = [(angle_rad, torque_nm); 2];
+            self.primed = true;
+        }
+        let (mut th, mut tau) = (angle_rad, torque_nm);
+        for stage in &mut self.lowpass {
+            stage.0 += self.alpha * (th - stage.0);
+            stage.1 += self.alpha * (tau - stage.1);
+            (th, tau) = *stage;
+        }
+        if clipped {
+            self.tainted = TAINT;
+        }
+        let data = self.tainted == 0;
+        self.tainted = self.tainted.saturating_sub(1);
+        if self.window.len() == self.capacity {
+            self.window.pop_front();
+        }
+        self.window.push_back((th, tau, data));
+        self.since += 1;
+        if self.window.len() < self.capacity || self.since < self.every {
+            return None;
+        }
+        self.since = 0;
+        let (fit, rms) = self.fit()?;
+        if rms < self.cfg.min_rms_nm {
+            return None;
+        }
+        if self.fits.len() == AGREEING {
+            self.fits.pop_front();
+        }
+        self.fits.push_back(fit);
+        let n = self.fits.len() as f64;
+        let mean_f = self.fits.iter().map(|f| f.natural_hz).sum::<f64>() / n;
+        let mean_z = self.fits.iter().map(|f| f.damping_ratio).sum::<f64>() / n;
+        let spread = self
+            .fits
+            .iter()
+            .map(|f| (f.natural_hz - mean_f).abs())
+            .fold(0.0, f64::max)
+            / mean_f;
+        // Full confidence: AGREEING fits within 0.5 % of each other, the vibration 3× the
+        // threshold; none at a 4 % spread.
+        let agreement = (1.0 - (spread - 0.005).max(0.0) / 0.035).clamp(0.0, 1.0);
+        let excitation = (rms / (3.0 * self.cfg.min_rms_nm)).min(1.0);
+        let count = n / AGREEING as f64;
+        let mass = self.map.added_mass_g(mean_f);
+        let est = PayloadEstimate {
+            t_ns,
+            first_mode_hz: mean_f,
+            damping_ratio: mean_z,
+            added_mass_g: mass.unwrap_or(0.0),
+            confidence: agreement * excitation.sqrt() * count,
+            mass_valid: u32::from(mass.is_some()),
+            _reserved: 0,
+        };
+        // The best recent evidence: a fit replaces the estimate held only when it is at
+        // least as sure as the held one still is (its confidence fading with age). As a
+        // free decay dies out, the fits on its tail (less sure, and biased low by the
+        // encoder's quantization) do not overwrite the fit on its ringing.
+        let held = self.estimate.map_or(0.0, |h| {
+            let age_s = t_ns.saturating_sub(h.t_ns) as f64 * 1e-9;
+            h.confidence * (-age_s / HOLD_S).exp()
+        });
+        if est.confidence < held {
+            return None;
+        }
+        self.estimate = Some(est);
+        Some(est)
+    }
+
+    /// The least-squares ARX fit on the window, means removed; its first mode in the band
+    /// and the ringing's RMS (the torque's over the window's last quarter).
+    fn fit(&mut self) -> Option<(ModeFit, f64)> {
+        let n = self.window.len();
+        let (mut mt, mut mth) = (0.0, 0.0);
+        for &(th, tau, _) in &self.window {
+            mth += th;
+            mt += tau;
+        }
+        mt /= n as f64;
+        mth /= n as f64;
+        // The ringing: the torque's RMS over the window's last quarter, about its own mean.
+        // The move's rigid-body torque (I_p θ̈) is large whether the beam rings or not, and a
+        // window whose ringing has died out fits the quantization-biased tail of the decay.
+        let tail = n / 4;
+        let tail_mean = self.window.iter().skip(n - tail).map(|w| w.1).sum::<f64>() / tail as f64;
+        let rms = (self
+            .window
+            .iter()
+            .skip(n - tail)
+            .map(|&(_, tau, _)| (tau - tail_mean) * (tau - tail_mean))
+            .sum::<f64>()
+            / tail as f64)
+            .sqrt();
+        // The joint must have moved in the window: a free decay with the joint held leaves
+        // the θ side of the model empty, and the fit on the torque alone is biased low as
+        // the decay dies out (measured: 2–3 % within 1.5 s).
+        let theta_rms = (self
+            .window
+            .iter()
+            .map(|&(th, _, _)| (th - mth) * (th - mth))
+            .sum::<f64>()
+            / n as f64)
+            .sqrt();
+        if theta_rms < self.cfg.min_joint_rms_rad {
+            return None;
+        }
+        self.ata.fill(0.0);
+        self.atb.fill(0.0);
+        let start = NA.max(NB - 1);
+        let mut phi = [0.0; NA + NB];
+        for k in start..n {
+            if (k - NA..=k).any(|j| !self.window[j].2) {
+                continue;
+            }
+            let (past, taps) = phi.split_at_mut(NA);
+            for (i, p) in past.iter_mut().enumerate() {
+                *p = self.window[k - 1 - i].1 - mt;
+            }
+            for (j, p) in taps.iter_mut().enumerate() {
+                *p = self.window[k - j].0 - mth;
+            }
+            let y = self.window[k].1 - mt;
+            for (r, pr) in phi.iter().enumerate() {
+                self.atb[r] += pr * y;
+                for (c, pc) in phi.iter().enumerate() {
+                    self.ata[(r, c)] += pr * pc;
+                }
+            }
+        }
+        // A touch of ridge: a joint at rest makes the θ columns collinear.
+        let scale = (0..NA + NB).map(|i| self.ata[(i, i)]).fold(0.0, f64::max);
+        for i in 0..NA + NB {
+            self.ata[(i, i)] += 1e-10 * scale.max(f64::MIN_POSITIVE);
+        }
+        let theta = self.ata.clone().cholesky()?.solve(&self.atb);
+        // Poles: roots of zⁿ − a₁zⁿ⁻¹ − … − aₙ, the companion matrix's eigenvalues.
+        let mut comp = DMatrix::<f64>::zeros(NA, NA);
+        for i in 0..NA {
+            comp[(0, i)] = theta[i];
+        }
+        for i in 1..NA {
+            comp[(i, i - 1)] = 1.0;
+        }
+        let ts = 1.0 / self.cfg.sample_rate_hz;
+        let (lo, hi) = self.cfg.band_hz;
+        let max_zeta = self.cfg.max_damping_ratio;
+        let fit = comp
+            .complex_eigenvalues()
+            .iter()
+            .filter(|z| z.im > 0.0 && z.norm() > 0.0)
+            .map(|z| {
+                let s = z.ln() / ts;
+                ModeFit {
+                    natural_hz: s.norm() / (2.0 * std::f64::consts::PI),
+                    damping_ratio: -s.re / s.norm(),
+                }
+            })
+            .filter(|m| {
+                m.natural_hz >= lo
+                    && m.natural_hz <= hi
+                    && (0.0..max_zeta).contains(&m.damping_ratio)
+            })
+            .min_by(|a, b| a.damping_ratio.total_cmp(&b.damping_ratio))?;
+        Some((fit, rms))
+    }
+}

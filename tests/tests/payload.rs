@@ -1,0 +1,65 @@
+//! Issue 17, live: the supervisor identifies the payload from the running rig's wrist torque
+//! and encoder (real processes, real iceoryx2). A `pd` deployment lets the beam ring after
+//! each move; `rig payload --add-g 150` puts a payload on the simulated beam, and after the
+//! next move `rig status --json` comes to show it within ±25 g, with the mode, damping,
+//! confidence and time of the fit; the estimates are recorded on `/rig/payload`.
+
+use std::time::Duration;
+use tests::TestDeployment;
+
+#[test]
+fn the_payload_put_on_the_running_rig_is_identified_after_the_next_move() {
+    let _serial = tests::serial();
+    let mut dep = TestDeployment::new("payload", |_| {});
+    let deployment = dep.deployment_file("controller = \"pd\"\n");
+    dep.spawn_rig(&[
+        "up",
+        "--config",
+        deployment.to_str().unwrap(),
+        "--keep-running",
+    ]);
+    // The start's own move identifies the bare beam.
+    let s = dep.wait_status(&deployment, Duration::from_secs(30), |s| {
+        s.payload.is_some_and(|p| p.confidence >= 0.5)
+    });
+    let s = s.unwrap_or_else(|| panic!("no payload estimate after the first move\n{}", dep.logs()));
+    let p = s.payload.unwrap();
+    let m0 = p.added_mass_g.expect("a mass within the map");
+    assert!(m0.abs() <= 25.0, "bare beam identified as {p:?}");
+    let cfg = deployment.to_str().unwrap();
+    let ok = |args: &[&str]| {
+        let mut a = args.to_vec();
+        a.extend(["--config", cfg]);
+        let out = dep.rig(&a);
+        assert!(
+            out.status.success(),
+            "rig {args:?}: {}",
+            String::from_utf8_lossy(&out.stderr)
+        );
+    };
+    ok(&["payload", "--add-g", "150"]);
+    // The beam rings on from the first move: let it calm and the payload change pass, so
+    // that the window after the next move holds that move and the new beam only.
+    std::thread::sleep(Duration::from_millis(2000));
+    ok(&["move", "--to", "0", "--time", "0.3"]);
+    // The first fits after the move still hold the hold before it in their window; the
+    // estimate settles as the window fills with the new beam's ringing.
+    let s = dep.wait_status(&deployment, Duration::from_secs(15), |s| {
+        s.payload.is_some_and(|p| {
+            p.confidence >= 0.5 && p.added_mass_g.is_some_and(|m| (m - 150.0).abs() <= 25.0)
+        })
+    });
+    let s = s.unwrap_or_else(|| panic!("150 g never identified\n{}", dep.logs()));
+    let p = s.payload.unwrap();
+    eprintln!("after 150 g and a move: {p:?}");
+    assert!(p.first_mode_hz > 1.6 && p.first_mode_hz < 2.0, "{p:?}");
+    let rec = dep.down(&deployment);
+    let recorded = rec.all::<flexdamp_msg::PayloadEstimate>().unwrap();
+    assert!(
+        recorded.len() >= 2
+            && recorded
+                .iter()
+                .any(|e| (e.added_mass_g - 150.0).abs() <= 25.0),
+        "{recorded:?}"
+    );
+}
