@@ -666,6 +666,7 @@ fn inject(
                 c.request(&Request::Move {
                     to_rad: to.to_radians(),
                     duration_s,
+                    shaper: flexdamp_msg::ShaperKind::None,
                 });
                 done.push(format!("{to:.0}° in {duration_s} s"));
                 observe_for(obs, seen, t_fault, 1500);

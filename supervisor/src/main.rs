@@ -151,6 +151,10 @@ enum Command {
         to: f64,
         #[arg(long, default_value_t = 0.3)]
         time: f64,
+        /// Shape the move (zv, zvd, zvdd) for the first mode the online identification holds
+        /// (`payload` in rig status); refused while it holds no confident estimate.
+        #[arg(long, value_name = "KIND")]
+        shaper: Option<flexdamp_msg::ShaperKind>,
         #[arg(long)]
         config: Option<PathBuf>,
     },
@@ -327,11 +331,17 @@ fn main() -> ExitCode {
         }
         Command::Status { config, json } => operate::status(config.as_deref(), json),
         Command::Mode { mode, config } => operate::mode(config.as_deref(), &mode),
-        Command::Move { to, time, config } => operate::simple(
+        Command::Move {
+            to,
+            time,
+            shaper,
+            config,
+        } => operate::simple(
             config.as_deref(),
             &Request::Move {
                 to_rad: to.to_radians(),
                 duration_s: time,
+                shaper: shaper.unwrap_or_default(),
             },
         ),
         Command::Impulse { impulse, config } => operate::simple(

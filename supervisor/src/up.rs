@@ -1360,10 +1360,19 @@ impl Supervisor {
                 let mode = *mode;
                 outcome(self.with_schedule(|s, t, _, now, out| s.request_mode(mode, now, t, out)))
             }
-            Request::Move { to_rad, duration_s } => {
+            Request::Move {
+                to_rad,
+                duration_s,
+                shaper,
+            } => {
                 let (to, t) = (*to_rad, *duration_s);
+                let shaper = match crate::sup::operator::shaper_for(*shaper, self.payload.as_ref())
+                {
+                    Ok(s) => s,
+                    Err(reason) => return Reply::Refused { reason },
+                };
                 outcome(self.with_schedule(|s, table, last, now, out| {
-                    s.request_move(to, t, now, last, table, out)
+                    s.request_move(to, t, shaper, now, last, table, out)
                 }))
             }
             Request::Impulse { impulse_ns } => {

@@ -2,7 +2,9 @@
 //! and encoder (real processes, real iceoryx2). A `pd` deployment lets the beam ring after
 //! each move; `rig payload --add-g 150` puts a payload on the simulated beam, and after the
 //! next move `rig status --json` comes to show it within ±25 g, with the mode, damping,
-//! confidence and time of the fit; the estimates are recorded on `/rig/payload`.
+//! confidence and time of the fit; the estimates are recorded on `/rig/payload`. A move then
+//! shaped for it (`rig move --shaper zvd`) leaves the tip a fraction of the swing the plain
+//! move before it left.
 
 use std::time::Duration;
 use tests::TestDeployment;
@@ -53,7 +55,37 @@ fn the_payload_put_on_the_running_rig_is_identified_after_the_next_move() {
     let p = s.payload.unwrap();
     eprintln!("after 150 g and a move: {p:?}");
     assert!(p.first_mode_hz > 1.6 && p.first_mode_hz < 2.0, "{p:?}");
+    // The next move shaped (ZVD) for the mode just identified, once PD alone has let the
+    // plain move's ringing die down (ζ ≈ 0.035: ~10 s): the beam barely rings after it,
+    // where the plain move before it left it swinging.
+    std::thread::sleep(Duration::from_secs(10));
+    ok(&["move", "--to", "40", "--time", "0.3", "--shaper", "zvd"]);
+    std::thread::sleep(Duration::from_millis(3500));
     let rec = dep.down(&deployment);
+    let states = rec.all::<flexdamp_msg::SupervisorState>().unwrap();
+    let of = |id: u64| *states.iter().find(|s| s.move_id == id).unwrap();
+    let (plain, shaped) = (of(2), of(3));
+    assert_eq!(shaped.shaper(), flexdamp_msg::ShaperKind::Zvd);
+    assert!(
+        (shaped.move_shaper_hz - p.first_mode_hz).abs() < 0.2,
+        "{shaped:?}"
+    );
+    let truth = rec.all::<flexdamp_msg::SimTruth>().unwrap();
+    let swing_after = |st: &flexdamp_msg::SupervisorState| {
+        let end = st.move_end_ns();
+        truth
+            .iter()
+            .filter(|t| t.t_ns > end && t.t_ns < end + 1_500_000_000)
+            .map(|t| t.tip_deflection_m.abs())
+            .fold(0.0, f64::max)
+    };
+    let (a, b) = (swing_after(&plain), swing_after(&shaped));
+    eprintln!(
+        "tip swing after the move: plain {:.1} mm, shaped {:.1} mm",
+        a * 1e3,
+        b * 1e3
+    );
+    assert!(b < 0.2 * a, "plain {a} m, shaped {b} m");
     let recorded = rec.all::<flexdamp_msg::PayloadEstimate>().unwrap();
     assert!(
         recorded.len() >= 2

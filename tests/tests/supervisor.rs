@@ -422,6 +422,15 @@ fn operator_commands_move_strike_and_switch_modes() {
         s.mode == RigMode::Damping && (s.setpoint_deg - 10.0).abs() < 1e-9
     });
     assert!(s.is_some(), "the move to 10° did not end in damping");
+    // A shaped move needs a confident payload estimate, which damping after every move does
+    // not give (the beam stops ringing within a cycle or two): refused with the reason.
+    let out = dep.rig(&["move", "--to", "10", "--shaper", "zvd", "--config", &cfg]);
+    assert!(!out.status.success());
+    assert!(
+        String::from_utf8_lossy(&out.stderr).contains("no payload estimate to shape the move for"),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
     // Let the damping settle the move's vibration, so the strike's own is seen.
     std::thread::sleep(Duration::from_millis(1500));
     ok(&dep, &["impulse", "--impulse", "0.05"]);

@@ -77,10 +77,13 @@ pub enum Request {
     Mode {
         mode: RigMode,
     },
-    /// A PD move of the joint to `to_rad` in `duration_s`, then damping.
+    /// A PD move of the joint to `to_rad` in `duration_s`, then damping; shaped (`shaper`
+    /// other than none) for the first mode the online identification holds.
     Move {
         to_rad: f64,
         duration_s: f64,
+        #[serde(default)]
+        shaper: crate::ShaperKind,
     },
     /// Strike the simulated beam's tip (N·s).
     Impulse {
@@ -434,6 +437,7 @@ mod tests {
             Request::Move {
                 to_rad: 0.2,
                 duration_s: 1.0,
+                shaper: crate::ShaperKind::Zvd,
             },
             Request::Kill {
                 target: ProcessTarget::parse("estimator-proc#7").unwrap(),

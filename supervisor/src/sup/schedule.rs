@@ -56,7 +56,15 @@ struct MoveRequest {
     to_rad: f64,
     duration_s: f64,
     delay_s: f64,
+    shaper: MoveShaper,
 }
+
+/// A move's input shaper and the mode it is made for: (kind, natural frequency in Hz,
+/// damping ratio).
+pub type MoveShaper = (flexdamp_msg::ShaperKind, f64, f64);
+
+/// No shaping.
+pub const UNSHAPED: MoveShaper = (flexdamp_msg::ShaperKind::None, 0.0, 0.0);
 
 /// The schedule to resume when a restarted estimator is ready: the mode, and the switch the
 /// interrupted move had planned.
@@ -317,21 +325,26 @@ impl Schedule {
         let from = if self.state.move_id == 0 || self.rehome_after_ns.is_some() {
             last_sample.map_or(0.0, |s| s.angle_rad)
         } else {
-            // Where the current move's reference is now (its end once it is over): a new
-            // move issued during the rest or mid-move starts there, not with a step.
-            CubicMove {
-                start_rad: self.state.move_from_rad,
-                end_rad: self.state.move_to_rad,
-                t0_s: self.state.move_t0_ns as f64 * 1e-9,
-                duration_s: self.state.move_duration_s.max(1e-3),
-            }
-            .reference(now_ns as f64 * 1e-9)
-            .0
+            // Where the current move's reference is now (its end once it is over), shaped as
+            // the controllers shape it: a new move issued during the rest or mid-move starts
+            // there, not with a step.
+            flexdamp_control::shaping::Shaper::of_state(&self.state)
+                .reference(
+                    &CubicMove {
+                        start_rad: self.state.move_from_rad,
+                        end_rad: self.state.move_to_rad,
+                        t0_s: self.state.move_t0_ns as f64 * 1e-9,
+                        duration_s: self.state.move_duration_s.max(1e-3),
+                    },
+                    now_ns as f64 * 1e-9,
+                )
+                .0
         };
         let MoveRequest {
             to_rad,
             duration_s,
             delay_s,
+            shaper,
         } = m;
         // PD → DAMPING at the first sample at or after the reference's end.
         let then = if self.active_has_design(view) {
@@ -340,7 +353,15 @@ impl Schedule {
             RigMode::Pd
         };
         let t0 = now_ns + (delay_s * 1e9) as u64;
-        self.begin_move((from, to_rad), t0, duration_s, then, why, why, now_ns, out);
+        self.begin_move(
+            (from, to_rad),
+            (t0, duration_s, shaper),
+            then,
+            why,
+            why,
+            now_ns,
+            out,
+        );
     }
 
     /// A PD move from `from_to.0` to `from_to.1` starting at `t0_ns`, then `then` at its
@@ -349,8 +370,7 @@ impl Schedule {
     fn begin_move(
         &mut self,
         (from, to_rad): (f64, f64),
-        t0: u64,
-        duration_s: f64,
+        (t0, duration_s, shaper): (u64, f64, MoveShaper),
         then: RigMode,
         why: &str,
         move_why: &str,
@@ -362,13 +382,19 @@ impl Schedule {
         self.state.move_to_rad = to_rad;
         self.state.move_t0_ns = t0;
         self.state.move_duration_s = duration_s;
+        (
+            self.state.move_shaper,
+            self.state.move_shaper_hz,
+            self.state.move_shaper_zeta,
+        ) = (shaper.0 as u32, shaper.1, shaper.2);
         let before = self.state.mode_at(now_ns);
         self.state.mode = RigMode::Pd as u32;
         self.state.next_mode = then as u32;
+        // At the shaped move's end.
         self.state.mode_switch_ns = if then == RigMode::Pd {
             0
         } else {
-            t0 + (duration_s * 1e9) as u64
+            self.state.move_end_ns()
         };
         self.publish(now_ns, out);
         if before != RigMode::Pd {
@@ -376,12 +402,24 @@ impl Schedule {
         }
         out.push(Action::Event(
             EventKind::Move,
-            format!(
-                "move {}: {:.2}° → {:.2}° in {duration_s} s ({move_why})",
-                self.state.move_id,
-                from.to_degrees(),
-                to_rad.to_degrees()
-            ),
+            if shaper.0 == flexdamp_msg::ShaperKind::None {
+                format!(
+                    "move {}: {:.2}° → {:.2}° in {duration_s} s ({move_why})",
+                    self.state.move_id,
+                    from.to_degrees(),
+                    to_rad.to_degrees()
+                )
+            } else {
+                format!(
+                    "move {}: {:.2}° → {:.2}° in {duration_s} s, {} for {:.3} Hz, ζ {:.3} ({move_why})",
+                    self.state.move_id,
+                    from.to_degrees(),
+                    to_rad.to_degrees(),
+                    shaper.0.name(),
+                    shaper.1,
+                    shaper.2
+                )
+            },
         ));
     }
 
@@ -409,6 +447,7 @@ impl Schedule {
                 to_rad: to,
                 duration_s: REHOME_S,
                 delay_s: REHOME_DELAY_S,
+                shaper: UNSHAPED,
             },
             "re-homing after the rig restarted",
             now_ns,
@@ -443,6 +482,7 @@ impl Schedule {
                 to_rad: to,
                 duration_s: self.plan.move_duration_s,
                 delay_s: self.plan.hold_before_s,
+                shaper: UNSHAPED,
             },
             "the paper's experiment",
             now_ns,
@@ -478,8 +518,7 @@ impl Schedule {
         };
         self.begin_move(
             (s.angle_rad, to),
-            now_ns,
-            REHOME_S,
+            (now_ns, REHOME_S, UNSHAPED),
             RigMode::Pd,
             why,
             &format!("{why}: back to the setpoint under PD"),
@@ -521,10 +560,12 @@ impl Schedule {
     }
 
     /// The operator asks for a move to `to_rad` in `duration_s`.
+    #[allow(clippy::too_many_arguments)]
     pub fn request_move(
         &mut self,
         to_rad: f64,
         duration_s: f64,
+        shaper: MoveShaper,
         now_ns: u64,
         last_sample: Option<&SensorSample>,
         view: &impl ProcessView,
@@ -553,6 +594,7 @@ impl Schedule {
                 to_rad,
                 duration_s,
                 delay_s: OPERATOR_MOVE_DELAY_S,
+                shaper,
             },
             "operator",
             now_ns,
@@ -881,17 +923,61 @@ mod tests {
         let (mut s, v, _) = started();
         let mut out = Vec::new();
         for (to, t) in [(4.0, 1.0), (f64::NAN, 1.0), (0.1, 0.01), (0.1, 31.0)] {
-            assert!(s.request_move(to, t, 12 * S, None, &v, &mut out).is_err());
+            assert!(s
+                .request_move(to, t, UNSHAPED, 12 * S, None, &v, &mut out)
+                .is_err());
         }
         assert!(out.is_empty());
         let end = s.state().move_to_rad;
         // Mid-rest after the move: the new move starts at the old one's end, not at a sample.
-        s.request_move(0.2, 1.0, 20 * S, Some(&sample(20 * S, 9.0)), &v, &mut out)
-            .unwrap();
+        s.request_move(
+            0.2,
+            1.0,
+            UNSHAPED,
+            20 * S,
+            Some(&sample(20 * S, 9.0)),
+            &v,
+            &mut out,
+        )
+        .unwrap();
         let st = *s.state();
         assert!((st.move_from_rad - end).abs() < 1e-12);
         assert_eq!(st.move_t0_ns, 20 * S + 20_000_000);
         assert_eq!(s.mode_at(20 * S), RigMode::Pd);
+    }
+
+    #[test]
+    fn a_shaped_move_switches_to_damping_when_its_last_impulse_has_moved_the_joint() {
+        let (mut s, v, _) = started();
+        let mut out = Vec::new();
+        let zvd = (flexdamp_msg::ShaperKind::Zvd, 2.0, 0.0);
+        s.request_move(
+            0.2,
+            0.3,
+            zvd,
+            20 * S,
+            Some(&sample(20 * S, 9.0)),
+            &v,
+            &mut out,
+        )
+        .unwrap();
+        let st = *s.state();
+        assert_eq!(st.shaper(), flexdamp_msg::ShaperKind::Zvd);
+        assert_eq!((st.move_shaper_hz, st.move_shaper_zeta), (2.0, 0.0));
+        // A ZVD adds one damped period (0.5 s at 2 Hz) to the 0.3 s move.
+        let end = st.move_t0_ns + 800_000_000;
+        assert_eq!(st.move_end_ns(), end);
+        assert_eq!(st.mode_switch_ns, end);
+        assert_eq!(s.mode_at(end - 1), RigMode::Pd);
+        assert_eq!(s.mode_at(end), RigMode::Damping);
+        assert!(out.iter().any(|a| matches!(
+            a,
+            Action::Event(EventKind::Move, t) if t.contains("zvd for 2.000 Hz")
+        )));
+        // The next move, unshaped, clears it.
+        s.request_move(0.0, 0.3, UNSHAPED, 30 * S, None, &v, &mut out)
+            .unwrap();
+        assert_eq!(s.state().shaper(), flexdamp_msg::ShaperKind::None);
     }
 
     #[test]
