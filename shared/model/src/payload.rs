@@ -5,7 +5,7 @@
 //! turns an identified frequency into an added mass.
 
 use crate::config::{ConfigError, RigConfig};
-use crate::physical::{PhysicalModel, PointMass};
+use crate::physical::PhysicalModel;
 
 /// The beam's lowest natural frequency with its root held (Hz), `modes` assumed modes, the
 /// accelerometer at the tip and `added_mass_g` at `truth.added_mass_position`.
@@ -14,21 +14,7 @@ pub fn clamped_first_mode_hz(
     modes: usize,
     added_mass_g: f64,
 ) -> Result<f64, ConfigError> {
-    let t = &cfg.truth;
-    let m = PhysicalModel::with_masses(
-        cfg,
-        modes,
-        &[
-            PointMass {
-                mass_kg: t.accelerometer_mass_kg,
-                position: 1.0,
-            },
-            PointMass {
-                mass_kg: added_mass_g * 1e-3,
-                position: t.added_mass_position,
-            },
-        ],
-    )?;
+    let m = PhysicalModel::with_payload(cfg, modes, added_mass_g * 1e-3)?;
     let n = m.modes;
     // The beam's rows and columns: q with θ held.
     let mqq = m.mass.view((1, 1), (n, n)).clone_owned();

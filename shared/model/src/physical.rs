@@ -151,6 +151,31 @@ impl PhysicalModel {
         )
     }
 
+    /// The rig as the truth plant has it: `modes` beam modes, the accelerometer
+    /// (`truth.accelerometer_mass_kg`) at the tip and `added_mass_kg` at
+    /// `truth.added_mass_position`, where this rig's payloads are attached.
+    pub fn with_payload(
+        cfg: &RigConfig,
+        modes: usize,
+        added_mass_kg: f64,
+    ) -> Result<Self, ConfigError> {
+        let t = &cfg.truth;
+        Self::with_masses(
+            cfg,
+            modes,
+            &[
+                PointMass {
+                    mass_kg: t.accelerometer_mass_kg,
+                    position: 1.0,
+                },
+                PointMass {
+                    mass_kg: added_mass_kg,
+                    position: t.added_mass_position,
+                },
+            ],
+        )
+    }
+
     /// Builds the model with `modes` beam modes (1..=8) and point masses along the beam.
     pub fn with_masses(
         cfg: &RigConfig,

@@ -575,26 +575,13 @@ pub struct HinfReport {
 /// controller at `gamma_backoff` × the optimum, in the observer form the real-time
 /// controller runs. Returns the design on the nominal model and the synthesis figures.
 pub fn hinf_design(cfg: &RigConfig) -> Result<(ControllerDesign, HinfReport), DesignSetError> {
-    use crate::physical::PointMass;
     use flexdamp_design::{hinf_norm, hinfsyn, hinfsyn_gamma};
     let stage = |stage| move |cause| DesignSetError::Design { stage, cause };
     let hc = &cfg.tuned.hinf;
-    let xi = cfg.truth.added_mass_position;
-    let masses = |extra_kg: f64| {
-        [
-            PointMass {
-                mass_kg: cfg.truth.accelerometer_mass_kg,
-                position: 1.0,
-            },
-            PointMass {
-                mass_kg: hc.mass_center_g * 1e-3 + extra_kg,
-                position: xi,
-            },
-        ]
-    };
     let modes = cfg.model.modes;
-    let nominal = PhysicalModel::with_masses(cfg, modes, &masses(0.0))?;
-    let unit = PhysicalModel::with_masses(cfg, modes, &masses(1.0))?;
+    let center_kg = hc.mass_center_g * 1e-3;
+    let nominal = PhysicalModel::with_payload(cfg, modes, center_kg)?;
+    let unit = PhysicalModel::with_payload(cfg, modes, center_kg + 1.0)?;
     let ts = 1.0 / cfg.model.sample_rate_hz;
     let ss = nominal.state_space();
     let dm = DiscreteModel::from_continuous(&ss, ts).map_err(stage("discretization"))?;

@@ -481,22 +481,8 @@ pub fn truth_model_of_order(
     modes: usize,
     added_mass_g: f64,
 ) -> Result<DiscreteModel, Box<dyn std::error::Error + Send + Sync>> {
-    use flexdamp_model::physical::{PhysicalModel, PointMass};
-    let t = &cfg.truth;
-    let model = PhysicalModel::with_masses(
-        cfg,
-        modes,
-        &[
-            PointMass {
-                mass_kg: t.accelerometer_mass_kg,
-                position: 1.0,
-            },
-            PointMass {
-                mass_kg: added_mass_g * 1e-3,
-                position: t.added_mass_position,
-            },
-        ],
-    )?;
+    let model =
+        flexdamp_model::physical::PhysicalModel::with_payload(cfg, modes, added_mass_g * 1e-3)?;
     Ok(DiscreteModel::from_continuous(
         &model.state_space(),
         1.0 / cfg.model.sample_rate_hz,

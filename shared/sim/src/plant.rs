@@ -11,7 +11,7 @@
 
 use flexdamp_control::rig_io::{IoScaling, RawReading};
 use flexdamp_model::config::{ConfigError, RigConfig};
-use flexdamp_model::physical::{PhysicalModel, PointMass};
+use flexdamp_model::physical::PhysicalModel;
 use nalgebra::{DMatrix, DVector};
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
@@ -69,20 +69,7 @@ impl TruthPlant {
             "a finite mass ≥ 0 kg",
         )?;
         let t = &cfg.truth;
-        let model = PhysicalModel::with_masses(
-            cfg,
-            t.modes,
-            &[
-                PointMass {
-                    mass_kg: t.accelerometer_mass_kg,
-                    position: 1.0,
-                },
-                PointMass {
-                    mass_kg: added_mass_kg,
-                    position: t.added_mass_position,
-                },
-            ],
-        )?;
+        let model = PhysicalModel::with_payload(cfg, t.modes, added_mass_kg)?;
         let nq = t.modes + 1;
         let minv = model.mass.clone().try_inverse().ok_or_else(|| {
             flexdamp_model::config::invalid(
