@@ -1248,6 +1248,20 @@ impl Supervisor {
         }
     }
 
+    /// An operator's command for rig-sim: sent, recorded as an event, answered.
+    fn sim_command(&mut self, kind: u32, value: f64, event: &str, done: String) -> Reply {
+        let sent = self.ipc().sim_pub.send_copy(SimCommand {
+            kind,
+            _reserved: 0,
+            value,
+        });
+        self.event(EventKind::Operator, event);
+        outcome(match sent {
+            Ok(_) => Ok(done),
+            Err(e) => Err(format!("could not reach rig-sim: {e:?}")),
+        })
+    }
+
     /// The live view's URL, when the deployment serves one.
     pub fn live_view(&self) -> Option<String> {
         (!self.dep.foxglove.is_empty()).then(|| format!("ws://{}", self.dep.foxglove))
@@ -1380,19 +1394,12 @@ impl Supervisor {
                     Ok(v) => v,
                     Err(reason) => return Reply::Refused { reason },
                 };
-                let sent = self.ipc().sim_pub.send_copy(SimCommand {
-                    kind: flexdamp_msg::sim_command::STRIKE,
-                    _reserved: 0,
-                    value: v,
-                });
-                self.event(
-                    EventKind::Operator,
+                self.sim_command(
+                    flexdamp_msg::sim_command::STRIKE,
+                    v,
                     &format!("operator: impulse {v} N·s at the tip"),
-                );
-                outcome(match sent {
-                    Ok(_) => Ok(format!("struck the tip with {v} N·s")),
-                    Err(e) => Err(format!("could not reach rig-sim: {e:?}")),
-                })
+                    format!("struck the tip with {v} N·s"),
+                )
             }
             Request::Payload { added_mass_g } => {
                 let g = *added_mass_g;
@@ -1400,21 +1407,14 @@ impl Supervisor {
                     Ok(kg) => kg,
                     Err(reason) => return Reply::Refused { reason },
                 };
-                let sent = self.ipc().sim_pub.send_copy(SimCommand {
-                    kind: flexdamp_msg::sim_command::ADDED_MASS,
-                    _reserved: 0,
-                    value: kg,
-                });
-                self.event(
-                    EventKind::Operator,
-                    &format!("operator: payload {g} g added to the simulated beam"),
-                );
                 // A restarted rig-sim comes back with it.
                 self.dep.added_mass_g = g;
-                outcome(match sent {
-                    Ok(_) => Ok(format!("the simulated rig now carries {g} g")),
-                    Err(e) => Err(format!("could not reach rig-sim: {e:?}")),
-                })
+                self.sim_command(
+                    flexdamp_msg::sim_command::ADDED_MASS,
+                    kg,
+                    &format!("operator: payload {g} g added to the simulated beam"),
+                    format!("the simulated rig now carries {g} g"),
+                )
             }
             Request::Kill { target } => self.kill(target),
             Request::InjectFault { fault } => self.inject(fault),
