@@ -79,6 +79,10 @@ impl ProcessSpec {
     }
 }
 
+/// The controllers an adaptive deployment can run: PD (its moves shaped) and the presets
+/// whose design model takes a payload.
+pub const ADAPTIVE_CONTROLLERS: [&str; 3] = ["pd", "lqr-tuned", "h2-tuned"];
+
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct Deployment {
@@ -90,6 +94,9 @@ pub struct Deployment {
     pub runs_dir: String,
     /// The live view's HOST:PORT ("" = off).
     pub foxglove: String,
+    /// The payload-aware rig (issue 17): moves shaped for the identified payload, damping
+    /// after the ringing is identified, the damping design scheduled for the payload.
+    pub adaptive: bool,
     pub heartbeat_timeout_s: f64,
     pub start_timeout_s: f64,
     pub ready_samples: u64,
@@ -183,6 +190,23 @@ impl Deployment {
     }
 
     pub fn validate(&self) -> Result<(), ConfigError> {
+        if self.adaptive
+            && !(self.design.is_empty() && ADAPTIVE_CONTROLLERS.contains(&self.controller.as_str()))
+        {
+            let has = if self.design.is_empty() {
+                format!("controller = {:?}", self.controller)
+            } else {
+                format!("design = {:?}", self.design)
+            };
+            return Err(invalid(
+                "adaptive",
+                true,
+                &format!(
+                    "controller = \"pd\" (shaped moves only), \"lqr-tuned\" or \"h2-tuned\" (the \
+                     presets made for a payload) and no design file; this deployment has {has}"
+                ),
+            ));
+        }
         if !self.foxglove.is_empty() {
             use recorder::live::LiveAddr;
             if let Err(why) = LiveAddr::parse_reason(&self.foxglove) {
@@ -489,6 +513,25 @@ mod tests {
         assert_eq!(d.controller, "lqr-tuned");
         assert_eq!(d.spec("estimator-proc").priority, 40);
         assert_eq!(d.spec("estimator-proc").max_restarts, 5);
+    }
+
+    #[test]
+    fn adaptive_needs_a_controller_made_for_a_payload() {
+        for ok in ["pd", "h2-tuned", "lqr-tuned"] {
+            let d = Deployment::from_toml_str(
+                &format!("adaptive = true\ncontroller = \"{ok}\"\n"),
+                "test",
+            )
+            .unwrap();
+            assert!(d.adaptive);
+        }
+        let e = Deployment::from_toml_str("adaptive = true\ncontroller = \"h2-paper\"\n", "test")
+            .unwrap_err();
+        let text = format!("{e:#}");
+        assert!(
+            text.contains("adaptive") && text.contains("controller = \"h2-paper\""),
+            "{text}"
+        );
     }
 
     #[test]

@@ -108,6 +108,82 @@ pub fn experiment(a: &ExperimentArgs) -> Result<()> {
     Ok(())
 }
 
+/// `rig experiment --adaptive`: [`flexdamp_sim::experiment::run_adaptive`] on h2-tuned at each
+/// mass (the configuration's, or `masses`).
+pub fn adaptive(config: Option<&Path>, as_json: bool, seed: u64, masses: &[f64]) -> Result<()> {
+    let mut cfg = RigConfig::load_or_default(config)?;
+    if !masses.is_empty() {
+        cfg.experiment.added_masses_g = masses.to_vec();
+        cfg.validate()
+            .map_err(|e| anyhow!("--masses {masses:?}: {e}"))?;
+    }
+    let masses = cfg.experiment.added_masses_g.clone();
+    let bar = runs_bar(as_json, "adaptive")?;
+    bar.set_length(masses.len() as u64);
+    let mut runs = Vec::new();
+    for (i, m) in masses.iter().enumerate() {
+        runs.push(
+            flexdamp_sim::experiment::run_adaptive(&cfg, Some("h2-tuned"), *m, seed)
+                .map_err(|e| anyhow!("adaptive run at {m} g: {e}"))?,
+        );
+        bar.set_position(i as u64 + 1);
+    }
+    bar.finish_and_clear();
+    if as_json {
+        println!("{}", serde_json::to_string_pretty(&runs)?);
+        return Ok(());
+    }
+    println!(
+        "The adaptive rig on h2-tuned (seed {seed}): the bare beam's move, the payload put on, \
+         the move that identifies it, the move after it"
+    );
+    row("", masses.iter().map(|m| format!("{m} g")), 14);
+    let opt = |v: Option<f64>| v.map_or("-".into(), |v| format!("{v:.2}"));
+    row(
+        "identified (g)",
+        runs.iter().map(|r| {
+            r.identified
+                .map_or("-".into(), |e| format!("{:.0}", e.added_mass_g))
+        }),
+        14,
+    );
+    row(
+        "design (g)",
+        runs.iter().map(|r| {
+            r.swaps
+                .last()
+                .map_or("-".into(), |s| format!("{:.0}", s.added_mass_g))
+        }),
+        14,
+    );
+    for (name, pick) in [("identifying move", 0usize), ("the move after", 1)] {
+        let of = |r: &flexdamp_sim::experiment::AdaptiveRun| {
+            if pick == 0 {
+                r.first.clone()
+            } else {
+                r.second.clone()
+            }
+        };
+        row(
+            &format!("{name}: rest_s"),
+            runs.iter().map(|r| opt(of(r).rest.rest_s)),
+            14,
+        );
+        row(
+            &format!("{name}: peak (mm)"),
+            runs.iter()
+                .map(|r| format!("{:.1}", 1e3 * of(r).rest.peak_tip_move_m)),
+            14,
+        );
+        row(
+            &format!("{name}: peak V"),
+            runs.iter().map(|r| format!("{:.2}", of(r).peak_voltage_v)),
+            14,
+        );
+    }
+    Ok(())
+}
+
 /// One run of `rig experiment --json`.
 #[derive(serde::Serialize)]
 struct RunRow<'a> {

@@ -95,6 +95,11 @@ enum Command {
         /// identified from that payload's PD-alone wrist-torque decay: rows <controller>+<shaper>.
         #[arg(long, value_name = "KIND", conflicts_with = "sweep_mass")]
         shaper: Option<flexdamp_sim::experiment::ShaperKind>,
+        /// Instead: the adaptive rig (the supervisor's identification, shaping and
+        /// scheduling code) at each mass, as live: the bare beam's move, the payload put on,
+        /// the move that identifies it and the move after it, on h2-tuned.
+        #[arg(long, conflicts_with_all = ["sweep_mass", "shaper", "designs", "plots"])]
+        adaptive: bool,
     },
     /// Run the deployment (supervisor in the foreground). With no arguments: the paper's
     /// experiment on the simulated rig — PD move, automatic switch to damping — then the
@@ -128,6 +133,11 @@ enum Command {
         /// `foxglove`): Foxglove → Open connection → ws://HOST:PORT.
         #[arg(long, value_name = "HOST:PORT")]
         foxglove: Option<recorder::live::LiveAddr>,
+        /// The payload-aware rig (the deployment's `adaptive`): moves shaped for the
+        /// identified payload, damping once the ringing is identified, the damping design
+        /// rescheduled for the payload (a live swap, reason "payload").
+        #[arg(long)]
+        adaptive: bool,
     },
     /// Print the embedded default deployment (TOML).
     Deployment,
@@ -315,6 +325,7 @@ fn main() -> ExitCode {
             rate,
             log_json: _,
             foxglove,
+            adaptive,
         } => operate::up(&up::UpOptions {
             config,
             duration_s: duration,
@@ -324,6 +335,7 @@ fn main() -> ExitCode {
             runs_dir,
             rate_hz: rate,
             foxglove,
+            adaptive,
         }),
         Command::Deployment => {
             print!("{}", deploy::DEFAULT_DEPLOYMENT);
@@ -403,12 +415,22 @@ fn main() -> ExitCode {
         Command::Experiment {
             config,
             json,
+            seed,
+            sweep_mass: None,
+            masses,
+            adaptive: true,
+            ..
+        } => experiment_cmd::adaptive(config.as_deref(), json, seed, &masses),
+        Command::Experiment {
+            config,
+            json,
             plots,
             seed,
             sweep_mass: None,
             designs,
             masses,
             shaper,
+            adaptive: false,
         } => experiment_cmd::experiment(&experiment_cmd::ExperimentArgs {
             config: config.as_deref(),
             as_json: json,

@@ -50,6 +50,8 @@ pub struct UpOptions {
     pub rate_hz: Option<f64>,
     /// The live view's address, overriding the deployment's `foxglove`.
     pub foxglove: Option<recorder::live::LiveAddr>,
+    /// The payload-aware rig for this run, whatever the deployment's `adaptive` says.
+    pub adaptive: bool,
 }
 
 const TICK: std::time::Duration = std::time::Duration::from_millis(2);
@@ -128,6 +130,10 @@ pub struct Supervisor {
     /// The online identification of the payload, fed every sample (off the loop: here).
     payload_id: flexdamp_sim::ident::PayloadIdentifier,
     payload: Option<flexdamp_msg::PayloadEstimate>,
+    /// The payload-aware rig's decisions (deployment `adaptive`), and the move it last
+    /// planned for.
+    adaptive: Option<flexdamp_sim::adaptive::Adaptive>,
+    adaptive_move_id: u64,
     recordings: Vec<PathBuf>,
     start_ns: u64,
     down_requested: bool,
@@ -171,6 +177,11 @@ impl Supervisor {
         let mut dep = Deployment::load(opts.config.as_deref())?;
         if let Some(addr) = &opts.foxglove {
             dep.foxglove = addr.to_string();
+        }
+        if opts.adaptive {
+            dep.adaptive = true;
+            dep.validate()
+                .map_err(|e| anyhow::anyhow!("rig up --adaptive: {e}"))?;
         }
         let base = opts
             .config
@@ -303,6 +314,7 @@ impl Supervisor {
                 move_angle_rad: cfg.pd.move_angle_deg.to_radians(),
                 move_duration_s: cfg.pd.move_duration_s,
                 hold_before_s: cfg.experiment.hold_before_s,
+                damping_at_end: !dep.adaptive,
             },
         );
         let criteria = Criteria {
@@ -349,13 +361,22 @@ impl Supervisor {
             serde_json::to_string_pretty(&run_info)?,
         )?;
         let probation_samples = (dep.swap_probation_s * cfg.model.sample_rate_hz).round() as u64;
+        let ident_cfg = flexdamp_sim::ident::IdentConfig::for_rig(
+            cfg.model.sample_rate_hz,
+            cfg.torque_sensor.noise_std_nm,
+        );
         let payload_id = flexdamp_sim::ident::PayloadIdentifier::new(
-            flexdamp_sim::ident::IdentConfig::for_rig(
-                cfg.model.sample_rate_hz,
-                cfg.torque_sensor.noise_std_nm,
-            ),
+            ident_cfg,
             flexdamp_model::payload::PayloadMap::new(&cfg, cfg.truth.modes, 1000.0, 5.0)?,
         );
+        // The deployment's presets are made for the bare beam.
+        let adaptive = dep.adaptive.then(|| {
+            flexdamp_sim::adaptive::Adaptive::new(
+                flexdamp_sim::adaptive::AdaptiveConfig::for_rig(&ident_cfg),
+                0.0,
+                dep.controller != "pd",
+            )
+        });
         Ok(Supervisor {
             criteria,
             table: ProcTable {
@@ -381,6 +402,8 @@ impl Supervisor {
             last_sample: None,
             payload_id,
             payload: None,
+            adaptive,
+            adaptive_move_id: 0,
             recordings: Vec::new(),
             start_ns: now_ns(),
             down_requested: false,
@@ -447,7 +470,108 @@ impl Supervisor {
             &mut out,
         );
         self.perform(out);
+        self.adaptive_follow_move();
         r
+    }
+
+    /// A new move in the schedule: the adaptive rig watches for the ringing after its end.
+    fn adaptive_follow_move(&mut self) {
+        let st = *self.schedule.state();
+        if st.move_id == self.adaptive_move_id {
+            return;
+        }
+        self.adaptive_move_id = st.move_id;
+        if let Some(a) = self.adaptive.as_mut() {
+            a.move_started(st.move_t0_ns, st.move_end_ns());
+        }
+    }
+
+    /// The adaptive rig's answer to a published estimate: damping once the ringing after a
+    /// move is identified, and the damping design scheduled for the identified payload.
+    fn adapt(&mut self, e: &flexdamp_msg::PayloadEstimate) {
+        let now = now_ns();
+        let Some(step) = self.adaptive.as_mut().map(|a| a.on_estimate(now, e)) else {
+            return;
+        };
+        if step.damp && self.schedule.mode_at(now) == RigMode::Pd {
+            let why = format!(
+                "payload identified: {:.3} Hz, {:.0} g ({:.0} % sure)",
+                e.first_mode_hz,
+                e.added_mass_g,
+                100.0 * e.confidence
+            );
+            self.with_schedule(|s, _, _, now, out| s.set_mode(RigMode::Damping, &why, now, out));
+        }
+        if let Some(g) = step.schedule_g {
+            if let Err(why) = self.schedule_payload_design(g, e) {
+                self.event(
+                    EventKind::Swap,
+                    &format!(
+                        "payload scheduling: the design for {g:.0} g was not swapped in: {why}"
+                    ),
+                );
+                if let Some(a) = self.adaptive.as_mut() {
+                    a.on_swap(now, flexdamp_sim::adaptive::SwapOutcome::NotReady);
+                }
+            }
+        }
+    }
+
+    /// The deployment's preset designed for `g` grams, written to the run's folder and
+    /// swapped in live (shadow, readiness, probation: the operator's path), reason "payload".
+    fn schedule_payload_design(
+        &mut self,
+        g: f64,
+        e: &flexdamp_msg::PayloadEstimate,
+    ) -> Result<(), String> {
+        let preset = self.dep.controller.clone();
+        let mut d = flexdamp_sim::experiment::preset_design_for_payload(&self.cfg, &preset, g)
+            .map_err(|e| format!("designing {preset} for {g:.0} g: {e}"))?;
+        d.name = format!("{preset}@{g:.0}g");
+        let path = self.run_dir.join(format!("design-{preset}-{g:.0}g.bin"));
+        let bytes = bincode::serialize(&d).map_err(|e| format!("encoding the design: {e}"))?;
+        std::fs::write(&path, bytes).map_err(|e| format!("writing {}: {e}", path.display()))?;
+        self.event(
+            EventKind::Swap,
+            &format!(
+                "payload scheduling: {:.0} g identified ({:.3} Hz, {:.0} % sure); the active design \
+                 is made for {:.0} g: swapping to {}",
+                e.added_mass_g,
+                e.first_mode_hz,
+                100.0 * e.confidence,
+                self.adaptive.as_ref().map_or(0.0, |a| a.active_g()),
+                d.name
+            ),
+        );
+        match self.start_swap(&ControllerRef::Design(path.display().to_string())) {
+            Reply::SwapStarted { .. } => {
+                if let Some(sw) = self.swap.as_mut() {
+                    sw.reason = flexdamp_msg::operator::SwapReason::Payload;
+                }
+                Ok(())
+            }
+            Reply::Refused { reason } => Err(reason),
+            other => Err(format!("unexpected answer {other:?}")),
+        }
+    }
+
+    /// What became of a swap, for the adaptive rig: only its own scheduled ones count.
+    fn adaptive_swap_outcome(
+        &mut self,
+        reason: flexdamp_msg::operator::SwapReason,
+        outcome: flexdamp_sim::adaptive::SwapOutcome,
+    ) {
+        use flexdamp_msg::operator::SwapReason;
+        let now = now_ns();
+        if let Some(a) = self.adaptive.as_mut() {
+            match (reason, outcome) {
+                (SwapReason::Payload, o) => a.on_swap(now, o),
+                (SwapReason::Fallback, flexdamp_sim::adaptive::SwapOutcome::Switched) => {
+                    a.on_swap(now, flexdamp_sim::adaptive::SwapOutcome::RolledBack)
+                }
+                _ => {}
+            }
+        }
     }
 
     fn spawn(&mut self, i: usize) -> Result<()> {
@@ -869,6 +993,9 @@ impl Supervisor {
     /// Stops the instance on probation (its time is up, or another swap starts).
     fn end_probation(&mut self, instance: u64) {
         self.retiring = None;
+        if let Some(a) = self.adaptive.as_mut() {
+            a.probation_over();
+        }
         self.stop_retired(instance);
     }
 
@@ -949,6 +1076,10 @@ impl Supervisor {
             detect_ms: trip.detect_ms,
         });
         self.assurance.rearm();
+        // After a fallback the operator decides: the adaptive rig switches nothing on.
+        if let Some(a) = self.adaptive.as_mut() {
+            a.mode_changed();
+        }
     }
 
     /// Looks for loop processes the supervisor did not launch; asks them to stop, then kills.
@@ -1084,6 +1215,7 @@ impl Supervisor {
                 if let Some(ipc) = &self.ipc {
                     let _ = ipc.payload_pub.send_copy(e);
                 }
+                self.adapt(&e);
             }
         }
     }
@@ -1131,6 +1263,7 @@ impl Supervisor {
         );
         self.swaps
             .push(sw.record(format!("abandoned: {why}"), None));
+        self.adaptive_swap_outcome(sw.reason, flexdamp_sim::adaptive::SwapOutcome::NotReady);
     }
 
     /// Stops an estimator instance a swap replaced: demoted to SCHED_OTHER, so that its exit
@@ -1208,6 +1341,10 @@ impl Supervisor {
                 // The sample grid is global: sample `at` was taken at at × period.
                 self.swaps
                     .push(sw.record("switched".into(), Some(at_seq * period_ns)));
+                self.adaptive_swap_outcome(
+                    sw.reason,
+                    flexdamp_sim::adaptive::SwapOutcome::Switched,
+                );
                 // A fallback's bad instance is stopped; a swap's replaced one stays in shadow on
                 // probation, so that a fallback to it is immediate. Either way not at once: the
                 // old instance's exit (unmapping its locked memory) takes a core for
@@ -1372,6 +1509,9 @@ impl Supervisor {
             Request::Status => Reply::Status(Box::new(self.status_report())),
             Request::Mode { mode } => {
                 let mode = *mode;
+                if let Some(a) = self.adaptive.as_mut() {
+                    a.mode_changed();
+                }
                 outcome(self.with_schedule(|s, t, _, now, out| s.request_mode(mode, now, t, out)))
             }
             Request::Move {
@@ -1380,13 +1520,19 @@ impl Supervisor {
                 shaper,
             } => {
                 let (to, t) = (*to_rad, *duration_s);
-                let shaper = match crate::sup::operator::shaper_for(*shaper, self.payload.as_ref())
-                {
-                    Ok(s) => s,
-                    Err(reason) => return Reply::Refused { reason },
+                // The adaptive rig shapes an unshaped request itself (for the estimate it
+                // took) and holds PD at its end; an explicit shaper is the operator's.
+                let (shaper, damping_at_end) = match (self.adaptive.as_ref(), *shaper) {
+                    (Some(a), flexdamp_msg::ShaperKind::None) => (a.plan_move().shaper, false),
+                    (a, kind) => {
+                        match crate::sup::operator::shaper_for(kind, self.payload.as_ref()) {
+                            Ok(s) => (s, a.is_none()),
+                            Err(reason) => return Reply::Refused { reason },
+                        }
+                    }
                 };
                 outcome(self.with_schedule(|s, table, last, now, out| {
-                    s.request_move(to, t, shaper, now, last, table, out)
+                    s.request_move(to, t, shaper, damping_at_end, now, last, table, out)
                 }))
             }
             Request::Impulse { impulse_ns } => {
@@ -1420,7 +1566,15 @@ impl Supervisor {
             Request::InjectFault { fault } => self.inject(fault),
             Request::Swap { controller } => {
                 self.event(EventKind::Operator, &format!("operator: swap {controller}"));
-                self.start_swap(controller)
+                let reply = self.start_swap(controller);
+                if matches!(reply, Reply::SwapStarted { .. }) {
+                    // The presets are made for the bare beam; the operator's choice stands
+                    // until the identification settles elsewhere.
+                    if let Some(a) = self.adaptive.as_mut() {
+                        a.set_active(0.0);
+                    }
+                }
+                reply
             }
             Request::Down => {
                 self.event(EventKind::Operator, "operator: down");

@@ -261,6 +261,21 @@ pub struct SwapRecord {
     /// From the request to the first sample the new instance answered (ms).
     pub request_to_switch_ms: Option<f64>,
     pub switch_seq: Option<u64>,
+    /// Who asked for it.
+    pub reason: SwapReason,
+}
+
+/// Why a swap was made.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum SwapReason {
+    /// `rig swap`.
+    Operator,
+    /// The adaptive rig: the online identification settled on another payload, and the
+    /// damping design for it was scheduled.
+    Payload,
+    /// Runtime assurance rolled a design on probation back.
+    Fallback,
 }
 
 /// A fallback the runtime monitors caused.

@@ -12,7 +12,7 @@ use flexdamp_model::synthesis::{
     h2_design, hinf_design, lqr_design, ControllerDesign, DesignSet, DesignSetError, DiscreteModel,
     HinfReport,
 };
-use flexdamp_msg::RigMode;
+use flexdamp_msg::{PayloadEstimate, RigMode, SupervisorState};
 use serde::Serialize;
 
 /// The damping presets, in the order the experiment reports them.
@@ -29,6 +29,36 @@ pub const PRESETS: [&str; 5] = [
 /// the robust H∞ design on the tuned modes and weights with the added mass as an uncertainty
 /// (`hinf-robust`, `[tuned.hinf]`).
 pub fn preset_design(cfg: &RigConfig, name: &str) -> Result<ControllerDesign, DesignSetError> {
+    preset_design_for_payload(cfg, name, 0.0)
+}
+
+/// [`preset_design`] for a payload: the tuned presets' design model carries `added_mass_g`
+/// at `truth.added_mass_position`, where the rig's payloads are attached (payload
+/// scheduling, issue 17). The paper's presets and `hinf-robust` have no payload to take:
+/// asked for one, they are refused by name.
+pub fn preset_design_for_payload(
+    cfg: &RigConfig,
+    name: &str,
+    added_mass_g: f64,
+) -> Result<ControllerDesign, DesignSetError> {
+    if !(added_mass_g.is_finite() && added_mass_g >= 0.0) {
+        return Err(DesignSetError::Config(
+            flexdamp_model::config::ConfigError::Invalid {
+                key: "added_mass_g".into(),
+                value: added_mass_g.to_string(),
+                expected: "a finite mass ≥ 0 g".into(),
+            },
+        ));
+    }
+    if added_mass_g > 0.0 && !matches!(name, "lqr-tuned" | "h2-tuned") {
+        return Err(DesignSetError::Config(
+            flexdamp_model::config::ConfigError::Invalid {
+                key: "controller".into(),
+                value: name.into(),
+                expected: "lqr-tuned or h2-tuned: the presets designed for a payload".into(),
+            },
+        ));
+    }
     let stage = |stage| move |cause| DesignSetError::Design { stage, cause };
     let mut d = match name {
         "lqr-paper" => DesignSet::new(cfg)?.lqr,
@@ -40,7 +70,20 @@ pub fn preset_design(cfg: &RigConfig, name: &str) -> Result<ControllerDesign, De
             c.model.tip_mass_kg = cfg.tuned.tip_mass_kg;
             c.lqr = cfg.tuned.lqr.clone();
             c.h2 = cfg.tuned.h2.clone();
-            let model = flexdamp_model::physical::PhysicalModel::from_config(&c)?;
+            let model = flexdamp_model::physical::PhysicalModel::with_masses(
+                &c,
+                c.model.modes,
+                &[
+                    flexdamp_model::physical::PointMass {
+                        mass_kg: c.model.tip_mass_kg,
+                        position: 1.0,
+                    },
+                    flexdamp_model::physical::PointMass {
+                        mass_kg: added_mass_g * 1e-3,
+                        position: cfg.truth.added_mass_position,
+                    },
+                ],
+            )?;
             let ss = model.state_space();
             let dm = DiscreteModel::from_continuous(&ss, 1.0 / c.model.sample_rate_hz)
                 .map_err(stage("discretization"))?;
@@ -258,6 +301,26 @@ pub fn run_shaped(
             saturated += usize::from(answer.saturated);
         }
     }
+    Ok(run_result(
+        cfg,
+        design.map_or("pd".into(), |d| d.name.clone()),
+        added_mass_g,
+        trace,
+        saturated,
+        shaping,
+    ))
+}
+
+/// One move's figures from its trace (`t_s` from the move's start).
+fn run_result(
+    cfg: &RigConfig,
+    controller: String,
+    added_mass_g: f64,
+    trace: Trace,
+    saturated: usize,
+    shaping: MoveShaping,
+) -> RunResult {
+    let ts = 1.0 / cfg.model.sample_rate_hz;
     let torque_final = tail_mean(&trace.wrist_torque_nm, 0.5 / ts);
     let torque_vib: Vec<f64> = trace
         .wrist_torque_nm
@@ -265,8 +328,8 @@ pub fn run_shaped(
         .map(|v| v - torque_final)
         .collect();
     let samples = trace.t_s.len().max(1);
-    Ok(RunResult {
-        controller: design.map_or("pd".into(), |d| d.name.clone()),
+    RunResult {
+        controller,
         added_mass_g,
         settling: tip_settling(&trace.t_s, &trace.tip_deflection_m),
         settling_torque: settling_time(&trace.t_s, &torque_vib, 0.25, 0.05),
@@ -283,6 +346,246 @@ pub fn run_shaped(
         ),
         shaping,
         trace,
+    }
+}
+
+/// A scheduled design's swap in an adaptive run.
+#[derive(Debug, Clone, Serialize)]
+pub struct AdaptiveSwap {
+    /// From the start's move (s): the request, and the switch.
+    pub requested_s: f64,
+    pub switched_s: f64,
+    pub to_controller: String,
+    pub added_mass_g: f64,
+    pub reason: &'static str,
+}
+
+/// An adaptive run, as `rig up --adaptive` then `rig payload --add-g G` and two moves live:
+/// the paper's move on the bare beam (unshaped: nothing is known yet), which identifies it;
+/// the payload put on; a move back (shaped for the bare beam), which identifies the payload;
+/// the paper's move again, made for it.
+#[derive(Debug, Clone, Serialize)]
+pub struct AdaptiveRun {
+    pub added_mass_g: f64,
+    /// The start's move, on the bare beam.
+    pub bare: RunResult,
+    /// The move that identifies the payload (shaped for the bare beam).
+    pub first: RunResult,
+    /// The move after it, made for what was identified: the adaptive rig's figures.
+    pub second: RunResult,
+    /// The estimate the second move was planned with.
+    pub identified: Option<PayloadEstimate>,
+    /// From the start's move (s): when damping took over after a move.
+    pub damping_from_s: Vec<f64>,
+    pub swaps: Vec<AdaptiveSwap>,
+    /// Every estimate the identifier published (time from the first move's start).
+    #[serde(skip)]
+    pub estimates: Vec<(f64, PayloadEstimate)>,
+}
+
+/// The adaptive rig offline (issue 17), with the code the supervisor runs live: the online
+/// identifier ([`crate::ident`]) fed every sample, the adaptive policy
+/// ([`crate::adaptive`]) planning each move and scheduling the damping design for the
+/// identified payload, and the scheduled design started as a shadow instance (its estimator
+/// fed the live samples and statuses) that takes over at a sample boundary, bumplessly,
+/// after [`ADAPTIVE_SHADOW_SAMPLES`]. `preset` is the deployment's damping preset (made
+/// for the bare beam; `None`: PD, whose moves are shaped and nothing is scheduled).
+/// What this does not run is the live swap's readiness test and runtime assurance's
+/// probation (supervisor-only; the live test covers them).
+/// How long before the second move the payload goes on in [`run_adaptive`] (s).
+pub const PAYLOAD_LEAD_S: f64 = 1.5;
+
+/// Samples a scheduled design runs in shadow offline before it takes over: the default
+/// deployment's `swap_ready_samples`.
+pub const ADAPTIVE_SHADOW_SAMPLES: usize = 20;
+
+pub fn run_adaptive(
+    cfg: &RigConfig,
+    preset: Option<&str>,
+    added_mass_g: f64,
+    seed: u64,
+) -> Result<AdaptiveRun, Box<dyn std::error::Error + Send + Sync>> {
+    use crate::adaptive::{Adaptive, AdaptiveConfig, SwapOutcome};
+    use crate::ident::{IdentConfig, PayloadIdentifier};
+    let ts = 1.0 / cfg.model.sample_rate_hz;
+    let period_ns = (1e9 / cfg.model.sample_rate_hz).round() as u64;
+    let t_ns = |n: usize| (n as u64 + 1) * period_ns;
+    let design = preset.map(|p| preset_design(cfg, p)).transpose()?;
+    let mut rig = SimRig::new(cfg, 0.0, seed, t_ns(0))?;
+    let scaling = IoScaling::from_config(cfg);
+    let ident_cfg = IdentConfig::for_rig(cfg.model.sample_rate_hz, cfg.torque_sensor.noise_std_nm);
+    let map = flexdamp_model::payload::PayloadMap::new(cfg, cfg.truth.modes, 1000.0, 5.0)?;
+    let mut ident = PayloadIdentifier::new(ident_cfg, map);
+    let mut adaptive = Adaptive::new(AdaptiveConfig::for_rig(&ident_cfg), 0.0, design.is_some());
+    let mut lp = Loop::new(
+        SensorStage::new(cfg),
+        EstimatorStage::new(cfg, design.as_ref(), 1)?,
+        ActuatorStage::new(cfg),
+    );
+    let hold = (cfg.experiment.hold_before_s / ts).round() as usize;
+    let per_move = (cfg.experiment.duration_s / ts).round() as usize;
+    let angle = cfg.pd.move_angle_deg.to_radians();
+    let mut state = SupervisorState {
+        revision: 1,
+        supervisor_pid: 1,
+        mode: RigMode::Pd as u32,
+        next_mode: RigMode::Pd as u32,
+        active_instance: 1,
+        ..SupervisorState::default()
+    };
+    let mut publish = true;
+    let mut traces = [Trace::default(), Trace::default(), Trace::default()];
+    let mut saturated = [0usize; 3];
+    let mut shapings = [MoveShaping::default(); 3];
+    // The payload goes on this long before the second move, the beam calmed by damping.
+    let change = hold + per_move - (PAYLOAD_LEAD_S / ts).round() as usize;
+    let mut identified = None;
+    let mut damping_from_s = Vec::new();
+    let mut swaps = Vec::new();
+    let mut estimates = Vec::new();
+    let mut shadow: Option<(EstimatorStage, u64, f64, String, f64)> = None;
+    let mut next_instance = 2;
+    for n in 0..=hold + 3 * per_move {
+        let now = t_ns(n);
+        let t = (n as f64 - hold as f64) * ts;
+        if n == change {
+            rig.on_command(&flexdamp_msg::SimCommand {
+                kind: flexdamp_msg::sim_command::ADDED_MASS,
+                _reserved: 0,
+                value: added_mass_g * 1e-3,
+            })?;
+        }
+        let move_k = (n >= hold && (n - hold).is_multiple_of(per_move))
+            .then(|| (n - hold) / per_move)
+            .filter(|&k| k < 3);
+        if let Some(k) = move_k {
+            {
+                // A move, planned by the policy, starting now (the rest before the first is
+                // the tare).
+                let plan = adaptive.plan_move();
+                if k == 2 {
+                    identified = adaptive.estimate().copied();
+                }
+                shapings[k] = MoveShaping {
+                    kind: plan.shaper.0,
+                    mode_hz: plan.shaper.1,
+                    damping_ratio: plan.shaper.2,
+                };
+                let (from, to) = if k == 1 { (angle, 0.0) } else { (0.0, angle) };
+                state.move_id += 1;
+                state.move_from_rad = from;
+                state.move_to_rad = to;
+                state.move_t0_ns = now;
+                state.move_duration_s = cfg.pd.move_duration_s;
+                (
+                    state.move_shaper,
+                    state.move_shaper_hz,
+                    state.move_shaper_zeta,
+                ) = (plan.shaper.0 as u32, plan.shaper.1, plan.shaper.2);
+                state.mode = RigMode::Pd as u32;
+                state.next_mode = RigMode::Pd as u32;
+                state.mode_switch_ns = 0;
+                if k == 0 {
+                    let (tare, _) = lp.estimator.tare();
+                    state.torque_tare_nm = tare;
+                    state.tare_valid = 1;
+                }
+                adaptive.move_started(now, state.move_end_ns());
+                publish = true;
+            }
+        }
+        if publish {
+            state.revision += 1;
+        }
+        let rec = lp.run_sample(&mut rig, n as u64 + 1, now, publish.then_some(&state));
+        if let Some((sh, ..)) = shadow.as_mut() {
+            if publish {
+                sh.on_state(&state);
+            }
+            sh.on_sample(&rec.sample, now);
+            for d in [rec.late, rec.answer].into_iter().flatten() {
+                sh.on_status(&d.status());
+            }
+        }
+        publish = false;
+        let (tare, _) = lp.estimator.tare();
+        let torque = scaling.wrist_torque_nm(rec.sample.torque_counts) - tare;
+        // As the supervisor feeds it: the sample's untared torque, a clipped one marked.
+        if let Some(est) = ident.push_clipped(
+            now,
+            rec.sample.angle_rad,
+            rec.sample.torque_nm,
+            rec.sample.flags & flexdamp_msg::flags::TORQUE_SATURATED != 0,
+        ) {
+            estimates.push((t, est));
+            let step = adaptive.on_estimate(now, &est);
+            if step.damp {
+                state.mode = RigMode::Damping as u32;
+                state.next_mode = RigMode::Damping as u32;
+                publish = true;
+                damping_from_s.push(t);
+            }
+            if let (Some(g), Some(p)) = (step.schedule_g, preset) {
+                let mut d = preset_design_for_payload(cfg, p, g)?;
+                d.name = format!("{p}@{g:.0}g");
+                let mut sh = EstimatorStage::new(cfg, Some(&d), next_instance)?;
+                sh.on_state(&state);
+                shadow = Some((sh, next_instance, t, d.name, g));
+                next_instance += 1;
+            }
+        }
+        let due = shadow
+            .as_ref()
+            .is_some_and(|s| t - s.2 >= ADAPTIVE_SHADOW_SAMPLES as f64 * ts);
+        if let Some((sh, instance, since, name, g)) = shadow.take_if(|_| due) {
+            lp.estimator = sh;
+            state.active_instance = instance;
+            publish = true;
+            adaptive.on_swap(now, SwapOutcome::Switched);
+            adaptive.probation_over();
+            swaps.push(AdaptiveSwap {
+                requested_s: since,
+                switched_s: t,
+                to_controller: name,
+                added_mass_g: g,
+                reason: "payload",
+            });
+        }
+        if t >= 0.0 {
+            let k = ((n - hold) / per_move).min(2);
+            let tr = &mut traces[k];
+            let answer = rec
+                .answer
+                .ok_or("a sample of the offline loop went unanswered")?;
+            tr.t_s.push(t - (k * per_move) as f64 * ts);
+            tr.joint_angle_rad.push(rec.sample.angle_rad);
+            tr.tip_deflection_m.push(rig.plant().tip_deflection_m());
+            tr.tip_acceleration_m_s2
+                .push(rig.plant().tip_acceleration_m_s2());
+            tr.wrist_torque_nm.push(torque);
+            tr.voltage_v.push(answer.applied_v);
+            tr.damping.push(lp.estimator.mode() == RigMode::Damping);
+            saturated[k] += usize::from(answer.saturated);
+        }
+    }
+    let name = preset.map_or("pd".to_string(), |p| format!("adaptive {p}"));
+    let [bare, first, second] = traces;
+    Ok(AdaptiveRun {
+        added_mass_g,
+        bare: run_result(cfg, name.clone(), 0.0, bare, saturated[0], shapings[0]),
+        first: run_result(
+            cfg,
+            name.clone(),
+            added_mass_g,
+            first,
+            saturated[1],
+            shapings[1],
+        ),
+        second: run_result(cfg, name, added_mass_g, second, saturated[2], shapings[2]),
+        identified,
+        damping_from_s,
+        swaps,
+        estimates,
     })
 }
 

@@ -12,6 +12,7 @@
 // comparison is the point, not an accident.
 #![allow(clippy::neg_cmp_op_on_partial_ord)]
 
+pub mod adaptive;
 pub mod experiment;
 pub mod ident;
 pub mod metrics;

@@ -32,35 +32,7 @@ pub fn check_payload(g: f64) -> Result<f64, String> {
     }
 }
 
-/// The least confidence a payload estimate needs for a move to be shaped for it.
-pub const SHAPE_MIN_CONFIDENCE: f64 = 0.5;
-
-/// The shaper of a move the operator asks for, made for the mode the online identification
-/// holds, or why not.
-pub fn shaper_for(
-    kind: flexdamp_msg::ShaperKind,
-    estimate: Option<&flexdamp_msg::PayloadEstimate>,
-) -> Result<crate::sup::schedule::MoveShaper, String> {
-    if kind == flexdamp_msg::ShaperKind::None {
-        return Ok(crate::sup::schedule::UNSHAPED);
-    }
-    match estimate {
-        Some(e) if e.confidence >= SHAPE_MIN_CONFIDENCE => {
-            Ok((kind, e.first_mode_hz, e.damping_ratio.clamp(0.0, 0.5)))
-        }
-        Some(e) => Err(format!(
-            "no payload estimate to shape the move for: the last one is {:.0} % sure (at \
-             least {:.0} % needed); make a PD move or strike the beam in PD so that it rings",
-            100.0 * e.confidence,
-            100.0 * SHAPE_MIN_CONFIDENCE
-        )),
-        None => Err(
-            "no payload estimate to shape the move for yet: make a PD move or strike the beam \
-             in PD so that it rings"
-                .into(),
-        ),
-    }
-}
+pub use flexdamp_sim::adaptive::shaper_for;
 
 /// One row of the process table as `rig kill` sees it.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -149,32 +121,6 @@ pub fn stabilizes_the_rig(name: &str, rho: Result<f64, String>) -> Result<(), St
 #[cfg(test)]
 mod tests {
     use super::*;
-
-    #[test]
-    fn a_move_is_shaped_only_for_a_confident_estimate() {
-        use flexdamp_msg::{PayloadEstimate, ShaperKind};
-        let sure = PayloadEstimate {
-            first_mode_hz: 1.8,
-            damping_ratio: 0.04,
-            confidence: 0.9,
-            ..Default::default()
-        };
-        assert_eq!(
-            shaper_for(ShaperKind::Zvd, Some(&sure)),
-            Ok((ShaperKind::Zvd, 1.8, 0.04))
-        );
-        let unsure = PayloadEstimate {
-            confidence: 0.2,
-            ..sure
-        };
-        let e = shaper_for(ShaperKind::Zvd, Some(&unsure)).unwrap_err();
-        assert!(e.contains("20 % sure"), "{e}");
-        assert!(shaper_for(ShaperKind::Zv, None).is_err());
-        assert_eq!(
-            shaper_for(ShaperKind::None, None),
-            Ok(crate::sup::schedule::UNSHAPED)
-        );
-    }
 
     #[test]
     fn a_payload_outside_the_rigs_range_is_refused_with_its_value() {

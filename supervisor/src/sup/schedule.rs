@@ -48,6 +48,9 @@ pub struct ExperimentPlan {
     pub move_angle_rad: f64,
     pub move_duration_s: f64,
     pub hold_before_s: f64,
+    /// PD → DAMPING at the move's end (the paper's); the adaptive rig holds PD and switches
+    /// once the ringing has been identified (`flexdamp_sim::adaptive`).
+    pub damping_at_end: bool,
 }
 
 /// A move of the joint: to `to_rad` in `duration_s`, starting `delay_s` from now.
@@ -57,14 +60,10 @@ struct MoveRequest {
     duration_s: f64,
     delay_s: f64,
     shaper: MoveShaper,
+    damping_at_end: bool,
 }
 
-/// A move's input shaper and the mode it is made for: (kind, natural frequency in Hz,
-/// damping ratio).
-pub type MoveShaper = (flexdamp_msg::ShaperKind, f64, f64);
-
-/// No shaping.
-pub const UNSHAPED: MoveShaper = (flexdamp_msg::ShaperKind::None, 0.0, 0.0);
+pub use flexdamp_sim::adaptive::{MoveShaper, UNSHAPED};
 
 /// The schedule to resume when a restarted estimator is ready: the mode, and the switch the
 /// interrupted move had planned.
@@ -345,9 +344,10 @@ impl Schedule {
             duration_s,
             delay_s,
             shaper,
+            damping_at_end,
         } = m;
         // PD → DAMPING at the first sample at or after the reference's end.
-        let then = if self.active_has_design(view) {
+        let then = if damping_at_end && self.active_has_design(view) {
             RigMode::Damping
         } else {
             RigMode::Pd
@@ -448,6 +448,7 @@ impl Schedule {
                 duration_s: REHOME_S,
                 delay_s: REHOME_DELAY_S,
                 shaper: UNSHAPED,
+                damping_at_end: true,
             },
             "re-homing after the rig restarted",
             now_ns,
@@ -483,6 +484,7 @@ impl Schedule {
                 duration_s: self.plan.move_duration_s,
                 delay_s: self.plan.hold_before_s,
                 shaper: UNSHAPED,
+                damping_at_end: self.plan.damping_at_end,
             },
             "the paper's experiment",
             now_ns,
@@ -559,13 +561,15 @@ impl Schedule {
         Ok(format!("mode {}", mode.name()))
     }
 
-    /// The operator asks for a move to `to_rad` in `duration_s`.
+    /// The operator asks for a move to `to_rad` in `duration_s`, shaped by `shaper`, PD →
+    /// DAMPING at its end when `damping_at_end` (and the active instance has a design).
     #[allow(clippy::too_many_arguments)]
     pub fn request_move(
         &mut self,
         to_rad: f64,
         duration_s: f64,
         shaper: MoveShaper,
+        damping_at_end: bool,
         now_ns: u64,
         last_sample: Option<&SensorSample>,
         view: &impl ProcessView,
@@ -595,6 +599,7 @@ impl Schedule {
                 duration_s,
                 delay_s: OPERATOR_MOVE_DELAY_S,
                 shaper,
+                damping_at_end,
             },
             "operator",
             now_ns,
@@ -678,6 +683,7 @@ mod tests {
             move_angle_rad: 40f64.to_radians(),
             move_duration_s: 0.3,
             hold_before_s: 1.0,
+            damping_at_end: true,
         }
     }
 
@@ -924,7 +930,7 @@ mod tests {
         let mut out = Vec::new();
         for (to, t) in [(4.0, 1.0), (f64::NAN, 1.0), (0.1, 0.01), (0.1, 31.0)] {
             assert!(s
-                .request_move(to, t, UNSHAPED, 12 * S, None, &v, &mut out)
+                .request_move(to, t, UNSHAPED, true, 12 * S, None, &v, &mut out)
                 .is_err());
         }
         assert!(out.is_empty());
@@ -934,6 +940,7 @@ mod tests {
             0.2,
             1.0,
             UNSHAPED,
+            true,
             20 * S,
             Some(&sample(20 * S, 9.0)),
             &v,
@@ -955,6 +962,7 @@ mod tests {
             0.2,
             0.3,
             zvd,
+            true,
             20 * S,
             Some(&sample(20 * S, 9.0)),
             &v,
@@ -975,9 +983,28 @@ mod tests {
             Action::Event(EventKind::Move, t) if t.contains("zvd for 2.000 Hz")
         )));
         // The next move, unshaped, clears it.
-        s.request_move(0.0, 0.3, UNSHAPED, 30 * S, None, &v, &mut out)
+        s.request_move(0.0, 0.3, UNSHAPED, true, 30 * S, None, &v, &mut out)
             .unwrap();
         assert_eq!(s.state().shaper(), flexdamp_msg::ShaperKind::None);
+    }
+
+    #[test]
+    fn a_move_held_by_pd_schedules_no_switch_to_damping() {
+        let (mut s, v, _) = started();
+        let mut out = Vec::new();
+        let zvd = (flexdamp_msg::ShaperKind::Zvd, 2.0, 0.0);
+        s.request_move(0.2, 0.3, zvd, false, 20 * S, None, &v, &mut out)
+            .unwrap();
+        let st = *s.state();
+        assert_eq!(
+            (st.mode, st.next_mode),
+            (RigMode::Pd as u32, RigMode::Pd as u32)
+        );
+        assert_eq!(st.mode_switch_ns, 0);
+        assert_eq!(s.mode_at(st.move_end_ns() + 10 * S), RigMode::Pd);
+        // The adaptive rig's switch once the ringing is identified is an ordinary one.
+        s.set_mode(RigMode::Damping, "payload identified", 22 * S, &mut out);
+        assert_eq!(s.mode_at(22 * S), RigMode::Damping);
     }
 
     #[test]

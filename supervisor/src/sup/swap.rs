@@ -13,7 +13,7 @@
 //! and says what to do (schedule the switch, commit it, give up); the supervisor's shell does
 //! it. A failure of either instance mid-swap is judged by [`Swap::on_failure`].
 
-use flexdamp_msg::operator::{SwapPhase, SwapRecord, SwapStatus};
+use flexdamp_msg::operator::{SwapPhase, SwapReason, SwapRecord, SwapStatus};
 use flexdamp_msg::{ControlCommand, ControlLaw};
 use std::collections::BTreeMap;
 
@@ -50,6 +50,8 @@ pub struct Swap {
     /// A fallback to the instance on probation: ready at once (it has run in shadow all
     /// along), and the instance it replaces is stopped, not put on probation.
     pub rollback: bool,
+    /// Who asked for it (the operator unless said otherwise).
+    pub reason: SwapReason,
     pending: BTreeMap<u64, (Option<ControlCommand>, Option<ControlCommand>)>,
 }
 
@@ -127,6 +129,7 @@ impl Swap {
             switch_seq: None,
             last_reason: "no command from the new instance yet".into(),
             rollback: false,
+            reason: SwapReason::Operator,
             pending: BTreeMap::new(),
         }
     }
@@ -180,6 +183,7 @@ impl Swap {
             now_ns,
         );
         s.rollback = true;
+        s.reason = SwapReason::Fallback;
         s.last_reason = "a fallback: the instance on probation is ready".into();
         s
     }
@@ -246,6 +250,7 @@ impl Swap {
             request_to_switch_ms: switched_ns
                 .map(|t| t.saturating_sub(self.requested_ns) as f64 / 1e6),
             switch_seq: self.switch_seq,
+            reason: self.reason,
         }
     }
 }

@@ -1,0 +1,506 @@
+//! The payload-aware rig (issue 17): what it does with the online payload estimate
+//! ([`crate::ident`]) — the shaper of each move, when damping takes over after a move, and
+//! when the damping design is rescheduled for another payload.
+//!
+//! Pure: estimates, moves and swap outcomes in, decisions out, the time handed in. The
+//! supervisor runs it live (its shell performs the decisions: a state, a swap); the offline
+//! experiment (`experiment::run_adaptive`) runs the same code on the loop's sample clock.
+//!
+//! The policy, from what was measured (docs/model.md §12):
+//! - **A move with a confident estimate is shaped** (ZVD) for the estimated mode and PD holds
+//!   its end: PD after a ZVD-shaped move rests in 0.69–0.90 s from 0 to 200 g, every damping
+//!   design after the same move in 1.6–2.8 s (their friction-compensated limit cycle of
+//!   1–1.4 mm keeps the tip near the ±2 mm band).
+//! - **A move without one is the paper's move, and PD holds its end until the beam's ringing
+//!   has been identified**: under damping the ringing is gone before the identifier can see
+//!   it. Damping takes over at the first confident estimate whose ringing part lies after
+//!   the move's end (the same rule stops the ringing a move shaped for a stale payload
+//!   leaves). That estimate is the move's one identification: later fits, on windows with
+//!   damping in them, are biased, and are not taken until the next move.
+//! - **The damping design follows the payload**: an estimate that settles more than
+//!   [`AdaptiveConfig::margin_g`] away from the active design's payload schedules the design
+//!   for the estimate (rounded to [`AdaptiveConfig::round_g`]). The margin is the hysteresis:
+//!   the identification's own spread (19 g at most, measured) stays inside it, so estimates
+//!   jittering about a boundary never flap the controller; and no two requests come within
+//!   [`AdaptiveConfig::dwell_s`]. A design that was not ready in time or was rolled back by
+//!   runtime assurance is not asked for again (for an estimate within the margin of it) for
+//!   [`AdaptiveConfig::refuse_s`].
+
+use crate::ident::IdentConfig;
+use flexdamp_msg::{PayloadEstimate, ShaperKind};
+
+/// The least confidence an estimate needs to shape a move or schedule a design.
+pub const MIN_CONFIDENCE: f64 = 0.5;
+
+/// A move's input shaper and the mode it is made for: (kind, natural frequency in Hz,
+/// damping ratio).
+pub type MoveShaper = (ShaperKind, f64, f64);
+
+/// No shaping.
+pub const UNSHAPED: MoveShaper = (ShaperKind::None, 0.0, 0.0);
+
+/// The shaper of kind `kind` for the mode `estimate` holds, or why not (an explicit request:
+/// the operator's `rig move --shaper`, or the adaptive rig's own).
+pub fn shaper_for(
+    kind: ShaperKind,
+    estimate: Option<&PayloadEstimate>,
+) -> Result<MoveShaper, String> {
+    if kind == ShaperKind::None {
+        return Ok(UNSHAPED);
+    }
+    match estimate {
+        Some(e) if e.confidence >= MIN_CONFIDENCE && e.first_mode_hz.is_finite() => {
+            Ok((kind, e.first_mode_hz, e.damping_ratio.clamp(0.0, 0.5)))
+        }
+        Some(e) => Err(format!(
+            "no payload estimate to shape the move for: the last one is {:.0} % sure (at \
+             least {:.0} % needed); make a PD move or strike the beam in PD so that it rings",
+            100.0 * e.confidence,
+            100.0 * MIN_CONFIDENCE
+        )),
+        None => Err(
+            "no payload estimate to shape the move for yet: make a PD move or strike the beam \
+             in PD so that it rings"
+                .into(),
+        ),
+    }
+}
+
+/// The adaptive rig's settings.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct AdaptiveConfig {
+    /// The shaper of a move made for a confident estimate.
+    pub shaper: ShaperKind,
+    /// A design is scheduled when the estimate is this far from the active design's payload
+    /// (g).
+    pub margin_g: f64,
+    /// Scheduled designs are made for the estimate rounded to this (g).
+    pub round_g: f64,
+    /// The least time between two scheduled designs (s).
+    pub dwell_s: f64,
+    /// How long a design that failed is not asked for again (s).
+    pub refuse_s: f64,
+    /// The confidence the move's one identification needs. Measured with 90 %: the third
+    /// agreeing fit comes 0.1–0.2 s later and is within 2 % where it comes, but at 150 g it
+    /// never came and the beam was left to PD; with 50 % (the default) the first fit is
+    /// taken, 4.4 % high at 150 and 200 g. Nothing takes over without an identification: a
+    /// well-shaped move leaves nothing to identify, and damping switched on at rest starts
+    /// its limit cycle (measured: rest 0.80 → 3.8 s at 200 g with a 2 s time-out).
+    pub take_confidence: f64,
+    /// An estimate is evidence of ringing after a move when its window's ringing part (the
+    /// identifier's last quarter) lies after the move's end: this long after it (s).
+    pub ringing_after_s: f64,
+    /// The identifier's window (s): a fit is taken only once its window holds nothing from
+    /// before the move's start, when the rig may have been damping.
+    pub window_s: f64,
+}
+
+impl AdaptiveConfig {
+    /// For the identifier `ident`: a ZVD, a 30 g margin (the identification's measured error
+    /// is within 19 g from 0 to 200 g), designs at 5 g steps, 5 s between two, a failed
+    /// design left alone for 60 s, 90 % confidence to be taken, ringing looked for in the
+    /// identifier's last quarter.
+    pub fn for_rig(ident: &IdentConfig) -> Self {
+        AdaptiveConfig {
+            shaper: ShaperKind::Zvd,
+            margin_g: 30.0,
+            round_g: 5.0,
+            dwell_s: 5.0,
+            refuse_s: 60.0,
+            take_confidence: MIN_CONFIDENCE,
+            ringing_after_s: ident.window_s / 4.0,
+            window_s: ident.window_s,
+        }
+    }
+}
+
+/// How a move is made.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct MovePlan {
+    pub shaper: MoveShaper,
+    /// PD → damping at the (shaped) move's end; otherwise PD holds it.
+    pub damping_at_end: bool,
+}
+
+/// What became of a scheduled design's swap.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum SwapOutcome {
+    /// The design answers the loop.
+    Switched,
+    /// It never became ready (or could not be started): the active design stays.
+    NotReady,
+    /// Runtime assurance rolled it back to the design it replaced.
+    RolledBack,
+}
+
+/// What the shell does for an estimate.
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct Step {
+    /// Switch to damping now (the ringing after a move has been identified).
+    pub damp: bool,
+    /// Swap to the damping design for this payload (g), with reason "payload".
+    pub schedule_g: Option<f64>,
+}
+
+/// At most this many failed designs are remembered (the oldest is forgotten).
+const REFUSED: usize = 8;
+
+/// The adaptive rig's decisions.
+#[derive(Debug, Clone)]
+pub struct Adaptive {
+    cfg: AdaptiveConfig,
+    /// The newest confident estimate.
+    estimate: Option<PayloadEstimate>,
+    /// The payload the design answering the loop was made for (g).
+    active_g: f64,
+    /// A scheduled design not yet switched or given up: (its payload, the one it replaces).
+    pending: Option<(f64, f64)>,
+    /// Switched and not yet judged by probation: (its payload, the one it replaced).
+    probation: Option<(f64, f64)>,
+    last_request_ns: Option<u64>,
+    /// Designs that failed: (payload, when).
+    refused: Vec<(f64, u64)>,
+    /// After an unshaped or shaped move held by PD: damping once ringing is identified after
+    /// this instant.
+    watch_after_ns: Option<u64>,
+    /// Whether the rig has a damping design to take over at all.
+    has_design: bool,
+}
+
+impl Adaptive {
+    /// The active design made for `active_g` (the deployment's preset: 0 g); `has_design`
+    /// false for a PD-only deployment (moves are shaped, nothing is scheduled or damped).
+    pub fn new(cfg: AdaptiveConfig, active_g: f64, has_design: bool) -> Self {
+        Adaptive {
+            cfg,
+            estimate: None,
+            active_g,
+            pending: None,
+            probation: None,
+            last_request_ns: None,
+            refused: Vec::with_capacity(REFUSED),
+            watch_after_ns: None,
+            has_design,
+        }
+    }
+
+    pub fn config(&self) -> &AdaptiveConfig {
+        &self.cfg
+    }
+
+    /// The payload the active design was made for (g).
+    pub fn active_g(&self) -> f64 {
+        self.active_g
+    }
+
+    /// The newest confident estimate.
+    pub fn estimate(&self) -> Option<&PayloadEstimate> {
+        self.estimate.as_ref()
+    }
+
+    /// A scheduled design still in its swap (g).
+    pub fn pending_g(&self) -> Option<f64> {
+        self.pending.map(|p| p.0)
+    }
+
+    /// A move is about to start: its shaper (for the confident estimate, if any) and whether
+    /// damping takes over at its end (never: PD holds, see the module's policy); once it has
+    /// begun, [`Adaptive::move_started`] says when it ends.
+    pub fn plan_move(&self) -> MovePlan {
+        let shaper = shaper_for(self.cfg.shaper, self.estimate.as_ref()).unwrap_or(UNSHAPED);
+        MovePlan {
+            shaper,
+            damping_at_end: false,
+        }
+    }
+
+    /// The move planned by [`Adaptive::plan_move`] begins at `start_ns` and ends at
+    /// `end_ns`. The next confident estimate on the ringing after it, from a window that
+    /// holds nothing from before its start, is taken (and damping takes over then). Measured
+    /// without the second condition: a window holding the damped rest before the move read
+    /// 150 g as 208 g.
+    pub fn move_started(&mut self, start_ns: u64, end_ns: u64) {
+        let ringing = end_ns + (self.cfg.ringing_after_s * 1e9) as u64;
+        let clean = start_ns + (self.cfg.window_s * 1e9) as u64;
+        self.watch_after_ns = Some(ringing.max(clean));
+    }
+
+    /// Damping was switched on or off by someone else (the operator, a fallback): nothing to
+    /// watch for.
+    pub fn mode_changed(&mut self) {
+        self.watch_after_ns = None;
+    }
+
+    /// A new estimate from the identifier at `now_ns`.
+    pub fn on_estimate(&mut self, now_ns: u64, est: &PayloadEstimate) -> Step {
+        let mut step = Step::default();
+        if !(est.confidence >= MIN_CONFIDENCE
+            && est.mass_valid == 1
+            && est.added_mass_g.is_finite()
+            && est.first_mode_hz.is_finite())
+        {
+            return step;
+        }
+        // One identification per move, on the ringing after it while PD holds: fits whose
+        // window still holds the move are less sure of the mode, and fits on a window with
+        // damping in it are biased (measured: 150 g read as 62 g once h2-tuned damps).
+        match self.watch_after_ns {
+            Some(after) if est.t_ns >= after && est.confidence >= self.cfg.take_confidence => {
+                self.watch_after_ns = None
+            }
+            _ => return step,
+        }
+        self.estimate = Some(*est);
+        step.damp = self.has_design;
+        if !self.has_design || self.pending.is_some() {
+            return step;
+        }
+        let g = est.added_mass_g;
+        if (g - self.active_g).abs() <= self.cfg.margin_g {
+            return step;
+        }
+        if let Some(t) = self.last_request_ns {
+            if now_ns.saturating_sub(t) < (self.cfg.dwell_s * 1e9) as u64 {
+                return step;
+            }
+        }
+        let refuse_ns = (self.cfg.refuse_s * 1e9) as u64;
+        self.refused
+            .retain(|&(_, at)| now_ns.saturating_sub(at) < refuse_ns);
+        if self
+            .refused
+            .iter()
+            .any(|&(r, _)| (g - r).abs() <= self.cfg.margin_g)
+        {
+            return step;
+        }
+        let target = ((g / self.cfg.round_g).round() * self.cfg.round_g).max(0.0);
+        self.pending = Some((target, self.active_g));
+        self.last_request_ns = Some(now_ns);
+        step.schedule_g = Some(target);
+        step
+    }
+
+    /// What became of the scheduled design's swap (or of the one on probation).
+    pub fn on_swap(&mut self, now_ns: u64, outcome: SwapOutcome) {
+        match outcome {
+            SwapOutcome::Switched => {
+                if let Some((g, before)) = self.pending.take() {
+                    self.active_g = g;
+                    self.probation = Some((g, before));
+                }
+            }
+            SwapOutcome::NotReady => {
+                if let Some((g, _)) = self.pending.take() {
+                    self.refuse(g, now_ns);
+                }
+            }
+            SwapOutcome::RolledBack => {
+                if let Some((g, before)) = self.probation.take() {
+                    self.active_g = before;
+                    self.refuse(g, now_ns);
+                }
+            }
+        }
+    }
+
+    /// The design on probation passed it (or another swap ended it).
+    pub fn probation_over(&mut self) {
+        self.probation = None;
+    }
+
+    /// Someone else (the operator) swapped to a design made for `active_g`: a scheduled swap
+    /// in progress was superseded.
+    pub fn set_active(&mut self, active_g: f64) {
+        self.active_g = active_g;
+        self.pending = None;
+        self.probation = None;
+    }
+
+    fn refuse(&mut self, g: f64, now_ns: u64) {
+        if self.refused.len() == REFUSED {
+            self.refused.remove(0);
+        }
+        self.refused.push((g, now_ns));
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    const S: u64 = 1_000_000_000;
+
+    fn cfg() -> AdaptiveConfig {
+        AdaptiveConfig::for_rig(&IdentConfig::for_rig(200.0, 0.002))
+    }
+
+    fn est(t_ns: u64, g: f64, confidence: f64) -> PayloadEstimate {
+        PayloadEstimate {
+            t_ns,
+            first_mode_hz: 2.56 - g * 0.005,
+            damping_ratio: 0.02,
+            added_mass_g: g,
+            confidence,
+            mass_valid: 1,
+            _reserved: 0,
+        }
+    }
+
+    /// At `t_ns`, an estimate on the ringing after a move (its fit's window clear of it).
+    fn hear(a: &mut Adaptive, t_ns: u64, g: f64, confidence: f64) -> Step {
+        a.move_started(t_ns, t_ns);
+        a.on_estimate(t_ns, &est(t_ns + 2 * S, g, confidence))
+    }
+
+    #[test]
+    fn a_move_is_shaped_only_for_a_confident_estimate_and_pd_holds_its_end() {
+        let mut a = Adaptive::new(cfg(), 0.0, true);
+        assert_eq!(
+            a.plan_move(),
+            MovePlan {
+                shaper: UNSHAPED,
+                damping_at_end: false
+            }
+        );
+        hear(&mut a, S, 40.0, 0.3);
+        assert_eq!(
+            a.plan_move().shaper,
+            UNSHAPED,
+            "a 30 % sure estimate shapes nothing"
+        );
+        hear(&mut a, 2 * S, 40.0, 0.95);
+        let p = a.plan_move();
+        assert_eq!(p.shaper.0, ShaperKind::Zvd);
+        assert!((p.shaper.1 - (2.56 - 0.2)).abs() < 1e-12);
+        assert!(!p.damping_at_end);
+    }
+
+    #[test]
+    fn damping_takes_over_once_the_ringing_after_the_move_is_identified() {
+        let mut a = Adaptive::new(cfg(), 0.0, true);
+        a.move_started(9 * S, 10 * S);
+        // A fit whose window still holds the move: not the ringing after it.
+        assert!(!a.on_estimate(10 * S, &est(10 * S, 0.0, 0.9)).damp);
+        // Ringing in the window's last quarter, and the window clear of the rest before.
+        let after = 9 * S + 1_500_000_000;
+        // One whose window still holds the rest before the move.
+        a.move_started(9 * S, 9 * S + 300_000_000);
+        assert!(!a.on_estimate(10 * S, &est(10 * S, 0.0, 0.9)).damp);
+        a.move_started(9 * S, 10 * S);
+        assert!(
+            !a.on_estimate(after, &est(after, 0.0, 0.4)).damp,
+            "not sure enough"
+        );
+        assert!(a.on_estimate(after, &est(after, 0.0, 0.9)).damp);
+        assert!(
+            !a.on_estimate(after + S, &est(after + S, 90.0, 0.9)).damp,
+            "once"
+        );
+        assert_eq!(
+            a.estimate().map(|e| e.added_mass_g),
+            Some(0.0),
+            "one identification per move: the fit on a window with damping in it is not taken"
+        );
+        // The operator switched modes: nothing is watched.
+        a.move_started(19 * S, 20 * S);
+        a.mode_changed();
+        assert!(!a.on_estimate(22 * S, &est(22 * S, 0.0, 0.9)).damp);
+        // PD alone: never.
+        let mut pd = Adaptive::new(cfg(), 0.0, false);
+        pd.move_started(9 * S, 10 * S);
+        let s = pd.on_estimate(12 * S, &est(12 * S, 150.0, 0.9));
+        assert_eq!(s, Step::default());
+    }
+
+    #[test]
+    fn a_design_is_scheduled_beyond_the_margin_only_and_rounded() {
+        let mut a = Adaptive::new(cfg(), 0.0, true);
+        for g in [0.0, 19.0, 30.0] {
+            assert_eq!(hear(&mut a, S, g, 1.0).schedule_g, None, "{g} g");
+        }
+        assert_eq!(hear(&mut a, S, 143.2, 0.4).schedule_g, None, "unsure");
+        let mut invalid = est(S, 143.2, 1.0);
+        invalid.mass_valid = 0;
+        assert_eq!(a.on_estimate(S, &invalid).schedule_g, None, "off the map");
+        assert_eq!(hear(&mut a, S, 143.2, 1.0).schedule_g, Some(145.0));
+        assert_eq!(a.pending_g(), Some(145.0));
+        // One at a time: nothing while it is in its swap.
+        assert_eq!(hear(&mut a, 2 * S, 60.0, 1.0).schedule_g, None);
+        a.on_swap(3 * S, SwapOutcome::Switched);
+        assert_eq!(a.active_g(), 145.0);
+        assert_eq!(a.pending_g(), None);
+    }
+
+    #[test]
+    fn estimates_jittering_about_the_margin_never_flap_the_design() {
+        let mut a = Adaptive::new(cfg(), 0.0, true);
+        assert_eq!(hear(&mut a, S, 150.0, 1.0).schedule_g, Some(150.0));
+        a.on_swap(2 * S, SwapOutcome::Switched);
+        a.probation_over();
+        // The identification's spread about the new payload stays inside the margin.
+        let mut t = 3 * S;
+        for g in [131.0, 169.0, 140.0, 178.0, 122.0, 150.0] {
+            t += 10 * S;
+            assert_eq!(hear(&mut a, t, g, 1.0).schedule_g, None, "{g} g");
+        }
+        // A real change, past the dwell.
+        t += 10 * S;
+        assert_eq!(hear(&mut a, t, 60.0, 1.0).schedule_g, Some(60.0));
+    }
+
+    #[test]
+    fn no_two_designs_are_scheduled_within_the_dwell() {
+        let mut a = Adaptive::new(cfg(), 0.0, true);
+        assert_eq!(hear(&mut a, S, 150.0, 1.0).schedule_g, Some(150.0));
+        a.on_swap(2 * S, SwapOutcome::Switched);
+        assert_eq!(hear(&mut a, 3 * S, 60.0, 1.0).schedule_g, None);
+        assert_eq!(hear(&mut a, 6 * S + 1, 60.0, 1.0).schedule_g, Some(60.0));
+    }
+
+    #[test]
+    fn a_rolled_back_design_returns_to_the_one_it_replaced_and_is_not_asked_for_again() {
+        let mut a = Adaptive::new(cfg(), 0.0, true);
+        assert_eq!(hear(&mut a, S, 150.0, 1.0).schedule_g, Some(150.0));
+        a.on_swap(2 * S, SwapOutcome::Switched);
+        a.on_swap(3 * S, SwapOutcome::RolledBack);
+        assert_eq!(a.active_g(), 0.0, "back on the design it replaced");
+        // The same payload again, past the dwell: not asked for within the refusal time…
+        for t in [10 * S, 40 * S, 62 * S] {
+            assert_eq!(hear(&mut a, t, 160.0, 1.0).schedule_g, None, "{t}");
+        }
+        // …but another payload is.
+        assert_eq!(hear(&mut a, 62 * S, 90.0, 1.0).schedule_g, Some(90.0));
+        a.on_swap(63 * S, SwapOutcome::NotReady);
+        assert_eq!(a.active_g(), 0.0);
+        // After the refusal time (and the dwell) the first one may be tried again.
+        assert_eq!(hear(&mut a, 70 * S, 150.0, 1.0).schedule_g, Some(150.0));
+    }
+
+    #[test]
+    fn an_operators_swap_supersedes_a_scheduled_one() {
+        let mut a = Adaptive::new(cfg(), 0.0, true);
+        hear(&mut a, S, 150.0, 1.0);
+        a.set_active(0.0);
+        assert_eq!(a.pending_g(), None);
+        a.on_swap(2 * S, SwapOutcome::Switched);
+        assert_eq!(
+            a.active_g(),
+            0.0,
+            "the superseded swap's outcome changes nothing"
+        );
+    }
+
+    #[test]
+    fn an_explicit_shaper_needs_a_confident_estimate() {
+        let sure = est(S, 100.0, 0.9);
+        assert_eq!(
+            shaper_for(ShaperKind::Zvd, Some(&sure)),
+            Ok((ShaperKind::Zvd, sure.first_mode_hz, 0.02))
+        );
+        let e = shaper_for(ShaperKind::Zvd, Some(&est(S, 100.0, 0.2))).unwrap_err();
+        assert!(e.contains("20 % sure"), "{e}");
+        assert!(shaper_for(ShaperKind::Zv, None).is_err());
+        assert_eq!(shaper_for(ShaperKind::None, None), Ok(UNSHAPED));
+    }
+}
