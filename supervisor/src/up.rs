@@ -1215,7 +1215,11 @@ impl Supervisor {
                 if let Some(ipc) = &self.ipc {
                     let _ = ipc.payload_pub.send_copy(e);
                 }
-                self.adapt(&e);
+            }
+            // The adaptive rig judges every fit by its own window (the one published is the
+            // best recent evidence, which may hide the fits after it).
+            if let Some(fit) = self.payload_id.take_latest() {
+                self.adapt(&fit);
             }
         }
     }

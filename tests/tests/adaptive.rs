@@ -3,8 +3,8 @@
 //! has; `rig payload --add-g 150` changes the beam; the next move (shaped for the bare beam,
 //! the estimate held) leaves it ringing, which is identified as about 150 g: damping takes
 //! over and the supervisor swaps, live, to h2-tuned made for that payload, with reason
-//! "payload". The move after it is shaped for the new payload; its time to rest is printed
-//! beside the offline adaptive experiment's for the same scenario (the same code).
+//! "payload". The move after it is shaped for the new payload, and its time to rest is within
+//! 25 % of the offline adaptive experiment's for the same scenario (the same code).
 
 use flexdamp_msg::operator::SwapReason;
 use flexdamp_sim::experiment::TipRest;
@@ -63,9 +63,8 @@ fn the_adaptive_rig_identifies_a_new_payload_and_swaps_to_its_design() {
         .find(|w| w.reason == SwapReason::Payload)
         .unwrap();
     eprintln!("after 150 g and a move: {p:?}; {swap:?}");
-    // The design was made for the estimate the adaptive rig took. The identification after
-    // a move shaped for the bare beam reads heavy (offline, the same scenario: 150 g as
-    // 198 g; docs/model.md §12): it is compared with the offline run of the same code.
+    // The design was made for the estimate the adaptive rig took; the offline run of the
+    // same code, the same scenario, took 158 g and made it for 160 g.
     let cfg_rig = flexdamp_model::config::RigConfig::paper();
     let offline =
         flexdamp_sim::experiment::run_adaptive(&cfg_rig, Some("h2-tuned"), 150.0, 1).unwrap();
@@ -81,7 +80,7 @@ fn the_adaptive_rig_identifies_a_new_payload_and_swaps_to_its_design() {
         .parse()
         .unwrap();
     assert!(
-        live_g > 100.0 && (live_g - offline_g).abs() <= 25.0,
+        (live_g - 150.0).abs() <= 25.0 && (live_g - offline_g).abs() <= 25.0,
         "design made for {live_g} g live, {offline_g} g offline"
     );
     assert!(
@@ -111,7 +110,10 @@ fn the_adaptive_rig_identifies_a_new_payload_and_swaps_to_its_design() {
         .copied()
         .expect("the third move in the recording");
     assert_eq!(last.shaper(), flexdamp_msg::ShaperKind::Zvd, "{last:?}");
-    let _ = p;
+    assert!(
+        (last.move_shaper_hz - p.first_mode_hz).abs() < 0.1,
+        "shaped for the payload identified: {last:?} vs {p:?}"
+    );
     let truth = rec.all::<flexdamp_msg::SimTruth>().unwrap();
     let t0 = last.move_t0_ns;
     let (t_s, tip): (Vec<f64>, Vec<f64>) = truth
@@ -122,10 +124,13 @@ fn the_adaptive_rig_identifies_a_new_payload_and_swaps_to_its_design() {
     let live = TipRest::of(&t_s, &tip, (last.move_end_ns() - t0) as f64 * 1e-9);
     let offline = offline.second.rest;
     eprintln!("the move after the swap, live: {live:?}; offline: {offline:?}");
-    // The target (rest within 25 % of offline) is reported, not asserted: it was
-    // missed (live 3.8 s, offline 2.9 s, both far from 0.8 s, through the identification's
-    // bias after a stale-shaped move). What holds: the move is made for the new payload, the
-    // tip swings during it a fraction of the unshaped move's (170 mm at 150 g) and rests.
-    assert!(live.rest_s.is_some(), "{live:?}");
+    // The target: within 25 % of offline (measured 0.861 s live, 0.860 s offline;
+    // h2-tuned after the plain move: 3.03 s). The tip's swing during the move: 46 mm, where
+    // the plain move's is 171 mm.
+    let (l, o) = (live.rest_s.expect("rests live"), offline.rest_s.unwrap());
+    assert!(
+        (l / o - 1.0).abs() <= 0.25,
+        "rest live {l} s, offline {o} s"
+    );
     assert!(live.peak_tip_move_m < 0.1, "{live:?}");
 }

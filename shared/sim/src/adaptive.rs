@@ -20,7 +20,8 @@
 //! - **The damping design follows the payload**: an estimate that settles more than
 //!   [`AdaptiveConfig::margin_g`] away from the active design's payload schedules the design
 //!   for the estimate (rounded to [`AdaptiveConfig::round_g`]). The margin is the hysteresis:
-//!   the identification's own spread (19 g at most, measured) stays inside it, so estimates
+//!   the identification's own error (within 6 g after a plain move, 17 g after one shaped for
+//!   another payload, measured) stays inside it, so estimates
 //!   jittering about a boundary never flap the controller; and no two requests come within
 //!   [`AdaptiveConfig::dwell_s`]. A design that was not ready in time or was rolled back by
 //!   runtime assurance is not asked for again (for an estimate within the margin of it) for
@@ -80,12 +81,12 @@ pub struct AdaptiveConfig {
     pub dwell_s: f64,
     /// How long a design that failed is not asked for again (s).
     pub refuse_s: f64,
-    /// The confidence the move's one identification needs. Measured with 90 %: the third
-    /// agreeing fit comes 0.1–0.2 s later and is within 2 % where it comes, but at 150 g it
-    /// never came and the beam was left to PD; with 50 % (the default) the first fit is
-    /// taken, 4.4 % high at 150 and 200 g. Nothing takes over without an identification: a
-    /// well-shaped move leaves nothing to identify, and damping switched on at rest starts
-    /// its limit cycle (measured: rest 0.80 → 3.8 s at 200 g with a 2 s time-out).
+    /// The confidence the move's one identification needs. Measured (with the identifier's
+    /// first filter) with 90 %: the third agreeing fit comes 0.1–0.2 s later, but at 150 g it
+    /// never came and the beam was left to PD; 50 % (the default) takes the first fit.
+    /// Nothing takes over without an identification: a well-shaped move leaves nothing to
+    /// identify, and damping switched on at rest starts its limit cycle (measured: rest
+    /// 0.80 → 3.8 s at 200 g with a 2 s time-out).
     pub take_confidence: f64,
     /// An estimate is evidence of ringing after a move when its window's ringing part (the
     /// identifier's last quarter) lies after the move's end: this long after it (s).
@@ -97,7 +98,7 @@ pub struct AdaptiveConfig {
 
 impl AdaptiveConfig {
     /// For the identifier `ident`: a ZVD, a 30 g margin (the identification's measured error
-    /// is within 19 g from 0 to 200 g), designs at 5 g steps, 5 s between two, a failed
+    /// is within 6–17 g from 0 to 200 g), designs at 5 g steps, 5 s between two, a failed
     /// design left alone for 60 s, 90 % confidence to be taken, ringing looked for in the
     /// identifier's last quarter.
     pub fn for_rig(ident: &IdentConfig) -> Self {

@@ -378,7 +378,7 @@ pub struct AdaptiveRun {
     /// From the start's move (s): when damping took over after a move.
     pub damping_from_s: Vec<f64>,
     pub swaps: Vec<AdaptiveSwap>,
-    /// Every estimate the identifier published (time from the first move's start).
+    /// Every fit that counted (time from the start's move).
     #[serde(skip)]
     pub estimates: Vec<(f64, PayloadEstimate)>,
 }
@@ -511,12 +511,13 @@ pub fn run_adaptive(
         let (tare, _) = lp.estimator.tare();
         let torque = scaling.wrist_torque_nm(rec.sample.torque_counts) - tare;
         // As the supervisor feeds it: the sample's untared torque, a clipped one marked.
-        if let Some(est) = ident.push_clipped(
+        ident.push_clipped(
             now,
             rec.sample.angle_rad,
             rec.sample.torque_nm,
             rec.sample.flags & flexdamp_msg::flags::TORQUE_SATURATED != 0,
-        ) {
+        );
+        if let Some(est) = ident.take_latest() {
             estimates.push((t, est));
             let step = adaptive.on_estimate(now, &est);
             if step.damp {

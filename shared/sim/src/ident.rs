@@ -4,7 +4,7 @@
 //! Why this way: the torque the wrist sensor measures is the beam's answer to the joint's
 //! motion. Taking the encoder's angle as the input of an ARX model
 //! τ(k) = Σ aᵢ τ(k−i) + Σ bⱼ θ(k−j) (six poles, seven θ taps, both signals through one
-//! low-pass at 12 Hz) makes the poles of A(z) the beam's modes with its root driven, which
+//! low-pass, four stages at 6 Hz) makes the poles of A(z) the beam's modes with its root driven, which
 //! depend on the payload and not on the controller. A frequency tracker on τ alone would
 //! follow the closed loop's modes; a free-decay fit needs the beam left ringing, and its tail,
 //! with the joint held, is biased low by the encoder's quantization. The fit is a batch least
@@ -14,13 +14,15 @@
 //!
 //! What it needs, measured (tests/ident.rs): the joint moving in the window (0.5° RMS) and
 //! the beam ringing at the window's end (0.1 N·m RMS). A PD move gives both: the mode within
-//! 0.04–1.3 % from 0 to 150 g (2.9 % at 200 g) and the mass within 19 g, 1.6 s after the
-//! move's start. Under a damping controller the ringing is gone within a cycle or two and
-//! the identifier stays unsure (it says so; it is never sure and wrong there): live, where
-//! every move ends in damping, it learns only from PD phases (a `pd` deployment, a PD hold
-//! that is struck). Known limitation: after a move shaped for another payload the little
-//! ringing left can give a confident fit 11 % low (measured at 100 g with a ZVD designed for
-//! 0 g), which is why nothing acts on the estimate automatically yet.
+//! 0.25–1.0 % from 0 to 200 g and the mass within 6 g, 1.6 s after the move's start. After a
+//! move ZVD-shaped for the bare beam the fit is within 0.2–3.3 % at 100–200 g (the adaptive
+//! rig, `experiment::run_adaptive`); at 45 g that move leaves too little ringing to fit, and
+//! the identifier stays unsure (a lower ringing threshold, tried, made it sure and 10 % low).
+//! Under a damping controller the ringing is gone within a cycle or two and the identifier
+//! stays unsure (it says so; it is never sure and wrong there): the adaptive rig lets PD hold
+//! a move's end until the ringing is identified ([`crate::adaptive`]). Fits on windows that
+//! hold damped data are biased: the adaptive rig takes only fits whose window begins at or
+//! after its move's start.
 //!
 //! Off the real-time path: allocates at construction, then works in place.
 
@@ -80,11 +82,18 @@ pub use flexdamp_msg::PayloadEstimate;
 /// carries, and room for the filter's and the sensor's own dynamics); θ(k) … θ(k−6).
 const NA: usize = 6;
 const NB: usize = 7;
-/// The corner of the common low-pass (Hz): above any payload's first mode, below the
-/// quantization's band.
-const LOWPASS_HZ: f64 = 12.0;
-/// Samples after a clipped one whose filtered torque still carries it.
-const TAINT: usize = 12;
+/// The common low-pass: [`STAGES`] first-order stages at this corner (Hz), above any
+/// payload's first mode (≤ 2.6 Hz) and well below the beam's second mode, which a payload at
+/// the tip brings down towards 10 Hz. The model's three pole pairs cannot hold the second mode
+/// beside the first; left in the data (two stages at 12 Hz, as first built), it biased the
+/// first mode by how the move excites it — within 3 % after a plain move, 5–11 % low after a
+/// ZVD-shaped one (measured, 100–200 g). Four stages at 6 Hz: within 1 % after a plain move,
+/// 0.2–3.3 % after the shaped one.
+const LOWPASS_HZ: f64 = 6.0;
+const STAGES: usize = 4;
+/// Samples after a clipped one whose filtered torque still carries it (the four stages'
+/// memory: ~5 samples each at 6 Hz and 200 Hz).
+const TAINT: usize = 30;
 /// How fast a held estimate's confidence fades (s).
 const HOLD_S: f64 = 5.0;
 /// Fits whose spread the confidence is taken over.
@@ -104,10 +113,13 @@ pub struct PayloadIdentifier {
     since: usize,
     fits: VecDeque<ModeFit>,
     estimate: Option<PayloadEstimate>,
-    /// Two first-order low-passes in cascade on both signals ((θ, τ) per stage): filtering
+    /// The newest fit that counted, as an estimate, held or not (see
+    /// [`PayloadIdentifier::take_latest`]).
+    latest: Option<PayloadEstimate>,
+    /// First-order low-passes in cascade on both signals ((θ, τ) per stage): filtering
     /// both sides of A(q)τ = B(q)θ by one filter keeps the relation, and takes the
     /// encoder's quantization (white in θ̈, up to Nyquist) out of the fit.
-    lowpass: [(f64, f64); 2],
+    lowpass: [(f64, f64); STAGES],
     alpha: f64,
     primed: bool,
     // Scratch of the normal equations.
@@ -128,7 +140,8 @@ impl PayloadIdentifier {
             since: 0,
             fits: VecDeque::with_capacity(AGREEING + 1),
             estimate: None,
-            lowpass: [(0.0, 0.0); 2],
+            latest: None,
+            lowpass: [(0.0, 0.0); STAGES],
             alpha: 1.0 - (-2.0 * std::f64::consts::PI * LOWPASS_HZ / cfg.sample_rate_hz).exp(),
             primed: false,
             ata: DMatrix::zeros(NA + NB, NA + NB),
@@ -139,6 +152,14 @@ impl PayloadIdentifier {
     /// The newest estimate (None before the first fit that counted).
     pub fn estimate(&self) -> Option<PayloadEstimate> {
         self.estimate
+    }
+
+    /// The newest fit that counted since the last call, whether or not it replaced the
+    /// estimate held: what a caller that judges each fit by its own window needs (the
+    /// adaptive rig takes one fit per move; the held estimate may come from a window it
+    /// refuses and would hide the fits after it).
+    pub fn take_latest(&mut self) -> Option<PayloadEstimate> {
+        self.latest.take()
     }
 
     /// Forgets the window and the fits (a gap in the samples: the model spans consecutive
@@ -172,7 +193,7 @@ impl PayloadIdentifier {
             return None;
         }
         if !self.primed {
-            self.lowpass = [(angle_rad, torque_nm); 2];
+            self.lowpass = [(angle_rad, torque_nm); STAGES];
             self.primed = true;
         }
         let (mut th, mut tau) = (angle_rad, torque_nm);
@@ -227,6 +248,7 @@ impl PayloadIdentifier {
             mass_valid: u32::from(mass.is_some()),
             _reserved: 0,
         };
+        self.latest = Some(est);
         // The best recent evidence: a fit replaces the estimate held only when it is at
         // least as sure as the held one still is (its confidence fading with age). As a
         // free decay dies out, the fits on its tail (less sure, and biased low by the

@@ -9,10 +9,9 @@ use flexdamp_sim::ident::{IdentConfig, PayloadIdentifier};
 use rand::SeedableRng;
 use rand_distr::{Distribution, Normal};
 
-/// The identified mode against the truth plant's. The target is 2 %: met from 0 to
-/// 150 g (0.04–1.3 %), missed at 200 g (2.9 % high, the mass still within 19 g), where the
-/// 1.5 s window holds fewer than three cycles after the move.
-const FREQ_TOL: f64 = 0.03;
+/// The identified mode against the truth plant's: the target, 2 % (measured, seed 3:
+/// 0.25–1.0 % low from 0 to 200 g, the mass within 6 g).
+const FREQ_TOL: f64 = 0.02;
 
 fn identifier(cfg: &RigConfig) -> PayloadIdentifier {
     let map = PayloadMap::new(cfg, cfg.truth.modes, 1000.0, 5.0).unwrap();

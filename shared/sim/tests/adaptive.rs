@@ -1,0 +1,59 @@
+//! The adaptive rig offline (issue 17), with the supervisor's own identification, shaping and
+//! scheduling code (`experiment::run_adaptive`): the bare beam's move, a payload put on, the
+//! move that identifies it (shaped for the bare beam), and the move after it.
+
+use flexdamp_model::config::RigConfig;
+use flexdamp_sim::experiment::run_adaptive;
+
+#[test]
+fn the_bare_beam_schedules_nothing_and_its_shaped_move_rests_at_once() {
+    let cfg = RigConfig::paper();
+    let r = run_adaptive(&cfg, Some("h2-tuned"), 0.0, 1).unwrap();
+    assert!(r.swaps.is_empty(), "{:?}", r.swaps);
+    let e = r
+        .identified
+        .expect("the bare beam identified by the start's move");
+    assert!(e.added_mass_g.abs() <= 25.0, "{e:?}");
+    // Damping took over once the start's ringing was identified, not at the move's end.
+    assert!(
+        r.damping_from_s[0] > cfg.pd.move_duration_s + 0.5,
+        "{:?}",
+        r.damping_from_s
+    );
+    assert_eq!(r.second.shaping.kind, flexdamp_msg::ShaperKind::Zvd);
+    // Measured 0.68 s, against 1.73 s for h2-tuned after the plain move.
+    assert!(
+        r.second.rest.rest_s.is_some_and(|t| t <= 0.8),
+        "{:?}",
+        r.second.rest
+    );
+    assert!(
+        r.second.peak_voltage_v < cfg.voltage_limit_v(),
+        "{}",
+        r.second.peak_voltage_v
+    );
+}
+
+#[test]
+fn a_heavy_payload_is_identified_scheduled_and_the_next_move_rests_fast() {
+    let cfg = RigConfig::paper();
+    for m in [150.0, 200.0] {
+        let r = run_adaptive(&cfg, Some("h2-tuned"), m, 1).unwrap();
+        let e = r
+            .identified
+            .expect("identified after the stale-shaped move");
+        assert!((e.added_mass_g - m).abs() <= 25.0, "{m} g: {e:?}");
+        assert_eq!(r.swaps.len(), 1, "{m} g: {:?}", r.swaps);
+        let s = &r.swaps[0];
+        assert_eq!(s.reason, "payload");
+        assert!((s.added_mass_g - m).abs() <= 25.0, "{m} g: {s:?}");
+        assert_eq!(s.to_controller, format!("h2-tuned@{:.0}g", s.added_mass_g));
+        // The move after it, shaped for the payload taken: measured 0.86 s (150 g) and
+        // 0.91 s (200 g) — the ZVD alone lasts 0.3 s + one period (0.86 / 0.91 s) — against
+        // 3.03 / 3.12 s for h2-tuned after the plain move; a peak of 46–50 mm against 171–186.
+        let rest = r.second.rest;
+        assert!(rest.rest_s.is_some_and(|t| t <= 1.0), "{m} g: {rest:?}");
+        assert!(rest.peak_tip_move_m <= 0.06, "{m} g: {rest:?}");
+        assert!(r.second.peak_voltage_v < cfg.voltage_limit_v());
+    }
+}
