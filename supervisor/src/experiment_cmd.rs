@@ -66,6 +66,8 @@ pub struct ExperimentArgs<'a> {
     /// Overrides experiment.added_masses_g when not empty.
     pub masses: &'a [f64],
     pub shaper: ShaperKind,
+    /// Every design also with damping during the move.
+    pub during: bool,
 }
 
 pub fn experiment(a: &ExperimentArgs) -> Result<()> {
@@ -79,7 +81,7 @@ pub fn experiment(a: &ExperimentArgs) -> Result<()> {
     let extra = load_designs(a.design_files)?;
     let bar = runs_bar(as_json, "experiment")?;
     let started = std::time::Instant::now();
-    let report = run_grid_shaped(&cfg, &extra, seed, a.shaper, |done, total| {
+    let report = run_grid_shaped(&cfg, &extra, seed, a.shaper, a.during, |done, total| {
         bar.set_length(total as u64);
         bar.set_position(done as u64);
     })
@@ -287,9 +289,10 @@ fn print_tables(cfg: &RigConfig, r: &ExperimentReport, extra: &[ControllerDesign
         .chain(PRESETS)
         .chain(extra.iter().map(|d| d.name.as_str()))
         .collect();
-    // The shaped runs, in the order they ran.
+    // The shaped runs and those damped during the move, in the order they ran.
     for s in &r.settling {
-        if s.shaping.kind != ShaperKind::None && !names.contains(&s.controller.as_str()) {
+        let variant = s.shaping.kind != ShaperKind::None || s.shaping.damping_during_move;
+        if variant && !names.contains(&s.controller.as_str()) {
             names.push(&s.controller);
         }
     }

@@ -100,6 +100,10 @@ enum Command {
         /// the move that identifies it and the move after it, on h2-tuned.
         #[arg(long, conflicts_with_all = ["sweep_mass", "shaper", "designs", "plots"])]
         adaptive: bool,
+        /// Also run every design with damping during the move (from its start, following
+        /// the move's reference), not only after it: rows <controller>+during.
+        #[arg(long, conflicts_with = "sweep_mass")]
+        damping_during_move: bool,
     },
     /// Run the deployment (supervisor in the foreground). With no arguments: the paper's
     /// experiment on the simulated rig — PD move, automatic switch to damping — then the
@@ -431,6 +435,7 @@ fn main() -> ExitCode {
             masses,
             shaper,
             adaptive: false,
+            damping_during_move,
         } => experiment_cmd::experiment(&experiment_cmd::ExperimentArgs {
             config: config.as_deref(),
             as_json: json,
@@ -439,6 +444,7 @@ fn main() -> ExitCode {
             design_files: &designs,
             masses: &masses,
             shaper: shaper.unwrap_or_default(),
+            during: damping_during_move,
         }),
         Command::Bench { what } => match what {
             BenchCommand::Design {

@@ -161,6 +161,20 @@ impl TestDeployment {
             .unwrap_or_else(|e| panic!("running rig {args:?}: {e}"))
     }
 
+    /// Runs `rig ARGS --config DEPLOYMENT` and asserts that it succeeded (its stderr in the
+    /// failure).
+    pub fn rig_ok(&self, deployment: &std::path::Path, args: &[&str]) {
+        let mut a = args.to_vec();
+        let cfg = deployment.to_str().expect("a UTF-8 path");
+        a.extend(["--config", cfg]);
+        let out = self.rig(&a);
+        assert!(
+            out.status.success(),
+            "rig {args:?}: {}",
+            String::from_utf8_lossy(&out.stderr)
+        );
+    }
+
     /// Starts `rig` in the background (`rig up --keep-running`, say); stderr to a log file.
     pub fn spawn_rig(&mut self, args: &[&str]) -> u32 {
         self.spawn_rig_with_env(args, &[])

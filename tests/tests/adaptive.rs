@@ -37,16 +37,7 @@ fn the_adaptive_rig_identifies_a_new_payload_and_swaps_to_its_design() {
         "nothing to schedule for the bare beam: {:?}",
         s.swaps
     );
-    let ok = |args: &[&str]| {
-        let mut a = args.to_vec();
-        a.extend(["--config", cfg]);
-        let out = dep.rig(&a);
-        assert!(
-            out.status.success(),
-            "rig {args:?}: {}",
-            String::from_utf8_lossy(&out.stderr)
-        );
-    };
+    let ok = |args: &[&str]| dep.rig_ok(&deployment, args);
     ok(&["payload", "--add-g", "150"]);
     std::thread::sleep(Duration::from_millis(1500));
     ok(&["move", "--to", "0", "--time", "0.3"]);

@@ -28,17 +28,7 @@ fn the_payload_put_on_the_running_rig_is_identified_after_the_next_move() {
     let p = s.payload.unwrap();
     let m0 = p.added_mass_g.expect("a mass within the map");
     assert!(m0.abs() <= 25.0, "bare beam identified as {p:?}");
-    let cfg = deployment.to_str().unwrap();
-    let ok = |args: &[&str]| {
-        let mut a = args.to_vec();
-        a.extend(["--config", cfg]);
-        let out = dep.rig(&a);
-        assert!(
-            out.status.success(),
-            "rig {args:?}: {}",
-            String::from_utf8_lossy(&out.stderr)
-        );
-    };
+    let ok = |args: &[&str]| dep.rig_ok(&deployment, args);
     ok(&["payload", "--add-g", "150"]);
     // The beam rings on from the first move: let it calm and the payload change pass, so
     // that the window after the next move holds that move and the new beam only.

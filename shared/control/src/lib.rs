@@ -274,6 +274,15 @@ impl DampingController {
         -self.k.dot(&self.xhat) + self.k_nu.dot(&self.nu)
     }
 
+    /// [`DampingController::command`] about a moving reference: the joint's angle
+    /// `angle_ref_rad` (from the setpoint) and speed `speed_ref_rad_s` in place of the
+    /// setpoint at rest, the beam's modes still regulated to zero,
+    /// u = −K (x̂ − x_ref) + K_ν ν. At rest on the setpoint it is `command()`. Damping during a
+    /// move follows the move this way instead of pulling the joint to its end. Real-time: yes.
+    pub fn command_tracking(&self, angle_ref_rad: f64, speed_ref_rad_s: f64) -> f64 {
+        self.command() + self.k[0] * angle_ref_rad + self.k[self.velocity_index] * speed_ref_rad_s
+    }
+
     /// The estimated joint speed θ̇̂ (rad/s), for friction compensation. Real-time: yes.
     pub fn estimated_joint_speed(&self) -> f64 {
         self.xhat[self.velocity_index]
@@ -494,7 +503,7 @@ impl JointController {
         };
         match (self.law, self.damping.as_ref()) {
             (ControlLaw::Damping, Some(d)) => ControlOutput {
-                u_request_v: d.command(),
+                u_request_v: d.command_tracking(reference.0 - setpoint, reference.1),
                 law: ControlLaw::Damping,
                 estimated_speed_rad_s: d.estimated_joint_speed(),
             },

@@ -443,6 +443,8 @@ pub struct LocalPlan {
     pub shaper: (crate::shaping::ShaperKind, f64, f64),
     /// PD → DAMPING at the move's end.
     pub damping_after: bool,
+    /// DAMPING from the move's start instead, following the move's reference.
+    pub damping_during: bool,
 }
 
 impl LocalPlan {
@@ -456,6 +458,7 @@ impl LocalPlan {
             move_duration_s: cfg.pd.move_duration_s,
             shaper: (crate::shaping::ShaperKind::None, 0.0, 0.0),
             damping_after: has_design,
+            damping_during: false,
         }
     }
 
@@ -479,7 +482,10 @@ impl LocalPlan {
             move_shaper_zeta: zeta,
             ..SupervisorState::default()
         };
-        if self.damping_after {
+        if self.damping_during {
+            st.next_mode = RigMode::Damping as u32;
+            st.mode_switch_ns = t0;
+        } else if self.damping_after {
             st.next_mode = RigMode::Damping as u32;
             st.mode_switch_ns = st.move_end_ns();
         }

@@ -197,6 +197,9 @@ pub struct MoveShaping {
     pub kind: flexdamp_control::shaping::ShaperKind,
     pub mode_hz: f64,
     pub damping_ratio: f64,
+    /// Damping (with a design) acts from the move's start, following the move's reference
+    /// ([`flexdamp_control::DampingController::command_tracking`]), instead of from its end.
+    pub damping_during_move: bool,
 }
 
 impl MoveShaping {
@@ -268,6 +271,7 @@ pub fn run_shaped(
     let instance = 1;
     let mut plan = flexdamp_control::pipeline::LocalPlan::experiment(cfg, design.is_some());
     plan.shaper = (shaping.kind, shaping.mode_hz, shaping.damping_ratio);
+    plan.damping_during = shaping.damping_during_move && design.is_some();
     let mut lp = Loop::new(
         SensorStage::new(cfg),
         EstimatorStage::standalone_with_plan(cfg, design, instance, plan)?,
@@ -470,6 +474,7 @@ pub fn run_adaptive(
                     kind: plan.shaper.0,
                     mode_hz: plan.shaper.1,
                     damping_ratio: plan.shaper.2,
+                    damping_during_move: false,
                 };
                 let (from, to) = if k == 1 { (angle, 0.0) } else { (0.0, angle) };
                 state.move_id += 1;
@@ -672,17 +677,20 @@ pub fn run_grid(
     seed: u64,
     progress: impl FnMut(usize, usize),
 ) -> Result<ExperimentReport, Box<dyn std::error::Error + Send + Sync>> {
-    run_grid_shaped(cfg, extra, seed, ShaperKind::None, progress)
+    run_grid_shaped(cfg, extra, seed, ShaperKind::None, false, progress)
 }
 
 /// [`run_grid`], and with a `shaper` each controller again, its move shaped for the first
 /// mode identified from that payload's PD-alone free decay (Table 6's identification): the
 /// move after the one that identified the mode. Those runs are named `<controller>+<shaper>`.
+/// `during`: every design also with damping during the move (rows `<controller>+during`, and
+/// `<controller>+<shaper>+during` with a shaper).
 pub fn run_grid_shaped(
     cfg: &RigConfig,
     extra: &[ControllerDesign],
     seed: u64,
     shaper: ShaperKind,
+    during: bool,
     mut progress: impl FnMut(usize, usize),
 ) -> Result<ExperimentReport, Box<dyn std::error::Error + Send + Sync>> {
     let mut designs = Vec::new();
@@ -691,7 +699,8 @@ pub fn run_grid_shaped(
     }
     designs.extend(extra.iter().cloned());
     let masses = &cfg.experiment.added_masses_g;
-    let per_mass = (1 + designs.len()) * if shaper == ShaperKind::None { 1 } else { 2 };
+    let variants = if shaper == ShaperKind::None { 1 } else { 2 };
+    let per_mass = (1 + designs.len()) * variants + usize::from(during) * designs.len() * variants;
     let total = masses.len() * per_mass;
     let mut settling = Vec::new();
     let mut frequencies = Vec::new();
@@ -713,6 +722,19 @@ pub fn run_grid_shaped(
             i += 1;
             progress(i, total);
         }
+        if during {
+            let plain = MoveShaping {
+                damping_during_move: true,
+                ..MoveShaping::default()
+            };
+            for d in &designs {
+                let mut r = run_shaped(cfg, Some(d), m, seed.wrapping_add(i as u64), plain)?;
+                r.controller = format!("{}+during", r.controller);
+                settling.push(r);
+                i += 1;
+                progress(i, total);
+            }
+        }
         if shaper == ShaperKind::None {
             continue;
         }
@@ -728,6 +750,7 @@ pub fn run_grid_shaped(
             // The decay gives the damped frequency; a shaper is designed on the natural one.
             mode_hz: fd.frequency_hz / (1.0 - zeta * zeta).sqrt(),
             damping_ratio: zeta,
+            damping_during_move: false,
         };
         for d in std::iter::once(None).chain(designs.iter().map(Some)) {
             let mut r = run_shaped(cfg, d, m, seed.wrapping_add(i as u64), shaping)?;
@@ -735,6 +758,19 @@ pub fn run_grid_shaped(
             settling.push(r);
             i += 1;
             progress(i, total);
+        }
+        if during {
+            let shaping = MoveShaping {
+                damping_during_move: true,
+                ..shaping
+            };
+            for d in &designs {
+                let mut r = run_shaped(cfg, Some(d), m, seed.wrapping_add(i as u64), shaping)?;
+                r.controller = format!("{}+{}+during", r.controller, shaper.name());
+                settling.push(r);
+                i += 1;
+                progress(i, total);
+            }
         }
     }
     Ok(ExperimentReport {

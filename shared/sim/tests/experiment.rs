@@ -233,6 +233,7 @@ fn a_move_shaped_for_the_mode_identified_from_the_wrist_torque_rests_sooner() {
             kind: ShaperKind::Zvd,
             mode_hz: tau.frequency_hz / (1.0 - zeta * zeta).sqrt(),
             damping_ratio: zeta,
+            damping_during_move: false,
         };
         let shaped = run_shaped(&cfg, None, m, 1, shaping).unwrap();
         let damped = run(&cfg, Some(&h2), m, 1).unwrap();
@@ -248,4 +249,54 @@ fn a_move_shaped_for_the_mode_identified_from_the_wrist_torque_rests_sooner() {
             "{angle}"
         );
     }
+}
+
+/// Issue 17's "damping during the move": the damping law from the move's start, following the
+/// move's reference (`DampingController::command_tracking`), measured against the paper's
+/// switch at the move's end. It takes a third off the swing during the move (h2-tuned at 0 g:
+/// 116 → 78 mm, with 3.0 V against 4.7 V) and rests sooner (1.73 → 1.38 s) — and still far
+/// behind PD with a ZVD-shaped move (0.68 s, 32 mm), which is why the adaptive rig shapes.
+#[test]
+fn damping_during_the_move_follows_it_and_swings_the_tip_less() {
+    use flexdamp_sim::experiment::{run_shaped, MoveShaping};
+    let cfg = RigConfig::paper();
+    let h2 = preset_design(&cfg, "h2-tuned").unwrap();
+    let after = run(&cfg, Some(&h2), 0.0, 1).unwrap();
+    let during = run_shaped(
+        &cfg,
+        Some(&h2),
+        0.0,
+        1,
+        MoveShaping {
+            damping_during_move: true,
+            ..MoveShaping::default()
+        },
+    )
+    .unwrap();
+    eprintln!("after: {:?}\nduring: {:?}", after.rest, during.rest);
+    // Damping from the first sample of the move on.
+    let t0 = during.trace.t_s.iter().position(|&t| t >= 0.0).unwrap();
+    assert!(during.trace.damping[t0 + 1], "damping at the move's start");
+    assert!(!after.trace.damping[t0 + 1]);
+    assert!(
+        during.rest.peak_tip_move_m < 0.8 * after.rest.peak_tip_move_m,
+        "{:?} vs {:?}",
+        during.rest,
+        after.rest
+    );
+    assert!(during.peak_voltage_v < after.peak_voltage_v);
+    // It follows the move: the joint ends where the move goes, as near as the law after the
+    // move holds it (friction, no integral action).
+    let target = cfg.pd.move_angle_deg.to_radians();
+    let miss = |r: &flexdamp_sim::experiment::RunResult| {
+        (r.trace.joint_angle_rad.last().unwrap() - target)
+            .abs()
+            .to_degrees()
+    };
+    eprintln!(
+        "joint's miss: after {:.3}°, during {:.3}°",
+        miss(&after),
+        miss(&during)
+    );
+    assert!(miss(&during) < 1.0 && miss(&during) < 2.0 * miss(&after) + 0.1);
 }
