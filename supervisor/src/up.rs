@@ -1218,7 +1218,12 @@ impl Supervisor {
             }
             // The adaptive rig judges every fit by its own window (the one published is the
             // best recent evidence, which may hide the fits after it).
-            if let Some(fit) = self.payload_id.take_latest() {
+            let decay = self
+                .adaptive
+                .as_mut()
+                .and_then(|a| a.decay_fit_due(s.t_sample_ns))
+                .and_then(|since| self.payload_id.decay_estimate(since));
+            if let Some(fit) = self.payload_id.take_latest().or(decay) {
                 self.adapt(&fit);
             }
         }

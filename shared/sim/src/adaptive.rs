@@ -94,6 +94,10 @@ pub struct AdaptiveConfig {
     /// The identifier's window (s): a fit is taken only once its window holds nothing from
     /// before the move's start, when the rig may have been damping.
     pub window_s: f64,
+    /// With no fit taken this long after the move's end (s), a free-decay fit of the
+    /// ringing since the move's end is asked for
+    /// ([`crate::ident::PayloadIdentifier::decay_estimate`]).
+    pub decay_after_s: f64,
 }
 
 impl AdaptiveConfig {
@@ -111,6 +115,7 @@ impl AdaptiveConfig {
             take_confidence: MIN_CONFIDENCE,
             ringing_after_s: ident.window_s / 4.0,
             window_s: ident.window_s,
+            decay_after_s: ident.window_s,
         }
     }
 }
@@ -164,6 +169,8 @@ pub struct Adaptive {
     /// After an unshaped or shaped move held by PD: damping once ringing is identified after
     /// this instant.
     watch_after_ns: Option<u64>,
+    /// The watched move's end, until its free-decay fit has been asked for.
+    decay_from_ns: Option<u64>,
     /// Whether the rig has a damping design to take over at all.
     has_design: bool,
 }
@@ -181,6 +188,7 @@ impl Adaptive {
             last_request_ns: None,
             refused: Vec::with_capacity(REFUSED),
             watch_after_ns: None,
+            decay_from_ns: None,
             has_design,
         }
     }
@@ -224,12 +232,28 @@ impl Adaptive {
         let ringing = end_ns + (self.cfg.ringing_after_s * 1e9) as u64;
         let clean = start_ns + (self.cfg.window_s * 1e9) as u64;
         self.watch_after_ns = Some(ringing.max(clean));
+        self.decay_from_ns = Some(end_ns);
+    }
+
+    /// Whether to ask for a free-decay fit now: the move's identification has not come
+    /// [`AdaptiveConfig::decay_after_s`] after its end (its ringing too small for the ARX
+    /// fit). Once per move; the fit goes to [`Adaptive::on_estimate`] like any other, from
+    /// the instant returned (the move's end plus a settling 0.2 s).
+    pub fn decay_fit_due(&mut self, now_ns: u64) -> Option<u64> {
+        let end = self.decay_from_ns?;
+        self.watch_after_ns?;
+        if now_ns < end + (self.cfg.decay_after_s * 1e9) as u64 {
+            return None;
+        }
+        self.decay_from_ns = None;
+        Some(end + 200_000_000)
     }
 
     /// Damping was switched on or off by someone else (the operator, a fallback): nothing to
     /// watch for.
     pub fn mode_changed(&mut self) {
         self.watch_after_ns = None;
+        self.decay_from_ns = None;
     }
 
     /// A new estimate from the identifier at `now_ns`.
@@ -412,6 +436,30 @@ mod tests {
         pd.move_started(9 * S, 10 * S);
         let s = pd.on_estimate(12 * S, &est(12 * S, 150.0, 0.9));
         assert_eq!(s, Step::default());
+    }
+
+    #[test]
+    fn a_free_decay_fit_is_asked_for_once_when_no_fit_came_after_the_move() {
+        let mut a = Adaptive::new(cfg(), 0.0, true);
+        a.move_started(9 * S, 10 * S);
+        assert_eq!(a.decay_fit_due(11 * S), None, "too soon");
+        assert_eq!(
+            a.decay_fit_due(11 * S + 500_000_000),
+            Some(10 * S + 200_000_000)
+        );
+        assert_eq!(a.decay_fit_due(12 * S), None, "once");
+        // Its estimate is taken like a fit's.
+        let t = 11 * S + 500_000_000;
+        assert!(a.on_estimate(t, &est(t, 45.0, 1.0)).damp);
+        // A fit taken in time: none asked for.
+        a.move_started(19 * S, 20 * S);
+        let t = 20 * S + 600_000_000;
+        assert!(a.on_estimate(t, &est(t, 45.0, 1.0)).damp);
+        assert_eq!(a.decay_fit_due(22 * S), None);
+        // The operator switched modes: none either.
+        a.move_started(29 * S, 30 * S);
+        a.mode_changed();
+        assert_eq!(a.decay_fit_due(32 * S), None);
     }
 
     #[test]

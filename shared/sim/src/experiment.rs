@@ -522,7 +522,10 @@ pub fn run_adaptive(
             rec.sample.torque_nm,
             rec.sample.flags & flexdamp_msg::flags::TORQUE_SATURATED != 0,
         );
-        if let Some(est) = ident.take_latest() {
+        let decay = adaptive
+            .decay_fit_due(now)
+            .and_then(|since| ident.decay_estimate(since));
+        if let Some(est) = ident.take_latest().or(decay) {
             estimates.push((t, est));
             let step = adaptive.on_estimate(now, &est);
             if step.damp {

@@ -48,6 +48,9 @@ pub struct IdentConfig {
     pub max_damping_ratio: f64,
     /// The joint's motion in the window (RMS about its mean, rad) that a fit needs.
     pub min_joint_rms_rad: f64,
+    /// The ringing (torque RMS, N·m) a free-decay fit ([`PayloadIdentifier::decay_estimate`])
+    /// needs.
+    pub min_decay_rms_nm: f64,
 }
 
 impl IdentConfig {
@@ -65,6 +68,7 @@ impl IdentConfig {
             band_hz: (0.5, 8.0),
             max_damping_ratio: 0.12,
             min_joint_rms_rad: 0.5f64.to_radians(),
+            min_decay_rms_nm: 20.0 * noise_std_nm,
         }
     }
 }
@@ -106,6 +110,11 @@ pub struct PayloadIdentifier {
     map: PayloadMap,
     /// (θ, τ) filtered, and whether τ is data (not clipped, not just after a clip).
     window: VecDeque<(f64, f64, bool)>,
+    /// The sample time of each window entry (ns).
+    times: VecDeque<u64>,
+    /// Scratch of the free-decay fit.
+    decay_t: Vec<f64>,
+    decay_s: Vec<f64>,
     /// Samples still to mark as not data after a clipped one (the filter's memory).
     tainted: usize,
     capacity: usize,
@@ -134,6 +143,9 @@ impl PayloadIdentifier {
             cfg,
             map,
             window: VecDeque::with_capacity(capacity + 1),
+            times: VecDeque::with_capacity(capacity + 1),
+            decay_t: Vec::with_capacity(capacity),
+            decay_s: Vec::with_capacity(capacity),
             tainted: 0,
             capacity,
             every: (cfg.every_s * cfg.sample_rate_hz).round().max(1.0) as usize,
@@ -167,6 +179,7 @@ impl PayloadIdentifier {
     pub fn reset(&mut self) {
         self.primed = false;
         self.window.clear();
+        self.times.clear();
         self.fits.clear();
         self.since = 0;
     }
@@ -209,8 +222,10 @@ impl PayloadIdentifier {
         self.tainted = self.tainted.saturating_sub(1);
         if self.window.len() == self.capacity {
             self.window.pop_front();
+            self.times.pop_front();
         }
         self.window.push_back((th, tau, data));
+        self.times.push_back(t_ns);
         self.since += 1;
         if self.window.len() < self.capacity || self.since < self.every {
             return None;
@@ -262,6 +277,63 @@ impl PayloadIdentifier {
         }
         self.estimate = Some(est);
         Some(est)
+    }
+
+    /// A free-decay fit of the filtered torque since `since_ns` (at least 1 s of it, in the
+    /// window): the damped frequency from its zero crossings and the damping from its peaks
+    /// ([`crate::metrics::identify_free_decay`]), the natural frequency and the mass from
+    /// them. For ringing too small for the ARX fit (a move shaped for a payload near the
+    /// real one leaves ~10 mm at the tip): measured after a ZVD for the bare beam at 45 g,
+    /// 2.225 Hz against 2.229 (the ARX fit there, with its threshold halved, said 2.01). It
+    /// needs the joint held (PD after a move: the torque rings at the beam's mode, within
+    /// 0.5 % of the clamped one, measured 0–200 g), [`IdentConfig::min_decay_rms_nm`] of
+    /// ringing and five zero crossings (1.3 s of data hold them for modes from 1.9 Hz, i.e.
+    /// payloads to ~110 g; the ARX fit serves the heavier ones); confidence 1 at twice the
+    /// ringing. Not real-time (fills scratch vectors).
+    pub fn decay_estimate(&mut self, since_ns: u64) -> Option<PayloadEstimate> {
+        self.decay_t.clear();
+        self.decay_s.clear();
+        for (&t, &(_, tau, data)) in self.times.iter().zip(&self.window) {
+            if t >= since_ns && data {
+                self.decay_t.push(t.saturating_sub(since_ns) as f64 * 1e-9);
+                self.decay_s.push(tau);
+            }
+        }
+        let n = self.decay_s.len();
+        if (n as f64) < self.cfg.sample_rate_hz {
+            return None;
+        }
+        let mean = self.decay_s.iter().sum::<f64>() / n as f64;
+        let rms = (self
+            .decay_s
+            .iter()
+            .map(|v| (v - mean) * (v - mean))
+            .sum::<f64>()
+            / n as f64)
+            .sqrt();
+        if !(rms >= self.cfg.min_decay_rms_nm) {
+            return None;
+        }
+        let fd = crate::metrics::identify_free_decay(&self.decay_t, &self.decay_s)?;
+        let zeta = fd.damping_ratio;
+        let (lo, hi) = self.cfg.band_hz;
+        if fd.crossings < 5 || !(0.0..self.cfg.max_damping_ratio).contains(&zeta) {
+            return None;
+        }
+        let f = fd.frequency_hz / (1.0 - zeta * zeta).sqrt();
+        if !(f >= lo && f <= hi) {
+            return None;
+        }
+        let mass = self.map.added_mass_g(f);
+        Some(PayloadEstimate {
+            t_ns: *self.times.back()?,
+            first_mode_hz: f,
+            damping_ratio: zeta,
+            added_mass_g: mass.unwrap_or(0.0),
+            confidence: (rms / (2.0 * self.cfg.min_decay_rms_nm)).min(1.0),
+            mass_valid: u32::from(mass.is_some()),
+            _reserved: 0,
+        })
     }
 
     /// The least-squares ARX fit on the window, means removed; its first mode in the band

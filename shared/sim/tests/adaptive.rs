@@ -35,9 +35,12 @@ fn the_bare_beam_schedules_nothing_and_its_shaped_move_rests_at_once() {
 }
 
 #[test]
-fn a_heavy_payload_is_identified_scheduled_and_the_next_move_rests_fast() {
+fn a_payload_is_identified_scheduled_and_the_next_move_rests_fast() {
     let cfg = RigConfig::paper();
-    for m in [150.0, 200.0] {
+    // 45 g: the move shaped for the bare beam leaves too little ringing for the ARX fit; the
+    // free-decay fit 1.5 s after the move's end identifies it (44 g), and the move after
+    // rests in 0.73 s.
+    for m in [45.0, 150.0, 200.0] {
         let r = run_adaptive(&cfg, Some("h2-tuned"), m, 1).unwrap();
         let e = r
             .identified

@@ -88,6 +88,55 @@ fn a_noisy_mode_of_known_frequency_and_damping_is_identified() {
     assert_eq!(got.count(), 0);
 }
 
+/// The free-decay fit on small ringing (the adaptive rig's fallback when a move shaped for
+/// another payload leaves too little for the ARX fit): modes rung to 0.12 N·m with the
+/// sensor's noise and the encoder's quantization, the joint held after the move; the fit from
+/// 0.2 s after the move's end, at 1.5 s after it. Too little ringing: none.
+#[test]
+fn a_small_free_decay_is_identified_by_its_zero_crossings() {
+    let cfg = RigConfig::paper();
+    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(11);
+    let noise = Normal::new(0.0, cfg.torque_sensor.noise_std_nm).unwrap();
+    let count = 2.0 * std::f64::consts::PI / 440_000.0;
+    // The move ends at 0.4 s; the fit is asked for 1.5 s later.
+    let (end_ns, ask_ns) = (400_000_000u64, 1_900_000_000u64);
+    for (f, zeta, peak_nm, found) in [
+        (2.2, 0.035, 0.12, true),
+        (2.0, 0.02, 0.12, true),
+        // Fewer than five crossings in the 1.3 s: none (the ARX fit serves the heavy payloads).
+        (1.7, 0.02, 0.12, false),
+        (2.5, 0.04, 0.01, false),
+    ] {
+        let mut id = identifier(&cfg);
+        let samples = base_excited(f, zeta, 2.0);
+        let scale = peak_nm
+            / samples
+                .iter()
+                .skip(80)
+                .map(|s| s.1.abs())
+                .fold(0.0, f64::max);
+        for (k, (th, tau)) in samples.into_iter().enumerate() {
+            let t_ns = k as u64 * 5_000_000;
+            if t_ns > ask_ns {
+                break;
+            }
+            let th = (th / count).floor() * count;
+            id.push(t_ns, th, scale * tau + noise.sample(&mut rng));
+        }
+        let e = id.decay_estimate(end_ns + 200_000_000);
+        eprintln!("{f} Hz, ζ {zeta}, {peak_nm} N·m: {e:?}");
+        match (e, found) {
+            (Some(e), true) => {
+                assert!((e.first_mode_hz / f - 1.0).abs() < 0.01, "{f} Hz: {e:?}");
+                assert!((e.damping_ratio - zeta).abs() < 0.01, "ζ {zeta}: {e:?}");
+                assert!(e.confidence >= 0.5, "{e:?}");
+            }
+            (None, false) => {}
+            (e, _) => panic!("{f} Hz, {peak_nm} N·m: {e:?}"),
+        }
+    }
+}
+
 /// The identifier on one run's measured signals: the first confident estimate (time from the
 /// move's start, estimate) and every confident estimate.
 fn identify_run(
