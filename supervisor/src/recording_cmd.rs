@@ -82,6 +82,7 @@ pub fn live_run(rec: &Recording, controller: &str, added_mass_g: f64) -> Result<
         damping_during_move: state.next_mode == flexdamp_msg::RigMode::Damping as u32
             && state.mode_switch_ns != 0
             && state.mode_switch_ns <= state.move_t0_ns,
+        base_duration_s: Some(state.move_duration_s),
     };
     let move_end_s = (state.move_end_ns() - t0) as f64 * 1e-9;
     Ok(RunResult {

@@ -1528,14 +1528,18 @@ impl Supervisor {
                 duration_s,
                 shaper,
             } => {
-                let (to, t) = (*to_rad, *duration_s);
+                let to = *to_rad;
                 // The adaptive rig shapes an unshaped request itself (for the estimate it
-                // took) and holds PD at its end; an explicit shaper is the operator's.
-                let (shaper, damping_at_end) = match (self.adaptive.as_ref(), *shaper) {
-                    (Some(a), flexdamp_msg::ShaperKind::None) => (a.plan_move().shaper, false),
+                // took, its base sped up to the requested peak speed) and holds PD at its
+                // end; an explicit shaper is the operator's, with the requested base.
+                let (shaper, t, damping_at_end) = match (self.adaptive.as_ref(), *shaper) {
+                    (Some(a), flexdamp_msg::ShaperKind::None) => {
+                        let plan = a.plan_move(*duration_s);
+                        (plan.shaper, plan.duration_s, false)
+                    }
                     (a, kind) => {
                         match crate::sup::operator::shaper_for(kind, self.payload.as_ref()) {
-                            Ok(s) => (s, a.is_none()),
+                            Ok(s) => (s, *duration_s, a.is_none()),
                             Err(reason) => return Reply::Refused { reason },
                         }
                     }

@@ -105,6 +105,64 @@ impl Shaper {
         self.time_s[self.n - 1]
     }
 
+    /// The shortest base move (s) whose shaped move is no faster than the cubic move of
+    /// `requested_s` unshaped: the same peak joint speed, reached sooner.
+    ///
+    /// A shaper splits a move into sub-moves the size of its impulses. Convolved with the
+    /// requested base, its peak speed is a fraction of the requested one (half, for a ZVD whose
+    /// impulses do not overlap): the shaper costs both its own duration and that speed. With the
+    /// base shortened until the shaped peak is the requested one, the shaped move ends
+    /// `requested_s − base` sooner and is no faster than what was asked for (it accelerates
+    /// harder: 2× the requested peak for a ZVD at half the base). This is the command-shaping
+    /// practice of pairing a shaper with a faster unshaped command (Singhose, Seering & Singer's
+    /// time-optimal shaped commands), bounded here by the requested speed.
+    ///
+    /// Not real-time (a bisection over a sampled speed profile); `requested_s` itself for no
+    /// shaping or a requested duration that is not positive and finite.
+    pub fn speed_matched_base_s(&self, requested_s: f64) -> f64 {
+        if self.n < 2 || !(requested_s.is_finite() && requested_s > 0.0) {
+            return requested_s;
+        }
+        // The cubic's speed profile (unit move): 6 s (1 − s) / T at s = t / T, peak 1.5 / T.
+        let peak_shaped = |base: f64| -> f64 {
+            let span = self.duration_s() + base;
+            let points = 2000;
+            (0..=points)
+                .map(|k| {
+                    let t = span * k as f64 / points as f64;
+                    self.impulses()
+                        .map(|(a, ti)| {
+                            let s = (t - ti) / base;
+                            if s > 0.0 && s < 1.0 {
+                                a * 6.0 * s * (1.0 - s) / base
+                            } else {
+                                0.0
+                            }
+                        })
+                        .sum::<f64>()
+                })
+                .fold(0.0, f64::max)
+        };
+        let limit = 1.5 / requested_s;
+        let largest = self.amplitude[..self.n].iter().copied().fold(0.0, f64::max);
+        // The shaped peak is at least the largest impulse's share of the base's, so the base is
+        // no shorter than that share of the requested; at the requested base the shaped peak
+        // (a convex combination of the base's) is within the limit.
+        let (mut lo, mut hi) = (largest * requested_s, requested_s);
+        if peak_shaped(lo) <= limit * (1.0 + 1e-9) {
+            return lo;
+        }
+        for _ in 0..40 {
+            let mid = 0.5 * (lo + hi);
+            if peak_shaped(mid) <= limit * (1.0 + 1e-9) {
+                hi = mid;
+            } else {
+                lo = mid;
+            }
+        }
+        hi
+    }
+
     /// The residual vibration a shaped impulse leaves in a mode of natural frequency `f_hz`
     /// and damping `zeta`, relative to the unshaped impulse's (Singer & Seering's V(ω, ζ)):
     /// 0 where the shaper cancels, 1 for no shaping.
@@ -139,5 +197,47 @@ mod tests {
         assert!(Shaper::design(ShaperKind::Zvd, 0.0, 0.0).is_none());
         assert!(Shaper::design(ShaperKind::Zvd, 2.0, 1.0).is_none());
         assert!(Shaper::design(ShaperKind::Zvd, f64::NAN, 0.0).is_none());
+    }
+
+    /// The peak speed of a shaped cubic move, sampled finely (rad/s per rad of move).
+    fn shaped_peak_speed(s: &Shaper, base_s: f64) -> f64 {
+        let m = crate::CubicMove {
+            start_rad: 0.0,
+            end_rad: 1.0,
+            t0_s: 0.0,
+            duration_s: base_s,
+        };
+        (0..=20_000)
+            .map(|k| {
+                s.reference(&m, (s.duration_s() + base_s) * k as f64 / 20_000.0)
+                    .1
+            })
+            .fold(0.0, f64::max)
+    }
+
+    #[test]
+    fn the_speed_matched_base_keeps_the_requested_peak_speed() {
+        let requested = 0.3;
+        let limit = 1.5 / requested;
+        // A ZVD for 1.64–2.56 Hz does not overlap its sub-moves at half the base: exactly half.
+        for f in [1.64, 2.0, 2.56] {
+            let s = Shaper::design(ShaperKind::Zvd, f, 0.02).unwrap();
+            let base = s.speed_matched_base_s(requested);
+            let largest = s.impulses().map(|(a, _)| a).fold(0.0, f64::max);
+            assert!((base - largest * requested).abs() < 1e-9, "{f} Hz: {base}");
+            assert!(shaped_peak_speed(&s, base) <= limit * (1.0 + 1e-6));
+        }
+        // A mode so fast that the sub-moves overlap: the base is longer than half, and the
+        // shaped peak is the requested one, not less (the bisection found the shortest).
+        let s = Shaper::design(ShaperKind::Zvd, 8.0, 0.0).unwrap();
+        let base = s.speed_matched_base_s(requested);
+        assert!(base > 0.5 * requested + 1e-3 && base < requested, "{base}");
+        let peak = shaped_peak_speed(&s, base);
+        assert!((peak - limit).abs() < 1e-3 * limit, "{peak} vs {limit}");
+        assert_eq!(Shaper::none().speed_matched_base_s(requested), requested);
+        assert!(Shaper::design(ShaperKind::Zv, 2.0, 0.0)
+            .unwrap()
+            .speed_matched_base_s(f64::NAN)
+            .is_nan());
     }
 }

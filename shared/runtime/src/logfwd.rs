@@ -143,6 +143,16 @@ fn forward(d: &DeploymentConfig, node_name: &str, rx: &Receiver<ProcessLog>, sto
             return;
         }
     };
+    // Records the full queue dropped are said in the recording itself, by a record of their
+    // own once there is room: a gap in the log is never silent.
+    let mut reported = 0;
+    let say_dropped = |reported: &mut u64| {
+        let now = dropped();
+        if now > *reported {
+            let _ = publisher.send_copy(dropped_record(now - *reported, now));
+            *reported = now;
+        }
+    };
     loop {
         match rx.recv_timeout(Duration::from_millis(50)) {
             Ok(record) => {
@@ -151,13 +161,30 @@ fn forward(d: &DeploymentConfig, node_name: &str, rx: &Receiver<ProcessLog>, sto
             Err(RecvTimeoutError::Timeout) => {}
             Err(RecvTimeoutError::Disconnected) => return,
         }
+        say_dropped(&mut reported);
         if stop.load(Ordering::Relaxed) {
             while let Ok(record) = rx.try_recv() {
                 let _ = publisher.send_copy(record);
             }
+            say_dropped(&mut reported);
             return;
         }
     }
+}
+
+/// The record that says `new` more records were dropped (`total` so far).
+fn dropped_record(new: u64, total: u64) -> ProcessLog {
+    ProcessLog::new(
+        now_ns(),
+        PROCESS.load(Ordering::Relaxed),
+        INSTANCE.load(Ordering::Relaxed),
+        LogLevel::Warning,
+        module_path!(),
+        line!(),
+        &format!(
+            "{new} log records dropped: the forwarding queue ({QUEUE}) was full ({total} in all)"
+        ),
+    )
 }
 
 impl Drop for LogForwarder {

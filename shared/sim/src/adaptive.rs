@@ -28,6 +28,7 @@
 //!   [`AdaptiveConfig::refuse_s`].
 
 use crate::ident::IdentConfig;
+use flexdamp_control::shaping::Shaper;
 use flexdamp_msg::{PayloadEstimate, ShaperKind};
 
 /// The least confidence an estimate needs to shape a move or schedule a design.
@@ -67,11 +68,24 @@ pub fn shaper_for(
     }
 }
 
+/// [`AdaptiveConfig::move_budget_s`] on the paper's rig: the rest target (0.8 s) less
+/// the 50 ms the PD-held tip takes to come within ±2 mm once the shaped move has ended.
+pub const MOVE_BUDGET_S: f64 = 0.75;
+
 /// The adaptive rig's settings.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct AdaptiveConfig {
     /// The shaper of a move made for a confident estimate.
     pub shaper: ShaperKind,
+    /// A shaped move is planned to end within this long of its start (s): its base is the
+    /// requested one where that fits, and shorter where it does not, down to the base whose
+    /// shaped move has the requested peak speed
+    /// ([`flexdamp_control::shaping::Shaper::speed_matched_base_s`]; half the requested for a
+    /// ZVD), never faster. None: the requested base always. The trade, measured (docs/model.md
+    /// §12.5): the tip rests when the shaped move ends (base + one period for a ZVD: 0.91 s at
+    /// 200 g with the paper's 0.3 s), and a shorter base swings it further during the move
+    /// (at 0 g, 33 mm with 0.3 s, 66 mm with 0.15 s).
+    pub move_budget_s: Option<f64>,
     /// A design is scheduled when the estimate is this far from the active design's payload
     /// (g).
     pub margin_g: f64,
@@ -108,6 +122,7 @@ impl AdaptiveConfig {
     pub fn for_rig(ident: &IdentConfig) -> Self {
         AdaptiveConfig {
             shaper: ShaperKind::Zvd,
+            move_budget_s: Some(MOVE_BUDGET_S),
             margin_g: 30.0,
             round_g: 5.0,
             dwell_s: 5.0,
@@ -124,6 +139,9 @@ impl AdaptiveConfig {
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct MovePlan {
     pub shaper: MoveShaper,
+    /// The base move's duration (s): the requested one, or shorter for a shaped move
+    /// ([`AdaptiveConfig::speed_matched`]).
+    pub duration_s: f64,
     /// PD → damping at the (shaped) move's end; otherwise PD holds it.
     pub damping_at_end: bool,
 }
@@ -215,10 +233,21 @@ impl Adaptive {
     /// A move is about to start: its shaper (for the confident estimate, if any) and whether
     /// damping takes over at its end (never: PD holds, see the module's policy); once it has
     /// begun, [`Adaptive::move_started`] says when it ends.
-    pub fn plan_move(&self) -> MovePlan {
+    /// `requested_s` is the base move's requested duration. Not real-time.
+    pub fn plan_move(&self, requested_s: f64) -> MovePlan {
         let shaper = shaper_for(self.cfg.shaper, self.estimate.as_ref()).unwrap_or(UNSHAPED);
+        let duration_s = match (
+            Shaper::design(shaper.0, shaper.1, shaper.2),
+            self.cfg.move_budget_s,
+        ) {
+            (Some(s), Some(budget)) if s.duration_s() > 0.0 => (budget - s.duration_s())
+                .min(requested_s)
+                .max(s.speed_matched_base_s(requested_s)),
+            _ => requested_s,
+        };
         MovePlan {
             shaper,
+            duration_s,
             damping_at_end: false,
         }
     }
@@ -382,23 +411,52 @@ mod tests {
     fn a_move_is_shaped_only_for_a_confident_estimate_and_pd_holds_its_end() {
         let mut a = Adaptive::new(cfg(), 0.0, true);
         assert_eq!(
-            a.plan_move(),
+            a.plan_move(0.3),
             MovePlan {
                 shaper: UNSHAPED,
+                duration_s: 0.3,
                 damping_at_end: false
             }
         );
         hear(&mut a, S, 40.0, 0.3);
         assert_eq!(
-            a.plan_move().shaper,
+            a.plan_move(0.3).shaper,
             UNSHAPED,
             "a 30 % sure estimate shapes nothing"
         );
         hear(&mut a, 2 * S, 40.0, 0.95);
-        let p = a.plan_move();
+        let p = a.plan_move(0.3);
         assert_eq!(p.shaper.0, ShaperKind::Zvd);
         assert!((p.shaper.1 - (2.56 - 0.2)).abs() < 1e-12);
         assert!(!p.damping_at_end);
+        // A ZVD for 2.36 Hz adds 0.42 s: the requested 0.3 s base fits the 0.75 s budget.
+        assert!((p.duration_s - 0.3).abs() < 1e-12, "{}", p.duration_s);
+        // For 1.76 Hz (0.57 s) the base is shortened to fit it; for 1.5 Hz (0.67 s) it would
+        // have to be faster than the requested peak speed: the ZVD's middle impulse is half
+        // the move, its sub-moves apart, so it stops at half the base.
+        hear(&mut a, 3 * S, 160.0, 0.95);
+        let p = a.plan_move(0.3);
+        let added = flexdamp_msg::shaper_duration_s(p.shaper.0, p.shaper.1, p.shaper.2);
+        assert!((p.duration_s + added - MOVE_BUDGET_S).abs() < 1e-9);
+        assert!(
+            p.duration_s > 0.15 && p.duration_s < 0.3,
+            "{}",
+            p.duration_s
+        );
+        hear(&mut a, 4 * S, 212.0, 0.95);
+        let base = a.plan_move(0.3).duration_s;
+        assert!((base - 0.15).abs() < 1e-3, "{base}");
+        let mut plain = Adaptive::new(
+            AdaptiveConfig {
+                move_budget_s: None,
+                ..cfg()
+            },
+            0.0,
+            true,
+        );
+        hear(&mut plain, 2 * S, 40.0, 0.95);
+        let p = plain.plan_move(0.3);
+        assert_eq!((p.shaper.0, p.duration_s), (ShaperKind::Zvd, 0.3));
     }
 
     #[test]

@@ -200,12 +200,26 @@ pub struct MoveShaping {
     /// Damping (with a design) acts from the move's start, following the move's reference
     /// ([`flexdamp_control::DampingController::command_tracking`]), instead of from its end.
     pub damping_during_move: bool,
+    /// The base move's duration (s), when it is not the configuration's `pd.move_duration_s`
+    /// (a speed-matched shaped move, [`crate::adaptive::AdaptiveConfig::speed_matched`]).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub base_duration_s: Option<f64>,
 }
 
 impl MoveShaping {
     /// The time the shaper adds to the move (s).
     pub fn duration_s(&self) -> f64 {
         flexdamp_msg::shaper_duration_s(self.kind, self.mode_hz, self.damping_ratio)
+    }
+
+    /// The base move's duration (s) in `cfg`.
+    pub fn base_s(&self, cfg: &RigConfig) -> f64 {
+        self.base_duration_s.unwrap_or(cfg.pd.move_duration_s)
+    }
+
+    /// The shaped move's end, from its start (s).
+    pub fn move_end_s(&self, cfg: &RigConfig) -> f64 {
+        self.base_s(cfg) + self.duration_s()
     }
 }
 
@@ -271,6 +285,7 @@ pub fn run_shaped(
     let instance = 1;
     let mut plan = flexdamp_control::pipeline::LocalPlan::experiment(cfg, design.is_some());
     plan.shaper = (shaping.kind, shaping.mode_hz, shaping.damping_ratio);
+    plan.move_duration_s = shaping.base_s(cfg);
     plan.damping_during = shaping.damping_during_move && design.is_some();
     let mut lp = Loop::new(
         SensorStage::new(cfg),
@@ -343,11 +358,7 @@ fn run_result(
             &trace.tip_deflection_m,
             (RESIDUAL_WINDOW_S / ts).round() as usize,
         ),
-        rest: TipRest::of(
-            &trace.t_s,
-            &trace.tip_deflection_m,
-            cfg.pd.move_duration_s + shaping.duration_s(),
-        ),
+        rest: TipRest::of(&trace.t_s, &trace.tip_deflection_m, shaping.move_end_s(cfg)),
         shaping,
         trace,
     }
@@ -466,7 +477,7 @@ pub fn run_adaptive(
             {
                 // A move, planned by the policy, starting now (the rest before the first is
                 // the tare).
-                let plan = adaptive.plan_move();
+                let plan = adaptive.plan_move(cfg.pd.move_duration_s);
                 if k == 2 {
                     identified = adaptive.estimate().copied();
                 }
@@ -475,13 +486,14 @@ pub fn run_adaptive(
                     mode_hz: plan.shaper.1,
                     damping_ratio: plan.shaper.2,
                     damping_during_move: false,
+                    base_duration_s: Some(plan.duration_s),
                 };
                 let (from, to) = if k == 1 { (angle, 0.0) } else { (0.0, angle) };
                 state.move_id += 1;
                 state.move_from_rad = from;
                 state.move_to_rad = to;
                 state.move_t0_ns = now;
-                state.move_duration_s = cfg.pd.move_duration_s;
+                state.move_duration_s = plan.duration_s;
                 (
                     state.move_shaper,
                     state.move_shaper_hz,
@@ -754,6 +766,7 @@ pub fn run_grid_shaped(
             mode_hz: fd.frequency_hz / (1.0 - zeta * zeta).sqrt(),
             damping_ratio: zeta,
             damping_during_move: false,
+            base_duration_s: None,
         };
         for d in std::iter::once(None).chain(designs.iter().map(Some)) {
             let mut r = run_shaped(cfg, d, m, seed.wrapping_add(i as u64), shaping)?;
