@@ -167,6 +167,11 @@ pub fn adaptive(config: Option<&Path>, as_json: bool, seed: u64, masses: &[f64])
             }
         };
         row(
+            &format!("{name}: base (s)"),
+            runs.iter().map(|r| opt(of(r).shaping.base_duration_s)),
+            14,
+        );
+        row(
             &format!("{name}: rest_s"),
             runs.iter().map(|r| opt(of(r).rest.rest_s)),
             14,

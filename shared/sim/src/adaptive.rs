@@ -10,7 +10,9 @@
 //! - **A move with a confident estimate is shaped** (ZVD) for the estimated mode and PD holds
 //!   its end: PD after a ZVD-shaped move rests in 0.69–0.90 s from 0 to 200 g, every damping
 //!   design after the same move in 1.6–2.8 s (their friction-compensated limit cycle of
-//!   1–1.4 mm keeps the tip near the ±2 mm band).
+//!   1–1.4 mm keeps the tip near the ±2 mm band). The tip rests when the shaped move ends, so
+//!   its base is shortened to end it within [`AdaptiveConfig::move_budget_s`], never beyond
+//!   the requested peak speed (0.86 → 0.77 s at 150 g, 0.91 → 0.80 s at 200 g).
 //! - **A move without one is the paper's move, and PD holds its end until the beam's ringing
 //!   has been identified**: under damping the ringing is gone before the identifier can see
 //!   it. Damping takes over at the first confident estimate whose ringing part lies after
@@ -115,7 +117,7 @@ pub struct AdaptiveConfig {
 }
 
 impl AdaptiveConfig {
-    /// For the identifier `ident`: a ZVD, a 30 g margin (the identification's measured error
+    /// For the identifier `ident`: a ZVD within a 0.75 s budget, a 30 g margin (the identification's measured error
     /// is within 6–17 g from 0 to 200 g), designs at 5 g steps, 5 s between two, a failed
     /// design left alone for 60 s, 90 % confidence to be taken, ringing looked for in the
     /// identifier's last quarter.
