@@ -70,6 +70,10 @@ pub fn shaper_for(
     }
 }
 
+/// The shortest (base) move the supervisor accepts (s): a shaped move's base is never
+/// shortened below it, so that a request it accepts is never refused for its planned base.
+pub const SHORTEST_MOVE_S: f64 = 0.05;
+
 /// [`AdaptiveConfig::move_budget_s`] on the paper's rig: the rest target (0.8 s) less
 /// the 50 ms the PD-held tip takes to come within ±2 mm once the shaped move has ended.
 pub const MOVE_BUDGET_S: f64 = 0.75;
@@ -242,9 +246,15 @@ impl Adaptive {
             Shaper::design(shaper.0, shaper.1, shaper.2),
             self.cfg.move_budget_s,
         ) {
-            (Some(s), Some(budget)) if s.duration_s() > 0.0 => (budget - s.duration_s())
-                .min(requested_s)
-                .max(s.speed_matched_base_s(requested_s)),
+            // A request that is not a duration stays the operator's, to be refused as such.
+            (Some(s), Some(budget))
+                if s.duration_s() > 0.0 && requested_s.is_finite() && requested_s > 0.0 =>
+            {
+                (budget - s.duration_s())
+                    .min(requested_s)
+                    .max(s.speed_matched_base_s(requested_s))
+                    .max(requested_s.min(SHORTEST_MOVE_S))
+            }
             _ => requested_s,
         };
         MovePlan {
@@ -459,6 +469,13 @@ mod tests {
         hear(&mut plain, 2 * S, 40.0, 0.95);
         let p = plain.plan_move(0.3);
         assert_eq!((p.shaper.0, p.duration_s), (ShaperKind::Zvd, 0.3));
+        // A short request is never planned shorter than the supervisor accepts, and one it
+        // refuses stays the operator's own.
+        hear(&mut a, 5 * S, 240.0, 0.95);
+        // 1.36 Hz: the ZVD adds 0.74 s, the speed-matched base of 0.06 s is 0.03 s.
+        assert_eq!(a.plan_move(0.06).duration_s, SHORTEST_MOVE_S);
+        assert_eq!(a.plan_move(0.01).duration_s, 0.01);
+        assert!(a.plan_move(f64::NAN).duration_s.is_nan());
     }
 
     #[test]

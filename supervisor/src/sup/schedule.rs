@@ -581,8 +581,11 @@ impl Schedule {
                 to_rad.to_degrees()
             ));
         }
-        if !(duration_s.is_finite() && (0.05..=30.0).contains(&duration_s)) {
-            return Err(format!("move time {duration_s} s: expected 0.05 to 30 s"));
+        let shortest = flexdamp_sim::adaptive::SHORTEST_MOVE_S;
+        if !(duration_s.is_finite() && (shortest..=30.0).contains(&duration_s)) {
+            return Err(format!(
+                "move time {duration_s} s: expected {shortest} to 30 s"
+            ));
         }
         if !view.ready(self.state.active_instance) {
             return Err("no ready estimator to follow the move".into());
