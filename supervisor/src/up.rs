@@ -1200,8 +1200,16 @@ impl Supervisor {
                 && flexdamp_control::pipeline::angle_usable(s)
                 && s.torque_nm.is_finite();
             let ok = flexdamp_control::pipeline::usable(s) || clipped_ok;
-            if last.is_some_and(|l| s.seq != l + 1) || !ok {
-                self.payload_id.reset();
+            match last {
+                _ if !ok => self.payload_id.reset(),
+                // Out of order or repeated: the model spans consecutive samples only.
+                Some(l) if s.seq <= l => self.payload_id.reset(),
+                // A few lost samples are bridged (or the window reset, for a long gap).
+                Some(l) => {
+                    self.payload_id
+                        .bridge(s.seq - l - 1, s.t_sample_ns, s.angle_rad, s.torque_nm);
+                }
+                None => {}
             }
             last = Some(s.seq);
             if !ok {

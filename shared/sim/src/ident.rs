@@ -98,6 +98,10 @@ const STAGES: usize = 4;
 /// Samples after a clipped one whose filtered torque still carries it (the four stages'
 /// memory: ~5 samples each at 6 Hz and 200 Hz).
 const TAINT: usize = 30;
+
+/// The longest gap in the samples [`PayloadIdentifier::bridge`] bridges (s): 20 samples at
+/// 200 Hz. Beyond it the beam may have been struck or moved unseen.
+pub const MAX_BRIDGE_S: f64 = 0.1;
 /// How fast a held estimate's confidence fades (s).
 const HOLD_S: f64 = 5.0;
 /// Fits whose spread the confidence is taken over.
@@ -131,6 +135,8 @@ pub struct PayloadIdentifier {
     lowpass: [(f64, f64); STAGES],
     alpha: f64,
     primed: bool,
+    /// The last sample pushed, unfiltered (t, θ, τ): what a gap is bridged from.
+    last_raw: Option<(u64, f64, f64)>,
     // Scratch of the normal equations.
     ata: DMatrix<f64>,
     atb: DVector<f64>,
@@ -156,6 +162,7 @@ impl PayloadIdentifier {
             lowpass: [(0.0, 0.0); STAGES],
             alpha: 1.0 - (-2.0 * std::f64::consts::PI * LOWPASS_HZ / cfg.sample_rate_hz).exp(),
             primed: false,
+            last_raw: None,
             ata: DMatrix::zeros(NA + NB, NA + NB),
             atb: DVector::zeros(NA + NB),
         }
@@ -178,10 +185,46 @@ impl PayloadIdentifier {
     /// samples only).
     pub fn reset(&mut self) {
         self.primed = false;
+        self.last_raw = None;
         self.window.clear();
         self.times.clear();
         self.fits.clear();
         self.since = 0;
+    }
+
+    /// The `missing` samples before the one at (`t_ns`, `angle_rad`, `torque_nm`) never
+    /// arrived (a loop that missed its period, a reader that fell behind). Up to
+    /// [`MAX_BRIDGE_S`] of them are bridged: interpolated between the last sample and this
+    /// one and pushed as no data, like clipped ones (their equations, and the filter's memory
+    /// of them, stay out of the fit), so that the window goes on. A longer gap, or none to
+    /// bridge from, resets. Returns whether it bridged; push the sample itself after it.
+    /// Measured: a loaded machine's reader losing a few samples now and then reset the
+    /// window every time, and a 150 g payload went unidentified for 15 s.
+    pub fn bridge(&mut self, missing: u64, t_ns: u64, angle_rad: f64, torque_nm: f64) -> bool {
+        if missing == 0 {
+            return true;
+        }
+        let max = (MAX_BRIDGE_S * self.cfg.sample_rate_hz).round() as u64;
+        let Some((t0, th0, tau0)) = self.last_raw else {
+            self.reset();
+            return false;
+        };
+        if missing > max || !(angle_rad.is_finite() && torque_nm.is_finite()) || t_ns <= t0 {
+            self.reset();
+            return false;
+        }
+        for i in 1..=missing {
+            let f = i as f64 / (missing + 1) as f64;
+            let t = t0 + ((t_ns - t0) as f64 * f) as u64;
+            // A fit due in the bridge is kept as the latest fit (take_latest).
+            let _ = self.push_clipped(
+                t,
+                th0 + f * (angle_rad - th0),
+                tau0 + f * (torque_nm - tau0),
+                true,
+            );
+        }
+        true
     }
 
     /// One sample (angle in rad, torque in N·m, at `t_ns`); a refit when due. Returns the new
@@ -209,6 +252,7 @@ impl PayloadIdentifier {
             self.lowpass = [(angle_rad, torque_nm); STAGES];
             self.primed = true;
         }
+        self.last_raw = Some((t_ns, angle_rad, torque_nm));
         let (mut th, mut tau) = (angle_rad, torque_nm);
         for stage in &mut self.lowpass {
             stage.0 += self.alpha * (th - stage.0);

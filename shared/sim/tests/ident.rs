@@ -88,6 +88,58 @@ fn a_noisy_mode_of_known_frequency_and_damping_is_identified() {
     assert_eq!(got.count(), 0);
 }
 
+/// Samples lost now and then (a reader on a loaded machine): every 0.25 s three go missing.
+/// Bridged, the mode is still identified within 2 s and within 2 %; reset at every gap (what
+/// the supervisor did before), the 1.5 s window never fills and nothing is identified. A gap
+/// longer than `MAX_BRIDGE_S` resets.
+#[test]
+fn a_few_lost_samples_are_bridged_and_a_long_gap_resets() {
+    let cfg = RigConfig::paper();
+    let samples = base_excited(1.9, 0.03, 3.0);
+    let lost = |k: usize| k % 50 >= 47;
+    for bridged in [true, false] {
+        let mut id = identifier(&cfg);
+        let mut first = None;
+        let mut last: Option<usize> = None;
+        for (k, &(th, tau)) in samples.iter().enumerate() {
+            if lost(k) {
+                continue;
+            }
+            let t = k as u64 * 5_000_000;
+            if let Some(l) = last.filter(|&l| k != l + 1) {
+                if bridged {
+                    assert!(id.bridge((k - l - 1) as u64, t, th, tau));
+                } else {
+                    id.reset();
+                }
+            }
+            last = Some(k);
+            if let Some(e) = id.push(t, th, tau) {
+                if first.is_none() && e.confidence >= 0.5 {
+                    first = Some((k as f64 / 200.0, e));
+                }
+            }
+        }
+        if bridged {
+            let (t, e) = first.expect("identified across the gaps");
+            assert!((e.first_mode_hz / 1.9 - 1.0).abs() < FREQ_TOL, "{e:?}");
+            assert!(t <= 2.0, "{t} s");
+        } else {
+            assert!(first.is_none(), "{first:?}");
+        }
+    }
+    let mut id = identifier(&cfg);
+    id.push(0, 0.0, 0.0);
+    assert!(
+        !id.bridge(21, 110_000_000, 0.0, 0.0),
+        "a 105 ms gap is bridged"
+    );
+    assert!(
+        !id.bridge(1, 5_000_000, 0.0, 0.0),
+        "nothing to bridge from after a reset"
+    );
+}
+
 /// The free-decay fit on small ringing (the adaptive rig's fallback when a move shaped for
 /// another payload leaves too little for the ARX fit): modes rung to 0.12 N·m with the
 /// sensor's noise and the encoder's quantization, the joint held after the move; the fit from
