@@ -158,14 +158,12 @@ pub fn adaptive(config: Option<&Path>, as_json: bool, seed: u64, masses: &[f64])
         }),
         14,
     );
-    for (name, pick) in [("identifying move", 0usize), ("the move after", 1)] {
-        let of = |r: &flexdamp_sim::experiment::AdaptiveRun| {
-            if pick == 0 {
-                r.first.clone()
-            } else {
-                r.second.clone()
-            }
-        };
+    type Pick = fn(&flexdamp_sim::experiment::AdaptiveRun) -> &flexdamp_sim::experiment::RunResult;
+    let moves: [(&str, Pick); 2] = [
+        ("identifying move", |r| &r.first),
+        ("the move after", |r| &r.second),
+    ];
+    for (name, of) in moves {
         row(
             &format!("{name}: base (s)"),
             runs.iter().map(|r| opt(of(r).shaping.base_duration_s)),

@@ -236,6 +236,29 @@ pub struct Trace {
     pub damping: Vec<bool>,
 }
 
+impl Trace {
+    /// One sample of the offline loop at `t_s`: the plant's tip, the encoder, the torque as
+    /// recorded (`torque_nm`, tared) and the voltage applied.
+    fn record(
+        &mut self,
+        t_s: f64,
+        rig: &SimRig,
+        angle_rad: f64,
+        torque_nm: f64,
+        applied_v: f64,
+        damping: bool,
+    ) {
+        self.t_s.push(t_s);
+        self.joint_angle_rad.push(angle_rad);
+        self.tip_deflection_m.push(rig.plant().tip_deflection_m());
+        self.tip_acceleration_m_s2
+            .push(rig.plant().tip_acceleration_m_s2());
+        self.wrist_torque_nm.push(torque_nm);
+        self.voltage_v.push(applied_v);
+        self.damping.push(damping);
+    }
+}
+
 /// One run's figures.
 #[derive(Debug, Clone, Serialize)]
 pub struct RunResult {
@@ -304,19 +327,16 @@ pub fn run_shaped(
             let answer = rec
                 .answer
                 .ok_or("a sample of the offline loop went unanswered")?;
-            trace.t_s.push(t);
-            trace.joint_angle_rad.push(rec.sample.angle_rad);
-            trace.tip_deflection_m.push(rig.plant().tip_deflection_m());
-            trace
-                .tip_acceleration_m_s2
-                .push(rig.plant().tip_acceleration_m_s2());
             // The record is the sensor's reading, at full scale where it saturates; the
             // controllers were not fed it then.
-            trace
-                .wrist_torque_nm
-                .push(scaling.wrist_torque_nm(rec.sample.torque_counts) - tare);
-            trace.voltage_v.push(answer.applied_v);
-            trace.damping.push(lp.estimator.mode() == RigMode::Damping);
+            trace.record(
+                t,
+                &rig,
+                rec.sample.angle_rad,
+                scaling.wrist_torque_nm(rec.sample.torque_counts) - tare,
+                answer.applied_v,
+                lp.estimator.mode() == RigMode::Damping,
+            );
             saturated += usize::from(answer.saturated);
         }
     }
@@ -398,6 +418,13 @@ pub struct AdaptiveRun {
     pub estimates: Vec<(f64, PayloadEstimate)>,
 }
 
+/// How long before the second move the payload goes on in [`run_adaptive`] (s).
+pub const PAYLOAD_LEAD_S: f64 = 1.5;
+
+/// Samples a scheduled design runs in shadow offline before it takes over: the default
+/// deployment's `swap_ready_samples`.
+pub const ADAPTIVE_SHADOW_SAMPLES: usize = 20;
+
 /// The adaptive rig offline (issue 17), with the code the supervisor runs live: the online
 /// identifier ([`crate::ident`]) fed every sample, the adaptive policy
 /// ([`crate::adaptive`]) planning each move and scheduling the damping design for the
@@ -407,13 +434,6 @@ pub struct AdaptiveRun {
 /// for the bare beam; `None`: PD, whose moves are shaped and nothing is scheduled).
 /// What this does not run is the live swap's readiness test and runtime assurance's
 /// probation (supervisor-only; the live test covers them).
-/// How long before the second move the payload goes on in [`run_adaptive`] (s).
-pub const PAYLOAD_LEAD_S: f64 = 1.5;
-
-/// Samples a scheduled design runs in shadow offline before it takes over: the default
-/// deployment's `swap_ready_samples`.
-pub const ADAPTIVE_SHADOW_SAMPLES: usize = 20;
-
 pub fn run_adaptive(
     cfg: &RigConfig,
     preset: Option<&str>,
@@ -574,18 +594,17 @@ pub fn run_adaptive(
         }
         if t >= 0.0 {
             let k = ((n - hold) / per_move).min(2);
-            let tr = &mut traces[k];
             let answer = rec
                 .answer
                 .ok_or("a sample of the offline loop went unanswered")?;
-            tr.t_s.push(t - (k * per_move) as f64 * ts);
-            tr.joint_angle_rad.push(rec.sample.angle_rad);
-            tr.tip_deflection_m.push(rig.plant().tip_deflection_m());
-            tr.tip_acceleration_m_s2
-                .push(rig.plant().tip_acceleration_m_s2());
-            tr.wrist_torque_nm.push(torque);
-            tr.voltage_v.push(answer.applied_v);
-            tr.damping.push(lp.estimator.mode() == RigMode::Damping);
+            traces[k].record(
+                t - (k * per_move) as f64 * ts,
+                &rig,
+                rec.sample.angle_rad,
+                torque,
+                answer.applied_v,
+                lp.estimator.mode() == RigMode::Damping,
+            );
             saturated[k] += usize::from(answer.saturated);
         }
     }
