@@ -88,6 +88,9 @@ struct Ipc {
     server: ipc::OperatorServer,
 }
 
+/// Actuator statuses remembered for the identifier (by seq): a few ticks' worth.
+const HELD_V: usize = 256;
+
 /// The deployment's nodes are listed for foreign loop processes this often (a look at the
 /// shared-memory node directory; not every tick).
 const FOREIGN_EVERY_NS: u64 = 500_000_000;
@@ -127,6 +130,11 @@ pub struct Supervisor {
     criteria: Criteria,
     next_instance: u64,
     last_sample: Option<SensorSample>,
+    /// The DAC's voltage after each recent sample, by its seq (ring of [`HELD_V`]): the
+    /// identifier's voltage of sample k is the one written after k − 1.
+    held_v: Vec<(u64, f64)>,
+    /// The last voltage known for the identifier.
+    last_held_v: f64,
     /// The online identification of the payload, fed every sample (off the loop: here).
     payload_id: flexdamp_sim::ident::PayloadIdentifier,
     payload: Option<flexdamp_msg::PayloadEstimate>,
@@ -400,6 +408,8 @@ impl Supervisor {
             next_swap_id: 1,
             next_instance: instance_base(),
             last_sample: None,
+            held_v: vec![(0, 0.0); HELD_V],
+            last_held_v: 0.0,
             payload_id,
             payload: None,
             adaptive,
@@ -1187,8 +1197,9 @@ impl Supervisor {
         })
     }
 
-    /// Feeds the monitors every sample and applied voltage since the last tick.
-    /// The samples into the payload identifier; a fit that counts is published. A hole in
+    /// The samples into the payload identifier, each with the voltage the DAC held over the
+    /// period that ended at it (actuator-proc's status of the sample before; none known: the
+    /// sample is no data for the fit, like a clipped torque); a fit that counts is published. A hole in
     /// the sequence or an unusable sample restarts its window (its model spans consecutive
     /// samples); a torque at the sensor's full scale is left out of the fit, without a
     /// reset (a fast move with a heavy payload reaches it).
@@ -1200,14 +1211,22 @@ impl Supervisor {
                 && flexdamp_control::pipeline::angle_usable(s)
                 && s.torque_nm.is_finite();
             let ok = flexdamp_control::pipeline::usable(s) || clipped_ok;
+            let before = s.seq.wrapping_sub(1);
+            let held = self.held_v[(before % HELD_V as u64) as usize];
+            let voltage = (held.0 == before && s.seq > 0).then_some(held.1);
             match last {
                 _ if !ok => self.payload_id.reset(),
                 // Out of order or repeated: the model spans consecutive samples only.
                 Some(l) if s.seq <= l => self.payload_id.reset(),
                 // A few lost samples are bridged (or the window reset, for a long gap).
                 Some(l) => {
-                    self.payload_id
-                        .bridge(s.seq - l - 1, s.t_sample_ns, s.angle_rad, s.torque_nm);
+                    self.payload_id.bridge_with_voltage(
+                        s.seq - l - 1,
+                        s.t_sample_ns,
+                        s.angle_rad,
+                        s.torque_nm,
+                        voltage.unwrap_or(self.last_held_v),
+                    );
                 }
                 None => {}
             }
@@ -1215,10 +1234,16 @@ impl Supervisor {
             if !ok {
                 continue;
             }
-            if let Some(e) =
-                self.payload_id
-                    .push_clipped(s.t_sample_ns, s.angle_rad, s.torque_nm, clipped_ok)
-            {
+            if let Some(v) = voltage {
+                self.last_held_v = v;
+            }
+            if let Some(e) = self.payload_id.push_sample(
+                s.t_sample_ns,
+                s.angle_rad,
+                s.torque_nm,
+                self.last_held_v,
+                clipped_ok || voltage.is_none(),
+            ) {
                 self.payload = Some(e);
                 if let Some(ipc) = &self.ipc {
                     let _ = ipc.payload_pub.send_copy(e);
@@ -1237,17 +1262,10 @@ impl Supervisor {
         }
     }
 
-    fn assurance_tick(&mut self, samples: &[SensorSample]) {
-        let mut applied = Vec::new();
-        if let Some(ipc) = &self.ipc {
-            while let Ok(Some(st)) = ipc.statuses.receive() {
-                if st.seq != 0 {
-                    applied.push(st.applied_v);
-                }
-            }
-        }
-        for v in applied {
-            self.assurance.on_applied(v);
+    /// Feeds the monitors every sample and applied voltage since the last tick.
+    fn assurance_tick(&mut self, samples: &[SensorSample], statuses: &[ActuatorStatus]) {
+        for st in statuses.iter().filter(|st| st.seq != 0) {
+            self.assurance.on_applied(st.applied_v);
         }
         let mut trip = None;
         for s in samples {
@@ -1645,11 +1663,21 @@ impl Supervisor {
                     samples.push(*s);
                 }
             }
+            // After the samples: the status of each one's predecessor was published before it.
+            let mut statuses = Vec::new();
+            if let Some(ipc) = &self.ipc {
+                while let Ok(Some(st)) = ipc.statuses.receive() {
+                    statuses.push(*st);
+                }
+            }
+            for st in statuses.iter().filter(|st| st.seq != 0) {
+                self.held_v[(st.seq % HELD_V as u64) as usize] = (st.seq, st.applied_v);
+            }
             self.identify(&samples);
             if let Some(s) = samples.last() {
                 self.last_sample = Some(*s);
             }
-            self.assurance_tick(&samples);
+            self.assurance_tick(&samples, &statuses);
             self.foreign_tick();
             self.reap();
             self.check_hangs(stalled);

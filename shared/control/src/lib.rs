@@ -73,6 +73,17 @@ impl CubicMove {
         (pos, vel)
     }
 
+    /// Reference acceleration at `t_s` (rad/s²): 6Δ/T² at the start falling linearly to
+    /// −6Δ/T² at the end, zero outside the move. Real-time: yes.
+    pub fn acceleration(&self, t_s: f64) -> f64 {
+        let s = (t_s - self.t0_s) / self.duration_s;
+        if (0.0..1.0).contains(&s) {
+            (self.end_rad - self.start_rad) * (6.0 - 12.0 * s) / (self.duration_s * self.duration_s)
+        } else {
+            0.0
+        }
+    }
+
     /// Whether the move is over at `t_s`.
     pub fn finished(&self, t_s: f64) -> bool {
         t_s >= self.t0_s + self.duration_s
@@ -122,6 +133,95 @@ impl PdController {
         }
         self.last_theta = Some(theta);
         self.kp * (reference.0 - theta) + self.kd * (reference.1 - self.speed)
+    }
+}
+
+/// PD's feed-forward along a shaped move: the voltage that drives the design model's joint
+/// along the reference with the beam's first mode carried by it (the model inverted with its
+/// root driven, the mode at the frequency the move is shaped for), plus the joint's dry
+/// friction in the reference's direction.
+///
+/// Why: a shaper cancels the vibration of the motion it is given, and PD alone does not give
+/// the joint the shaped motion. Measured (docs/model.md §12.5), its tracking error is mostly
+/// the back-EMF's (1 V per rad/s) and the dry friction's, and the joint pausing between the
+/// shaper's sub-moves sticks and stops short: at 100 g, 4–5 mm of first-mode ringing after a
+/// ZVD move for a mode 3 % off, where the shaper alone leaves 0.5 mm. With it the joint follows
+/// the shaped reference and the ringing left is the shaper's own.
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct MoveFeedForward {
+    /// V per rad/s of reference speed (back-EMF and viscous friction).
+    speed_v_per_rad_s: f64,
+    /// V per rad/s² of reference acceleration: the joint's inertia, the beam rigid (M₀₀/b).
+    acceleration_v_per_rad_s2: f64,
+    /// The first mode's coupling over its modal mass (a/m) and per volt (a/b).
+    coupling_per_mass: f64,
+    coupling_v: f64,
+    /// V against the joint's dry friction, in the reference speed's direction.
+    friction_v: f64,
+    /// The mode the move is shaped for (ω rad/s, ζ) and its state (q, q̇) driven by the
+    /// reference, at `t_s`.
+    omega: f64,
+    zeta: f64,
+    q: f64,
+    qd: f64,
+    t_s: f64,
+}
+
+/// The feed-forward's mode is integrated in steps of at most this (s).
+const FF_STEP_S: f64 = 5e-4;
+
+impl MoveFeedForward {
+    /// From the configuration's design model (one mode) and the motor's static friction
+    /// (Table 4). Not real-time.
+    pub fn from_config(cfg: &RigConfig) -> Result<Self, flexdamp_model::config::ConfigError> {
+        let m = flexdamp_model::physical::PhysicalModel::new(cfg, 1, cfg.model.tip_mass_kg)?;
+        let per_volt = m.input[(0, 0)];
+        Ok(MoveFeedForward {
+            speed_v_per_rad_s: m.damping[(0, 0)] / per_volt,
+            acceleration_v_per_rad_s2: m.mass[(0, 0)] / per_volt,
+            coupling_per_mass: m.mass[(0, 1)] / m.mass[(1, 1)],
+            coupling_v: m.mass[(0, 1)] / per_volt,
+            friction_v: cfg.motor.static_friction_nm * cfg.motor.gear_ratio / per_volt,
+            ..MoveFeedForward::default()
+        })
+    }
+
+    /// A shaped move for the mode `mode` (Hz, ζ) begins at `t0_s`, the beam at rest.
+    /// Real-time: yes.
+    pub fn start(&mut self, mode: (f64, f64), t0_s: f64) {
+        self.omega = 2.0 * std::f64::consts::PI * mode.0;
+        self.zeta = mode.1;
+        self.q = 0.0;
+        self.qd = 0.0;
+        self.t_s = t0_s;
+    }
+
+    /// The voltage at `t_s` for the reference speed `speed` and acceleration `acceleration`,
+    /// the mode driven by the acceleration since the last call (held over the interval;
+    /// semi-implicit Euler, at most a second of it). Real-time: yes.
+    pub fn voltage(&mut self, t_s: f64, speed: f64, acceleration: f64) -> f64 {
+        let (w, z) = (self.omega, self.zeta);
+        let qdd =
+            |q: f64, qd: f64| -self.coupling_per_mass * acceleration - 2.0 * z * w * qd - w * w * q;
+        let dt = (t_s - self.t_s).clamp(0.0, 1.0);
+        if dt > 0.0 {
+            let steps = (dt / FF_STEP_S).ceil();
+            let h = dt / steps;
+            for _ in 0..steps as u32 {
+                self.qd += h * qdd(self.q, self.qd);
+                self.q += h * self.qd;
+            }
+            self.t_s = t_s;
+        }
+        let dry = if speed.abs() > 1e-3 {
+            self.friction_v * speed.signum()
+        } else {
+            0.0
+        };
+        self.speed_v_per_rad_s * speed
+            + self.acceleration_v_per_rad_s2 * acceleration
+            + self.coupling_v * qdd(self.q, self.qd)
+            + dry
     }
 }
 
@@ -333,6 +433,8 @@ pub struct JointController {
     motion: CubicMove,
     /// The move's input shaper (none: the cubic as it is).
     shaper: shaping::Shaper,
+    /// PD's feed-forward along a shaped move.
+    feed_forward: MoveFeedForward,
     ts_s: f64,
     /// Whole periods after the last DAC write at which the amplifier's watchdog drops the
     /// output to 0 V (`deployment.dac_watchdog_s`).
@@ -365,6 +467,7 @@ impl JointController {
             damping: design.map(DampingController::new).transpose()?,
             motion,
             shaper: shaping::Shaper::none(),
+            feed_forward: MoveFeedForward::from_config(cfg).unwrap_or_default(),
             ts_s,
             watchdog_periods: ((cfg.deployment.dac_watchdog_s / ts_s).ceil() as u32).max(1),
             pd_periods: 0,
@@ -393,6 +496,7 @@ impl JointController {
         }
         self.motion = motion;
         self.shaper = shaper;
+        self.feed_forward.start(shaper.mode(), motion.t0_s);
     }
 
     /// The move's shaper.
@@ -500,6 +604,11 @@ impl JointController {
                 self.pd.step(angle, reference, dt)
             }
             None => self.pd.hold(reference),
+        } + if self.shaper.is_shaped() {
+            let acc = self.shaper.acceleration(&self.motion, t_s);
+            self.feed_forward.voltage(t_s, reference.1, acc)
+        } else {
+            0.0
         };
         match (self.law, self.damping.as_ref()) {
             (ControlLaw::Damping, Some(d)) => ControlOutput {

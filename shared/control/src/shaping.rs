@@ -20,6 +20,8 @@ pub struct Shaper {
     n: usize,
     amplitude: [f64; MAX_IMPULSES],
     time_s: [f64; MAX_IMPULSES],
+    /// The mode it is made for: natural frequency (Hz) and damping ratio (0, 0: none).
+    mode: (f64, f64),
 }
 
 impl Default for Shaper {
@@ -35,6 +37,7 @@ impl Shaper {
             n: 1,
             amplitude: [1.0, 0.0, 0.0, 0.0],
             time_s: [0.0; MAX_IMPULSES],
+            mode: (0.0, 0.0),
         }
     }
 
@@ -60,6 +63,7 @@ impl Shaper {
             n: order + 1,
             amplitude: [0.0; MAX_IMPULSES],
             time_s: [0.0; MAX_IMPULSES],
+            mode: (f_hz, zeta),
         };
         let mut sum = 0.0;
         for (i, c) in binomial[order][..=order].iter().enumerate() {
@@ -90,6 +94,24 @@ impl Shaper {
             vel += a * v;
         }
         (pos, vel)
+    }
+
+    /// The reference acceleration of `base` convolved with the impulses at `t_s` (rad/s²).
+    /// Real-time: yes.
+    pub fn acceleration(&self, base: &crate::CubicMove, t_s: f64) -> f64 {
+        self.impulses()
+            .map(|(a, t)| a * base.acceleration(t_s - t))
+            .sum()
+    }
+
+    /// The mode it is made for: natural frequency (Hz) and damping ratio ((0, 0) for none).
+    pub fn mode(&self) -> (f64, f64) {
+        self.mode
+    }
+
+    /// Whether the move is shaped (more than one impulse).
+    pub fn is_shaped(&self) -> bool {
+        self.n > 1
     }
 
     /// (amplitude, time) of each impulse.
