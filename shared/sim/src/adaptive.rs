@@ -12,7 +12,8 @@
 //!   design after the same move in 1.6–2.8 s (their friction-compensated limit cycle of
 //!   1–1.4 mm keeps the tip near the ±2 mm band). The tip rests when the shaped move ends, so
 //!   its base is shortened to end it within [`AdaptiveConfig::move_budget_s`], never beyond
-//!   the requested peak speed (0.86 → 0.77 s at 150 g, 0.91 → 0.80 s at 200 g).
+//!   the requested peak speed, and PD feeds the model's inverse forward along it
+//!   (`flexdamp_control::MoveFeedForward`): 0.665–0.745 s from 0 to 200 g.
 //! - **A move without one is the paper's move, and PD holds its end until the beam's ringing
 //!   has been identified**: under damping the ringing is gone before the identifier can see
 //!   it. Damping takes over at the first confident estimate whose ringing part lies after

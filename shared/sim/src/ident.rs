@@ -3,8 +3,9 @@
 //!
 //! Why this way: the torque the wrist sensor measures is the beam's answer to the joint's
 //! motion. Taking the encoder's angle as the input of an ARX model
-//! τ(k) = Σ aᵢ τ(k−i) + Σ bⱼ θ(k−j) (six poles, seven θ taps, both signals through one
-//! low-pass, four stages at 6 Hz) makes the poles of A(z) the beam's modes with its root driven, which
+//! τ(k) = Σ aᵢ τ(k−i) + Σ bⱼ θ(k−j) + Σ cⱼ u(k−j) (six poles, seven θ taps, six taps of the
+//! DAC's held voltage u, all through one low-pass, four stages at 6 Hz) makes the poles of
+//! A(z) the beam's modes with its root driven, which
 //! depend on the payload and not on the controller. A frequency tracker on τ alone would
 //! follow the closed loop's modes; a free-decay fit needs the beam left ringing, and its tail,
 //! with the joint held, is biased low by the encoder's quantization. The fit is a batch least
@@ -15,8 +16,9 @@
 //! What it needs, measured (tests/ident.rs): the joint moving in the window (0.5° RMS) and
 //! the beam ringing at the window's end (0.1 N·m RMS). A PD move gives both: the mode within
 //! 0.25–1.0 % from 0 to 200 g and the mass within 6 g, 1.6 s after the move's start. After a
-//! move ZVD-shaped for the bare beam the fit is within 0.2–3.3 % at 100–200 g (the adaptive
-//! rig, `experiment::run_adaptive`); at 45 g that move leaves too little ringing to fit, and
+//! move ZVD-shaped for the bare beam the fit is within 0.4–1.8 % at 100–200 g with the
+//! voltage taps, 1.5–4.7 % without (the adaptive rig, `experiment::run_adaptive`); at 45 g
+//! that move leaves too little ringing to fit, and
 //! the identifier stays unsure (a lower ringing threshold, tried, made it sure and 10 % low).
 //! Under a damping controller the ringing is gone within a cycle or two and the identifier
 //! stays unsure (it says so; it is never sure and wrong there): the adaptive rig lets PD hold

@@ -38,27 +38,35 @@ fn the_bare_beam_schedules_nothing_and_its_shaped_move_rests_at_once() {
 fn a_payload_is_identified_scheduled_and_the_next_move_rests_fast() {
     let cfg = RigConfig::paper();
     // 45 g: the move shaped for the bare beam leaves too little ringing for the ARX fit; the
-    // free-decay fit 1.5 s after the move's end identifies it (44 g), and the move after
-    // rests in 0.73 s.
+    // free-decay fit 1.5 s after the move's end identifies it (44 g). 100 g: the ARX fit
+    // over a window holding that move, 24 g high without the voltage taps, 9 g with them.
     let h2 = preset_design(&cfg, "h2-tuned").unwrap();
-    for m in [45.0, 150.0, 200.0] {
+    let map = flexdamp_model::payload::PayloadMap::new(&cfg, cfg.truth.modes, 1000.0, 5.0).unwrap();
+    for m in [45.0, 100.0, 150.0, 200.0] {
         let r = run_adaptive(&cfg, Some("h2-tuned"), m, 1).unwrap();
         let e = r
             .identified
             .expect("identified after the stale-shaped move");
         assert!((e.added_mass_g - m).abs() <= 25.0, "{m} g: {e:?}");
+        // The 2 %: measured +0.4 / −1.8 / −0.4 / +0.4 % (45 / 100 / 150 / 200 g).
+        let truth = map.mode_hz(m);
+        assert!(
+            (e.first_mode_hz / truth - 1.0).abs() <= 0.02,
+            "{m} g: {e:?} against {truth} Hz"
+        );
         assert_eq!(r.swaps.len(), 1, "{m} g: {:?}", r.swaps);
         let s = &r.swaps[0];
         assert_eq!(s.reason, "payload");
         assert!((s.added_mass_g - m).abs() <= 25.0, "{m} g: {s:?}");
         assert_eq!(s.to_controller, format!("h2-tuned@{:.0}g", s.added_mass_g));
         // The move after it, shaped for the payload taken, its base shortened to end within
-        // the 0.75 s budget: measured 0.73 / 0.77 / 0.80 s (45 / 150 / 200 g; with the
-        // requested 0.3 s base the ZVD alone lasts 0.3 s + one period, 0.86 / 0.91 s at
-        // 150 / 200 g), against 1.68 / 3.03 / 3.12 s for h2-tuned after the plain move.
+        // the 0.75 s budget, PD feeding the model's inverse forward: measured 0.72 / 0.73 /
+        // 0.735 / 0.745 s (45 / 100 / 150 / 200 g, seeds 1–6; with the requested 0.3 s base
+        // the ZVD alone lasts 0.3 s + one period, 0.86 / 0.91 s at 150 / 200 g), against
+        // 1.68 / 2.19 / 3.02 / 3.28 s for h2-tuned after the plain move. The target.
         let rest = r.second.rest;
         eprintln!("{m} g: {rest:?}");
-        assert!(rest.rest_s.is_some_and(|t| t <= 0.85), "{m} g: {rest:?}");
+        assert!(rest.rest_s.is_some_and(|t| t <= 0.8), "{m} g: {rest:?}");
         // The target: the tip's peak, during the move and after it, at most half of
         // h2-tuned's after the plain move (measured 38–80 mm against 116–186 mm).
         let plain = run(&cfg, Some(&h2), m, 1).unwrap().rest;
