@@ -195,8 +195,7 @@ pub fn write_design(path: Option<&Path>, preset: &str, out: &Path) -> Result<()>
     let cfg = RigConfig::load_or_default(path)?;
     let design = flexdamp_sim::experiment::preset_design(&cfg, preset)?;
     flexdamp_control::DampingController::new(&design)?;
-    let bytes = bincode::serialize(&design)?;
-    std::fs::write(out, bytes).map_err(|e| anyhow::anyhow!("writing {}: {e}", out.display()))?;
+    design.save(out)?;
     println!(
         "wrote design {} ({} states) to {}",
         design.name,

@@ -506,7 +506,7 @@ fn inject(
                 wrong.beam.first_mode_hz *= 0.6;
                 let d = flexdamp_sim::experiment::preset_design(&wrong, "h2-tuned")
                     .map_err(|e| anyhow!("designing the wrong model: {e}"))?;
-                std::fs::write(&path, bincode::serialize(&d)?)?;
+                d.save(&path)?;
             }
             let client = c.client()?;
             let before = client.status()?.active_controller.instance_id;

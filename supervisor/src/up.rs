@@ -88,9 +88,6 @@ struct Ipc {
     server: ipc::OperatorServer,
 }
 
-/// Actuator statuses remembered for the identifier (by seq): a few ticks' worth.
-const HELD_V: usize = 256;
-
 /// The deployment's nodes are listed for foreign loop processes this often (a look at the
 /// shared-memory node directory; not every tick).
 const FOREIGN_EVERY_NS: u64 = 500_000_000;
@@ -130,11 +127,6 @@ pub struct Supervisor {
     criteria: Criteria,
     next_instance: u64,
     last_sample: Option<SensorSample>,
-    /// The DAC's voltage after each recent sample, by its seq (ring of [`HELD_V`]): the
-    /// identifier's voltage of sample k is the one written after k − 1.
-    held_v: Vec<(u64, f64)>,
-    /// The last voltage known for the identifier.
-    last_held_v: f64,
     /// The online identification of the payload, fed every sample (off the loop: here).
     payload_id: flexdamp_sim::ident::PayloadIdentifier,
     payload: Option<flexdamp_msg::PayloadEstimate>,
@@ -408,8 +400,6 @@ impl Supervisor {
             next_swap_id: 1,
             next_instance: instance_base(),
             last_sample: None,
-            held_v: vec![(0, 0.0); HELD_V],
-            last_held_v: 0.0,
             payload_id,
             payload: None,
             adaptive,
@@ -500,9 +490,30 @@ impl Supervisor {
     /// move is identified, and the damping design scheduled for the identified payload.
     fn adapt(&mut self, e: &flexdamp_msg::PayloadEstimate) {
         let now = now_ns();
-        let Some(step) = self.adaptive.as_mut().map(|a| a.on_estimate(now, e)) else {
+        if let Some(step) = self.adaptive.as_mut().map(|a| a.on_estimate(now, e)) {
+            self.act(now, step, e);
+        }
+    }
+
+    /// The free-decay fit the adaptive rig asked for (None: it found none).
+    fn adapt_decay(&mut self, decay: Option<&flexdamp_msg::PayloadEstimate>) {
+        let now = now_ns();
+        let Some(a) = self.adaptive.as_mut() else {
             return;
         };
+        let step = a.on_decay(now, decay);
+        if let Some(e) = a.estimate().copied() {
+            self.act(now, step, &e);
+        }
+    }
+
+    /// Performs the adaptive rig's decision on the estimate it took, `e`.
+    fn act(
+        &mut self,
+        now: u64,
+        step: flexdamp_sim::adaptive::Step,
+        e: &flexdamp_msg::PayloadEstimate,
+    ) {
         if step.damp && self.schedule.mode_at(now) == RigMode::Pd {
             let why = format!(
                 "payload identified: {:.3} Hz, {:.0} g ({:.0} % sure)",
@@ -539,8 +550,7 @@ impl Supervisor {
             .map_err(|e| format!("designing {preset} for {g:.0} g: {e}"))?;
         d.name = format!("{preset}@{g:.0}g");
         let path = self.run_dir.join(format!("design-{preset}-{g:.0}g.bin"));
-        let bytes = bincode::serialize(&d).map_err(|e| format!("encoding the design: {e}"))?;
-        std::fs::write(&path, bytes).map_err(|e| format!("writing {}: {e}", path.display()))?;
+        d.save(&path).map_err(|e| e.to_string())?;
         self.event(
             EventKind::Swap,
             &format!(
@@ -1197,9 +1207,7 @@ impl Supervisor {
         })
     }
 
-    /// The samples into the payload identifier, each with the voltage the DAC held over the
-    /// period that ended at it (actuator-proc's status of the sample before; none known: the
-    /// sample is no data for the fit, like a clipped torque); a fit that counts is published. A hole in
+    /// The samples into the payload identifier; a fit that counts is published. A hole in
     /// the sequence or an unusable sample restarts its window (its model spans consecutive
     /// samples); a torque at the sensor's full scale is left out of the fit, without a
     /// reset (a fast move with a heavy payload reaches it).
@@ -1211,22 +1219,14 @@ impl Supervisor {
                 && flexdamp_control::pipeline::angle_usable(s)
                 && s.torque_nm.is_finite();
             let ok = flexdamp_control::pipeline::usable(s) || clipped_ok;
-            let before = s.seq.wrapping_sub(1);
-            let held = self.held_v[(before % HELD_V as u64) as usize];
-            let voltage = (held.0 == before && s.seq > 0).then_some(held.1);
             match last {
                 _ if !ok => self.payload_id.reset(),
                 // Out of order or repeated: the model spans consecutive samples only.
                 Some(l) if s.seq <= l => self.payload_id.reset(),
                 // A few lost samples are bridged (or the window reset, for a long gap).
                 Some(l) => {
-                    self.payload_id.bridge_with_voltage(
-                        s.seq - l - 1,
-                        s.t_sample_ns,
-                        s.angle_rad,
-                        s.torque_nm,
-                        voltage.unwrap_or(self.last_held_v),
-                    );
+                    self.payload_id
+                        .bridge(s.seq - l - 1, s.t_sample_ns, s.angle_rad, s.torque_nm);
                 }
                 None => {}
             }
@@ -1234,16 +1234,10 @@ impl Supervisor {
             if !ok {
                 continue;
             }
-            if let Some(v) = voltage {
-                self.last_held_v = v;
-            }
-            if let Some(e) = self.payload_id.push_sample(
-                s.t_sample_ns,
-                s.angle_rad,
-                s.torque_nm,
-                self.last_held_v,
-                clipped_ok || voltage.is_none(),
-            ) {
+            if let Some(e) =
+                self.payload_id
+                    .push_clipped(s.t_sample_ns, s.angle_rad, s.torque_nm, clipped_ok)
+            {
                 self.payload = Some(e);
                 if let Some(ipc) = &self.ipc {
                     let _ = ipc.payload_pub.send_copy(e);
@@ -1251,21 +1245,34 @@ impl Supervisor {
             }
             // The adaptive rig judges every fit by its own window (the one published is the
             // best recent evidence, which may hide the fits after it).
-            let decay = self
+            if let Some(fit) = self.payload_id.take_latest() {
+                self.adapt(&fit);
+            }
+            // The free-decay fit when it is due, or that it found none (an ARX fit may be
+            // held for it).
+            if let Some(since) = self
                 .adaptive
                 .as_mut()
                 .and_then(|a| a.decay_fit_due(s.t_sample_ns))
-                .and_then(|since| self.payload_id.decay_estimate(since));
-            if let Some(fit) = self.payload_id.take_latest().or(decay) {
-                self.adapt(&fit);
+            {
+                let decay = self.payload_id.decay_estimate(since);
+                self.adapt_decay(decay.as_ref());
             }
         }
     }
 
     /// Feeds the monitors every sample and applied voltage since the last tick.
-    fn assurance_tick(&mut self, samples: &[SensorSample], statuses: &[ActuatorStatus]) {
-        for st in statuses.iter().filter(|st| st.seq != 0) {
-            self.assurance.on_applied(st.applied_v);
+    fn assurance_tick(&mut self, samples: &[SensorSample]) {
+        let mut applied = Vec::new();
+        if let Some(ipc) = &self.ipc {
+            while let Ok(Some(st)) = ipc.statuses.receive() {
+                if st.seq != 0 {
+                    applied.push(st.applied_v);
+                }
+            }
+        }
+        for v in applied {
+            self.assurance.on_applied(v);
         }
         let mut trip = None;
         for s in samples {
@@ -1663,21 +1670,11 @@ impl Supervisor {
                     samples.push(*s);
                 }
             }
-            // After the samples: the status of each one's predecessor was published before it.
-            let mut statuses = Vec::new();
-            if let Some(ipc) = &self.ipc {
-                while let Ok(Some(st)) = ipc.statuses.receive() {
-                    statuses.push(*st);
-                }
-            }
-            for st in statuses.iter().filter(|st| st.seq != 0) {
-                self.held_v[(st.seq % HELD_V as u64) as usize] = (st.seq, st.applied_v);
-            }
             self.identify(&samples);
             if let Some(s) = samples.last() {
                 self.last_sample = Some(*s);
             }
-            self.assurance_tick(&samples, &statuses);
+            self.assurance_tick(&samples);
             self.foreign_tick();
             self.reap();
             self.check_hangs(stalled);

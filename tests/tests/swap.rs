@@ -169,7 +169,7 @@ fn a_swap_to_an_invalid_design_is_refused_before_any_process_starts() {
         ("wrong", &wrong, "shape"),
     ] {
         let p = dep.dir.join(format!("{name}.design"));
-        std::fs::write(&p, bincode::serialize(d).unwrap()).unwrap();
+        d.save(&p).unwrap();
         files.push((p, expect));
     }
     let garbage = dep.dir.join("garbage.design");

@@ -256,6 +256,10 @@ pub enum DesignFileError {
     Read { path: String, cause: std::io::Error },
     #[error("{path} is not a design file (written by `rig design --out FILE`): {detail}")]
     Format { path: String, detail: String },
+    #[error("writing design file {path}: {cause}")]
+    Write { path: String, cause: std::io::Error },
+    #[error("encoding design {name}: {detail}")]
+    Encode { name: String, detail: String },
 }
 
 impl ControllerDesign {
@@ -268,6 +272,20 @@ impl ControllerDesign {
         bincode::deserialize(&bytes).map_err(|e| DesignFileError::Format {
             path: path.display().to_string(),
             detail: e.to_string(),
+        })
+    }
+
+    /// Writes the design file [`ControllerDesign::load`] reads (bincode): the one writer, for
+    /// `rig design --out`, the adaptive rig's scheduled designs and the fault campaign's.
+    /// Not real-time.
+    pub fn save(&self, path: &std::path::Path) -> Result<(), DesignFileError> {
+        let bytes = bincode::serialize(self).map_err(|e| DesignFileError::Encode {
+            name: self.name.clone(),
+            detail: e.to_string(),
+        })?;
+        std::fs::write(path, bytes).map_err(|cause| DesignFileError::Write {
+            path: path.display().to_string(),
+            cause,
         })
     }
 

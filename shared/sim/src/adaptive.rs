@@ -13,7 +13,7 @@
 //!   1–1.4 mm keeps the tip near the ±2 mm band). The tip rests when the shaped move ends, so
 //!   its base is shortened to end it within [`AdaptiveConfig::move_budget_s`], never beyond
 //!   the requested peak speed, and PD feeds the model's inverse forward along it
-//!   (`flexdamp_control::MoveFeedForward`): 0.665–0.745 s from 0 to 200 g.
+//!   (`flexdamp_control::MoveFeedForward`): 0.67–0.75 s from 0 to 200 g.
 //! - **A move without one is the paper's move, and PD holds its end until the beam's ringing
 //!   has been identified**: under damping the ringing is gone before the identifier can see
 //!   it. Damping takes over at the first confident estimate whose ringing part lies after
@@ -119,6 +119,14 @@ pub struct AdaptiveConfig {
     /// ringing since the move's end is asked for
     /// ([`crate::ident::PayloadIdentifier::decay_estimate`]).
     pub decay_after_s: f64,
+    /// An ARX fit that would be taken before the free-decay fit is due is held until then,
+    /// when the free decay can be fitted ([`Adaptive::decay_can_fit`]), and the free decay is
+    /// taken instead where it comes, the held ARX fit where it does not. Why: the ARX fit's
+    /// window still holds the move, and after a move shaped (with PD's feed-forward) for
+    /// another payload that biases it low by how much of the move it holds (100 g read as
+    /// 124 g, −4.7 %; 150 and 200 g −2.2 and −1.3 %), where the free decay of the PD-held
+    /// beam is within 0.5 %. The cost: damping takes over up to 0.7 s later after that move.
+    pub prefer_free_decay: bool,
 }
 
 impl AdaptiveConfig {
@@ -138,6 +146,7 @@ impl AdaptiveConfig {
             ringing_after_s: ident.window_s / 4.0,
             window_s: ident.window_s,
             decay_after_s: ident.window_s,
+            prefer_free_decay: true,
         }
     }
 }
@@ -173,6 +182,21 @@ pub struct Step {
     pub schedule_g: Option<f64>,
 }
 
+/// Whether an estimate can be acted on at all: sure enough, its mass valid, finite.
+fn usable(est: &PayloadEstimate) -> bool {
+    est.confidence >= MIN_CONFIDENCE
+        && est.mass_valid == 1
+        && est.added_mass_g.is_finite()
+        && est.first_mode_hz.is_finite()
+}
+
+/// The free-decay fit starts this long after the move's end (s): the end's transient gone.
+pub const DECAY_SETTLE_S: f64 = 0.2;
+
+/// How far low the ARX fit after a shaped move reads the mode, at most (measured: 4.7 % at
+/// 100 g), for [`Adaptive::decay_can_fit`].
+pub const ARX_LOW_BIAS: f64 = 0.05;
+
 /// At most this many failed designs are remembered (the oldest is forgotten).
 const REFUSED: usize = 8;
 
@@ -196,6 +220,9 @@ pub struct Adaptive {
     watch_after_ns: Option<u64>,
     /// The watched move's end, until its free-decay fit has been asked for.
     decay_from_ns: Option<u64>,
+    /// The first ARX fit that would have been taken, held until the free-decay fit is due
+    /// ([`AdaptiveConfig::prefer_free_decay`]).
+    candidate: Option<PayloadEstimate>,
     /// Whether the rig has a damping design to take over at all.
     has_design: bool,
 }
@@ -214,6 +241,7 @@ impl Adaptive {
             refused: Vec::with_capacity(REFUSED),
             watch_after_ns: None,
             decay_from_ns: None,
+            candidate: None,
             has_design,
         }
     }
@@ -275,12 +303,14 @@ impl Adaptive {
         let clean = start_ns + (self.cfg.window_s * 1e9) as u64;
         self.watch_after_ns = Some(ringing.max(clean));
         self.decay_from_ns = Some(end_ns);
+        self.candidate = None;
     }
 
-    /// Whether to ask for a free-decay fit now: the move's identification has not come
-    /// [`AdaptiveConfig::decay_after_s`] after its end (its ringing too small for the ARX
-    /// fit). Once per move; the fit goes to [`Adaptive::on_estimate`] like any other, from
-    /// the instant returned (the move's end plus a settling 0.2 s).
+    /// Whether to ask for a free-decay fit now: the move's identification has not been
+    /// taken [`AdaptiveConfig::decay_after_s`] after its end (its ringing too small for the
+    /// ARX fit, or an ARX fit held for it). Once per move; the fit (or that there is none)
+    /// goes to [`Adaptive::on_decay`], from the instant returned (the move's end plus
+    /// [`DECAY_SETTLE_S`]).
     pub fn decay_fit_due(&mut self, now_ns: u64) -> Option<u64> {
         let end = self.decay_from_ns?;
         self.watch_after_ns?;
@@ -288,7 +318,17 @@ impl Adaptive {
             return None;
         }
         self.decay_from_ns = None;
-        Some(end + 200_000_000)
+        Some(end + (DECAY_SETTLE_S * 1e9) as u64)
+    }
+
+    /// Whether the free-decay fit due after a move could fit a mode the ARX fit says is
+    /// `mode_hz`: its five zero crossings (two and a half periods, the first crossing
+    /// anywhere in the first half) within the data it is given
+    /// ([`AdaptiveConfig::decay_after_s`] less [`DECAY_SETTLE_S`]: modes from 1.92 Hz),
+    /// allowing for the ARX fit reading up to [`ARX_LOW_BIAS`] low.
+    pub fn decay_can_fit(&self, mode_hz: f64) -> bool {
+        let data_s = self.cfg.decay_after_s - DECAY_SETTLE_S;
+        data_s > 0.0 && mode_hz * (1.0 + ARX_LOW_BIAS) >= 2.5 / data_s
     }
 
     /// Damping was switched on or off by someone else (the operator, a fallback): nothing to
@@ -296,27 +336,57 @@ impl Adaptive {
     pub fn mode_changed(&mut self) {
         self.watch_after_ns = None;
         self.decay_from_ns = None;
+        self.candidate = None;
+    }
+
+    /// The free-decay fit asked for by [`Adaptive::decay_fit_due`] at `now_ns`, or None
+    /// when it found none: it is taken if it is sure enough, and otherwise the ARX fit held
+    /// for it, if any. The estimate taken, if one was, is [`Adaptive::estimate`] afterwards.
+    pub fn on_decay(&mut self, now_ns: u64, decay: Option<&PayloadEstimate>) -> Step {
+        let held = self.candidate.take();
+        if self.watch_after_ns.is_none() {
+            return Step::default();
+        }
+        match decay {
+            Some(e) if usable(e) && e.confidence >= self.cfg.take_confidence => {
+                self.take(now_ns, e)
+            }
+            _ => held.map_or_else(Step::default, |c| self.take(now_ns, &c)),
+        }
     }
 
     /// A new estimate from the identifier at `now_ns`.
     pub fn on_estimate(&mut self, now_ns: u64, est: &PayloadEstimate) -> Step {
-        let mut step = Step::default();
-        if !(est.confidence >= MIN_CONFIDENCE
-            && est.mass_valid == 1
-            && est.added_mass_g.is_finite()
-            && est.first_mode_hz.is_finite())
-        {
+        let step = Step::default();
+        if !usable(est) {
             return step;
         }
         // One identification per move, on the ringing after it while PD holds: fits whose
         // window still holds the move are less sure of the mode, and fits on a window with
         // damping in it are biased (measured: 150 g read as 62 g once h2-tuned damps).
         match self.watch_after_ns {
-            Some(after) if est.t_ns >= after && est.confidence >= self.cfg.take_confidence => {
-                self.watch_after_ns = None
-            }
+            Some(after) if est.t_ns >= after && est.confidence >= self.cfg.take_confidence => {}
             _ => return step,
         }
+        if self.cfg.prefer_free_decay
+            && self.decay_from_ns.is_some()
+            && self.decay_can_fit(est.first_mode_hz)
+        {
+            // The first: later windows hold damping-free data too, but the damping that
+            // follows the take then starts later (measured: at 150 g the newest fit, 1.6 %
+            // low, rested in 1.7 s for two seeds in three).
+            self.candidate.get_or_insert(*est);
+            return step;
+        }
+        self.take(now_ns, est)
+    }
+
+    /// The move's one identification is `est`: damping takes over, and the design is
+    /// scheduled if `est` is far enough from the active one's payload.
+    fn take(&mut self, now_ns: u64, est: &PayloadEstimate) -> Step {
+        let mut step = Step::default();
+        self.watch_after_ns = None;
+        self.decay_from_ns = None;
         self.estimate = Some(*est);
         step.damp = self.has_design;
         if !self.has_design || self.pending.is_some() {
@@ -398,8 +468,13 @@ mod tests {
 
     const S: u64 = 1_000_000_000;
 
+    /// The rig's settings, an ARX fit taken at once (the free-decay preference has its own
+    /// test).
     fn cfg() -> AdaptiveConfig {
-        AdaptiveConfig::for_rig(&IdentConfig::for_rig(200.0, 0.002))
+        AdaptiveConfig {
+            prefer_free_decay: false,
+            ..AdaptiveConfig::for_rig(&IdentConfig::for_rig(200.0, 0.002))
+        }
     }
 
     fn est(t_ns: u64, g: f64, confidence: f64) -> PayloadEstimate {
@@ -418,6 +493,64 @@ mod tests {
     fn hear(a: &mut Adaptive, t_ns: u64, g: f64, confidence: f64) -> Step {
         a.move_started(t_ns, t_ns);
         a.on_estimate(t_ns, &est(t_ns + 2 * S, g, confidence))
+    }
+
+    /// With the rig's settings, an ARX fit of a mode the free decay can fit is held until
+    /// the free decay is due: the free decay is taken where it comes, the first held ARX fit
+    /// where it does not; a mode too low for the free decay is taken at once.
+    #[test]
+    fn an_arx_fit_waits_for_the_free_decay_when_that_can_fit_the_mode() {
+        let rig = AdaptiveConfig::for_rig(&IdentConfig::for_rig(200.0, 0.002));
+        assert!(rig.prefer_free_decay);
+        let mut a = Adaptive::new(rig, 0.0, true);
+        // est(_, 80 g): 2.16 Hz, which the free decay fits; est(_, 160 g): 1.76 Hz, not.
+        assert!(a.decay_can_fit(est(0, 80.0, 1.0).first_mode_hz));
+        assert!(!a.decay_can_fit(est(0, 160.0, 1.0).first_mode_hz));
+        a.move_started(0, S / 2);
+        assert_eq!(
+            a.on_estimate(2 * S, &est(2 * S, 80.0, 1.0)),
+            Step::default()
+        );
+        assert_eq!(
+            a.on_estimate(S * 21 / 10, &est(S * 21 / 10, 90.0, 1.0)),
+            Step::default()
+        );
+        assert!(a.estimate().is_none(), "held, not taken");
+        assert_eq!(a.decay_fit_due(S), None, "not yet due");
+        let since = a
+            .decay_fit_due(2 * S)
+            .expect("due 1.5 s after the move's end");
+        assert_eq!(since, S / 2 + (DECAY_SETTLE_S * 1e9) as u64);
+        let step = a.on_decay(2 * S, Some(&est(2 * S, 100.0, 1.0)));
+        assert!(step.damp);
+        assert_eq!(step.schedule_g, Some(100.0), "the free decay's payload");
+        assert_eq!(a.estimate().map(|e| e.added_mass_g), Some(100.0));
+        // The next move: no free decay comes, and the first held ARX fit is taken.
+        a.on_swap(3 * S, SwapOutcome::Switched);
+        a.probation_over();
+        a.move_started(10 * S, 10 * S + S / 2);
+        assert_eq!(
+            a.on_estimate(12 * S, &est(12 * S, 60.0, 1.0)),
+            Step::default()
+        );
+        assert_eq!(
+            a.on_estimate(12 * S + S / 10, &est(12 * S + S / 10, 55.0, 1.0)),
+            Step::default()
+        );
+        assert!(a.decay_fit_due(12 * S).is_some());
+        let step = a.on_decay(12 * S, None);
+        assert!(step.damp);
+        assert_eq!(step.schedule_g, Some(60.0));
+        // A heavy payload's mode is taken at once.
+        a.move_started(20 * S, 20 * S + S / 2);
+        let step = a.on_estimate(22 * S, &est(22 * S, 160.0, 1.0));
+        assert!(step.damp);
+        assert_eq!(a.estimate().map(|e| e.added_mass_g), Some(160.0));
+        assert_eq!(
+            a.decay_fit_due(30 * S),
+            None,
+            "taken: no free decay asked for"
+        );
     }
 
     #[test]

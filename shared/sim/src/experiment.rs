@@ -480,9 +480,6 @@ pub fn run_adaptive(
     let mut estimates = Vec::new();
     let mut shadow: Option<(EstimatorStage, u64, f64, String, f64)> = None;
     let mut next_instance = 2;
-    // The voltage the DAC held over the period ending at the sample (the write after the
-    // previous one), as the supervisor has it from actuator-proc's status.
-    let mut held_v = 0.0;
     for n in 0..=hold + 3 * per_move {
         let now = t_ns(n);
         let t = (n as f64 - hold as f64) * ts;
@@ -551,19 +548,26 @@ pub fn run_adaptive(
         let (tare, _) = lp.estimator.tare();
         let torque = scaling.wrist_torque_nm(rec.sample.torque_counts) - tare;
         // As the supervisor feeds it: the sample's untared torque, a clipped one marked.
-        ident.push_sample(
+        ident.push_clipped(
             now,
             rec.sample.angle_rad,
             rec.sample.torque_nm,
-            held_v,
             rec.sample.flags & flexdamp_msg::flags::TORQUE_SATURATED != 0,
         );
-        let decay = adaptive
-            .decay_fit_due(now)
-            .and_then(|since| ident.decay_estimate(since));
-        if let Some(est) = ident.take_latest().or(decay) {
+        // The newest fit, then the free-decay fit when it is due (or that it found none).
+        let mut steps = [None, None];
+        if let Some(est) = ident.take_latest() {
             estimates.push((t, est));
-            let step = adaptive.on_estimate(now, &est);
+            steps[0] = Some(adaptive.on_estimate(now, &est));
+        }
+        if let Some(since) = adaptive.decay_fit_due(now) {
+            let decay = ident.decay_estimate(since);
+            if let Some(est) = decay {
+                estimates.push((t, est));
+            }
+            steps[1] = Some(adaptive.on_decay(now, decay.as_ref()));
+        }
+        for step in steps.into_iter().flatten() {
             if step.damp {
                 state.mode = RigMode::Damping as u32;
                 state.next_mode = RigMode::Damping as u32;
@@ -610,9 +614,6 @@ pub fn run_adaptive(
                 lp.estimator.mode() == RigMode::Damping,
             );
             saturated[k] += usize::from(answer.saturated);
-        }
-        if let Some(a) = rec.answer {
-            held_v = a.applied_v;
         }
     }
     let name = preset.map_or("pd".to_string(), |p| format!("adaptive {p}"));

@@ -3,9 +3,8 @@
 //!
 //! Why this way: the torque the wrist sensor measures is the beam's answer to the joint's
 //! motion. Taking the encoder's angle as the input of an ARX model
-//! τ(k) = Σ aᵢ τ(k−i) + Σ bⱼ θ(k−j) + Σ cⱼ u(k−j) (six poles, seven θ taps, six taps of the
-//! DAC's held voltage u, all through one low-pass, four stages at 6 Hz) makes the poles of
-//! A(z) the beam's modes with its root driven, which
+//! τ(k) = Σ aᵢ τ(k−i) + Σ bⱼ θ(k−j) (six poles, seven θ taps, both signals through one
+//! low-pass, four stages at 6 Hz) makes the poles of A(z) the beam's modes with its root driven, which
 //! depend on the payload and not on the controller. A frequency tracker on τ alone would
 //! follow the closed loop's modes; a free-decay fit needs the beam left ringing, and its tail,
 //! with the joint held, is biased low by the encoder's quantization. The fit is a batch least
@@ -16,10 +15,11 @@
 //! What it needs, measured (tests/ident.rs): the joint moving in the window (0.5° RMS) and
 //! the beam ringing at the window's end (0.1 N·m RMS). A PD move gives both: the mode within
 //! 0.25–1.0 % from 0 to 200 g and the mass within 6 g, 1.6 s after the move's start. After a
-//! move ZVD-shaped for the bare beam the fit is within 0.4–1.8 % at 100–200 g with the
-//! voltage taps, 1.5–4.7 % without (the adaptive rig, `experiment::run_adaptive`); at 45 g
-//! that move leaves too little ringing to fit, and
-//! the identifier stays unsure (a lower ringing threshold, tried, made it sure and 10 % low).
+//! move ZVD-shaped for the bare beam (with PD's feed-forward) the first sure fit, its window
+//! still holding the move, is 1.0–4.7 % low at 100–200 g, and the adaptive rig takes the free
+//! decay instead where that can fit the mode (`experiment::run_adaptive`,
+//! [`crate::adaptive`]); at 45 g that move leaves too little ringing to fit, and the
+//! identifier stays unsure (a lower ringing threshold, tried, made it sure and 10 % low).
 //! Under a damping controller the ringing is gone within a cycle or two and the identifier
 //! stays unsure (it says so; it is never sure and wrong there): the adaptive rig lets PD hold
 //! a move's end until the ringing is identified ([`crate::adaptive`]). Fits on windows that
@@ -88,14 +88,6 @@ pub use flexdamp_msg::PayloadEstimate;
 /// carries, and room for the filter's and the sensor's own dynamics); θ(k) … θ(k−6).
 const NA: usize = 6;
 const NB: usize = 7;
-/// Taps of the voltage held over the periods ending at k … k−5: with the DAC's zero-order
-/// hold, θ's samples alone do not fix what the joint's acceleration (which the torque carries)
-/// did between them; the voltage does. Without them the fit over a window holding a move is
-/// biased low by how much of the move it holds: 4.4 % at 100 g after a move shaped for the
-/// bare beam, 1.2 % with them (measured, docs/model.md §12.3). A caller without the voltage
-/// gives 0 and the fit is the θ-only one.
-const NU: usize = 6;
-const NP: usize = NA + NB + NU;
 /// The common low-pass: [`STAGES`] first-order stages at this corner (Hz), above any
 /// payload's first mode (≤ 2.6 Hz) and well below the beam's second mode, which a payload at
 /// the tip brings down towards 10 Hz. The model's three pole pairs cannot hold the second mode
@@ -126,8 +118,6 @@ pub struct PayloadIdentifier {
     window: VecDeque<(f64, f64, bool)>,
     /// The sample time of each window entry (ns).
     times: VecDeque<u64>,
-    /// The voltage held over the period ending at each window entry, filtered.
-    volts: VecDeque<f64>,
     /// Scratch of the free-decay fit.
     decay_t: Vec<f64>,
     decay_s: Vec<f64>,
@@ -145,12 +135,10 @@ pub struct PayloadIdentifier {
     /// both sides of A(q)τ = B(q)θ by one filter keeps the relation, and takes the
     /// encoder's quantization (white in θ̈, up to Nyquist) out of the fit.
     lowpass: [(f64, f64); STAGES],
-    /// The same low-pass on the voltage.
-    lowpass_v: [f64; STAGES],
     alpha: f64,
     primed: bool,
-    /// The last sample pushed, unfiltered (t, θ, τ, u): what a gap is bridged from.
-    last_raw: Option<(u64, f64, f64, f64)>,
+    /// The last sample pushed, unfiltered (t, θ, τ): what a gap is bridged from.
+    last_raw: Option<(u64, f64, f64)>,
     // Scratch of the normal equations.
     ata: DMatrix<f64>,
     atb: DVector<f64>,
@@ -164,7 +152,6 @@ impl PayloadIdentifier {
             map,
             window: VecDeque::with_capacity(capacity + 1),
             times: VecDeque::with_capacity(capacity + 1),
-            volts: VecDeque::with_capacity(capacity + 1),
             decay_t: Vec::with_capacity(capacity),
             decay_s: Vec::with_capacity(capacity),
             tainted: 0,
@@ -175,12 +162,11 @@ impl PayloadIdentifier {
             estimate: None,
             latest: None,
             lowpass: [(0.0, 0.0); STAGES],
-            lowpass_v: [0.0; STAGES],
             alpha: 1.0 - (-2.0 * std::f64::consts::PI * LOWPASS_HZ / cfg.sample_rate_hz).exp(),
             primed: false,
             last_raw: None,
-            ata: DMatrix::zeros(NP, NP),
-            atb: DVector::zeros(NP),
+            ata: DMatrix::zeros(NA + NB, NA + NB),
+            atb: DVector::zeros(NA + NB),
         }
     }
 
@@ -204,7 +190,6 @@ impl PayloadIdentifier {
         self.last_raw = None;
         self.window.clear();
         self.times.clear();
-        self.volts.clear();
         self.fits.clear();
         self.since = 0;
     }
@@ -218,31 +203,15 @@ impl PayloadIdentifier {
     /// Measured: a loaded machine's reader losing a few samples now and then reset the
     /// window every time, and a 150 g payload went unidentified for 15 s.
     pub fn bridge(&mut self, missing: u64, t_ns: u64, angle_rad: f64, torque_nm: f64) -> bool {
-        self.bridge_with_voltage(missing, t_ns, angle_rad, torque_nm, 0.0)
-    }
-
-    /// [`PayloadIdentifier::bridge`] to a sample whose voltage (held over the period ending
-    /// at it) is `voltage_v`.
-    pub fn bridge_with_voltage(
-        &mut self,
-        missing: u64,
-        t_ns: u64,
-        angle_rad: f64,
-        torque_nm: f64,
-        voltage_v: f64,
-    ) -> bool {
         if missing == 0 {
             return true;
         }
         let max = (MAX_BRIDGE_S * self.cfg.sample_rate_hz).round() as u64;
-        let Some((t0, th0, tau0, u0)) = self.last_raw else {
+        let Some((t0, th0, tau0)) = self.last_raw else {
             self.reset();
             return false;
         };
-        if missing > max
-            || !(angle_rad.is_finite() && torque_nm.is_finite() && voltage_v.is_finite())
-            || t_ns <= t0
-        {
+        if missing > max || !(angle_rad.is_finite() && torque_nm.is_finite()) || t_ns <= t0 {
             self.reset();
             return false;
         }
@@ -250,11 +219,10 @@ impl PayloadIdentifier {
             let f = i as f64 / (missing + 1) as f64;
             let t = t0 + ((t_ns - t0) as f64 * f) as u64;
             // A fit due in the bridge is kept as the latest fit (take_latest).
-            let _ = self.push_sample(
+            let _ = self.push_clipped(
                 t,
                 th0 + f * (angle_rad - th0),
                 tau0 + f * (torque_nm - tau0),
-                u0 + f * (voltage_v - u0),
                 true,
             );
         }
@@ -278,36 +246,15 @@ impl PayloadIdentifier {
         torque_nm: f64,
         clipped: bool,
     ) -> Option<PayloadEstimate> {
-        self.push_sample(t_ns, angle_rad, torque_nm, 0.0, clipped)
-    }
-
-    /// The general push: [`PayloadIdentifier::push_clipped`] with `voltage_v`, the voltage
-    /// the DAC held over the period that ended at this sample (the actuator's write after the
-    /// previous one), or not data when it is unknown (`not_data`, as a clipped torque).
-    pub fn push_sample(
-        &mut self,
-        t_ns: u64,
-        angle_rad: f64,
-        torque_nm: f64,
-        voltage_v: f64,
-        not_data: bool,
-    ) -> Option<PayloadEstimate> {
-        let clipped = not_data;
-        if !(angle_rad.is_finite() && torque_nm.is_finite() && voltage_v.is_finite()) {
+        if !(angle_rad.is_finite() && torque_nm.is_finite()) {
             self.reset();
             return None;
         }
         if !self.primed {
             self.lowpass = [(angle_rad, torque_nm); STAGES];
-            self.lowpass_v = [voltage_v; STAGES];
             self.primed = true;
         }
-        self.last_raw = Some((t_ns, angle_rad, torque_nm, voltage_v));
-        let mut u = voltage_v;
-        for stage in &mut self.lowpass_v {
-            *stage += self.alpha * (u - *stage);
-            u = *stage;
-        }
+        self.last_raw = Some((t_ns, angle_rad, torque_nm));
         let (mut th, mut tau) = (angle_rad, torque_nm);
         for stage in &mut self.lowpass {
             stage.0 += self.alpha * (th - stage.0);
@@ -322,11 +269,9 @@ impl PayloadIdentifier {
         if self.window.len() == self.capacity {
             self.window.pop_front();
             self.times.pop_front();
-            self.volts.pop_front();
         }
         self.window.push_back((th, tau, data));
         self.times.push_back(t_ns);
-        self.volts.push_back(u);
         self.since += 1;
         if self.window.len() < self.capacity || self.since < self.every {
             return None;
@@ -448,7 +393,6 @@ impl PayloadIdentifier {
         }
         mt /= n as f64;
         mth /= n as f64;
-        let mu = self.volts.iter().sum::<f64>() / n as f64;
         // The ringing: the torque's RMS over the window's last quarter, about its own mean.
         // The move's rigid-body torque (I_p θ̈) is large whether the beam rings or not, and a
         // window whose ringing has died out fits the quantization-biased tail of the decay.
@@ -477,22 +421,18 @@ impl PayloadIdentifier {
         }
         self.ata.fill(0.0);
         self.atb.fill(0.0);
-        let start = NA.max(NB - 1).max(NU - 1);
-        let mut phi = [0.0; NP];
+        let start = NA.max(NB - 1);
+        let mut phi = [0.0; NA + NB];
         for k in start..n {
             if (k - NA..=k).any(|j| !self.window[j].2) {
                 continue;
             }
-            let (past, rest) = phi.split_at_mut(NA);
-            let (taps, volts) = rest.split_at_mut(NB);
+            let (past, taps) = phi.split_at_mut(NA);
             for (i, p) in past.iter_mut().enumerate() {
                 *p = self.window[k - 1 - i].1 - mt;
             }
             for (j, p) in taps.iter_mut().enumerate() {
                 *p = self.window[k - j].0 - mth;
-            }
-            for (j, p) in volts.iter_mut().enumerate() {
-                *p = self.volts[k - j] - mu;
             }
             let y = self.window[k].1 - mt;
             for (r, pr) in phi.iter().enumerate() {
@@ -503,8 +443,8 @@ impl PayloadIdentifier {
             }
         }
         // A touch of ridge: a joint at rest makes the θ columns collinear.
-        let scale = (0..NP).map(|i| self.ata[(i, i)]).fold(0.0, f64::max);
-        for i in 0..NP {
+        let scale = (0..NA + NB).map(|i| self.ata[(i, i)]).fold(0.0, f64::max);
+        for i in 0..NA + NB {
             self.ata[(i, i)] += 1e-10 * scale.max(f64::MIN_POSITIVE);
         }
         let theta = self.ata.clone().cholesky()?.solve(&self.atb);
