@@ -156,7 +156,7 @@ impl AdaptiveConfig {
 pub struct MovePlan {
     pub shaper: MoveShaper,
     /// The base move's duration (s): the requested one, or shorter for a shaped move
-    /// ([`AdaptiveConfig::speed_matched`]).
+    /// ([`AdaptiveConfig::move_budget_s`]).
     pub duration_s: f64,
     /// PD → damping at the (shaped) move's end; otherwise PD holds it.
     pub damping_at_end: bool,
