@@ -46,6 +46,9 @@ pub enum ControllerError {
         design_hz: f64,
         loop_hz: f64,
     },
+    /// The configuration's design model, which PD's feed-forward inverts, cannot be built.
+    #[error("PD's feed-forward: {detail}")]
+    FeedForward { detail: String },
 }
 
 /// The move of Section 4: a cubic polynomial from `start` to `end` in `duration`, starting at
@@ -467,7 +470,11 @@ impl JointController {
             damping: design.map(DampingController::new).transpose()?,
             motion,
             shaper: shaping::Shaper::none(),
-            feed_forward: MoveFeedForward::from_config(cfg).unwrap_or_default(),
+            feed_forward: MoveFeedForward::from_config(cfg).map_err(|e| {
+                ControllerError::FeedForward {
+                    detail: e.to_string(),
+                }
+            })?,
             ts_s,
             watchdog_periods: ((cfg.deployment.dac_watchdog_s / ts_s).ceil() as u32).max(1),
             pd_periods: 0,

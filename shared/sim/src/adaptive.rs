@@ -328,7 +328,8 @@ impl Adaptive {
     /// allowing for the ARX fit reading up to [`ARX_LOW_BIAS`] low.
     pub fn decay_can_fit(&self, mode_hz: f64) -> bool {
         let data_s = self.cfg.decay_after_s - DECAY_SETTLE_S;
-        data_s > 0.0 && mode_hz * (1.0 + ARX_LOW_BIAS) >= 2.5 / data_s
+        let periods = crate::ident::DECAY_CROSSINGS as f64 / 2.0;
+        data_s > 0.0 && mode_hz * (1.0 + ARX_LOW_BIAS) >= periods / data_s
     }
 
     /// Damping was switched on or off by someone else (the operator, a fallback): nothing to

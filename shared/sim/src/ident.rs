@@ -104,6 +104,8 @@ const TAINT: usize = 30;
 /// The longest gap in the samples [`PayloadIdentifier::bridge`] bridges (s): 20 samples at
 /// 200 Hz. Beyond it the beam may have been struck or moved unseen.
 pub const MAX_BRIDGE_S: f64 = 0.1;
+/// The zero crossings a free-decay fit ([`PayloadIdentifier::decay_estimate`]) needs.
+pub const DECAY_CROSSINGS: usize = 5;
 /// How fast a held estimate's confidence fades (s).
 const HOLD_S: f64 = 5.0;
 /// Fits whose spread the confidence is taken over.
@@ -363,7 +365,7 @@ impl PayloadIdentifier {
         let fd = crate::metrics::identify_free_decay(&self.decay_t, &self.decay_s)?;
         let zeta = fd.damping_ratio;
         let (lo, hi) = self.cfg.band_hz;
-        if fd.crossings < 5 || !(0.0..self.cfg.max_damping_ratio).contains(&zeta) {
+        if fd.crossings < DECAY_CROSSINGS || !(0.0..self.cfg.max_damping_ratio).contains(&zeta) {
             return None;
         }
         let f = fd.frequency_hz / (1.0 - zeta * zeta).sqrt();

@@ -31,14 +31,7 @@ fn base_excited(f: f64, zeta: f64, seconds: f64) -> Vec<(f64, f64)> {
         t0_s: 0.1,
         duration_s: 0.3,
     };
-    let acc = |t: f64| {
-        let s = (t - mv.t0_s) / mv.duration_s;
-        if (0.0..1.0).contains(&s) {
-            0.7 * (6.0 - 12.0 * s) / (mv.duration_s * mv.duration_s)
-        } else {
-            0.0
-        }
-    };
+    let acc = |t: f64| mv.acceleration(t);
     let (h, mut x, mut v) = (1e-4, 0.0, 0.0);
     let mut out = Vec::new();
     let steps = (seconds / h) as usize;
