@@ -10,6 +10,7 @@
 use anyhow::{bail, Context, Result};
 use clap::Parser;
 use flexdamp_control::pipeline::EstimatorStage;
+use flexdamp_model::presets::Controller;
 use flexdamp_model::synthesis::ControllerDesign;
 use flexdamp_msg::{process_kind, ActuatorStatus, ControlCommand, Heartbeat, SensorSample};
 use flexdamp_msg::{RigMode, SupervisorState};
@@ -50,18 +51,11 @@ fn load_design(
     args: &Args,
     cfg: &flexdamp_model::config::RigConfig,
 ) -> Result<Option<ControllerDesign>> {
-    if let Some(path) = &args.design {
-        return Ok(Some(flexdamp_model::synthesis::ControllerDesign::load(
-            path,
-        )?));
-    }
-    if args.controller == "pd" {
-        return Ok(None);
-    }
-    Ok(Some(flexdamp_sim::experiment::preset_design(
-        cfg,
-        &args.controller,
-    )?))
+    let controller = match &args.design {
+        Some(path) => Controller::Design(path.clone()),
+        None => Controller::from_name("--controller", &args.controller)?,
+    };
+    Ok(controller.design(cfg)?)
 }
 
 fn main() -> Result<()> {

@@ -342,14 +342,14 @@ impl Deployment {
             });
         }
         let known = self.controller == "pd"
-            || flexdamp_sim::experiment::PRESETS.contains(&self.controller.as_str());
+            || flexdamp_model::presets::PRESETS.contains(&self.controller.as_str());
         if self.design.is_empty() && !known {
             return Err(invalid(
                 "controller",
                 &self.controller,
                 &format!(
                     "pd or one of {}",
-                    flexdamp_sim::experiment::PRESETS.join(", ")
+                    flexdamp_model::presets::PRESETS.join(", ")
                 ),
             ));
         }

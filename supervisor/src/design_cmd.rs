@@ -57,7 +57,7 @@ pub fn design(path: Option<&Path>, as_json: bool) -> Result<()> {
         .into_iter()
         .map(|d| d.report(&set.plant).map(|r| (d, r)))
         .collect::<Result<_, _>>()?;
-    let (_, hinf) = flexdamp_sim::experiment::hinf_robust(&cfg)?;
+    let (_, hinf) = flexdamp_model::presets::hinf_robust(&cfg)?;
     let hc = &cfg.tuned.hinf;
     // Small gain: stable for |δ| < 1/‖T_ΔΔ‖∞, i.e. masses m₀ ± m_Δ/‖T_ΔΔ‖∞.
     let reach_g = hc.mass_radius_g / hinf.uncertainty_gain;
@@ -193,7 +193,7 @@ fn clamped_table(cfg: &RigConfig) -> Vec<f64> {
 /// will validate it, written as bincode.
 pub fn write_design(path: Option<&Path>, preset: &str, out: &Path) -> Result<()> {
     let cfg = RigConfig::load_or_default(path)?;
-    let design = flexdamp_sim::experiment::preset_design(&cfg, preset)?;
+    let design = flexdamp_model::presets::preset_design(&cfg, preset)?;
     flexdamp_control::DampingController::new(&design)?;
     design.save(out)?;
     println!(

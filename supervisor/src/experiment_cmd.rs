@@ -2,10 +2,11 @@
 
 use anyhow::{anyhow, Result};
 use flexdamp_model::config::RigConfig;
+use flexdamp_model::presets::PRESETS;
 use flexdamp_model::synthesis::ControllerDesign;
 use flexdamp_sim::experiment::{
     paper_table6, paper_table7, run_grid_shaped, ExperimentReport, RunResult, ShaperKind, TipRest,
-    PRESETS, RESIDUAL_WINDOW_S,
+    RESIDUAL_WINDOW_S,
 };
 use serde_json::json;
 use std::path::Path;

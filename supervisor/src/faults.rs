@@ -504,7 +504,7 @@ fn inject(
             if !path.exists() {
                 let mut wrong = flexdamp_model::config::RigConfig::paper();
                 wrong.beam.first_mode_hz *= 0.6;
-                let d = flexdamp_sim::experiment::preset_design(&wrong, "h2-tuned")
+                let d = flexdamp_model::presets::preset_design(&wrong, "h2-tuned")
                     .map_err(|e| anyhow!("designing the wrong model: {e}"))?;
                 d.save(&path)?;
             }

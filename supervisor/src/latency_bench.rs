@@ -134,7 +134,7 @@ pub fn latency(
     cfg.deployment.prefix = tag;
     cfg.deployment.root_path = format!("{}/iox/", dir.display());
     cfg.validate()?;
-    let design = flexdamp_sim::experiment::preset_design(&cfg, "h2-tuned")?;
+    let design = flexdamp_model::presets::preset_design(&cfg, "h2-tuned")?;
     let period_ns = (1e9 / rate_hz).round() as u64;
     let placement: BTreeMap<String, crate::deploy::ProcessSpec> =
         ["rig-sim", "sensor-proc", "estimator-proc", "actuator-proc"]

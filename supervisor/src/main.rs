@@ -14,6 +14,7 @@ mod design_cmd;
 mod experiment_cmd;
 use experiment_cmd::MassSweepArg;
 mod faults;
+mod host;
 mod install;
 mod latency_bench;
 mod launch;

@@ -43,7 +43,7 @@ pub fn up(opts: &UpOptions) -> Result<()> {
             println!("rig up: live view on {url} (Foxglove → Open connection)");
         }
     }
-    let outcome = sup.launch().and_then(|()| sup.run(opts));
+    let outcome = sup.launch().and_then(|()| sup.run());
     let leftovers = sup.shutdown();
     outcome?;
     let report = sup.report(leftovers);

@@ -4,7 +4,8 @@
 
 use anyhow::{anyhow, Result};
 use flexdamp_model::config::RigConfig;
-use flexdamp_sim::experiment::{ExperimentReport, RunResult, PRESETS};
+use flexdamp_model::presets::PRESETS;
+use flexdamp_sim::experiment::{ExperimentReport, RunResult};
 use plotters::prelude::*;
 use plotters::style::text_anchor::{HPos, Pos, VPos};
 use std::path::Path;

@@ -1,7 +1,7 @@
 //! estimator-proc refuses a design it must not run — unstable closed loop, wrong dimensions,
 //! non-finite numbers, not a design at all — before its loop starts, with a clear error.
 
-use flexdamp_sim::experiment::preset_design;
+use flexdamp_model::presets::preset_design;
 use std::process::Command;
 use tests::TestDeployment;
 

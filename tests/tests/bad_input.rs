@@ -2,7 +2,7 @@
 //! designs, and a process meeting a service of another message layout. Each must be refused
 //! with an error that names the field (or the cause), a non-zero exit, and nothing started.
 
-use flexdamp_sim::experiment::preset_design;
+use flexdamp_model::presets::preset_design;
 use iceoryx2::prelude::ZeroCopySend;
 use std::process::Command;
 use tests::TestDeployment;

@@ -1,9 +1,10 @@
 //! The real-time pipeline across processes (issue 4): rig-sim, sensor-proc, estimator-proc
 //! and actuator-proc as separate OS processes over real iceoryx2 shared memory.
 
+use flexdamp_model::presets::preset_design;
 use flexdamp_msg::{source, ActuatorStatus, ControlCommand, SensorSample, SimTruth};
 use flexdamp_runtime::ipc::{names, pubsub, Domain};
-use flexdamp_sim::experiment::{preset_design, run};
+use flexdamp_sim::experiment::run;
 use flexdamp_sim::metrics::settling_time;
 use std::collections::BTreeMap;
 use std::time::{Duration, Instant};

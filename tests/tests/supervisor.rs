@@ -510,7 +510,7 @@ fn rig_up_at_1_khz_settles_like_the_offline_experiment_at_1_khz() {
     let live = doc["settling_s"].as_f64().unwrap();
     let mut cfg = dep.cfg.clone();
     cfg.model.sample_rate_hz = 1000.0;
-    let d = flexdamp_sim::experiment::preset_design(&cfg, "h2-tuned").unwrap();
+    let d = flexdamp_model::presets::preset_design(&cfg, "h2-tuned").unwrap();
     let offline = flexdamp_sim::experiment::run(&cfg, Some(&d), 0.0, 1)
         .unwrap()
         .settling

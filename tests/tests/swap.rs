@@ -1,10 +1,10 @@
 //! Live controller swap across processes (issue 6): a new estimator-proc instance in shadow,
 //! the switch at a sample boundary, real SIGKILL of the shadow, 20 swaps in a row.
 
+use flexdamp_model::presets::preset_design;
 use flexdamp_msg::operator::SwapPhase;
 use flexdamp_msg::{source, RigMode};
 use flexdamp_msg::{ActuatorStatus, ControlCommand, Heartbeat, SimTruth, SupervisorState};
-use flexdamp_sim::experiment::preset_design;
 use recorder::Recording;
 use std::path::Path;
 use std::process::Command;

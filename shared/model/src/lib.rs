@@ -12,4 +12,5 @@
 pub mod config;
 pub mod payload;
 pub mod physical;
+pub mod presets;
 pub mod synthesis;

@@ -1,6 +1,11 @@
 //! The simulated world: the truth plant (richer than any design model), the simulated rig's
 //! hardware around it ([`rig::SimRig`]: the DAQ's conversions, the amplifier's watchdog), the
-//! offline experiment of the paper's Section 4, and the metrics a run is judged by.
+//! offline experiment of the paper's Section 4, and the metrics a run is judged by; and the
+//! payload's online identification ([`ident`]: ARX and free-decay fits of the first mode from
+//! the wrist torque) with the payload-aware rig's policy ([`adaptive`]), which the supervisor
+//! runs live and the experiment offline, the same code. The real-time processes do not link
+//! this crate (`cargo tree -p estimator-proc -e normal` shows no flexdamp-sim): the presets
+//! they design live in `flexdamp_model::presets`.
 //!
 //! Owns the simulation and its evaluation. Must not touch IPC, processes or clocks, and must
 //! not log: rig-sim moves the simulated rig's inputs and outputs over iceoryx2 and passes it

@@ -3,7 +3,8 @@
 //! move that identifies it (shaped for the bare beam), and the move after it.
 
 use flexdamp_model::config::RigConfig;
-use flexdamp_sim::experiment::{preset_design, run, run_adaptive};
+use flexdamp_model::presets::preset_design;
+use flexdamp_sim::experiment::{run, run_adaptive};
 
 #[test]
 fn the_bare_beam_schedules_nothing_and_its_shaped_move_rests_at_once() {

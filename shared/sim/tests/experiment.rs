@@ -3,7 +3,8 @@
 //! the real-time step allocating nothing.
 
 use flexdamp_model::config::RigConfig;
-use flexdamp_sim::experiment::{identify_first_mode, preset_design, run, run_grid};
+use flexdamp_model::presets::preset_design;
+use flexdamp_sim::experiment::{identify_first_mode, run, run_grid};
 use flexdamp_sim::metrics::{identify_free_decay, settling_time};
 
 fn damped(t: f64, f: f64, zeta: f64) -> f64 {
@@ -114,7 +115,7 @@ fn paper_presets_nominal_ordering_and_h2_beats_pd_everywhere() {
 #[test]
 fn no_preset_ends_in_a_friction_limit_cycle() {
     let cfg = RigConfig::paper();
-    for preset in flexdamp_sim::experiment::PRESETS {
+    for preset in flexdamp_model::presets::PRESETS {
         let d = preset_design(&cfg, preset).unwrap();
         let bound = if preset == "lqr-tuned" { 10e-3 } else { 2e-3 };
         for m in [0.0, 30.0, 60.0, 100.0] {

@@ -4,7 +4,8 @@
 
 use flexdamp_model::config::RigConfig;
 use flexdamp_model::payload::PayloadMap;
-use flexdamp_sim::experiment::{preset_design, run};
+use flexdamp_model::presets::preset_design;
+use flexdamp_sim::experiment::run;
 use flexdamp_sim::ident::{IdentConfig, PayloadIdentifier};
 use rand::SeedableRng;
 use rand_distr::{Distribution, Normal};

@@ -5,8 +5,8 @@
 
 use flexdamp_control::pipeline::{ActuatorStage, CommandPath, EstimatorStage, Loop, SensorStage};
 use flexdamp_model::config::RigConfig;
+use flexdamp_model::presets::preset_design;
 use flexdamp_msg::{sim_command, RigMode, SimCommand, SupervisorState};
-use flexdamp_sim::experiment::preset_design;
 use flexdamp_sim::rig::SimRig;
 use std::alloc::{GlobalAlloc, Layout, System};
 use std::cell::Cell;

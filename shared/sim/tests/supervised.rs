@@ -3,8 +3,8 @@
 
 use flexdamp_control::pipeline::{ActuatorStage, EstimatorStage};
 use flexdamp_model::config::RigConfig;
+use flexdamp_model::presets::preset_design;
 use flexdamp_msg::{source, ActuatorStatus, RigMode, SensorSample, SupervisorState};
-use flexdamp_sim::experiment::preset_design;
 
 const PERIOD: u64 = 5_000_000;
 

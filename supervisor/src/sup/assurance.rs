@@ -970,7 +970,7 @@ mod tests {
         cfg.experiment.duration_s = 10.0;
         let mut model = cfg.clone();
         design_for(&mut model);
-        let d = flexdamp_sim::experiment::preset_design(&model, "h2-tuned").unwrap();
+        let d = flexdamp_model::presets::preset_design(&model, "h2-tuned").unwrap();
         let r = flexdamp_sim::experiment::run(&cfg, Some(&d), added_g, 3).unwrap();
         let k = Thresholds::for_rig(
             &AssuranceConfig::default(),

@@ -34,6 +34,8 @@ pub struct Seen {
 pub struct Foreign {
     pub seen: BTreeMap<u32, Seen>,
     pub kill_after_ns: u64,
+    /// The next look is due then (ns).
+    next_look_ns: u64,
 }
 
 impl Foreign {
@@ -41,7 +43,18 @@ impl Foreign {
         Foreign {
             seen: BTreeMap::new(),
             kill_after_ns,
+            next_look_ns: 0,
         }
+    }
+
+    /// Whether a look at the nodes is due at `now_ns`, looking every `every_ns`: the node
+    /// directory is read now and then, not every tick.
+    pub fn due(&mut self, now_ns: u64, every_ns: u64) -> bool {
+        if now_ns < self.next_look_ns {
+            return false;
+        }
+        self.next_look_ns = now_ns + every_ns;
+        true
     }
 
     /// One look at the deployment's live nodes (name, pid); `own` says whether a pid is one

@@ -10,7 +10,7 @@ impl Proc {
     /// Pure: how long it has been silent (ms) if past its deadline: `start_timeout_ns` for
     /// its first heartbeat, `timeout_ns` between two.
     pub fn silent_ms(&self, now_ns: u64, timeout_ns: u64, start_timeout_ns: u64) -> Option<u64> {
-        if self.state != ProcState::Running || self.child.is_none() {
+        if self.state != ProcState::Running || !self.alive {
             return None;
         }
         let silent = if self.last_beat_ns == 0 {
@@ -70,14 +70,10 @@ mod tests {
     #[test]
     fn silence_is_judged_against_the_start_deadline_then_the_heartbeat_deadline() {
         let mut p = row(ProcessKind::Estimator, Restart::Always, 3);
-        // Not running (no child): never hung.
+        // Not running (no incarnation alive): never hung.
         assert_eq!(p.silent_ms(100 * S, S, 5 * S), None);
         p.state = ProcState::Running;
-        p.child = Some(
-            std::process::Command::new("true")
-                .spawn()
-                .expect("true(1) starts"),
-        );
+        p.alive = true;
         p.started_ns = 10 * S;
         assert_eq!(p.silent_ms(14 * S, S, 5 * S), None);
         assert_eq!(p.silent_ms(16 * S, S, 5 * S), Some(6_000));
@@ -87,12 +83,10 @@ mod tests {
         let mut t = ProcTable {
             rows: vec![p],
             ready_samples: 10,
+            next_instance: 1,
         };
         t.forgive_stall(30 * S);
         assert_eq!(t.rows[0].silent_ms(30 * S + S / 2, S, 5 * S), None);
-        if let Some(mut c) = t.rows[0].child.take() {
-            let _ = c.wait();
-        }
     }
 
     #[test]

@@ -7,11 +7,58 @@
 //! asks them, and performs what they decide (spawn, kill, publish).
 
 pub mod assurance;
+pub mod controllers;
+#[cfg(test)]
+pub mod fake;
 pub mod foreign;
 pub mod health;
+pub mod host;
 pub mod notify;
 pub mod operator;
+pub mod payload;
+pub mod plan;
 pub mod procs;
 pub mod schedule;
 pub mod shutdown;
 pub mod swap;
+pub mod swaps;
+
+#[cfg(test)]
+mod tests {
+    /// docs/architecture.md's table of the supervisor's modules names every module of `sup/`
+    /// and no other: the house stays drawn as it is.
+    #[test]
+    fn the_architecture_doc_lists_every_module_of_sup() {
+        let dir = concat!(env!("CARGO_MANIFEST_DIR"), "/src/sup");
+        let mut modules: Vec<String> = std::fs::read_dir(dir)
+            .expect("src/sup")
+            .filter_map(|e| {
+                let name = e.ok()?.file_name().to_string_lossy().to_string();
+                let m = name.strip_suffix(".rs")?.to_string();
+                (m != "mod").then_some(m)
+            })
+            .collect();
+        modules.sort();
+        let doc = std::fs::read_to_string(concat!(
+            env!("CARGO_MANIFEST_DIR"),
+            "/../docs/architecture.md"
+        ))
+        .expect("docs/architecture.md");
+        let section = doc
+            .split("## The supervisor: pure machines, one thin shell")
+            .nth(1)
+            .and_then(|s| s.split("\n## ").next())
+            .expect("the supervisor's section");
+        let mut listed: Vec<String> = section
+            .lines()
+            .filter_map(|l| l.strip_prefix("| `"))
+            .filter_map(|l| l.split('`').next())
+            .map(str::to_string)
+            .collect();
+        listed.sort();
+        assert_eq!(
+            listed, modules,
+            "docs/architecture.md's module table against src/sup/"
+        );
+    }
+}

@@ -32,7 +32,48 @@ pub fn check_payload(g: f64) -> Result<f64, String> {
     }
 }
 
-pub use flexdamp_sim::adaptive::shaper_for;
+/// What `rig inject` sends the simulated rig for a sensor fault: the command and what it
+/// does, or why not. `range_nm` is the torque sensor's configured full scale: a bias beyond
+/// it is no fault a sensor can have. `None` for a fault that is not the rig's (the
+/// estimator's state).
+pub fn sensor_fault(
+    fault: &flexdamp_msg::operator::InjectedFault,
+    range_nm: f64,
+) -> Option<Result<(flexdamp_msg::SimCommandKind, f64, String), String>> {
+    use flexdamp_msg::operator::InjectedFault as F;
+    use flexdamp_msg::SimCommandKind as K;
+    Some(Ok(match *fault {
+        F::TorqueSignFlip => (
+            K::TorqueSignFlip,
+            0.0,
+            "the wrist-torque channel's sign flipped".to_string(),
+        ),
+        F::TorqueStuck => (
+            K::TorqueStuck,
+            0.0,
+            "the wrist-torque reading stuck".to_string(),
+        ),
+        F::TorqueBias { nm } => {
+            if !(nm.is_finite() && nm.abs() <= range_nm) {
+                return Some(Err(format!(
+                    "bias {nm} N·m: expected a finite value within the sensor's ±{range_nm} N·m \
+                     (torque_sensor.range_nm)"
+                )));
+            }
+            (
+                K::TorqueBias,
+                nm,
+                format!("a {nm:+} N·m bias on the wrist torque"),
+            )
+        }
+        F::ClearSensor => (
+            K::ClearSensorFaults,
+            0.0,
+            "the sensor faults cleared".to_string(),
+        ),
+        F::EstimatorState => return None,
+    }))
+}
 
 /// One row of the process table as `rig kill` sees it.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]

@@ -9,7 +9,6 @@ use crate::sup::schedule::ProcessView;
 use flexdamp_msg::operator::{ProcessState, ProcessStatus};
 use flexdamp_msg::{Heartbeat, ProcessKind};
 use std::path::PathBuf;
-use std::process::Child;
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum ProcState {
@@ -32,13 +31,27 @@ impl ProcState {
     }
 }
 
-/// The controller an estimator-proc incarnation runs.
+/// The controller an estimator-proc incarnation runs, and the name it reports (a design
+/// file's own name, say).
 #[derive(Debug, Clone, PartialEq, Eq)]
 pub struct ControllerChoice {
-    /// `--controller NAME` or `--design FILE`.
-    pub args: Vec<String>,
+    pub controller: flexdamp_model::presets::Controller,
     pub name: String,
-    pub has_design: bool,
+}
+
+impl ControllerChoice {
+    /// A controller named as it names itself (PD and the presets by their names).
+    pub fn named(controller: flexdamp_model::presets::Controller) -> Self {
+        ControllerChoice {
+            name: controller.to_string(),
+            controller,
+        }
+    }
+
+    /// Whether it damps.
+    pub fn has_design(&self) -> bool {
+        self.controller.has_design()
+    }
 }
 
 /// Why a row's process is gone or going.
@@ -53,7 +66,8 @@ pub struct Proc {
     pub kind: ProcessKind,
     pub spec: ProcessSpec,
     pub config_path: PathBuf,
-    pub child: Option<Child>,
+    /// An incarnation runs and has not been reaped (its pid is `pid`).
+    pub alive: bool,
     pub pid: u32,
     pub instance: u64,
     pub started_ns: u64,
@@ -84,7 +98,7 @@ impl Proc {
             kind,
             spec,
             config_path,
-            child: None,
+            alive: false,
             pid: 0,
             instance: 0,
             started_ns: 0,
@@ -104,9 +118,9 @@ impl Proc {
     }
 
     /// A new incarnation runs (pid, instance) from `now_ns`.
-    pub fn started(&mut self, child: Child, instance: u64, now_ns: u64) {
-        self.pid = child.id();
-        self.child = Some(child);
+    pub fn started(&mut self, pid: u32, instance: u64, now_ns: u64) {
+        self.pid = pid;
+        self.alive = true;
         self.instance = instance;
         self.started_ns = now_ns;
         self.last_beat_ns = 0;
@@ -160,6 +174,8 @@ pub struct ProcTable {
     pub rows: Vec<Proc>,
     /// Samples an estimator must have run before it counts as ready.
     pub ready_samples: u64,
+    /// The instance id the next estimator-proc incarnation gets.
+    pub next_instance: u64,
 }
 
 impl ProcTable {
@@ -206,7 +222,7 @@ impl ProcessView for ProcTable {
     }
 
     fn has_design(&self, instance: u64) -> Option<bool> {
-        self.estimator(instance).map(|p| p.controller.has_design)
+        self.estimator(instance).map(|p| p.controller.has_design())
     }
 
     fn tare(&self, instance: u64) -> Option<f64> {
@@ -255,11 +271,9 @@ pub(crate) mod tests {
             kind,
             spec(restart, max),
             PathBuf::new(),
-            ControllerChoice {
-                args: vec![],
-                name: "h2-tuned".into(),
-                has_design: true,
-            },
+            ControllerChoice::named(flexdamp_model::presets::Controller::Preset(
+                flexdamp_model::presets::Preset::H2Tuned,
+            )),
         )
     }
 
@@ -305,6 +319,7 @@ pub(crate) mod tests {
         let mut t = ProcTable {
             rows: vec![p],
             ready_samples: 10,
+            next_instance: 1,
         };
         assert!(!t.ready(7));
         let mut hb = Heartbeat {
