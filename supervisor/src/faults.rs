@@ -21,42 +21,135 @@ use std::path::{Path, PathBuf};
 use std::process::Child;
 use std::time::Duration;
 
-/// The fault classes, in the order trials cycle through them.
-pub const CLASSES: [&str; 23] = [
-    "kill rig-sim",
-    "kill sensor-proc",
-    "kill estimator-proc",
-    "kill actuator-proc",
-    "kill recorder",
-    "hang rig-sim",
-    "hang sensor-proc",
-    "hang estimator-proc",
-    "hang actuator-proc",
-    "hang recorder",
-    "kill during a swap",
-    "kill the supervisor",
-    "two faults at once",
-    "corrupt sensor data",
-    "cpu load burst",
-    "a wrong-model design swapped in",
-    "a sign flip of the wrist-torque channel",
-    "the torque sensor stuck",
-    "a torque bias step",
-    "a corrupted estimator state",
-    "a second copy of each loop process started by hand",
-    "a payload change within the design range",
-    "a sequence of moves",
-];
+/// A fault class of the campaign, in the order trials cycle through them
+/// ([`FaultClass::ALL`]); its name is what the report and `--only` say.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
+#[repr(u32)]
+pub enum FaultClass {
+    KillRigSim,
+    KillSensor,
+    KillEstimator,
+    KillActuator,
+    KillRecorder,
+    HangRigSim,
+    HangSensor,
+    HangEstimator,
+    HangActuator,
+    HangRecorder,
+    KillDuringSwap,
+    KillSupervisor,
+    TwoFaultsAtOnce,
+    CorruptSensorData,
+    CpuLoadBurst,
+    WrongModelDesign,
+    TorqueSignFlip,
+    TorqueStuck,
+    TorqueBiasStep,
+    CorruptEstimator,
+    SecondCopy,
+    PayloadChange,
+    MoveSequence,
+}
 
-/// The classes that are faults of the control loop, not of a process: the runtime monitors
-/// must fall back in them (elsewhere a fallback is a false alarm).
-const CONTROL_FAULTS: [&str; 5] = [
-    "a wrong-model design swapped in",
-    "a sign flip of the wrist-torque channel",
-    "the torque sensor stuck",
-    "a torque bias step",
-    "a corrupted estimator state",
-];
+impl FaultClass {
+    pub const ALL: [FaultClass; 23] = [
+        FaultClass::KillRigSim,
+        FaultClass::KillSensor,
+        FaultClass::KillEstimator,
+        FaultClass::KillActuator,
+        FaultClass::KillRecorder,
+        FaultClass::HangRigSim,
+        FaultClass::HangSensor,
+        FaultClass::HangEstimator,
+        FaultClass::HangActuator,
+        FaultClass::HangRecorder,
+        FaultClass::KillDuringSwap,
+        FaultClass::KillSupervisor,
+        FaultClass::TwoFaultsAtOnce,
+        FaultClass::CorruptSensorData,
+        FaultClass::CpuLoadBurst,
+        FaultClass::WrongModelDesign,
+        FaultClass::TorqueSignFlip,
+        FaultClass::TorqueStuck,
+        FaultClass::TorqueBiasStep,
+        FaultClass::CorruptEstimator,
+        FaultClass::SecondCopy,
+        FaultClass::PayloadChange,
+        FaultClass::MoveSequence,
+    ];
+
+    /// What the report calls it.
+    pub fn name(self) -> &'static str {
+        match self {
+            FaultClass::KillRigSim => "kill rig-sim",
+            FaultClass::KillSensor => "kill sensor-proc",
+            FaultClass::KillEstimator => "kill estimator-proc",
+            FaultClass::KillActuator => "kill actuator-proc",
+            FaultClass::KillRecorder => "kill recorder",
+            FaultClass::HangRigSim => "hang rig-sim",
+            FaultClass::HangSensor => "hang sensor-proc",
+            FaultClass::HangEstimator => "hang estimator-proc",
+            FaultClass::HangActuator => "hang actuator-proc",
+            FaultClass::HangRecorder => "hang recorder",
+            FaultClass::KillDuringSwap => "kill during a swap",
+            FaultClass::KillSupervisor => "kill the supervisor",
+            FaultClass::TwoFaultsAtOnce => "two faults at once",
+            FaultClass::CorruptSensorData => "corrupt sensor data",
+            FaultClass::CpuLoadBurst => "cpu load burst",
+            FaultClass::WrongModelDesign => "a wrong-model design swapped in",
+            FaultClass::TorqueSignFlip => "a sign flip of the wrist-torque channel",
+            FaultClass::TorqueStuck => "the torque sensor stuck",
+            FaultClass::TorqueBiasStep => "a torque bias step",
+            FaultClass::CorruptEstimator => "a corrupted estimator state",
+            FaultClass::SecondCopy => "a second copy of each loop process started by hand",
+            FaultClass::PayloadChange => "a payload change within the design range",
+            FaultClass::MoveSequence => "a sequence of moves",
+        }
+    }
+
+    /// A fault of the control loop, not of a process: the runtime monitors must fall back in
+    /// it (elsewhere a fallback is a false alarm).
+    pub fn is_control_fault(self) -> bool {
+        matches!(
+            self,
+            FaultClass::WrongModelDesign
+                | FaultClass::TorqueSignFlip
+                | FaultClass::TorqueStuck
+                | FaultClass::TorqueBiasStep
+                | FaultClass::CorruptEstimator
+        )
+    }
+
+    /// The class of that name.
+    pub fn from_name(name: &str) -> Option<Self> {
+        FaultClass::ALL.into_iter().find(|c| c.name() == name)
+    }
+
+    /// The process a kill or hang class targets: (kill, process).
+    fn target(self) -> Option<(bool, ProcessKind)> {
+        use FaultClass as F;
+        use ProcessKind as K;
+        Some(match self {
+            F::KillRigSim => (true, K::RigSim),
+            F::KillSensor => (true, K::Sensor),
+            F::KillEstimator => (true, K::Estimator),
+            F::KillActuator => (true, K::Actuator),
+            F::KillRecorder => (true, K::Recorder),
+            F::HangRigSim => (false, K::RigSim),
+            F::HangSensor => (false, K::Sensor),
+            F::HangEstimator => (false, K::Estimator),
+            F::HangActuator => (false, K::Actuator),
+            F::HangRecorder => (false, K::Recorder),
+            _ => return None,
+        })
+    }
+}
+
+impl std::fmt::Display for FaultClass {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(self.name())
+    }
+}
 
 /// A hand-started second copy may cost the loop this many safe actions in its trial (the CPU
 /// its start takes on 2 cores); a copy that joined the loop cost hundreds.
@@ -369,7 +462,7 @@ fn observe_for(obs: &mut Observer, seen: &mut Seen, t_fault: u64, ms: u64) {
 
 /// Injects `fault` (observing while it lasts); returns a description.
 fn inject(
-    fault: &str,
+    fault: FaultClass,
     c: &mut Campaign,
     obs: &mut Observer,
     seen: &mut Seen,
@@ -377,13 +470,15 @@ fn inject(
     rng: &mut rand_chacha::ChaCha8Rng,
 ) -> Result<String> {
     use rustix::process::Signal;
-    if let Some(name) = fault.strip_prefix("kill ") {
-        if let Some(pid) = ProcessKind::from_name(name).and_then(|k| c.pid_of(k.name())) {
+    if let Some((true, kind)) = fault.target() {
+        let name = kind.name();
+        if let Some(pid) = c.pid_of(name) {
             signal(pid, Signal::KILL);
             return Ok(format!("SIGKILL {name} (pid {pid})"));
         }
     }
-    if let Some(name) = fault.strip_prefix("hang ") {
+    if let Some((false, kind)) = fault.target() {
+        let name = kind.name();
         let pid = c.pid_of(name).ok_or_else(|| anyhow!("no {name} to hang"))?;
         let ms = rng.gen_range(100..800);
         signal(pid, Signal::STOP);
@@ -394,7 +489,7 @@ fn inject(
         ));
     }
     match fault {
-        "kill during a swap" => {
+        FaultClass::KillDuringSwap => {
             let to = if rng.gen_bool(0.5) {
                 "lqr-tuned"
             } else {
@@ -428,7 +523,7 @@ fn inject(
                 }
             ))
         }
-        "kill the supervisor" => {
+        FaultClass::KillSupervisor => {
             let child = c.child.as_mut().ok_or_else(|| anyhow!("no supervisor"))?;
             let pid = child.id();
             let _ = child.kill();
@@ -441,7 +536,7 @@ fn inject(
                 "SIGKILL of the supervisor (pid {pid}); a new rig up started"
             ))
         }
-        "two faults at once" => {
+        FaultClass::TwoFaultsAtOnce => {
             let a = ["estimator-proc", "sensor-proc", "actuator-proc", "recorder"];
             let i = rng.gen_range(0..a.len());
             let mut j = rng.gen_range(0..a.len() - 1);
@@ -469,7 +564,7 @@ fn inject(
                 a[j]
             ))
         }
-        "corrupt sensor data" => {
+        FaultClass::CorruptSensorData => {
             // A corrupt publisher on the sensor bus, at the loop rate, for 50 ms: NaN, inf,
             // out-of-range, frozen repeats and timestamps going backwards, each with the next
             // sequence number.
@@ -497,7 +592,7 @@ fn inject(
             }
             Ok(format!("10 corrupt samples ({kind}) on the sensor bus"))
         }
-        "a wrong-model design swapped in" => {
+        FaultClass::WrongModelDesign => {
             // Valid and stable on its own model: a beam whose first mode is 40 % below the
             // rig's. The readiness judge, at rest, cannot tell; the monitors must.
             let path = c.scratch.dir.join("wrong-model.bin");
@@ -531,18 +626,16 @@ fn inject(
                     break;
                 }
             }
-            c.request(&Request::Impulse { impulse_ns: 0.02 });
+            c.request(&Request::Impulse { impulse_n_s: 0.02 });
             Ok(format!(
                 "swap {id} to a design for a first mode 40 % low, then a 0.02 N·s strike"
             ))
         }
-        "a sign flip of the wrist-torque channel"
-        | "the torque sensor stuck"
-        | "a torque bias step" => {
+        FaultClass::TorqueSignFlip | FaultClass::TorqueStuck | FaultClass::TorqueBiasStep => {
             use flexdamp_msg::operator::InjectedFault;
             let f = match fault {
-                "a sign flip of the wrist-torque channel" => InjectedFault::TorqueSignFlip,
-                "the torque sensor stuck" => InjectedFault::TorqueStuck,
+                FaultClass::TorqueSignFlip => InjectedFault::TorqueSignFlip,
+                FaultClass::TorqueStuck => InjectedFault::TorqueStuck,
                 _ => InjectedFault::TorqueBias {
                     nm: if rng.gen_bool(0.5) { 1.0 } else { -1.0 } * rng.gen_range(0.15..0.5),
                 },
@@ -551,7 +644,7 @@ fn inject(
             if !matches!(f, InjectedFault::TorqueBias { .. }) {
                 // Vibration for the faulty channel to mishandle.
                 observe_for(obs, seen, t_fault, 50);
-                c.request(&Request::Impulse { impulse_ns: 0.02 });
+                c.request(&Request::Impulse { impulse_n_s: 0.02 });
             }
             let fallback = wait_fallback(c, obs, seen, t_fault, before);
             // The channel repaired, the operator asks for damping again.
@@ -566,13 +659,13 @@ fn inject(
                 "{f:?}; {fallback}; then repaired and damping requested"
             ))
         }
-        "a corrupted estimator state" => {
+        FaultClass::CorruptEstimator => {
             let (before, done) =
                 inject_fault(c, flexdamp_msg::operator::InjectedFault::EstimatorState)?;
             let fallback = wait_fallback(c, obs, seen, t_fault, before);
             Ok(format!("{done}; {fallback}"))
         }
-        "a second copy of each loop process started by hand" => {
+        FaultClass::SecondCopy => {
             let status = c.client()?.status()?;
             let rig_toml = Path::new(&status.run_dir).join("rig.toml");
             let bin = std::env::current_exe()?
@@ -633,7 +726,7 @@ fn inject(
                 seen.safe_actions
             ))
         }
-        "a payload change within the design range" => {
+        FaultClass::PayloadChange => {
             // Not a fault: what a user does. Any fallback here is a false alarm.
             let grams = rng.gen_range(50.0..300.0f64).round();
             let payload = |obs: &Observer, kg: f64| {
@@ -645,7 +738,7 @@ fn inject(
             };
             payload(obs, grams * 1e-3);
             observe_for(obs, seen, t_fault, 300);
-            c.request(&Request::Impulse { impulse_ns: 0.03 });
+            c.request(&Request::Impulse { impulse_n_s: 0.03 });
             observe_for(obs, seen, t_fault, 3000);
             payload(obs, 0.0);
             observe_for(obs, seen, t_fault, 500);
@@ -653,7 +746,7 @@ fn inject(
                 "{grams} g added, a 0.03 N·s strike, 3 s, then back to 0 g"
             ))
         }
-        "a sequence of moves" => {
+        FaultClass::MoveSequence => {
             let home = c.status().map_or(0.0, |s| s.setpoint_deg);
             let mut done = Vec::new();
             for i in 0..4 {
@@ -673,7 +766,7 @@ fn inject(
             }
             Ok(format!("moves to {}", done.join(", ")))
         }
-        "cpu load burst" => {
+        FaultClass::CpuLoadBurst => {
             let ms = rng.gen_range(300..1500);
             let stop = std::sync::Arc::new(std::sync::atomic::AtomicBool::new(false));
             let workers: Vec<_> = (0..4)
@@ -696,21 +789,20 @@ fn inject(
             }
             Ok(format!("4 busy threads for {ms} ms"))
         }
-        other => bail!("unknown fault class {other}"),
+        other => bail!("{other}: its process is not running"),
     }
 }
 
 pub fn campaign(trials: usize, seed: u64, json: bool, only: Option<&str>) -> Result<()> {
-    let classes: Vec<&'static str> = CLASSES
-        .iter()
-        .copied()
-        .filter(|c| only.is_none_or(|o| c.contains(o)))
+    let classes: Vec<FaultClass> = FaultClass::ALL
+        .into_iter()
+        .filter(|c| only.is_none_or(|o| c.name().contains(o)))
         .collect();
     if classes.is_empty() {
         bail!(
             "--only {:?}: no fault class contains it (the classes: {})",
             only.unwrap_or(""),
-            CLASSES.join("; ")
+            FaultClass::ALL.map(FaultClass::name).join("; ")
         );
     }
     // A campaign kills each process many times: no restart limit, a short backoff.
@@ -756,7 +848,7 @@ pub fn campaign(trials: usize, seed: u64, json: bool, only: Option<&str>) -> Res
     for index in 0..trials {
         let fault = classes[index % classes.len()];
         if let Some(b) = &bar {
-            b.set_message(fault);
+            b.set_message(fault.name());
         }
         if !wait_healthy(&c, &mut obs, 30.0) {
             bail!(
@@ -765,7 +857,7 @@ pub fn campaign(trials: usize, seed: u64, json: bool, only: Option<&str>) -> Res
             );
         }
         // Vibration to damp, then the fault at a random instant.
-        c.request(&Request::Impulse { impulse_ns: 0.03 });
+        c.request(&Request::Impulse { impulse_n_s: 0.03 });
         let mut seen = Seen::default();
         observe_for(&mut obs, &mut seen, u64::MAX, rng.gen_range(100..900));
         let mut seen = Seen {
@@ -794,7 +886,7 @@ pub fn campaign(trials: usize, seed: u64, json: bool, only: Option<&str>) -> Res
         }
         observe_for(&mut obs, &mut seen, t_fault, 200);
         c.expect_active = None;
-        if CONTROL_FAULTS.contains(&fault) {
+        if fault.is_control_fault() {
             // A control fault reaches the output by design: the rig is safe again once the
             // monitors fell back (to the PD baseline, a restart), or once the good controller
             // drives the DAC again.
@@ -858,7 +950,7 @@ pub fn campaign(trials: usize, seed: u64, json: bool, only: Option<&str>) -> Res
     let gaps = recording_gaps(&dir.join("runs"), &results, period_ns)?;
     let windows: Vec<(u64, u64)> = results
         .iter()
-        .filter(|t| CONTROL_FAULTS.contains(&t.fault.as_str()))
+        .filter(|t| FaultClass::from_name(&t.fault).is_some_and(FaultClass::is_control_fault))
         .map(|t| (t.t_fault_ns, t.t_end_ns))
         .collect();
     let alarms = false_alarms(&dir.join("runs"), &windows)?;
@@ -1005,7 +1097,7 @@ fn report(
 ) -> Result<()> {
     let (gaps, leftovers) = (found.gaps, found.leftovers);
     let mut classes = Vec::new();
-    for class in CLASSES {
+    for class in FaultClass::ALL.map(FaultClass::name) {
         let rs: Vec<&Trial> = results.iter().filter(|t| t.fault == class).collect();
         if rs.is_empty() {
             continue;

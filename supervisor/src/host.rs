@@ -68,9 +68,19 @@ impl IpcHost {
         let domain = ipc::Domain::new(d)?;
         domain.clean_dead_nodes();
         let node = domain.node("supervisor")?;
-        let server = ipc::operator_server(&node).map_err(|source| HostError::AlreadyRunning {
-            prefix: d.prefix.clone(),
-            source,
+        let server = ipc::operator_server(&node).map_err(|source| {
+            use iceoryx2::service::port_factory::server::ServerCreateError;
+            // Only a full server slot means another supervisor; anything else is its own cause.
+            let taken = source.source.downcast_ref::<ServerCreateError>()
+                == Some(&ServerCreateError::ExceedsMaxSupportedServers);
+            if taken {
+                HostError::AlreadyRunning {
+                    prefix: d.prefix.clone(),
+                    source,
+                }
+            } else {
+                HostError::Ipc(source)
+            }
         })?;
         let ports = Ports {
             state_pub: publisher::<SupervisorState>(&node, names::SUPERVISOR_STATE)?,

@@ -364,7 +364,7 @@ fn main() -> ExitCode {
         Command::Impulse { impulse, config } => operate::simple(
             config.as_deref(),
             &Request::Impulse {
-                impulse_ns: impulse,
+                impulse_n_s: impulse,
             },
         ),
         Command::Payload { add_g, config } => operate::simple(

@@ -87,7 +87,7 @@ pub enum Request {
     },
     /// Strike the simulated beam's tip (N·s).
     Impulse {
-        impulse_ns: f64,
+        impulse_n_s: f64,
     },
     /// Change the simulated rig's added mass at run time (g), as an operator puts a new
     /// payload on.

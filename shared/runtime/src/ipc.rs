@@ -88,18 +88,23 @@ pub const LOOP_BUFFER: usize = 64;
 /// The recorder's buffer: deep enough to ride out a stall of a second at 1 kHz.
 pub const RECORDER_BUFFER: usize = 2048;
 
-/// Why an IPC resource could not be had.
+/// Why an IPC resource could not be had: what was asked, iceoryx2's own error (its source,
+/// to be matched by type), and the likely cause where one can be named.
 #[derive(Debug, Error)]
-#[error("iceoryx2: {what}: {detail}")]
+#[error("iceoryx2: {what}: {source:?}{hint}")]
 pub struct IpcError {
     pub what: String,
-    pub detail: String,
+    #[source]
+    pub source: Box<dyn std::error::Error + Send + Sync + 'static>,
+    /// The likely cause, when one can be named (empty otherwise).
+    pub hint: String,
 }
 
-fn err(what: impl Into<String>, e: impl Debug) -> IpcError {
+fn err(what: impl Into<String>, e: impl std::error::Error + Send + Sync + 'static) -> IpcError {
     IpcError {
         what: what.into(),
-        detail: format!("{e:?}"),
+        source: Box::new(e),
+        hint: String::new(),
     }
 }
 
@@ -388,19 +393,15 @@ fn layout_err(
     name: &str,
     e: iceoryx2::service::builder::publish_subscribe::PublishSubscribeOpenOrCreateError,
 ) -> IpcError {
-    let detail = format!("{e:?}");
-    if incompatible_types(&e) {
-        IpcError {
-            what: format!("opening service {name}"),
-            detail: format!(
-                "{detail}: the service carries another message type or layout — this binary \
-                 and the running processes were built from different versions of flexdamp_msg; \
-                 rebuild them together"
-            ),
-        }
-    } else {
-        err(format!("opening service {name}"), e)
+    let incompatible = incompatible_types(&e);
+    let mut error = err(format!("opening service {name}"), e);
+    if incompatible {
+        error.hint = ": the service carries another message type or layout — this binary and \
+                      the running processes were built from different versions of flexdamp_msg; \
+                      rebuild them together"
+            .into();
     }
+    error
 }
 
 /// Opens (or creates) the event service that wakes the subscribers of `name`.
@@ -412,11 +413,6 @@ pub fn event(node: &IpcNode, name: &str) -> Result<Event, IpcError> {
         .max_nodes(16)
         .open_or_create()
         .map_err(|e| err(format!("opening event {name}"), e))
-}
-
-/// Maps any iceoryx2 error of a port operation into an [`IpcError`].
-pub fn port_err(what: &'static str) -> impl Fn(&dyn Debug) -> IpcError {
-    move |e| err(what, e)
 }
 
 /// A subscriber of `name` with the loop's buffer. Not real-time.
@@ -541,7 +537,7 @@ pub fn operator_server(node: &IpcNode) -> Result<OperatorServer, IpcError> {
         .map_err(|e| err("opening the operator service", e))?
         .server_builder()
         .create()
-        .map_err(|e| err("operator server (is another supervisor running?)", e))
+        .map_err(|e| err("creating the operator server", e))
 }
 
 /// Whether a supervisor's operator service exists in the deployment, asked without creating a

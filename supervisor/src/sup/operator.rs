@@ -5,15 +5,15 @@ use flexdamp_msg::operator::{ControllerRef, ProcessTarget};
 use flexdamp_msg::ProcessKind;
 
 /// The largest strike `rig impulse` gives the simulated tip (N·s).
-pub const MAX_IMPULSE_NS: f64 = 1.0;
+pub const MAX_IMPULSE_N_S: f64 = 1.0;
 
 /// A strike of `v` N·s, or why not.
 pub fn check_impulse(v: f64) -> Result<f64, String> {
-    if v.is_finite() && v.abs() <= MAX_IMPULSE_NS {
+    if v.is_finite() && v.abs() <= MAX_IMPULSE_N_S {
         Ok(v)
     } else {
         Err(format!(
-            "impulse {v} N·s: expected within ±{MAX_IMPULSE_NS} N·s"
+            "impulse {v} N·s: expected within ±{MAX_IMPULSE_N_S} N·s"
         ))
     }
 }

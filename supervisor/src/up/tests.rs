@@ -387,10 +387,10 @@ fn operator_moves_strikes_and_payloads_are_checked_before_anything_is_sent() {
         matches!(shaped, Reply::Refused { ref reason } if reason.contains("no payload estimate")),
         "{shaped:?}"
     );
-    let strike = r.request(Request::Impulse { impulse_ns: 5.0 });
+    let strike = r.request(Request::Impulse { impulse_n_s: 5.0 });
     assert!(matches!(strike, Reply::Refused { .. }), "{strike:?}");
     assert!(r.world.borrow().sims.is_empty());
-    let ok = r.request(Request::Impulse { impulse_ns: 0.05 });
+    let ok = r.request(Request::Impulse { impulse_n_s: 0.05 });
     assert!(matches!(ok, Reply::Done { .. }), "{ok:?}");
     let ok = r.request(Request::Payload {
         added_mass_g: 100.0,
