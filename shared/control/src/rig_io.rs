@@ -4,7 +4,7 @@
 //! simulated rig is one implementation. [`IoScaling`] converts counts to SI and volts to DAC
 //! codes, fixed at start-up from the configuration.
 
-use flexdamp_model::config::RigConfig;
+use flexdamp_model::config::{RigConfig, RigIoKind};
 
 /// One reading of the rig's sensors, in the hardware's own units.
 #[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
@@ -79,7 +79,19 @@ pub struct IoScaling {
 }
 
 impl IoScaling {
+    /// The conversions for the registers on `rig/hw/*` of the deployment's I/O
+    /// (`deployment.io`): rig-sim's DAQ card (`encoder`, `torque_sensor`, `dac`), or the
+    /// EtherCAT segment's terminals as `ethercat-io` publishes them (`[ethercat]`: the
+    /// unwrapped encoder counter, the torque input's INT16 code, the amplifier output's INT16
+    /// code). Not real-time.
     pub fn from_config(cfg: &RigConfig) -> Self {
+        match &cfg.deployment.io {
+            RigIoKind::Sim => Self::sim(cfg),
+            RigIoKind::Ethercat { .. } => Self::ethercat(cfg),
+        }
+    }
+
+    fn sim(cfg: &RigConfig) -> Self {
         let half = 1i64 << (cfg.dac.bits - 1);
         IoScaling {
             rad_per_count: 2.0 * std::f64::consts::PI / cfg.encoder.counts_per_rev as f64,
@@ -90,6 +102,24 @@ impl IoScaling {
             volts_per_code: cfg.dac.range_v / half as f64,
             dac_max_code: (half - 1) as i32,
             dac_min_code: (-half) as i32,
+        }
+    }
+
+    /// The terminals' INT16 codes (±0x7FFF full scale, −0x7FFF as the lowest output so the
+    /// range is symmetric) and the encoder's counts per joint radian.
+    fn ethercat(cfg: &RigConfig) -> Self {
+        let e = &cfg.ethercat;
+        let nm_per_count = e.torque_nm_per_code();
+        let full_scale = i16::MAX as i32;
+        IoScaling {
+            rad_per_count: 1.0 / e.encoder.counts_per_rad,
+            nm_per_count,
+            // The sensor's range or the input's full scale, whichever comes first.
+            torque_max_counts: ((cfg.torque_sensor.range_nm / nm_per_count).floor() as i64)
+                .clamp(1, full_scale as i64) as i32,
+            volts_per_code: e.amplifier.volts_per_code,
+            dac_max_code: full_scale,
+            dac_min_code: -full_scale,
         }
     }
 
@@ -120,5 +150,51 @@ impl IoScaling {
     /// Real-time: yes.
     pub fn dac_volts(&self, code: i32) -> f64 {
         code.clamp(self.dac_min_code, self.dac_max_code) as f64 * self.volts_per_code
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn ethercat() -> RigConfig {
+        let mut cfg = RigConfig::paper();
+        cfg.deployment.io = RigIoKind::parse("ethercat:veth0").unwrap();
+        cfg
+    }
+
+    #[test]
+    fn the_sim_scaling_is_the_daq_cards() {
+        let s = IoScaling::from_config(&RigConfig::paper());
+        assert_eq!((s.dac_min_code, s.dac_max_code), (-2048, 2047));
+        assert!((s.rad_per_count * 440_000.0 - 2.0 * std::f64::consts::PI).abs() < 1e-12);
+        assert_eq!(s.nm_per_count, 1.1e-3);
+    }
+
+    #[test]
+    fn the_ethercat_scaling_follows_the_ethercat_table() {
+        let mut cfg = ethercat();
+        let s = IoScaling::from_config(&cfg);
+        // One joint revolution is still encoder.counts_per_rev counts by default.
+        assert!((s.joint_angle_rad(440_000) - 2.0 * std::f64::consts::PI).abs() < 1e-9);
+        // ±0x7FFF is ±10 V at the EL4132 and the sensor's full range at the EL3102.
+        assert_eq!((s.dac_min_code, s.dac_max_code), (-32767, 32767));
+        assert!((s.dac_volts(32767) - 10.0).abs() < 1e-12);
+        assert_eq!(s.dac_code(2.5), (2.5 / 10.0 * 32767.0_f64).round() as i32);
+        assert!((s.wrist_torque_nm(32767) - cfg.torque_sensor.range_nm).abs() < 1e-9);
+        assert!(s.torque_saturated(32767) && !s.torque_saturated(32000));
+        // Conversions come from the table: a different gear, amplifier input and torque
+        // amplifier change them.
+        cfg.ethercat.encoder.counts_per_rad = 1000.0;
+        cfg.ethercat.amplifier.volts_per_code = 5.0 / 32767.0;
+        cfg.ethercat.torque.nm_per_volt = 0.1;
+        let s = IoScaling::from_config(&cfg);
+        assert!((s.joint_angle_rad(1000) - 1.0).abs() < 1e-12);
+        assert!((s.dac_volts(32767) - 5.0).abs() < 1e-12);
+        let nm = 0.1 * 10.0 / 32767.0;
+        assert!((s.nm_per_count - nm).abs() < 1e-15);
+        // 1 V of torque signal is 0.1 N·m: the sensor's 4.4 N·m would be 44 V, beyond the
+        // input's full scale, which is then the saturation.
+        assert_eq!(s.torque_max_counts, 32767);
     }
 }

@@ -13,6 +13,12 @@ use thiserror::Error;
 /// Standard gravity, for the paper's kgf-based units (kgf = 9.80665 N).
 pub const STANDARD_GRAVITY: f64 = 9.80665;
 
+/// The paper rig's encoder: a 1000-line encoder on the motor, ×4 quadrature, ×110 gear
+/// (counts per joint revolution).
+pub const PAPER_COUNTS_PER_REV: u32 = 440_000;
+/// The paper rig's JR3 67M25 torque range: 39 in·lb (N·m).
+pub const PAPER_TORQUE_RANGE_NM: f64 = 39.0 * 0.112_984_829;
+
 /// Why a configuration was refused.
 #[derive(Debug, Error)]
 pub enum ConfigError {
@@ -393,6 +399,79 @@ pub struct DeploymentConfig {
     pub cpu: i32,
     /// The estimator-proc instance actuator-proc accepts at start.
     pub active_instance: u64,
+    /// Where the rig's I/O is: `"sim"` (rig-sim, the simulated rig) or `"ethercat:IFACE"`
+    /// (the real rig's EtherCAT segment on that network interface, through `ethercat-io`,
+    /// laid out as `[ethercat]` says). The loop processes run unchanged on either; only the
+    /// scaling of the registers ([`RigIoKind`]) differs.
+    #[serde(default)]
+    pub io: RigIoKind,
+}
+
+/// `deployment.io`, parsed: which hardware the registers on `rig/hw/*` come from.
+#[derive(Debug, Clone, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(try_from = "String", into = "String")]
+pub enum RigIoKind {
+    /// rig-sim: the simulated DAQ card (`encoder`, `torque_sensor`, `dac` scale the registers).
+    #[default]
+    Sim,
+    /// The EtherCAT segment on `iface`, bridged by `ethercat-io` (`[ethercat]` scales them).
+    Ethercat { iface: String },
+}
+
+impl RigIoKind {
+    /// Parses `"sim"` or `"ethercat:IFACE"`; anything else is refused naming
+    /// `deployment.io`, the value and the two forms.
+    pub fn parse(text: &str) -> Result<Self, ConfigError> {
+        let refuse = |why: &str| ConfigError::Invalid {
+            key: "deployment.io".into(),
+            value: format!("{text:?}"),
+            expected: format!("\"sim\" or \"ethercat:IFACE\" (a network interface name){why}"),
+        };
+        if text == "sim" {
+            return Ok(RigIoKind::Sim);
+        }
+        let Some(iface) = text.strip_prefix("ethercat:") else {
+            return Err(refuse(""));
+        };
+        // Linux: at most IFNAMSIZ − 1 = 15 bytes, no '/', no whitespace, not "." or "..".
+        if iface.is_empty()
+            || iface.len() > 15
+            || iface == "."
+            || iface == ".."
+            || iface
+                .chars()
+                .any(|c| c == '/' || c.is_whitespace() || c.is_control())
+        {
+            return Err(refuse(
+                "; an interface name is 1 to 15 characters without '/' or whitespace",
+            ));
+        }
+        Ok(RigIoKind::Ethercat {
+            iface: iface.to_string(),
+        })
+    }
+}
+
+impl std::fmt::Display for RigIoKind {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match self {
+            RigIoKind::Sim => f.write_str("sim"),
+            RigIoKind::Ethercat { iface } => write!(f, "ethercat:{iface}"),
+        }
+    }
+}
+
+impl TryFrom<String> for RigIoKind {
+    type Error = ConfigError;
+    fn try_from(text: String) -> Result<Self, ConfigError> {
+        RigIoKind::parse(&text)
+    }
+}
+
+impl From<RigIoKind> for String {
+    fn from(kind: RigIoKind) -> String {
+        kind.to_string()
+    }
 }
 
 impl LqrConfig {
@@ -445,6 +524,9 @@ pub struct RigConfig {
     pub experiment: ExperimentConfig,
     pub tuned: TunedConfig,
     pub deployment: DeploymentConfig,
+    /// The real rig's EtherCAT segment (used when `deployment.io` is `"ethercat:IFACE"`).
+    #[serde(default)]
+    pub ethercat: crate::ethercat::EthercatConfig,
 }
 
 impl Default for RigConfig {
@@ -504,11 +586,10 @@ impl RigConfig {
                 bits: 12,
             },
             encoder: EncoderConfig {
-                // 1000-line encoder on the motor, ×4 quadrature, ×110 gear.
-                counts_per_rev: 440_000,
+                counts_per_rev: PAPER_COUNTS_PER_REV,
             },
             torque_sensor: TorqueSensorConfig {
-                range_nm: 39.0 * 0.112_984_829,
+                range_nm: PAPER_TORQUE_RANGE_NM,
                 resolution_nm: 1.1e-3,
                 noise_std_nm: 2e-3,
                 bias_nm: 0.02,
@@ -555,7 +636,9 @@ impl RigConfig {
                 realtime_priority: 0,
                 cpu: -1,
                 active_instance: 1,
+                io: RigIoKind::Sim,
             },
+            ethercat: crate::ethercat::EthercatConfig::default(),
         }
     }
 
@@ -1008,6 +1091,7 @@ impl RigConfig {
                 "an instance id ≥ 1",
             ));
         }
+        self.ethercat.validate()?;
         if self.model.sample_rate_hz > d.sim_rate_hz {
             return Err(invalid(
                 "model.sample_rate_hz",

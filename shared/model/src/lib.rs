@@ -10,6 +10,7 @@
 #![allow(clippy::neg_cmp_op_on_partial_ord)]
 
 pub mod config;
+pub mod ethercat;
 pub mod payload;
 pub mod physical;
 pub mod synthesis;

@@ -129,3 +129,60 @@ fn non_physical_values_are_refused() {
         }
     }
 }
+
+#[test]
+fn io_is_sim_by_default_and_parses_ethercat_with_its_interface() {
+    use flexdamp_model::config::RigIoKind;
+    assert_eq!(RigConfig::paper().deployment.io, RigIoKind::Sim);
+    let cfg = RigConfig::from_toml_str("[deployment]\nio = \"ethercat:veth7a\"\n", "t").unwrap();
+    assert_eq!(
+        cfg.deployment.io,
+        RigIoKind::Ethercat {
+            iface: "veth7a".into()
+        }
+    );
+    // It round-trips as the same string.
+    let back = RigConfig::from_toml_str(&cfg.to_toml(), "t").unwrap();
+    assert_eq!(back, cfg);
+    assert!(cfg.to_toml().contains("io = \"ethercat:veth7a\""));
+}
+
+#[test]
+fn an_unknown_io_is_refused_naming_the_key_the_value_and_the_forms() {
+    for bad in [
+        "ethercat",
+        "ethercat:",
+        "daq",
+        "ethercat:a/b",
+        "ethercat:waytoolonginterface",
+    ] {
+        let e = err_of(&format!("[deployment]\nio = {bad:?}\n"));
+        assert!(
+            e.contains("deployment.io") && e.contains(&format!("{bad:?}")),
+            "{bad}: {e}"
+        );
+        assert!(e.contains("\"sim\" or \"ethercat:IFACE\""), "{bad}: {e}");
+    }
+}
+
+#[test]
+fn the_ethercat_table_overlays_and_is_validated() {
+    // Hex integers are TOML: the product codes can be written as in the data sheets.
+    let cfg = RigConfig::from_toml_str(
+        "[ethercat.torque]\nnm_per_volt = 0.5\n[ethercat.encoder]\ncounts_per_rad = 1e4\n",
+        "t",
+    )
+    .unwrap();
+    assert_eq!(cfg.ethercat.torque.nm_per_volt, 0.5);
+    assert_eq!(cfg.ethercat.encoder.counts_per_rad, 1e4);
+    assert_eq!(cfg.ethercat.devices.len(), 4);
+    assert_eq!(cfg.ethercat.devices[2].product_code, 0x1024_3052);
+    let two = "[ethercat]\ndevices = [\n  { name = \"EK1100\", vendor_id = 0x2, product_code = \
+               0x044C2C52, input_bytes = 0, output_bytes = 0 },\n]\n";
+    let e = err_of(two);
+    assert!(e.contains("ethercat.encoder.position = 1"), "{e}");
+    let e = err_of("[ethercat.amplifier]\nvolts_per_code = -1.0\n");
+    assert!(e.contains("ethercat.amplifier.volts_per_code = -1"), "{e}");
+    let e = err_of("[ethercat.encoder]\npdo = 0x1600\n");
+    assert!(e.contains("ethercat.encoder.pdo = 0x1600"), "{e}");
+}
