@@ -206,6 +206,84 @@ pub struct LatchRequest {
     pub t_ns: u64,
 }
 
+/// The state of the real rig's EtherCAT segment, as `ethercat-io` sees it ([`BusStatus`]).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "snake_case")]
+#[repr(u32)]
+pub enum BusState {
+    /// No exchange gets through (no link, no answer, or the segment is being brought up
+    /// again): no register is published.
+    Down = 0,
+    /// Every device in OP and the last exchange had the expected working counter.
+    Op = 1,
+    /// Frames come back, but a device is out of OP or the working counter was wrong: the
+    /// inputs of such an exchange are not published.
+    Degraded = 2,
+}
+
+impl BusState {
+    /// The state of a wire value; an unknown one is Down. Real-time: yes.
+    pub fn from_wire(v: u32) -> BusState {
+        BusState::try_from(v).unwrap_or(BusState::Down)
+    }
+}
+
+impl TryFrom<u32> for BusState {
+    type Error = u32;
+    fn try_from(v: u32) -> Result<Self, u32> {
+        match v {
+            0 => Ok(BusState::Down),
+            1 => Ok(BusState::Op),
+            2 => Ok(BusState::Degraded),
+            other => Err(other),
+        }
+    }
+}
+
+/// The most devices a [`BusStatus`] reports the AL state of.
+pub const BUS_MAX_DEVICES: usize = 16;
+
+/// The EtherCAT segment's health, `ethercat-io` → recorder, tests and operators, at 10 Hz.
+/// Counters count since the bridge started; times are ns.
+#[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend)]
+#[repr(C)]
+#[type_name("rig_BusStatus_v1")]
+pub struct BusStatus {
+    pub t_ns: u64,
+    /// Process-data exchanges sent (grid, DAC write and latch exchanges).
+    pub exchanges: u64,
+    /// Exchanges that came back with another working counter than `expected_wkc`.
+    pub wkc_errors: u64,
+    /// Exchanges that did not come back in time, or could not be sent (link down).
+    pub lost: u64,
+    /// Grid instants with no published registers (the exchange failed or was not made).
+    pub missed_grid: u64,
+    /// Requests to bring a device that left OP back to OP.
+    pub op_requests: u64,
+    /// Times the segment was initialised again (after the link or the devices were lost).
+    pub reinits: u64,
+    /// Round trip of the newest exchange and the largest so far (ns).
+    pub last_rtt_ns: u64,
+    pub max_rtt_ns: u64,
+    /// [`BusState`] as u32.
+    pub state: u32,
+    /// The working counter an exchange must come back with (from `[ethercat]`).
+    pub expected_wkc: u32,
+    /// The newest exchange's working counter.
+    pub last_wkc: u32,
+    /// Devices found on the segment (0 while it is down).
+    pub devices: u32,
+    /// Each device's AL state as the newest exchange read it (1 INIT, 2 PRE-OP, 4 SAFE-OP,
+    /// 8 OP, 0 unknown), in bus order.
+    pub al_states: [u8; BUS_MAX_DEVICES],
+}
+
+impl BusStatus {
+    pub fn bus_state(&self) -> BusState {
+        BusState::from_wire(self.state)
+    }
+}
+
 /// The simulated rig's truth, for evaluation and recording only: never fed back.
 #[derive(
     Debug, Clone, Copy, Default, PartialEq, ZeroCopySend, serde::Serialize, serde::Deserialize,
@@ -961,6 +1039,11 @@ mod tests {
             assert_eq!(SimCommandKind::try_from(k as u32), Ok(k));
         }
         assert_eq!(SimCommandKind::try_from(0), Err(0));
+        for b in [BusState::Down, BusState::Op, BusState::Degraded] {
+            assert_eq!(BusState::try_from(b as u32), Ok(b));
+        }
+        assert_eq!(BusState::try_from(3), Err(3));
+        assert_eq!(BusState::from_wire(9), BusState::Down);
     }
 
     #[test]

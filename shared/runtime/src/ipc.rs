@@ -64,6 +64,9 @@ service_table! {
     HW_DAC = "rig/hw/dac": DacWrite, "actuator-proc" -> "rig-sim";
     /// The DAQ's conversion trigger, with the instant to convert at (+ event).
     HW_LATCH = "rig/hw/latch": LatchRequest, "sensor-proc" -> "rig-sim";
+    /// The real rig's EtherCAT segment: state, working-counter errors, lost frames, the
+    /// devices' AL states, round trips (10 Hz).
+    HW_BUS = "rig/hw/bus": BusStatus, "ethercat-io" -> "tests (not recorded yet)";
     /// The simulated rig's truth, for evaluation only (never fed back).
     SIM_TRUTH = "rig/sim/truth": SimTruth, "rig-sim" -> "recorder, tests, benchmarks";
     /// Commands to the simulated rig (strike, payload).
