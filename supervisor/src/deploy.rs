@@ -97,6 +97,9 @@ pub struct Deployment {
     /// The payload-aware rig (issue 17): moves shaped for the identified payload, damping
     /// after the ringing is identified, the damping design scheduled for the payload.
     pub adaptive: bool,
+    /// Where the rig's I/O is: "sim" or "ethercat:IFACE" (`deployment.io` of every
+    /// process's configuration).
+    pub io: String,
     pub heartbeat_timeout_s: f64,
     pub start_timeout_s: f64,
     pub ready_samples: u64,

@@ -6,8 +6,8 @@ use crate::sup::host::{Host, Incoming, SendError, Signal};
 use flexdamp_model::config::DeploymentConfig;
 use flexdamp_msg::operator::Reply;
 use flexdamp_msg::{
-    ActuatorStatus, ControlCommand, Heartbeat, OperatorRequest, OperatorResponse, PayloadEstimate,
-    SensorSample, SimCommand, SupervisorEvent, SupervisorState,
+    ActuatorStatus, BusStatus, ControlCommand, Heartbeat, OperatorRequest, OperatorResponse,
+    PayloadEstimate, SensorSample, SimCommand, SupervisorEvent, SupervisorState,
 };
 use flexdamp_runtime::ipc::{self, names, publisher};
 use flexdamp_runtime::launch::Launch;
@@ -35,6 +35,7 @@ struct Ports {
     samples: ipc::Subscriber<SensorSample>,
     statuses: ipc::Subscriber<ActuatorStatus>,
     commands: ipc::Subscriber<ControlCommand>,
+    bus: ipc::Subscriber<BusStatus>,
     server: ipc::OperatorServer,
 }
 
@@ -107,6 +108,7 @@ impl IpcHost {
                 names::COMMAND,
                 ipc::RECORDER_BUFFER,
             )?,
+            bus: ipc::subscriber::<BusStatus>(&node, names::HW_BUS)?,
             server,
         };
         Ok(IpcHost {
@@ -251,6 +253,10 @@ impl Host for IpcHost {
 
     fn commands(&mut self, out: &mut Vec<ControlCommand>) {
         drain(self.ports.as_ref().map(|p| &p.commands), out);
+    }
+
+    fn bus(&mut self, out: &mut Vec<BusStatus>) {
+        drain(self.ports.as_ref().map(|p| &p.bus), out);
     }
 
     fn requests(&mut self) -> Vec<Incoming> {

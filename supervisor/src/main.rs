@@ -26,6 +26,11 @@ mod swap_bench;
 mod up;
 
 use clap::{Parser, Subcommand};
+
+/// `--io`: parsed as the configuration parses `deployment.io`.
+fn parse_io(text: &str) -> Result<flexdamp_model::config::RigIoKind, String> {
+    flexdamp_model::config::RigIoKind::parse(text).map_err(|e| e.to_string())
+}
 use flexdamp_msg::operator::Request;
 use std::path::PathBuf;
 use std::process::ExitCode;
@@ -143,6 +148,10 @@ enum Command {
         /// rescheduled for the payload (a live swap, reason "payload").
         #[arg(long)]
         adaptive: bool,
+        /// Where the rig's I/O is, overriding the deployment's `io`: `sim` (rig-sim) or
+        /// `ethercat:IFACE` (the EtherCAT segment on that interface, through ethercat-io).
+        #[arg(long, value_name = "sim|ethercat:IFACE", value_parser = parse_io)]
+        io: Option<flexdamp_model::config::RigIoKind>,
     },
     /// Print the embedded default deployment (TOML).
     Deployment,
@@ -331,6 +340,7 @@ fn main() -> ExitCode {
             log_json: _,
             foxglove,
             adaptive,
+            io,
         } => operate::up(&up::UpOptions {
             config,
             duration_s: duration,
@@ -341,6 +351,7 @@ fn main() -> ExitCode {
             rate_hz: rate,
             foxglove,
             adaptive,
+            io,
         }),
         Command::Deployment => {
             print!("{}", deploy::DEFAULT_DEPLOYMENT);

@@ -244,6 +244,26 @@ pub fn status(config: Option<&Path>, json: bool) -> Result<()> {
         v.deadline_misses.actuator_safe_actions,
         v.deadline_misses.refused_commands,
     );
+    match &v.bus {
+        Some(b) => println!(
+            "io {}: bus {:?}, {} devices, AL {:?}, wkc {}/{}; round trip {:.0} µs (max {:.0}); {} exchanges, {} lost, {} wkc errors, {} grid instants missed, {} OP requests, {} re-inits",
+            v.io,
+            b.state,
+            b.devices,
+            b.al_states,
+            b.last_wkc,
+            b.expected_wkc,
+            b.last_rtt_us,
+            b.max_rtt_us,
+            b.exchanges,
+            b.lost,
+            b.wkc_errors,
+            b.missed_grid,
+            b.op_requests,
+            b.reinits
+        ),
+        None => println!("io {}", v.io),
+    }
     println!(
         "{:<16} {:>8} {:>11} {:>9} {:>9} {:>10}",
         "process", "pid", "state", "restarts", "instance", "beat (ms)"

@@ -701,10 +701,14 @@ pub enum EventKind {
     Fallback = 11,
     /// A process not launched by the supervisor holds a loop role in the deployment.
     Foreign = 12,
+    /// The EtherCAT segment left OP (degraded or down).
+    BusFault = 13,
+    /// The EtherCAT segment is in OP again.
+    BusOp = 14,
 }
 
 impl EventKind {
-    pub const ALL: [EventKind; 12] = [
+    pub const ALL: [EventKind; 14] = [
         EventKind::Started,
         EventKind::Exited,
         EventKind::Hung,
@@ -717,6 +721,8 @@ impl EventKind {
         EventKind::Swap,
         EventKind::Fallback,
         EventKind::Foreign,
+        EventKind::BusFault,
+        EventKind::BusOp,
     ];
 
     pub fn name(self) -> &'static str {
@@ -733,6 +739,8 @@ impl EventKind {
             EventKind::Swap => "swap",
             EventKind::Fallback => "fallback",
             EventKind::Foreign => "foreign",
+            EventKind::BusFault => "bus_fault",
+            EventKind::BusOp => "bus_op",
         }
     }
 
@@ -745,6 +753,7 @@ impl EventKind {
                 | EventKind::GiveUp
                 | EventKind::Fallback
                 | EventKind::Foreign
+                | EventKind::BusFault
         )
     }
 }

@@ -363,6 +363,55 @@ pub struct StatusReport {
     /// The live view's `ws://HOST:PORT`, when the deployment serves one.
     pub live_view: Option<String>,
     pub run_dir: String,
+    /// Where the rig's I/O is: `sim` or `ethercat:IFACE`.
+    pub io: String,
+    /// The EtherCAT segment's health, on `io = "ethercat:…"` once the bridge reported.
+    pub bus: Option<BusReport>,
+}
+
+/// The EtherCAT segment as `rig status` shows it (from `ethercat-io`'s `BusStatus`).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct BusReport {
+    pub state: crate::BusState,
+    /// Seconds since the bridge's newest report.
+    pub age_s: f64,
+    pub devices: u32,
+    /// Each device's AL state (1 INIT, 2 PRE-OP, 4 SAFE-OP, 8 OP, 0 unknown), in bus order.
+    pub al_states: Vec<u8>,
+    pub exchanges: u64,
+    pub wkc_errors: u64,
+    pub lost: u64,
+    pub missed_grid: u64,
+    pub op_requests: u64,
+    pub reinits: u64,
+    pub expected_wkc: u32,
+    pub last_wkc: u32,
+    pub last_rtt_us: f64,
+    pub max_rtt_us: f64,
+}
+
+impl BusReport {
+    /// The report of a bridge's status, `age_s` after it was sent.
+    pub fn of(b: &crate::BusStatus, age_s: f64) -> Self {
+        let n = (b.devices as usize).min(b.al_states.len());
+        BusReport {
+            state: b.bus_state(),
+            age_s,
+            devices: b.devices,
+            al_states: b.al_states[..n].to_vec(),
+            exchanges: b.exchanges,
+            wkc_errors: b.wkc_errors,
+            lost: b.lost,
+            missed_grid: b.missed_grid,
+            op_requests: b.op_requests,
+            reinits: b.reinits,
+            expected_wkc: b.expected_wkc,
+            last_wkc: b.last_wkc,
+            last_rtt_us: b.last_rtt_ns as f64 / 1e3,
+            max_rtt_us: b.max_rtt_ns as f64 / 1e3,
+        }
+    }
 }
 
 /// The payload estimate as `rig status` shows it.

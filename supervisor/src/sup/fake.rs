@@ -8,8 +8,8 @@
 use crate::sup::host::{Host, Incoming, SendError, Signal};
 use flexdamp_msg::operator::{Reply, Request};
 use flexdamp_msg::{
-    ActuatorStatus, ControlCommand, Heartbeat, PayloadEstimate, ProcessKind, SensorSample,
-    SimCommand, SupervisorEvent, SupervisorState,
+    ActuatorStatus, BusStatus, ControlCommand, Heartbeat, PayloadEstimate, ProcessKind,
+    SensorSample, SimCommand, SupervisorEvent, SupervisorState,
 };
 use flexdamp_runtime::launch::Launch;
 use std::cell::RefCell;
@@ -55,6 +55,8 @@ pub struct World {
     /// Foreign nodes the deployment lists.
     pub foreign: Vec<(String, u32)>,
     pub closed: bool,
+    /// The bridge's statuses the test sends.
+    pub bus: Vec<BusStatus>,
     /// No process ever beats or samples (a deployment that cannot come up).
     pub mute: bool,
     /// The first mode (Hz) and damping ratio the torque rings with after a move, if any.
@@ -411,6 +413,10 @@ impl Host for FakeHost {
 
     fn commands(&mut self, out: &mut Vec<ControlCommand>) {
         out.append(&mut self.world.borrow_mut().pending_commands);
+    }
+
+    fn bus(&mut self, out: &mut Vec<BusStatus>) {
+        out.append(&mut self.world.borrow_mut().bus);
     }
 
     fn requests(&mut self) -> Vec<Incoming> {

@@ -10,9 +10,11 @@
 
 use std::collections::BTreeMap;
 
-/// Whether a node's name claims a role of the loop.
+/// Whether a node's name claims a role of the loop (the bridge to a real segment included).
 pub fn loop_role(name: &str) -> bool {
-    flexdamp_runtime::process::SINGLE_ROLES.contains(&name) || name.starts_with("estimator-")
+    flexdamp_runtime::process::SINGLE_ROLES.contains(&name)
+        || name.starts_with("estimator-")
+        || name == crate::sup::plan::ETHERCAT_BRIDGE
 }
 
 #[derive(Debug, Clone, PartialEq, Eq)]
@@ -36,6 +38,9 @@ pub struct Foreign {
     pub kill_after_ns: u64,
     /// The next look is due then (ns).
     next_look_ns: u64,
+    /// Roles that are not this PC's loop in this deployment: on EtherCAT, a `rig-sim` node is
+    /// the simulated segment beyond the bus (the hardware), not a second rig.
+    beyond_the_bus: Vec<&'static str>,
 }
 
 impl Foreign {
@@ -44,6 +49,15 @@ impl Foreign {
             seen: BTreeMap::new(),
             kill_after_ns,
             next_look_ns: 0,
+            beyond_the_bus: Vec::new(),
+        }
+    }
+
+    /// The same, for a rig whose I/O is a real segment: the simulated rig may run beyond it.
+    pub fn on_a_bus(kill_after_ns: u64) -> Self {
+        Foreign {
+            beyond_the_bus: vec!["rig-sim"],
+            ..Foreign::new(kill_after_ns)
         }
     }
 
@@ -68,7 +82,9 @@ impl Foreign {
         let mut out = Vec::new();
         let foreign: BTreeMap<u32, &str> = nodes
             .iter()
-            .filter(|(name, pid)| loop_role(name) && !own(*pid))
+            .filter(|(name, pid)| {
+                loop_role(name) && !self.beyond_the_bus.contains(&name.as_str()) && !own(*pid)
+            })
             .map(|(name, pid)| (*pid, name.as_str()))
             .collect();
         self.seen.retain(|pid, _| foreign.contains_key(pid));

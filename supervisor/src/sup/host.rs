@@ -8,8 +8,8 @@
 
 use flexdamp_msg::operator::{Reply, Request};
 use flexdamp_msg::{
-    ActuatorStatus, ControlCommand, Heartbeat, PayloadEstimate, SensorSample, SimCommand,
-    SupervisorEvent, SupervisorState,
+    ActuatorStatus, BusStatus, ControlCommand, Heartbeat, PayloadEstimate, SensorSample,
+    SimCommand, SupervisorEvent, SupervisorState,
 };
 use flexdamp_runtime::launch::Launch;
 use std::time::Duration;
@@ -78,6 +78,9 @@ pub trait Host {
     fn statuses(&mut self, out: &mut Vec<ActuatorStatus>);
     /// Every estimator command received since the last call.
     fn commands(&mut self, out: &mut Vec<ControlCommand>);
+    /// Every status of the EtherCAT bridge received since the last call (none on `io =
+    /// "sim"`).
+    fn bus(&mut self, out: &mut Vec<BusStatus>);
     /// The operator's requests received since the last call.
     fn requests(&mut self) -> Vec<Incoming>;
     /// Answers the request of `token`.

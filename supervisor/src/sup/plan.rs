@@ -34,7 +34,12 @@ pub struct UpOptions {
     pub foxglove: Option<recorder::live::LiveAddr>,
     /// The payload-aware rig for this run, whatever the deployment's `adaptive` says.
     pub adaptive: bool,
+    /// Where the rig's I/O is, overriding the deployment's `io`.
+    pub io: Option<flexdamp_model::config::RigIoKind>,
 }
+
+/// The binary that takes the rig's role on EtherCAT: the bridge to the segment.
+pub const ETHERCAT_BRIDGE: &str = "ethercat-io";
 
 /// How long the loop clock waits at bring-up for every other process's first heartbeat
 /// before it starts anyway (s): every subscriber should be there for the first sample, and
@@ -110,6 +115,12 @@ impl RunPlan {
             }
             None => dep.rig_config(&base)?,
         };
+        // Where the rig's I/O is: every process sees it in its configuration (the loop
+        // processes scale the registers by it), and the rig's role is the bridge on EtherCAT.
+        cfg.deployment.io = match &opts.io {
+            Some(io) => io.clone(),
+            None => flexdamp_model::config::RigIoKind::parse(&dep.io)?,
+        };
         if let Some(r) = opts.rate_hz {
             // The simulation steps at least as often as the loop samples.
             cfg.model.sample_rate_hz = r;
@@ -131,7 +142,14 @@ impl RunPlan {
         let mut procs = Vec::new();
         for kind in ProcessKind::LAUNCH_ORDER {
             let name = kind.name();
-            let spec = dep.spec(name).clone();
+            let mut spec = dep.spec(name).clone();
+            let on_ethercat = matches!(
+                cfg.deployment.io,
+                flexdamp_model::config::RigIoKind::Ethercat { .. }
+            );
+            if kind == ProcessKind::RigSim && on_ethercat && spec.binary == name {
+                spec.binary = ETHERCAT_BRIDGE.to_string();
+            }
             let config_path = if spec.config.is_empty() {
                 config_path.clone()
             } else {
@@ -140,6 +158,7 @@ impl RunPlan {
                 own.deployment.root_path = cfg.deployment.root_path.clone();
                 own.model.sample_rate_hz = cfg.model.sample_rate_hz;
                 own.deployment.sim_rate_hz = cfg.deployment.sim_rate_hz;
+                own.deployment.io = cfg.deployment.io.clone();
                 own.validate()?;
                 let p = run_dir.join(format!("{name}.toml"));
                 files.push((p.clone(), own.to_toml()));

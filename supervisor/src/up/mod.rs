@@ -97,6 +97,8 @@ struct LoopView {
     down_requested: bool,
     /// The previous tick (ns), for the stall rule.
     last_tick_ns: u64,
+    /// The EtherCAT bridge's newest status, and the supervisor's time it came at (ns).
+    bus: Option<(flexdamp_msg::BusStatus, u64)>,
 }
 
 /// Whether the run goes on.
@@ -209,7 +211,12 @@ impl<H: Host> Supervisor<H> {
                 assurance: Assurance::new(plan.thresholds),
                 fallbacks: Vec::new(),
             },
-            foreign: Foreign::new(FOREIGN_KILL_AFTER_NS),
+            foreign: match plan.cfg.deployment.io {
+                flexdamp_model::config::RigIoKind::Sim => Foreign::new(FOREIGN_KILL_AFTER_NS),
+                flexdamp_model::config::RigIoKind::Ethercat { .. } => {
+                    Foreign::on_a_bus(FOREIGN_KILL_AFTER_NS)
+                }
+            },
             payload,
             notify: Notify::new(watchdog_usec),
             view: LoopView {
@@ -313,6 +320,7 @@ impl<H: Host> Supervisor<H> {
             self.view.last_sample = Some(*s);
         }
         self.assurance_tick(&samples);
+        self.bus_tick();
         self.foreign_tick();
         self.reap();
         self.check_hangs(stalled);

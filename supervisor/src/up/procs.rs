@@ -32,7 +32,8 @@ impl<H: Host> Supervisor<H> {
                     args.push("--fault-injection".into());
                 }
             }
-            ProcessKind::RigSim => {
+            // The simulated rig's payload and seed; the bridge to a real segment has neither.
+            ProcessKind::RigSim if p.spec.binary != crate::sup::plan::ETHERCAT_BRIDGE => {
                 args.extend([
                     "--added-mass-g".into(),
                     self.plan.dep.added_mass_g.to_string(),
@@ -57,7 +58,7 @@ impl<H: Host> Supervisor<H> {
                 }
                 self.view.recordings.push(file);
             }
-            ProcessKind::Sensor | ProcessKind::Actuator => {}
+            ProcessKind::RigSim | ProcessKind::Sensor | ProcessKind::Actuator => {}
         }
         let p = &self.table.rows[i];
         let log = self.plan.run_dir.join(format!("{name}-{}.log", p.spawned));
@@ -296,6 +297,41 @@ impl<H: Host> Supervisor<H> {
                 "foreign process in the loop: node {node:?} (pid {pid}) was not launched by this supervisor: {what}"
             );
             self.event(EventKind::Foreign, &text);
+        }
+    }
+
+    /// The EtherCAT bridge's statuses: a segment leaving OP, and coming back, is an event
+    /// (recorded, and in `rig status`); the loop's safety does not wait for it (actuator-proc
+    /// holds safe on stale samples, the EL4132's watchdog drops the output).
+    pub(super) fn bus_tick(&mut self) {
+        let mut statuses = Vec::new();
+        self.host.bus(&mut statuses);
+        let Some(newest) = statuses.last().copied() else {
+            return;
+        };
+        let now = self.host.now_ns();
+        let before = self.view.bus.map(|(b, _)| b.bus_state());
+        self.view.bus = Some((newest, now));
+        let state = newest.bus_state();
+        if before == Some(state) {
+            return;
+        }
+        let r = flexdamp_msg::operator::BusReport::of(&newest, 0.0);
+        match state {
+            flexdamp_msg::BusState::Op => self.event(
+                EventKind::BusOp,
+                &format!(
+                    "bus: {} devices in OP, working counter {} (after {} lost exchanges, {} working-counter errors, {} re-initialisations)",
+                    r.devices, r.last_wkc, r.lost, r.wkc_errors, r.reinits
+                ),
+            ),
+            other => self.event(
+                EventKind::BusFault,
+                &format!(
+                    "bus: {other:?}: AL states {:?}, working counter {} of {} ({} lost exchanges, {} working-counter errors so far)",
+                    r.al_states, r.last_wkc, r.expected_wkc, r.lost, r.wkc_errors
+                ),
+            ),
         }
     }
 }

@@ -88,6 +88,10 @@ impl<H: Host> Supervisor<H> {
             recording: self.view.recordings.last().map(|p| p.display().to_string()),
             live_view: self.live_view(),
             run_dir: self.plan.run_dir.display().to_string(),
+            io: self.plan.cfg.deployment.io.to_string(),
+            bus: self.view.bus.map(|(b, at)| {
+                flexdamp_msg::operator::BusReport::of(&b, now.saturating_sub(at) as f64 * 1e-9)
+            }),
         }
     }
 }

@@ -4,9 +4,12 @@
 use super::*;
 use crate::deploy::Deployment;
 use crate::sup::fake::{FakeHost, World};
+use crate::sup::host::Signal;
 use crate::sup::plan::PlannedProc;
 use flexdamp_msg::operator::InjectedFault;
+use flexdamp_msg::operator::{ControllerRef, Request, SwapReason};
 use flexdamp_msg::ShaperKind;
+use flexdamp_msg::SimCommandKind;
 use std::cell::RefCell;
 use std::rc::Rc;
 
@@ -535,4 +538,43 @@ fn a_payload_identified_after_a_move_switches_to_damping_and_schedules_its_desig
         "{}",
         s.active_controller.controller
     );
+}
+
+#[test]
+fn a_bus_leaving_op_and_coming_back_is_an_event_and_in_the_status() {
+    let mut r = rig();
+    r.up();
+    let mut b = flexdamp_msg::BusStatus {
+        devices: 4,
+        expected_wkc: 6,
+        last_wkc: 6,
+        state: flexdamp_msg::BusState::Op as u32,
+        ..flexdamp_msg::BusStatus::default()
+    };
+    b.al_states[..4].copy_from_slice(&[8, 8, 8, 8]);
+    r.world.borrow_mut().bus.push(b);
+    r.run_ms(4);
+    assert!(
+        r.world.borrow().said("bus: 4 devices in OP"),
+        "{:?}",
+        r.events()
+    );
+    b.state = flexdamp_msg::BusState::Degraded as u32;
+    b.al_states[2] = 4;
+    b.last_wkc = 4;
+    b.wkc_errors = 1;
+    r.world.borrow_mut().bus.push(b);
+    r.run_ms(4);
+    assert!(
+        r.world
+            .borrow()
+            .said("bus: Degraded: AL states [8, 8, 4, 8], working counter 4 of 6"),
+        "{:?}",
+        r.events()
+    );
+    let s = r.status();
+    let bus = s.bus.expect("the bus in the status");
+    assert_eq!(bus.state, flexdamp_msg::BusState::Degraded);
+    assert_eq!(bus.al_states, vec![8, 8, 4, 8]);
+    assert_eq!(s.io, "sim");
 }
