@@ -91,7 +91,10 @@ impl IoScaling {
         }
     }
 
-    fn sim(cfg: &RigConfig) -> Self {
+    /// The simulated DAQ card's conversions, whatever `deployment.io` says: the units of
+    /// rig-sim's registers and of its plant (`flexdamp_sim::rig::SimRig`), also when it
+    /// stands behind the simulated EtherCAT segment. Not real-time.
+    pub fn sim(cfg: &RigConfig) -> Self {
         let half = 1i64 << (cfg.dac.bits - 1);
         IoScaling {
             rad_per_count: 2.0 * std::f64::consts::PI / cfg.encoder.counts_per_rev as f64,
@@ -105,9 +108,10 @@ impl IoScaling {
         }
     }
 
-    /// The terminals' INT16 codes (±0x7FFF full scale, −0x7FFF as the lowest output so the
-    /// range is symmetric) and the encoder's counts per joint radian.
-    fn ethercat(cfg: &RigConfig) -> Self {
+    /// The EtherCAT terminals' conversions, whatever `deployment.io` says: INT16 codes
+    /// (±0x7FFF full scale, −0x7FFF as the lowest output so the range is symmetric) and the
+    /// encoder's counts per joint radian, from `[ethercat]`. Not real-time.
+    pub fn ethercat(cfg: &RigConfig) -> Self {
         let e = &cfg.ethercat;
         let nm_per_count = e.torque_nm_per_code();
         let full_scale = i16::MAX as i32;
