@@ -29,7 +29,7 @@ use flexdamp_runtime::health::HeartbeatClock;
 use flexdamp_runtime::ipc::{
     attach, listener, names, notifier, publisher, subscriber, waitset, IpcError,
 };
-use flexdamp_runtime::process::{CommonArgs, ProcessContext};
+use flexdamp_runtime::process::ProcessContext;
 use flexdamp_runtime::rt::{now_ns, sleep_until};
 use iceoryx2::prelude::*;
 use std::time::Duration;
@@ -217,7 +217,7 @@ pub fn bring_up(ctx: &ProcessContext, iface: &str) -> Result<Bus, BridgeError> {
 }
 
 /// The loop, until SIGTERM/SIGINT. Not real-time itself; each exchange is.
-pub fn run(ctx: &ProcessContext, common: &CommonArgs, mut bus: Bus) -> Result<(), BridgeError> {
+pub fn run(ctx: &ProcessContext, mut bus: Bus) -> Result<(), BridgeError> {
     let cfg = &ctx.cfg;
     let node = &ctx.node;
     let raw_pub = publisher::<RawHardware>(node, names::HW_RAW)?;
@@ -233,7 +233,6 @@ pub fn run(ctx: &ProcessContext, common: &CommonArgs, mut bus: Bus) -> Result<()
     let _g2 = attach(&ws, &latch_listener)?;
     // The role rig-sim holds towards the loop: the hardware.
     let mut beat = HeartbeatClock::new(process_kind::RIG_SIM, 0);
-    ctx.enter_realtime_from(common);
 
     let period_ns = ((1e9 / cfg.model.sample_rate_hz).round() as u64).max(1);
     let watchdog_ns = (cfg.deployment.dac_watchdog_s * 1e9) as u64;

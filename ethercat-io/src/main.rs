@@ -29,7 +29,9 @@ fn main() -> Result<()> {
     let ctx = ProcessContext::start("ethercat-io", args.common.config.as_deref())?;
     let iface = ethercat_io::bridge::interface(&ctx)?;
     ethercat_io::bridge::check_alone(&ctx)?;
+    // Before the TX/RX thread starts, so that it runs at the bridge's priority too.
+    ctx.enter_realtime_from(&args.common);
     let bus = ethercat_io::bridge::bring_up(&ctx, &iface)?;
-    ethercat_io::bridge::run(&ctx, &args.common, bus)?;
+    ethercat_io::bridge::run(&ctx, bus)?;
     Ok(())
 }

@@ -9,7 +9,7 @@
 //!
 //! ```toml
 //! [ethercat]
-//! pdu_timeout_s = 0.002
+//! pdu_timeout_s = 0.004
 //! state_timeout_s = 5.0
 //!
 //! [[ethercat.devices]]
@@ -114,8 +114,9 @@ pub struct AnalogInput {
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct EthercatConfig {
-    /// How long the bridge waits for a frame to come back before it counts it lost (s). Below
-    /// the loop's period, so that one lost exchange costs one sample.
+    /// How long the bridge waits for a frame to come back before it resends it (twice) and then
+    /// counts the exchange lost (s). Below the loop's period, so that one lost frame costs at
+    /// most a sample or two; not much below it, for this machine stalls for milliseconds.
     pub pdu_timeout_s: f64,
     /// How long a state transition (PRE-OP → SAFE-OP → OP) may take (s).
     pub state_timeout_s: f64,
@@ -149,7 +150,7 @@ impl EthercatConfig {
             output_bytes,
         };
         EthercatConfig {
-            pdu_timeout_s: 0.002,
+            pdu_timeout_s: 0.004,
             state_timeout_s: 5.0,
             devices: vec![
                 dev("EK1100", 0x044C_2C52, 0, 0),

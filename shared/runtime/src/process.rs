@@ -11,8 +11,12 @@ pub fn init_logging() {
     use tracing_subscriber::prelude::*;
     let filter = tracing_subscriber::EnvFilter::try_from_default_env()
         // iceoryx2 reports "no config file loaded" at warn level: it is the design here (the
-        // deployment builds its config), so its logger is held to errors.
-        .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("info,iceoryx2_bb_loggers=error"));
+        // deployment builds its config), so its logger is held to errors. ethercrab logs each
+        // late or unmatched frame from ethercat-io's TX/RX thread: those are counted and
+        // reported from its status tick instead, and its errors come back as values.
+        .unwrap_or_else(|_| {
+            tracing_subscriber::EnvFilter::new("info,iceoryx2_bb_loggers=error,ethercrab=off")
+        });
     let json = std::env::var("RIG_LOG_JSON").is_ok_and(|v| v == "1");
     let fmt = tracing_subscriber::fmt::layer().with_writer(std::io::stderr);
     let fmt = if json {
