@@ -8,6 +8,13 @@
 //! least every 1/`deployment.sim_rate_hz` it steps and publishes anyway. The amplifier's
 //! hardware watchdog drops the output to 0 V when the DAC is not refreshed for
 //! `deployment.dac_watchdog_s`. Strikes the tip or changes the payload on command.
+//!
+//! With `--ethercat IFACE` the same rig stands behind a simulated EtherCAT segment (EK1100,
+//! EL5101, EL4132, EL3102; `flexdamp_ethercat`) on that interface instead of the DAQ over
+//! iceoryx2: any MainDevice on the other end of the link (ethercrab, SOEM) configures it and
+//! exchanges process data; the EL4132 is the DAC, its SyncManager watchdog the amplifier's.
+//! Commands, the truth and the heartbeat stay on iceoryx2, and bus faults are injected by
+//! `SimCommand` (kinds `BUS_*`).
 //! Must not know about controllers: it is the hardware.
 
 use anyhow::{Context, Result};
@@ -23,6 +30,8 @@ use flexdamp_sim::rig::{SimCommandError, SimEvent, SimRig};
 use iceoryx2::prelude::*;
 use std::time::Duration;
 
+mod ethercat;
+
 #[derive(Parser)]
 #[command(about = "The simulated rig (truth plant in real time)")]
 struct Args {
@@ -34,11 +43,27 @@ struct Args {
     /// Seed of the sensor noise.
     #[arg(long, default_value_t = 1)]
     seed: u64,
+    /// Serve the simulated EtherCAT segment on this network interface (one end of a veth
+    /// pair, say) instead of the DAQ registers over iceoryx2. Needs CAP_NET_RAW.
+    #[arg(long, value_name = "IFACE")]
+    ethercat: Option<String>,
 }
 
 fn main() -> Result<()> {
     let args = Args::parse();
     let ctx = ProcessContext::start("rig-sim", args.common.config.as_deref())?;
+    // The plant is built (and so checked) before the process takes real-time priority; the
+    // rig's clock restarts once it has it, as the loop's does.
+    let rig = SimRig::new(&ctx.cfg, args.added_mass_g * 1e-3, args.seed, now_ns())
+        .context("building the truth plant")?;
+    match args.ethercat.as_deref() {
+        Some(iface) => ethercat::run(&ctx, &args, rig, iface),
+        None => run_daq(&ctx, &args, rig),
+    }
+}
+
+/// The DAQ card over iceoryx2.
+fn run_daq(ctx: &ProcessContext, args: &Args, mut rig: SimRig) -> Result<()> {
     let cfg = &ctx.cfg;
     let node = &ctx.node;
     let raw_pub = publisher::<RawHardware>(node, names::HW_RAW)?;
@@ -54,13 +79,8 @@ fn main() -> Result<()> {
     let waitset = waitset()?;
     let _g1 = attach(&waitset, &dac_listener)?;
     let _g2 = attach(&waitset, &latch_listener)?;
-    // The plant is checked before the process takes real-time priority; the rig's clock
-    // starts once it has it, as the loop does.
-    flexdamp_sim::plant::TruthPlant::new(cfg, args.added_mass_g * 1e-3, args.seed)
-        .context("building the truth plant")?;
     ctx.enter_realtime_from(&args.common);
-    let mut rig = SimRig::new(cfg, args.added_mass_g * 1e-3, args.seed, now_ns())
-        .context("building the truth plant")?;
+    rig.restart_clock(now_ns());
     let period_ns = (1e9 / cfg.deployment.sim_rate_hz) as u64;
     let watchdog_ns = (cfg.deployment.dac_watchdog_s * 1e9) as u64;
     // The periodic steps fall between the loop's grid instants, never on one: at a grid
@@ -91,11 +111,11 @@ fn main() -> Result<()> {
             .min(rig.next_grid_ns())
             .saturating_sub(now_ns())
             .max(1);
-        let (mut latch, mut dac) = (false, false);
         let _ = waitset.wait_and_process_once_with_timeout(
             |_| {
-                latch |= latch_listener.try_wait(|_| {}).unwrap_or(0) > 0;
-                dac |= dac_listener.try_wait(|_| {}).unwrap_or(0) > 0;
+                // The events only wake this loop; the samples are read below either way.
+                let _ = latch_listener.try_wait(|_| {});
+                let _ = dac_listener.try_wait(|_| {});
                 CallbackProgression::Continue
             },
             Duration::from_nanos(wait),
@@ -121,7 +141,6 @@ fn main() -> Result<()> {
                 watchdog_ns / 1_000_000
             );
         }
-        let _ = dac;
         // The grid conversion that came due before this wake's writes took effect.
         publish_grid(rig.convert_on_grid(now, None));
         while let Ok(Some(w)) = dac_sub.receive() {
@@ -135,28 +154,12 @@ fn main() -> Result<()> {
         // The write answering the previous sample is in: the next conversion is known now.
         publish_grid(rig.convert_on_grid(now, last_write_seq));
         while let Ok(Some(c)) = cmd_sub.receive() {
-            match rig.on_command(&c) {
-                Ok(SimEvent::PayloadChanged { added_mass_kg }) => {
-                    tracing::info!(added_mass_kg, "payload changed")
-                }
-                Ok(SimEvent::Struck { .. }) => {}
-                Ok(SimEvent::TorqueFault(f)) => tracing::warn!(
-                    sign_flip = f.sign_flip,
-                    stuck = f.stuck.is_some(),
-                    bias_counts = f.bias_counts,
-                    "fault injection: the wrist-torque channel"
-                ),
-                Err(SimCommandError::Payload(err)) => {
-                    tracing::error!("refused payload change: {err}")
-                }
-                Err(_) => tracing::warn!(kind = c.kind, "unknown or invalid sim command ignored"),
-            }
+            on_command(&mut rig, &c);
         }
         let tick = now >= next_tick;
         if tick {
             next_tick += period_ns * (1 + (now - next_tick) / period_ns);
         }
-        let _ = latch;
         for &(t, raw) in &answers[..n_requests] {
             let _ = raw_pub.send_copy(RawHardware {
                 t_ns: t,
@@ -186,4 +189,24 @@ fn main() -> Result<()> {
         "rig-sim stopped"
     );
     Ok(())
+}
+
+/// A command for the rig itself (not for a bus), logged.
+fn on_command(rig: &mut SimRig, c: &SimCommand) {
+    match rig.on_command(c) {
+        Ok(SimEvent::PayloadChanged { added_mass_kg }) => {
+            tracing::info!(added_mass_kg, "payload changed")
+        }
+        Ok(SimEvent::Struck { .. }) => {}
+        Ok(SimEvent::TorqueFault(f)) => tracing::warn!(
+            sign_flip = f.sign_flip,
+            stuck = f.stuck.is_some(),
+            bias_counts = f.bias_counts,
+            "fault injection: the wrist-torque channel"
+        ),
+        Err(SimCommandError::Payload(err)) => {
+            tracing::error!("refused payload change: {err}")
+        }
+        Err(_) => tracing::warn!(kind = c.kind, "unknown or invalid sim command ignored"),
+    }
 }

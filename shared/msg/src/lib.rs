@@ -247,6 +247,19 @@ pub enum SimCommandKind {
     TorqueBias = 5,
     /// Clears the injected sensor faults.
     ClearSensorFaults = 6,
+    /// Fault injection on the simulated EtherCAT segment (`rig-sim --ethercat`): value = N,
+    /// the next N frames are lost (no SubDevice sees them, no reply).
+    BusDropFrames = 7,
+    /// Bus fault: value = [`sim_command::bus_fault_value`]`(position, n)`: the SubDevice at
+    /// that line position misses the next n process-data frames (the working counter comes
+    /// back short by its share).
+    BusSkipProcessData = 8,
+    /// Bus fault: value = [`sim_command::bus_fault_value`]`(position, code)`: the SubDevice
+    /// falls to SAFE-OP with AL status `code` and the error indication set, as on a local
+    /// fault; the MainDevice must acknowledge and request OP again.
+    BusTerminalSafeOp = 9,
+    /// Bus fault: as [`SimCommandKind::BusTerminalSafeOp`], down to INIT.
+    BusTerminalInit = 10,
 }
 
 impl TryFrom<u32> for SimCommandKind {
@@ -259,6 +272,10 @@ impl TryFrom<u32> for SimCommandKind {
             4 => Ok(SimCommandKind::TorqueStuck),
             5 => Ok(SimCommandKind::TorqueBias),
             6 => Ok(SimCommandKind::ClearSensorFaults),
+            7 => Ok(SimCommandKind::BusDropFrames),
+            8 => Ok(SimCommandKind::BusSkipProcessData),
+            9 => Ok(SimCommandKind::BusTerminalSafeOp),
+            10 => Ok(SimCommandKind::BusTerminalInit),
             other => Err(other),
         }
     }
@@ -273,6 +290,29 @@ pub mod sim_command {
     pub const TORQUE_STUCK: u32 = SimCommandKind::TorqueStuck as u32;
     pub const TORQUE_BIAS: u32 = SimCommandKind::TorqueBias as u32;
     pub const CLEAR_SENSOR_FAULTS: u32 = SimCommandKind::ClearSensorFaults as u32;
+    pub const BUS_DROP_FRAMES: u32 = SimCommandKind::BusDropFrames as u32;
+    pub const BUS_SKIP_PROCESS_DATA: u32 = SimCommandKind::BusSkipProcessData as u32;
+    pub const BUS_TERMINAL_SAFE_OP: u32 = SimCommandKind::BusTerminalSafeOp as u32;
+    pub const BUS_TERMINAL_INIT: u32 = SimCommandKind::BusTerminalInit as u32;
+
+    /// A bus fault's value: a SubDevice's line position and an argument in one f64
+    /// (position · 2³² + arg: below 2⁴⁸, so exact).
+    pub fn bus_fault_value(position: u16, arg: u32) -> f64 {
+        position as f64 * 4_294_967_296.0 + arg as f64
+    }
+
+    /// (position, arg) of a bus fault's value; None unless it is one
+    /// [`bus_fault_value`] makes.
+    pub fn bus_fault_args(value: f64) -> Option<(u16, u32)> {
+        if !(value.is_finite() && value >= 0.0 && value.fract() == 0.0) {
+            return None;
+        }
+        if value >= 65_536.0 * 4_294_967_296.0 {
+            return None;
+        }
+        let v = value as u64;
+        Some(((v >> 32) as u16, v as u32))
+    }
 }
 
 /// A command to rig-sim.
@@ -957,10 +997,30 @@ mod tests {
             assert_eq!(Source::try_from(s as u32), Ok(s));
         }
         assert_eq!(Source::try_from(3), Err(3));
-        for k in [SimCommandKind::Strike, SimCommandKind::AddedMass] {
+        for k in [
+            SimCommandKind::Strike,
+            SimCommandKind::AddedMass,
+            SimCommandKind::BusDropFrames,
+            SimCommandKind::BusSkipProcessData,
+            SimCommandKind::BusTerminalSafeOp,
+            SimCommandKind::BusTerminalInit,
+        ] {
             assert_eq!(SimCommandKind::try_from(k as u32), Ok(k));
         }
         assert_eq!(SimCommandKind::try_from(0), Err(0));
+        assert_eq!(SimCommandKind::try_from(11), Err(11));
+    }
+
+    #[test]
+    fn bus_fault_values_carry_position_and_argument_exactly() {
+        use sim_command::{bus_fault_args, bus_fault_value};
+        for (p, a) in [(0, 0), (2, 0x001B), (3, u32::MAX), (u16::MAX, 7)] {
+            assert_eq!(bus_fault_args(bus_fault_value(p, a)), Some((p, a)));
+        }
+        assert_eq!(bus_fault_args(-1.0), None);
+        assert_eq!(bus_fault_args(1.5), None);
+        assert_eq!(bus_fault_args(f64::NAN), None);
+        assert_eq!(bus_fault_args(1e300), None);
     }
 
     #[test]

@@ -129,6 +129,27 @@ impl SimRig {
         })
     }
 
+    /// Moves the rig's clock to `now_ns` without simulating the time in between: for a rig
+    /// built before its process is ready to run it (before it takes real-time priority).
+    /// The rig is then as [`SimRig::new`] would build it at `now_ns`, as long as nothing was
+    /// simulated, written or converted yet; afterwards it changes nothing. Real-time: yes.
+    pub fn restart_clock(&mut self, now_ns: u64) {
+        if self.writes > 0 || self.grid_done_ns > 0 || self.plant.time_s() > 0.0 {
+            return;
+        }
+        self.plant_ns = now_ns;
+        self.last_write_ns = now_ns;
+        self.history = [(0, RawReading::default()); HISTORY];
+        self.history_next = 0;
+    }
+
+    /// Switches the amplifier's own watchdog off: behind a fieldbus output terminal, whose
+    /// SyncManager watchdog drops the output when its MainDevice goes quiet, the DAC is
+    /// the terminal and is refreshed only when the bus says so.
+    pub fn disable_amplifier_watchdog(&mut self) {
+        self.watchdog_ns = u64::MAX;
+    }
+
     /// Simulates up to `now_ns` with the DAC value held. The amplifier's watchdog is
     /// hardware: if the DAC went unrefreshed past its timeout inside the interval (rig-sim
     /// stalled with the others), the output fell to 0 V at the timeout, not at `now_ns`.
@@ -137,7 +158,7 @@ impl SimRig {
         if now_ns <= self.plant_ns {
             return;
         }
-        let trip_at = self.last_write_ns + self.watchdog_ns;
+        let trip_at = self.last_write_ns.saturating_add(self.watchdog_ns);
         if !self.watchdog_active && trip_at < now_ns {
             if trip_at > self.plant_ns {
                 self.plant.advance((trip_at - self.plant_ns) as f64 * 1e-9);
@@ -383,4 +404,39 @@ fn interpolate(history: &[(u64, RawReading)], t: u64) -> Option<RawReading> {
         torque_counts: lerp(before.1.torque_counts as f64, after.1.torque_counts as f64).round()
             as i32,
     })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_restarted_clock_is_a_rig_built_then() {
+        let cfg = RigConfig::paper();
+        let (t0, t1) = (1_000_000_000, 7_300_000_000);
+        let mut early = SimRig::new(&cfg, 0.05, 3, t0).unwrap();
+        early.restart_clock(t1);
+        let mut fresh = SimRig::new(&cfg, 0.05, 3, t1).unwrap();
+        assert_eq!(early.plant_ns(), t1);
+        assert_eq!(early.next_grid_ns(), fresh.next_grid_ns());
+        for rig in [&mut early, &mut fresh] {
+            rig.on_dac_write(300, t1 + 1_000_000);
+            rig.advance_to(t1 + 50_000_000);
+        }
+        assert_eq!(early.truth(t1 + 50_000_000), fresh.truth(t1 + 50_000_000));
+        // Once anything ran, the clock stays where the simulation is.
+        early.restart_clock(t1 + 900_000_000);
+        assert_eq!(early.plant_ns(), t1 + 50_000_000);
+    }
+
+    #[test]
+    fn without_its_watchdog_the_amplifier_holds_the_last_write() {
+        let cfg = RigConfig::paper();
+        let mut rig = SimRig::new(&cfg, 0.0, 1, 0).unwrap();
+        rig.disable_amplifier_watchdog();
+        rig.on_dac_write(300, 1_000);
+        rig.advance_to(60_000_000_000);
+        assert_eq!(rig.watchdog_trips(), 0);
+        assert!(rig.truth(60_000_000_000).dac_v > 0.0);
+    }
 }
