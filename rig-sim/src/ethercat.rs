@@ -73,7 +73,7 @@ pub fn run(ctx: &ProcessContext, args: &super::Args, mut rig: SimRig, iface: &st
     let socket = RawSocket::open(iface, RECV_TIMEOUT)
         .with_context(|| format!("serving the EtherCAT segment on {iface}"))?;
     let mut segment = Segment::new(params);
-    let scaling = IoScaling::from_config(cfg);
+    let scaling = IoScaling::sim(cfg);
     // The EL4132's SyncManager watchdog is the amplifier's now.
     rig.disable_amplifier_watchdog();
     ctx.enter_realtime_from(&args.common);
