@@ -69,6 +69,8 @@ const LINK_LOST_EXCHANGES: u32 = 20;
 const REINIT_PERIOD_NS: u64 = 500_000_000;
 /// How long the first bring-up is tried for when the segment does not answer.
 const FIRST_BRING_UP_S: f64 = 5.0;
+/// How often the counted bus events are reported in the log.
+const REPORT_PERIOD_NS: u64 = 1_000_000_000;
 /// Lost exchanges in a row from which the bus counts as down.
 const DOWN_AFTER_LOST: u32 = 3;
 
@@ -252,6 +254,7 @@ pub fn run(ctx: &ProcessContext, mut bus: Bus) -> Result<(), BridgeError> {
     let mut next_status = start + STATUS_PERIOD_NS;
     let mut next_reinit = 0u64;
     let mut next_rtt_log = start + 10_000_000_000;
+    let mut next_report = start + REPORT_PERIOD_NS;
     let mut reported = Counts::default();
     let mut reported_state = BusState::Op;
     let mut last_reinit_error = String::new();
@@ -383,6 +386,9 @@ pub fn run(ctx: &ProcessContext, mut bus: Bus) -> Result<(), BridgeError> {
                     refused: cy.counts.watchdog_trips,
                     ..hb
                 });
+            }
+            if now >= next_report {
+                next_report = now + REPORT_PERIOD_NS;
                 report(&cy.counts, &mut reported);
             }
             if now >= next_rtt_log {
