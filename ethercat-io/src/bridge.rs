@@ -29,7 +29,7 @@ use flexdamp_runtime::health::HeartbeatClock;
 use flexdamp_runtime::ipc::{
     attach, listener, names, notifier, publisher, subscriber, waitset, IpcError,
 };
-use flexdamp_runtime::process::{CommonArgs, ProcessContext};
+use flexdamp_runtime::process::ProcessContext;
 use flexdamp_runtime::rt::{now_ns, sleep_until};
 use iceoryx2::prelude::*;
 use std::time::Duration;
@@ -69,6 +69,8 @@ const LINK_LOST_EXCHANGES: u32 = 20;
 const REINIT_PERIOD_NS: u64 = 500_000_000;
 /// How long the first bring-up is tried for when the segment does not answer.
 const FIRST_BRING_UP_S: f64 = 5.0;
+/// How often the counted bus events are reported in the log.
+const REPORT_PERIOD_NS: u64 = 1_000_000_000;
 /// Lost exchanges in a row from which the bus counts as down.
 const DOWN_AFTER_LOST: u32 = 3;
 
@@ -217,7 +219,7 @@ pub fn bring_up(ctx: &ProcessContext, iface: &str) -> Result<Bus, BridgeError> {
 }
 
 /// The loop, until SIGTERM/SIGINT. Not real-time itself; each exchange is.
-pub fn run(ctx: &ProcessContext, common: &CommonArgs, mut bus: Bus) -> Result<(), BridgeError> {
+pub fn run(ctx: &ProcessContext, mut bus: Bus) -> Result<(), BridgeError> {
     let cfg = &ctx.cfg;
     let node = &ctx.node;
     let raw_pub = publisher::<RawHardware>(node, names::HW_RAW)?;
@@ -233,7 +235,6 @@ pub fn run(ctx: &ProcessContext, common: &CommonArgs, mut bus: Bus) -> Result<()
     let _g2 = attach(&ws, &latch_listener)?;
     // The role rig-sim holds towards the loop: the hardware.
     let mut beat = HeartbeatClock::new(process_kind::RIG_SIM, 0);
-    ctx.enter_realtime_from(common);
 
     let period_ns = ((1e9 / cfg.model.sample_rate_hz).round() as u64).max(1);
     let watchdog_ns = (cfg.deployment.dac_watchdog_s * 1e9) as u64;
@@ -253,6 +254,7 @@ pub fn run(ctx: &ProcessContext, common: &CommonArgs, mut bus: Bus) -> Result<()
     let mut next_status = start + STATUS_PERIOD_NS;
     let mut next_reinit = 0u64;
     let mut next_rtt_log = start + 10_000_000_000;
+    let mut next_report = start + REPORT_PERIOD_NS;
     let mut reported = Counts::default();
     let mut reported_state = BusState::Op;
     let mut last_reinit_error = String::new();
@@ -384,6 +386,9 @@ pub fn run(ctx: &ProcessContext, common: &CommonArgs, mut bus: Bus) -> Result<()
                     refused: cy.counts.watchdog_trips,
                     ..hb
                 });
+            }
+            if now >= next_report {
+                next_report = now + REPORT_PERIOD_NS;
                 report(&cy.counts, &mut reported);
             }
             if now >= next_rtt_log {
