@@ -304,6 +304,17 @@ impl Host for IpcHost {
             // While our own node still exists: listing nodes with none left would create the
             // deployment's management files again.
             self.domain.clean_dead_nodes();
+            // Nodes the supervisor did not start may outlive it (on EtherCAT, the simulated
+            // segment's rig-sim beyond the bus): their files are theirs, not leftovers.
+            let others = self.domain.alive_nodes(&node);
+            if !others.is_empty() {
+                tracing::info!(
+                    ?others,
+                    "nodes of the deployment that the supervisor did not start still run; \
+                     their files stay"
+                );
+                return Vec::new();
+            }
             let swept = self.domain.sweep_stale_services(&node);
             if swept > 0 {
                 tracing::info!(
