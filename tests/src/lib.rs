@@ -63,6 +63,29 @@ pub fn binary(name: &str) -> PathBuf {
     target_dir().join(name)
 }
 
+static BUILT_ALONE: std::sync::Mutex<Vec<String>> = std::sync::Mutex::new(Vec::new());
+
+/// The path of a workspace binary (release build) whose package is built alone, once per
+/// test process: for a test that runs one process, not a deployment.
+pub fn binary_alone(package: &str, name: &str) -> PathBuf {
+    let mut built = BUILT_ALONE.lock().unwrap_or_else(|e| e.into_inner());
+    if !built.iter().any(|b| b == name) {
+        let cargo = std::env::var("CARGO").unwrap_or_else(|_| "cargo".into());
+        let status = Command::new(cargo)
+            .args(["build", "--release", "-p", package, "--bin", name])
+            .status()
+            .expect("running cargo build");
+        assert!(status.success(), "building {name} failed");
+        built.push(name.to_string());
+    }
+    target_dir().join(name)
+}
+
+/// The release build directory the process binaries run from.
+pub fn release_dir() -> PathBuf {
+    target_dir()
+}
+
 /// A deployment of its own for one test: unique prefix and root path, config file on disk.
 pub struct TestDeployment {
     pub cfg: RigConfig,
@@ -95,8 +118,17 @@ impl TestDeployment {
 
     /// Spawns a process of this deployment with extra arguments; its log goes to a file.
     pub fn spawn(&mut self, name: &str, args: &[&str]) -> u32 {
+        self.spawn_binary(name, binary(name), args)
+    }
+
+    /// [`TestDeployment::spawn`] building only that binary's package ([`binary_alone`]).
+    pub fn spawn_alone(&mut self, name: &str, args: &[&str]) -> u32 {
+        self.spawn_binary(name, binary_alone(name, name), args)
+    }
+
+    fn spawn_binary(&mut self, name: &str, path: PathBuf, args: &[&str]) -> u32 {
         let log = self.dir.join(format!("{name}-{}.log", self.children.len()));
-        let child = flexdamp_runtime::launch::Launch::new(binary(name), log)
+        let child = flexdamp_runtime::launch::Launch::new(path, log)
             .args([
                 "--config".to_string(),
                 self.config_path.display().to_string(),
@@ -120,6 +152,15 @@ impl TestDeployment {
                 let _ = c.wait();
             }
         }
+    }
+
+    /// Whether the newest child of that name is still running.
+    pub fn running(&mut self, name: &str) -> bool {
+        self.children
+            .iter_mut()
+            .rev()
+            .find(|(n, _)| n == name)
+            .is_some_and(|(_, c)| matches!(c.try_wait(), Ok(None)))
     }
 
     /// The log of every child so far, for failure messages.
@@ -431,3 +472,86 @@ pub fn stalled_between(
 
 /// The fault classes of `rig faults` (one trial each makes the short campaign).
 pub const FAULT_CLASSES: usize = 23;
+
+/// A simulated EtherCAT link for tests: a veth pair, and rig-sim serving its segment on one end.
+pub mod ethercat {
+    use super::TestDeployment;
+    use std::process::Command;
+    use std::time::{Duration, Instant};
+
+    /// A veth pair that is deleted again whatever happens.
+    pub struct Veth {
+        /// The MainDevice's end.
+        pub a: String,
+        /// rig-sim's end.
+        pub b: String,
+    }
+
+    impl Veth {
+        /// A fresh pair named after `tag` (one character or two) and this process, both ends up.
+        /// Panics, saying why, without root or without `ip`.
+        pub fn new(tag: &str) -> Veth {
+            // SAFETY: geteuid(2) has no preconditions.
+            let is_root = unsafe { libc::geteuid() } == 0;
+            assert!(
+            is_root,
+            "the EtherCAT test needs root (a veth pair, raw sockets, SOEM's promiscuous mode); \
+             run it as root, as CI does"
+        );
+            let ip =
+                |args: &[&str]| -> std::process::Output {
+                    Command::new("ip").args(args).output().unwrap_or_else(|e| {
+                panic!("the EtherCAT test needs the `ip` tool (iproute2): running ip failed: {e}")
+            })
+                };
+            let pid = std::process::id();
+            let a = format!("ec{tag}a{pid}");
+            let b = format!("ec{tag}b{pid}");
+            let _ = ip(&["link", "del", &a]);
+            let out = ip(&["link", "add", &a, "type", "veth", "peer", "name", &b]);
+            assert!(
+                out.status.success(),
+                "ip link add {a} type veth peer name {b}: {}",
+                String::from_utf8_lossy(&out.stderr)
+            );
+            let veth = Veth { a, b };
+            for end in [&veth.a, &veth.b] {
+                // No IPv6 chatter on the link: only EtherCAT frames.
+                let _ = std::fs::write(format!("/proc/sys/net/ipv6/conf/{end}/disable_ipv6"), "1");
+                let out = ip(&["link", "set", end, "up"]);
+                assert!(
+                    out.status.success(),
+                    "ip link set {end} up: {}",
+                    String::from_utf8_lossy(&out.stderr)
+                );
+            }
+            veth
+        }
+    }
+
+    impl Drop for Veth {
+        fn drop(&mut self) {
+            // Deleting one end deletes the pair.
+            let _ = Command::new("ip").args(["link", "del", &self.a]).output();
+        }
+    }
+
+    /// rig-sim serving the segment on `iface`, once it says so.
+    pub fn start_rig_sim(dep: &mut TestDeployment, iface: &str) {
+        dep.spawn_alone("rig-sim", &["--ethercat", iface]);
+        let start = Instant::now();
+        while !dep.logs().contains("serving the EtherCAT segment") {
+            assert!(
+                dep.running("rig-sim"),
+                "rig-sim --ethercat {iface} exited\n{}",
+                dep.logs()
+            );
+            assert!(
+                start.elapsed() < Duration::from_secs(30),
+                "rig-sim never served the segment\n{}",
+                dep.logs()
+            );
+            std::thread::sleep(Duration::from_millis(50));
+        }
+    }
+}
