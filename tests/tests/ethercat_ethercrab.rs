@@ -8,6 +8,8 @@
 use ethercrab::std::{ethercat_now, tx_rx_task};
 use ethercrab::{MainDevice, MainDeviceConfig, PduStorage, SubDeviceState, Timeouts};
 use flexdamp_ethercat::terminals::{self, analog_volts_to_code, pdo, position, SEGMENT};
+use flexdamp_msg::{sim_command, SimCommand};
+use flexdamp_runtime::ipc::{names, publisher, Domain};
 use std::time::Duration;
 use tests::ethercat::{start_rig_sim, Veth};
 use tests::TestDeployment;
@@ -30,14 +32,23 @@ struct Observed {
     all_op: bool,
     counts_moved_at_rest: i64,
     counts_moved_driven: i64,
+    /// Working counters after a bus fault was injected into the running rig-sim: the EL4132
+    /// misses the next [`SKIPPED`] process-data frames.
+    wkcs_after_fault: Vec<u16>,
 }
+
+/// Process-data frames the injected fault makes the EL4132 miss.
+const SKIPPED: u32 = 5;
 
 /// The EL5101's 16-bit counter from its inputs.
 fn counter(inputs: &[u8]) -> u16 {
     u16::from_le_bytes([inputs[pdo::EL5101_COUNTER], inputs[pdo::EL5101_COUNTER + 1]])
 }
 
-async fn exchange(md: &MainDevice<'_>) -> Result<Observed, ethercrab::error::Error> {
+async fn exchange(
+    md: &MainDevice<'_>,
+    inject: impl Fn(),
+) -> Result<Observed, ethercrab::error::Error> {
     let mut obs = Observed::default();
     let group = md
         .init_single_group::<MAX_SUBDEVICES, PDI_LEN>(ethercat_now)
@@ -87,6 +98,15 @@ async fn exchange(md: &MainDevice<'_>) -> Result<Observed, ethercrab::error::Err
     }
     obs.counts_moved_at_rest = moved[1];
     obs.counts_moved_driven = moved[2];
+    // A fault injected into the running rig-sim over iceoryx2, as a fault campaign would;
+    // rig-sim takes commands between frames, so exactly the next SKIPPED frames come short.
+    inject();
+    std::thread::sleep(Duration::from_millis(50));
+    for _ in 0..100 {
+        let r = group.tx_rx(md).await?;
+        obs.wkcs_after_fault.push(r.working_counter);
+        std::thread::sleep(Duration::from_millis(1));
+    }
     Ok(obs)
 }
 
@@ -102,7 +122,21 @@ fn ethercrab_initialises_reaches_op_and_drives_the_joint() {
     let md = MainDevice::new(pdu_loop, Timeouts::default(), MainDeviceConfig::default());
     let task = tx_rx_task(&veth.a, tx, rx).expect("ethercrab's TX/RX task on the veth end");
     let io = std::thread::spawn(move || futures_lite::future::block_on(task).map(|_| ()));
-    let result = futures_lite::future::block_on(exchange(&md));
+    let ipc = Domain::new(&dep.cfg.deployment).unwrap();
+    let node = ipc.node("ecat-faults").unwrap();
+    let commands = publisher::<SimCommand>(&node, names::SIM_COMMAND).unwrap();
+    let inject = || {
+        commands
+            .send_copy(SimCommand {
+                kind: sim_command::BUS_SKIP_PROCESS_DATA,
+                _reserved: 0,
+                value: sim_command::bus_fault_value(position::EL4132 as u16, SKIPPED),
+            })
+            .expect("sending the bus fault");
+    };
+    let result = futures_lite::future::block_on(exchange(&md, inject));
+    drop(commands);
+    drop(node);
     // A receive error ends ethercrab's TX/RX task (a duplicate or late reply, a bad frame):
     // say so rather than only the timeouts it causes.
     let io_error = io
@@ -142,4 +176,13 @@ fn ethercrab_initialises_reaches_op_and_drives_the_joint() {
     assert!(obs.wkcs.iter().all(|&w| w == 6), "{:?}", obs.wkcs);
     assert!(obs.counts_moved_at_rest.abs() <= 2, "{obs:#?}");
     assert!(obs.counts_moved_driven.abs() > 1000, "{obs:#?}");
+    // The EL4132's share (2: LRW read + write) missing from exactly the faulted frames.
+    let short = obs.wkcs_after_fault.iter().filter(|&&w| w == 4).count();
+    assert_eq!(short, SKIPPED as usize, "{:?}", obs.wkcs_after_fault);
+    assert!(
+        obs.wkcs_after_fault.iter().all(|&w| w == 4 || w == 6),
+        "{:?}",
+        obs.wkcs_after_fault
+    );
+    assert_eq!(obs.wkcs_after_fault.last(), Some(&6));
 }

@@ -150,8 +150,9 @@ fn assert_configured(r: &Report) {
 #[test]
 fn pysoem_enumerates_maps_reaches_op_and_drives_the_joint() {
     let _serial = tests::serial();
-    let python = python_with_pysoem();
+    // Root and `ip` first: without them the test fails at once, saying so.
     let veth = Veth::new("x");
+    let python = python_with_pysoem();
     let mut dep = TestDeployment::new("ecat", |_| {});
     start_rig_sim(&mut dep, &veth.b);
     let r = run_script(&python, &veth.a, "exchange", &dep);
@@ -174,8 +175,8 @@ fn pysoem_enumerates_maps_reaches_op_and_drives_the_joint() {
 #[test]
 fn el4132_watchdog_zeroes_the_amplifier_when_process_data_stop() {
     let _serial = tests::serial();
-    let python = python_with_pysoem();
     let veth = Veth::new("w");
+    let python = python_with_pysoem();
     let mut dep = TestDeployment::new("ecwd", |_| {});
     start_rig_sim(&mut dep, &veth.b);
     // The simulated truth, recorded while the script runs.
