@@ -214,8 +214,8 @@ fn the_rest_time_is_where_the_tip_stays_within_its_band_for_good() {
 #[test]
 fn a_move_shaped_for_the_mode_identified_from_the_wrist_torque_rests_sooner() {
     use flexdamp_sim::experiment::{
-        identify_first_mode, identify_first_mode_from_torque, preset_design, run, run_shaped,
-        MoveShaping, ShaperKind,
+        identify_first_mode, identify_first_mode_from_torque, run, run_shaped, MoveShaping,
+        ShaperKind,
     };
     let cfg = RigConfig::paper();
     let h2 = preset_design(&cfg, "h2-tuned").unwrap();
