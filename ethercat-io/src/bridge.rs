@@ -66,7 +66,7 @@ const STATUS_PERIOD_NS: u64 = 100_000_000;
 /// initialised again.
 const LINK_LOST_EXCHANGES: u32 = 20;
 /// Between two attempts to bring the segment up again.
-const REINIT_PERIOD_NS: u64 = 500_000_000;
+const REINIT_PERIOD_NS: u64 = 100_000_000;
 /// How long the first bring-up is tried for when the segment does not answer.
 const FIRST_BRING_UP_S: f64 = 5.0;
 /// How often the counted bus events are reported in the log.

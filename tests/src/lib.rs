@@ -63,6 +63,23 @@ pub fn binary(name: &str) -> PathBuf {
     target_dir().join(name)
 }
 
+/// The path of one workspace binary (release build), building only its own package: for a
+/// test binary that runs a few processes and need not build every other one.
+pub fn binary_only(name: &str) -> PathBuf {
+    static BUILT: std::sync::Mutex<Vec<String>> = std::sync::Mutex::new(Vec::new());
+    let mut built = BUILT.lock().unwrap_or_else(|e| e.into_inner());
+    if !built.iter().any(|b| b == name) {
+        let cargo = std::env::var("CARGO").unwrap_or_else(|_| "cargo".into());
+        let status = Command::new(cargo)
+            .args(["build", "--release", "--bins", "-p", name])
+            .status()
+            .expect("running cargo build");
+        assert!(status.success(), "building {name} failed");
+        built.push(name.to_string());
+    }
+    target_dir().join(name)
+}
+
 /// A deployment of its own for one test: unique prefix and root path, config file on disk.
 pub struct TestDeployment {
     pub cfg: RigConfig,
@@ -95,8 +112,13 @@ impl TestDeployment {
 
     /// Spawns a process of this deployment with extra arguments; its log goes to a file.
     pub fn spawn(&mut self, name: &str, args: &[&str]) -> u32 {
+        self.spawn_binary(name, binary(name), args)
+    }
+
+    /// [`TestDeployment::spawn`] of the binary at `path` (from [`binary_only`], say).
+    pub fn spawn_binary(&mut self, name: &str, path: PathBuf, args: &[&str]) -> u32 {
         let log = self.dir.join(format!("{name}-{}.log", self.children.len()));
-        let child = flexdamp_runtime::launch::Launch::new(binary(name), log)
+        let child = flexdamp_runtime::launch::Launch::new(path, log)
             .args([
                 "--config".to_string(),
                 self.config_path.display().to_string(),
