@@ -32,52 +32,18 @@ pub fn serial() -> std::sync::MutexGuard<'static, ()> {
     SERIAL.lock().unwrap_or_else(|e| e.into_inner())
 }
 
-/// The path of a workspace binary (release build). The first call runs
-/// `cargo build --release` for the process binaries, which is a no-op when they are current
-/// (`cargo test` itself builds only the binaries of the package under test).
+/// The path of a workspace binary (release build). The first call runs the README's build,
+/// `cargo build --release --workspace --bins`, which is a no-op when it is current (CI runs it
+/// before the tests; `cargo test` itself builds only the binaries of the package under test).
 pub fn binary(name: &str) -> PathBuf {
     BUILD.call_once(|| {
         let cargo = std::env::var("CARGO").unwrap_or_else(|_| "cargo".into());
         let status = Command::new(cargo)
-            .args([
-                "build",
-                "--release",
-                "--bins",
-                "-p",
-                "rig-sim",
-                "-p",
-                "sensor-proc",
-                "-p",
-                "estimator-proc",
-                "-p",
-                "actuator-proc",
-                "-p",
-                "supervisor",
-                "-p",
-                "recorder",
-            ])
+            .args(["build", "--release", "--workspace", "--bins"])
             .status()
             .expect("running cargo build for the process binaries");
         assert!(status.success(), "building the process binaries failed");
     });
-    target_dir().join(name)
-}
-
-static BUILT_ALONE: std::sync::Mutex<Vec<String>> = std::sync::Mutex::new(Vec::new());
-
-/// The path of a workspace binary (release build) whose package is built alone, once per
-/// test process: for a test that runs one process, not a deployment.
-pub fn binary_alone(package: &str, name: &str) -> PathBuf {
-    let mut built = BUILT_ALONE.lock().unwrap_or_else(|e| e.into_inner());
-    if !built.iter().any(|b| b == name) {
-        let cargo = std::env::var("CARGO").unwrap_or_else(|_| "cargo".into());
-        let status = Command::new(cargo)
-            .args(["build", "--release", "-p", package, "--bin", name])
-            .status()
-            .expect("running cargo build");
-        assert!(status.success(), "building {name} failed");
-        built.push(name.to_string());
-    }
     target_dir().join(name)
 }
 
@@ -121,12 +87,8 @@ impl TestDeployment {
         self.spawn_binary(name, binary(name), args)
     }
 
-    /// [`TestDeployment::spawn`] building only that binary's package ([`binary_alone`]).
-    pub fn spawn_alone(&mut self, name: &str, args: &[&str]) -> u32 {
-        self.spawn_binary(name, binary_alone(name, name), args)
-    }
-
-    fn spawn_binary(&mut self, name: &str, path: PathBuf, args: &[&str]) -> u32 {
+    /// [`TestDeployment::spawn`] of the binary at `path` (from [`binary`], say).
+    pub fn spawn_binary(&mut self, name: &str, path: PathBuf, args: &[&str]) -> u32 {
         let log = self.dir.join(format!("{name}-{}.log", self.children.len()));
         let child = flexdamp_runtime::launch::Launch::new(path, log)
             .args([
@@ -538,7 +500,7 @@ pub mod ethercat {
 
     /// rig-sim serving the segment on `iface`, once it says so.
     pub fn start_rig_sim(dep: &mut TestDeployment, iface: &str) {
-        dep.spawn_alone("rig-sim", &["--ethercat", iface]);
+        dep.spawn("rig-sim", &["--ethercat", iface]);
         let start = Instant::now();
         while !dep.logs().contains("serving the EtherCAT segment") {
             assert!(
