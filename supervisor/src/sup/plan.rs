@@ -139,14 +139,11 @@ impl RunPlan {
         let mut files = vec![(config_path.clone(), cfg.to_toml())];
         // Per-process configurations: the process's own file with the deployment's IPC and
         // rates, so that every process is in the same deployment on the same loop.
+        let on_ethercat = cfg.deployment.io != flexdamp_model::config::RigIoKind::Sim;
         let mut procs = Vec::new();
         for kind in ProcessKind::LAUNCH_ORDER {
             let name = kind.name();
             let mut spec = dep.spec(name).clone();
-            let on_ethercat = matches!(
-                cfg.deployment.io,
-                flexdamp_model::config::RigIoKind::Ethercat { .. }
-            );
             if kind == ProcessKind::RigSim && on_ethercat && spec.binary == name {
                 spec.binary = ETHERCAT_BRIDGE.to_string();
             }

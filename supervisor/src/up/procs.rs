@@ -33,7 +33,9 @@ impl<H: Host> Supervisor<H> {
                 }
             }
             // The simulated rig's payload and seed; the bridge to a real segment has neither.
-            ProcessKind::RigSim if p.spec.binary != crate::sup::plan::ETHERCAT_BRIDGE => {
+            ProcessKind::RigSim
+                if self.plan.cfg.deployment.io == flexdamp_model::config::RigIoKind::Sim =>
+            {
                 args.extend([
                     "--added-mass-g".into(),
                     self.plan.dep.added_mass_g.to_string(),
