@@ -269,9 +269,7 @@ impl Host for IpcHost {
             self.next_token += 1;
             out.push(Incoming {
                 token,
-                request: r
-                    .request()
-                    .map_err(|e| format!("cannot read the request: {e}")),
+                request: r.request().map_err(|e| e.to_string()),
             });
             self.pending.insert(token, r);
         }

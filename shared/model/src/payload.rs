@@ -6,6 +6,7 @@
 
 use crate::config::{ConfigError, RigConfig};
 use crate::physical::PhysicalModel;
+use nalgebra::DMatrix;
 
 /// The beam's lowest natural frequency with its root held (Hz), `modes` assumed modes, the
 /// accelerometer at the tip and `added_mass_g` at `truth.added_mass_position`.
@@ -19,6 +20,15 @@ pub fn clamped_first_mode_hz(
     // The beam's rows and columns: q with θ held.
     let mqq = m.mass.view((1, 1), (n, n)).clone_owned();
     let kqq = m.stiffness.view((1, 1), (n, n)).clone_owned();
+    first_mode_hz(mqq, &kqq, added_mass_g)
+}
+
+/// The lowest natural frequency of M q̈ + K q = 0 (Hz).
+fn first_mode_hz(
+    mqq: DMatrix<f64>,
+    kqq: &DMatrix<f64>,
+    added_mass_g: f64,
+) -> Result<f64, ConfigError> {
     let singular = || {
         crate::config::invalid(
             "added_mass_g",
@@ -59,10 +69,20 @@ impl PayloadMap {
         let n = (max_g / step_g).ceil() as usize;
         let mut masses_g = Vec::with_capacity(n + 1);
         let mut modes_hz = Vec::with_capacity(n + 1);
+        // The beam's modal integrals do not depend on the payload: the bare beam is built
+        // once, and each added mass adds m φₖ(p) φⱼ(p) to its mass matrix, in the order
+        // `PhysicalModel::with_masses` adds it, so every entry is the one it would build.
+        let bare = PhysicalModel::with_payload(cfg, modes, 0.0)?;
+        let k = bare.modes;
+        let mqq0 = bare.mass.view((1, 1), (k, k)).clone_owned();
+        let kqq = bare.stiffness.view((1, 1), (k, k)).clone_owned();
+        let phi = crate::physical::mode_shapes_at(modes, cfg.truth.added_mass_position);
         for i in 0..=n {
             let g = (i as f64 * step_g).min(max_g);
+            let m = g * 1e-3;
+            let mqq = DMatrix::from_fn(k, k, |r, c| mqq0[(r, c)] + m * phi[r] * phi[c]);
             masses_g.push(g);
-            modes_hz.push(clamped_first_mode_hz(cfg, modes, g)?);
+            modes_hz.push(first_mode_hz(mqq, &kqq, g)?);
         }
         Ok(PayloadMap { masses_g, modes_hz })
     }
@@ -104,6 +124,16 @@ fn interpolate(xs: &[f64], ys: &[f64], x: f64) -> f64 {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn the_map_is_the_model_built_at_each_mass_to_the_last_bit() {
+        let cfg = RigConfig::paper();
+        let map = PayloadMap::new(&cfg, cfg.truth.modes, 1000.0, 5.0).unwrap();
+        for (i, &g) in map.masses_g.iter().enumerate().step_by(17) {
+            let direct = clamped_first_mode_hz(&cfg, cfg.truth.modes, g).unwrap();
+            assert_eq!(map.modes_hz[i].to_bits(), direct.to_bits(), "{g} g");
+        }
+    }
 
     #[test]
     fn a_heavier_payload_lowers_the_mode_and_the_map_inverts_it() {

@@ -40,6 +40,14 @@ pub fn clamped_free_roots(count: usize) -> Vec<f64> {
         .collect()
 }
 
+/// The first `modes` clamped-free shapes at `xi` (0 at the root, 1 at the tip).
+pub fn mode_shapes_at(modes: usize, xi: f64) -> Vec<f64> {
+    clamped_free_roots(modes)
+        .into_iter()
+        .map(|beta| ModeShape::new(beta).phi(xi))
+        .collect()
+}
+
 /// One clamped-free mode shape, evaluated without the cancellation of cosh − σ sinh.
 #[derive(Debug, Clone, Copy)]
 pub struct ModeShape {

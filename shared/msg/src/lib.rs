@@ -885,7 +885,7 @@ pub const RESPONSE_LEN: usize = 16 * 1024;
 /// The supervisor's [`operator::Reply`] (JSON).
 #[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
 #[repr(C)]
-#[type_name("rig_OperatorResponse_v2")]
+#[type_name("rig_OperatorResponse_v3")]
 pub struct OperatorResponse {
     pub len: u32,
     pub payload: [u8; RESPONSE_LEN],
@@ -896,7 +896,7 @@ impl OperatorResponse {
     pub fn new(r: &operator::Reply) -> Self {
         let mut payload = [0u8; RESPONSE_LEN];
         let len = operator::encode(r, &mut payload).unwrap_or_else(|e| {
-            let refusal = operator::Reply::Refused { reason: e.0 };
+            let refusal = operator::Reply::Refused(operator::Refusal::Unreadable { reason: e.0 });
             operator::encode(&refusal, &mut payload).unwrap_or(0)
         });
         OperatorResponse { len, payload }

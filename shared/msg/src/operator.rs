@@ -160,10 +160,151 @@ pub enum Reply {
         message: String,
     },
     /// Not done, and why; nothing changed.
-    Refused {
-        reason: String,
-    },
+    Refused(Refusal),
 }
+
+/// Why the supervisor refused a request. Typed on the wire, so a client (a script, the fault
+/// campaign, a test) tells one refusal from another by its variant, never by its text; the
+/// text ([`std::fmt::Display`]) is for the terminal and names the value and what was
+/// expected.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case", deny_unknown_fields)]
+pub enum Refusal {
+    /// The request could not be decoded.
+    Unreadable { reason: String },
+    /// A strike beyond what the simulated tip takes (N·s).
+    ImpulseOutOfRange { impulse_n_s: f64, max_n_s: f64 },
+    /// A payload beyond the simulated beam's range (g).
+    PayloadOutOfRange { added_mass_g: f64, max_g: f64 },
+    /// A torque bias beyond the sensor's configured full scale (N·m).
+    BiasOutOfRange { bias_nm: f64, range_nm: f64 },
+    /// A move target beyond ±180° (degrees, as the operator typed it).
+    MoveTargetOutOfRange { target_deg: f64 },
+    /// A move time outside the allowed span (s).
+    MoveTimeOutOfRange {
+        duration_s: f64,
+        min_s: f64,
+        max_s: f64,
+    },
+    /// A shaped move needs the identification's estimate, and there is none yet (or it is not
+    /// confident).
+    NoPayloadEstimate { detail: String },
+    /// No ready estimator instance to follow a move.
+    NoReadyEstimator,
+    /// DAMPING asked of a deployment whose controller is PD.
+    NoDampingController,
+    /// The active instance is not running and ready (or a takeover is pending).
+    ActiveNotReady { instance: u64 },
+    /// `rig kill` names no running process.
+    NoSuchProcess {
+        target: String,
+        expected: Vec<String>,
+    },
+    /// Another swap is in progress.
+    SwapInProgress { id: u64, to_instance: u64 },
+    /// A swap to PD: it installs no damping controller.
+    SwapToPd,
+    /// The controller of a swap cannot be used: unknown preset, unreadable design file, or
+    /// a design this loop cannot run.
+    BadController { controller: String, reason: String },
+    /// The design's closed loop around the rig's model is unstable.
+    DesignUnstable { name: String, spectral_radius: f64 },
+    /// The design cannot be checked against the rig's model.
+    DesignUncheckable { name: String, reason: String },
+    /// The shadow instance could not be started.
+    SpawnFailed { reason: String },
+    /// Fault injection is off in this deployment.
+    FaultInjectionOff,
+    /// The estimator fault needs a running active instance.
+    NoActiveInstance { instance: u64 },
+    /// A signal could not be delivered.
+    SignalFailed { instance: u64, pid: u32 },
+    /// A command for the simulated rig could not be sent.
+    SimUnreachable { reason: String },
+}
+
+impl std::fmt::Display for Refusal {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match self {
+            Refusal::Unreadable { reason } => write!(f, "the request cannot be read: {reason}"),
+            Refusal::ImpulseOutOfRange {
+                impulse_n_s,
+                max_n_s,
+            } => write!(
+                f,
+                "impulse {impulse_n_s} N·s: expected within ±{max_n_s} N·s"
+            ),
+            Refusal::PayloadOutOfRange {
+                added_mass_g,
+                max_g,
+            } => write!(f, "added mass {added_mass_g} g: expected 0 to {max_g} g"),
+            Refusal::BiasOutOfRange { bias_nm, range_nm } => write!(
+                f,
+                "bias {bias_nm} N·m: expected a finite value within the sensor's ±{range_nm} N·m \
+                 (torque_sensor.range_nm)"
+            ),
+            Refusal::MoveTargetOutOfRange { target_deg } => {
+                write!(f, "move target {target_deg:.1}°: expected within ±180°")
+            }
+            Refusal::MoveTimeOutOfRange {
+                duration_s,
+                min_s,
+                max_s,
+            } => write!(f, "move time {duration_s} s: expected {min_s} to {max_s} s"),
+            Refusal::NoPayloadEstimate { detail } => write!(f, "{detail}"),
+            Refusal::NoReadyEstimator => write!(f, "no ready estimator to follow the move"),
+            Refusal::NoDampingController => write!(
+                f,
+                "no damping controller in this deployment (controller = \"pd\")"
+            ),
+            Refusal::ActiveNotReady { instance } => {
+                write!(f, "the active instance {instance} is not running and ready")
+            }
+            Refusal::NoSuchProcess { target, expected } => write!(
+                f,
+                "no running process {target:?}: expected one of {}",
+                expected.join(", ")
+            ),
+            Refusal::SwapInProgress { id, to_instance } => {
+                write!(f, "swap {id} is in progress (to instance {to_instance})")
+            }
+            Refusal::SwapToPd => write!(f, "a swap installs a damping controller; pd has none"),
+            Refusal::BadController { controller, reason } => {
+                write!(f, "controller {controller}: {reason}")
+            }
+            Refusal::DesignUnstable {
+                name,
+                spectral_radius,
+            } => write!(
+                f,
+                "design {name:?} does not stabilize this rig's model: its closed loop around it \
+                 has spectral radius {spectral_radius:.5} (≥ 1); was it made for another beam or \
+                 payload? The running controller stays (swap_model_check = false skips this \
+                 check)"
+            ),
+            Refusal::DesignUncheckable { name, reason } => write!(
+                f,
+                "design {name:?} cannot be checked against this rig's model: {reason}"
+            ),
+            Refusal::SpawnFailed { reason } => write!(f, "starting the new instance: {reason}"),
+            Refusal::FaultInjectionOff => write!(
+                f,
+                "fault injection is off in this deployment (set fault_injection = true in its file)"
+            ),
+            Refusal::NoActiveInstance { instance } => {
+                write!(f, "no running active instance ({instance}) to corrupt")
+            }
+            Refusal::SignalFailed { instance, pid } => {
+                write!(f, "could not signal instance {instance} (pid {pid})")
+            }
+            Refusal::SimUnreachable { reason } => {
+                write!(f, "the simulated rig cannot be reached: {reason}")
+            }
+        }
+    }
+}
+
+impl std::error::Error for Refusal {}
 
 /// A process's state in the supervisor's table.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]

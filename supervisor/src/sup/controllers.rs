@@ -6,7 +6,7 @@ use crate::sup::procs::ControllerChoice;
 use flexdamp_model::config::RigConfig;
 use flexdamp_model::presets::{Controller, Preset};
 use flexdamp_model::synthesis::{ControllerDesign, DiscreteModel};
-use flexdamp_msg::operator::ControllerRef;
+use flexdamp_msg::operator::{ControllerRef, Refusal};
 use std::path::Path;
 
 /// The presets whose models stand for the rig when the running controller's model does not
@@ -37,21 +37,25 @@ pub fn swap_controller(
     c: &ControllerRef,
     active: &ControllerChoice,
     model_check: bool,
-) -> Result<ControllerChoice, String> {
+) -> Result<ControllerChoice, Refusal> {
+    let bad = |reason: String| Refusal::BadController {
+        controller: c.to_string(),
+        reason,
+    };
     let (controller, design) = match c {
         ControllerRef::Preset(name) => {
             crate::sup::operator::swap_installs_damping(c)?;
-            let p = Preset::from_name("controller", name).map_err(|e| e.to_string())?;
-            let d = p.design(cfg).map_err(|e| format!("preset {name:?}: {e}"))?;
+            let p = Preset::from_name("controller", name).map_err(|e| bad(e.to_string()))?;
+            let d = p.design(cfg).map_err(|e| bad(e.to_string()))?;
             (Controller::Preset(p), d)
         }
         ControllerRef::Design(path) => {
-            let d = ControllerDesign::load(Path::new(path)).map_err(|e| e.to_string())?;
+            let d = ControllerDesign::load(Path::new(path)).map_err(|e| bad(e.to_string()))?;
             (Controller::Design(path.into()), d)
         }
     };
     flexdamp_control::JointController::new(cfg, Some(&design), still_move())
-        .map_err(|e| format!("refused: {e}"))?;
+        .map_err(|e| bad(e.to_string()))?;
     if model_check {
         let shape = design.model.ad.shape();
         let reference = controller_model(cfg, active)
@@ -64,7 +68,7 @@ pub fn swap_controller(
                     .find(|m| m.ad.shape() == shape)
             });
         if let Some(rig) = reference {
-            let rho = design.spectral_radius_on(&rig).map_err(|e| e.to_string());
+            let rho = design.spectral_radius_on(&rig);
             crate::sup::operator::stabilizes_the_rig(&design.name, rho)?;
         }
     }
@@ -101,7 +105,8 @@ mod tests {
             &pd(),
             true,
         )
-        .unwrap_err();
+        .unwrap_err()
+        .to_string();
         assert!(missing.contains("nonexistent"), "{missing}");
         assert!(controller_model(&cfg, &pd()).is_none());
         assert!(controller_model(&cfg, &ok).is_some());

@@ -1,20 +1,21 @@
 //! The operator's requests, judged: what is refused and why, before anything is done. Pure:
 //! the shell (`up.rs`) hands in what it knows and performs what is allowed.
 
-use flexdamp_msg::operator::{ControllerRef, ProcessTarget};
+use flexdamp_msg::operator::{ControllerRef, ProcessTarget, Refusal};
 use flexdamp_msg::ProcessKind;
 
 /// The largest strike `rig impulse` gives the simulated tip (N·s).
 pub const MAX_IMPULSE_N_S: f64 = 1.0;
 
 /// A strike of `v` N·s, or why not.
-pub fn check_impulse(v: f64) -> Result<f64, String> {
+pub fn check_impulse(v: f64) -> Result<f64, Refusal> {
     if v.is_finite() && v.abs() <= MAX_IMPULSE_N_S {
         Ok(v)
     } else {
-        Err(format!(
-            "impulse {v} N·s: expected within ±{MAX_IMPULSE_N_S} N·s"
-        ))
+        Err(Refusal::ImpulseOutOfRange {
+            impulse_n_s: v,
+            max_n_s: MAX_IMPULSE_N_S,
+        })
     }
 }
 
@@ -22,13 +23,14 @@ pub fn check_impulse(v: f64) -> Result<f64, String> {
 pub const MAX_ADDED_MASS_G: f64 = 2000.0;
 
 /// An added mass of `g` grams for the simulated rig, in kg, or why not.
-pub fn check_payload(g: f64) -> Result<f64, String> {
+pub fn check_payload(g: f64) -> Result<f64, Refusal> {
     if g.is_finite() && (0.0..=MAX_ADDED_MASS_G).contains(&g) {
         Ok(g * 1e-3)
     } else {
-        Err(format!(
-            "added mass {g} g: expected 0 to {MAX_ADDED_MASS_G} g"
-        ))
+        Err(Refusal::PayloadOutOfRange {
+            added_mass_g: g,
+            max_g: MAX_ADDED_MASS_G,
+        })
     }
 }
 
@@ -39,7 +41,7 @@ pub fn check_payload(g: f64) -> Result<f64, String> {
 pub fn sensor_fault(
     fault: &flexdamp_msg::operator::InjectedFault,
     range_nm: f64,
-) -> Option<Result<(flexdamp_msg::SimCommandKind, f64, String), String>> {
+) -> Option<Result<(flexdamp_msg::SimCommandKind, f64, String), Refusal>> {
     use flexdamp_msg::operator::InjectedFault as F;
     use flexdamp_msg::SimCommandKind as K;
     Some(Ok(match *fault {
@@ -55,10 +57,10 @@ pub fn sensor_fault(
         ),
         F::TorqueBias { nm } => {
             if !(nm.is_finite() && nm.abs() <= range_nm) {
-                return Some(Err(format!(
-                    "bias {nm} N·m: expected a finite value within the sensor's ±{range_nm} N·m \
-                     (torque_sensor.range_nm)"
-                )));
+                return Some(Err(Refusal::BiasOutOfRange {
+                    bias_nm: nm,
+                    range_nm,
+                }));
             }
             (
                 K::TorqueBias,
@@ -90,7 +92,7 @@ pub fn kill_target(
     target: &ProcessTarget,
     rows: &[KillCandidate],
     active_instance: u64,
-) -> Result<usize, String> {
+) -> Result<usize, Refusal> {
     let instance = match (target.name.as_str(), target.instance) {
         (_, Some(n)) => Some(n),
         ("estimator-proc", None) => Some(active_instance),
@@ -100,30 +102,27 @@ pub fn kill_target(
         .rposition(|r| {
             r.name == target.name && r.running && instance.is_none_or(|i| r.instance == i)
         })
-        .ok_or_else(|| {
-            let names: Vec<_> = ProcessKind::LAUNCH_ORDER.iter().map(|k| k.name()).collect();
-            format!(
-                "no running process {:?}: expected one of {}",
-                target.to_string(),
-                names.join(", ")
-            )
+        .ok_or_else(|| Refusal::NoSuchProcess {
+            target: target.to_string(),
+            expected: ProcessKind::LAUNCH_ORDER
+                .iter()
+                .map(|k| k.name().to_string())
+                .collect(),
         })
 }
 
 /// A swap is refused while another is in progress (`(id, to_instance)`).
-pub fn no_swap_in_progress(in_progress: Option<(u64, u64)>) -> Result<(), String> {
+pub fn no_swap_in_progress(in_progress: Option<(u64, u64)>) -> Result<(), Refusal> {
     match in_progress {
-        Some((id, to)) => Err(format!("swap {id} is in progress (to instance {to})")),
+        Some((id, to_instance)) => Err(Refusal::SwapInProgress { id, to_instance }),
         None => Ok(()),
     }
 }
 
 /// A swap replaces a damping controller with another: pd has none to install.
-pub fn swap_installs_damping(controller: &ControllerRef) -> Result<(), String> {
+pub fn swap_installs_damping(controller: &ControllerRef) -> Result<(), Refusal> {
     match controller {
-        ControllerRef::Preset(n) if n == "pd" => {
-            Err("a swap installs a damping controller; pd has none".into())
-        }
+        ControllerRef::Preset(n) if n == "pd" => Err(Refusal::SwapToPd),
         _ => Ok(()),
     }
 }
@@ -133,13 +132,13 @@ pub fn active_ready_for_swap(
     active_instance: u64,
     active_ready: bool,
     takeover_pending: bool,
-) -> Result<(), String> {
+) -> Result<(), Refusal> {
     if active_ready && !takeover_pending {
         Ok(())
     } else {
-        Err(format!(
-            "the active instance {active_instance} is not running and ready"
-        ))
+        Err(Refusal::ActiveNotReady {
+            instance: active_instance,
+        })
     }
 }
 
@@ -147,15 +146,20 @@ pub fn active_ready_for_swap(
 /// closed around the rig's model, must be stable (`rho` from
 /// `ControllerDesign::spectral_radius_on`). A design made for another beam fails here, at
 /// rest, where no live judge can tell: the running controller stays.
-pub fn stabilizes_the_rig(name: &str, rho: Result<f64, String>) -> Result<(), String> {
+pub fn stabilizes_the_rig<E: std::fmt::Display>(
+    name: &str,
+    rho: Result<f64, E>,
+) -> Result<(), Refusal> {
     match rho {
         Ok(r) if r.is_finite() && r < 1.0 => Ok(()),
-        Ok(r) => Err(format!(
-            "design {name:?} does not stabilize this rig's model: its closed loop around it has spectral radius {r:.5} (≥ 1); was it made for another beam or payload? The running controller stays (swap_model_check = false skips this check)"
-        )),
-        Err(e) => Err(format!(
-            "design {name:?} cannot be checked against this rig's model: {e}"
-        )),
+        Ok(r) => Err(Refusal::DesignUnstable {
+            name: name.to_string(),
+            spectral_radius: r,
+        }),
+        Err(e) => Err(Refusal::DesignUncheckable {
+            name: name.to_string(),
+            reason: e.to_string(),
+        }),
     }
 }
 
@@ -168,7 +172,7 @@ mod tests {
         assert_eq!(check_payload(150.0), Ok(0.15));
         assert_eq!(check_payload(0.0), Ok(0.0));
         for g in [-1.0, 2000.5, f64::NAN, f64::INFINITY] {
-            let e = check_payload(g).unwrap_err();
+            let e = check_payload(g).unwrap_err().to_string();
             assert!(
                 e.contains(&format!("{g} g")) && e.contains("0 to 2000 g"),
                 "{e}"
@@ -178,11 +182,15 @@ mod tests {
 
     #[test]
     fn a_design_unstable_on_the_rigs_model_is_refused_with_its_radius() {
-        assert_eq!(stabilizes_the_rig("h2", Ok(0.98)), Ok(()));
-        let e = stabilizes_the_rig("wrong", Ok(1.01667)).unwrap_err();
+        assert_eq!(stabilizes_the_rig::<String>("h2", Ok(0.98)), Ok(()));
+        let e = stabilizes_the_rig::<String>("wrong", Ok(1.01667))
+            .unwrap_err()
+            .to_string();
         assert!(e.contains("\"wrong\"") && e.contains("1.01667"), "{e}");
-        assert!(stabilizes_the_rig("nan", Ok(f64::NAN)).is_err());
-        let e = stabilizes_the_rig("x", Err("shapes differ".into())).unwrap_err();
+        assert!(stabilizes_the_rig::<String>("nan", Ok(f64::NAN)).is_err());
+        let e = stabilizes_the_rig("x", Err("shapes differ"))
+            .unwrap_err()
+            .to_string();
         assert!(e.contains("shapes differ"), "{e}");
     }
 
@@ -219,7 +227,7 @@ mod tests {
         assert_eq!(kill_target(&t("estimator-proc#8"), &r, 7), Ok(2));
         assert_eq!(kill_target(&t("rig-sim"), &r, 7), Ok(0));
         for bad in ["sensor-proc", "estimator-proc#9", "rocket"] {
-            let e = kill_target(&t(bad), &r, 7).unwrap_err();
+            let e = kill_target(&t(bad), &r, 7).unwrap_err().to_string();
             assert!(e.contains("expected one of recorder, rig-sim"), "{e}");
         }
     }
@@ -229,7 +237,7 @@ mod tests {
         assert_eq!(check_impulse(0.05), Ok(0.05));
         assert_eq!(check_impulse(-1.0), Ok(-1.0));
         for v in [1.01, f64::NAN, f64::INFINITY] {
-            assert!(check_impulse(v).unwrap_err().contains("±1 N·s"));
+            assert!(check_impulse(v).unwrap_err().to_string().contains("±1 N·s"));
         }
     }
 
@@ -238,15 +246,18 @@ mod tests {
         assert!(no_swap_in_progress(None).is_ok());
         assert!(no_swap_in_progress(Some((3, 9)))
             .unwrap_err()
+            .to_string()
             .contains("swap 3 is in progress (to instance 9)"));
         assert!(swap_installs_damping(&ControllerRef::Preset("h2-tuned".into())).is_ok());
         assert!(swap_installs_damping(&ControllerRef::Design("/x.bin".into())).is_ok());
-        assert!(swap_installs_damping(&ControllerRef::Preset("pd".into()))
-            .unwrap_err()
-            .contains("pd has none"));
+        assert_eq!(
+            swap_installs_damping(&ControllerRef::Preset("pd".into())),
+            Err(Refusal::SwapToPd)
+        );
         assert!(active_ready_for_swap(1, true, false).is_ok());
         assert!(active_ready_for_swap(1, false, false)
             .unwrap_err()
+            .to_string()
             .contains("instance 1 is not running and ready"));
         assert!(active_ready_for_swap(1, true, true).is_err());
     }

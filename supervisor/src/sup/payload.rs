@@ -5,7 +5,7 @@
 //! own, or the operator's). Pure: samples, outcomes and the time in, [`PayloadAction`]s out.
 
 use flexdamp_model::config::RigConfig;
-use flexdamp_msg::operator::SwapReason;
+use flexdamp_msg::operator::{Refusal, SwapReason};
 use flexdamp_msg::{flags, PayloadEstimate, SensorSample, ShaperKind, SupervisorState};
 use flexdamp_sim::adaptive::{Adaptive, AdaptiveConfig, MoveShaper, Step, SwapOutcome};
 use flexdamp_sim::ident::{IdentConfig, PayloadIdentifier};
@@ -149,7 +149,7 @@ impl PayloadMachine {
     /// the estimate it took, its base sped up to the requested peak speed) and holds PD at
     /// its end; an explicit shaper is the operator's, with the requested base, for the newest
     /// estimate. Without the adaptive rig, damping follows the move's end.
-    pub fn choose_move(&self, kind: ShaperKind, duration_s: f64) -> Result<MoveChoice, String> {
+    pub fn choose_move(&self, kind: ShaperKind, duration_s: f64) -> Result<MoveChoice, Refusal> {
         match (self.adaptive.as_ref(), kind) {
             (Some(a), ShaperKind::None) => {
                 let plan = a.plan_move(duration_s);
@@ -160,7 +160,8 @@ impl PayloadMachine {
                 })
             }
             (a, kind) => Ok(MoveChoice {
-                shaper: flexdamp_sim::adaptive::shaper_for(kind, self.estimate.as_ref())?,
+                shaper: flexdamp_sim::adaptive::shaper_for(kind, self.estimate.as_ref())
+                    .map_err(|detail| Refusal::NoPayloadEstimate { detail })?,
                 duration_s,
                 damping_at_end: a.is_none(),
             }),
@@ -250,7 +251,10 @@ mod tests {
         assert_eq!(c.duration_s, 1.0);
         // A shaped move needs an estimate.
         let e = m.choose_move(ShaperKind::Zvd, 1.0).unwrap_err();
-        assert!(e.contains("no payload estimate"), "{e}");
+        assert!(
+            matches!(e, Refusal::NoPayloadEstimate { ref detail } if detail.contains("no payload estimate")),
+            "{e}"
+        );
     }
 
     #[test]

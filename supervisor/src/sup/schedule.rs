@@ -9,6 +9,7 @@
 //! state, report an event) that the supervisor's shell performs. No clock, no IPC, no process.
 
 use flexdamp_control::CubicMove;
+use flexdamp_msg::operator::Refusal;
 use flexdamp_msg::{EventKind, RigMode, SensorSample, SupervisorState};
 
 /// Duration of the move that brings the joint back after a rig restart (s).
@@ -17,6 +18,9 @@ pub const REHOME_S: f64 = 1.0;
 const REHOME_DELAY_S: f64 = 0.05;
 /// Delay before an operator's move starts (s): the state reaches every process first.
 const OPERATOR_MOVE_DELAY_S: f64 = 0.02;
+/// The slowest move the operator may ask for (s): beyond it, a typo (ms for s) is likelier
+/// than a wish.
+const LONGEST_MOVE_S: f64 = 30.0;
 
 /// What the shell does for the schedule.
 #[derive(Debug, Clone, PartialEq)]
@@ -536,18 +540,15 @@ impl Schedule {
         now_ns: u64,
         view: &impl ProcessView,
         out: &mut Vec<Action>,
-    ) -> Result<String, String> {
+    ) -> Result<String, Refusal> {
         if mode == RigMode::Damping {
             if !self.active_has_design(view) {
-                return Err(
-                    "no damping controller in this deployment (controller = \"pd\")".into(),
-                );
+                return Err(Refusal::NoDampingController);
             }
             if !view.ready(self.state.active_instance) {
-                return Err(format!(
-                    "the active estimator (instance {}) is not ready",
-                    self.state.active_instance
-                ));
+                return Err(Refusal::ActiveNotReady {
+                    instance: self.state.active_instance,
+                });
             }
         }
         // The operator's word ends any automatic recovery in progress.
@@ -574,21 +575,22 @@ impl Schedule {
         last_sample: Option<&SensorSample>,
         view: &impl ProcessView,
         out: &mut Vec<Action>,
-    ) -> Result<String, String> {
+    ) -> Result<String, Refusal> {
         if !(to_rad.is_finite() && to_rad.abs() <= std::f64::consts::PI) {
-            return Err(format!(
-                "move target {:.1}°: expected within ±180°",
-                to_rad.to_degrees()
-            ));
+            return Err(Refusal::MoveTargetOutOfRange {
+                target_deg: to_rad.to_degrees(),
+            });
         }
         let shortest = flexdamp_sim::adaptive::SHORTEST_MOVE_S;
-        if !(duration_s.is_finite() && (shortest..=30.0).contains(&duration_s)) {
-            return Err(format!(
-                "move time {duration_s} s: expected {shortest} to 30 s"
-            ));
+        if !(duration_s.is_finite() && (shortest..=LONGEST_MOVE_S).contains(&duration_s)) {
+            return Err(Refusal::MoveTimeOutOfRange {
+                duration_s,
+                min_s: shortest,
+                max_s: LONGEST_MOVE_S,
+            });
         }
         if !view.ready(self.state.active_instance) {
-            return Err("no ready estimator to follow the move".into());
+            return Err(Refusal::NoReadyEstimator);
         }
         self.resume = None;
         self.rehome_after_ns = None;
@@ -912,12 +914,12 @@ mod tests {
         let e = s
             .request_mode(RigMode::Damping, S, &v, &mut out)
             .unwrap_err();
-        assert!(e.contains("no damping controller"), "{e}");
+        assert_eq!(e, Refusal::NoDampingController);
         v.design.insert(1, true);
         let e = s
             .request_mode(RigMode::Damping, S, &v, &mut out)
             .unwrap_err();
-        assert!(e.contains("not ready"), "{e}");
+        assert_eq!(e, Refusal::ActiveNotReady { instance: 1 });
         assert!(out.is_empty());
         v.ready.insert(1, true);
         assert_eq!(

@@ -33,7 +33,7 @@ use crate::sup::schedule::{Action, Schedule};
 use crate::sup::swaps::SwapManager;
 use anyhow::{bail, Result};
 use flexdamp_model::config::RigConfig;
-use flexdamp_msg::operator::{FallbackRecord, Reply};
+use flexdamp_msg::operator::{FallbackRecord, Refusal, Reply};
 use flexdamp_msg::{EventKind, ProcessKind, RigMode, SensorSample, SupervisorEvent};
 use std::path::{Path, PathBuf};
 use std::sync::atomic::{AtomicBool, Ordering};
@@ -71,10 +71,10 @@ pub struct UpReport {
 }
 
 /// A request's result as the operator's reply.
-fn outcome(r: Result<String, String>) -> Reply {
+fn outcome(r: Result<String, Refusal>) -> Reply {
     match r {
         Ok(message) => Reply::Done { message },
-        Err(reason) => Reply::Refused { reason },
+        Err(refusal) => Reply::Refused(refusal),
     }
 }
 

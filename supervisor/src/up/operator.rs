@@ -6,22 +6,20 @@ use super::{outcome, Supervisor};
 use crate::sup::host::{Host, Signal};
 use crate::sup::operator::check_impulse;
 use crate::sup::payload::PayloadAction;
-use flexdamp_msg::operator::{ControllerRef, Reply, Request, SwapReason};
+use flexdamp_msg::operator::{ControllerRef, Refusal, Reply, Request, SwapReason};
 use flexdamp_msg::{EventKind, RigMode, SensorSample, SimCommand, SimCommandKind};
 
 impl<H: Host> Supervisor<H> {
     /// `rig inject`: a fault of the loop, where the deployment allows it.
     pub(super) fn inject(&mut self, fault: &flexdamp_msg::operator::InjectedFault) -> Reply {
         if !self.plan.dep.fault_injection {
-            return Reply::Refused {
-                reason: "fault injection is off in this deployment (set fault_injection = true in its file)".into(),
-            };
+            return Reply::Refused(Refusal::FaultInjectionOff);
         }
         match crate::sup::operator::sensor_fault(fault, self.plan.cfg.torque_sensor.range_nm) {
             Some(Ok((kind, value, what))) => {
                 self.sim_command(kind, value, &format!("fault injection: {what}"))
             }
-            Some(Err(reason)) => Reply::Refused { reason },
+            Some(Err(refusal)) => Reply::Refused(refusal),
             None => {
                 let active = self.schedule.active_instance();
                 let Some(pid) = self
@@ -30,16 +28,17 @@ impl<H: Host> Supervisor<H> {
                     .filter(|p| p.alive)
                     .map(|p| p.pid)
                 else {
-                    return Reply::Refused {
-                        reason: format!("no running active instance ({active}) to corrupt"),
-                    };
+                    return Reply::Refused(Refusal::NoActiveInstance { instance: active });
                 };
                 let sent = self.host.signal(pid, Signal::Usr1);
                 let text = format!("fault injection: instance {active}'s estimate corrupted (NaN)");
                 self.event(EventKind::Operator, &text);
                 outcome(match sent {
                     Ok(()) => Ok(text),
-                    Err(_) => Err(format!("could not signal instance {active} (pid {pid})")),
+                    Err(_) => Err(Refusal::SignalFailed {
+                        instance: active,
+                        pid,
+                    }),
                 })
             }
         }
@@ -53,7 +52,10 @@ impl<H: Host> Supervisor<H> {
             value,
         });
         self.event(EventKind::Operator, done);
-        outcome(sent.map(|()| done.to_string()).map_err(|e| e.0))
+        outcome(
+            sent.map(|()| done.to_string())
+                .map_err(|e| Refusal::SimUnreachable { reason: e.0 }),
+        )
     }
 
     pub(super) fn kill(&mut self, target: &flexdamp_msg::operator::ProcessTarget) -> Reply {
@@ -71,7 +73,7 @@ impl<H: Host> Supervisor<H> {
             match crate::sup::operator::kill_target(target, &rows, self.schedule.active_instance())
             {
                 Ok(i) => i,
-                Err(reason) => return Reply::Refused { reason },
+                Err(refusal) => return Reply::Refused(refusal),
             };
         let pid = self.table.rows[i].pid;
         self.event(
@@ -100,7 +102,7 @@ impl<H: Host> Supervisor<H> {
                 let to = *to_rad;
                 let choice = match self.payload.choose_move(*shaper, *duration_s) {
                     Ok(c) => c,
-                    Err(reason) => return Reply::Refused { reason },
+                    Err(refusal) => return Reply::Refused(refusal),
                 };
                 outcome(self.with_schedule(|s, table, last, now, out| {
                     s.request_move(
@@ -121,7 +123,7 @@ impl<H: Host> Supervisor<H> {
                     v,
                     &format!("operator: impulse {v} N·s at the tip"),
                 ),
-                Err(reason) => Reply::Refused { reason },
+                Err(refusal) => Reply::Refused(refusal),
             },
             Request::Payload { added_mass_g } => {
                 let g = *added_mass_g;
@@ -135,7 +137,7 @@ impl<H: Host> Supervisor<H> {
                             &format!("operator: payload {g} g added to the simulated beam"),
                         )
                     }
-                    Err(reason) => Reply::Refused { reason },
+                    Err(refusal) => Reply::Refused(refusal),
                 }
             }
             Request::Kill { target } => self.kill(target),
@@ -162,7 +164,7 @@ impl<H: Host> Supervisor<H> {
         for r in self.host.requests() {
             let reply = match r.request {
                 Ok(req) => self.handle(&req),
-                Err(reason) => Reply::Refused { reason },
+                Err(reason) => Reply::Refused(Refusal::Unreadable { reason }),
             };
             self.host.reply(r.token, &reply);
         }
@@ -202,16 +204,16 @@ impl<H: Host> Supervisor<H> {
         &mut self,
         g: f64,
         e: &flexdamp_msg::PayloadEstimate,
-    ) -> Result<(), String> {
+    ) -> anyhow::Result<()> {
         let preset = self.plan.dep.controller.clone();
         let mut d = flexdamp_model::presets::preset_design_for_payload(&self.plan.cfg, &preset, g)
-            .map_err(|e| format!("designing {preset} for {g:.0} g: {e}"))?;
+            .map_err(|e| anyhow::anyhow!("designing {preset} for {g:.0} g: {e}"))?;
         d.name = format!("{preset}@{g:.0}g");
         let path = self
             .plan
             .run_dir
             .join(format!("design-{preset}-{g:.0}g.bin"));
-        d.save(&path).map_err(|e| e.to_string())?;
+        d.save(&path)?;
         self.event(
             EventKind::Swap,
             &format!(
@@ -229,8 +231,8 @@ impl<H: Host> Supervisor<H> {
             SwapReason::Payload,
         ) {
             Reply::SwapStarted { .. } => Ok(()),
-            Reply::Refused { reason } => Err(reason),
-            other => Err(format!("unexpected answer {other:?}")),
+            Reply::Refused(refusal) => Err(refusal.into()),
+            other => Err(anyhow::anyhow!("unexpected answer {other:?}")),
         }
     }
 }

@@ -9,7 +9,7 @@ use crate::sup::operator::{active_ready_for_swap, no_swap_in_progress};
 use crate::sup::procs::Proc;
 use crate::sup::schedule::ProcessView;
 use crate::sup::swaps::SwapAction;
-use flexdamp_msg::operator::{ControllerRef, FallbackRecord, Reply, SwapReason};
+use flexdamp_msg::operator::{ControllerRef, FallbackRecord, Refusal, Reply, SwapReason};
 use flexdamp_msg::{EventKind, ProcessKind, SensorSample};
 use flexdamp_sim::adaptive::SwapOutcome;
 
@@ -22,7 +22,7 @@ impl<H: Host> Supervisor<H> {
 
     /// A swap to controller `c` (validated first), reason `reason`: its shadow started.
     pub(super) fn start_swap(&mut self, c: &ControllerRef, reason: SwapReason) -> Reply {
-        let refuse = |reason: String| Reply::Refused { reason };
+        let refuse = Reply::Refused;
         if let Err(why) = no_swap_in_progress(self.swaps.in_progress()) {
             return refuse(why);
         }
@@ -51,7 +51,7 @@ impl<H: Host> Supervisor<H> {
             .estimator(old)
             .map(|p| (p.spec.clone(), p.config_path.clone()))
         else {
-            return refuse("no active estimator".into());
+            return refuse(Refusal::ActiveNotReady { instance: old });
         };
         let stops = self.swaps.before_start();
         self.perform_swaps(stops);
@@ -64,7 +64,9 @@ impl<H: Host> Supervisor<H> {
         let i = self.table.rows.len() - 1;
         if let Err(e) = self.spawn(i) {
             self.table.rows.remove(i);
-            return refuse(format!("starting the new instance: {e:#}"));
+            return refuse(Refusal::SpawnFailed {
+                reason: format!("{e:#}"),
+            });
         }
         let new = self.table.rows[i].instance;
         let from = self.active_controller().name.clone();

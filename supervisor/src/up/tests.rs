@@ -296,7 +296,10 @@ fn a_swap_runs_in_shadow_switches_bumplessly_and_keeps_the_old_instance_on_proba
     let third = r.request(Request::Swap {
         controller: ControllerRef::Preset("h2-tuned".into()),
     });
-    assert!(matches!(third, Reply::Refused { .. }), "{third:?}");
+    assert!(
+        matches!(third, Reply::Refused(Refusal::SwapInProgress { .. })),
+        "{third:?}"
+    );
 }
 
 #[test]
@@ -347,10 +350,8 @@ fn fault_injection_is_refused_unless_the_deployment_allows_it() {
     let reply = r.request(Request::InjectFault {
         fault: InjectedFault::TorqueStuck,
     });
-    let Reply::Refused { reason } = reply else {
-        panic!("{reply:?}")
-    };
-    assert!(reason.contains("fault_injection = true"), "{reason}");
+    assert_eq!(reply, Reply::Refused(Refusal::FaultInjectionOff));
+    assert!(reply_text(&reply).contains("fault_injection = true"));
     let mut r = rig_with(|d| d.fault_injection = true);
     r.up();
     // The bias limit is the configured sensor's range.
@@ -359,7 +360,7 @@ fn fault_injection_is_refused_unless_the_deployment_allows_it() {
         fault: InjectedFault::TorqueBias { nm: range * 1.5 },
     });
     assert!(
-        matches!(too_big, Reply::Refused { ref reason } if reason.contains("range_nm")),
+        matches!(too_big, Reply::Refused(Refusal::BiasOutOfRange { range_nm, .. }) if range_nm == range),
         "{too_big:?}"
     );
     let ok = r.request(Request::InjectFault {
@@ -387,11 +388,14 @@ fn operator_moves_strikes_and_payloads_are_checked_before_anything_is_sent() {
         shaper: ShaperKind::Zvd,
     });
     assert!(
-        matches!(shaped, Reply::Refused { ref reason } if reason.contains("no payload estimate")),
+        matches!(shaped, Reply::Refused(Refusal::NoPayloadEstimate { ref detail }) if detail.contains("no payload estimate")),
         "{shaped:?}"
     );
     let strike = r.request(Request::Impulse { impulse_n_s: 5.0 });
-    assert!(matches!(strike, Reply::Refused { .. }), "{strike:?}");
+    assert!(
+        matches!(strike, Reply::Refused(Refusal::ImpulseOutOfRange { .. })),
+        "{strike:?}"
+    );
     assert!(r.world.borrow().sims.is_empty());
     let ok = r.request(Request::Impulse { impulse_n_s: 0.05 });
     assert!(matches!(ok, Reply::Done { .. }), "{ok:?}");
@@ -577,4 +581,9 @@ fn a_bus_leaving_op_and_coming_back_is_an_event_and_in_the_status() {
     assert_eq!(bus.state, flexdamp_msg::BusState::Degraded);
     assert_eq!(bus.al_states, vec![8, 8, 4, 8]);
     assert_eq!(s.io, "sim");
+}
+
+/// What the operator's terminal shows of a reply.
+fn reply_text(r: &Reply) -> String {
+    crate::client::message(r)
 }

@@ -116,7 +116,7 @@ pub fn latency(
     seconds: f64,
     as_json: bool,
 ) -> Result<()> {
-    let dep = crate::deploy::Deployment::load(config)?;
+    let dep = supervisor::deploy::Deployment::load(config)?;
     let base_dir = config
         .and_then(Path::parent)
         .map(Path::to_path_buf)
@@ -136,7 +136,7 @@ pub fn latency(
     cfg.validate()?;
     let design = flexdamp_model::presets::preset_design(&cfg, "h2-tuned")?;
     let period_ns = (1e9 / rate_hz).round() as u64;
-    let placement: BTreeMap<String, crate::deploy::ProcessSpec> =
+    let placement: BTreeMap<String, supervisor::deploy::ProcessSpec> =
         ["rig-sim", "sensor-proc", "estimator-proc", "actuator-proc"]
             .iter()
             .map(|n| (n.to_string(), dep.spec(n).clone()))
@@ -191,10 +191,10 @@ pub fn latency(
     let placed = |name: &str| -> Vec<String> {
         placement
             .get(name)
-            .map(crate::deploy::ProcessSpec::placement_args)
+            .map(supervisor::deploy::ProcessSpec::placement_args)
             .unwrap_or_default()
     };
-    let mut launched = crate::launch::Launched::start(cfg.clone(), "h2-tuned", &dir, &placed)?;
+    let mut launched = supervisor::launch::Launched::start(cfg.clone(), "h2-tuned", &dir, &placed)?;
     let ipc = Domain::new(&cfg.deployment)?;
     let node = ipc.node("bench-observer")?;
     let statuses =

@@ -12,11 +12,11 @@ use std::path::Path;
 use std::time::{Duration, Instant};
 
 fn pct(v: &[f64], q: f64) -> f64 {
-    crate::deploy::percentile(v, q).unwrap_or(f64::NAN)
+    supervisor::deploy::percentile(v, q).unwrap_or(f64::NAN)
 }
 
 fn status(dep: &Path) -> Option<StatusReport> {
-    crate::operate::OperatorClient::connect(Some(dep))
+    supervisor::client::OperatorClient::connect(Some(dep))
         .ok()?
         .status()
         .ok()
@@ -24,18 +24,20 @@ fn status(dep: &Path) -> Option<StatusReport> {
 
 pub fn bench(swaps: usize, presets: (&str, &str), json: bool) -> Result<()> {
     let scratch =
-        crate::deploy::Scratch::new("swapbench", &format!("controller = {:?}\n", presets.0))?;
+        supervisor::deploy::Scratch::new("swapbench", &format!("controller = {:?}\n", presets.0))?;
     let (cfg, dep) = (&scratch.cfg, &scratch.file);
     let mut child = scratch.spawn_up("rig-up.log")?;
     let result = run(dep, swaps, presets, &mut child, json);
     // Whatever happened: down, and wait.
-    if let Ok(c) = crate::operate::OperatorClient::connect(Some(dep)) {
+    if let Ok(c) = supervisor::client::OperatorClient::connect(Some(dep)) {
         let _ = c.call(&Request::Down);
     }
-    crate::deploy::wait_or_kill(child, Duration::from_secs(30));
+    supervisor::deploy::wait_or_kill(child, Duration::from_secs(30));
     let (records, pids, false_alarms) = result?;
-    let leftovers =
-        crate::cleanup::leftovers(&cfg.deployment.prefix, Path::new(&cfg.deployment.root_path));
+    let leftovers = supervisor::cleanup::leftovers(
+        &cfg.deployment.prefix,
+        Path::new(&cfg.deployment.root_path),
+    );
     let alive: Vec<u64> = pids
         .iter()
         .copied()
@@ -94,7 +96,7 @@ fn run(
     for i in 0..swaps {
         bar.set_position(i as u64);
         let to = if i % 2 == 0 { presets.1 } else { presets.0 };
-        let rec = crate::operate::swap_and_wait(
+        let rec = supervisor::client::swap_and_wait(
             Some(dep),
             &ControllerRef::Preset(to.to_string()),
             |_| {},
@@ -136,7 +138,7 @@ fn report(
     json: bool,
 ) -> Result<()> {
     let rec = recorder::Recording::read(&run_dir.join("recording.mcap"))?;
-    let (jumps, unmeasured) = crate::recording_cmd::switch_jumps(&rec)?;
+    let (jumps, unmeasured) = crate::recording::switch_jumps(&rec)?;
     let limit = cfg.voltage_limit_v();
     let missed_updates = rec.samples_without_dac_write()?.len();
     let to_switch: Vec<f64> = records

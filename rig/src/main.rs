@@ -1,29 +1,16 @@
-//! `rig`: the operator's command-line program and the supervisor (`rig up`).
-//!
-//! Owns argument parsing and presentation (tables, JSON), the deployment description, and the
-//! supervisor: launching, watching and restarting the processes, the rig's mode, the operator
-//! commands. The numbers come from the `shared/` crates (flexdamp-design, -model, -sim); the
-//! decisions are the pure machines of `sup/`, performed by the shell in `up.rs`. Must not
-//! compute anything itself that a process of the pipeline also computes, and never sits on
-//! the real-time path.
+//! `rig`: the one command a user types. Parses the command line and calls the room that
+//! does the work: the supervisor's library for `rig up` (the daemon), the operator's commands
+//! against a running supervisor ([`operate`]), and the desk tools (the `desk` crate:
+//! experiment, design, plots and export, benchmarks, fault campaign, install). Decides and
+//! computes nothing itself.
 
-mod bench;
-mod cleanup;
-mod deploy;
-mod design_cmd;
-mod experiment_cmd;
-use experiment_cmd::MassSweepArg;
-mod faults;
-mod host;
-mod install;
-mod latency_bench;
-mod launch;
 mod operate;
-mod plots;
-mod recording_cmd;
-mod sup;
-mod swap_bench;
-mod up;
+
+use desk::experiment::MassSweepArg;
+use desk::{
+    design, design_bench, experiment, faults, install, latency_bench, recording, swap_bench,
+};
+use supervisor::{deploy, up};
 
 use clap::{Parser, Subcommand};
 
@@ -82,7 +69,7 @@ enum Command {
         /// The robustness map instead of the paper's tables: PD alone and every preset at
         /// every added mass START:STOP:STEP (g), with settling, residual and the closed-loop
         /// spectral radius; --plots writes sweep_mass.png.
-        #[arg(long, value_name = "START:STOP:STEP", value_parser = experiment_cmd::parse_mass_sweep)]
+        #[arg(long, value_name = "START:STOP:STEP", value_parser = experiment::parse_mass_sweep)]
         sweep_mass: Option<MassSweepArg>,
         /// A design file (`rig design --out FILE`) run beside the presets on the truth plant,
         /// named after its file's stem; repeatable. Not with --sweep-mass.
@@ -408,17 +395,17 @@ fn main() -> ExitCode {
             json,
             only,
         } => faults::campaign(trials, seed, json, only.as_deref()),
-        Command::Plot { file, out } => recording_cmd::plot(&file, &out),
-        Command::Export { file, csv } => recording_cmd::export_csv(&file, &csv),
-        Command::Config { config } => design_cmd::config(config.as_deref()),
+        Command::Plot { file, out } => recording::plot(&file, &out),
+        Command::Export { file, csv } => recording::export_csv(&file, &csv),
+        Command::Config { config } => design::config(config.as_deref()),
         Command::Design {
             config,
             json,
             out,
             preset,
         } => match out {
-            Some(path) => design_cmd::write_design(config.as_deref(), &preset, &path),
-            None => design_cmd::design(config.as_deref(), json),
+            Some(path) => design::write_design(config.as_deref(), &preset, &path),
+            None => design::design(config.as_deref(), json),
         },
         Command::Experiment {
             config,
@@ -427,7 +414,7 @@ fn main() -> ExitCode {
             seed,
             sweep_mass: Some(masses),
             ..
-        } => experiment_cmd::sweep(config.as_deref(), json, plots.as_deref(), seed, &masses.0),
+        } => experiment::sweep(config.as_deref(), json, plots.as_deref(), seed, &masses.0),
         Command::Experiment {
             config,
             json,
@@ -436,7 +423,7 @@ fn main() -> ExitCode {
             masses,
             adaptive: true,
             ..
-        } => experiment_cmd::adaptive(config.as_deref(), json, seed, &masses),
+        } => experiment::adaptive(config.as_deref(), json, seed, &masses),
         Command::Experiment {
             config,
             json,
@@ -448,7 +435,7 @@ fn main() -> ExitCode {
             shaper,
             adaptive: false,
             damping_during_move,
-        } => experiment_cmd::experiment(&experiment_cmd::ExperimentArgs {
+        } => experiment::experiment(&experiment::ExperimentArgs {
             config: config.as_deref(),
             as_json: json,
             plots: plots.as_deref(),
@@ -464,7 +451,7 @@ fn main() -> ExitCode {
                 no_scipy,
                 seconds,
                 only,
-            } => bench::design(json, !no_scipy, seconds, only.as_deref()),
+            } => design_bench::design(json, !no_scipy, seconds, only.as_deref()),
             BenchCommand::Latency {
                 config,
                 rate,

@@ -1,20 +1,18 @@
 //! `rig up` (the supervisor in the foreground, with its report) and the operator's commands
-//! that talk to a running supervisor over iceoryx2 request-response: `rig status`, `rig mode`,
+//! that talk to a running supervisor through [`supervisor::client`]: `rig status`, `rig mode`,
 //! `rig move`, `rig impulse`, `rig kill`, `rig down`.
 
-use crate::up::{Supervisor, UpOptions};
 use anyhow::{anyhow, bail, Result};
-use flexdamp_msg::operator::{
-    ControllerRef, ProcessTarget, Reply, Request, StatusReport, SwapRecord,
-};
-use flexdamp_msg::{OperatorRequest, RigMode};
+use flexdamp_msg::operator::{ControllerRef, ProcessTarget, Request};
+use flexdamp_msg::RigMode;
 use std::path::Path;
-use std::time::Duration;
+use supervisor::client::{message, swap_and_wait, OperatorClient};
+use supervisor::up::{Supervisor, UpOptions};
 
 /// What `rig up --json` prints.
 #[derive(serde::Serialize)]
 struct UpReport<'a> {
-    run: &'a crate::up::UpReport,
+    run: &'a supervisor::up::UpReport,
     /// The live tip's settling time (s), when it settled.
     settling_s: Option<f64>,
     settling: Option<flexdamp_sim::metrics::Settling>,
@@ -59,7 +57,7 @@ pub fn up(opts: &UpOptions) -> Result<()> {
         .and_then(|s| s.last().copied());
     let cfg = sup.config().clone();
     let dep = sup.deployment().clone();
-    let live = crate::recording_cmd::live_run(&rec, &report.controller, dep.added_mass_g).ok();
+    let live = desk::recording::live_run(&rec, &report.controller, dep.added_mass_g).ok();
     let pd = flexdamp_sim::experiment::run(&cfg, None, dep.added_mass_g, dep.seed)
         .map_err(|e| anyhow!("the offline PD-alone run: {e}"))?;
     let seconds =
@@ -134,89 +132,6 @@ pub fn up(opts: &UpOptions) -> Result<()> {
         );
     }
     Ok(())
-}
-
-/// A connection to the running supervisor's operator service.
-pub struct OperatorClient {
-    prefix: String,
-    client: flexdamp_runtime::ipc::OperatorClient,
-    _node: flexdamp_runtime::ipc::IpcNode,
-}
-
-impl OperatorClient {
-    /// Connects to the supervisor of the deployment `config` names. Errors in one line: no
-    /// supervisor.
-    pub fn connect(config: Option<&Path>) -> Result<Self> {
-        let dep = crate::deploy::Deployment::load(config)?;
-        let base = config
-            .and_then(Path::parent)
-            .map(Path::to_path_buf)
-            .unwrap_or_else(|| ".".into());
-        let cfg = dep.rig_config(&base)?;
-        let d = flexdamp_runtime::ipc::Domain::new(&cfg.deployment)?;
-        let prefix = cfg.deployment.prefix.clone();
-        let none = || {
-            anyhow!(
-                "no supervisor is running for deployment {prefix:?} (start one with `rig up --keep-running`)"
-            )
-        };
-        if !flexdamp_runtime::ipc::operator_service_exists(&d) {
-            return Err(none());
-        }
-        let node = d.node(&format!("rig-cli-{}", std::process::id()))?;
-        let client = flexdamp_runtime::ipc::operator_client(&node).map_err(|_| none())?;
-        Ok(OperatorClient {
-            prefix,
-            client,
-            _node: node,
-        })
-    }
-
-    /// One request, its answer (a refusal included).
-    pub fn call(&self, req: &Request) -> Result<Reply> {
-        let wire = OperatorRequest::new(req).map_err(|e| anyhow!("the request: {e}"))?;
-        let pending = self
-            .client
-            .send_copy(wire)
-            .map_err(|e| anyhow!("the request could not be sent: {e:?}"))?;
-        let deadline = std::time::Instant::now() + Duration::from_secs(3);
-        while std::time::Instant::now() < deadline {
-            if let Ok(Some(r)) = pending.receive() {
-                return r
-                    .reply()
-                    .map_err(|e| anyhow!("the supervisor's answer cannot be read: {e}"));
-            }
-            std::thread::sleep(Duration::from_millis(1));
-        }
-        bail!(
-            "the supervisor of deployment {:?} did not answer within 3 s",
-            self.prefix
-        )
-    }
-
-    /// One request that must be done; a refusal is an error with its reason.
-    pub fn done(&self, req: &Request) -> Result<Reply> {
-        match self.call(req)? {
-            Reply::Refused { reason } => bail!("{reason}"),
-            r => Ok(r),
-        }
-    }
-
-    pub fn status(&self) -> Result<StatusReport> {
-        match self.done(&Request::Status)? {
-            Reply::Status(s) => Ok(*s),
-            other => bail!("expected a status report, got {other:?}"),
-        }
-    }
-}
-
-/// What a reply says, for the terminal.
-pub fn message(r: &Reply) -> String {
-    match r {
-        Reply::Done { message } | Reply::SwapStarted { message, .. } => message.clone(),
-        Reply::Refused { reason } => reason.clone(),
-        Reply::Status(s) => serde_json::to_string_pretty(s).unwrap_or_default(),
-    }
 }
 
 /// `rig status [--json]`.
@@ -349,32 +264,4 @@ pub fn swap(config: Option<&Path>, controller: Option<&str>, design: Option<&Pat
         rec.request_to_switch_ms.unwrap_or(f64::NAN)
     );
     Ok(())
-}
-
-/// Sends a swap request and waits for its record in the supervisor's swap history; an
-/// abandoned swap is an error with its reason.
-pub fn swap_and_wait(
-    config: Option<&Path>,
-    controller: &ControllerRef,
-    on_start: impl FnOnce(&str),
-) -> Result<SwapRecord> {
-    let client = OperatorClient::connect(config)?;
-    let started = client.done(&Request::Swap {
-        controller: controller.clone(),
-    })?;
-    let Reply::SwapStarted { id, message, .. } = started else {
-        bail!("unexpected answer to a swap: {started:?}");
-    };
-    on_start(&message);
-    let deadline = std::time::Instant::now() + Duration::from_secs(60);
-    while std::time::Instant::now() < deadline {
-        if let Some(rec) = client.status()?.swap_record(id).cloned() {
-            if rec.switched {
-                return Ok(rec);
-            }
-            bail!("swap {id}: {}", rec.outcome);
-        }
-        std::thread::sleep(Duration::from_millis(20));
-    }
-    bail!("swap {id}: no outcome within 60 s")
 }

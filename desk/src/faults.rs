@@ -292,7 +292,7 @@ impl Observer {
 }
 
 struct Campaign {
-    scratch: crate::deploy::Scratch,
+    scratch: supervisor::deploy::Scratch,
     child: Option<Child>,
     deployments: usize,
     /// A control fault's trial recovers only once this instance (the good one it replaced)
@@ -320,7 +320,7 @@ impl Campaign {
     fn shut_down(&mut self, timeout: Duration) {
         self.request(&Request::Down);
         if let Some(child) = self.child.take() {
-            crate::deploy::wait_or_kill(child, timeout);
+            supervisor::deploy::wait_or_kill(child, timeout);
         }
     }
 
@@ -331,8 +331,8 @@ impl Campaign {
         Ok(())
     }
 
-    fn client(&self) -> Result<crate::operate::OperatorClient> {
-        crate::operate::OperatorClient::connect(Some(&self.scratch.file))
+    fn client(&self) -> Result<supervisor::client::OperatorClient> {
+        supervisor::client::OperatorClient::connect(Some(&self.scratch.file))
     }
 
     fn status(&self) -> Option<StatusReport> {
@@ -399,7 +399,7 @@ fn inject_fault(
     let client = c.client()?;
     let before = client.status()?.fallbacks_total;
     let reply = client.call(&Request::InjectFault { fault })?;
-    let said = crate::operate::message(&reply);
+    let said = supervisor::client::message(&reply);
     if !matches!(reply, Reply::Done { .. }) {
         bail!("{said}");
     }
@@ -496,7 +496,7 @@ fn inject(
                 "h2-tuned"
             };
             let client = c.client()?;
-            let answer = crate::operate::message(&client.call(&Request::Swap {
+            let answer = supervisor::client::message(&client.call(&Request::Swap {
                 controller: ControllerRef::Preset(to.to_string()),
             })?);
             let ms = rng.gen_range(20..250);
@@ -612,7 +612,7 @@ fn inject(
             let Reply::SwapStarted { id, .. } = reply else {
                 return Ok(format!(
                     "the wrong-model design was refused before the switch: {}",
-                    crate::operate::message(&reply)
+                    supervisor::client::message(&reply)
                 ));
             };
             // Once it is switched in, a strike: vibration for it to mishandle.
@@ -806,7 +806,7 @@ pub fn campaign(trials: usize, seed: u64, json: bool, only: Option<&str>) -> Res
         );
     }
     // A campaign kills each process many times: no restart limit, a short backoff.
-    let extra: String = crate::deploy::PROCESSES
+    let extra: String = supervisor::deploy::PROCESSES
         .iter()
         .map(|p| {
             format!(
@@ -817,7 +817,7 @@ pub fn campaign(trials: usize, seed: u64, json: bool, only: Option<&str>) -> Res
     // The control-fault classes corrupt the loop on purpose; the wrong-model design is let
     // through the pre-switch check, so that the runtime monitors must catch it.
     let extra = format!("fault_injection = true\nswap_model_check = false\n{extra}");
-    let scratch = crate::deploy::Scratch::new("faults", &extra)?;
+    let scratch = supervisor::deploy::Scratch::new("faults", &extra)?;
     let (dir, cfg, tag) = (
         scratch.dir.clone(),
         scratch.cfg.clone(),
@@ -945,7 +945,7 @@ pub fn campaign(trials: usize, seed: u64, json: bool, only: Option<&str>) -> Res
         ipc.sweep_stale_services(&node);
     }
     ipc.remove_global_segment_after_shutdown();
-    let leftovers = crate::cleanup::leftovers(&tag, Path::new(&cfg.deployment.root_path));
+    let leftovers = supervisor::cleanup::leftovers(&tag, Path::new(&cfg.deployment.root_path));
     let period_ns = (1e9 / cfg.model.sample_rate_hz).round() as u64;
     let gaps = recording_gaps(&dir.join("runs"), &results, period_ns)?;
     let windows: Vec<(u64, u64)> = results
@@ -1113,10 +1113,10 @@ fn report(
             "fault": class,
             "trials": rs.len(),
             "survived": rs.iter().filter(|t| t.survived).count(),
-            "safe_ms_p50": crate::deploy::percentile(&safe, 0.5),
-            "safe_ms_max": crate::deploy::percentile(&safe, 1.0),
-            "recover_ms_p50": crate::deploy::percentile(&rec, 0.5),
-            "recover_ms_max": crate::deploy::percentile(&rec, 1.0),
+            "safe_ms_p50": supervisor::deploy::percentile(&safe, 0.5),
+            "safe_ms_max": supervisor::deploy::percentile(&safe, 1.0),
+            "recover_ms_p50": supervisor::deploy::percentile(&rec, 0.5),
+            "recover_ms_max": supervisor::deploy::percentile(&rec, 1.0),
             "max_abs_u_v": rs.iter().map(|t| t.max_abs_u_v).fold(0.0, f64::max),
             "max_tip_m": rs.iter().map(|t| t.max_tip_m).fold(0.0, f64::max),
             "recording_samples_missing": missing,

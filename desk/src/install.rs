@@ -81,7 +81,7 @@ pub fn command(systemd: bool, dir: &Path, config: Option<&Path>) -> Result<()> {
 /// `rig install --systemd [--prefix DIR] [--config FILE]`: writes the unit into DIR and says
 /// what to run next.
 pub fn systemd(dir: &Path, config: Option<&Path>) -> Result<PathBuf> {
-    let dep = crate::deploy::Deployment::load(config)?;
+    let dep = supervisor::deploy::Deployment::load(config)?;
     let rig = std::env::current_exe()
         .and_then(|p| p.canonicalize())
         .context("locating the rig binary")?;
@@ -101,7 +101,7 @@ pub fn systemd(dir: &Path, config: Option<&Path>) -> Result<PathBuf> {
             working_dir.display()
         );
     }
-    let runs = crate::deploy::resolve(&working_dir, &dep.runs_dir);
+    let runs = supervisor::deploy::resolve(&working_dir, &dep.runs_dir);
     let cfg = dep.rig_config(&working_dir)?;
     let prefix = &cfg.deployment.prefix;
     std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
