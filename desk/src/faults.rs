@@ -11,9 +11,14 @@
 //! tip stayed bounded, and the rig recovered within the timeout.
 
 use anyhow::{anyhow, bail, Result};
-use flexdamp_msg::operator::{ControllerRef, ProcessState, Reply, Request, StatusReport};
+use flexdamp_ethercat::segment::al_code;
+use flexdamp_msg::operator::{
+    BusReport, ControllerRef, ProcessState, Reply, Request, StatusReport,
+};
+use flexdamp_msg::sim_command::bus_fault_value;
 use flexdamp_msg::ProcessKind;
 use flexdamp_msg::{source, ActuatorStatus, RigMode, SensorSample, SimTruth, SupervisorState};
+use flexdamp_msg::{BusState, SimCommandKind};
 use flexdamp_runtime::ipc::{self, names, publisher, subscriber_with_buffer, RECORDER_BUFFER};
 use flexdamp_runtime::rt::now_ns;
 use rand::{Rng, SeedableRng};
@@ -49,10 +54,16 @@ pub enum FaultClass {
     SecondCopy,
     PayloadChange,
     MoveSequence,
+    BusLinkDownShort,
+    BusLinkDownLong,
+    BusFramesLost,
+    BusWkcError,
+    BusTerminalSafeOp,
+    BusTerminalInit,
 }
 
 impl FaultClass {
-    pub const ALL: [FaultClass; 23] = [
+    pub const ALL: [FaultClass; 29] = [
         FaultClass::KillRigSim,
         FaultClass::KillSensor,
         FaultClass::KillEstimator,
@@ -76,6 +87,12 @@ impl FaultClass {
         FaultClass::SecondCopy,
         FaultClass::PayloadChange,
         FaultClass::MoveSequence,
+        FaultClass::BusLinkDownShort,
+        FaultClass::BusLinkDownLong,
+        FaultClass::BusFramesLost,
+        FaultClass::BusWkcError,
+        FaultClass::BusTerminalSafeOp,
+        FaultClass::BusTerminalInit,
     ];
 
     /// What the report calls it.
@@ -104,7 +121,26 @@ impl FaultClass {
             FaultClass::SecondCopy => "a second copy of each loop process started by hand",
             FaultClass::PayloadChange => "a payload change within the design range",
             FaultClass::MoveSequence => "a sequence of moves",
+            FaultClass::BusLinkDownShort => "bus: the link down for 50 ms",
+            FaultClass::BusLinkDownLong => "bus: the link down for 1 s",
+            FaultClass::BusFramesLost => "bus: frames lost",
+            FaultClass::BusWkcError => "bus: a working-counter error",
+            FaultClass::BusTerminalSafeOp => "bus: a terminal drops to SAFE-OP",
+            FaultClass::BusTerminalInit => "bus: a terminal drops to INIT",
         }
+    }
+
+    /// A fault of the EtherCAT segment: it runs only with the campaign on one (`--ethercat`).
+    pub fn is_bus_fault(self) -> bool {
+        matches!(
+            self,
+            FaultClass::BusLinkDownShort
+                | FaultClass::BusLinkDownLong
+                | FaultClass::BusFramesLost
+                | FaultClass::BusWkcError
+                | FaultClass::BusTerminalSafeOp
+                | FaultClass::BusTerminalInit
+        )
     }
 
     /// A fault of the control loop, not of a process: the runtime monitors must fall back in
@@ -275,6 +311,19 @@ impl Observer {
         }
     }
 
+    /// A fault for the simulated segment (`rig-sim --ethercat`): the terminal at `position`
+    /// (0 for the whole segment), with its argument.
+    fn bus_fault(&self, kind: SimCommandKind, position: u16, arg: u32) -> Result<()> {
+        self.sim
+            .send_copy(flexdamp_msg::SimCommand {
+                kind: kind as u32,
+                _reserved: 0,
+                value: bus_fault_value(position, arg),
+            })
+            .map_err(|e| anyhow!("the bus fault could not be sent: {e:?}"))?;
+        Ok(())
+    }
+
     /// Damping, with the last statuses all the active instance's commands.
     fn damping(&self) -> bool {
         let Some(st) = self.state else {
@@ -303,6 +352,110 @@ struct Campaign {
     control_safe: Option<u64>,
     /// A trial lost for a reason of its class's own (a second copy that did not refuse).
     class_failure: Option<String>,
+    /// The simulated EtherCAT segment the loop runs on (`--ethercat`); dropped after the
+    /// deployment is down.
+    segment: Option<Segment>,
+}
+
+/// The campaign's simulated EtherCAT segment: a veth pair, and rig-sim answering as the
+/// rig's terminals on its far end, in the campaign's deployment (so that strikes, payloads
+/// and the truth work as with `io = "sim"`).
+struct Segment {
+    sim: Option<Child>,
+    veth: crate::veth::Veth,
+}
+
+impl Segment {
+    /// Starts `rig-sim --ethercat` on the pair's far end, and waits until it serves.
+    fn start(veth: crate::veth::Veth, dir: &Path, rig_toml: &Path) -> Result<Segment> {
+        let log = dir.join("segment.log");
+        let sim = flexdamp_runtime::launch::Launch::new(
+            supervisor::launch::sibling("rig-sim")?,
+            log.clone(),
+        )
+        .args([
+            "--config".to_string(),
+            rig_toml.display().to_string(),
+            "--ethercat".to_string(),
+            veth.b.clone(),
+        ])
+        .spawn()
+        .map_err(|e| anyhow!("starting rig-sim --ethercat {}: {e}", veth.b))?;
+        let mut seg = Segment {
+            sim: Some(sim),
+            veth,
+        };
+        let end = std::time::Instant::now() + Duration::from_secs(30);
+        loop {
+            let text = std::fs::read_to_string(&log).unwrap_or_default();
+            if text.contains("serving the EtherCAT segment") {
+                return Ok(seg);
+            }
+            if let Some(st) = seg.sim.as_mut().and_then(|c| c.try_wait().ok().flatten()) {
+                bail!(
+                    "rig-sim --ethercat {} exited ({st}): {}",
+                    seg.veth.b,
+                    text.trim()
+                );
+            }
+            if std::time::Instant::now() > end {
+                bail!(
+                    "rig-sim --ethercat {} did not serve within 30 s (log {})",
+                    seg.veth.b,
+                    log.display()
+                );
+            }
+            std::thread::sleep(Duration::from_millis(50));
+        }
+    }
+}
+
+impl Drop for Segment {
+    fn drop(&mut self) {
+        if let Some(child) = self.sim.take() {
+            if let Ok(pid) = i32::try_from(child.id()) {
+                signal(pid, rustix::process::Signal::TERM);
+            }
+            supervisor::deploy::wait_or_kill(child, Duration::from_secs(5));
+        }
+    }
+}
+
+/// Whether the supervisor's bus report shows the bus fault `fault` (its counters `before`
+/// the fault against `after` the trial): lost frames, short working counters, or the OP
+/// requests that bring a fallen terminal back. The bridge's counters start again with it.
+fn bus_fault_seen(
+    fault: FaultClass,
+    before: Option<&BusReport>,
+    after: Option<&BusReport>,
+) -> Result<String, String> {
+    let (Some(b), Some(a)) = (before, after) else {
+        return Err("no bus report in rig status".into());
+    };
+    if a.exchanges < b.exchanges {
+        return Err("the bridge restarted during the trial".into());
+    }
+    let (what, grew) = match fault {
+        FaultClass::BusLinkDownShort | FaultClass::BusLinkDownLong | FaultClass::BusFramesLost => {
+            ("frames lost", a.lost.saturating_sub(b.lost))
+        }
+        FaultClass::BusWkcError => (
+            "working-counter errors",
+            a.wkc_errors.saturating_sub(b.wkc_errors),
+        ),
+        FaultClass::BusTerminalSafeOp | FaultClass::BusTerminalInit => (
+            "OP requests and re-inits",
+            (a.op_requests + a.reinits).saturating_sub(b.op_requests + b.reinits),
+        ),
+        _ => return Ok(String::new()),
+    };
+    if grew == 0 {
+        return Err(format!("rig status shows no {what}"));
+    }
+    if a.state != BusState::Op {
+        return Err(format!("the bus is {:?}, not back in OP", a.state));
+    }
+    Ok(format!("rig status: {grew} {what}, back in OP"))
 }
 
 impl Drop for Campaign {
@@ -353,6 +506,8 @@ impl Campaign {
                 && ProcessKind::LAUNCH_ORDER
                     .iter()
                     .all(|k| s.processes.iter().any(|p| p.name == k.name()))
+                // On a bus, the bus is back in OP.
+                && s.bus.as_ref().is_none_or(|b| b.state == BusState::Op)
         })
     }
 
@@ -789,22 +944,110 @@ fn inject(
             }
             Ok(format!("4 busy threads for {ms} ms"))
         }
+        FaultClass::BusLinkDownShort | FaultClass::BusLinkDownLong => {
+            let seg = c
+                .segment
+                .as_ref()
+                .ok_or_else(|| anyhow!("{fault} needs the campaign on a segment (--ethercat)"))?;
+            let ms = if fault == FaultClass::BusLinkDownShort {
+                50
+            } else {
+                1000
+            };
+            seg.veth.set(&seg.veth.a, false)?;
+            observe_for(obs, seen, t_fault, ms);
+            seg.veth.set(&seg.veth.a, true)?;
+            Ok(format!("ip link set {} down, {ms} ms, up", seg.veth.a))
+        }
+        FaultClass::BusFramesLost => {
+            let n = rng.gen_range(3..=40u32);
+            obs.bus_fault(SimCommandKind::BusDropFrames, 0, n)?;
+            Ok(format!("the segment loses the next {n} frames"))
+        }
+        FaultClass::BusWkcError => {
+            let (p, n) = (rng.gen_range(1..=3u16), rng.gen_range(3..=40u32));
+            obs.bus_fault(SimCommandKind::BusSkipProcessData, p, n)?;
+            Ok(format!(
+                "the terminal at position {p} misses {n} process-data frames"
+            ))
+        }
+        FaultClass::BusTerminalSafeOp | FaultClass::BusTerminalInit => {
+            let p = rng.gen_range(1..=3u16);
+            let (kind, to, code) = if fault == FaultClass::BusTerminalInit {
+                (
+                    SimCommandKind::BusTerminalInit,
+                    "INIT",
+                    al_code::UNSPECIFIED,
+                )
+            } else {
+                (
+                    SimCommandKind::BusTerminalSafeOp,
+                    "SAFE-OP",
+                    al_code::SM_WATCHDOG,
+                )
+            };
+            obs.bus_fault(kind, p, u32::from(code))?;
+            Ok(format!(
+                "the terminal at position {p} drops to {to} (AL status 0x{code:04X})"
+            ))
+        }
         other => bail!("{other}: its process is not running"),
     }
 }
 
-pub fn campaign(trials: usize, seed: u64, json: bool, only: Option<&str>) -> Result<()> {
-    let classes: Vec<FaultClass> = FaultClass::ALL
+/// What `rig faults` is asked.
+#[derive(Debug, Clone, Default)]
+pub struct CampaignOptions<'a> {
+    /// Trials in all, cycling through the classes.
+    pub trials: usize,
+    /// The seed of the instants, durations and targets.
+    pub seed: u64,
+    /// The report as JSON.
+    pub json: bool,
+    /// Only the classes whose name contains this.
+    pub only: Option<&'a str>,
+    /// The loop on a simulated EtherCAT segment of the campaign's own (a veth pair; root),
+    /// with the bus classes beside the others.
+    pub ethercat: bool,
+}
+
+/// The classes a campaign runs: the bus classes only on a segment.
+fn classes_for(only: Option<&str>, ethercat: bool) -> Result<Vec<FaultClass>> {
+    let named: Vec<FaultClass> = FaultClass::ALL
         .into_iter()
         .filter(|c| only.is_none_or(|o| c.name().contains(o)))
         .collect();
-    if classes.is_empty() {
+    if named.is_empty() {
         bail!(
             "--only {:?}: no fault class contains it (the classes: {})",
             only.unwrap_or(""),
             FaultClass::ALL.map(FaultClass::name).join("; ")
         );
     }
+    let classes: Vec<FaultClass> = named
+        .iter()
+        .copied()
+        .filter(|c| ethercat || !c.is_bus_fault())
+        .collect();
+    if classes.is_empty() {
+        bail!(
+            "--only {:?}: the bus classes run on an EtherCAT segment: add --ethercat",
+            only.unwrap_or("")
+        );
+    }
+    Ok(classes)
+}
+
+/// `rig faults`.
+pub fn campaign(o: &CampaignOptions) -> Result<()> {
+    let (trials, seed, json) = (o.trials, o.seed, o.json);
+    let classes = classes_for(o.only, o.ethercat)?;
+    // The segment's pair first: the deployment names its MainDevice's end.
+    let veth = if o.ethercat {
+        Some(crate::veth::Veth::new("f")?)
+    } else {
+        None
+    };
     // A campaign kills each process many times: no restart limit, a short backoff.
     let extra: String = supervisor::deploy::PROCESSES
         .iter()
@@ -816,8 +1059,19 @@ pub fn campaign(trials: usize, seed: u64, json: bool, only: Option<&str>) -> Res
         .collect();
     // The control-fault classes corrupt the loop on purpose; the wrong-model design is let
     // through the pre-switch check, so that the runtime monitors must catch it.
-    let extra = format!("fault_injection = true\nswap_model_check = false\n{extra}");
+    let io = veth
+        .as_ref()
+        .map_or(String::new(), |v| format!("io = \"ethercat:{}\"\n", v.a));
+    let extra = format!("fault_injection = true\nswap_model_check = false\n{io}{extra}");
     let scratch = supervisor::deploy::Scratch::new("faults", &extra)?;
+    let segment = match veth {
+        Some(v) => Some(Segment::start(
+            v,
+            &scratch.dir,
+            &scratch.dir.join("rig.toml"),
+        )?),
+        None => None,
+    };
     let (dir, cfg, tag) = (
         scratch.dir.clone(),
         scratch.cfg.clone(),
@@ -831,6 +1085,7 @@ pub fn campaign(trials: usize, seed: u64, json: bool, only: Option<&str>) -> Res
         expect_active: None,
         control_safe: None,
         class_failure: None,
+        segment,
     };
     c.start_rig()?;
     let mut obs = Observer::new(&ipc)?;
@@ -865,6 +1120,10 @@ pub fn campaign(trials: usize, seed: u64, json: bool, only: Option<&str>) -> Res
             max_tip: seen.max_tip,
             ..Seen::default()
         };
+        let bus_before = fault
+            .is_bus_fault()
+            .then(|| c.status().and_then(|s| s.bus))
+            .flatten();
         let t_fault = now_ns();
         let detail = match inject(fault, &mut c, &mut obs, &mut seen, t_fault, &mut rng) {
             Ok(d) => d,
@@ -895,6 +1154,14 @@ pub fn campaign(trials: usize, seed: u64, json: bool, only: Option<&str>) -> Res
         let mut why = Vec::new();
         if let Some(f) = c.class_failure.take() {
             why.push(f);
+        }
+        let mut detail = detail;
+        if fault.is_bus_fault() {
+            let after = c.status().and_then(|s| s.bus);
+            match bus_fault_seen(fault, bus_before.as_ref(), after.as_ref()) {
+                Ok(seen_by) => detail = format!("{detail}; {seen_by}"),
+                Err(e) => why.push(e),
+            }
         }
         if seen.non_finite {
             why.push("a non-finite output".to_string());
@@ -937,6 +1204,8 @@ pub fn campaign(trials: usize, seed: u64, json: bool, only: Option<&str>) -> Res
     }
     // Down, in order, and what is left.
     c.shut_down(Duration::from_secs(30));
+    // The segment's rig-sim is a node of the deployment too: stopped before the sweep.
+    drop(c.segment.take());
     drop(obs);
     // The last node out sweeps what processes killed mid-cleanup left (the supervisor could
     // not: this campaign's observer was still there).
@@ -962,9 +1231,7 @@ pub fn campaign(trials: usize, seed: u64, json: bool, only: Option<&str>) -> Res
             false_alarms: &alarms,
         },
         limit,
-        trials,
-        seed,
-        json,
+        o,
     )
 }
 
@@ -1087,14 +1354,41 @@ fn recording_gaps(runs: &Path, trials: &[Trial], period_ns: u64) -> Result<Vec<(
     Ok(out)
 }
 
-fn report(
-    results: &[Trial],
-    found: &Findings,
-    limit: f64,
-    trials: usize,
-    seed: u64,
-    json: bool,
-) -> Result<()> {
+/// One class's row of the report.
+#[derive(Debug, Clone, serde::Serialize)]
+pub struct ClassSummary {
+    pub fault: &'static str,
+    pub trials: usize,
+    pub survived: usize,
+    pub safe_ms_p50: Option<f64>,
+    pub safe_ms_max: Option<f64>,
+    pub recover_ms_p50: Option<f64>,
+    pub recover_ms_max: Option<f64>,
+    pub max_abs_u_v: f64,
+    pub max_tip_m: f64,
+    pub recording_samples_missing: u64,
+    pub recording_gaps_unannotated: u64,
+}
+
+/// What `rig faults --json` prints.
+#[derive(Debug, serde::Serialize)]
+pub struct CampaignReport<'a> {
+    pub trials: usize,
+    pub seed: u64,
+    /// Where the loop's I/O was: "sim", or "ethercat" (a simulated segment of its own).
+    pub io: &'static str,
+    pub survived: usize,
+    pub voltage_limit_v: f64,
+    pub classes: Vec<ClassSummary>,
+    pub leftover_files: &'a [String],
+    pub recording_gaps_unannotated: u64,
+    pub false_alarms: usize,
+    pub false_alarm_events: &'a [String],
+    pub lost: Vec<&'a Trial>,
+    pub details: &'a [Trial],
+}
+
+fn report(results: &[Trial], found: &Findings, limit: f64, o: &CampaignOptions) -> Result<()> {
     let (gaps, leftovers) = (found.gaps, found.leftovers);
     let mut classes = Vec::new();
     for class in FaultClass::ALL.map(FaultClass::name) {
@@ -1109,40 +1403,49 @@ fn report(
             .zip(gaps)
             .filter(|(t, _)| t.fault == class)
             .fold((0, 0), |(a, b), (_, g)| (a + g.0, b + g.1));
-        classes.push(serde_json::json!({
-            "fault": class,
-            "trials": rs.len(),
-            "survived": rs.iter().filter(|t| t.survived).count(),
-            "safe_ms_p50": supervisor::deploy::percentile(&safe, 0.5),
-            "safe_ms_max": supervisor::deploy::percentile(&safe, 1.0),
-            "recover_ms_p50": supervisor::deploy::percentile(&rec, 0.5),
-            "recover_ms_max": supervisor::deploy::percentile(&rec, 1.0),
-            "max_abs_u_v": rs.iter().map(|t| t.max_abs_u_v).fold(0.0, f64::max),
-            "max_tip_m": rs.iter().map(|t| t.max_tip_m).fold(0.0, f64::max),
-            "recording_samples_missing": missing,
-            "recording_gaps_unannotated": unexplained,
-        }));
+        classes.push(ClassSummary {
+            fault: class,
+            trials: rs.len(),
+            survived: rs.iter().filter(|t| t.survived).count(),
+            safe_ms_p50: supervisor::deploy::percentile(&safe, 0.5),
+            safe_ms_max: supervisor::deploy::percentile(&safe, 1.0),
+            recover_ms_p50: supervisor::deploy::percentile(&rec, 0.5),
+            recover_ms_max: supervisor::deploy::percentile(&rec, 1.0),
+            max_abs_u_v: rs.iter().map(|t| t.max_abs_u_v).fold(0.0, f64::max),
+            max_tip_m: rs.iter().map(|t| t.max_tip_m).fold(0.0, f64::max),
+            recording_samples_missing: missing,
+            recording_gaps_unannotated: unexplained,
+        });
     }
     let lost: Vec<&Trial> = results.iter().filter(|t| !t.survived).collect();
     let unexplained: u64 = gaps.iter().map(|g| g.1).sum();
-    let doc = serde_json::json!({
-        "trials": trials,
-        "seed": seed,
-        "survived": results.len() - lost.len(),
-        "voltage_limit_v": limit,
-        "classes": classes,
-        "leftover_files": leftovers,
-        "recording_gaps_unannotated": unexplained,
-        "false_alarms": found.false_alarms.len(),
-        "false_alarm_events": found.false_alarms,
-        "lost": lost,
-        "details": results,
-    });
-    if json {
+    let doc = CampaignReport {
+        trials: o.trials,
+        seed: o.seed,
+        io: if o.ethercat { "ethercat" } else { "sim" },
+        survived: results.len() - lost.len(),
+        voltage_limit_v: limit,
+        classes,
+        leftover_files: leftovers,
+        recording_gaps_unannotated: unexplained,
+        false_alarms: found.false_alarms.len(),
+        false_alarm_events: found.false_alarms,
+        lost,
+        details: results,
+    };
+    if o.json {
         println!("{}", serde_json::to_string_pretty(&doc)?);
     } else {
+        let w = doc
+            .classes
+            .iter()
+            .map(|c| c.fault.len())
+            .max()
+            .unwrap_or(5)
+            .max(5);
+        println!("loop I/O: {}", doc.io);
         println!(
-            "{:<22} {:>6} {:>8} {:>9} {:>9} {:>10} {:>10} {:>7} {:>7}",
+            "{:<w$} {:>6} {:>8} {:>9} {:>9} {:>10} {:>10} {:>7} {:>7}",
             "fault",
             "trials",
             "survived",
@@ -1154,27 +1457,27 @@ fn report(
             "tip max"
         );
         println!(
-            "{:<22} {:>6} {:>8} {:>9} {:>9} {:>10} {:>10} {:>7} {:>7}",
+            "{:<w$} {:>6} {:>8} {:>9} {:>9} {:>10} {:>10} {:>7} {:>7}",
             "", "", "", "(ms)", "(ms)", "(ms)", "(ms)", "(V)", "(m)"
         );
-        let f = |v: &serde_json::Value| v.as_f64().map_or("-".into(), |x| format!("{x:.0}"));
-        for c in &classes {
+        let f = |v: Option<f64>| v.map_or("-".into(), |x| format!("{x:.0}"));
+        for c in &doc.classes {
             println!(
-                "{:<22} {:>6} {:>8} {:>9} {:>9} {:>10} {:>10} {:>7.2} {:>7.3}",
-                c["fault"].as_str().unwrap_or(""),
-                c["trials"].to_string(),
-                c["survived"].to_string(),
-                f(&c["safe_ms_p50"]),
-                f(&c["safe_ms_max"]),
-                f(&c["recover_ms_p50"]),
-                f(&c["recover_ms_max"]),
-                c["max_abs_u_v"].as_f64().unwrap_or(0.0),
-                c["max_tip_m"].as_f64().unwrap_or(0.0),
+                "{:<w$} {:>6} {:>8} {:>9} {:>9} {:>10} {:>10} {:>7.2} {:>7.3}",
+                c.fault,
+                c.trials,
+                c.survived,
+                f(c.safe_ms_p50),
+                f(c.safe_ms_max),
+                f(c.recover_ms_p50),
+                f(c.recover_ms_max),
+                c.max_abs_u_v,
+                c.max_tip_m,
             );
         }
         println!(
             "{} of {} trials survived; voltage limit {limit:.2} V; unannotated recording gaps: {unexplained}; files left behind: {}; false alarms of the runtime monitors: {}",
-            results.len() - lost.len(),
+            doc.survived,
             results.len(),
             leftovers.len(),
             found.false_alarms.len()
@@ -1185,15 +1488,15 @@ fn report(
         for f in leftovers {
             println!("  left behind: {f}");
         }
-        for t in &lost {
+        for t in &doc.lost {
             println!(
                 "  lost: trial {} ({}: {}): {}",
                 t.index, t.fault, t.detail, t.why
             );
         }
     }
-    if !lost.is_empty() {
-        bail!("{} trials lost safety or did not recover", lost.len());
+    if !doc.lost.is_empty() {
+        bail!("{} trials lost safety or did not recover", doc.lost.len());
     }
     if !leftovers.is_empty() {
         bail!(
@@ -1211,4 +1514,77 @@ fn report(
         );
     }
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn report(lost: u64, wkc: u64, op: u64, state: BusState) -> BusReport {
+        BusReport {
+            state,
+            age_s: 0.05,
+            devices: 4,
+            al_states: vec![8; 4],
+            exchanges: 1000 + lost,
+            wkc_errors: wkc,
+            lost,
+            missed_grid: 0,
+            op_requests: op,
+            reinits: 0,
+            expected_wkc: 6,
+            last_wkc: 6,
+            last_rtt_us: 40.0,
+            max_rtt_us: 90.0,
+        }
+    }
+
+    #[test]
+    fn a_bus_fault_counts_only_when_rig_status_shows_it_and_the_bus_is_back_in_op() {
+        let before = report(0, 0, 0, BusState::Op);
+        let lost = report(12, 0, 0, BusState::Op);
+        assert!(bus_fault_seen(FaultClass::BusFramesLost, Some(&before), Some(&lost)).is_ok());
+        assert!(bus_fault_seen(FaultClass::BusLinkDownLong, Some(&before), Some(&lost)).is_ok());
+        // Lost frames are no working-counter error, nor an OP request.
+        assert!(bus_fault_seen(FaultClass::BusWkcError, Some(&before), Some(&lost)).is_err());
+        assert!(bus_fault_seen(FaultClass::BusTerminalInit, Some(&before), Some(&lost)).is_err());
+        let wkc = report(0, 5, 0, BusState::Op);
+        assert!(bus_fault_seen(FaultClass::BusWkcError, Some(&before), Some(&wkc)).is_ok());
+        let op = report(0, 3, 1, BusState::Op);
+        assert!(bus_fault_seen(FaultClass::BusTerminalSafeOp, Some(&before), Some(&op)).is_ok());
+        let degraded = report(0, 3, 1, BusState::Degraded);
+        let e = bus_fault_seen(
+            FaultClass::BusTerminalSafeOp,
+            Some(&before),
+            Some(&degraded),
+        )
+        .unwrap_err();
+        assert!(e.contains("not back in OP"), "{e}");
+        assert!(bus_fault_seen(FaultClass::BusFramesLost, None, Some(&lost)).is_err());
+        // A restarted bridge's counters say nothing about the fault.
+        let restarted = BusReport {
+            exchanges: 10,
+            ..report(12, 0, 0, BusState::Op)
+        };
+        let big = BusReport {
+            exchanges: 5000,
+            ..before
+        };
+        assert!(bus_fault_seen(FaultClass::BusFramesLost, Some(&big), Some(&restarted)).is_err());
+    }
+
+    #[test]
+    fn the_bus_classes_run_only_on_a_segment() {
+        let sim = classes_for(None, false).unwrap();
+        assert!(sim.iter().all(|c| !c.is_bus_fault()));
+        let bus = classes_for(None, true).unwrap();
+        assert_eq!(bus.len(), FaultClass::ALL.len());
+        assert_eq!(classes_for(Some("bus"), true).unwrap().len(), 6);
+        let e = classes_for(Some("bus"), false).unwrap_err().to_string();
+        assert!(e.contains("--ethercat"), "{e}");
+        assert!(classes_for(Some("no such class"), true).is_err());
+        for c in FaultClass::ALL {
+            assert_eq!(FaultClass::from_name(c.name()), Some(c));
+        }
+    }
 }

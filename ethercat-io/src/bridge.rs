@@ -195,7 +195,8 @@ pub fn bring_up(ctx: &ProcessContext, iface: &str) -> Result<Bus, BridgeError> {
     let mut bus = Bus::open(iface, cfg)?;
     let give_up = now_ns() + (FIRST_BRING_UP_S * 1e9) as u64;
     loop {
-        match bus.bring_up() {
+        // No heartbeat yet: the supervisor waits for the first within its start timeout.
+        match bus.bring_up(&mut || {}) {
             Ok(()) => break,
             Err(e) if e.is_transient() && now_ns() < give_up && !ctx.terminating() => {
                 tracing::info!("bringing up the segment on {iface}: {e}; trying again");
@@ -308,7 +309,9 @@ pub fn run(ctx: &ProcessContext, mut bus: Bus) -> Result<(), BridgeError> {
                 written = true;
             }
         }
-        if written {
+        // After a lost frame, the grid's exchange carries the command: each lost one waits
+        // out its timeouts, and one per instant is what the loop can afford.
+        if written && cy.lost_in_row == 0 {
             let _ = cy.exchange(&bus, out);
         }
 
@@ -335,11 +338,15 @@ pub fn run(ctx: &ProcessContext, mut bus: Bus) -> Result<(), BridgeError> {
         // Latch requests: the grid's registers answer their own instant; any other is
         // converted now.
         let mut answered = false;
+        let mut tried = false;
         while let Ok(Some(r)) = latch_sub.receive() {
             let t = r.t_ns;
-            if t == last_published_grid || answered {
+            // One try per drain, and none while frames are lost: the requests queue up
+            // while the bus is away, and each lost exchange waits out its timeouts.
+            if t == last_published_grid || answered || tried || cy.lost_in_row > 0 {
                 continue;
             }
+            tried = true;
             if let Some((enc, torque)) = cy.exchange(&bus, out) {
                 let _ = raw_pub.send_copy(RawHardware {
                     t_ns: t,
@@ -355,14 +362,43 @@ pub fn run(ctx: &ProcessContext, mut bus: Bus) -> Result<(), BridgeError> {
             let _ = raw_event.notify();
         }
 
+        // Every pass, not only at the status tick: a pass with lost frames takes their
+        // timeouts, and the supervisor must not take a bridge waiting for its bus for hung.
+        if let Some(hb) = beat.due(now_ns()) {
+            let _ = heartbeats.send_copy(Heartbeat {
+                loops: cy.counts.dac_writes,
+                missed: cy.counts.missed_grid,
+                refused: cy.counts.watchdog_trips,
+                ..hb
+            });
+        }
+
         if now >= next_status {
             next_status += STATUS_PERIOD_NS * (1 + (now - next_status) / STATUS_PERIOD_NS);
+            // A bring-up takes as long as the segment's answers: the process beats meanwhile,
+            // alive and trying (a restart would only begin the same bring-up again).
+            let (loops, missed, refused) = (
+                cy.counts.dac_writes,
+                cy.counts.missed_grid,
+                cy.counts.watchdog_trips,
+            );
+            let mut alive = || {
+                if let Some(hb) = beat.due(now_ns()) {
+                    let _ = heartbeats.send_copy(Heartbeat {
+                        loops,
+                        missed,
+                        refused,
+                        ..hb
+                    });
+                }
+            };
             recover(
                 &mut bus,
                 &mut cy,
                 now,
                 &mut next_reinit,
                 &mut last_reinit_error,
+                &mut alive,
             );
             let state = cy.state(&bus);
             let _ = bus_pub.send_copy(status(&bus, &cy, state, now));
@@ -378,14 +414,6 @@ pub fn run(ctx: &ProcessContext, mut bus: Bus) -> Result<(), BridgeError> {
                     ),
                 }
                 reported_state = state;
-            }
-            if let Some(hb) = beat.due(now) {
-                let _ = heartbeats.send_copy(Heartbeat {
-                    loops: cy.counts.dac_writes,
-                    missed: cy.counts.missed_grid,
-                    refused: cy.counts.watchdog_trips,
-                    ..hb
-                });
             }
             if now >= next_report {
                 next_report = now + REPORT_PERIOD_NS;
@@ -420,6 +448,7 @@ fn recover(
     now: u64,
     next_reinit: &mut u64,
     last_error: &mut String,
+    alive: &mut dyn FnMut(),
 ) {
     if bus.is_up() {
         let n = bus.found.len().min(BUS_MAX_DEVICES);
@@ -441,7 +470,7 @@ fn recover(
     }
     if !bus.is_up() && now >= *next_reinit {
         *next_reinit = now + REINIT_PERIOD_NS;
-        match bus.bring_up() {
+        match bus.bring_up(alive) {
             Ok(()) => {
                 cy.counts.reinits += 1;
                 cy.lost_in_row = 0;

@@ -110,6 +110,10 @@ pub struct Bus {
     pub found: Vec<FoundDevice>,
 }
 
+/// How often a bring-up in progress lets the process beat: well within the supervisor's
+/// hang deadline (`heartbeat_timeout_s`).
+pub const ALIVE_PERIOD: Duration = Duration::from_millis(20);
+
 fn now_ns() -> u64 {
     flexdamp_runtime::rt::now_ns()
 }
@@ -160,13 +164,21 @@ impl Bus {
     /// Initialises the segment, checks it against `[ethercat]` (count, identity per
     /// position, process-image sizes) before any output is written, then brings it to OP,
     /// exchanging process data with all outputs zero meanwhile (as terminals with watchdogs
-    /// need). Drops the group it had first. Not real-time.
-    pub fn bring_up(&mut self) -> Result<(), BringUpError> {
+    /// need). Drops the group it had first. Not real-time: it takes as long as the
+    /// segment's answers (seconds, with the link down), and calls `alive` every
+    /// [`ALIVE_PERIOD`] meanwhile, so that the process goes on beating while it waits.
+    pub fn bring_up(&mut self, alive: &mut dyn FnMut()) -> Result<(), BringUpError> {
         self.group = None;
         let md = self.md;
         let iface = self.iface.clone();
         let cfg = self.cfg.clone();
-        let group = async_io::block_on(async {
+        let keepalive = async {
+            loop {
+                async_io::Timer::after(ALIVE_PERIOD).await;
+                alive();
+            }
+        };
+        let init = async {
             let group = md
                 .init_single_group::<MAX_DEVICES, MAX_PROCESS_IMAGE_BYTES>(
                     ethercrab::std::ethercat_now,
@@ -253,7 +265,8 @@ impl Bus {
                 async_io::Timer::after(Duration::from_millis(1)).await;
             }
             Ok::<_, BringUpError>((group, found))
-        })?;
+        };
+        let group = async_io::block_on(futures_lite::future::or(init, keepalive))?;
         self.found = group.1;
         self.group = Some(group.0);
         Ok(())

@@ -252,9 +252,15 @@ enum Command {
         seed: u64,
         #[arg(long)]
         json: bool,
-        /// Only the classes whose name contains this (e.g. "torque", "kill").
+        /// Only the classes whose name contains this (e.g. "torque", "kill", "bus").
         #[arg(long)]
         only: Option<String>,
+        /// Run the loop on a simulated EtherCAT segment of the campaign's own (a veth pair,
+        /// `rig-sim --ethercat` on its far end, ethercat-io as the MainDevice; needs root and
+        /// `ip`), and add the bus classes: link down, frames lost, a working-counter error,
+        /// a terminal dropping to SAFE-OP or INIT.
+        #[arg(long)]
+        ethercat: bool,
     },
     /// Benchmarks.
     Bench {
@@ -394,7 +400,14 @@ fn main() -> ExitCode {
             seed,
             json,
             only,
-        } => faults::campaign(trials, seed, json, only.as_deref()),
+            ethercat,
+        } => faults::campaign(&faults::CampaignOptions {
+            trials,
+            seed,
+            json,
+            only: only.as_deref(),
+            ethercat,
+        }),
         Command::Plot { file, out } => recording::plot(&file, &out),
         Command::Export { file, csv } => recording::export_csv(&file, &csv),
         Command::Config { config } => design::config(config.as_deref()),

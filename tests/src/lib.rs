@@ -438,63 +438,26 @@ pub const FAULT_CLASSES: usize = 23;
 /// A simulated EtherCAT link for tests: a veth pair, and rig-sim serving its segment on one end.
 pub mod ethercat {
     use super::TestDeployment;
-    use std::process::Command;
     use std::time::{Duration, Instant};
 
-    /// A veth pair that is deleted again whatever happens.
-    pub struct Veth {
-        /// The MainDevice's end.
-        pub a: String,
-        /// rig-sim's end.
-        pub b: String,
-    }
+    /// The campaign's veth pair, for the tests: a panic that says why (no root, no `ip`).
+    pub struct Veth(pub desk::veth::Veth);
 
     impl Veth {
-        /// A fresh pair named after `tag` (one character or two) and this process, both ends up.
-        /// Panics, saying why, without root or without `ip`.
+        /// A fresh pair named after `tag` (at most 4 characters), both ends up.
         pub fn new(tag: &str) -> Veth {
-            // SAFETY: geteuid(2) has no preconditions.
-            let is_root = unsafe { libc::geteuid() } == 0;
-            assert!(
-            is_root,
-            "the EtherCAT test needs root (a veth pair, raw sockets, SOEM's promiscuous mode); \
-             run it as root, as CI does"
-        );
-            let ip =
-                |args: &[&str]| -> std::process::Output {
-                    Command::new("ip").args(args).output().unwrap_or_else(|e| {
-                panic!("the EtherCAT test needs the `ip` tool (iproute2): running ip failed: {e}")
-            })
-                };
-            let pid = std::process::id();
-            let a = format!("ec{tag}a{pid}");
-            let b = format!("ec{tag}b{pid}");
-            let _ = ip(&["link", "del", &a]);
-            let out = ip(&["link", "add", &a, "type", "veth", "peer", "name", &b]);
-            assert!(
-                out.status.success(),
-                "ip link add {a} type veth peer name {b}: {}",
-                String::from_utf8_lossy(&out.stderr)
-            );
-            let veth = Veth { a, b };
-            for end in [&veth.a, &veth.b] {
-                // No IPv6 chatter on the link: only EtherCAT frames.
-                let _ = std::fs::write(format!("/proc/sys/net/ipv6/conf/{end}/disable_ipv6"), "1");
-                let out = ip(&["link", "set", end, "up"]);
-                assert!(
-                    out.status.success(),
-                    "ip link set {end} up: {}",
-                    String::from_utf8_lossy(&out.stderr)
-                );
-            }
-            veth
+            Veth(desk::veth::Veth::new(tag).unwrap_or_else(|e| {
+                panic!(
+                    "the EtherCAT tests need their veth pair: {e:#}; run them as root, as CI does"
+                )
+            }))
         }
     }
 
-    impl Drop for Veth {
-        fn drop(&mut self) {
-            // Deleting one end deletes the pair.
-            let _ = Command::new("ip").args(["link", "del", &self.a]).output();
+    impl std::ops::Deref for Veth {
+        type Target = desk::veth::Veth;
+        fn deref(&self) -> &desk::veth::Veth {
+            &self.0
         }
     }
 

@@ -10,70 +10,9 @@ use flexdamp_model::config::RigIoKind;
 use flexdamp_msg::{BusState, BusStatus, DacWrite, RawHardware};
 use flexdamp_runtime::ipc::{names, notifier, publisher, subscriber, Domain};
 use std::process::Command;
-use std::sync::atomic::{AtomicU32, Ordering};
 use std::time::{Duration, Instant};
+use tests::ethercat::Veth;
 use tests::TestDeployment;
-
-/// A veth pair of its own for one test, deleted when dropped.
-struct Veth {
-    /// The MainDevice's end (ethercat-io).
-    a: String,
-    /// The segment's end (rig-sim --ethercat).
-    b: String,
-}
-
-static PAIRS: AtomicU32 = AtomicU32::new(0);
-
-fn ip(args: &[&str]) -> std::process::Output {
-    Command::new("ip").args(args).output().unwrap_or_else(|e| {
-        panic!(
-            "`ip {}` could not run ({e}): these tests need iproute2",
-            args.join(" ")
-        )
-    })
-}
-
-impl Veth {
-    fn new() -> Veth {
-        // SAFETY: geteuid(2) has no preconditions.
-        assert!(
-            unsafe { libc::geteuid() } == 0,
-            "the EtherCAT tests need root: a veth pair (CAP_NET_ADMIN) and raw sockets \
-             (CAP_NET_RAW); run them as root, as CI does"
-        );
-        assert!(
-            Command::new("ip").arg("-V").output().is_ok(),
-            "the EtherCAT tests need `ip` (iproute2: apt-get install iproute2)"
-        );
-        // Interface names are at most 15 bytes: "fe" + pid + pair number + end.
-        let n = PAIRS.fetch_add(1, Ordering::Relaxed);
-        let stem = format!("fe{}x{n}", std::process::id());
-        let v = Veth {
-            a: format!("{stem}a"),
-            b: format!("{stem}b"),
-        };
-        let out = ip(&["link", "add", &v.a, "type", "veth", "peer", "name", &v.b]);
-        assert!(
-            out.status.success(),
-            "ip link add {} type veth peer name {}: {}",
-            v.a,
-            v.b,
-            String::from_utf8_lossy(&out.stderr)
-        );
-        for end in [&v.a, &v.b] {
-            let out = ip(&["link", "set", end, "up"]);
-            assert!(out.status.success(), "ip link set {end} up");
-        }
-        v
-    }
-}
-
-impl Drop for Veth {
-    fn drop(&mut self) {
-        // Deleting one end deletes the pair.
-        let _ = Command::new("ip").args(["link", "del", &self.a]).output();
-    }
-}
 
 /// The simulated segment (rig-sim in a deployment of its own: it publishes no registers
 /// towards the loop) and the bridge's deployment on the other end.
@@ -111,7 +50,7 @@ fn exit_log(dep: &mut TestDeployment, name: &str, timeout: Duration) -> String {
 #[test]
 fn the_bridge_publishes_grid_registers_and_a_dac_write_moves_the_encoder() {
     let _serial = tests::serial();
-    let veth = Veth::new();
+    let veth = Veth::new("t1");
     let mut sim = segment("ecg", &veth);
     let mut dep = bridge_deployment("ecgi", &veth.a, |_| {});
     let d = Domain::new(&dep.cfg.deployment).unwrap();
@@ -235,7 +174,7 @@ fn the_bridge_publishes_grid_registers_and_a_dac_write_moves_the_encoder() {
 #[test]
 fn a_wrong_product_code_at_position_2_is_refused_before_any_output() {
     let _serial = tests::serial();
-    let veth = Veth::new();
+    let veth = Veth::new("t2");
     let mut sim = segment("ecw", &veth);
     let mut dep = bridge_deployment("ecwi", &veth.a, |c| {
         // An EL4102 expected where the segment has its EL4132.
@@ -319,7 +258,7 @@ fn wait_bus(
 fn the_bridge_recovers_from_a_terminal_leaving_op_and_from_lost_frames() {
     use flexdamp_msg::{sim_command, SimCommand};
     let _serial = tests::serial();
-    let veth = Veth::new();
+    let veth = Veth::new("t3");
     let mut sim = segment("ecr", &veth);
     let mut dep = bridge_deployment("ecri", &veth.a, |_| {});
     let d = Domain::new(&dep.cfg.deployment).unwrap();
