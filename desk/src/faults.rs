@@ -198,7 +198,8 @@ const REST_TIP_M: f64 = 0.02;
 /// A trial not recovered within this is lost.
 const RECOVERY_TIMEOUT_S: f64 = 15.0;
 
-#[derive(Debug, Clone, serde::Serialize)]
+/// One trial of the campaign.
+#[derive(Debug, Clone, serde::Serialize, serde::Deserialize)]
 pub struct Trial {
     pub index: usize,
     pub fault: String,
@@ -1355,9 +1356,9 @@ fn recording_gaps(runs: &Path, trials: &[Trial], period_ns: u64) -> Result<Vec<(
 }
 
 /// One class's row of the report.
-#[derive(Debug, Clone, serde::Serialize)]
+#[derive(Debug, Clone, serde::Serialize, serde::Deserialize)]
 pub struct ClassSummary {
-    pub fault: &'static str,
+    pub fault: String,
     pub trials: usize,
     pub survived: usize,
     pub safe_ms_p50: Option<f64>,
@@ -1371,21 +1372,21 @@ pub struct ClassSummary {
 }
 
 /// What `rig faults --json` prints.
-#[derive(Debug, serde::Serialize)]
-pub struct CampaignReport<'a> {
+#[derive(Debug, Clone, serde::Serialize, serde::Deserialize)]
+pub struct CampaignReport {
     pub trials: usize,
     pub seed: u64,
     /// Where the loop's I/O was: "sim", or "ethercat" (a simulated segment of its own).
-    pub io: &'static str,
+    pub io: String,
     pub survived: usize,
     pub voltage_limit_v: f64,
     pub classes: Vec<ClassSummary>,
-    pub leftover_files: &'a [String],
+    pub leftover_files: Vec<String>,
     pub recording_gaps_unannotated: u64,
     pub false_alarms: usize,
-    pub false_alarm_events: &'a [String],
-    pub lost: Vec<&'a Trial>,
-    pub details: &'a [Trial],
+    pub false_alarm_events: Vec<String>,
+    pub lost: Vec<Trial>,
+    pub details: Vec<Trial>,
 }
 
 fn report(results: &[Trial], found: &Findings, limit: f64, o: &CampaignOptions) -> Result<()> {
@@ -1404,7 +1405,7 @@ fn report(results: &[Trial], found: &Findings, limit: f64, o: &CampaignOptions) 
             .filter(|(t, _)| t.fault == class)
             .fold((0, 0), |(a, b), (_, g)| (a + g.0, b + g.1));
         classes.push(ClassSummary {
-            fault: class,
+            fault: class.to_string(),
             trials: rs.len(),
             survived: rs.iter().filter(|t| t.survived).count(),
             safe_ms_p50: supervisor::deploy::percentile(&safe, 0.5),
@@ -1417,21 +1418,21 @@ fn report(results: &[Trial], found: &Findings, limit: f64, o: &CampaignOptions) 
             recording_gaps_unannotated: unexplained,
         });
     }
-    let lost: Vec<&Trial> = results.iter().filter(|t| !t.survived).collect();
+    let lost: Vec<Trial> = results.iter().filter(|t| !t.survived).cloned().collect();
     let unexplained: u64 = gaps.iter().map(|g| g.1).sum();
     let doc = CampaignReport {
         trials: o.trials,
         seed: o.seed,
-        io: if o.ethercat { "ethercat" } else { "sim" },
+        io: if o.ethercat { "ethercat" } else { "sim" }.to_string(),
         survived: results.len() - lost.len(),
         voltage_limit_v: limit,
         classes,
-        leftover_files: leftovers,
+        leftover_files: leftovers.to_vec(),
         recording_gaps_unannotated: unexplained,
         false_alarms: found.false_alarms.len(),
-        false_alarm_events: found.false_alarms,
+        false_alarm_events: found.false_alarms.to_vec(),
         lost,
-        details: results,
+        details: results.to_vec(),
     };
     if o.json {
         println!("{}", serde_json::to_string_pretty(&doc)?);

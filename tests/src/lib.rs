@@ -432,9 +432,6 @@ pub fn stalled_between(
     seen < 2 || late || gap
 }
 
-/// The fault classes of `rig faults` (one trial each makes the short campaign).
-pub const FAULT_CLASSES: usize = 23;
-
 /// A simulated EtherCAT link for tests: a veth pair, and rig-sim serving its segment on one end.
 pub mod ethercat {
     use super::TestDeployment;
