@@ -62,7 +62,7 @@ fn heartbeat(
 fn main() -> Result<()> {
     let args = Args::parse();
     let ctx = ProcessContext::start("actuator-proc", args.common.config.as_deref())?;
-    let mut io = SimRigIo::new(&ctx.node)?;
+    let mut io = SimRigIo::new(&ctx.node, flexdamp_runtime::sim_io::grid_wait_ns(&ctx.cfg))?;
     run(&ctx, &args, &mut io)
 }
 

@@ -355,71 +355,7 @@ struct Campaign {
     class_failure: Option<String>,
     /// The simulated EtherCAT segment the loop runs on (`--ethercat`); dropped after the
     /// deployment is down.
-    segment: Option<Segment>,
-}
-
-/// The campaign's simulated EtherCAT segment: a veth pair, and rig-sim answering as the
-/// rig's terminals on its far end, in the campaign's deployment (so that strikes, payloads
-/// and the truth work as with `io = "sim"`).
-struct Segment {
-    sim: Option<Child>,
-    veth: crate::veth::Veth,
-}
-
-impl Segment {
-    /// Starts `rig-sim --ethercat` on the pair's far end, and waits until it serves.
-    fn start(veth: crate::veth::Veth, dir: &Path, rig_toml: &Path) -> Result<Segment> {
-        let log = dir.join("segment.log");
-        let sim = flexdamp_runtime::launch::Launch::new(
-            supervisor::launch::sibling("rig-sim")?,
-            log.clone(),
-        )
-        .args([
-            "--config".to_string(),
-            rig_toml.display().to_string(),
-            "--ethercat".to_string(),
-            veth.b.clone(),
-        ])
-        .spawn()
-        .map_err(|e| anyhow!("starting rig-sim --ethercat {}: {e}", veth.b))?;
-        let mut seg = Segment {
-            sim: Some(sim),
-            veth,
-        };
-        let end = std::time::Instant::now() + Duration::from_secs(30);
-        loop {
-            let text = std::fs::read_to_string(&log).unwrap_or_default();
-            if text.contains("serving the EtherCAT segment") {
-                return Ok(seg);
-            }
-            if let Some(st) = seg.sim.as_mut().and_then(|c| c.try_wait().ok().flatten()) {
-                bail!(
-                    "rig-sim --ethercat {} exited ({st}): {}",
-                    seg.veth.b,
-                    text.trim()
-                );
-            }
-            if std::time::Instant::now() > end {
-                bail!(
-                    "rig-sim --ethercat {} did not serve within 30 s (log {})",
-                    seg.veth.b,
-                    log.display()
-                );
-            }
-            std::thread::sleep(Duration::from_millis(50));
-        }
-    }
-}
-
-impl Drop for Segment {
-    fn drop(&mut self) {
-        if let Some(child) = self.sim.take() {
-            if let Ok(pid) = i32::try_from(child.id()) {
-                signal(pid, rustix::process::Signal::TERM);
-            }
-            supervisor::deploy::wait_or_kill(child, Duration::from_secs(5));
-        }
-    }
+    segment: Option<crate::veth::Segment>,
 }
 
 /// Whether the supervisor's bus report shows the bus fault `fault` (its counters `before`
@@ -1066,7 +1002,7 @@ pub fn campaign(o: &CampaignOptions) -> Result<()> {
     let extra = format!("fault_injection = true\nswap_model_check = false\n{io}{extra}");
     let scratch = supervisor::deploy::Scratch::new("faults", &extra)?;
     let segment = match veth {
-        Some(v) => Some(Segment::start(
+        Some(v) => Some(crate::veth::Segment::start(
             v,
             &scratch.dir,
             &scratch.dir.join("rig.toml"),

@@ -3,10 +3,20 @@
 //! says (the embedded one, or `--config FILE`): each process at its priority and CPU, memory
 //! locked; the baseline at sensor-proc's. All latencies count from the loop's deadline (the
 //! instant the inputs are converted); each hop of the pipeline is measured on its own.
+//!
+//! The pipeline is the deployment as `rig up` brings it up (the one bring-up path), in a
+//! folder and prefix of its own. On EtherCAT (`--io ethercat:IFACE`, or `--ethercat` for a
+//! simulated segment of its own), the bus is a hop of its own: the bridge reports each
+//! exchange's times ([`BusExchange`]), from the instant or the DAC write to the frame back.
 
 use anyhow::{anyhow, Result};
 use flexdamp_control::pipeline::{ActuatorStage, EstimatorStage, Loop, SensorStage};
-use flexdamp_msg::{process_kind, source, ActuatorStatus, ControlCommand, Heartbeat, SensorSample};
+use flexdamp_model::config::RigIoKind;
+use flexdamp_msg::operator::Request;
+use flexdamp_msg::{
+    source, ActuatorStatus, BusExchange, ControlCommand, ExchangeKind, Heartbeat, ProcessKind,
+    SensorSample,
+};
 use flexdamp_runtime::ipc::{names, subscriber_with_buffer, Domain, RECORDER_BUFFER};
 use flexdamp_runtime::rt::{now_ns, PeriodicClock};
 use hdrhistogram::Histogram;
@@ -110,12 +120,75 @@ fn bar(hidden: bool, seconds: f64, what: &str) -> indicatif::ProgressBar {
     b
 }
 
-pub fn latency(
-    config: Option<&Path>,
-    rate: Option<f64>,
-    seconds: f64,
-    as_json: bool,
-) -> Result<()> {
+/// The bus's hops, from the bridge's exchanges.
+struct BusHops {
+    /// Grid instant → its frame sent.
+    grid_sent: Histogram<u64>,
+    /// The grid frame's round trip.
+    grid_rtt: Histogram<u64>,
+    /// The DAC write → its frame sent.
+    write_sent: Histogram<u64>,
+    /// The write frame's round trip.
+    write_rtt: Histogram<u64>,
+    /// The loop's deadline → the command's frame back (it passed the EL4132).
+    pipeline: Histogram<u64>,
+    /// Exchanges that did not come back.
+    lost: u64,
+}
+
+impl BusHops {
+    fn new() -> Result<Self> {
+        Ok(BusHops {
+            grid_sent: histogram()?,
+            grid_rtt: histogram()?,
+            write_sent: histogram()?,
+            write_rtt: histogram()?,
+            pipeline: histogram()?,
+            lost: 0,
+        })
+    }
+
+    fn json(&self) -> Value {
+        json!({
+            "deadline_to_grid_frame_sent": percentiles(&self.grid_sent),
+            "grid_frame_round_trip": percentiles(&self.grid_rtt),
+            "dac_write_to_frame_sent": percentiles(&self.write_sent),
+            "write_frame_round_trip": percentiles(&self.write_rtt),
+            "deadline_to_command_frame_back": percentiles(&self.pipeline),
+            "frames_lost": self.lost,
+        })
+    }
+
+    fn rows(&self) -> [(&'static str, &Histogram<u64>); 5] {
+        [
+            ("  bus: deadline → grid frame sent", &self.grid_sent),
+            ("  bus: grid frame round trip", &self.grid_rtt),
+            ("  bus: DAC write → frame sent", &self.write_sent),
+            ("  bus: write frame round trip", &self.write_rtt),
+            ("pipeline sensor→terminal (frame back)", &self.pipeline),
+        ]
+    }
+}
+
+/// What `rig bench latency` is asked.
+#[derive(Debug, Clone, Default)]
+pub struct LatencyOptions<'a> {
+    /// The deployment whose priorities, CPUs and memory locking are measured.
+    pub config: Option<&'a Path>,
+    /// The loop rate (Hz); default the deployment's.
+    pub rate: Option<f64>,
+    /// Seconds each side runs.
+    pub seconds: f64,
+    pub json: bool,
+    /// Where the loop's I/O is (default the deployment's `io`).
+    pub io: Option<RigIoKind>,
+    /// A simulated EtherCAT segment of the benchmark's own (a veth pair; root).
+    pub ethercat: bool,
+}
+
+/// `rig bench latency`.
+pub fn latency(o: &LatencyOptions) -> Result<()> {
+    let (config, rate, seconds, as_json) = (o.config, o.rate, o.seconds, o.json);
     let dep = supervisor::deploy::Deployment::load(config)?;
     let base_dir = config
         .and_then(Path::parent)
@@ -129,10 +202,18 @@ pub fn latency(
     // The actuator's deadline and the simulation's step follow the loop's rate.
     cfg.deployment.command_deadline_s = cfg.deployment.command_deadline_s.min(1.5 / rate_hz);
     cfg.deployment.sim_rate_hz = cfg.deployment.sim_rate_hz.max(rate_hz);
-    let tag = format!("bench{}_", std::process::id());
-    let dir = std::env::temp_dir().join(format!("rig-{tag}"));
-    cfg.deployment.prefix = tag;
-    cfg.deployment.root_path = format!("{}/iox/", dir.display());
+    // The segment's pair first: the deployment names its MainDevice's end.
+    let veth = if o.ethercat {
+        Some(crate::veth::Veth::new("l")?)
+    } else {
+        None
+    };
+    if let Some(v) = &veth {
+        cfg.deployment.io = RigIoKind::parse(&format!("ethercat:{}", v.a))?;
+    } else if let Some(io) = &o.io {
+        cfg.deployment.io = io.clone();
+    }
+    let on_bus = cfg.deployment.io != RigIoKind::Sim;
     cfg.validate()?;
     let design = flexdamp_model::presets::preset_design(&cfg, "h2-tuned")?;
     let period_ns = (1e9 / rate_hz).round() as u64;
@@ -194,7 +275,19 @@ pub fn latency(
             .map(supervisor::deploy::ProcessSpec::placement_args)
             .unwrap_or_default()
     };
-    let mut launched = supervisor::launch::Launched::start(cfg.clone(), "h2-tuned", &dir, &placed)?;
+    let _ = placed;
+    let mut d = dep.clone();
+    d.controller = "h2-tuned".into();
+    d.foxglove = String::new();
+    d.adaptive = false;
+    let scratch = supervisor::deploy::Scratch::with("bench", cfg.clone(), &d)?;
+    let dir = scratch.dir.clone();
+    let cfg = scratch.cfg.clone();
+    let segment = match veth {
+        Some(v) => Some(crate::veth::Segment::start(v, &dir, &dir.join("rig.toml"))?),
+        None => None,
+    };
+    let mut up = Some(scratch.spawn_up("rig-up.log")?);
     let ipc = Domain::new(&cfg.deployment)?;
     let node = ipc.node("bench-observer")?;
     let statuses =
@@ -203,6 +296,33 @@ pub fn latency(
     let commands =
         subscriber_with_buffer::<ControlCommand>(&node, names::COMMAND, RECORDER_BUFFER)?;
     let heartbeats = subscriber_with_buffer::<Heartbeat>(&node, names::HEARTBEAT, RECORDER_BUFFER)?;
+    let bus_exchanges =
+        subscriber_with_buffer::<BusExchange>(&node, names::HW_EXCHANGE, RECORDER_BUFFER)?;
+    let mut bus = BusHops::new()?;
+    let mut write_back: BTreeMap<u64, u64> = BTreeMap::new();
+    // Measured from the controller's first command on: `rig up` has brought the loop up.
+    let bring_up_end = now_ns() + 60_000_000_000;
+    loop {
+        let mut controlling = false;
+        while let Ok(Some(st)) = statuses.receive() {
+            controlling |= st.source == source::CONTROLLER;
+        }
+        if controlling {
+            break;
+        }
+        if now_ns() > bring_up_end
+            || up
+                .as_mut()
+                .is_some_and(|c| c.try_wait().ok().flatten().is_some())
+        {
+            let log = std::fs::read_to_string(dir.join("rig-up.log")).unwrap_or_default();
+            return Err(anyhow!(
+                "the benchmark's deployment never came up to the controller: {}",
+                log.lines().rev().take(5).collect::<Vec<_>>().join(" | ")
+            ));
+        }
+        std::thread::sleep(Duration::from_millis(10));
+    }
     // sensor-proc's reads that took the latch handshake: (at the warm-up's end, newest).
     let mut latch_reads: (Option<u64>, u64) = (None, 0);
     let mut pipe = histogram()?;
@@ -229,8 +349,30 @@ pub fn latency(
         while let Ok(Some(c)) = commands.receive() {
             command_at.insert(c.seq, *c);
         }
+        while let Ok(Some(x)) = bus_exchanges.receive() {
+            if x.t_ns < warmup || x.t_ns > end {
+                continue;
+            }
+            if x.t_back_ns == 0 {
+                bus.lost += 1;
+                continue;
+            }
+            let rtt = (x.t_sent_ns, x.t_back_ns);
+            match ExchangeKind::try_from(x.kind) {
+                Ok(ExchangeKind::Grid) => {
+                    record(&mut bus.grid_sent, x.t_ns, rtt.0);
+                    record(&mut bus.grid_rtt, rtt.0, rtt.1);
+                }
+                Ok(ExchangeKind::Write) => {
+                    record(&mut bus.write_sent, x.t_ns, rtt.0);
+                    record(&mut bus.write_rtt, rtt.0, rtt.1);
+                    write_back.insert(x.seq, x.t_back_ns);
+                }
+                _ => {}
+            }
+        }
         while let Ok(Some(h)) = heartbeats.receive() {
-            if h.process == process_kind::SENSOR {
+            if h.process == ProcessKind::Sensor as u32 {
                 if h.t_ns < warmup || latch_reads.0.is_none() {
                     latch_reads.0 = Some(h.refused);
                 }
@@ -248,6 +390,9 @@ pub fn latency(
                 continue;
             }
             record(&mut pipe, st.t_sample_ns, st.t_dac_written_ns);
+            if let Some(back) = write_back.remove(&st.seq) {
+                record(&mut bus.pipeline, st.t_sample_ns, back);
+            }
             record(&mut hops.write, st.t_received_ns, st.t_dac_written_ns);
             if let Some(c) = command_at.get(&st.seq) {
                 record(&mut hops.estimate, c.t_received_ns, c.t_published_ns);
@@ -262,19 +407,29 @@ pub fn latency(
             let keep = newest.saturating_sub((rate_hz as u64).max(1));
             sample_at = sample_at.split_off(&keep);
             command_at = command_at.split_off(&keep);
+            write_back = write_back.split_off(&keep);
         }
         b.set_position(now_ns().saturating_sub(warmup) / 100_000_000);
         std::thread::sleep(Duration::from_millis(5));
     }
     b.finish_and_clear();
     let latch_reads = latch_reads.1.saturating_sub(latch_reads.0.unwrap_or(0));
-    launched.stop();
+    if let Ok(c) = supervisor::client::OperatorClient::connect(Some(&scratch.file)) {
+        let _ = c.call(&Request::Down);
+    }
+    if let Some(child) = up.take() {
+        supervisor::deploy::wait_or_kill(child, Duration::from_secs(30));
+    }
+    drop(segment);
+    drop(node);
     if std::env::var_os("RIG_BENCH_KEEP").is_none() {
         let _ = std::fs::remove_dir_all(&dir);
     }
     let q = |h: &Histogram<u64>, q: f64| h.value_at_quantile(q) as f64 / 1e3;
     let out = json!({
         "rate_hz": rate_hz,
+        "io": cfg.deployment.io.to_string(),
+        "bus_hops_us": on_bus.then(|| bus.json()),
         "seconds": seconds,
         "deployment": config.map_or("embedded".to_string(), |p| p.display().to_string()),
         "placement": placement
@@ -315,8 +470,9 @@ pub fn latency(
         println!("warning (baseline): {w}");
     }
     println!(
-        "rate {rate_hz} Hz, {seconds} s each, deployment {}; latencies from the loop deadline (µs)",
-        out["deployment"].as_str().unwrap_or("")
+        "rate {rate_hz} Hz, {seconds} s each, deployment {}, io {}; latencies from the loop deadline (µs)",
+        config.map_or("embedded".to_string(), |p| p.display().to_string()),
+        cfg.deployment.io
     );
     println!(
         "{:<32} {:>9} {:>9} {:>9} {:>9}",
@@ -335,6 +491,12 @@ pub fn latency(
     row("pipeline sensor→DAC", &pipe);
     for (name, h) in hops.rows() {
         row(name, h);
+    }
+    if on_bus {
+        for (name, h) in bus.rows() {
+            row(name, h);
+        }
+        println!("bus frames lost: {}", bus.lost);
     }
     row("single process, no IPC", &base);
     row("baseline wake jitter", &base_jitter);

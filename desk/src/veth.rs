@@ -4,6 +4,7 @@
 //! bus fault class takes down and up again (`ip link set … down`).
 
 use anyhow::{bail, Context, Result};
+use std::path::Path;
 use std::process::Command;
 
 /// A veth pair that is deleted again whatever happens.
@@ -75,5 +76,72 @@ impl Drop for Veth {
     fn drop(&mut self) {
         // Deleting one end deletes the pair.
         let _ = Command::new("ip").args(["link", "del", &self.a]).output();
+    }
+}
+
+/// A simulated EtherCAT segment of a deployment's own: a veth pair, and rig-sim answering
+/// as the rig's terminals on its far end, in that deployment (so that strikes, payloads and
+/// the truth work as with `io = "sim"`).
+pub struct Segment {
+    sim: Option<std::process::Child>,
+    /// The pair: the MainDevice on `a`, the terminals on `b`.
+    pub veth: Veth,
+}
+
+impl Segment {
+    /// Starts `rig-sim --ethercat` on the pair's far end, and waits until it serves.
+    pub fn start(veth: Veth, dir: &Path, rig_toml: &Path) -> Result<Segment> {
+        let log = dir.join("segment.log");
+        let sim = flexdamp_runtime::launch::Launch::new(
+            supervisor::launch::sibling("rig-sim")?,
+            log.clone(),
+        )
+        .args([
+            "--config".to_string(),
+            rig_toml.display().to_string(),
+            "--ethercat".to_string(),
+            veth.b.clone(),
+        ])
+        .spawn()
+        .map_err(|e| anyhow::anyhow!("starting rig-sim --ethercat {}: {e}", veth.b))?;
+        let mut seg = Segment {
+            sim: Some(sim),
+            veth,
+        };
+        let end = std::time::Instant::now() + std::time::Duration::from_secs(30);
+        loop {
+            let text = std::fs::read_to_string(&log).unwrap_or_default();
+            if text.contains("serving the EtherCAT segment") {
+                return Ok(seg);
+            }
+            if let Some(st) = seg.sim.as_mut().and_then(|c| c.try_wait().ok().flatten()) {
+                anyhow::bail!(
+                    "rig-sim --ethercat {} exited ({st}): {}",
+                    seg.veth.b,
+                    text.trim()
+                );
+            }
+            if std::time::Instant::now() > end {
+                anyhow::bail!(
+                    "rig-sim --ethercat {} did not serve within 30 s (log {})",
+                    seg.veth.b,
+                    log.display()
+                );
+            }
+            std::thread::sleep(std::time::Duration::from_millis(50));
+        }
+    }
+}
+
+impl Drop for Segment {
+    fn drop(&mut self) {
+        if let Some(child) = self.sim.take() {
+            if let Ok(pid) = i32::try_from(child.id()) {
+                if let Some(p) = rustix::process::Pid::from_raw(pid) {
+                    let _ = rustix::process::kill_process(p, rustix::process::Signal::TERM);
+                }
+            }
+            supervisor::deploy::wait_or_kill(child, std::time::Duration::from_secs(5));
+        }
     }
 }

@@ -22,8 +22,8 @@
 use crate::bus::{BringUpError, Bus, Exchange, ExchangeError};
 use crate::image::{output_code, CounterUnwrap, RttStats};
 use flexdamp_msg::{
-    process_kind, BusState, BusStatus, DacWrite, Heartbeat, LatchRequest, RawHardware,
-    BUS_MAX_DEVICES,
+    process_kind, BusExchange, BusState, BusStatus, DacWrite, ExchangeKind, Heartbeat,
+    LatchRequest, RawHardware, BUS_MAX_DEVICES,
 };
 use flexdamp_runtime::health::HeartbeatClock;
 use flexdamp_runtime::ipc::{
@@ -99,6 +99,9 @@ struct Cycle {
     last_wkc: u16,
     last_states: [u8; BUS_MAX_DEVICES],
     last_good: bool,
+    /// The newest exchange's times (sent, back; back 0 if lost), for [`BusExchange`].
+    last_sent_ns: u64,
+    last_back_ns: u64,
 }
 
 impl Cycle {
@@ -109,8 +112,14 @@ impl Cycle {
             return None;
         }
         self.counts.exchanges += 1;
+        self.last_sent_ns = now_ns();
+        self.last_back_ns = 0;
         match bus.exchange(out) {
-            Ok(x) => self.judge(x),
+            Ok(x) => {
+                self.last_sent_ns = x.t_sent_ns;
+                self.last_back_ns = x.t_sent_ns + x.rtt_ns;
+                self.judge(x)
+            }
             Err(ExchangeError::Lost) | Err(ExchangeError::NoGroup) => {
                 self.counts.lost += 1;
                 self.lost_in_row += 1;
@@ -136,6 +145,18 @@ impl Cycle {
         // Unwrapped on every valid reading, so that no wrap is missed between two published.
         self.last_good
             .then(|| (self.unwrap.update(x.encoder_raw), x.torque_code as i32))
+    }
+
+    /// The newest exchange as the benchmark sees it.
+    fn record(&self, kind: ExchangeKind, t_ns: u64, seq: u64) -> BusExchange {
+        BusExchange {
+            t_ns,
+            seq,
+            t_sent_ns: self.last_sent_ns,
+            t_back_ns: self.last_back_ns,
+            kind: kind as u32,
+            wkc: u32::from(self.last_wkc),
+        }
     }
 
     fn state(&self, bus: &Bus) -> BusState {
@@ -249,7 +270,10 @@ pub fn run(ctx: &ProcessContext, mut bus: Bus) -> Result<(), BridgeError> {
         last_wkc: 0,
         last_states: [0; BUS_MAX_DEVICES],
         last_good: false,
+        last_sent_ns: 0,
+        last_back_ns: 0,
     };
+    let exchanges = publisher::<BusExchange>(node, names::HW_EXCHANGE)?;
     let start = now_ns();
     let mut next_grid = (start / period_ns + 1) * period_ns;
     let mut next_status = start + STATUS_PERIOD_NS;
@@ -295,10 +319,12 @@ pub fn run(ctx: &ProcessContext, mut bus: Bus) -> Result<(), BridgeError> {
 
         // The command first: it is sent the moment it is known.
         let mut written = false;
+        let mut write_tag = (0u64, 0u64);
         while let Ok(Some(w)) = dac_sub.receive() {
             out = output_code(w.code);
             last_write_ns = Some(now);
             written = true;
+            write_tag = (w.t_written_ns, w.seq);
             cy.counts.dac_writes += 1;
         }
         if let Some(t) = last_write_ns {
@@ -311,8 +337,9 @@ pub fn run(ctx: &ProcessContext, mut bus: Bus) -> Result<(), BridgeError> {
         }
         // After a lost frame, the grid's exchange carries the command: each lost one waits
         // out its timeouts, and one per instant is what the loop can afford.
-        if written && cy.lost_in_row == 0 {
+        if written && cy.lost_in_row == 0 && bus.is_up() {
             let _ = cy.exchange(&bus, out);
+            let _ = exchanges.send_copy(cy.record(ExchangeKind::Write, write_tag.0, write_tag.1));
         }
 
         // The grid instant: one exchange, its inputs stamped tₙ.
@@ -320,7 +347,11 @@ pub fn run(ctx: &ProcessContext, mut bus: Bus) -> Result<(), BridgeError> {
             let t_n = now / period_ns * period_ns;
             cy.counts.missed_grid += (t_n - next_grid) / period_ns;
             next_grid = t_n + period_ns;
-            match cy.exchange(&bus, out) {
+            let got = cy.exchange(&bus, out);
+            if bus.is_up() {
+                let _ = exchanges.send_copy(cy.record(ExchangeKind::Grid, t_n, 0));
+            }
+            match got {
                 Some((enc, torque)) => {
                     let _ = raw_pub.send_copy(RawHardware {
                         t_ns: t_n,
@@ -347,7 +378,11 @@ pub fn run(ctx: &ProcessContext, mut bus: Bus) -> Result<(), BridgeError> {
                 continue;
             }
             tried = true;
-            if let Some((enc, torque)) = cy.exchange(&bus, out) {
+            let got = cy.exchange(&bus, out);
+            if bus.is_up() {
+                let _ = exchanges.send_copy(cy.record(ExchangeKind::Latch, t, 0));
+            }
+            if let Some((enc, torque)) = got {
                 let _ = raw_pub.send_copy(RawHardware {
                     t_ns: t,
                     encoder_counts: enc,

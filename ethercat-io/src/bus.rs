@@ -96,6 +96,8 @@ pub struct Exchange {
     pub torque_code: i16,
     /// From sending to the reply (ns).
     pub rtt_ns: u64,
+    /// When it was sent (ns, `CLOCK_MONOTONIC`).
+    pub t_sent_ns: u64,
 }
 
 /// The MainDevice on one interface, and its group once up.
@@ -291,6 +293,7 @@ impl Bus {
             wkc: r.working_counter,
             all_op: r.all_op() && r.subdevice_states.len() == self.cfg.devices.len(),
             rtt_ns,
+            t_sent_ns: t0,
             ..Exchange::default()
         };
         for (slot, s) in x.states.iter_mut().zip(r.subdevice_states.iter()) {

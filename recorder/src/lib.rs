@@ -25,6 +25,7 @@ pub mod topics {
     pub const HEARTBEAT: &str = t::HEARTBEAT;
     pub const TRUTH: &str = t::SIM_TRUTH;
     pub const PAYLOAD: &str = t::PAYLOAD;
+    pub const BUS: &str = t::HW_BUS;
     /// A hole in a sequence: `{topic, after_seq, next_seq, missing}`.
     pub const GAP: &str = "/rig/recorder/gap";
     /// The recorder's final counts.

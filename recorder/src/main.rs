@@ -12,8 +12,8 @@
 use anyhow::{Context, Result};
 use clap::Parser;
 use flexdamp_msg::{
-    event_kind, process_kind, ActuatorStatus, ControlCommand, Heartbeat, PayloadEstimate,
-    ProcessLog, SensorSample, SimTruth, SupervisorEvent, SupervisorState,
+    event_kind, process_kind, ActuatorStatus, BusStatus, ControlCommand, Heartbeat,
+    PayloadEstimate, ProcessLog, SensorSample, SimTruth, SupervisorEvent, SupervisorState,
 };
 use flexdamp_runtime::health::HeartbeatClock;
 use flexdamp_runtime::ipc::{names, publisher, subscriber_with_buffer, RECORDER_BUFFER};
@@ -81,6 +81,8 @@ fn main() -> Result<()> {
     let truth = subscriber_with_buffer::<SimTruth>(node, names::SIM_TRUTH, buf)?;
     let process_logs = subscriber_with_buffer::<ProcessLog>(node, names::PROCESS_LOG, 256)?;
     let payloads = subscriber_with_buffer::<PayloadEstimate>(node, names::PAYLOAD, 256)?;
+    // 10 Hz, from ethercat-io on a real segment; silent with io = "sim".
+    let buses = subscriber_with_buffer::<BusStatus>(node, names::HW_BUS, 256)?;
     let heartbeats_out = publisher::<Heartbeat>(node, names::HEARTBEAT)?;
     let mut beat = HeartbeatClock::new(process_kind::RECORDER, 0);
     if let Some(dir) = args.out.parent() {
@@ -154,6 +156,11 @@ fn main() -> Result<()> {
         topics::PAYLOAD,
         "rig.PayloadEstimate",
         &flat_schema::<PayloadEstimate>("PayloadEstimate"),
+    )?;
+    rec.channel(
+        topics::BUS,
+        "rig.BusStatus",
+        &flat_schema::<BusStatus>("BusStatus"),
     )?;
     rec.channel(
         topics::SUMMARY,
@@ -235,6 +242,9 @@ fn main() -> Result<()> {
         }
         while let Ok(Some(p)) = payloads.receive() {
             rec.write(topics::PAYLOAD, p.t_ns, &*p);
+        }
+        while let Ok(Some(b)) = buses.receive() {
+            rec.write(topics::BUS, b.t_ns, &*b);
         }
         while let Ok(Some(l)) = process_logs.receive() {
             rec.write(

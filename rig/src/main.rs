@@ -311,6 +311,14 @@ enum BenchCommand {
         seconds: f64,
         #[arg(long)]
         json: bool,
+        /// Where the loop's I/O is, overriding the deployment's `io`: `sim`, or
+        /// `ethercat:IFACE` (a segment behind IFACE: the bus's round trip is a hop of its own).
+        #[arg(long, value_name = "sim|ethercat:IFACE", value_parser = parse_io, conflicts_with = "ethercat")]
+        io: Option<flexdamp_model::config::RigIoKind>,
+        /// On a simulated EtherCAT segment of the benchmark's own (a veth pair and
+        /// `rig-sim --ethercat`; needs root and `ip`).
+        #[arg(long)]
+        ethercat: bool,
     },
 }
 
@@ -470,7 +478,16 @@ fn main() -> ExitCode {
                 rate,
                 seconds,
                 json,
-            } => latency_bench::latency(config.as_deref(), rate, seconds, json),
+                io,
+                ethercat,
+            } => latency_bench::latency(&latency_bench::LatencyOptions {
+                config: config.as_deref(),
+                rate,
+                seconds,
+                json,
+                io,
+                ethercat,
+            }),
             BenchCommand::Swap {
                 swaps,
                 from,

@@ -440,6 +440,27 @@ impl Scratch {
         Ok(Scratch { dir, cfg, file })
     }
 
+    /// A deployment of its own that is `dep` with the rig configuration `cfg`: both written
+    /// into a folder and prefix named after `tag`, the run folders beneath it.
+    pub fn with(tag: &str, mut cfg: RigConfig, dep: &Deployment) -> Result<Self> {
+        let prefix = format!("{tag}{}_", std::process::id());
+        let dir = std::env::temp_dir().join(format!("rig-{prefix}"));
+        let _ = std::fs::remove_dir_all(&dir);
+        std::fs::create_dir_all(&dir)?;
+        cfg.deployment.prefix = prefix;
+        cfg.deployment.root_path = format!("{}/iox/", dir.display());
+        cfg.validate()?;
+        let rig_toml = dir.join("rig.toml");
+        std::fs::write(&rig_toml, cfg.to_toml())?;
+        let mut dep = dep.clone();
+        dep.rig_config = rig_toml.display().to_string();
+        dep.runs_dir = dir.join("runs").display().to_string();
+        dep.io = cfg.deployment.io.to_string();
+        let file = dir.join("deployment.toml");
+        std::fs::write(&file, toml::to_string(&dep)?)?;
+        Ok(Scratch { dir, cfg, file })
+    }
+
     /// Starts `rig up --keep-running` on it, logging into `log`.
     pub fn spawn_up(&self, log: &str) -> Result<std::process::Child> {
         flexdamp_runtime::launch::Launch::new(std::env::current_exe()?, self.dir.join(log))

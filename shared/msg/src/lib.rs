@@ -240,12 +240,58 @@ impl TryFrom<u32> for BusState {
     }
 }
 
+/// Why `ethercat-io` exchanged process data.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "snake_case")]
+#[repr(u32)]
+pub enum ExchangeKind {
+    /// At a grid instant tₙ: its inputs are the registers of tₙ.
+    Grid = 0,
+    /// At once on a DAC write: the command on the wire as soon as it is known.
+    Write = 1,
+    /// For a latch request off the grid.
+    Latch = 2,
+}
+
+impl TryFrom<u32> for ExchangeKind {
+    type Error = u32;
+    fn try_from(v: u32) -> Result<Self, u32> {
+        match v {
+            0 => Ok(ExchangeKind::Grid),
+            1 => Ok(ExchangeKind::Write),
+            2 => Ok(ExchangeKind::Latch),
+            other => Err(other),
+        }
+    }
+}
+
+/// One process-data exchange of `ethercat-io`, for the latency benchmark: the bus's own hop.
+/// Times are ns on `CLOCK_MONOTONIC`; `t_back_ns` is 0 for a frame that did not come back.
+#[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend)]
+#[repr(C)]
+#[type_name("rig_BusExchange_v1")]
+pub struct BusExchange {
+    /// The grid instant (Grid), the DAC write's `t_written_ns` (Write), or the requested
+    /// instant (Latch).
+    pub t_ns: u64,
+    /// The DAC write's sample (Write); 0 otherwise.
+    pub seq: u64,
+    pub t_sent_ns: u64,
+    pub t_back_ns: u64,
+    /// [`ExchangeKind`] as u32.
+    pub kind: u32,
+    /// The working counter it came back with.
+    pub wkc: u32,
+}
+
 /// The most devices a [`BusStatus`] reports the AL state of.
 pub const BUS_MAX_DEVICES: usize = 16;
 
 /// The EtherCAT segment's health, `ethercat-io` → recorder, tests and operators, at 10 Hz.
 /// Counters count since the bridge started; times are ns.
-#[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend)]
+#[derive(
+    Debug, Clone, Copy, Default, PartialEq, ZeroCopySend, serde::Serialize, serde::Deserialize,
+)]
 #[repr(C)]
 #[type_name("rig_BusStatus_v1")]
 pub struct BusStatus {

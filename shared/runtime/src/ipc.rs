@@ -66,7 +66,9 @@ service_table! {
     HW_LATCH = "rig/hw/latch": LatchRequest, "sensor-proc" -> "rig-sim";
     /// The real rig's EtherCAT segment: state, working-counter errors, lost frames, the
     /// devices' AL states, round trips (10 Hz).
-    HW_BUS = "rig/hw/bus": BusStatus, "ethercat-io" -> "tests (not recorded yet)";
+    HW_BUS = "rig/hw/bus": BusStatus, "ethercat-io" -> "supervisor, recorder";
+    /// Each process-data exchange's times (the bus's own hop), for the latency benchmark.
+    HW_EXCHANGE = "rig/hw/exchange": BusExchange, "ethercat-io" -> "rig bench latency";
     /// The simulated rig's truth, for evaluation only (never fed back).
     SIM_TRUTH = "rig/sim/truth": SimTruth, "rig-sim" -> "recorder, tests, benchmarks";
     /// Commands to the simulated rig (strike, payload).

@@ -27,10 +27,30 @@ pub struct SimRigIo {
     latch_reads: u64,
     /// A DAC write rig-sim has not been told of.
     unflushed: bool,
+    /// How long a read waits for the grid's registers before it takes the latch fallback
+    /// (ns): 0 where they are there at the deadline (rig-sim's grid), the bus's answer time
+    /// behind a MainDevice that exchanges at the instant ([`grid_wait_ns`]).
+    grid_wait_ns: u64,
+}
+
+/// How long a read waits for the grid instant's registers before it takes the latch
+/// fallback. rig-sim converts on its grid ahead of the instant: 0. A MainDevice exchanges at
+/// the instant, and its registers come one bus round trip later: the PDU timeout (a frame
+/// not back by then is lost), at most a fifth of the loop's period, so that a lost frame
+/// still leaves the estimator its time.
+pub fn grid_wait_ns(cfg: &flexdamp_model::config::RigConfig) -> u64 {
+    match cfg.deployment.io {
+        flexdamp_model::config::RigIoKind::Sim => 0,
+        _ => {
+            let period_s = 1.0 / cfg.model.sample_rate_hz;
+            (cfg.ethercat.pdu_timeout_s.min(0.2 * period_s) * 1e9) as u64
+        }
+    }
 }
 
 impl SimRigIo {
-    pub fn new(node: &IpcNode) -> Result<Self, IpcError> {
+    /// The ports, with the grid wait of [`grid_wait_ns`].
+    pub fn new(node: &IpcNode, grid_wait_ns: u64) -> Result<Self, IpcError> {
         Ok(SimRigIo {
             raw: subscriber::<RawHardware>(node, names::HW_RAW)?,
             dac: publisher::<DacWrite>(node, names::HW_DAC)?,
@@ -42,6 +62,7 @@ impl SimRigIo {
             stale_reads: 0,
             latch_reads: 0,
             unflushed: false,
+            grid_wait_ns,
         })
     }
 }
@@ -52,7 +73,8 @@ const LATCH_TIMEOUT_NS: u64 = 1_000_000;
 
 impl RigIo for SimRigIo {
     /// The registers rig-sim converted at `t_convert_ns` on its grid, read without waiting
-    /// (a hardware-timed DAQ has them at the deadline). Missing — rig-sim stalled, or the
+    /// (a hardware-timed DAQ has them at the deadline); behind a MainDevice, waited for at
+    /// most the grid wait (one bus round trip). Missing — rig-sim stalled, or the
     /// instant is off its grid — the fallback, counted: trigger a conversion (the latch
     /// event) and block on rig-sim's register event, at most [`LATCH_TIMEOUT_NS`] in all,
     /// for registers latched after the trigger; past that the newest it has (a stale read).
@@ -73,6 +95,23 @@ impl RigIo for SimRigIo {
             self.last = *s;
         }
         let _ = self.raw_event.try_wait(|_| {});
+        // Behind a MainDevice, the instant's registers are one round trip away.
+        let wait_until = now + self.grid_wait_ns;
+        while on_grid.is_none() && self.grid_wait_ns > 0 {
+            let t = crate::rt::now_ns();
+            if t >= wait_until {
+                break;
+            }
+            let _ = self
+                .raw_event
+                .timed_wait(|_| {}, core::time::Duration::from_nanos(wait_until - t));
+            while let Ok(Some(s)) = self.raw.receive() {
+                if s.t_ns == requested {
+                    on_grid = Some(*s);
+                }
+                self.last = *s;
+            }
+        }
         if let Some(r) = on_grid {
             self.last = r;
             return Reading {
