@@ -13,11 +13,9 @@ use anyhow::Result;
 use clap::Parser;
 use flexdamp_control::pipeline::{ActuatorStage, Answer, Decision};
 use flexdamp_control::rig_io::RigIo;
-use flexdamp_msg::{
-    process_kind, ActuatorStatus, ControlCommand, Heartbeat, SensorSample, SupervisorState,
-};
+use flexdamp_msg::{process_kind, ActuatorStatus, Heartbeat};
 use flexdamp_runtime::health::{with_latency, HeartbeatClock};
-use flexdamp_runtime::ipc::{attach, listener, names, notifier, publisher, subscriber, waitset};
+use flexdamp_runtime::ipc::{attach, listener, notifier, publisher, services, subscriber, waitset};
 use flexdamp_runtime::process::{CommonArgs, ProcessContext, SpinArgs};
 use flexdamp_runtime::rt::{now_ns, sleep_until, spin_until, Wait};
 use flexdamp_runtime::sim_io::SimRigIo;
@@ -70,14 +68,14 @@ fn main() -> Result<()> {
 fn run<R: RigIo>(ctx: &ProcessContext, args: &Args, io: &mut R) -> Result<()> {
     let cfg = &ctx.cfg;
     let node = &ctx.node;
-    let samples = subscriber::<SensorSample>(node, names::SENSOR)?;
-    let commands = subscriber::<ControlCommand>(node, names::COMMAND)?;
-    let states = subscriber::<SupervisorState>(node, names::SUPERVISOR_STATE)?;
-    let status = publisher::<ActuatorStatus>(node, names::ACTUATOR)?;
-    let heartbeats = publisher::<Heartbeat>(node, names::HEARTBEAT)?;
-    let status_event = notifier(node, names::ACTUATOR)?;
-    let sensor_listener = listener(node, names::SENSOR)?;
-    let command_listener = listener(node, names::COMMAND)?;
+    let samples = subscriber(node, services::SENSOR)?;
+    let commands = subscriber(node, services::COMMAND)?;
+    let states = subscriber(node, services::SUPERVISOR_STATE)?;
+    let status = publisher(node, services::ACTUATOR)?;
+    let heartbeats = publisher(node, services::HEARTBEAT)?;
+    let status_event = notifier(node, services::ACTUATOR)?;
+    let sensor_listener = listener(node, services::SENSOR)?;
+    let command_listener = listener(node, services::COMMAND)?;
     let waitset = waitset()?;
     let _g1 = attach(&waitset, &sensor_listener)?;
     let _g2 = attach(&waitset, &command_listener)?;

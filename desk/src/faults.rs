@@ -19,7 +19,7 @@ use flexdamp_msg::sim_command::bus_fault_value;
 use flexdamp_msg::ProcessKind;
 use flexdamp_msg::{source, ActuatorStatus, RigMode, SensorSample, SimTruth, SupervisorState};
 use flexdamp_msg::{BusState, SimCommandKind};
-use flexdamp_runtime::ipc::{self, names, publisher, subscriber_with_buffer, RECORDER_BUFFER};
+use flexdamp_runtime::ipc::{self, publisher, services, subscriber_with_buffer, RECORDER_BUFFER};
 use flexdamp_runtime::rt::now_ns;
 use rand::{Rng, SeedableRng};
 use std::path::{Path, PathBuf};
@@ -246,21 +246,13 @@ impl Observer {
     fn new(d: &flexdamp_runtime::ipc::Domain) -> Result<Self> {
         let node = d.node(&format!("faults-{}", std::process::id()))?;
         Ok(Observer {
-            truth: subscriber_with_buffer::<SimTruth>(&node, names::SIM_TRUTH, RECORDER_BUFFER)?,
-            statuses: subscriber_with_buffer::<ActuatorStatus>(
-                &node,
-                names::ACTUATOR,
-                RECORDER_BUFFER,
-            )?,
-            states: subscriber_with_buffer::<SupervisorState>(
-                &node,
-                names::SUPERVISOR_STATE,
-                RECORDER_BUFFER,
-            )?,
-            samples: subscriber_with_buffer::<SensorSample>(&node, names::SENSOR, RECORDER_BUFFER)?,
-            rogue: publisher::<SensorSample>(&node, names::SENSOR)?,
-            sim: publisher::<flexdamp_msg::SimCommand>(&node, names::SIM_COMMAND)?,
-            rogue_event: flexdamp_runtime::ipc::notifier(&node, names::SENSOR)?,
+            truth: subscriber_with_buffer(&node, services::SIM_TRUTH, RECORDER_BUFFER)?,
+            statuses: subscriber_with_buffer(&node, services::ACTUATOR, RECORDER_BUFFER)?,
+            states: subscriber_with_buffer(&node, services::SUPERVISOR_STATE, RECORDER_BUFFER)?,
+            samples: subscriber_with_buffer(&node, services::SENSOR, RECORDER_BUFFER)?,
+            rogue: publisher(&node, services::SENSOR)?,
+            sim: publisher(&node, services::SIM_COMMAND)?,
+            rogue_event: flexdamp_runtime::ipc::notifier(&node, services::SENSOR)?,
             _node: node,
             state: None,
             last_sample: None,

@@ -13,11 +13,8 @@ use anyhow::{anyhow, Result};
 use flexdamp_control::pipeline::{ActuatorStage, EstimatorStage, Loop, SensorStage};
 use flexdamp_model::config::RigIoKind;
 use flexdamp_msg::operator::Request;
-use flexdamp_msg::{
-    source, ActuatorStatus, BusExchange, ControlCommand, ExchangeKind, Heartbeat, ProcessKind,
-    SensorSample,
-};
-use flexdamp_runtime::ipc::{names, subscriber_with_buffer, Domain, RECORDER_BUFFER};
+use flexdamp_msg::{source, ControlCommand, ExchangeKind, ProcessKind, SensorSample};
+use flexdamp_runtime::ipc::{services, subscriber_with_buffer, Domain, RECORDER_BUFFER};
 use flexdamp_runtime::rt::{now_ns, PeriodicClock};
 use hdrhistogram::Histogram;
 use serde_json::{json, Value};
@@ -290,14 +287,11 @@ pub fn latency(o: &LatencyOptions) -> Result<()> {
     let mut up = Some(scratch.spawn_up("rig-up.log")?);
     let ipc = Domain::new(&cfg.deployment)?;
     let node = ipc.node("bench-observer")?;
-    let statuses =
-        subscriber_with_buffer::<ActuatorStatus>(&node, names::ACTUATOR, RECORDER_BUFFER)?;
-    let samples = subscriber_with_buffer::<SensorSample>(&node, names::SENSOR, RECORDER_BUFFER)?;
-    let commands =
-        subscriber_with_buffer::<ControlCommand>(&node, names::COMMAND, RECORDER_BUFFER)?;
-    let heartbeats = subscriber_with_buffer::<Heartbeat>(&node, names::HEARTBEAT, RECORDER_BUFFER)?;
-    let bus_exchanges =
-        subscriber_with_buffer::<BusExchange>(&node, names::HW_EXCHANGE, RECORDER_BUFFER)?;
+    let statuses = subscriber_with_buffer(&node, services::ACTUATOR, RECORDER_BUFFER)?;
+    let samples = subscriber_with_buffer(&node, services::SENSOR, RECORDER_BUFFER)?;
+    let commands = subscriber_with_buffer(&node, services::COMMAND, RECORDER_BUFFER)?;
+    let heartbeats = subscriber_with_buffer(&node, services::HEARTBEAT, RECORDER_BUFFER)?;
+    let bus_exchanges = subscriber_with_buffer(&node, services::HW_EXCHANGE, RECORDER_BUFFER)?;
     let mut bus = BusHops::new()?;
     let mut write_back: BTreeMap<u64, u64> = BTreeMap::new();
     // Measured from the controller's first command on: `rig up` has brought the loop up.

@@ -22,12 +22,12 @@
 use crate::bus::{BringUpError, Bus, Exchange, ExchangeError};
 use crate::image::{output_code, CounterUnwrap, RttStats};
 use flexdamp_msg::{
-    process_kind, BusExchange, BusState, BusStatus, DacWrite, ExchangeKind, Heartbeat,
-    LatchRequest, RawHardware, BUS_MAX_DEVICES,
+    process_kind, BusExchange, BusState, BusStatus, ExchangeKind, Heartbeat, RawHardware,
+    BUS_MAX_DEVICES,
 };
 use flexdamp_runtime::health::HeartbeatClock;
 use flexdamp_runtime::ipc::{
-    attach, listener, names, notifier, publisher, subscriber, waitset, IpcError,
+    attach, listener, notifier, publisher, services, subscriber, waitset, IpcError,
 };
 use flexdamp_runtime::process::ProcessContext;
 use flexdamp_runtime::rt::{now_ns, sleep_until};
@@ -196,7 +196,7 @@ pub fn check_alone(ctx: &ProcessContext) -> Result<(), BridgeError> {
     {
         return Err(taken("ethercat-io", pid));
     }
-    let raw = flexdamp_runtime::ipc::pubsub::<RawHardware>(&ctx.node, names::HW_RAW)?;
+    let raw = flexdamp_runtime::ipc::pubsub(&ctx.node, services::HW_RAW)?;
     if raw.dynamic_config().number_of_publishers() > 0 {
         let pid = ctx
             .deployment
@@ -244,14 +244,14 @@ pub fn bring_up(ctx: &ProcessContext, iface: &str) -> Result<Bus, BridgeError> {
 pub fn run(ctx: &ProcessContext, mut bus: Bus) -> Result<(), BridgeError> {
     let cfg = &ctx.cfg;
     let node = &ctx.node;
-    let raw_pub = publisher::<RawHardware>(node, names::HW_RAW)?;
-    let raw_event = notifier(node, names::HW_RAW)?;
-    let dac_sub = subscriber::<DacWrite>(node, names::HW_DAC)?;
-    let latch_sub = subscriber::<LatchRequest>(node, names::HW_LATCH)?;
-    let bus_pub = publisher::<BusStatus>(node, names::HW_BUS)?;
-    let heartbeats = publisher::<Heartbeat>(node, names::HEARTBEAT)?;
-    let dac_listener = listener(node, names::HW_DAC)?;
-    let latch_listener = listener(node, names::HW_LATCH)?;
+    let raw_pub = publisher(node, services::HW_RAW)?;
+    let raw_event = notifier(node, services::HW_RAW)?;
+    let dac_sub = subscriber(node, services::HW_DAC)?;
+    let latch_sub = subscriber(node, services::HW_LATCH)?;
+    let bus_pub = publisher(node, services::HW_BUS)?;
+    let heartbeats = publisher(node, services::HEARTBEAT)?;
+    let dac_listener = listener(node, services::HW_DAC)?;
+    let latch_listener = listener(node, services::HW_LATCH)?;
     let ws = waitset()?;
     let _g1 = attach(&ws, &dac_listener)?;
     let _g2 = attach(&ws, &latch_listener)?;
@@ -273,7 +273,7 @@ pub fn run(ctx: &ProcessContext, mut bus: Bus) -> Result<(), BridgeError> {
         last_sent_ns: 0,
         last_back_ns: 0,
     };
-    let exchanges = publisher::<BusExchange>(node, names::HW_EXCHANGE)?;
+    let exchanges = publisher(node, services::HW_EXCHANGE)?;
     let start = now_ns();
     let mut next_grid = (start / period_ns + 1) * period_ns;
     let mut next_status = start + STATUS_PERIOD_NS;

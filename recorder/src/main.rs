@@ -13,10 +13,10 @@ use anyhow::{Context, Result};
 use clap::Parser;
 use flexdamp_msg::{
     event_kind, process_kind, ActuatorStatus, BusStatus, ControlCommand, Heartbeat,
-    PayloadEstimate, ProcessLog, SensorSample, SimTruth, SupervisorEvent, SupervisorState,
+    PayloadEstimate, SensorSample, SimTruth, SupervisorState,
 };
 use flexdamp_runtime::health::HeartbeatClock;
-use flexdamp_runtime::ipc::{names, publisher, subscriber_with_buffer, RECORDER_BUFFER};
+use flexdamp_runtime::ipc::{publisher, services, subscriber_with_buffer, RECORDER_BUFFER};
 use flexdamp_runtime::process::{CommonArgs, ProcessContext};
 use flexdamp_runtime::rt::now_ns;
 use recorder::{
@@ -72,18 +72,18 @@ fn main() -> Result<()> {
     let ctx = ProcessContext::start("recorder", args.common.config.as_deref())?;
     let node = &ctx.node;
     let buf = RECORDER_BUFFER;
-    let samples = subscriber_with_buffer::<SensorSample>(node, names::SENSOR, buf)?;
-    let commands = subscriber_with_buffer::<ControlCommand>(node, names::COMMAND, buf)?;
-    let statuses = subscriber_with_buffer::<ActuatorStatus>(node, names::ACTUATOR, buf)?;
-    let states = subscriber_with_buffer::<SupervisorState>(node, names::SUPERVISOR_STATE, buf)?;
-    let events = subscriber_with_buffer::<SupervisorEvent>(node, names::SUPERVISOR_EVENT, buf)?;
-    let heartbeats_in = subscriber_with_buffer::<Heartbeat>(node, names::HEARTBEAT, buf)?;
-    let truth = subscriber_with_buffer::<SimTruth>(node, names::SIM_TRUTH, buf)?;
-    let process_logs = subscriber_with_buffer::<ProcessLog>(node, names::PROCESS_LOG, 256)?;
-    let payloads = subscriber_with_buffer::<PayloadEstimate>(node, names::PAYLOAD, 256)?;
+    let samples = subscriber_with_buffer(node, services::SENSOR, buf)?;
+    let commands = subscriber_with_buffer(node, services::COMMAND, buf)?;
+    let statuses = subscriber_with_buffer(node, services::ACTUATOR, buf)?;
+    let states = subscriber_with_buffer(node, services::SUPERVISOR_STATE, buf)?;
+    let events = subscriber_with_buffer(node, services::SUPERVISOR_EVENT, buf)?;
+    let heartbeats_in = subscriber_with_buffer(node, services::HEARTBEAT, buf)?;
+    let truth = subscriber_with_buffer(node, services::SIM_TRUTH, buf)?;
+    let process_logs = subscriber_with_buffer(node, services::PROCESS_LOG, 256)?;
+    let payloads = subscriber_with_buffer(node, services::PAYLOAD, 256)?;
     // 10 Hz, from ethercat-io on a real segment; silent with io = "sim".
-    let buses = subscriber_with_buffer::<BusStatus>(node, names::HW_BUS, 256)?;
-    let heartbeats_out = publisher::<Heartbeat>(node, names::HEARTBEAT)?;
+    let buses = subscriber_with_buffer(node, services::HW_BUS, 256)?;
+    let heartbeats_out = publisher(node, services::HEARTBEAT)?;
     let mut beat = HeartbeatClock::new(process_kind::RECORDER, 0);
     if let Some(dir) = args.out.parent() {
         std::fs::create_dir_all(dir)?;

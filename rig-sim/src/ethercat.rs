@@ -11,7 +11,7 @@ use flexdamp_model::config::RigConfig;
 use flexdamp_msg::sim_command::{self, bus_fault_args};
 use flexdamp_msg::{process_kind, Heartbeat, SimCommand, SimTruth};
 use flexdamp_runtime::health::HeartbeatClock;
-use flexdamp_runtime::ipc::{names, publisher, subscriber};
+use flexdamp_runtime::ipc::{publisher, services, subscriber};
 use flexdamp_runtime::process::ProcessContext;
 use flexdamp_runtime::rt::now_ns;
 use flexdamp_sim::rig::SimRig;
@@ -65,9 +65,9 @@ impl TerminalIo for PlantIo<'_> {
 pub fn run(ctx: &ProcessContext, args: &super::Args, mut rig: SimRig, iface: &str) -> Result<()> {
     let cfg = &ctx.cfg;
     let node = &ctx.node;
-    let truth_pub = publisher::<SimTruth>(node, names::SIM_TRUTH)?;
-    let cmd_sub = subscriber::<SimCommand>(node, names::SIM_COMMAND)?;
-    let heartbeats = publisher::<Heartbeat>(node, names::HEARTBEAT)?;
+    let truth_pub = publisher(node, services::SIM_TRUTH)?;
+    let cmd_sub = subscriber(node, services::SIM_COMMAND)?;
+    let heartbeats = publisher(node, services::HEARTBEAT)?;
     let mut beat = HeartbeatClock::new(process_kind::RIG_SIM, 0);
     let params = segment_params(cfg)?;
     let socket = RawSocket::open(iface, RECV_TIMEOUT)

@@ -9,9 +9,9 @@ use anyhow::Result;
 use clap::Parser;
 use flexdamp_control::pipeline::SensorStage;
 use flexdamp_control::rig_io::RigIo;
-use flexdamp_msg::{process_kind, Heartbeat, SensorSample};
+use flexdamp_msg::{process_kind, Heartbeat};
 use flexdamp_runtime::health::HeartbeatClock;
-use flexdamp_runtime::ipc::{names, notifier, publisher};
+use flexdamp_runtime::ipc::{notifier, publisher, services};
 use flexdamp_runtime::process::{CommonArgs, ProcessContext};
 use flexdamp_runtime::rt::PeriodicClock;
 use flexdamp_runtime::sim_io::SimRigIo;
@@ -33,9 +33,9 @@ fn main() -> Result<()> {
 /// The loop on any rig: only [`RigIo`] is asked of it.
 fn run<R: RigIo>(ctx: &ProcessContext, args: &Args, io: &mut R) -> Result<()> {
     let cfg = &ctx.cfg;
-    let samples = publisher::<SensorSample>(&ctx.node, names::SENSOR)?;
-    let heartbeats = publisher::<Heartbeat>(&ctx.node, names::HEARTBEAT)?;
-    let notifier = notifier(&ctx.node, names::SENSOR)?;
+    let samples = publisher(&ctx.node, services::SENSOR)?;
+    let heartbeats = publisher(&ctx.node, services::HEARTBEAT)?;
+    let notifier = notifier(&ctx.node, services::SENSOR)?;
     let mut stage = SensorStage::new(cfg);
     let mut beat = HeartbeatClock::new(process_kind::SENSOR, 0);
     ctx.enter_realtime_from(&args.common);

@@ -9,7 +9,7 @@ use flexdamp_msg::{
     ActuatorStatus, BusStatus, ControlCommand, Heartbeat, OperatorRequest, OperatorResponse,
     PayloadEstimate, SensorSample, SimCommand, SupervisorEvent, SupervisorState,
 };
-use flexdamp_runtime::ipc::{self, names, publisher};
+use flexdamp_runtime::ipc::{self, publisher, services};
 use flexdamp_runtime::launch::Launch;
 use flexdamp_runtime::rt::now_ns;
 use std::collections::HashMap;
@@ -84,31 +84,19 @@ impl IpcHost {
             }
         })?;
         let ports = Ports {
-            state_pub: publisher::<SupervisorState>(&node, names::SUPERVISOR_STATE)?,
-            event_pub: publisher::<SupervisorEvent>(&node, names::SUPERVISOR_EVENT)?,
-            sim_pub: publisher::<SimCommand>(&node, names::SIM_COMMAND)?,
-            payload_pub: publisher::<PayloadEstimate>(&node, names::PAYLOAD)?,
-            heartbeats: ipc::subscriber_with_buffer::<Heartbeat>(
+            state_pub: publisher(&node, services::SUPERVISOR_STATE)?,
+            event_pub: publisher(&node, services::SUPERVISOR_EVENT)?,
+            sim_pub: publisher(&node, services::SIM_COMMAND)?,
+            payload_pub: publisher(&node, services::PAYLOAD)?,
+            heartbeats: ipc::subscriber_with_buffer(
                 &node,
-                names::HEARTBEAT,
+                services::HEARTBEAT,
                 ipc::RECORDER_BUFFER,
             )?,
-            samples: ipc::subscriber_with_buffer::<SensorSample>(
-                &node,
-                names::SENSOR,
-                ipc::RECORDER_BUFFER,
-            )?,
-            statuses: ipc::subscriber_with_buffer::<ActuatorStatus>(
-                &node,
-                names::ACTUATOR,
-                ipc::RECORDER_BUFFER,
-            )?,
-            commands: ipc::subscriber_with_buffer::<ControlCommand>(
-                &node,
-                names::COMMAND,
-                ipc::RECORDER_BUFFER,
-            )?,
-            bus: ipc::subscriber::<BusStatus>(&node, names::HW_BUS)?,
+            samples: ipc::subscriber_with_buffer(&node, services::SENSOR, ipc::RECORDER_BUFFER)?,
+            statuses: ipc::subscriber_with_buffer(&node, services::ACTUATOR, ipc::RECORDER_BUFFER)?,
+            commands: ipc::subscriber_with_buffer(&node, services::COMMAND, ipc::RECORDER_BUFFER)?,
+            bus: ipc::subscriber(&node, services::HW_BUS)?,
             server,
         };
         Ok(IpcHost {

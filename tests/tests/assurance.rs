@@ -235,11 +235,8 @@ fn moves_and_payload_changes_raise_no_fallback_a_stuck_sensor_falls_back_to_pd()
     // The payload changes within the design range (the paper's 0–300 g) as the rig runs.
     let ipc = flexdamp_runtime::ipc::Domain::new(&dep.cfg.deployment).unwrap();
     let node = ipc.node("asf-payload").unwrap();
-    let sim = flexdamp_runtime::ipc::publisher::<flexdamp_msg::SimCommand>(
-        &node,
-        flexdamp_runtime::ipc::names::SIM_COMMAND,
-    )
-    .unwrap();
+    let sim = flexdamp_runtime::ipc::publisher(&node, flexdamp_runtime::ipc::services::SIM_COMMAND)
+        .unwrap();
     for grams in [150.0, 300.0] {
         sim.send_copy(flexdamp_msg::SimCommand {
             kind: flexdamp_msg::sim_command::ADDED_MASS,

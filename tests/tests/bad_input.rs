@@ -220,9 +220,9 @@ fn a_process_of_another_message_layout_is_refused_with_the_cause() {
     let d = flexdamp_runtime::ipc::Domain::new(&dep.cfg.deployment).unwrap();
     let node = d.node("old-build").unwrap();
     // The "old build" owns the sensor service with its layout...
-    let old = flexdamp_runtime::ipc::pubsub::<OldSensorSample>(
+    let old = flexdamp_runtime::ipc::pubsub(
         &node,
-        flexdamp_runtime::ipc::names::SENSOR,
+        flexdamp_runtime::ipc::services::SENSOR.as_another_build::<OldSensorSample>(),
     )
     .unwrap();
     // ...a current process refuses it, naming the cause, and exits non-zero.
@@ -235,11 +235,8 @@ fn a_process_of_another_message_layout_is_refused_with_the_cause() {
         );
     }
     // And in-process, the same error for a current type against the old service.
-    let e = flexdamp_runtime::ipc::pubsub::<flexdamp_msg::SensorSample>(
-        &node,
-        flexdamp_runtime::ipc::names::SENSOR,
-    )
-    .unwrap_err();
+    let e =
+        flexdamp_runtime::ipc::pubsub(&node, flexdamp_runtime::ipc::services::SENSOR).unwrap_err();
     assert!(
         e.to_string().contains("another message type or layout"),
         "{e}"

@@ -8,7 +8,7 @@
 use flexdamp_control::rig_io::IoScaling;
 use flexdamp_model::config::RigIoKind;
 use flexdamp_msg::{BusState, BusStatus, DacWrite, RawHardware};
-use flexdamp_runtime::ipc::{names, notifier, publisher, subscriber, Domain};
+use flexdamp_runtime::ipc::{notifier, publisher, services, subscriber, Domain};
 use std::process::Command;
 use std::time::{Duration, Instant};
 use tests::ethercat::Veth;
@@ -55,10 +55,10 @@ fn the_bridge_publishes_grid_registers_and_a_dac_write_moves_the_encoder() {
     let mut dep = bridge_deployment("ecgi", &veth.a, |_| {});
     let d = Domain::new(&dep.cfg.deployment).unwrap();
     let node = d.node("test-ethercat").unwrap();
-    let raw = subscriber::<RawHardware>(&node, names::HW_RAW).unwrap();
-    let bus = subscriber::<BusStatus>(&node, names::HW_BUS).unwrap();
-    let dac = publisher::<DacWrite>(&node, names::HW_DAC).unwrap();
-    let dac_event = notifier(&node, names::HW_DAC).unwrap();
+    let raw = subscriber(&node, services::HW_RAW).unwrap();
+    let bus = subscriber(&node, services::HW_BUS).unwrap();
+    let dac = publisher(&node, services::HW_DAC).unwrap();
+    let dac_event = notifier(&node, services::HW_DAC).unwrap();
     dep.spawn_binary("ethercat-io", tests::binary("ethercat-io"), &[]);
 
     let period_ns = (1e9 / dep.cfg.model.sample_rate_hz).round() as u64;
@@ -263,12 +263,12 @@ fn the_bridge_recovers_from_a_terminal_leaving_op_and_from_lost_frames() {
     let mut dep = bridge_deployment("ecri", &veth.a, |_| {});
     let d = Domain::new(&dep.cfg.deployment).unwrap();
     let node = d.node("test-ethercat").unwrap();
-    let bus = subscriber::<BusStatus>(&node, names::HW_BUS).unwrap();
-    let raw = subscriber::<RawHardware>(&node, names::HW_RAW).unwrap();
+    let bus = subscriber(&node, services::HW_BUS).unwrap();
+    let raw = subscriber(&node, services::HW_RAW).unwrap();
     // Faults go to rig-sim, in its own deployment.
     let sd = Domain::new(&sim.cfg.deployment).unwrap();
     let sim_node = sd.node("test-ethercat-faults").unwrap();
-    let faults = publisher::<SimCommand>(&sim_node, names::SIM_COMMAND).unwrap();
+    let faults = publisher(&sim_node, services::SIM_COMMAND).unwrap();
     dep.spawn_binary("ethercat-io", tests::binary("ethercat-io"), &[]);
     let op = |s: &BusStatus| s.bus_state() == BusState::Op;
     let s0 = wait_bus(&bus, Duration::from_secs(30), op)

@@ -9,7 +9,7 @@ use ethercrab::std::{ethercat_now, tx_rx_task};
 use ethercrab::{MainDevice, MainDeviceConfig, PduStorage, SubDeviceState, Timeouts};
 use flexdamp_ethercat::terminals::{self, analog_volts_to_code, pdo, position, SEGMENT};
 use flexdamp_msg::{sim_command, SimCommand};
-use flexdamp_runtime::ipc::{names, publisher, Domain};
+use flexdamp_runtime::ipc::{publisher, services, Domain};
 use std::time::Duration;
 use tests::ethercat::{start_rig_sim, Veth};
 use tests::TestDeployment;
@@ -124,7 +124,7 @@ fn ethercrab_initialises_reaches_op_and_drives_the_joint() {
     let io = std::thread::spawn(move || futures_lite::future::block_on(task).map(|_| ()));
     let ipc = Domain::new(&dep.cfg.deployment).unwrap();
     let node = ipc.node("ecat-faults").unwrap();
-    let commands = publisher::<SimCommand>(&node, names::SIM_COMMAND).unwrap();
+    let commands = publisher(&node, services::SIM_COMMAND).unwrap();
     let inject = || {
         commands
             .send_copy(SimCommand {

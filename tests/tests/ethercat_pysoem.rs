@@ -5,8 +5,7 @@
 //! tests fail saying so. pysoem is installed into a virtual environment cached under the
 //! target directory on first use (PyPI must be reachable then).
 
-use flexdamp_msg::SimTruth;
-use flexdamp_runtime::ipc::{names, pubsub, Domain};
+use flexdamp_runtime::ipc::{pubsub, services, Domain};
 use serde::Deserialize;
 use std::path::{Path, PathBuf};
 use std::process::Command;
@@ -187,7 +186,7 @@ fn el4132_watchdog_zeroes_the_amplifier_when_process_data_stop() {
         std::thread::spawn(move || {
             let d = Domain::new(&deployment).unwrap();
             let node = d.node("ecat-truth").unwrap();
-            let sub = pubsub::<SimTruth>(&node, names::SIM_TRUTH)
+            let sub = pubsub(&node, services::SIM_TRUTH)
                 .unwrap()
                 .subscriber_builder()
                 .create()

@@ -3,7 +3,7 @@
 
 use flexdamp_model::presets::preset_design;
 use flexdamp_msg::{source, ActuatorStatus, ControlCommand, SensorSample, SimTruth};
-use flexdamp_runtime::ipc::{names, pubsub, Domain};
+use flexdamp_runtime::ipc::{pubsub, services, Domain};
 use flexdamp_sim::experiment::run;
 use flexdamp_sim::metrics::settling_time;
 use std::collections::BTreeMap;
@@ -28,22 +28,22 @@ fn observe(
 ) -> Observed {
     let d = Domain::new(&dep.cfg.deployment).unwrap();
     let node = d.node("test-observer").unwrap();
-    let truth = pubsub::<SimTruth>(&node, names::SIM_TRUTH)
+    let truth = pubsub(&node, services::SIM_TRUTH)
         .unwrap()
         .subscriber_builder()
         .create()
         .unwrap();
-    let status = pubsub::<ActuatorStatus>(&node, names::ACTUATOR)
+    let status = pubsub(&node, services::ACTUATOR)
         .unwrap()
         .subscriber_builder()
         .create()
         .unwrap();
-    let sample = pubsub::<SensorSample>(&node, names::SENSOR)
+    let sample = pubsub(&node, services::SENSOR)
         .unwrap()
         .subscriber_builder()
         .create()
         .unwrap();
-    let cmd = pubsub::<ControlCommand>(&node, names::COMMAND)
+    let cmd = pubsub(&node, services::COMMAND)
         .unwrap()
         .subscriber_builder()
         .create()

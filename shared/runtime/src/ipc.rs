@@ -10,20 +10,24 @@ use iceoryx2::prelude::*;
 use iceoryx2::service::port_factory::{event, publish_subscribe};
 use thiserror::Error;
 
-/// The services of a deployment, defined once: each service's name (for [`names`]), its
-/// recording topic (for [`topics`]: the name under `/`), the message it carries, who
+/// The services of a deployment, defined once: each service's name, its
+/// recording topic (for [`topics`]: the name under `/`), the message it carries ([`services`]), who
 /// publishes it and who subscribes. The recorder, the docs (checked by a test) and every
 /// process take names from here.
 macro_rules! service_table {
     ($($(#[$doc:meta])* $id:ident = $name:literal : $msg:ty, $publishers:literal -> $subscribers:literal;)*) => {
-        /// The service names.
-        pub mod names {
-            $($(#[$doc])* pub const $id: &str = $name;)*
-        }
-
         /// The recording topic of each service: its name under `/`.
         pub mod topics {
             $(pub const $id: &str = concat!("/", $name);)*
+        }
+
+        /// Each service with the one message type it carries: the only way to open one, so
+        /// that a type cannot be paired with another service's name.
+        pub mod services {
+            use super::Service;
+            #[allow(unused_imports)]
+            use flexdamp_msg::*;
+            $($(#[$doc])* pub const $id: Service<$msg> = Service::new($name);)*
         }
 
         /// The whole table, as data.
@@ -37,6 +41,45 @@ macro_rules! service_table {
             },)*]
         }
     };
+}
+
+/// A service of the table and the message it carries ([`services`]). Its ports come from
+/// [`publisher`], [`subscriber`], [`notifier`] and [`listener`].
+pub struct Service<T> {
+    /// The service's name (under the deployment's prefix).
+    pub name: &'static str,
+    _message: core::marker::PhantomData<fn() -> T>,
+}
+
+impl<T> Service<T> {
+    const fn new(name: &'static str) -> Self {
+        Service {
+            name,
+            _message: core::marker::PhantomData,
+        }
+    }
+}
+
+impl<T> Service<T> {
+    /// The same service as a build with another message layout `U` would open it: only
+    /// for the tests of what such a mismatch is told.
+    pub const fn as_another_build<U>(self) -> Service<U> {
+        Service::new(self.name)
+    }
+}
+
+impl<T> Clone for Service<T> {
+    fn clone(&self) -> Self {
+        *self
+    }
+}
+
+impl<T> Copy for Service<T> {}
+
+impl<T> core::fmt::Debug for Service<T> {
+    fn fmt(&self, f: &mut core::fmt::Formatter<'_>) -> core::fmt::Result {
+        write!(f, "Service({})", self.name)
+    }
 }
 
 /// One row of the service table.
@@ -362,8 +405,9 @@ fn service_name(name: &str) -> Result<ServiceName, IpcError> {
 /// processes of a deployment including a second estimator during a swap.
 pub fn pubsub<T: ZeroCopySend + Debug + Copy + 'static>(
     node: &IpcNode,
-    name: &str,
+    service: Service<T>,
 ) -> Result<PubSub<T>, IpcError> {
+    let name = service.name;
     node.service_builder(&service_name(name)?)
         .publish_subscribe::<T>()
         .enable_safe_overflow(true)
@@ -409,8 +453,9 @@ fn layout_err(
     error
 }
 
-/// Opens (or creates) the event service that wakes the subscribers of `name`.
-pub fn event(node: &IpcNode, name: &str) -> Result<Event, IpcError> {
+/// Opens (or creates) the event service that wakes the subscribers of `service`.
+pub fn event<T>(node: &IpcNode, service: Service<T>) -> Result<Event, IpcError> {
+    let name = service.name;
     node.service_builder(&service_name(name)?)
         .event()
         .max_notifiers(8)
@@ -420,55 +465,59 @@ pub fn event(node: &IpcNode, name: &str) -> Result<Event, IpcError> {
         .map_err(|e| err(format!("opening event {name}"), e))
 }
 
-/// A subscriber of `name` with the loop's buffer. Not real-time.
+/// A subscriber of `service` with the loop's buffer. Not real-time.
 pub fn subscriber<T: ZeroCopySend + Debug + Copy + 'static>(
     node: &IpcNode,
-    name: &str,
+    service: Service<T>,
 ) -> Result<Subscriber<T>, IpcError> {
-    subscriber_with_buffer(node, name, LOOP_BUFFER)
+    subscriber_with_buffer(node, service, LOOP_BUFFER)
 }
 
-/// A subscriber of `name` holding up to `buffer` samples. Not real-time.
+/// A subscriber of `service` holding up to `buffer` samples. Not real-time.
 pub fn subscriber_with_buffer<T: ZeroCopySend + Debug + Copy + 'static>(
     node: &IpcNode,
-    name: &str,
+    service: Service<T>,
     buffer: usize,
 ) -> Result<Subscriber<T>, IpcError> {
-    pubsub::<T>(node, name)?
+    let name = service.name;
+    pubsub(node, service)?
         .subscriber_builder()
         .buffer_size(buffer)
         .create()
         .map_err(|e| err(format!("subscriber of {name}"), e))
 }
 
-/// A publisher of `name`. Not real-time.
+/// A publisher of `service`. Not real-time.
 pub fn publisher<T: ZeroCopySend + Debug + Copy + 'static>(
     node: &IpcNode,
-    name: &str,
+    service: Service<T>,
 ) -> Result<Publisher<T>, IpcError> {
-    pubsub::<T>(node, name)?
+    let name = service.name;
+    pubsub(node, service)?
         .publisher_builder()
         .create()
         .map_err(|e| err(format!("publisher of {name}"), e))
 }
 
-/// A notifier of the event `name`. Not real-time.
-pub fn notifier(
+/// A notifier of `service`'s event. Not real-time.
+pub fn notifier<T>(
     node: &IpcNode,
-    name: &str,
+    service: Service<T>,
 ) -> Result<iceoryx2::port::notifier::Notifier<ipc::Service>, IpcError> {
-    event(node, name)?
+    let name = service.name;
+    event(node, service)?
         .notifier_builder()
         .create()
         .map_err(|e| err(format!("notifier of {name}"), e))
 }
 
-/// A listener of the event `name`. Not real-time.
-pub fn listener(
+/// A listener of `service`'s event. Not real-time.
+pub fn listener<T>(
     node: &IpcNode,
-    name: &str,
+    service: Service<T>,
 ) -> Result<iceoryx2::port::listener::Listener<ipc::Service>, IpcError> {
-    event(node, name)?
+    let name = service.name;
+    event(node, service)?
         .listener_builder()
         .create()
         .map_err(|e| err(format!("listener of {name}"), e))
@@ -526,7 +575,7 @@ fn operator_builder(
     IpcError,
 > {
     Ok(node
-        .service_builder(&service_name(names::OPERATOR)?)
+        .service_builder(&service_name(services::OPERATOR.name)?)
         .request_response::<flexdamp_msg::OperatorRequest, flexdamp_msg::OperatorResponse>()
         .max_servers(1)
         .max_clients(8)
@@ -549,7 +598,7 @@ pub fn operator_server(node: &IpcNode) -> Result<OperatorServer, IpcError> {
 /// node (a node would leave the deployment's management segment behind). Not real-time.
 pub fn operator_service_exists(d: &Domain) -> bool {
     use iceoryx2::service::Service as _;
-    let Ok(name) = service_name(names::OPERATOR) else {
+    let Ok(name) = service_name(services::OPERATOR.name) else {
         return false;
     };
     ipc::Service::does_exist(

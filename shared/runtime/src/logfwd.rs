@@ -4,10 +4,10 @@
 //! every event at WARN or above into a fixed-size [`ProcessLog`] and offers it to a bounded
 //! channel without waiting (a full channel drops it, counted in [`dropped`]). A thread of the
 //! process's own ([`LogForwarder`]), with its own iceoryx2 node, publishes them on
-//! [`names::PROCESS_LOG`] for the recorder. The loops never log (the real-time tests prove
+//! [`services::PROCESS_LOG`] for the recorder. The loops never log (the real-time tests prove
 //! it), and if one did, the layer neither blocks nor touches IPC on its thread.
 
-use crate::ipc::{self, names, Domain};
+use crate::ipc::{self, services, Domain};
 use crate::rt::now_ns;
 use flexdamp_model::config::DeploymentConfig;
 use flexdamp_msg::{LogLevel, ProcessLog};
@@ -133,7 +133,7 @@ fn forward(d: &DeploymentConfig, node_name: &str, rx: &Receiver<ProcessLog>, sto
     let publisher = Domain::new(d)
         .and_then(|domain| domain.node(&format!("log.{node_name}")))
         .and_then(|node| {
-            let p = ipc::publisher::<ProcessLog>(&node, names::PROCESS_LOG)?;
+            let p = ipc::publisher(&node, services::PROCESS_LOG)?;
             Ok((node, p))
         });
     let (_node, publisher) = match publisher {

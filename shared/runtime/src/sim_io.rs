@@ -3,7 +3,7 @@
 //! writes go back to it (`rig/hw/dac`). A real DAQ driver would implement
 //! the same trait on the hardware and nothing else in the processes would change.
 
-use crate::ipc::{listener, names, notifier, publisher, subscriber, IpcError, IpcNode};
+use crate::ipc::{listener, notifier, publisher, services, subscriber, IpcError, IpcNode};
 use flexdamp_control::rig_io::{DacTag, RawReading, Reading, RigIo};
 use flexdamp_msg::{DacWrite, LatchRequest, RawHardware};
 use iceoryx2::port::listener::Listener;
@@ -52,12 +52,12 @@ impl SimRigIo {
     /// The ports, with the grid wait of [`grid_wait_ns`].
     pub fn new(node: &IpcNode, grid_wait_ns: u64) -> Result<Self, IpcError> {
         Ok(SimRigIo {
-            raw: subscriber::<RawHardware>(node, names::HW_RAW)?,
-            dac: publisher::<DacWrite>(node, names::HW_DAC)?,
-            dac_event: notifier(node, names::HW_DAC)?,
-            latch: notifier(node, names::HW_LATCH)?,
-            latch_pub: publisher::<LatchRequest>(node, names::HW_LATCH)?,
-            raw_event: listener(node, names::HW_RAW)?,
+            raw: subscriber(node, services::HW_RAW)?,
+            dac: publisher(node, services::HW_DAC)?,
+            dac_event: notifier(node, services::HW_DAC)?,
+            latch: notifier(node, services::HW_LATCH)?,
+            latch_pub: publisher(node, services::HW_LATCH)?,
+            raw_event: listener(node, services::HW_RAW)?,
             last: RawHardware::default(),
             stale_reads: 0,
             latch_reads: 0,

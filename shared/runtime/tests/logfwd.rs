@@ -1,8 +1,8 @@
 //! The log forwarder over real iceoryx2: records the full queue dropped are said in the log.
 
 use flexdamp_model::config::RigConfig;
-use flexdamp_msg::{LogLevel, ProcessLog};
-use flexdamp_runtime::ipc::{names, subscriber_with_buffer, Domain};
+use flexdamp_msg::LogLevel;
+use flexdamp_runtime::ipc::{services, subscriber_with_buffer, Domain};
 use flexdamp_runtime::logfwd::{dropped, ForwardLayer, LogForwarder};
 use std::time::{Duration, Instant};
 use tracing_subscriber::layer::SubscriberExt;
@@ -26,7 +26,7 @@ fn records_dropped_while_the_queue_was_full_are_said_in_the_log() {
     assert_eq!(dropped(), 300 - 256, "the queue holds 256 records");
     let domain = Domain::new(&cfg.deployment).unwrap();
     let node = domain.node("logfwd-test").unwrap();
-    let logs = subscriber_with_buffer::<ProcessLog>(&node, names::PROCESS_LOG, 256).unwrap();
+    let logs = subscriber_with_buffer(&node, services::PROCESS_LOG, 256).unwrap();
     let forwarder = LogForwarder::start(&cfg.deployment, "logfwd-test-forwarder");
     let deadline = Instant::now() + Duration::from_secs(20);
     let mut said = None;
