@@ -13,7 +13,7 @@ use anyhow::Result;
 use clap::Parser;
 use flexdamp_control::pipeline::{ActuatorStage, Answer, Decision};
 use flexdamp_control::rig_io::RigIo;
-use flexdamp_msg::{process_kind, ActuatorStatus, Heartbeat};
+use flexdamp_msg::{ActuatorStatus, Heartbeat};
 use flexdamp_runtime::health::{with_latency, HeartbeatClock};
 use flexdamp_runtime::ipc::{attach, listener, notifier, publisher, services, subscriber, waitset};
 use flexdamp_runtime::process::{CommonArgs, ProcessContext, SpinArgs};
@@ -85,7 +85,7 @@ fn run<R: RigIo>(ctx: &ProcessContext, args: &Args, io: &mut R) -> Result<()> {
         ActuatorStage::standalone(cfg, args.active.unwrap_or(cfg.deployment.active_instance))
     };
     let mut hist = hdrhistogram::Histogram::<u64>::new_with_bounds(1, 10_000_000_000, 3)?;
-    let mut beat = HeartbeatClock::new(process_kind::ACTUATOR, 0);
+    let mut beat = HeartbeatClock::new(flexdamp_msg::ProcessKind::Actuator, 0);
     ctx.enter_realtime_from(&args.common);
     let period_ns = (1e9 / cfg.model.sample_rate_hz) as u64;
     let mut last_write_ns = now_ns();

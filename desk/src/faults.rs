@@ -814,11 +814,10 @@ fn inject(
             // Not a fault: what a user does. Any fallback here is a false alarm.
             let grams = rng.gen_range(50.0..300.0f64).round();
             let payload = |obs: &Observer, kg: f64| {
-                let _ = obs.sim.send_copy(flexdamp_msg::SimCommand {
-                    kind: flexdamp_msg::sim_command::ADDED_MASS,
-                    _reserved: 0,
-                    value: kg,
-                });
+                let _ = obs.sim.send_copy(flexdamp_msg::SimCommand::new(
+                    flexdamp_msg::SimCommandKind::AddedMass,
+                    kg,
+                ));
             };
             payload(obs, grams * 1e-3);
             observe_for(obs, seen, t_fault, 300);

@@ -13,7 +13,7 @@ use flexdamp_control::pipeline::EstimatorStage;
 use flexdamp_model::presets::Controller;
 use flexdamp_model::synthesis::ControllerDesign;
 use flexdamp_msg::RigMode;
-use flexdamp_msg::{process_kind, ControlCommand, Heartbeat};
+use flexdamp_msg::{ControlCommand, Heartbeat};
 use flexdamp_runtime::health::HeartbeatClock;
 use flexdamp_runtime::ipc::{attach, listener, notifier, publisher, services, subscriber, waitset};
 use flexdamp_runtime::process::{CommonArgs, ProcessContext, SpinArgs};
@@ -88,7 +88,7 @@ fn main() -> Result<()> {
     let listener = listener(node, services::SENSOR)?;
     let waitset = waitset()?;
     let _guard = attach(&waitset, &listener)?;
-    let mut beat = HeartbeatClock::new(process_kind::ESTIMATOR, args.instance);
+    let mut beat = HeartbeatClock::new(flexdamp_msg::ProcessKind::Estimator, args.instance);
     let corrupt = if args.fault_injection {
         Some(flexdamp_runtime::process::fault_injection_flag()?)
     } else {

@@ -22,8 +22,7 @@
 use crate::bus::{BringUpError, Bus, Exchange, ExchangeError};
 use crate::image::{output_code, CounterUnwrap, RttStats};
 use flexdamp_msg::{
-    process_kind, BusExchange, BusState, BusStatus, ExchangeKind, Heartbeat, RawHardware,
-    BUS_MAX_DEVICES,
+    BusExchange, BusState, BusStatus, ExchangeKind, Heartbeat, RawHardware, BUS_MAX_DEVICES,
 };
 use flexdamp_runtime::health::HeartbeatClock;
 use flexdamp_runtime::ipc::{
@@ -256,7 +255,7 @@ pub fn run(ctx: &ProcessContext, mut bus: Bus) -> Result<(), BridgeError> {
     let _g1 = attach(&ws, &dac_listener)?;
     let _g2 = attach(&ws, &latch_listener)?;
     // The role rig-sim holds towards the loop: the hardware.
-    let mut beat = HeartbeatClock::new(process_kind::RIG_SIM, 0);
+    let mut beat = HeartbeatClock::new(flexdamp_msg::ProcessKind::RigSim, 0);
 
     let period_ns = ((1e9 / cfg.model.sample_rate_hz).round() as u64).max(1);
     let watchdog_ns = (cfg.deployment.dac_watchdog_s * 1e9) as u64;

@@ -12,8 +12,8 @@
 use anyhow::{Context, Result};
 use clap::Parser;
 use flexdamp_msg::{
-    event_kind, process_kind, ActuatorStatus, BusStatus, ControlCommand, Heartbeat,
-    PayloadEstimate, SensorSample, SimTruth, SupervisorState,
+    ActuatorStatus, BusStatus, ControlCommand, Heartbeat, PayloadEstimate, SensorSample, SimTruth,
+    SupervisorState,
 };
 use flexdamp_runtime::health::HeartbeatClock;
 use flexdamp_runtime::ipc::{publisher, services, subscriber_with_buffer, RECORDER_BUFFER};
@@ -84,7 +84,7 @@ fn main() -> Result<()> {
     // 10 Hz, from ethercat-io on a real segment; silent with io = "sim".
     let buses = subscriber_with_buffer(node, services::HW_BUS, 256)?;
     let heartbeats_out = publisher(node, services::HEARTBEAT)?;
-    let mut beat = HeartbeatClock::new(process_kind::RECORDER, 0);
+    let mut beat = HeartbeatClock::new(flexdamp_msg::ProcessKind::Recorder, 0);
     if let Some(dir) = args.out.parent() {
         std::fs::create_dir_all(dir)?;
     }
@@ -219,7 +219,7 @@ fn main() -> Result<()> {
                 e.t_ns,
                 &EventRecord {
                     t_ns: e.t_ns,
-                    kind: event_kind::name(e.kind).into(),
+                    kind: e.kind_name().into(),
                     text: e.text().into(),
                 },
             );
@@ -235,7 +235,7 @@ fn main() -> Result<()> {
                     level: if failure { 3 } else { 2 },
                     message: e.text().into(),
                     name: "supervisor".into(),
-                    file: event_kind::name(e.kind).into(),
+                    file: e.kind_name().into(),
                     line: 0,
                 },
             );
@@ -261,7 +261,7 @@ fn main() -> Result<()> {
             );
         }
         while let Ok(Some(h)) = heartbeats_in.receive() {
-            if h.process == process_kind::SENSOR {
+            if h.kind() == Some(flexdamp_msg::ProcessKind::Sensor) {
                 summary.sensor_missed_periods = h.missed;
             }
             rec.write(topics::HEARTBEAT, h.t_ns, &*h);

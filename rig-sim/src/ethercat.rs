@@ -8,8 +8,8 @@ use flexdamp_ethercat::socket::RawSocket;
 use flexdamp_ethercat::terminals::{position, ANALOG_FULL_SCALE_V};
 use flexdamp_ethercat::{AlState, Segment, SegmentParams, SensorSignals, TerminalIo};
 use flexdamp_model::config::RigConfig;
-use flexdamp_msg::sim_command::{self, bus_fault_args};
-use flexdamp_msg::{process_kind, Heartbeat, SimCommand, SimTruth};
+use flexdamp_msg::sim_command::bus_fault_args;
+use flexdamp_msg::{Heartbeat, SimCommand, SimTruth};
 use flexdamp_runtime::health::HeartbeatClock;
 use flexdamp_runtime::ipc::{publisher, services, subscriber};
 use flexdamp_runtime::process::ProcessContext;
@@ -68,7 +68,7 @@ pub fn run(ctx: &ProcessContext, args: &super::Args, mut rig: SimRig, iface: &st
     let truth_pub = publisher(node, services::SIM_TRUTH)?;
     let cmd_sub = subscriber(node, services::SIM_COMMAND)?;
     let heartbeats = publisher(node, services::HEARTBEAT)?;
-    let mut beat = HeartbeatClock::new(process_kind::RIG_SIM, 0);
+    let mut beat = HeartbeatClock::new(flexdamp_msg::ProcessKind::RigSim, 0);
     let params = segment_params(cfg)?;
     let socket = RawSocket::open(iface, RECV_TIMEOUT)
         .with_context(|| format!("serving the EtherCAT segment on {iface}"))?;
@@ -157,22 +157,23 @@ fn bus_fault(
     now: u64,
 ) -> bool {
     let args = || bus_fault_args(c.value);
-    let result = match c.kind {
-        sim_command::BUS_DROP_FRAMES => match args() {
+    use flexdamp_msg::SimCommandKind as K;
+    let result = match c.kind() {
+        Ok(K::BusDropFrames) => match args() {
             Some((0, n)) => {
                 segment.fault_drop_frames(n);
                 Ok(())
             }
             _ => Err("value must be a frame count".to_string()),
         },
-        sim_command::BUS_SKIP_PROCESS_DATA => match args() {
+        Ok(K::BusSkipProcessData) => match args() {
             Some((p, n)) => segment
                 .fault_skip_process_data(p as usize, n)
                 .map_err(|e| e.to_string()),
             None => Err("value must be bus_fault_value(position, frames)".to_string()),
         },
-        sim_command::BUS_TERMINAL_SAFE_OP | sim_command::BUS_TERMINAL_INIT => {
-            let state = if c.kind == sim_command::BUS_TERMINAL_INIT {
+        Ok(kind @ (K::BusTerminalSafeOp | K::BusTerminalInit)) => {
+            let state = if kind == K::BusTerminalInit {
                 AlState::Init
             } else {
                 AlState::SafeOp

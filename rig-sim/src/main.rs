@@ -20,7 +20,7 @@
 use anyhow::{Context, Result};
 use clap::Parser;
 use flexdamp_control::rig_io::RawReading;
-use flexdamp_msg::{process_kind, Heartbeat};
+use flexdamp_msg::Heartbeat;
 use flexdamp_msg::{RawHardware, SimCommand};
 use flexdamp_runtime::health::HeartbeatClock;
 use flexdamp_runtime::ipc::{attach, listener, notifier, publisher, services, subscriber, waitset};
@@ -73,7 +73,7 @@ fn run_daq(ctx: &ProcessContext, args: &Args, mut rig: SimRig) -> Result<()> {
     let latch_sub = subscriber(node, services::HW_LATCH)?;
     let raw_event = notifier(node, services::HW_RAW)?;
     let heartbeats = publisher(node, services::HEARTBEAT)?;
-    let mut beat = HeartbeatClock::new(process_kind::RIG_SIM, 0);
+    let mut beat = HeartbeatClock::new(flexdamp_msg::ProcessKind::RigSim, 0);
     let dac_listener = listener(node, services::HW_DAC)?;
     let latch_listener = listener(node, services::HW_LATCH)?;
     let waitset = waitset()?;

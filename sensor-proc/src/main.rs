@@ -9,7 +9,7 @@ use anyhow::Result;
 use clap::Parser;
 use flexdamp_control::pipeline::SensorStage;
 use flexdamp_control::rig_io::RigIo;
-use flexdamp_msg::{process_kind, Heartbeat};
+use flexdamp_msg::Heartbeat;
 use flexdamp_runtime::health::HeartbeatClock;
 use flexdamp_runtime::ipc::{notifier, publisher, services};
 use flexdamp_runtime::process::{CommonArgs, ProcessContext};
@@ -37,7 +37,7 @@ fn run<R: RigIo>(ctx: &ProcessContext, args: &Args, io: &mut R) -> Result<()> {
     let heartbeats = publisher(&ctx.node, services::HEARTBEAT)?;
     let notifier = notifier(&ctx.node, services::SENSOR)?;
     let mut stage = SensorStage::new(cfg);
-    let mut beat = HeartbeatClock::new(process_kind::SENSOR, 0);
+    let mut beat = HeartbeatClock::new(flexdamp_msg::ProcessKind::Sensor, 0);
     ctx.enter_realtime_from(&args.common);
     let period_ns = (1e9 / cfg.model.sample_rate_hz).round() as u64;
     let mut clock = PeriodicClock::aligned(period_ns);

@@ -238,11 +238,10 @@ fn moves_and_payload_changes_raise_no_fallback_a_stuck_sensor_falls_back_to_pd()
     let sim = flexdamp_runtime::ipc::publisher(&node, flexdamp_runtime::ipc::services::SIM_COMMAND)
         .unwrap();
     for grams in [150.0, 300.0] {
-        sim.send_copy(flexdamp_msg::SimCommand {
-            kind: flexdamp_msg::sim_command::ADDED_MASS,
-            _reserved: 0,
-            value: grams * 1e-3,
-        })
+        sim.send_copy(flexdamp_msg::SimCommand::new(
+            flexdamp_msg::SimCommandKind::AddedMass,
+            grams * 1e-3,
+        ))
         .unwrap();
         std::thread::sleep(Duration::from_millis(500));
         ok(dep.rig(&["impulse", "--impulse", "0.03", "--config", &cfg]));

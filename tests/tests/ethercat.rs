@@ -273,19 +273,13 @@ fn the_bridge_recovers_from_a_terminal_leaving_op_and_from_lost_frames() {
     let op = |s: &BusStatus| s.bus_state() == BusState::Op;
     let s0 = wait_bus(&bus, Duration::from_secs(30), op)
         .unwrap_or_else(|| panic!("never in OP\n{}\n{}", dep.logs(), sim.logs()));
-    let fault = |kind: u32, value: f64| {
-        faults
-            .send_copy(SimCommand {
-                kind,
-                _reserved: 0,
-                value,
-            })
-            .unwrap();
+    let fault = |kind: flexdamp_msg::SimCommandKind, value: f64| {
+        faults.send_copy(SimCommand::new(kind, value)).unwrap();
     };
 
     // The EL4132 falls to SAFE-OP with an error: asked back to OP, acknowledged.
     fault(
-        sim_command::BUS_TERMINAL_SAFE_OP,
+        flexdamp_msg::SimCommandKind::BusTerminalSafeOp,
         sim_command::bus_fault_value(2, 0x001B),
     );
     let s1 = wait_bus(&bus, Duration::from_secs(10), |s| {
@@ -296,7 +290,7 @@ fn the_bridge_recovers_from_a_terminal_leaving_op_and_from_lost_frames() {
 
     // Frames lost for long enough to count as a lost link: the group is brought up again.
     fault(
-        sim_command::BUS_DROP_FRAMES,
+        flexdamp_msg::SimCommandKind::BusDropFrames,
         sim_command::bus_fault_value(0, 100),
     );
     let s2 = wait_bus(&bus, Duration::from_secs(20), |s| {
@@ -308,7 +302,7 @@ fn the_bridge_recovers_from_a_terminal_leaving_op_and_from_lost_frames() {
 
     // A terminal back in INIT has lost its mapping: initialised again too.
     fault(
-        sim_command::BUS_TERMINAL_INIT,
+        flexdamp_msg::SimCommandKind::BusTerminalInit,
         sim_command::bus_fault_value(1, 0),
     );
     let s3 = wait_bus(&bus, Duration::from_secs(20), |s| {

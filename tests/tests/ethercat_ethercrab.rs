@@ -127,11 +127,10 @@ fn ethercrab_initialises_reaches_op_and_drives_the_joint() {
     let commands = publisher(&node, services::SIM_COMMAND).unwrap();
     let inject = || {
         commands
-            .send_copy(SimCommand {
-                kind: sim_command::BUS_SKIP_PROCESS_DATA,
-                _reserved: 0,
-                value: sim_command::bus_fault_value(position::EL4132 as u16, SKIPPED),
-            })
+            .send_copy(SimCommand::new(
+                flexdamp_msg::SimCommandKind::BusSkipProcessData,
+                sim_command::bus_fault_value(position::EL4132 as u16, SKIPPED),
+            ))
             .expect("sending the bus fault");
     };
     let result = futures_lite::future::block_on(exchange(&md, inject));

@@ -83,7 +83,7 @@ fn rig_up_runs_the_experiment_records_every_sample_and_leaves_nothing() {
         .all::<Heartbeat>()
         .unwrap()
         .into_iter()
-        .rfind(|h| h.process == flexdamp_msg::process_kind::SENSOR)
+        .rfind(|h| h.kind() == Some(flexdamp_msg::ProcessKind::Sensor))
         .expect("sensor-proc's heartbeats");
     assert_eq!(
         seqs.len() as u64,

@@ -198,7 +198,7 @@ fn a_swap_to_an_invalid_design_is_refused_before_any_process_starts() {
         .all::<Heartbeat>()
         .unwrap()
         .iter()
-        .filter(|h| h.process == flexdamp_msg::process_kind::ESTIMATOR)
+        .filter(|h| h.kind() == Some(flexdamp_msg::ProcessKind::Estimator))
         .map(|h| h.instance_id)
         .collect();
     assert_eq!(

@@ -405,19 +405,8 @@ impl TryFrom<u32> for SimCommandKind {
     }
 }
 
-/// [`SimCommandKind`] as wire values.
+/// The value a bus fault command carries (a position and an argument in one f64).
 pub mod sim_command {
-    use super::SimCommandKind;
-    pub const STRIKE: u32 = SimCommandKind::Strike as u32;
-    pub const ADDED_MASS: u32 = SimCommandKind::AddedMass as u32;
-    pub const TORQUE_SIGN_FLIP: u32 = SimCommandKind::TorqueSignFlip as u32;
-    pub const TORQUE_STUCK: u32 = SimCommandKind::TorqueStuck as u32;
-    pub const TORQUE_BIAS: u32 = SimCommandKind::TorqueBias as u32;
-    pub const CLEAR_SENSOR_FAULTS: u32 = SimCommandKind::ClearSensorFaults as u32;
-    pub const BUS_DROP_FRAMES: u32 = SimCommandKind::BusDropFrames as u32;
-    pub const BUS_SKIP_PROCESS_DATA: u32 = SimCommandKind::BusSkipProcessData as u32;
-    pub const BUS_TERMINAL_SAFE_OP: u32 = SimCommandKind::BusTerminalSafeOp as u32;
-    pub const BUS_TERMINAL_INIT: u32 = SimCommandKind::BusTerminalInit as u32;
 
     /// A bus fault's value: a SubDevice's line position and an argument in one f64
     /// (position · 2³² + arg: below 2⁴⁸, so exact).
@@ -448,6 +437,22 @@ pub struct SimCommand {
     pub kind: u32,
     pub _reserved: u32,
     pub value: f64,
+}
+
+impl SimCommand {
+    /// A command of `kind` with its value.
+    pub fn new(kind: SimCommandKind, value: f64) -> Self {
+        SimCommand {
+            kind: kind as u32,
+            _reserved: 0,
+            value,
+        }
+    }
+
+    /// Its kind, or the unknown wire value.
+    pub fn kind(&self) -> Result<SimCommandKind, u32> {
+        SimCommandKind::try_from(self.kind)
+    }
 }
 
 /// The rig's operating mode, as the supervisor publishes it ([`SupervisorState`]).
@@ -710,19 +715,6 @@ impl TryFrom<u32> for ProcessKind {
     }
 }
 
-/// [`ProcessKind`] as wire values, for the `process` field of a [`Heartbeat`].
-pub mod process_kind {
-    use super::ProcessKind;
-    pub const RIG_SIM: u32 = ProcessKind::RigSim as u32;
-    pub const SENSOR: u32 = ProcessKind::Sensor as u32;
-    pub const ESTIMATOR: u32 = ProcessKind::Estimator as u32;
-    pub const ACTUATOR: u32 = ProcessKind::Actuator as u32;
-    pub const RECORDER: u32 = ProcessKind::Recorder as u32;
-    pub fn name(kind: u32) -> &'static str {
-        ProcessKind::try_from(kind).map_or("unknown", ProcessKind::name)
-    }
-}
-
 /// Proof of progress, sent from inside each process's loop about ten times a second: a
 /// process whose heartbeat stops (hung, SIGSTOPped) is failed after the supervisor's deadline.
 /// The counters' meaning per process is in their doc.
@@ -732,7 +724,7 @@ pub mod process_kind {
 #[repr(C)]
 #[type_name("rig_Heartbeat_v2")]
 pub struct Heartbeat {
-    /// [`process_kind`].
+    /// [`ProcessKind`] as u32 ([`Heartbeat::kind`]).
     pub process: u32,
     /// The estimator's effective [`RigMode`] (others: 0).
     pub mode: u32,
@@ -765,6 +757,13 @@ pub struct Heartbeat {
     pub innovation: f64,
     /// The revision of the newest supervisor state the process has seen (0 = none yet).
     pub state_revision: u64,
+}
+
+impl Heartbeat {
+    /// The kind of process that sent it, None for a wire value no [`ProcessKind`] has.
+    pub fn kind(&self) -> Option<ProcessKind> {
+        ProcessKind::try_from(self.process).ok()
+    }
 }
 
 /// Kinds of [`SupervisorEvent`]. The text of an event is for people; what happened is its
@@ -851,25 +850,6 @@ impl TryFrom<u32> for EventKind {
     }
 }
 
-/// [`EventKind`] as wire values.
-pub mod event_kind {
-    use super::EventKind;
-    pub const STARTED: u32 = EventKind::Started as u32;
-    pub const EXITED: u32 = EventKind::Exited as u32;
-    pub const HUNG: u32 = EventKind::Hung as u32;
-    pub const RESTARTED: u32 = EventKind::Restarted as u32;
-    pub const MODE: u32 = EventKind::Mode as u32;
-    pub const MOVE: u32 = EventKind::Move as u32;
-    pub const OPERATOR: u32 = EventKind::Operator as u32;
-    pub const GIVE_UP: u32 = EventKind::GiveUp as u32;
-    pub const SHUTDOWN: u32 = EventKind::Shutdown as u32;
-    pub const SWAP: u32 = EventKind::Swap as u32;
-    pub const FALLBACK: u32 = EventKind::Fallback as u32;
-    pub fn name(kind: u32) -> &'static str {
-        EventKind::try_from(kind).map_or("unknown", EventKind::name)
-    }
-}
-
 /// Length of the text of a [`SupervisorEvent`].
 pub const EVENT_TEXT_LEN: usize = 160;
 
@@ -879,7 +859,7 @@ pub const EVENT_TEXT_LEN: usize = 160;
 #[type_name("rig_SupervisorEvent_v1")]
 pub struct SupervisorEvent {
     pub t_ns: u64,
-    /// [`event_kind`].
+    /// [`EventKind`] as u32 ([`SupervisorEvent::kind_name`]).
     pub kind: u32,
     pub text_len: u32,
     /// UTF-8, `text_len` bytes.
@@ -900,6 +880,11 @@ impl SupervisorEvent {
 
     pub fn text(&self) -> &str {
         text_of(&self.text, self.text_len)
+    }
+
+    /// Its kind's name ("unknown" for a wire value no [`EventKind`] has).
+    pub fn kind_name(&self) -> &'static str {
+        EventKind::try_from(self.kind).map_or("unknown", EventKind::name)
     }
 }
 
@@ -989,7 +974,7 @@ pub struct ProcessLog {
     /// CLOCK_MONOTONIC (ns).
     pub t_ns: u64,
     pub pid: u32,
-    /// [`process_kind`] (the supervisor: [`ProcessLog::SUPERVISOR`]).
+    /// [`ProcessKind`] as u32 (the supervisor: [`ProcessLog::SUPERVISOR`]).
     pub process: u32,
     /// The estimator-proc instance (others: 0).
     pub instance: u32,
@@ -1078,11 +1063,16 @@ impl ProcessLog {
         if self.process == Self::SUPERVISOR {
             "supervisor".into()
         } else if self.instance > 0 {
-            format!("{} #{}", process_kind::name(self.process), self.instance)
+            format!("{} #{}", process_name(self.process), self.instance)
         } else {
-            process_kind::name(self.process).into()
+            process_name(self.process).into()
         }
     }
+}
+
+/// A process kind's name from its wire value ("unknown" for none).
+fn process_name(kind: u32) -> &'static str {
+    ProcessKind::try_from(kind).map_or("unknown", ProcessKind::name)
 }
 
 fn fixed_text<const N: usize>(s: &str) -> ([u8; N], u32) {

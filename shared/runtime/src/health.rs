@@ -17,12 +17,12 @@ pub struct HeartbeatClock {
 
 impl HeartbeatClock {
     /// Not real-time.
-    pub fn new(process: u32, instance_id: u64) -> Self {
+    pub fn new(process: flexdamp_msg::ProcessKind, instance_id: u64) -> Self {
         HeartbeatClock {
             every_ns: (1e9 / HEARTBEAT_HZ) as u64,
             next_ns: 0,
             template: Heartbeat {
-                process,
+                process: process as u32,
                 pid: u64::from(std::process::id()),
                 instance_id,
                 ..Heartbeat::default()

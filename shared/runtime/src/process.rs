@@ -124,7 +124,7 @@ impl ProcessContext {
         }
         let (kind, instance) = match node_name.strip_prefix("estimator-") {
             Some(i) => (
-                flexdamp_msg::process_kind::ESTIMATOR,
+                flexdamp_msg::ProcessKind::Estimator as u32,
                 i.parse().unwrap_or(0),
             ),
             None => (

@@ -379,11 +379,10 @@ pub fn run_adaptive(
         let now = t_ns(n);
         let t = (n as f64 - hold as f64) * ts;
         if n == change {
-            rig.on_command(&flexdamp_msg::SimCommand {
-                kind: flexdamp_msg::sim_command::ADDED_MASS,
-                _reserved: 0,
-                value: added_mass_g * 1e-3,
-            })?;
+            rig.on_command(&flexdamp_msg::SimCommand::new(
+                flexdamp_msg::SimCommandKind::AddedMass,
+                added_mass_g * 1e-3,
+            ))?;
         }
         let move_k = (n >= hold && (n - hold).is_multiple_of(per_move))
             .then(|| (n - hold) / per_move)

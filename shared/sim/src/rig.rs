@@ -20,7 +20,7 @@
 use crate::plant::TruthPlant;
 use flexdamp_control::rig_io::{DacTag, IoScaling, RawReading, Reading, RigIo};
 use flexdamp_model::config::{ConfigError, RigConfig};
-use flexdamp_msg::{sim_command, SimCommand, SimTruth};
+use flexdamp_msg::{SimCommand, SimTruth};
 
 /// Stored conversions, at rig-sim's rate (1 kHz): 64 ms of them, longer than any wake-up
 /// delay after which a latch answer is still of use.
@@ -257,18 +257,19 @@ impl SimRig {
     /// A strike (real-time: yes) or a payload change (not real-time: builds a new plant,
     /// which continues from this one's state). Anything else is refused and changes nothing.
     pub fn on_command(&mut self, c: &SimCommand) -> Result<SimEvent, SimCommandError> {
-        match c.kind {
-            sim_command::STRIKE if c.value.is_finite() => {
+        use flexdamp_msg::SimCommandKind as K;
+        match c.kind() {
+            Ok(K::Strike) if c.value.is_finite() => {
                 self.plant.strike(c.value, self.cfg.beam.length_m);
                 Ok(SimEvent::Struck {
                     impulse_n_s: c.value,
                 })
             }
-            sim_command::STRIKE => Err(SimCommandError::InvalidValue {
+            Ok(K::Strike) => Err(SimCommandError::InvalidValue {
                 kind: c.kind,
                 value: c.value,
             }),
-            sim_command::ADDED_MASS => {
+            Ok(K::AddedMass) => {
                 let mut p = TruthPlant::new(&self.cfg, c.value, self.seed)?;
                 p.take_state_from(&self.plant);
                 self.plant = p;
@@ -277,30 +278,29 @@ impl SimRig {
                     added_mass_kg: c.value,
                 })
             }
-            sim_command::TORQUE_SIGN_FLIP => {
+            Ok(K::TorqueSignFlip) => {
                 self.torque_fault.sign_flip = true;
                 Ok(SimEvent::TorqueFault(self.torque_fault))
             }
-            sim_command::TORQUE_STUCK => {
+            Ok(K::TorqueStuck) => {
                 self.torque_fault.stuck = Some(None);
                 Ok(SimEvent::TorqueFault(self.torque_fault))
             }
-            sim_command::TORQUE_BIAS
-                if c.value.is_finite() && c.value.abs() <= self.torque_range_nm() =>
-            {
+            Ok(K::TorqueBias) if c.value.is_finite() && c.value.abs() <= self.torque_range_nm() => {
                 let per_count = IoScaling::from_config(&self.cfg).nm_per_count;
                 self.torque_fault.bias_counts = (c.value / per_count).round() as i32;
                 Ok(SimEvent::TorqueFault(self.torque_fault))
             }
-            sim_command::TORQUE_BIAS => Err(SimCommandError::InvalidValue {
+            Ok(K::TorqueBias) => Err(SimCommandError::InvalidValue {
                 kind: c.kind,
                 value: c.value,
             }),
-            sim_command::CLEAR_SENSOR_FAULTS => {
+            Ok(K::ClearSensorFaults) => {
                 self.torque_fault = TorqueFault::default();
                 Ok(SimEvent::TorqueFault(self.torque_fault))
             }
-            kind => Err(SimCommandError::Unknown { kind }),
+            Ok(_) => Err(SimCommandError::Unknown { kind: c.kind }),
+            Err(kind) => Err(SimCommandError::Unknown { kind }),
         }
     }
 

@@ -6,7 +6,7 @@
 use flexdamp_control::pipeline::{ActuatorStage, CommandPath, EstimatorStage, Loop, SensorStage};
 use flexdamp_model::config::RigConfig;
 use flexdamp_model::presets::preset_design;
-use flexdamp_msg::{sim_command, RigMode, SimCommand, SupervisorState};
+use flexdamp_msg::{RigMode, SimCommand, SupervisorState};
 use flexdamp_sim::rig::SimRig;
 use std::alloc::{GlobalAlloc, Layout, System};
 use std::cell::Cell;
@@ -96,7 +96,7 @@ fn one_loop_iteration_allocates_nothing() {
         let mut rig = SimRig::new(&cfg, 0.03, 1, PERIOD).unwrap();
         let mut damping_steps = 0;
         let strike = SimCommand {
-            kind: sim_command::STRIKE,
+            kind: flexdamp_msg::SimCommandKind::Strike as u32,
             value: 0.5,
             ..Default::default()
         };
@@ -134,7 +134,7 @@ fn one_loop_iteration_allocates_nothing() {
 fn supervised_steps_and_heartbeats_allocate_nothing() {
     let _turn = TURN.lock().unwrap_or_else(|e| e.into_inner());
     ALLOCATIONS.store(0, Ordering::SeqCst);
-    use flexdamp_msg::process_kind;
+
     use flexdamp_runtime::health::{with_latency, HeartbeatClock};
     let cfg = RigConfig::paper();
     let design = preset_design(&cfg, "h2-tuned").unwrap();
@@ -146,9 +146,9 @@ fn supervised_steps_and_heartbeats_allocate_nothing() {
     let mut rig = SimRig::new(&cfg, 0.0, 3, PERIOD).unwrap();
     let mut hist = hdrhistogram::Histogram::<u64>::new_with_bounds(1, 10_000_000_000, 3).unwrap();
     let mut beats = [
-        HeartbeatClock::new(process_kind::SENSOR, 0),
-        HeartbeatClock::new(process_kind::ESTIMATOR, 1),
-        HeartbeatClock::new(process_kind::ACTUATOR, 0),
+        HeartbeatClock::new(flexdamp_msg::ProcessKind::Sensor, 0),
+        HeartbeatClock::new(flexdamp_msg::ProcessKind::Estimator, 1),
+        HeartbeatClock::new(flexdamp_msg::ProcessKind::Actuator, 0),
     ];
     let mut st = SupervisorState {
         mode: RigMode::Pd as u32,

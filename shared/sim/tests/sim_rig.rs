@@ -4,7 +4,7 @@
 
 use flexdamp_control::rig_io::{IoScaling, RawReading};
 use flexdamp_model::config::RigConfig;
-use flexdamp_msg::{sim_command, SimCommand};
+use flexdamp_msg::SimCommand;
 use flexdamp_sim::plant::TruthPlant;
 use flexdamp_sim::rig::{SimCommandError, SimEvent, SimRig};
 
@@ -135,7 +135,7 @@ fn a_payload_change_keeps_the_state() {
     let mut unchanged = rig.clone();
     let ev = rig
         .on_command(&SimCommand {
-            kind: sim_command::ADDED_MASS,
+            kind: flexdamp_msg::SimCommandKind::AddedMass as u32,
             value: 0.06,
             ..Default::default()
         })
@@ -164,7 +164,7 @@ fn half_period_ms(rig: &mut SimRig) -> u64 {
     let t = rig.plant_ns() + 2_000 * MS;
     rig.advance_to(t);
     rig.on_command(&SimCommand {
-        kind: sim_command::STRIKE,
+        kind: flexdamp_msg::SimCommandKind::Strike as u32,
         value: 0.2,
         ..Default::default()
     })
@@ -194,7 +194,7 @@ fn a_strike_moves_the_tip() {
     let mut quiet = SimRig::new(&cfg, 0.0, 9, T0).unwrap();
     let ev = struck
         .on_command(&SimCommand {
-            kind: sim_command::STRIKE,
+            kind: flexdamp_msg::SimCommandKind::Strike as u32,
             value: 0.5,
             ..Default::default()
         })
@@ -223,18 +223,20 @@ fn unknown_or_invalid_commands_are_refused_with_a_reason() {
     let e = refuse(&mut rig, 99, 1.0);
     assert!(matches!(e, SimCommandError::Unknown { kind: 99 }), "{e:?}");
     assert!(e.to_string().contains("99"), "{e}");
-    let e = refuse(&mut rig, sim_command::STRIKE, f64::NAN);
+    const STRIKE: u32 = flexdamp_msg::SimCommandKind::Strike as u32;
+    let e = refuse(&mut rig, STRIKE, f64::NAN);
     assert!(
         matches!(
             e,
-            SimCommandError::InvalidValue {
-                kind: sim_command::STRIKE,
-                ..
-            }
+            SimCommandError::InvalidValue { kind, .. } if kind == STRIKE
         ),
         "{e:?}"
     );
-    let e = refuse(&mut rig, sim_command::ADDED_MASS, -0.1);
+    let e = refuse(
+        &mut rig,
+        flexdamp_msg::SimCommandKind::AddedMass as u32,
+        -0.1,
+    );
     assert!(matches!(e, SimCommandError::Payload(_)), "{e:?}");
     assert!(e.to_string().contains("added_mass_kg"), "{e}");
     assert_eq!(rig.added_mass_kg(), 0.0);
@@ -251,29 +253,35 @@ fn injected_torque_faults_change_the_reading_and_never_the_plant() {
     let per_count = IoScaling::from_config(&cfg).nm_per_count;
     let mut faulty = SimRig::new(&cfg, 0.0, 9, T0).unwrap();
     let mut good = SimRig::new(&cfg, 0.0, 9, T0).unwrap();
-    let cmd = |rig: &mut SimRig, kind, value| {
-        rig.on_command(&SimCommand {
-            kind,
-            value,
-            ..Default::default()
-        })
-        .unwrap()
-    };
+    let cmd =
+        |rig: &mut SimRig, kind, value| rig.on_command(&SimCommand::new(kind, value)).unwrap();
     for rig in [&mut faulty, &mut good] {
-        cmd(rig, sim_command::STRIKE, 0.05);
+        cmd(rig, flexdamp_msg::SimCommandKind::Strike, 0.05);
     }
     let read = |rig: &mut SimRig, ms: u64| rig.record_conversion(T0 + ms * MS).torque_counts;
     // Same seed, same instants: the same readings until a fault.
     assert_eq!(read(&mut faulty, 5), read(&mut good, 5));
-    cmd(&mut faulty, sim_command::TORQUE_SIGN_FLIP, 0.0);
+    cmd(
+        &mut faulty,
+        flexdamp_msg::SimCommandKind::TorqueSignFlip,
+        0.0,
+    );
     let (f, g) = (read(&mut faulty, 10), read(&mut good, 10));
     assert!(g != 0 && f == -g, "sign flip: {f} against {g}");
-    cmd(&mut faulty, sim_command::CLEAR_SENSOR_FAULTS, 0.0);
-    cmd(&mut faulty, sim_command::TORQUE_BIAS, 0.2);
+    cmd(
+        &mut faulty,
+        flexdamp_msg::SimCommandKind::ClearSensorFaults,
+        0.0,
+    );
+    cmd(&mut faulty, flexdamp_msg::SimCommandKind::TorqueBias, 0.2);
     let (f, g) = (read(&mut faulty, 15), read(&mut good, 15));
     assert_eq!(f - g, (0.2 / per_count).round() as i32);
-    cmd(&mut faulty, sim_command::CLEAR_SENSOR_FAULTS, 0.0);
-    cmd(&mut faulty, sim_command::TORQUE_STUCK, 0.0);
+    cmd(
+        &mut faulty,
+        flexdamp_msg::SimCommandKind::ClearSensorFaults,
+        0.0,
+    );
+    cmd(&mut faulty, flexdamp_msg::SimCommandKind::TorqueStuck, 0.0);
     let held = read(&mut faulty, 20);
     assert_eq!(held, read(&mut good, 20));
     let later: Vec<i32> = (21..60).map(|ms| read(&mut faulty, ms)).collect();
@@ -292,14 +300,18 @@ fn injected_torque_faults_change_the_reading_and_never_the_plant() {
     for v in [f64::NAN, 1e3] {
         let e = faulty
             .on_command(&SimCommand {
-                kind: sim_command::TORQUE_BIAS,
+                kind: flexdamp_msg::SimCommandKind::TorqueBias as u32,
                 value: v,
                 ..Default::default()
             })
             .unwrap_err();
         assert!(matches!(e, SimCommandError::InvalidValue { .. }), "{e:?}");
     }
-    cmd(&mut faulty, sim_command::CLEAR_SENSOR_FAULTS, 0.0);
+    cmd(
+        &mut faulty,
+        flexdamp_msg::SimCommandKind::ClearSensorFaults,
+        0.0,
+    );
     assert_eq!(read(&mut faulty, 61), read(&mut good, 61));
 }
 
@@ -314,7 +326,7 @@ fn grid_conversions_equal_the_plant_at_the_grid_instant_ahead_of_it_or_after_a_l
     let mut reference = SimRig::new(&cfg, 0.0, 9, t0).unwrap();
     for r in [&mut rig, &mut reference] {
         r.on_command(&SimCommand {
-            kind: sim_command::STRIKE,
+            kind: flexdamp_msg::SimCommandKind::Strike as u32,
             value: 0.05,
             ..Default::default()
         })
