@@ -9,9 +9,6 @@ use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Stdio};
 use std::sync::Once;
 
-/// The process binaries of a deployment.
-pub const BINARIES: [&str; 4] = ["rig-sim", "sensor-proc", "estimator-proc", "actuator-proc"];
-
 fn target_dir() -> PathBuf {
     // tests run from target/<profile>/deps/<test-binary>; the processes run from
     // target/release, whatever the tests' profile: real-time processes are release builds.

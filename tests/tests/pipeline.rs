@@ -71,16 +71,29 @@ fn observe(
     obs
 }
 
+/// The loop's processes without a supervisor (what these tests watch is the loop alone), in
+/// the supervisor's launch order: the loop clock last, so that every subscriber is there for
+/// the first sample.
 fn start_all(dep: &mut TestDeployment, controller: &str) {
-    dep.spawn("rig-sim", &[]);
-    dep.spawn("actuator-proc", &[]);
-    dep.spawn(
-        "estimator-proc",
-        &["--controller", controller, "--instance", "1"],
-    );
-    // The loop clock last, so that every subscriber is there for the first sample.
-    std::thread::sleep(Duration::from_millis(300));
-    dep.spawn("sensor-proc", &[]);
+    use flexdamp_msg::ProcessKind as K;
+    for kind in K::LAUNCH_ORDER {
+        match kind {
+            K::Recorder => {}
+            K::Estimator => {
+                dep.spawn(
+                    kind.name(),
+                    &["--controller", controller, "--instance", "1"],
+                );
+            }
+            K::Sensor => {
+                std::thread::sleep(Duration::from_millis(300));
+                dep.spawn(kind.name(), &[]);
+            }
+            _ => {
+                dep.spawn(kind.name(), &[]);
+            }
+        }
+    }
 }
 
 /// Settling of the tip from the move's start (the first damping command minus the move time).
