@@ -41,6 +41,28 @@ pub struct UpOptions {
 /// The binary that takes the rig's role on EtherCAT: the bridge to the segment.
 pub const ETHERCAT_BRIDGE: &str = "ethercat-io";
 
+/// The bridge's real-time priority: above every loop process it shares a core with. It
+/// converts the loop's inputs at tₙ, where rig-sim has them ready before it; below
+/// sensor-proc (which spins up to tₙ and then waits for those inputs) it was held back
+/// 354 µs at the median (`rig bench latency --ethercat`, 200 Hz, priority 79 under 80).
+/// A deployment that runs the rig's role above the loop already keeps its own priority.
+pub fn bridge_priority(dep: &crate::deploy::Deployment, configured: i32) -> i32 {
+    let rig_cpu = dep.spec(ProcessKind::RigSim.name()).cpu;
+    let above = [
+        ProcessKind::Sensor,
+        ProcessKind::Estimator,
+        ProcessKind::Actuator,
+    ]
+    .iter()
+    .map(|k| dep.spec(k.name()))
+    .filter(|s| s.priority > 0 && (rig_cpu < 0 || s.cpu < 0 || s.cpu == rig_cpu))
+    .map(|s| s.priority + 1)
+    .max()
+    .unwrap_or(0);
+    // SCHED_FIFO priorities end at 99.
+    configured.max(above.min(99))
+}
+
 /// How long the loop clock waits at bring-up for every other process's first heartbeat
 /// before it starts anyway (s): every subscriber should be there for the first sample, and
 /// the slowest, the recorder opening its file, is up well within it.
@@ -146,6 +168,7 @@ impl RunPlan {
             let mut spec = dep.spec(name).clone();
             if kind == ProcessKind::RigSim && on_ethercat && spec.binary == name {
                 spec.binary = ETHERCAT_BRIDGE.to_string();
+                spec.priority = bridge_priority(&dep, spec.priority);
             }
             let config_path = if spec.config.is_empty() {
                 config_path.clone()
@@ -302,4 +325,29 @@ fn deployment_controller(
         controller: Controller::Design(path),
         name: design.name.clone(),
     })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_bridge_runs_above_the_loop_processes_of_its_core() {
+        let mut dep = crate::deploy::Deployment::embedded().unwrap();
+        // The embedded deployment: rig-sim 79, the loop 80–82, all on CPU 1.
+        assert_eq!(bridge_priority(&dep, 79), 83);
+        // Already above: kept.
+        assert_eq!(bridge_priority(&dep, 90), 90);
+        // The loop on another core: nothing to be above.
+        for p in ["sensor-proc", "estimator-proc", "actuator-proc"] {
+            dep.process.get_mut(p).unwrap().cpu = 0;
+        }
+        assert_eq!(bridge_priority(&dep, 79), 79);
+        // No real-time loop at all: the configured priority.
+        let mut plain = crate::deploy::Deployment::embedded().unwrap();
+        for p in plain.process.values_mut() {
+            p.priority = 0;
+        }
+        assert_eq!(bridge_priority(&plain, 0), 0);
+    }
 }
