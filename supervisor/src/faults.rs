@@ -49,10 +49,11 @@ pub enum FaultClass {
     SecondCopy,
     PayloadChange,
     MoveSequence,
+    StrikeStorm,
 }
 
 impl FaultClass {
-    pub const ALL: [FaultClass; 23] = [
+    pub const ALL: [FaultClass; 24] = [
         FaultClass::KillRigSim,
         FaultClass::KillSensor,
         FaultClass::KillEstimator,
@@ -76,6 +77,7 @@ impl FaultClass {
         FaultClass::SecondCopy,
         FaultClass::PayloadChange,
         FaultClass::MoveSequence,
+        FaultClass::StrikeStorm,
     ];
 
     /// What the report calls it.
@@ -104,6 +106,7 @@ impl FaultClass {
             FaultClass::SecondCopy => "a second copy of each loop process started by hand",
             FaultClass::PayloadChange => "a payload change within the design range",
             FaultClass::MoveSequence => "a sequence of moves",
+            FaultClass::StrikeStorm => "a storm of strikes",
         }
     }
 
@@ -766,6 +769,28 @@ fn inject(
             }
             Ok(format!("moves to {}", done.join(", ")))
         }
+        FaultClass::StrikeStorm => {
+            // Not a fault: a payload knocked again and again, as on an ordinary day. 10 s of
+            // strikes of either sign up to 0.05 N·s, at random 0.2–1.5 s intervals, under the
+            // good controller: any fallback is a false alarm.
+            let end = now_ns() + 10_000_000_000;
+            let (mut n, mut largest, mut closest) = (0u32, 0.0f64, u64::MAX);
+            while now_ns() < end {
+                let sign = if rng.gen_bool(0.5) { 1.0 } else { -1.0 };
+                let a = (rng.gen_range(0.005..0.05f64) * 1e3).round() / 1e3;
+                c.request(&Request::Impulse {
+                    impulse_n_s: sign * a,
+                });
+                n += 1;
+                largest = largest.max(a);
+                let gap_ms = rng.gen_range(200..1500);
+                closest = closest.min(gap_ms);
+                observe_for(obs, seen, t_fault, gap_ms);
+            }
+            Ok(format!(
+                "{n} strikes in 10 s, up to {largest} N·s, the closest {closest} ms apart"
+            ))
+        }
         FaultClass::CpuLoadBurst => {
             let ms = rng.gen_range(300..1500);
             let stop = std::sync::Arc::new(std::sync::atomic::AtomicBool::new(false));
@@ -986,14 +1011,14 @@ fn recordings(runs: &Path) -> Result<Vec<PathBuf>> {
 struct Findings<'a> {
     gaps: &'a [(u64, u64)],
     leftovers: &'a [String],
-    /// Fallbacks of the runtime monitors outside the control-fault trials: there the
-    /// controller is good, so each one is a false alarm.
-    false_alarms: &'a [String],
+    /// Fallbacks of the runtime monitors outside the control-fault trials (when, what):
+    /// there the controller is good, so each one is a false alarm.
+    false_alarms: &'a [(u64, String)],
 }
 
 /// The runtime monitors' fallbacks in every recording of the campaign outside the windows of
 /// the control-fault trials (`(t_fault, t_end)`), in words.
-fn false_alarms(runs: &Path, control_windows: &[(u64, u64)]) -> Result<Vec<String>> {
+fn false_alarms(runs: &Path, control_windows: &[(u64, u64)]) -> Result<Vec<(u64, String)>> {
     let mut out = Vec::new();
     let files = recordings(runs)?;
     for f in &files {
@@ -1012,7 +1037,7 @@ fn false_alarms(runs: &Path, control_windows: &[(u64, u64)]) -> Result<Vec<Strin
                         .iter()
                         .any(|&(a, b)| (a..=b).contains(&e.t_ns))
                 })
-                .map(|e| e.text),
+                .map(|e| (e.t_ns, e.text)),
         );
     }
     Ok(out)
@@ -1109,8 +1134,22 @@ fn report(
             .zip(gaps)
             .filter(|(t, _)| t.fault == class)
             .fold((0, 0), |(a, b), (_, g)| (a + g.0, b + g.1));
+        // A false alarm belongs to the trial it fell in: from its strike (up to 0.9 s before
+        // the fault) to its end.
+        let alarms = found
+            .false_alarms
+            .iter()
+            .filter(|(t, _)| {
+                results
+                    .iter()
+                    .rev()
+                    .find(|r| r.t_fault_ns.saturating_sub(1_000_000_000) <= *t)
+                    .is_some_and(|r| r.fault == class)
+            })
+            .count();
         classes.push(serde_json::json!({
             "fault": class,
+            "false_alarms": alarms,
             "trials": rs.len(),
             "survived": rs.iter().filter(|t| t.survived).count(),
             "safe_ms_p50": crate::deploy::percentile(&safe, 0.5),
@@ -1134,7 +1173,7 @@ fn report(
         "leftover_files": leftovers,
         "recording_gaps_unannotated": unexplained,
         "false_alarms": found.false_alarms.len(),
-        "false_alarm_events": found.false_alarms,
+        "false_alarm_events": found.false_alarms.iter().map(|(_, t)| t).collect::<Vec<_>>(),
         "lost": lost,
         "details": results,
     });
@@ -1142,7 +1181,7 @@ fn report(
         println!("{}", serde_json::to_string_pretty(&doc)?);
     } else {
         println!(
-            "{:<22} {:>6} {:>8} {:>9} {:>9} {:>10} {:>10} {:>7} {:>7}",
+            "{:<22} {:>6} {:>8} {:>9} {:>9} {:>10} {:>10} {:>7} {:>7} {:>6}",
             "fault",
             "trials",
             "survived",
@@ -1151,16 +1190,17 @@ fn report(
             "recov p50",
             "recov max",
             "|u|max",
-            "tip max"
+            "tip max",
+            "false"
         );
         println!(
-            "{:<22} {:>6} {:>8} {:>9} {:>9} {:>10} {:>10} {:>7} {:>7}",
-            "", "", "", "(ms)", "(ms)", "(ms)", "(ms)", "(V)", "(m)"
+            "{:<22} {:>6} {:>8} {:>9} {:>9} {:>10} {:>10} {:>7} {:>7} {:>6}",
+            "", "", "", "(ms)", "(ms)", "(ms)", "(ms)", "(V)", "(m)", "alarms"
         );
         let f = |v: &serde_json::Value| v.as_f64().map_or("-".into(), |x| format!("{x:.0}"));
         for c in &classes {
             println!(
-                "{:<22} {:>6} {:>8} {:>9} {:>9} {:>10} {:>10} {:>7.2} {:>7.3}",
+                "{:<22} {:>6} {:>8} {:>9} {:>9} {:>10} {:>10} {:>7.2} {:>7.3} {:>6}",
                 c["fault"].as_str().unwrap_or(""),
                 c["trials"].to_string(),
                 c["survived"].to_string(),
@@ -1170,6 +1210,7 @@ fn report(
                 f(&c["recover_ms_max"]),
                 c["max_abs_u_v"].as_f64().unwrap_or(0.0),
                 c["max_tip_m"].as_f64().unwrap_or(0.0),
+                c["false_alarms"].to_string(),
             );
         }
         println!(
@@ -1179,7 +1220,7 @@ fn report(
             leftovers.len(),
             found.false_alarms.len()
         );
-        for a in found.false_alarms {
+        for (_, a) in found.false_alarms {
             println!("  false alarm: {a}");
         }
         for f in leftovers {

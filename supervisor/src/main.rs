@@ -7,6 +7,7 @@
 //! compute anything itself that a process of the pipeline also computes, and never sits on
 //! the real-time path.
 
+mod assurance_replay;
 mod bench;
 mod cleanup;
 mod deploy;
@@ -30,6 +31,12 @@ use clap::{Parser, Subcommand};
 /// `--io`: parsed as the configuration parses `deployment.io`.
 fn parse_io(text: &str) -> Result<flexdamp_model::config::RigIoKind, String> {
     flexdamp_model::config::RigIoKind::parse(text).map_err(|e| e.to_string())
+}
+/// `--growth-test`: parsed as the table parses `assurance.growth_test`.
+fn parse_growth_test(text: &str) -> Result<sup::assurance::GrowthTest, String> {
+    toml::Value::String(text.to_string())
+        .try_into()
+        .map_err(|_| format!("{text:?}: expected decay or window_trend"))
 }
 use flexdamp_msg::operator::Request;
 use std::path::PathBuf;
@@ -256,6 +263,40 @@ enum Command {
         #[arg(long)]
         csv: PathBuf,
     },
+    /// The runtime monitors offline over a recording (a file, or a run folder whose
+    /// recordings are stitched in order): each monitor's statistic over time beside its
+    /// threshold, where it would trip and why, and the fallbacks recorded live.
+    Assurance {
+        /// A recording (.mcap) or a run folder.
+        #[arg(long, value_name = "PATH")]
+        replay: PathBuf,
+        /// The [assurance] table: a deployment, or any TOML file with that table (default:
+        /// deployment.toml beside the recordings, else the embedded default).
+        #[arg(long)]
+        table: Option<PathBuf>,
+        /// The rig configuration (default: rig.toml beside the recordings, else the paper's).
+        #[arg(long)]
+        rig: Option<PathBuf>,
+        /// Overrides the table's growth_test: decay or window_trend.
+        #[arg(long, value_parser = parse_growth_test)]
+        growth_test: Option<sup::assurance::GrowthTest>,
+        /// Write assurance.png (each statistic over its threshold) into this folder.
+        #[arg(long)]
+        plots: Option<PathBuf>,
+        #[arg(long)]
+        json: bool,
+        /// The printed trace's step (s).
+        #[arg(long, default_value_t = 0.5)]
+        every: f64,
+        /// Instead of a replay: write what the monitors are fed between --from and --to (s
+        /// from the first sample) as a recording of its own (a false alarm kept as a test).
+        #[arg(long, value_name = "FILE", requires_all = ["from", "to"])]
+        excerpt: Option<PathBuf>,
+        #[arg(long, requires = "excerpt")]
+        from: Option<f64>,
+        #[arg(long, requires = "excerpt")]
+        to: Option<f64>,
+    },
     /// The fault-injection campaign on a deployment of its own: every fault class at random
     /// (seeded) instants; a table per class; non-zero exit if any trial lost safety.
     Faults {
@@ -408,6 +449,27 @@ fn main() -> ExitCode {
             json,
             only,
         } => faults::campaign(trials, seed, json, only.as_deref()),
+        Command::Assurance {
+            replay,
+            table,
+            rig,
+            growth_test,
+            plots,
+            json,
+            every,
+            excerpt,
+            from,
+            to,
+        } => assurance_replay::run(&assurance_replay::ReplayOptions {
+            path: replay,
+            table,
+            rig,
+            growth_test,
+            plots,
+            json,
+            every_s: every,
+            excerpt: excerpt.map(|f| (f, from.unwrap_or(0.0), to.unwrap_or(f64::INFINITY))),
+        }),
         Command::Plot { file, out } => recording_cmd::plot(&file, &out),
         Command::Export { file, csv } => recording_cmd::export_csv(&file, &csv),
         Command::Config { config } => design_cmd::config(config.as_deref()),

@@ -745,10 +745,12 @@ pub enum EventKind {
     BusFault = 13,
     /// The EtherCAT segment is in OP again.
     BusOp = 14,
+    /// After a fallback: what re-engagement decided, and a re-engagement itself.
+    Reengage = 15,
 }
 
 impl EventKind {
-    pub const ALL: [EventKind; 14] = [
+    pub const ALL: [EventKind; 15] = [
         EventKind::Started,
         EventKind::Exited,
         EventKind::Hung,
@@ -763,6 +765,7 @@ impl EventKind {
         EventKind::Foreign,
         EventKind::BusFault,
         EventKind::BusOp,
+        EventKind::Reengage,
     ];
 
     pub fn name(self) -> &'static str {
@@ -781,6 +784,7 @@ impl EventKind {
             EventKind::Foreign => "foreign",
             EventKind::BusFault => "bus_fault",
             EventKind::BusOp => "bus_op",
+            EventKind::Reengage => "reengage",
         }
     }
 

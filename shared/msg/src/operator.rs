@@ -298,6 +298,24 @@ pub struct FallbackRecord {
     pub detect_ms: f64,
 }
 
+/// Re-engagement after a window monitor's fallback to PD (`[assurance] reengage`), as
+/// `rig status` shows it.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ReengageReport {
+    /// "once" or "never".
+    pub policy: String,
+    /// "idle", "waiting" (for quiet under PD), "probation" (re-engaged; a trip is final) or
+    /// "final" (PD until the operator asks for damping).
+    pub state: String,
+    pub instance: Option<u64>,
+    /// When the state began (s since the supervisor started).
+    pub since_s: Option<f64>,
+    pub detail: String,
+    /// Re-engagements so far.
+    pub reengaged_total: u32,
+}
+
 /// A process of the deployment's loop that the supervisor did not launch.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
@@ -357,6 +375,8 @@ pub struct StatusReport {
     pub fallbacks_total: usize,
     /// The newest fallbacks only.
     pub fallbacks: Vec<FallbackRecord>,
+    /// What follows a fallback: re-engagement.
+    pub reengage: ReengageReport,
     /// Processes holding a loop role in this deployment that the supervisor did not launch.
     pub foreign: Vec<ForeignNode>,
     pub recording: Option<String>,

@@ -128,6 +128,45 @@ pub struct AssuranceConfig {
     pub innovation_samples: u32,
     pub innovation_window: u32,
     pub innovation_grace_s: f64,
+    /// Which test judges the vibration's growth: the decay test over half-cycles
+    /// ([`crate::sup::decay`], the default), or issue 13's trend across windows (kept so that
+    /// a replay can compare the two; it takes knocks in quick succession for growth).
+    pub growth_test: GrowthTest,
+    /// The decay test: half-cycles whose swing is below this many noise σ are not judged.
+    pub crest_floor_noise: f64,
+    /// The decay test's zero-crossing hysteresis, in noise σ.
+    pub crest_band_noise: f64,
+    /// A half-cycle whose swing rose by this factor or more is an excitation (a strike, a
+    /// knock): its jump is not counted as growth.
+    pub excitation_ratio: f64,
+    /// The decay test's CUSUM drift per half-cycle (log): a steady vibration drifts down.
+    pub growth_drift: f64,
+    /// The CUSUM must have summed growth this long before it trips (s).
+    pub growth_min_s: f64,
+    /// Rising half-cycles in a row, each maybe an excitation, that trip by themselves when
+    /// they grew by `fast_growth_total` in all.
+    pub fast_half_cycles: u32,
+    pub fast_growth_total: f64,
+    /// No zero crossing for this long (s): no vibration; the decay test restarts.
+    pub max_half_period_s: f64,
+    /// After a fallback to PD by a window monitor: re-engage the same instance once, or never.
+    pub reengage: crate::sup::reengage::ReengagePolicy,
+    /// PD this long, the last window's vibration under the persistent floor and the
+    /// voltage off the limit, before damping is re-engaged (s).
+    pub reengage_quiet_s: f64,
+    /// After a re-engagement, a trip of any monitor within this long is final (s).
+    pub reengage_probation_s: f64,
+}
+
+/// Which test judges growth.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "snake_case")]
+#[repr(u32)]
+pub enum GrowthTest {
+    /// The decay between excitations, over half-cycles ([`crate::sup::decay`]).
+    Decay = 0,
+    /// Issue 13's: window RMS growing window after window.
+    WindowTrend = 1,
 }
 
 impl Default for AssuranceConfig {
@@ -153,6 +192,18 @@ impl Default for AssuranceConfig {
             innovation_samples: 4,
             innovation_window: 10,
             innovation_grace_s: 0.25,
+            growth_test: GrowthTest::Decay,
+            crest_floor_noise: 10.0,
+            crest_band_noise: 3.0,
+            excitation_ratio: 1.3,
+            growth_drift: 0.02,
+            growth_min_s: 1.5,
+            fast_half_cycles: 8,
+            fast_growth_total: 3.0,
+            max_half_period_s: 1.0,
+            reengage: crate::sup::reengage::ReengagePolicy::Once,
+            reengage_quiet_s: 3.0,
+            reengage_probation_s: 10.0,
         }
     }
 }
@@ -179,6 +230,15 @@ impl AssuranceConfig {
                 100.0,
             ),
             ("innovation_grace_s", self.innovation_grace_s, 0.0, 60.0),
+            ("crest_floor_noise", self.crest_floor_noise, 1.0, 1e6),
+            ("crest_band_noise", self.crest_band_noise, 0.0, 1e6),
+            ("excitation_ratio", self.excitation_ratio, 1.01, 100.0),
+            ("growth_drift", self.growth_drift, 0.0, 1.0),
+            ("growth_min_s", self.growth_min_s, 0.0, 60.0),
+            ("fast_growth_total", self.fast_growth_total, 1.0, 1e6),
+            ("max_half_period_s", self.max_half_period_s, 0.05, 60.0),
+            ("reengage_quiet_s", self.reengage_quiet_s, 0.0, 3600.0),
+            ("reengage_probation_s", self.reengage_probation_s, 0.0, 3600.0),
         ] {
             if !(v.is_finite() && v >= lo && v <= hi) {
                 return bad(k, format!("{v:?}"), &format!("a number from {lo} to {hi}"));
@@ -192,10 +252,18 @@ impl AssuranceConfig {
             ("persist_windows", self.persist_windows as u32),
             ("innovation_samples", self.innovation_samples),
             ("innovation_window", self.innovation_window.min(32)),
+            ("fast_half_cycles", self.fast_half_cycles),
         ] {
             if !(1..=100).contains(&v) {
                 return bad(k, v.to_string(), "a whole number from 1 to 100");
             }
+        }
+        if self.crest_band_noise >= self.crest_floor_noise {
+            return bad(
+                "crest_band_noise",
+                format!("{:?}", self.crest_band_noise),
+                "a number below crest_floor_noise (a swing inside the band is never judged)",
+            );
         }
         if self.innovation_window > 32 || self.innovation_samples > self.innovation_window {
             return bad(
@@ -238,6 +306,8 @@ pub struct Thresholds {
     pub innovation_samples: u32,
     pub innovation_window: u32,
     pub innovation_grace_samples: u32,
+    pub growth_test: GrowthTest,
+    pub decay: crate::sup::decay::DecayThresholds,
 }
 
 impl Thresholds {
@@ -289,6 +359,18 @@ impl Thresholds {
             innovation_samples: c.innovation_samples,
             innovation_window: c.innovation_window,
             innovation_grace_samples: (c.innovation_grace_s * sample_rate_hz).ceil() as u32,
+            growth_test: c.growth_test,
+            decay: crate::sup::decay::DecayThresholds {
+                floor_nm: (c.crest_floor_noise * torque_noise_std_nm).max(1e-4),
+                band_nm: c.crest_band_noise * torque_noise_std_nm,
+                excitation_ratio: c.excitation_ratio,
+                drift: c.growth_drift,
+                growth_total: c.growth_total,
+                growth_min_ns: (c.growth_min_s * 1e9) as u64,
+                fast_half_cycles: c.fast_half_cycles,
+                fast_total: c.fast_growth_total,
+                max_half_ns: (c.max_half_period_s * 1e9) as u64,
+            },
         }
     }
 }
@@ -355,6 +437,9 @@ pub struct Assurance {
     tare: Option<f64>,
     offset_streak: u32,
     offset_t0_ns: u64,
+    /// The newest window's offset from the tare (N·m) and saturated fraction, for the trace.
+    last_offset_nm: f64,
+    last_saturated_fraction: f64,
     /// Beats in a row with a non-finite innovation from the active instance, and the first's time.
     nonfinite: (u32, u64),
     /// The commands judged: under which instance and mode, how many so far, which of the
@@ -363,6 +448,38 @@ pub struct Assurance {
     innov_seen: u32,
     innov_bits: u32,
     innov_times: [u64; 32],
+    /// The decay test (when `growth_test` is `decay`), fed the torque about `mean_ref`: the
+    /// previous window's mean (a bias moves it; a tare may be stale).
+    decay: crate::sup::decay::DecayTest,
+    mean_ref: Option<f64>,
+    /// The decay test's newest excitation that the window monitors have taken into account.
+    excitation_seen_ns: Option<u64>,
+}
+
+/// Each monitor's statistic now, for a replay's trace (`rig assurance --replay`).
+#[derive(Debug, Clone, Copy, PartialEq, Default, serde::Serialize)]
+pub struct Statistics {
+    /// The newest complete window's RMS (N·m).
+    pub window_rms_nm: f64,
+    /// The newest window's mean minus the tare (N·m).
+    pub offset_nm: f64,
+    /// The fraction of the newest window's applied voltages at the limit.
+    pub saturated_fraction: f64,
+    /// The newest window's RMS over the oldest of the persistence span's (1 until full).
+    pub persist_ratio: f64,
+    /// Issue 13's growth streak: windows, growth (×).
+    pub trend_windows: u32,
+    pub trend_growth: f64,
+    /// The decay test's CUSUM as a growth factor (×), the newest half-cycle's swing (N·m)
+    /// and log-ratio, and whether it was an excitation.
+    pub decay_growth: f64,
+    pub half_cycle_nm: f64,
+    pub half_cycle_log_ratio: f64,
+    pub excitation: bool,
+    /// Equal torque readings in a row.
+    pub stuck_samples: u32,
+    /// Innovations above the limit in the window.
+    pub innovation_high: u32,
 }
 
 impl Assurance {
@@ -383,11 +500,46 @@ impl Assurance {
             tare: None,
             offset_streak: 0,
             offset_t0_ns: 0,
+            last_offset_nm: 0.0,
+            last_saturated_fraction: 0.0,
             nonfinite: (0, 0),
             innov_under: None,
             innov_seen: 0,
             innov_bits: 0,
             innov_times: [0; 32],
+            decay: crate::sup::decay::DecayTest::new(k.decay),
+            mean_ref: None,
+            excitation_seen_ns: None,
+        }
+    }
+
+    /// The thresholds it judges by.
+    pub fn thresholds(&self) -> &Thresholds {
+        &self.k
+    }
+
+    /// Each monitor's statistic now. Not real-time (a replay's trace).
+    pub fn statistics(&self) -> Statistics {
+        let newest = self.history.back().map_or(0.0, |h| h.1);
+        let half = self.decay.newest();
+        Statistics {
+            window_rms_nm: newest,
+            offset_nm: self.last_offset_nm,
+            saturated_fraction: self.last_saturated_fraction,
+            persist_ratio: match self.history.front() {
+                Some(&(_, old)) if self.history.len() > self.k.persist_windows && old > 0.0 => {
+                    newest / old
+                }
+                _ => 1.0,
+            },
+            trend_windows: self.streak,
+            trend_growth: self.streak_growth,
+            decay_growth: self.decay.growth(),
+            half_cycle_nm: half.map_or(0.0, |h| h.amplitude_nm),
+            half_cycle_log_ratio: half.map_or(0.0, |h| h.log_ratio),
+            excitation: half.is_some_and(|h| h.excitation),
+            stuck_samples: self.stuck.map_or(0, |s| s.1),
+            innovation_high: self.innov_bits.count_ones(),
         }
     }
 
@@ -451,6 +603,9 @@ impl Assurance {
         self.innov_under = None;
         self.innov_seen = 0;
         self.innov_bits = 0;
+        self.decay.reset();
+        self.mean_ref = None;
+        self.excitation_seen_ns = None;
     }
 
     /// A heartbeat of estimator instance `instance`, active or not, at `t_ns`: its innovation.
@@ -536,6 +691,30 @@ impl Assurance {
             self.rearm();
             return Some(trip);
         }
+        if self.k.growth_test == GrowthTest::Decay {
+            if let Some(m) = self.mean_ref.or(tare) {
+                if let Some(d) = self.decay.on_sample(s.torque_nm - m, s.t_sample_ns) {
+                    let trip = Trip {
+                        monitor: "vibration_growth",
+                        reaction: Reaction::Rollback,
+                        reason: if d.fast {
+                            format!(
+                                "the wrist torque's vibration rose in {} half-cycles in a row, {:.2}× in all (now {:.4} N·m), faster than any excitation decays",
+                                d.half_cycles, d.growth, d.amplitude_nm
+                            )
+                        } else {
+                            format!(
+                                "the wrist torque's vibration did not decay between excitations: it grew {:.2}× net of {:.3}/half-cycle over {} half-cycles ({} excitations left out; now {:.4} N·m) under damping",
+                                d.growth, self.k.decay.drift, d.half_cycles, d.excitations, d.amplitude_nm
+                            )
+                        },
+                        detect_ms: s.t_sample_ns.saturating_sub(d.onset_ns) as f64 / 1e6,
+                    };
+                    self.rearm();
+                    return Some(trip);
+                }
+            }
+        }
         let w = self.current.get_or_insert(Window {
             t0_ns: s.t_sample_ns,
             ..Window::default()
@@ -560,6 +739,20 @@ impl Assurance {
     fn judge(&mut self, w: &Window, now_ns: u64) -> Option<Trip> {
         let since = |t0: u64| now_ns.saturating_sub(t0) as f64 / 1e6;
         let rms = w.rms();
+        self.mean_ref = Some(w.mean());
+        self.last_offset_nm = self.tare.map_or(0.0, |t| w.mean() - t);
+        self.last_saturated_fraction = if w.statuses > 0 {
+            f64::from(w.saturated) / f64::from(w.statuses)
+        } else {
+            0.0
+        };
+        // An excitation since the last window (the decay test saw the envelope jump): the
+        // vibration's persistence is judged from its new level, not across the knock.
+        let excited = self.decay.last_excitation_ns() != self.excitation_seen_ns;
+        if excited {
+            self.excitation_seen_ns = self.decay.last_excitation_ns();
+            self.history.clear();
+        }
         match self.tare {
             // An offset, not a vibration's window mean (which stays below its RMS).
             Some(tare)
@@ -651,6 +844,9 @@ impl Assurance {
                 self.rearm();
                 return Some(trip);
             }
+        }
+        if self.k.growth_test != GrowthTest::WindowTrend {
+            return None;
         }
         match prev {
             Some(p) if rms > self.k.floor_nm && p > 0.0 && rms >= self.k.growth_ratio * p => {

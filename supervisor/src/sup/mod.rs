@@ -8,6 +8,7 @@
 
 pub mod assurance;
 pub mod controllers;
+pub mod decay;
 #[cfg(test)]
 pub mod fake;
 pub mod foreign;
@@ -18,6 +19,7 @@ pub mod operator;
 pub mod payload;
 pub mod plan;
 pub mod procs;
+pub mod reengage;
 pub mod schedule;
 pub mod shutdown;
 pub mod swap;

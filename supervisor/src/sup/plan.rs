@@ -236,6 +236,20 @@ impl RunPlan {
         (1e9 / self.cfg.model.sample_rate_hz) as u64
     }
 
+    /// The re-engagement policy and its quiet test: the persistent-vibration floor (about
+    /// 10 mm at the tip) and the saturation level of the monitors' own thresholds.
+    pub fn reengage_config(&self) -> crate::sup::reengage::ReengageConfig {
+        let a = &self.dep.assurance;
+        crate::sup::reengage::ReengageConfig {
+            policy: a.reengage,
+            quiet_ns: (a.reengage_quiet_s * 1e9) as u64,
+            probation_ns: (a.reengage_probation_s * 1e9) as u64,
+            window_ns: (self.thresholds.window_s * 1e9) as u64,
+            quiet_rms_nm: self.thresholds.persist_floor_nm,
+            saturated_v: self.thresholds.saturated_v,
+        }
+    }
+
     /// The recording's metadata (`run.json`), now that the run's start is known.
     pub fn run_info(&self, active_instance: u64, started_monotonic_ns: u64) -> recorder::RunInfo {
         recorder::RunInfo {

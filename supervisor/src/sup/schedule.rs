@@ -529,6 +529,31 @@ impl Schedule {
         );
     }
 
+    /// Runtime assurance re-engages damping under the active instance after a window
+    /// monitor's fallback ([`crate::sup::reengage`]): as an operator's request for DAMPING
+    /// would, with the same checks, and `why` in the transition.
+    pub fn reengage_damping(
+        &mut self,
+        why: &str,
+        now_ns: u64,
+        view: &impl ProcessView,
+        out: &mut Vec<Action>,
+    ) -> Result<(), String> {
+        if !self.active_has_design(view) || !view.ready(self.state.active_instance) {
+            return Err(format!(
+                "the active estimator (instance {}) is not ready with a design",
+                self.state.active_instance
+            ));
+        }
+        self.set_mode(RigMode::Damping, why, now_ns, out);
+        Ok(())
+    }
+
+    /// A move (a re-homing one included) is still running.
+    pub fn moving(&self, now_ns: u64) -> bool {
+        self.state.move_id != 0 && now_ns < self.state.move_end_ns()
+    }
+
     /// The operator asks for a mode; DAMPING needs a ready active instance with a design.
     pub fn request_mode(
         &mut self,

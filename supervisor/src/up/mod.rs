@@ -82,6 +82,7 @@ fn outcome(r: Result<String, String>) -> Reply {
 struct Monitors {
     assurance: Assurance,
     fallbacks: Vec<FallbackRecord>,
+    reengage: crate::sup::reengage::Reengage,
 }
 
 /// What the shell last saw of the loop.
@@ -210,6 +211,7 @@ impl<H: Host> Supervisor<H> {
             monitors: Monitors {
                 assurance: Assurance::new(plan.thresholds),
                 fallbacks: Vec::new(),
+                reengage: crate::sup::reengage::Reengage::new(plan.reengage_config()),
             },
             foreign: match plan.cfg.deployment.io {
                 flexdamp_model::config::RigIoKind::Sim => Foreign::new(FOREIGN_KILL_AFTER_NS),

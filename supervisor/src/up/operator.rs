@@ -89,6 +89,7 @@ impl<H: Host> Supervisor<H> {
             Request::Status => Reply::Status(Box::new(self.status_report())),
             Request::Mode { mode } => {
                 let mode = *mode;
+                self.monitors.reengage.on_operator();
                 self.payload.mode_changed();
                 outcome(self.with_schedule(|s, t, _, now, out| s.request_mode(mode, now, t, out)))
             }
@@ -97,6 +98,7 @@ impl<H: Host> Supervisor<H> {
                 duration_s,
                 shaper,
             } => {
+                self.monitors.reengage.on_operator();
                 let to = *to_rad;
                 let choice = match self.payload.choose_move(*shaper, *duration_s) {
                     Ok(c) => c,
@@ -141,6 +143,7 @@ impl<H: Host> Supervisor<H> {
             Request::Kill { target } => self.kill(target),
             Request::InjectFault { fault } => self.inject(fault),
             Request::Swap { controller } => {
+                self.monitors.reengage.on_operator();
                 self.event(EventKind::Operator, &format!("operator: swap {controller}"));
                 let reply = self.start_swap(controller, SwapReason::Operator);
                 if matches!(reply, Reply::SwapStarted { .. }) {

@@ -85,6 +85,7 @@ impl<H: Host> Supervisor<H> {
                 .collect(),
             fallbacks_total: self.monitors.fallbacks.len(),
             fallbacks: tail(&self.monitors.fallbacks),
+            reengage: self.monitors.reengage.report(since_start),
             recording: self.view.recordings.last().map(|p| p.display().to_string()),
             live_view: self.live_view(),
             run_dir: self.plan.run_dir.display().to_string(),

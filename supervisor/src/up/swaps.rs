@@ -218,11 +218,17 @@ impl<H: Host> Supervisor<H> {
                 ("restart".to_string(), None)
             }
         };
+        let to_pd = matches!(plan, Plan::Baseline);
         let text = format!(
             "fallback: {from_controller} (instance {from_instance}) → {to}: {} ({}; detected in {:.0} ms)",
             trip.monitor, trip.reason, trip.detect_ms
         );
         self.event(EventKind::Fallback, &text);
+        let next = self
+            .monitors
+            .reengage
+            .on_fallback(trip.monitor, to_pd, from_instance, now);
+        self.event(EventKind::Reengage, &next);
         self.monitors.fallbacks.push(FallbackRecord {
             time_s: now.saturating_sub(self.view.start_ns) as f64 * 1e-9,
             from_controller,
@@ -259,12 +265,38 @@ impl<H: Host> Supervisor<H> {
         self.perform_swaps(acts);
     }
 
-    /// Feeds the monitors every sample and applied voltage since the last tick.
+    /// Feeds the monitors every sample and applied voltage since the last tick; re-engages
+    /// damping when the policy says so.
     pub(super) fn assurance_tick(&mut self, samples: &[SensorSample]) {
         let mut statuses = Vec::new();
         self.host.statuses(&mut statuses);
         for st in statuses.iter().filter(|st| st.seq != 0) {
             self.monitors.assurance.on_applied(st.applied_v);
+            self.monitors.reengage.on_applied(st.applied_v);
+        }
+        for s in samples {
+            self.monitors.reengage.on_sample(s);
+        }
+        let now = self.host.now_ns();
+        let active = self.schedule.active_instance();
+        let action = self.monitors.reengage.tick(
+            now,
+            self.schedule.mode_at(now),
+            self.schedule.moving(now),
+            active,
+            self.table.ready(active),
+        );
+        if let Some(crate::sup::reengage::ReengageAction::Damping { text, .. }) = action {
+            match self.with_schedule(|s, t, _, now, out| s.reengage_damping(&text, now, t, out)) {
+                Ok(()) => {
+                    self.event(EventKind::Reengage, &text);
+                    self.monitors.assurance.rearm();
+                }
+                Err(why) => self.event(
+                    EventKind::Reengage,
+                    &format!("re-engagement refused: {why}"),
+                ),
+            }
         }
         let mut trip = None;
         for s in samples {

@@ -1,0 +1,782 @@
+//! `rig assurance --replay PATH`: the runtime monitors run offline over a recording, so a
+//! user tunes the `[assurance]` thresholds on their own rig's recordings, and a false alarm
+//! becomes a regression test. The same code as `rig up`'s ([`crate::sup::assurance`]), fed
+//! what the supervisor is fed: every sensor sample (in the mode and under the instance the
+//! recorded supervisor state gives for it, with the tare it hands on), every applied voltage,
+//! every command's innovation and every estimator heartbeat, in the order of their own
+//! timestamps. A run folder's recordings (`recording.mcap`, `recording-1.mcap`, …, one per
+//! recorder incarnation) are stitched in order; a file cut short by its recorder's kill is
+//! read up to the cut.
+//!
+//! It prints each monitor's statistic over time beside its threshold, where it would trip
+//! and why, and the fallbacks the live supervisor recorded, to compare. With `--plots DIR`
+//! it draws the same as `assurance.png`. The replay does not act: after a trip the monitors
+//! re-arm and go on judging what the recording holds (the live run, after its own fallback,
+//! was in PD, which is not judged).
+//!
+//! Not real-time: reads whole files, allocates freely.
+
+use crate::sup::assurance::{Assurance, AssuranceConfig, GrowthTest, Statistics, Thresholds};
+use anyhow::{bail, Context, Result};
+use flexdamp_model::config::RigConfig;
+use flexdamp_msg::{
+    ActuatorStatus, ControlCommand, Heartbeat, ProcessKind, RigMode, SensorSample,
+    SupervisorState,
+};
+use recorder::{EventRecord, Recording};
+use std::path::{Path, PathBuf};
+
+/// What `rig assurance --replay` was asked.
+#[derive(Debug, Clone)]
+pub struct ReplayOptions {
+    /// A recording, or a run folder.
+    pub path: PathBuf,
+    /// A deployment (its `[assurance]` table) or a file with an `[assurance]` table, laid
+    /// over the embedded defaults; default: `deployment.toml` beside the recordings.
+    pub table: Option<PathBuf>,
+    /// The rig configuration (the torque sensor's noise, range, the voltage limit, the
+    /// rate); default: `rig.toml` beside the recordings, else the paper's rig.
+    pub rig: Option<PathBuf>,
+    pub growth_test: Option<GrowthTest>,
+    pub plots: Option<PathBuf>,
+    pub json: bool,
+    /// The printed trace's step (s).
+    pub every_s: f64,
+    /// Instead of a replay: an excerpt (file, from s, to s) of what the monitors are fed.
+    pub excerpt: Option<(PathBuf, f64, f64)>,
+}
+
+/// One point of a monitor's trace.
+#[derive(Debug, Clone, Copy, serde::Serialize)]
+pub struct TracePoint {
+    /// Since the first sample replayed (s).
+    pub t_s: f64,
+    pub mode: &'static str,
+    pub instance: u64,
+    pub torque_nm: f64,
+    pub stats: Statistics,
+}
+
+/// Where a monitor trips in the replay.
+#[derive(Debug, Clone, serde::Serialize)]
+pub struct ReplayTrip {
+    pub t_s: f64,
+    pub t_ns: u64,
+    pub monitor: &'static str,
+    pub reaction: String,
+    pub reason: String,
+    pub detect_ms: f64,
+}
+
+/// A fallback the live supervisor recorded.
+#[derive(Debug, Clone, serde::Serialize)]
+pub struct LiveFallback {
+    pub t_s: f64,
+    pub t_ns: u64,
+    pub text: String,
+}
+
+#[derive(Debug, Clone, serde::Serialize)]
+pub struct ReplayReport {
+    pub files: Vec<String>,
+    pub growth_test: GrowthTest,
+    pub thresholds: ThresholdsReport,
+    pub samples: usize,
+    pub damping_s: f64,
+    pub trips: Vec<ReplayTrip>,
+    pub live_fallbacks: Vec<LiveFallback>,
+    #[serde(skip)]
+    pub trace: Vec<TracePoint>,
+    #[serde(skip)]
+    pub t0_ns: u64,
+}
+
+/// The thresholds in the rig's units, as printed.
+#[derive(Debug, Clone, Copy, serde::Serialize)]
+pub struct ThresholdsReport {
+    pub window_s: f64,
+    pub decay_growth_total: f64,
+    pub decay_floor_nm: f64,
+    pub excitation_ratio: f64,
+    pub decay_min_s: f64,
+    pub trend_windows: u32,
+    pub trend_growth_total: f64,
+    pub persist_floor_nm: f64,
+    pub persist_ratio: f64,
+    pub saturation_fraction: f64,
+    pub offset_nm: f64,
+    pub stuck_samples: u32,
+    pub innovation_limit: f64,
+    pub innovation_samples: u32,
+}
+
+impl ThresholdsReport {
+    fn of(k: &Thresholds) -> Self {
+        ThresholdsReport {
+            window_s: k.window_s,
+            decay_growth_total: k.decay.growth_total,
+            decay_floor_nm: k.decay.floor_nm,
+            excitation_ratio: k.decay.excitation_ratio,
+            decay_min_s: k.decay.growth_min_ns as f64 * 1e-9,
+            trend_windows: k.growth_windows,
+            trend_growth_total: k.growth_total,
+            persist_floor_nm: k.persist_floor_nm,
+            persist_ratio: 0.5,
+            saturation_fraction: k.saturation_fraction,
+            offset_nm: k.offset_nm,
+            stuck_samples: k.stuck_samples,
+            innovation_limit: k.innovation_limit,
+            innovation_samples: k.innovation_samples,
+        }
+    }
+}
+
+/// The recordings of `path`: the file itself, or a folder's `recording*.mcap` in the order
+/// the recorder wrote them (`recording.mcap`, `recording-1.mcap`, `recording-2.mcap`, …).
+pub fn recordings_of(path: &Path) -> Result<Vec<PathBuf>> {
+    if path.is_file() {
+        return Ok(vec![path.to_path_buf()]);
+    }
+    if !path.is_dir() {
+        bail!(
+            "{}: no such recording or run folder (expected an .mcap file or a folder of them)",
+            path.display()
+        );
+    }
+    let mut files: Vec<(u64, PathBuf)> = Vec::new();
+    for e in std::fs::read_dir(path).with_context(|| format!("reading {}", path.display()))? {
+        let p = e?.path();
+        let Some(name) = p.file_name().and_then(|n| n.to_str()) else {
+            continue;
+        };
+        let Some(stem) = name.strip_suffix(".mcap") else {
+            continue;
+        };
+        let index = match stem.strip_prefix("recording") {
+            Some("") => 0,
+            Some(rest) => match rest.strip_prefix('-').and_then(|n| n.parse::<u64>().ok()) {
+                Some(n) => n,
+                None => continue,
+            },
+            None => continue,
+        };
+        files.push((index, p));
+    }
+    files.sort();
+    if files.is_empty() {
+        bail!(
+            "{}: no recording in it (expected recording.mcap, recording-1.mcap, …)",
+            path.display()
+        );
+    }
+    Ok(files.into_iter().map(|(_, p)| p).collect())
+}
+
+/// The folder a replay's defaults are looked for in.
+fn folder_of(path: &Path) -> PathBuf {
+    if path.is_dir() {
+        path.to_path_buf()
+    } else {
+        path.parent().map_or_else(|| PathBuf::from("."), Path::to_path_buf)
+    }
+}
+
+/// The `[assurance]` table of `file` (a deployment, or any TOML with that table), over the
+/// embedded defaults.
+pub fn table_of(file: &Path) -> Result<AssuranceConfig> {
+    let text =
+        std::fs::read_to_string(file).with_context(|| format!("reading {}", file.display()))?;
+    let value: toml::Value = toml::from_str(&text)
+        .with_context(|| format!("{} is not TOML", file.display()))?;
+    let Some(table) = value.get("assurance") else {
+        bail!(
+            "{} has no [assurance] table (expected a deployment or a file with one)",
+            file.display()
+        );
+    };
+    let over = toml::to_string(&toml::Value::Table(
+        [("assurance".to_string(), table.clone())].into_iter().collect(),
+    ))?;
+    Ok(crate::deploy::Deployment::from_toml_str(&over, &file.display().to_string())?.assurance)
+}
+
+enum Item {
+    Sample(SensorSample),
+    Command(ControlCommand),
+    Status(ActuatorStatus),
+    State(SupervisorState),
+    Beat(Heartbeat),
+}
+
+/// Replays `files` (in order) through the monitors of `table` on rig `cfg`.
+pub fn replay(files: &[PathBuf], table: &AssuranceConfig, cfg: &RigConfig) -> Result<ReplayReport> {
+    if let Err((key, value, expected)) = table.validate() {
+        bail!("{key} = {value}: expected {expected}");
+    }
+    let k = Thresholds::for_rig(
+        table,
+        cfg.torque_sensor.noise_std_nm,
+        cfg.torque_sensor.resolution_nm,
+        cfg.torque_sensor.range_nm,
+        cfg.voltage_limit_v(),
+        cfg.model.sample_rate_hz,
+    );
+    let mut m = Assurance::new(k);
+    let mut state: Option<SupervisorState> = None;
+    let mut trips = Vec::new();
+    let mut live = Vec::new();
+    let mut trace = Vec::new();
+    let (mut samples, mut damping) = (0usize, 0usize);
+    let mut t0_ns = None;
+    let mut next_trace_ns = 0u64;
+    const TRACE_STEP_NS: u64 = 50_000_000;
+    for f in files {
+        let rec = Recording::read_partial(f)?;
+        if rec.truncated {
+            eprintln!(
+                "rig: {} was cut short (its recorder was killed): replaying its {} messages before the cut",
+                f.display(),
+                rec.messages.len()
+            );
+        }
+        let mut items: Vec<(u64, Item)> = Vec::new();
+        items.extend(rec.decoded::<SensorSample>()?.into_iter().map(|(t, v)| (t, Item::Sample(v))));
+        items.extend(rec.decoded::<ControlCommand>()?.into_iter().map(|(t, v)| (t, Item::Command(v))));
+        items.extend(rec.decoded::<ActuatorStatus>()?.into_iter().map(|(t, v)| (t, Item::Status(v))));
+        items.extend(rec.decoded::<SupervisorState>()?.into_iter().map(|(t, v)| (t, Item::State(v))));
+        items.extend(rec.decoded::<Heartbeat>()?.into_iter().map(|(t, v)| (t, Item::Beat(v))));
+        // Stable: what was recorded at one instant keeps the recorder's order.
+        items.sort_by_key(|(t, _)| *t);
+        for e in rec.all::<EventRecord>()? {
+            if e.kind == flexdamp_msg::EventKind::Fallback.name() {
+                live.push((e.t_ns, e.text));
+            }
+        }
+        for (_, item) in items {
+            // A verdict, and the time it is dated at (the sample, command or beat's own).
+            let trip = match item {
+                Item::State(s) => {
+                    state = Some(s);
+                    None
+                }
+                Item::Status(st) => {
+                    if st.seq != 0 {
+                        m.on_applied(st.applied_v);
+                    }
+                    None
+                }
+                Item::Command(c) => state.and_then(|st| {
+                    m.on_command(&c, st.mode_at(c.t_sample_ns), st.instance_at(c.seq))
+                        .map(|t| (t, c.t_sample_ns))
+                }),
+                Item::Beat(h) if h.process == ProcessKind::Estimator as u32 => {
+                    state.and_then(|st| {
+                        m.on_estimator_beat(
+                            h.instance_id,
+                            h.instance_id == st.active_instance,
+                            h.innovation,
+                            h.t_ns,
+                        )
+                        .map(|t| (t, h.t_ns))
+                    })
+                }
+                Item::Beat(_) => None,
+                Item::Sample(s) => {
+                    let Some(st) = state else { continue };
+                    let t0 = *t0_ns.get_or_insert(s.t_sample_ns);
+                    let mode = st.mode_at(s.t_sample_ns);
+                    let instance = st.instance_at(s.seq);
+                    samples += 1;
+                    if mode == RigMode::Damping {
+                        damping += 1;
+                    }
+                    let tare = (st.tare_valid != 0).then_some(st.torque_tare_nm);
+                    let trip = m.on_sample(&s, mode, instance, tare);
+                    if s.t_sample_ns >= next_trace_ns {
+                        next_trace_ns = s.t_sample_ns + TRACE_STEP_NS;
+                        trace.push(TracePoint {
+                            t_s: s.t_sample_ns.saturating_sub(t0) as f64 * 1e-9,
+                            mode: mode.name(),
+                            instance,
+                            torque_nm: s.torque_nm,
+                            stats: m.statistics(),
+                        });
+                    }
+                    trip.map(|t| (t, s.t_sample_ns))
+                }
+            };
+            if let Some((t, t_ns)) = trip {
+                trips.push(make_trip(&t, t_ns, t0_ns.unwrap_or(t_ns)));
+            }
+        }
+    }
+    let t0 = t0_ns.unwrap_or(0);
+    let period_s = 1.0 / cfg.model.sample_rate_hz;
+    Ok(ReplayReport {
+        files: files.iter().map(|f| f.display().to_string()).collect(),
+        growth_test: table.growth_test,
+        thresholds: ThresholdsReport::of(&k),
+        samples,
+        damping_s: damping as f64 * period_s,
+        trips,
+        live_fallbacks: live
+            .into_iter()
+            .map(|(t_ns, text)| LiveFallback {
+                t_s: t_ns.saturating_sub(t0) as f64 * 1e-9,
+                t_ns,
+                text,
+            })
+            .collect(),
+        trace,
+        t0_ns: t0,
+    })
+}
+
+fn make_trip(t: &crate::sup::assurance::Trip, t_ns: u64, t0: u64) -> ReplayTrip {
+    ReplayTrip {
+        t_s: t_ns.saturating_sub(t0) as f64 * 1e-9,
+        t_ns,
+        monitor: t.monitor,
+        reaction: format!("{:?}", t.reaction).to_lowercase(),
+        reason: t.reason.clone(),
+        detect_ms: t.detect_ms,
+    }
+}
+
+/// The topics the monitors are fed, and the events an excerpt keeps.
+const EXCERPT_TOPICS: [&str; 6] = [
+    recorder::topics::SENSOR,
+    recorder::topics::COMMAND,
+    recorder::topics::ACTUATOR,
+    recorder::topics::STATE,
+    recorder::topics::HEARTBEAT,
+    recorder::topics::EVENT,
+];
+
+/// `--excerpt OUT --from S --to S`: what the monitors are fed between `from_s` and `to_s`
+/// (from the first sample of `files`), and the supervisor state in force at `from_s`, as a
+/// recording of its own: a false alarm filed as a test case, small enough to keep.
+pub fn excerpt(files: &[PathBuf], from_s: f64, to_s: f64, out: &Path) -> Result<usize> {
+    if !(from_s.is_finite() && to_s.is_finite() && from_s >= 0.0 && to_s > from_s) {
+        bail!("--from {from_s} --to {to_s}: expected 0 ≤ from < to (s from the first sample)");
+    }
+    let mut w = recorder::RecordingWriter::create(out)?;
+    let mut declared = std::collections::BTreeSet::new();
+    let mut t0 = None;
+    let mut written = 0usize;
+    for f in files {
+        let rec = Recording::read_partial(f)?;
+        let first = rec.decoded::<SensorSample>()?.first().map(|(_, s)| s.t_sample_ns);
+        let t0 = *t0.get_or_insert(first.unwrap_or(0));
+        let (a, b) = (t0 + (from_s * 1e9) as u64, t0 + (to_s * 1e9) as u64);
+        let state_before = rec
+            .topic(recorder::topics::STATE)
+            .filter(|m| m.log_time_ns < a)
+            .last()
+            .map(|m| m.log_time_ns);
+        for m in &rec.messages {
+            if !EXCERPT_TOPICS.contains(&m.topic.as_str()) {
+                continue;
+            }
+            let inside = (a..=b).contains(&m.log_time_ns);
+            if !(inside || (m.topic == recorder::topics::STATE && Some(m.log_time_ns) == state_before)) {
+                continue;
+            }
+            if declared.insert(m.topic.clone()) {
+                let Some(schema) = rec.schemas.get(&m.topic) else {
+                    bail!("{}: no schema for {} in its summary", f.display(), m.topic);
+                };
+                let name = serde_json::from_str::<serde_json::Value>(schema)
+                    .ok()
+                    .and_then(|v| v["title"].as_str().map(str::to_string))
+                    .unwrap_or_else(|| m.topic.clone());
+                w.channel(&m.topic, &name, schema)?;
+            }
+            w.write(&m.topic, m.log_time_ns, &m.value);
+            written += 1;
+        }
+    }
+    let errors = w.write_errors;
+    w.finish()?;
+    if errors > 0 {
+        bail!("{errors} messages could not be written to {}", out.display());
+    }
+    Ok(written)
+}
+
+/// `rig assurance --replay PATH`.
+pub fn run(o: &ReplayOptions) -> Result<()> {
+    let files = recordings_of(&o.path)?;
+    if let Some((out, from_s, to_s)) = &o.excerpt {
+        let n = excerpt(&files, *from_s, *to_s, out)?;
+        println!("{n} messages written to {}", out.display());
+        return Ok(());
+    }
+    let folder = folder_of(&o.path);
+    let table_file = o
+        .table
+        .clone()
+        .or_else(|| Some(folder.join("deployment.toml")).filter(|p| p.exists()));
+    let mut table = match &table_file {
+        Some(f) => table_of(f)?,
+        None => crate::deploy::Deployment::embedded()?.assurance,
+    };
+    if let Some(g) = o.growth_test {
+        table.growth_test = g;
+    }
+    let rig_file = o
+        .rig
+        .clone()
+        .or_else(|| Some(folder.join("rig.toml")).filter(|p| p.exists()));
+    let cfg = match &rig_file {
+        Some(f) => RigConfig::load(f)?,
+        None => RigConfig::paper(),
+    };
+    let r = replay(&files, &table, &cfg)?;
+    if let Some(dir) = &o.plots {
+        std::fs::create_dir_all(dir)?;
+        let png = dir.join("assurance.png");
+        plot(&r, &png)?;
+        if !o.json {
+            println!("figure: {}", png.display());
+        }
+    }
+    if o.json {
+        println!("{}", serde_json::to_string_pretty(&r)?);
+        return Ok(());
+    }
+    let k = &r.thresholds;
+    println!(
+        "replay of {} ({} samples, {:.1} s under damping); table: {}; rig: {}",
+        r.files.join(" + "),
+        r.samples,
+        r.damping_s,
+        table_file.map_or("the embedded default".into(), |p| p.display().to_string()),
+        rig_file.map_or("the paper's rig".into(), |p| p.display().to_string()),
+    );
+    println!("thresholds:");
+    match r.growth_test {
+        GrowthTest::Decay => println!(
+            "  vibration_growth (decay): CUSUM of the log-growth between excitations ≥ ×{:.2} for ≥ {:.1} s; swings under {:.4} N·m not judged; a half-cycle rising ×{:.2} is an excitation",
+            k.decay_growth_total, k.decay_min_s, k.decay_floor_nm, k.excitation_ratio
+        ),
+        GrowthTest::WindowTrend => println!(
+            "  vibration_growth (window_trend): {} windows of {:.1} s growing, ×{:.2} in all",
+            k.trend_windows, k.window_s, k.trend_growth_total
+        ),
+    }
+    println!(
+        "  persistent_vibration: RMS above {:.3} N·m not halved (ratio > {:.2}) over the span\n  saturation: more than {:.0} % of a window at the limit\n  torque_offset: |mean − tare| beyond {:.3} N·m\n  sensor_stuck: {} equal readings\n  innovation: above {:.2} in {} samples of the window",
+        k.persist_floor_nm,
+        k.persist_ratio,
+        k.saturation_fraction * 100.0,
+        k.offset_nm,
+        k.stuck_samples,
+        k.innovation_limit,
+        k.innovation_samples
+    );
+    println!(
+        "{:>8} {:<9} {:>10} {:>9} {:>9} {:>5} {:>8} {:>8} {:>8} {:>6} {:>5} {:>5}",
+        "t (s)", "mode", "instance", "growth×", "swing", "exc", "RMS", "persist", "sat %", "offset", "innov", "stuck"
+    );
+    let step = o.every_s.max(0.05);
+    let mut next = 0.0;
+    for p in &r.trace {
+        if p.t_s + 1e-9 < next {
+            continue;
+        }
+        next = p.t_s + step;
+        let s = &p.stats;
+        let growth = match r.growth_test {
+            GrowthTest::Decay => s.decay_growth,
+            GrowthTest::WindowTrend => s.trend_growth,
+        };
+        println!(
+            "{:>8.2} {:<9} {:>10} {:>9.2} {:>9.4} {:>5} {:>8.4} {:>8.2} {:>8.1} {:>6.3} {:>5} {:>5}",
+            p.t_s,
+            p.mode,
+            p.instance,
+            growth,
+            s.half_cycle_nm,
+            if s.excitation { "yes" } else { "" },
+            s.window_rms_nm,
+            s.persist_ratio,
+            s.saturated_fraction * 100.0,
+            s.offset_nm,
+            s.innovation_high,
+            s.stuck_samples
+        );
+    }
+    if r.trips.is_empty() {
+        println!("no monitor trips over this replay");
+    }
+    for t in &r.trips {
+        println!(
+            "TRIP at {:.2} s: {} → {} ({}; detected in {:.0} ms)",
+            t.t_s, t.monitor, t.reaction, t.reason, t.detect_ms
+        );
+    }
+    for f in &r.live_fallbacks {
+        println!("recorded live at {:.2} s: {}", f.t_s, f.text);
+    }
+    Ok(())
+}
+
+/// The figure: the wrist torque with the trips, and each monitor's statistic over its
+/// threshold, on one time axis.
+fn plot(r: &ReplayReport, png: &Path) -> Result<()> {
+    use plotters::prelude::*;
+    crate::plots::register_font()?;
+    let root = BitMapBackend::new(png, (1400, 1100)).into_drawing_area();
+    root.fill(&WHITE).map_err(|e| anyhow::anyhow!("{e}"))?;
+    let panels = root.split_evenly((4, 1));
+    let t_end = r.trace.last().map_or(1.0, |p| p.t_s).max(1.0);
+    let k = &r.thresholds;
+    type Series<'a> = Vec<(&'a str, RGBColor, Box<dyn Fn(&TracePoint) -> f64 + 'a>)>;
+    let growth_total = match r.growth_test {
+        GrowthTest::Decay => k.decay_growth_total,
+        GrowthTest::WindowTrend => k.trend_growth_total,
+    };
+    let specs: Vec<(&str, Series, Option<f64>)> = vec![
+        (
+            "wrist torque (N·m)",
+            vec![("torque", BLUE, Box::new(|p: &TracePoint| p.torque_nm))],
+            None,
+        ),
+        (
+            "vibration growth (×) vs its threshold",
+            vec![(
+                "growth",
+                RED,
+                Box::new(move |p: &TracePoint| match r.growth_test {
+                    GrowthTest::Decay => p.stats.decay_growth,
+                    GrowthTest::WindowTrend => p.stats.trend_growth,
+                }),
+            )],
+            Some(growth_total),
+        ),
+        (
+            "window RMS / persistent floor; persistence ratio",
+            vec![
+                (
+                    "RMS / floor",
+                    BLUE,
+                    Box::new(|p: &TracePoint| p.stats.window_rms_nm / k.persist_floor_nm),
+                ),
+                (
+                    "persist ratio",
+                    MAGENTA,
+                    Box::new(|p: &TracePoint| p.stats.persist_ratio),
+                ),
+            ],
+            Some(1.0),
+        ),
+        (
+            "saturated fraction / threshold; |offset| / threshold; innovations / threshold",
+            vec![
+                (
+                    "saturation",
+                    RED,
+                    Box::new(|p: &TracePoint| p.stats.saturated_fraction / k.saturation_fraction),
+                ),
+                (
+                    "offset",
+                    GREEN,
+                    Box::new(|p: &TracePoint| {
+                        if k.offset_nm.is_finite() {
+                            p.stats.offset_nm.abs() / k.offset_nm
+                        } else {
+                            0.0
+                        }
+                    }),
+                ),
+                (
+                    "innovation",
+                    BLACK,
+                    Box::new(|p: &TracePoint| {
+                        f64::from(p.stats.innovation_high) / f64::from(k.innovation_samples)
+                    }),
+                ),
+            ],
+            Some(1.0),
+        ),
+    ];
+    for (area, (title, series, threshold)) in panels.iter().zip(specs) {
+        let mut lo = f64::INFINITY;
+        let mut hi = f64::NEG_INFINITY;
+        for (_, _, f) in &series {
+            for p in &r.trace {
+                let v = f(p);
+                if v.is_finite() {
+                    lo = lo.min(v);
+                    hi = hi.max(v);
+                }
+            }
+        }
+        if let Some(t) = threshold {
+            lo = lo.min(t);
+            hi = hi.max(t);
+        }
+        if !(lo.is_finite() && hi.is_finite()) || hi <= lo {
+            (lo, hi) = (0.0, 1.0);
+        }
+        let pad = 0.05 * (hi - lo);
+        let mut chart = ChartBuilder::on(area)
+            .caption(title, ("sans-serif", 18))
+            .margin(8)
+            .x_label_area_size(28)
+            .y_label_area_size(60)
+            .build_cartesian_2d(0.0..t_end, (lo - pad)..(hi + pad))
+            .map_err(|e| anyhow::anyhow!("{e}"))?;
+        chart
+            .configure_mesh()
+            .x_desc("t (s)")
+            .label_style(("sans-serif", 13))
+            .draw()
+            .map_err(|e| anyhow::anyhow!("{e}"))?;
+        for (name, color, f) in &series {
+            chart
+                .draw_series(LineSeries::new(r.trace.iter().map(|p| (p.t_s, f(p))), color))
+                .map_err(|e| anyhow::anyhow!("{e}"))?
+                .label(*name)
+                .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 16, y)], color));
+        }
+        if let Some(t) = threshold {
+            chart
+                .draw_series(LineSeries::new(
+                    [(0.0, t), (t_end, t)],
+                    ShapeStyle::from(&BLACK.mix(0.5)).stroke_width(1),
+                ))
+                .map_err(|e| anyhow::anyhow!("{e}"))?
+                .label("threshold")
+                .legend(|(x, y)| PathElement::new(vec![(x, y), (x + 16, y)], BLACK.mix(0.5)));
+        }
+        for t in &r.trips {
+            chart
+                .draw_series(LineSeries::new(
+                    [(t.t_s, lo - pad), (t.t_s, hi + pad)],
+                    ShapeStyle::from(&RED).stroke_width(2),
+                ))
+                .map_err(|e| anyhow::anyhow!("{e}"))?;
+        }
+        for f in &r.live_fallbacks {
+            chart
+                .draw_series(LineSeries::new(
+                    [(f.t_s, lo - pad), (f.t_s, hi + pad)],
+                    ShapeStyle::from(&CYAN).stroke_width(2),
+                ))
+                .map_err(|e| anyhow::anyhow!("{e}"))?;
+        }
+        chart
+            .configure_series_labels()
+            .background_style(WHITE.mix(0.8))
+            .border_style(BLACK)
+            .label_font(("sans-serif", 13))
+            .draw()
+            .map_err(|e| anyhow::anyhow!("{e}"))?;
+    }
+    root.present().map_err(|e| anyhow::anyhow!("{e}"))?;
+    Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// A recorded run kept in the repository (`tests/data/`).
+    fn data(name: &str) -> PathBuf {
+        Path::new(env!("CARGO_MANIFEST_DIR"))
+            .join("../tests/data")
+            .join(name)
+    }
+
+    /// The run folder replayed with its own table and rig, under `test`.
+    fn replay_run(name: &str, test: GrowthTest) -> ReplayReport {
+        let dir = data(name);
+        let files = recordings_of(&dir).unwrap();
+        let mut table = table_of(&dir.join("deployment.toml")).unwrap();
+        table.growth_test = test;
+        let cfg = RigConfig::load(&dir.join("rig.toml")).unwrap();
+        replay(&files, &table, &cfg).unwrap()
+    }
+
+    #[test]
+    fn the_recorded_false_alarm_trips_the_window_trend_and_not_the_decay_test() {
+        // Issue 30: a strike, estimator-proc killed and restarted, a strike, actuator-proc
+        // killed, a strike; the live supervisor fell back to PD on vibration_growth.
+        let old = replay_run("false-alarm-seed41", GrowthTest::WindowTrend);
+        assert_eq!(old.live_fallbacks.len(), 1, "{:?}", old.live_fallbacks);
+        let live = &old.live_fallbacks[0];
+        assert!(live.text.contains("vibration_growth"), "{}", live.text);
+        // Replayed through the same monitors with issue 13's test, it trips where the live
+        // one did (the replay's order within a tick may differ by a sample or two).
+        let trip = old
+            .trips
+            .iter()
+            .find(|t| t.monitor == "vibration_growth")
+            .unwrap_or_else(|| panic!("no trip: {:?}", old.trips));
+        assert!(
+            trip.t_ns.abs_diff(live.t_ns) < 100_000_000,
+            "replayed at {} s, live at {} s",
+            trip.t_s,
+            live.t_s
+        );
+        assert!(old.damping_s > 2.0, "{} s of damping replayed", old.damping_s);
+        // With the decay test: no monitor trips over the same samples.
+        let new = replay_run("false-alarm-seed41", GrowthTest::Decay);
+        assert_eq!(new.samples, old.samples);
+        assert!(new.trips.is_empty(), "{:?}", new.trips);
+    }
+
+    #[test]
+    fn a_wrong_model_run_still_trips_and_no_later_than_before_plus_a_fifth() {
+        // The same campaign's wrong-model trial: a design for a first mode 40 % low swapped
+        // in, then a 0.02 N·s strike; the live supervisor rolled back on vibration_growth.
+        let old = replay_run("wrong-model-seed41", GrowthTest::WindowTrend);
+        let live = old
+            .live_fallbacks
+            .iter()
+            .find(|f| f.text.contains("vibration_growth"))
+            .unwrap_or_else(|| panic!("{:?}", old.live_fallbacks));
+        let new = replay_run("wrong-model-seed41", GrowthTest::Decay);
+        let trip = new.trips.first().unwrap_or_else(|| panic!("no trip"));
+        assert_eq!(
+            (trip.monitor, trip.reaction.as_str()),
+            ("vibration_growth", "rollback"),
+            "{trip:?}"
+        );
+        // Detection as the campaign times it, from the swap request: within today's plus a
+        // fifth (issue 30's bound).
+        let files = recordings_of(&data("wrong-model-seed41")).unwrap();
+        let swap_ns = files
+            .iter()
+            .find_map(|f| Recording::read_partial(f).unwrap().event_time("operator: swap"))
+            .expect("the swap's request recorded");
+        let (live_s, new_s) = (
+            live.t_ns.saturating_sub(swap_ns) as f64 * 1e-9,
+            trip.t_ns.saturating_sub(swap_ns) as f64 * 1e-9,
+        );
+        assert!(
+            trip.t_ns > swap_ns && new_s <= 1.2 * live_s,
+            "tripped {new_s:.2} s after the swap, live {live_s:.2} s"
+        );
+    }
+
+    #[test]
+    fn a_folder_is_replayed_in_the_recorders_order_and_a_bad_path_is_named() {
+        let dir = std::env::temp_dir().join(format!("replay-order-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        for name in ["recording-10.mcap", "recording.mcap", "recording-2.mcap", "notes.txt"] {
+            std::fs::write(dir.join(name), b"").unwrap();
+        }
+        let names: Vec<String> = recordings_of(&dir)
+            .unwrap()
+            .iter()
+            .map(|p| p.file_name().unwrap().to_string_lossy().into_owned())
+            .collect();
+        assert_eq!(names, ["recording.mcap", "recording-2.mcap", "recording-10.mcap"]);
+        let err = recordings_of(&dir.join("nowhere")).unwrap_err().to_string();
+        assert!(err.contains("no such recording or run folder"), "{err}");
+        std::fs::remove_dir_all(&dir).unwrap();
+    }
+}
