@@ -19,10 +19,7 @@
 use crate::sup::assurance::{Assurance, AssuranceConfig, GrowthTest, Statistics, Thresholds};
 use anyhow::{bail, Context, Result};
 use flexdamp_model::config::RigConfig;
-use flexdamp_msg::{
-    ActuatorStatus, ControlCommand, Heartbeat, ProcessKind, RigMode, SensorSample,
-    SupervisorState,
-};
+use flexdamp_msg::{ControlCommand, ProcessKind, RigMode, SensorSample, SupervisorState};
 use recorder::{EventRecord, Recording};
 use std::path::{Path, PathBuf};
 
@@ -87,8 +84,6 @@ pub struct ReplayReport {
     pub live_fallbacks: Vec<LiveFallback>,
     #[serde(skip)]
     pub trace: Vec<TracePoint>,
-    #[serde(skip)]
-    pub t0_ns: u64,
 }
 
 /// The thresholds in the rig's units, as printed.
@@ -200,12 +195,89 @@ pub fn table_of(file: &Path) -> Result<AssuranceConfig> {
     Ok(crate::deploy::Deployment::from_toml_str(&over, &file.display().to_string())?.assurance)
 }
 
+/// The rig configuration of `file` without its `[deployment]` table: a replay needs the
+/// sensor, the amplifier and the rate, not where the run's processes kept their files (a run
+/// folder copied from another machine names paths that are not here).
+pub fn rig_of(file: &Path) -> Result<RigConfig> {
+    let text =
+        std::fs::read_to_string(file).with_context(|| format!("reading {}", file.display()))?;
+    let mut table: toml::Table =
+        toml::from_str(&text).with_context(|| format!("{} is not TOML", file.display()))?;
+    table.remove("deployment");
+    Ok(RigConfig::from_toml_str(
+        &toml::to_string(&table)?,
+        &file.display().to_string(),
+    )?)
+}
+
+/// JSON has no NaN or infinity: serde_json writes a non-finite f64 as `null` (a corrupt
+/// sample, a corrupted estimate). The monitors must see it as non-finite, as they did live.
+fn non_finite_if_null<'de, D: serde::Deserializer<'de>>(d: D) -> Result<f64, D::Error> {
+    use serde::Deserialize;
+    Ok(Option::<f64>::deserialize(d)?.unwrap_or(f64::NAN))
+}
+
+/// The recorded fields the monitors read, each f64 with `null` read as NaN.
+#[derive(serde::Deserialize)]
+struct SampleRecord {
+    seq: u64,
+    t_sample_ns: u64,
+    t_woke_ns: u64,
+    t_published_ns: u64,
+    #[serde(deserialize_with = "non_finite_if_null")]
+    angle_rad: f64,
+    #[serde(deserialize_with = "non_finite_if_null")]
+    torque_nm: f64,
+    encoder_counts: i64,
+    torque_counts: i32,
+    flags: u32,
+}
+
+#[derive(serde::Deserialize)]
+struct CommandRecord {
+    instance_id: u64,
+    seq: u64,
+    t_sample_ns: u64,
+    #[serde(deserialize_with = "non_finite_if_null")]
+    innovation: f64,
+    law: u32,
+}
+
+#[derive(serde::Deserialize)]
+struct StatusRecord {
+    seq: u64,
+    #[serde(deserialize_with = "non_finite_if_null")]
+    applied_v: f64,
+}
+
+#[derive(serde::Deserialize)]
+struct BeatRecord {
+    process: u32,
+    instance_id: u64,
+    t_ns: u64,
+    #[serde(deserialize_with = "non_finite_if_null")]
+    innovation: f64,
+}
+
+/// The messages of `topic` decoded as `T`, with their log times; one that does not decode is
+/// an error naming the topic, its index and why.
+fn decoded<T: serde::de::DeserializeOwned>(rec: &Recording, topic: &str) -> Result<Vec<(u64, T)>> {
+    rec.topic(topic)
+        .enumerate()
+        .map(|(i, m)| {
+            T::deserialize(&m.value)
+                .map(|v| (m.log_time_ns, v))
+                .with_context(|| format!("{topic} message {i}: {}", m.value))
+        })
+        .collect()
+}
+
 enum Item {
     Sample(SensorSample),
     Command(ControlCommand),
-    Status(ActuatorStatus),
+    Status(StatusRecord),
     State(SupervisorState),
-    Beat(Heartbeat),
+    Beat(BeatRecord),
 }
 
 /// Replays `files` (in order) through the monitors of `table` on rig `cfg`.
@@ -240,11 +312,43 @@ pub fn replay(files: &[PathBuf], table: &AssuranceConfig, cfg: &RigConfig) -> Re
             );
         }
         let mut items: Vec<(u64, Item)> = Vec::new();
-        items.extend(rec.decoded::<SensorSample>()?.into_iter().map(|(t, v)| (t, Item::Sample(v))));
-        items.extend(rec.decoded::<ControlCommand>()?.into_iter().map(|(t, v)| (t, Item::Command(v))));
-        items.extend(rec.decoded::<ActuatorStatus>()?.into_iter().map(|(t, v)| (t, Item::Status(v))));
+        use recorder::topics;
+        items.extend(decoded::<SampleRecord>(&rec, topics::SENSOR)?.into_iter().map(|(t, v)| {
+            let s = SensorSample {
+                seq: v.seq,
+                t_sample_ns: v.t_sample_ns,
+                t_woke_ns: v.t_woke_ns,
+                t_published_ns: v.t_published_ns,
+                angle_rad: v.angle_rad,
+                torque_nm: v.torque_nm,
+                encoder_counts: v.encoder_counts,
+                torque_counts: v.torque_counts,
+                flags: v.flags,
+            };
+            (t, Item::Sample(s))
+        }));
+        items.extend(decoded::<CommandRecord>(&rec, topics::COMMAND)?.into_iter().map(|(t, v)| {
+            let c = ControlCommand {
+                instance_id: v.instance_id,
+                seq: v.seq,
+                t_sample_ns: v.t_sample_ns,
+                innovation: v.innovation,
+                law: v.law,
+                ..ControlCommand::default()
+            };
+            (t, Item::Command(c))
+        }));
+        items.extend(
+            decoded::<StatusRecord>(&rec, topics::ACTUATOR)?
+                .into_iter()
+                .map(|(t, v)| (t, Item::Status(v))),
+        );
         items.extend(rec.decoded::<SupervisorState>()?.into_iter().map(|(t, v)| (t, Item::State(v))));
-        items.extend(rec.decoded::<Heartbeat>()?.into_iter().map(|(t, v)| (t, Item::Beat(v))));
+        items.extend(
+            decoded::<BeatRecord>(&rec, topics::HEARTBEAT)?
+                .into_iter()
+                .map(|(t, v)| (t, Item::Beat(v))),
+        );
         // Stable: what was recorded at one instant keeps the recorder's order.
         items.sort_by_key(|(t, _)| *t);
         for e in rec.all::<EventRecord>()? {
@@ -328,7 +432,6 @@ pub fn replay(files: &[PathBuf], table: &AssuranceConfig, cfg: &RigConfig) -> Re
             })
             .collect(),
         trace,
-        t0_ns: t0,
     })
 }
 
@@ -429,7 +532,7 @@ pub fn run(o: &ReplayOptions) -> Result<()> {
         .clone()
         .or_else(|| Some(folder.join("rig.toml")).filter(|p| p.exists()));
     let cfg = match &rig_file {
-        Some(f) => RigConfig::load(f)?,
+        Some(f) => rig_of(f)?,
         None => RigConfig::paper(),
     };
     let r = replay(&files, &table, &cfg)?;
@@ -696,58 +799,90 @@ mod tests {
         let files = recordings_of(&dir).unwrap();
         let mut table = table_of(&dir.join("deployment.toml")).unwrap();
         table.growth_test = test;
-        let cfg = RigConfig::load(&dir.join("rig.toml")).unwrap();
+        let cfg = rig_of(&dir.join("rig.toml")).unwrap();
         replay(&files, &table, &cfg).unwrap()
     }
 
     #[test]
-    fn the_recorded_false_alarm_trips_the_window_trend_and_not_the_decay_test() {
-        // Issue 30: a strike, estimator-proc killed and restarted, a strike, actuator-proc
-        // killed, a strike; the live supervisor fell back to PD on vibration_growth.
-        let old = replay_run("false-alarm-seed41", GrowthTest::WindowTrend);
+    fn the_reproduced_false_alarm_trips_the_window_trend_and_not_the_decay_test() {
+        // Issue 30's sequence made live with issue 13's test (growth_test = "window_trend"):
+        // a strike, estimator-proc killed and taken over, strikes of 0.01 and 0.02 N·s,
+        // actuator-proc killed, strikes of 0.03, 0.04 and 0.05 N·s half a second apart. The
+        // live supervisor fell back to PD on vibration_growth: a false alarm.
+        let old = replay_run("false-alarm-reproduced", GrowthTest::WindowTrend);
         assert_eq!(old.live_fallbacks.len(), 1, "{:?}", old.live_fallbacks);
         let live = &old.live_fallbacks[0];
         assert!(live.text.contains("vibration_growth"), "{}", live.text);
-        // Replayed through the same monitors with issue 13's test, it trips where the live
-        // one did (the replay's order within a tick may differ by a sample or two).
-        let trip = old
-            .trips
-            .iter()
-            .find(|t| t.monitor == "vibration_growth")
-            .unwrap_or_else(|| panic!("no trip: {:?}", old.trips));
+        // Replayed through the same monitors with that test: the same trip, at the same
+        // sample (the replay's order within a tick may differ by a sample or two).
+        assert_eq!(old.trips.len(), 1, "{:?}", old.trips);
+        let trip = &old.trips[0];
+        assert_eq!(trip.monitor, "vibration_growth");
         assert!(
             trip.t_ns.abs_diff(live.t_ns) < 100_000_000,
             "replayed at {} s, live at {} s",
             trip.t_s,
             live.t_s
         );
-        assert!(old.damping_s > 2.0, "{} s of damping replayed", old.damping_s);
+        assert!(old.damping_s > 5.0, "{} s of damping replayed", old.damping_s);
         // With the decay test: no monitor trips over the same samples.
-        let new = replay_run("false-alarm-seed41", GrowthTest::Decay);
+        let new = replay_run("false-alarm-reproduced", GrowthTest::Decay);
         assert_eq!(new.samples, old.samples);
         assert!(new.trips.is_empty(), "{:?}", new.trips);
     }
 
     #[test]
+    fn the_seed41_run_replays_its_five_control_faults_with_either_test_and_its_false_alarms_lead_up_trips_neither(
+    ) {
+        // tests/data/false-alarm-seed41: the control-fault trials of `rig faults --seed 41`
+        // (a wrong-model design, a sign flip, a stuck sensor, a bias step, a corrupted
+        // estimator; recording.mcap), and the false alarm's lead-up up to where its recorder's
+        // SIGKILL cut the file (recording-1.mcap; the last 1.7 s before the live trip were
+        // never written, README.md there).
+        for test in [GrowthTest::Decay, GrowthTest::WindowTrend] {
+            let r = replay_run("false-alarm-seed41", test);
+            let monitors: Vec<&str> = r.trips.iter().map(|t| t.monitor).collect();
+            assert_eq!(
+                monitors,
+                [
+                    "vibration_growth",
+                    "innovation",
+                    "sensor_stuck",
+                    "torque_offset",
+                    "estimate_not_finite"
+                ],
+                "{test:?}: {:?}",
+                r.trips
+            );
+            assert_eq!(r.live_fallbacks.len(), 5, "{:?}", r.live_fallbacks);
+            for (t, live) in r.trips.iter().zip(&r.live_fallbacks) {
+                assert!(live.text.contains(t.monitor), "{}", live.text);
+                // The window monitors' verdicts fall on a window's end: a replay moves them
+                // by no more than a window.
+                assert!(
+                    t.t_ns.abs_diff(live.t_ns) < 500_000_000,
+                    "{test:?}: {} at {} s, live at {} s",
+                    t.monitor,
+                    t.t_s,
+                    live.t_s
+                );
+            }
+        }
+    }
+
+    #[test]
     fn a_wrong_model_run_still_trips_and_no_later_than_before_plus_a_fifth() {
-        // The same campaign's wrong-model trial: a design for a first mode 40 % low swapped
-        // in, then a 0.02 N·s strike; the live supervisor rolled back on vibration_growth.
-        let old = replay_run("wrong-model-seed41", GrowthTest::WindowTrend);
-        let live = old
-            .live_fallbacks
-            .iter()
-            .find(|f| f.text.contains("vibration_growth"))
-            .unwrap_or_else(|| panic!("{:?}", old.live_fallbacks));
-        let new = replay_run("wrong-model-seed41", GrowthTest::Decay);
-        let trip = new.trips.first().unwrap_or_else(|| panic!("no trip"));
+        let r = replay_run("false-alarm-seed41", GrowthTest::Decay);
+        let trip = r.trips.first().unwrap_or_else(|| panic!("no trip"));
         assert_eq!(
             (trip.monitor, trip.reaction.as_str()),
             ("vibration_growth", "rollback"),
             "{trip:?}"
         );
+        let live = &r.live_fallbacks[0];
         // Detection as the campaign times it, from the swap request: within today's plus a
         // fifth (issue 30's bound).
-        let files = recordings_of(&data("wrong-model-seed41")).unwrap();
+        let files = recordings_of(&data("false-alarm-seed41")).unwrap();
         let swap_ns = files
             .iter()
             .find_map(|f| Recording::read_partial(f).unwrap().event_time("operator: swap"))

@@ -300,6 +300,20 @@ pub fn status(config: Option<&Path>, json: bool) -> Result<()> {
             f.detect_ms
         );
     }
+    let r = &v.reengage;
+    println!(
+        "re-engagement: policy {}, {}{}{}; {} so far",
+        r.policy,
+        r.state,
+        r.instance
+            .map_or(String::new(), |i| format!(" (instance {i})")),
+        if r.detail.is_empty() {
+            String::new()
+        } else {
+            format!(": {}", r.detail)
+        },
+        r.reengaged_total
+    );
     Ok(())
 }
 

@@ -302,3 +302,137 @@ fn fault_injection_is_refused_unless_the_deployment_enables_it() {
     );
     dep.down(&deployment);
 }
+
+/// Issue 30: a storm of knocks on a good loop — strikes of either sign up to 0.05 N·s at
+/// pseudo-random 0.2–1.5 s intervals for 10 s — raises no fallback.
+#[test]
+fn a_storm_of_strikes_raises_no_fallback() {
+    let _serial = tests::serial();
+    let mut dep = TestDeployment::new("ass", |_| {});
+    let deployment = dep.start_supervisor("");
+    let cfg = deployment.to_str().unwrap().to_string();
+    let start = std::time::Instant::now();
+    let mut n = 30u64;
+    let mut strikes = 0;
+    while start.elapsed() < Duration::from_secs(10) {
+        n = n
+            .wrapping_mul(6364136223846793005)
+            .wrapping_add(1442695040888963407);
+        let amplitude = 0.005 + 0.045 * ((n >> 40) & 0xff) as f64 / 255.0;
+        let sign = if n >> 63 == 1 { "-" } else { "" };
+        let out = dep.rig(&[
+            "impulse",
+            "--impulse",
+            &format!("{sign}{amplitude:.3}"),
+            "--config",
+            &cfg,
+        ]);
+        assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+        strikes += 1;
+        std::thread::sleep(Duration::from_millis(200 + (n >> 20) % 1300));
+    }
+    std::thread::sleep(Duration::from_secs(2));
+    let s = dep.status(&deployment).unwrap();
+    assert!(strikes >= 6, "{strikes} strikes");
+    assert_eq!(s.fallbacks_total, 0, "false alarm: {:?}", s.fallbacks);
+    assert_eq!(s.mode, flexdamp_msg::RigMode::Damping);
+    assert_eq!((s.reengage.policy.as_str(), s.reengage.state.as_str()), ("once", "idle"));
+    let rec = dep.down(&deployment);
+    assert!(rec
+        .event_time_of(flexdamp_msg::EventKind::Fallback)
+        .is_none());
+}
+
+/// Issue 30: a window monitor's false alarm does not cost damping for good. A table that
+/// takes any growth of one window for instability (issue 13's test at its most sensitive)
+/// falls back to PD at a strike; the same instance is re-engaged once the beam is quiet, on
+/// probation, and a second trip within the probation is final. `rig status` shows each.
+#[test]
+fn a_window_monitors_false_alarm_is_re_engaged_once_and_a_second_is_final() {
+    let _serial = tests::serial();
+    let mut dep = TestDeployment::new("asr", |_| {});
+    let deployment = dep.start_supervisor(
+        "[assurance]\ngrowth_test = \"window_trend\"\ngrowth_ratio = 1.0\ngrowth_windows = 1\n\
+         growth_total = 1.0\nreengage_quiet_s = 2.0\nreengage_probation_s = 30.0\n",
+    );
+    let cfg = deployment.to_str().unwrap().to_string();
+    let strike_until_fallback = |total: usize| {
+        for _ in 0..10 {
+            dep.rig_ok(&deployment, &["impulse", "--impulse", "0.03"]);
+            if let Some(s) = dep.wait_status(&deployment, Duration::from_secs(3), |s| {
+                s.fallbacks_total >= total
+            }) {
+                return s;
+            }
+        }
+        panic!("no fallback\n{}", dep.logs());
+    };
+    let s = strike_until_fallback(1);
+    let f = &s.fallbacks[0];
+    assert_eq!((f.monitor.as_str(), f.to.as_str()), ("vibration_growth", "pd"), "{f:?}");
+    let instance = f.from_instance;
+    // Waiting for quiet under PD, then damping again under the same instance.
+    let s = dep
+        .wait_status(&deployment, Duration::from_secs(20), |s| {
+            s.reengage.state == "probation" && s.mode == flexdamp_msg::RigMode::Damping
+        })
+        .unwrap_or_else(|| panic!("not re-engaged\n{}", dep.logs()));
+    assert_eq!(s.active_controller.instance_id, instance);
+    assert_eq!(s.reengage.reengaged_total, 1);
+    assert_eq!(s.reengage.instance, Some(instance));
+    // A second trip on probation: final, PD until the operator asks.
+    let s = strike_until_fallback(2);
+    assert_eq!(s.reengage.state, "final", "{:?}", s.reengage);
+    std::thread::sleep(Duration::from_secs(5));
+    let s = dep.status(&deployment).unwrap();
+    assert_eq!(s.mode, flexdamp_msg::RigMode::Pd);
+    assert_eq!(s.reengage.reengaged_total, 1);
+    let out = dep.rig(&["status", "--config", &cfg]);
+    let text = String::from_utf8_lossy(&out.stdout);
+    assert!(text.contains("re-engagement: policy once, final"), "{text}");
+    let rec = dep.down(&deployment);
+    assert!(rec
+        .event_time_of(flexdamp_msg::EventKind::Reengage)
+        .is_some());
+}
+
+/// Issue 30's false alarm, reproduced live and kept in `tests/data/`: `rig assurance
+/// --replay` with today's table raises no trip; with issue 13's growth test (the run's own
+/// table) it trips where the live supervisor did; `--plots` draws the figure; a wrong-model
+/// run still trips.
+#[test]
+fn rig_assurance_replays_the_recorded_false_alarm_and_a_wrong_model_run() {
+    let dep = TestDeployment::new("asp", |_| {});
+    let data = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("data");
+    let run = |args: &[&str]| {
+        let out = dep.rig(args);
+        assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+        String::from_utf8_lossy(&out.stdout).to_string()
+    };
+    let alarm = data.join("false-alarm-reproduced");
+    let alarm = alarm.to_str().unwrap();
+    let plots = dep.dir.join("plots");
+    let text = run(&[
+        "assurance",
+        "--replay",
+        alarm,
+        "--growth-test",
+        "decay",
+        "--plots",
+        plots.to_str().unwrap(),
+    ]);
+    assert!(text.contains("no monitor trips over this replay"), "{text}");
+    assert!(text.contains("recorded live at"), "{text}");
+    let png = std::fs::read(plots.join("assurance.png")).unwrap();
+    assert!(png.starts_with(b"\x89PNG"), "{} bytes", png.len());
+    let text = run(&["assurance", "--replay", alarm]);
+    assert!(text.contains("TRIP at") && text.contains("vibration_growth"), "{text}");
+    let wrong = data.join("false-alarm-seed41");
+    let text = run(&["assurance", "--replay", wrong.to_str().unwrap(), "--json"]);
+    let v: serde_json::Value = serde_json::from_str(&text).unwrap();
+    assert_eq!(v["trips"][0]["monitor"], "vibration_growth", "{text}");
+    // A wrong path is named.
+    let out = dep.rig(&["assurance", "--replay", "/nonexistent/run"]);
+    assert!(!out.status.success());
+    assert!(String::from_utf8_lossy(&out.stderr).contains("/nonexistent/run"));
+}

@@ -513,11 +513,6 @@ impl Assurance {
         }
     }
 
-    /// The thresholds it judges by.
-    pub fn thresholds(&self) -> &Thresholds {
-        &self.k
-    }
-
     /// Each monitor's statistic now. Not real-time (a replay's trace).
     pub fn statistics(&self) -> Statistics {
         let newest = self.history.back().map_or(0.0, |h| h.1);

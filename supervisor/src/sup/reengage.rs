@@ -88,6 +88,17 @@ pub enum State {
     Final { instance: u64, why: String },
 }
 
+/// Where a fallback sent the loop.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Fallen {
+    /// Back to the instance on probation: still damped.
+    Rollback,
+    /// The PD baseline: no damping.
+    Pd,
+    /// The broken instance is restarted fresh, and the schedule resumes under it.
+    Restart,
+}
+
 /// What the shell does.
 #[derive(Debug, Clone, PartialEq, Eq)]
 pub enum ReengageAction {
@@ -119,13 +130,14 @@ impl Reengage {
         }
     }
 
+    #[cfg(test)]
     pub fn state(&self) -> &State {
         &self.state
     }
 
-    /// A fallback of `instance` by `monitor`; `to_pd` when the rig went to the PD baseline.
-    /// Returns what is decided, for the event log.
-    pub fn on_fallback(&mut self, monitor: &str, to_pd: bool, instance: u64, now_ns: u64) -> String {
+    /// A fallback of `instance` by `monitor`, to `fallen`. Returns what is decided, for the
+    /// event log.
+    pub fn on_fallback(&mut self, monitor: &str, fallen: Fallen, instance: u64, now_ns: u64) -> String {
         let on_probation = matches!(self.state,
             State::Probation { instance: i, until_ns, .. } if i == instance && now_ns <= until_ns);
         let (state, text) = if on_probation {
@@ -144,11 +156,16 @@ impl Reengage {
                 },
                 "re-engagement: none (assurance.reengage = \"never\")".into(),
             )
-        } else if !to_pd {
+        } else if fallen == Fallen::Rollback {
             (
                 State::Idle,
                 "re-engagement: none needed (the rig is damped by the instance on probation)"
                     .into(),
+            )
+        } else if fallen == Fallen::Restart {
+            (
+                State::Idle,
+                "re-engagement: none needed (a fresh instance resumes the schedule)".into(),
             )
         } else if !is_window_monitor(monitor) {
             (
@@ -352,7 +369,7 @@ mod tests {
     #[test]
     fn a_window_monitors_fallback_is_re_engaged_once_after_quiet() {
         let mut r = Reengage::new(k(ReengagePolicy::Once));
-        let text = r.on_fallback("vibration_growth", true, 7, 10 * S);
+        let text = r.on_fallback("vibration_growth", Fallen::Pd, 7, 10 * S);
         assert!(text.contains("once more"), "{text}");
         // Still vibrating for 4 s: not quiet, no re-engagement.
         assert_eq!(feed(&mut r, 10 * S, 4.0, 0.3, 0.5), None);
@@ -362,7 +379,7 @@ mod tests {
         assert!(t >= 14 * S + S && t <= 16 * S, "{t}");
         assert!(matches!(r.state(), State::Probation { .. }));
         // A second trip within probation: final.
-        let text = r.on_fallback("persistent_vibration", true, 7, t + 5 * S);
+        let text = r.on_fallback("persistent_vibration", Fallen::Pd, 7, t + 5 * S);
         assert!(text.contains("final"), "{text}");
         assert_eq!(feed(&mut r, t + 5 * S, 20.0, 0.01, 0.2), None);
         assert_eq!(r.report(|t| t as f64 * 1e-9).state, "final");
@@ -371,28 +388,29 @@ mod tests {
     #[test]
     fn after_probation_a_new_false_alarm_is_re_engaged_again() {
         let mut r = Reengage::new(k(ReengagePolicy::Once));
-        r.on_fallback("saturation", true, 7, 0);
+        r.on_fallback("saturation", Fallen::Pd, 7, 0);
         let (_, t) = feed(&mut r, 0, 10.0, 0.01, 0.2).expect("re-engaged");
         assert_eq!(r.tick(t + 11 * S, RigMode::Damping, false, 7, true), None);
         assert_eq!(r.state(), &State::Idle);
-        r.on_fallback("vibration_growth", true, 7, t + 20 * S);
+        r.on_fallback("vibration_growth", Fallen::Pd, 7, t + 20 * S);
         assert!(feed(&mut r, t + 20 * S, 10.0, 0.01, 0.2).is_some());
     }
 
     #[test]
     fn hard_monitors_rollbacks_and_the_never_policy_are_not_re_engaged() {
-        for (monitor, to_pd) in [
-            ("sensor_stuck", true),
-            ("torque_offset", true),
-            ("innovation", true),
-            ("vibration_growth", false),
+        for (monitor, fallen) in [
+            ("sensor_stuck", Fallen::Pd),
+            ("torque_offset", Fallen::Pd),
+            ("innovation", Fallen::Pd),
+            ("vibration_growth", Fallen::Rollback),
+            ("estimate_not_finite", Fallen::Restart),
         ] {
             let mut r = Reengage::new(k(ReengagePolicy::Once));
-            r.on_fallback(monitor, to_pd, 7, 0);
+            r.on_fallback(monitor, fallen, 7, 0);
             assert_eq!(feed(&mut r, 0, 20.0, 0.01, 0.2), None, "{monitor}");
         }
         let mut r = Reengage::new(k(ReengagePolicy::Never));
-        r.on_fallback("vibration_growth", true, 7, 0);
+        r.on_fallback("vibration_growth", Fallen::Pd, 7, 0);
         assert_eq!(feed(&mut r, 0, 20.0, 0.01, 0.2), None);
         assert_eq!(r.report(|_| 0.0).policy, "never");
     }
@@ -400,13 +418,13 @@ mod tests {
     #[test]
     fn saturation_the_operator_or_another_instance_stop_the_wait() {
         let mut r = Reengage::new(k(ReengagePolicy::Once));
-        r.on_fallback("vibration_growth", true, 7, 0);
+        r.on_fallback("vibration_growth", Fallen::Pd, 7, 0);
         // Quiet torque but the output at the limit: not quiet.
         assert_eq!(feed(&mut r, 0, 10.0, 0.01, 5.32), None);
         r.on_operator();
         assert_eq!(feed(&mut r, 10 * S, 10.0, 0.01, 0.2), None);
         let mut r = Reengage::new(k(ReengagePolicy::Once));
-        r.on_fallback("vibration_growth", true, 7, 0);
+        r.on_fallback("vibration_growth", Fallen::Pd, 7, 0);
         assert_eq!(r.tick(S, RigMode::Pd, false, 8, true), None);
         assert_eq!(r.state(), &State::Idle);
     }

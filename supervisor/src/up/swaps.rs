@@ -218,7 +218,12 @@ impl<H: Host> Supervisor<H> {
                 ("restart".to_string(), None)
             }
         };
-        let to_pd = matches!(plan, Plan::Baseline);
+        use crate::sup::reengage::Fallen;
+        let fallen = match plan {
+            Plan::Rollback { .. } => Fallen::Rollback,
+            Plan::Baseline => Fallen::Pd,
+            Plan::Restart => Fallen::Restart,
+        };
         let text = format!(
             "fallback: {from_controller} (instance {from_instance}) → {to}: {} ({}; detected in {:.0} ms)",
             trip.monitor, trip.reason, trip.detect_ms
@@ -227,7 +232,7 @@ impl<H: Host> Supervisor<H> {
         let next = self
             .monitors
             .reengage
-            .on_fallback(trip.monitor, to_pd, from_instance, now);
+            .on_fallback(trip.monitor, fallen, from_instance, now);
         self.event(EventKind::Reengage, &next);
         self.monitors.fallbacks.push(FallbackRecord {
             time_s: now.saturating_sub(self.view.start_ns) as f64 * 1e-9,
