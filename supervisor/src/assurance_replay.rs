@@ -248,6 +248,7 @@ struct StatusRecord {
     seq: u64,
     #[serde(deserialize_with = "non_finite_if_null")]
     applied_v: f64,
+    source: u32,
 }
 
 #[derive(serde::Deserialize)]
@@ -365,7 +366,11 @@ pub fn replay(files: &[PathBuf], table: &AssuranceConfig, cfg: &RigConfig) -> Re
                 }
                 Item::Status(st) => {
                     if st.seq != 0 {
-                        m.on_applied(st.applied_v);
+                        m.on_status(
+                            st.seq,
+                            st.applied_v,
+                            st.source == flexdamp_msg::source::CONTROLLER,
+                        );
                     }
                     None
                 }
@@ -560,7 +565,7 @@ pub fn run(o: &ReplayOptions) -> Result<()> {
     println!("thresholds:");
     match r.growth_test {
         GrowthTest::Decay => println!(
-            "  vibration_growth (decay): CUSUM of the log-growth between excitations ≥ ×{:.2} for ≥ {:.1} s; swings under {:.4} N·m not judged; a half-cycle rising ×{:.2} is an excitation",
+            "  vibration_growth (decay): CUSUM of the envelope's log-growth between excitations ≥ ×{:.2} for ≥ {:.1} s; envelopes under {:.4} N·m not judged; a block rising ×{:.2} is an excitation",
             k.decay_growth_total, k.decay_min_s, k.decay_floor_nm, k.excitation_ratio
         ),
         GrowthTest::WindowTrend => println!(
@@ -579,8 +584,8 @@ pub fn run(o: &ReplayOptions) -> Result<()> {
         k.innovation_samples
     );
     println!(
-        "{:>8} {:<9} {:>10} {:>9} {:>9} {:>5} {:>8} {:>8} {:>8} {:>6} {:>5} {:>5}",
-        "t (s)", "mode", "instance", "growth×", "swing", "exc", "RMS", "persist", "sat %", "offset", "innov", "stuck"
+        "{:>8} {:<9} {:>10} {:>9} {:>9} {:>5} {:>8} {:>8} {:>8} {:>6} {:>6} {:>5} {:>5} {:>4}",
+        "t (s)", "mode", "instance", "growth×", "envelope", "exc", "RMS", "persist", "sat %", "offset", "innov", "high", "stuck", "open"
     );
     let step = o.every_s.max(0.05);
     let mut next = 0.0;
@@ -595,19 +600,21 @@ pub fn run(o: &ReplayOptions) -> Result<()> {
             GrowthTest::WindowTrend => s.trend_growth,
         };
         println!(
-            "{:>8.2} {:<9} {:>10} {:>9.2} {:>9.4} {:>5} {:>8.4} {:>8.2} {:>8.1} {:>6.3} {:>5} {:>5}",
+            "{:>8.2} {:<9} {:>10} {:>9.2} {:>9.4} {:>5} {:>8.4} {:>8.2} {:>8.1} {:>6.3} {:>6.2} {:>5} {:>5} {:>4}",
             p.t_s,
             p.mode,
             p.instance,
             growth,
-            s.half_cycle_nm,
+            s.envelope_nm,
             if s.excitation { "yes" } else { "" },
             s.window_rms_nm,
             s.persist_ratio,
             s.saturated_fraction * 100.0,
             s.offset_nm,
+            s.innovation,
             s.innovation_high,
-            s.stuck_samples
+            s.stuck_samples,
+            if s.loop_open { "yes" } else { "" }
         );
     }
     if r.trips.is_empty() {

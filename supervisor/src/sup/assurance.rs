@@ -128,27 +128,26 @@ pub struct AssuranceConfig {
     pub innovation_samples: u32,
     pub innovation_window: u32,
     pub innovation_grace_s: f64,
-    /// Which test judges the vibration's growth: the decay test over half-cycles
+    /// Which test judges the vibration's growth: the decay test on the envelope
     /// ([`crate::sup::decay`], the default), or issue 13's trend across windows (kept so that
     /// a replay can compare the two; it takes knocks in quick succession for growth).
     pub growth_test: GrowthTest,
-    /// The decay test: half-cycles whose swing is below this many noise σ are not judged.
-    pub crest_floor_noise: f64,
-    /// The decay test's zero-crossing hysteresis, in noise σ.
-    pub crest_band_noise: f64,
-    /// A half-cycle whose swing rose by this factor or more is an excitation (a strike, a
+    /// The decay test: envelopes (half the swing over a window) below this many noise σ are
+    /// not judged.
+    pub decay_floor_noise: f64,
+    /// The decay test's envelope is updated every block of this long (s).
+    pub decay_block_s: f64,
+    /// A block whose envelope rose by this factor or more is an excitation (a strike, a
     /// knock): its jump is not counted as growth.
     pub excitation_ratio: f64,
-    /// The decay test's CUSUM drift per half-cycle (log): a steady vibration drifts down.
+    /// The decay test's CUSUM drift per block (log): a steady vibration drifts down.
     pub growth_drift: f64,
     /// The CUSUM must have summed growth this long before it trips (s).
     pub growth_min_s: f64,
-    /// Rising half-cycles in a row, each maybe an excitation, that trip by themselves when
-    /// they grew by `fast_growth_total` in all.
-    pub fast_half_cycles: u32,
+    /// Rising blocks in a row, each maybe an excitation, that trip by themselves when they
+    /// grew by `fast_growth_total` in all.
+    pub fast_blocks: u32,
     pub fast_growth_total: f64,
-    /// No zero crossing for this long (s): no vibration; the decay test restarts.
-    pub max_half_period_s: f64,
     /// After a fallback to PD by a window monitor: re-engage the same instance once, or never.
     pub reengage: crate::sup::reengage::ReengagePolicy,
     /// PD this long, the last window's vibration under the persistent floor and the
@@ -163,7 +162,7 @@ pub struct AssuranceConfig {
 #[serde(rename_all = "snake_case")]
 #[repr(u32)]
 pub enum GrowthTest {
-    /// The decay between excitations, over half-cycles ([`crate::sup::decay`]).
+    /// The decay between excitations, on the envelope ([`crate::sup::decay`]).
     Decay = 0,
     /// Issue 13's: window RMS growing window after window.
     WindowTrend = 1,
@@ -193,14 +192,13 @@ impl Default for AssuranceConfig {
             innovation_window: 10,
             innovation_grace_s: 0.25,
             growth_test: GrowthTest::Decay,
-            crest_floor_noise: 10.0,
-            crest_band_noise: 3.0,
+            decay_floor_noise: 10.0,
+            decay_block_s: 0.1,
             excitation_ratio: 1.3,
-            growth_drift: 0.02,
+            growth_drift: 0.01,
             growth_min_s: 1.5,
-            fast_half_cycles: 8,
+            fast_blocks: 10,
             fast_growth_total: 3.0,
-            max_half_period_s: 1.0,
             reengage: crate::sup::reengage::ReengagePolicy::Once,
             reengage_quiet_s: 3.0,
             reengage_probation_s: 10.0,
@@ -230,13 +228,12 @@ impl AssuranceConfig {
                 100.0,
             ),
             ("innovation_grace_s", self.innovation_grace_s, 0.0, 60.0),
-            ("crest_floor_noise", self.crest_floor_noise, 1.0, 1e6),
-            ("crest_band_noise", self.crest_band_noise, 0.0, 1e6),
+            ("decay_floor_noise", self.decay_floor_noise, 1.0, 1e6),
+            ("decay_block_s", self.decay_block_s, 0.005, 10.0),
             ("excitation_ratio", self.excitation_ratio, 1.01, 100.0),
             ("growth_drift", self.growth_drift, 0.0, 1.0),
             ("growth_min_s", self.growth_min_s, 0.0, 60.0),
             ("fast_growth_total", self.fast_growth_total, 1.0, 1e6),
-            ("max_half_period_s", self.max_half_period_s, 0.05, 60.0),
             ("reengage_quiet_s", self.reengage_quiet_s, 0.0, 3600.0),
             ("reengage_probation_s", self.reengage_probation_s, 0.0, 3600.0),
         ] {
@@ -252,17 +249,22 @@ impl AssuranceConfig {
             ("persist_windows", self.persist_windows as u32),
             ("innovation_samples", self.innovation_samples),
             ("innovation_window", self.innovation_window.min(32)),
-            ("fast_half_cycles", self.fast_half_cycles),
+            ("fast_blocks", self.fast_blocks),
         ] {
             if !(1..=100).contains(&v) {
                 return bad(k, v.to_string(), "a whole number from 1 to 100");
             }
         }
-        if self.crest_band_noise >= self.crest_floor_noise {
+        let blocks = self.window_s / self.decay_block_s;
+        if !(1.0..=crate::sup::decay::MAX_BLOCKS as f64).contains(&blocks.round()) {
             return bad(
-                "crest_band_noise",
-                format!("{:?}", self.crest_band_noise),
-                "a number below crest_floor_noise (a swing inside the band is never judged)",
+                "decay_block_s",
+                format!("{:?}", self.decay_block_s),
+                &format!(
+                    "a block that window_s ({}) holds 1 to {} times",
+                    self.window_s,
+                    crate::sup::decay::MAX_BLOCKS
+                ),
             );
         }
         if self.innovation_window > 32 || self.innovation_samples > self.innovation_window {
@@ -361,15 +363,16 @@ impl Thresholds {
             innovation_grace_samples: (c.innovation_grace_s * sample_rate_hz).ceil() as u32,
             growth_test: c.growth_test,
             decay: crate::sup::decay::DecayThresholds {
-                floor_nm: (c.crest_floor_noise * torque_noise_std_nm).max(1e-4),
-                band_nm: c.crest_band_noise * torque_noise_std_nm,
+                floor_nm: (c.decay_floor_noise * torque_noise_std_nm).max(1e-4),
+                block_ns: (c.decay_block_s * 1e9) as u64,
+                window_blocks: ((c.window_s / c.decay_block_s).round() as usize)
+                    .clamp(1, crate::sup::decay::MAX_BLOCKS),
                 excitation_ratio: c.excitation_ratio,
                 drift: c.growth_drift,
                 growth_total: c.growth_total,
                 growth_min_ns: (c.growth_min_s * 1e9) as u64,
-                fast_half_cycles: c.fast_half_cycles,
+                fast_blocks: c.fast_blocks,
                 fast_total: c.fast_growth_total,
-                max_half_ns: (c.max_half_period_s * 1e9) as u64,
             },
         }
     }
@@ -448,10 +451,12 @@ pub struct Assurance {
     innov_seen: u32,
     innov_bits: u32,
     innov_times: [u64; 32],
-    /// The decay test (when `growth_test` is `decay`), fed the torque about `mean_ref`: the
-    /// previous window's mean (a bias moves it; a tare may be stale).
+    innov_last: f64,
+    /// The newest actuator status's sample, and whether the loop was open there.
+    last_status_seq: Option<u64>,
+    loop_open: bool,
+    /// The decay test (when `growth_test` is `decay`).
     decay: crate::sup::decay::DecayTest,
-    mean_ref: Option<f64>,
     /// The decay test's newest excitation that the window monitors have taken into account.
     excitation_seen_ns: Option<u64>,
 }
@@ -470,16 +475,20 @@ pub struct Statistics {
     /// Issue 13's growth streak: windows, growth (×).
     pub trend_windows: u32,
     pub trend_growth: f64,
-    /// The decay test's CUSUM as a growth factor (×), the newest half-cycle's swing (N·m)
-    /// and log-ratio, and whether it was an excitation.
+    /// The decay test's CUSUM as a growth factor (×), the newest envelope (N·m) and its
+    /// log-ratio, and whether it was an excitation.
     pub decay_growth: f64,
-    pub half_cycle_nm: f64,
-    pub half_cycle_log_ratio: f64,
+    pub envelope_nm: f64,
+    pub envelope_log_ratio: f64,
     pub excitation: bool,
     /// Equal torque readings in a row.
     pub stuck_samples: u32,
-    /// Innovations above the limit in the window.
+    /// Innovations above the limit in the window, and the newest applied command's.
     pub innovation_high: u32,
+    pub innovation: f64,
+    /// The loop was open (the applied instance's command not applied: statuses missing or
+    /// the actuator's own action) at the newest status.
+    pub loop_open: bool,
 }
 
 impl Assurance {
@@ -507,8 +516,10 @@ impl Assurance {
             innov_seen: 0,
             innov_bits: 0,
             innov_times: [0; 32],
+            innov_last: 0.0,
+            last_status_seq: None,
+            loop_open: false,
             decay: crate::sup::decay::DecayTest::new(k.decay),
-            mean_ref: None,
             excitation_seen_ns: None,
         }
     }
@@ -516,7 +527,7 @@ impl Assurance {
     /// Each monitor's statistic now. Not real-time (a replay's trace).
     pub fn statistics(&self) -> Statistics {
         let newest = self.history.back().map_or(0.0, |h| h.1);
-        let half = self.decay.newest();
+        let env = self.decay.newest();
         Statistics {
             window_rms_nm: newest,
             offset_nm: self.last_offset_nm,
@@ -530,11 +541,13 @@ impl Assurance {
             trend_windows: self.streak,
             trend_growth: self.streak_growth,
             decay_growth: self.decay.growth(),
-            half_cycle_nm: half.map_or(0.0, |h| h.amplitude_nm),
-            half_cycle_log_ratio: half.map_or(0.0, |h| h.log_ratio),
-            excitation: half.is_some_and(|h| h.excitation),
+            envelope_nm: env.map_or(0.0, |h| h.amplitude_nm),
+            envelope_log_ratio: env.map_or(0.0, |h| h.log_ratio),
+            excitation: env.is_some_and(|h| h.excitation),
             stuck_samples: self.stuck.map_or(0, |s| s.1),
             innovation_high: self.innov_bits.count_ones(),
+            innovation: self.innov_last,
+            loop_open: self.loop_open,
         }
     }
 
@@ -561,6 +574,7 @@ impl Assurance {
         } else {
             (1u32 << self.k.innovation_window) - 1
         };
+        self.innov_last = c.innovation;
         let high = c.innovation > self.k.innovation_limit;
         self.innov_bits = ((self.innov_bits << 1) | u32::from(high)) & mask;
         self.innov_times.copy_within(0..31, 1);
@@ -599,7 +613,6 @@ impl Assurance {
         self.innov_seen = 0;
         self.innov_bits = 0;
         self.decay.reset();
-        self.mean_ref = None;
         self.excitation_seen_ns = None;
     }
 
@@ -635,6 +648,29 @@ impl Assurance {
         };
         self.rearm();
         Some(trip)
+    }
+
+    /// actuator-proc's status for sample `seq`: the voltage it applied, and whether that was
+    /// the applied instance's command (`commanded`; else its own safe action). Statuses
+    /// missing (actuator-proc hung or restarted) or a safe action mean the loop was open:
+    /// the estimator predicted with commands the rig never got, so its innovation says
+    /// nothing about its model until it has followed the rig again. The innovation monitor
+    /// starts its grace over, as after a takeover (a hang of actuator-proc, 0.4 s at 0 V,
+    /// left an innovation of 1.85 that a 0.25 s grace from the takeover did not cover: the
+    /// false alarm of `rig faults --seed 41`, trial 32, in the issue-30 campaign).
+    pub fn on_status(&mut self, seq: u64, applied_v: f64, commanded: bool) {
+        self.on_applied(applied_v);
+        // Four samples missing (20 ms, the actuator's stale-data rule): a hang or a restart,
+        // not a missed period of the sensor's.
+        let gap = self.last_status_seq.is_some_and(|last| seq > last + 4);
+        if self.last_status_seq.is_none_or(|last| seq > last) {
+            self.last_status_seq = Some(seq);
+        }
+        self.loop_open = gap || !commanded;
+        if self.loop_open {
+            self.innov_seen = 0;
+            self.innov_bits = 0;
+        }
     }
 
     /// An applied voltage (actuator-proc's status for a sample).
@@ -687,20 +723,20 @@ impl Assurance {
             return Some(trip);
         }
         if self.k.growth_test == GrowthTest::Decay {
-            if let Some(m) = self.mean_ref.or(tare) {
-                if let Some(d) = self.decay.on_sample(s.torque_nm - m, s.t_sample_ns) {
+            {
+                if let Some(d) = self.decay.on_sample(s.torque_nm, s.t_sample_ns) {
                     let trip = Trip {
                         monitor: "vibration_growth",
                         reaction: Reaction::Rollback,
                         reason: if d.fast {
                             format!(
-                                "the wrist torque's vibration rose in {} half-cycles in a row, {:.2}× in all (now {:.4} N·m), faster than any excitation decays",
-                                d.half_cycles, d.growth, d.amplitude_nm
+                                "the wrist torque's vibration rose in {} blocks of {:.1} s in a row, {:.2}× in all (now {:.4} N·m), faster than any excitation decays",
+                                d.blocks, self.k.decay.block_ns as f64 * 1e-9, d.growth, d.amplitude_nm
                             )
                         } else {
                             format!(
-                                "the wrist torque's vibration did not decay between excitations: it grew {:.2}× net of {:.3}/half-cycle over {} half-cycles ({} excitations left out; now {:.4} N·m) under damping",
-                                d.growth, self.k.decay.drift, d.half_cycles, d.excitations, d.amplitude_nm
+                                "the wrist torque's vibration did not decay between excitations: it grew {:.2}× net over {:.1} s ({} excitations left out; now {:.4} N·m) under damping",
+                                d.growth, f64::from(d.blocks) * self.k.decay.block_ns as f64 * 1e-9, d.excitations, d.amplitude_nm
                             )
                         },
                         detect_ms: s.t_sample_ns.saturating_sub(d.onset_ns) as f64 / 1e6,
@@ -734,7 +770,6 @@ impl Assurance {
     fn judge(&mut self, w: &Window, now_ns: u64) -> Option<Trip> {
         let since = |t0: u64| now_ns.saturating_sub(t0) as f64 / 1e6;
         let rms = w.rms();
-        self.mean_ref = Some(w.mean());
         self.last_offset_nm = self.tare.map_or(0.0, |t| w.mean() - t);
         self.last_saturated_fraction = if w.statuses > 0 {
             f64::from(w.saturated) / f64::from(w.statuses)

@@ -1,28 +1,29 @@
 //! The decay test: does the closed loop damp its vibration *between* excitations? It replaces
 //! a trend across windows (issue 13's growth test, which took three knocks in 2 s for a loop
-//! going unstable: issue 30) by a sequential test on the vibration's own half-cycles.
+//! going unstable: issue 30) by a sequential test on the vibration's envelope.
 //!
-//! The wrist torque about its local mean is cut into half-cycles at its zero crossings (with
-//! a hysteresis band of a few noise σ, so noise does not cut them). Each half-cycle's crest is
-//! a phase-free sample of the envelope; half the peak-to-peak swing of two neighbouring
-//! crests, `a_i = (c_i + c_{i-1}) / 2`, does not depend on where the mean is taken either.
-//! The log-ratio `g_i = ln(a_i / a_{i-1})` is then the loop's decay over half a period:
+//! The envelope is the wrist torque's peak-to-peak swing over the newest `window` (0.5 s,
+//! more than a period of the beam's first mode with any payload of the design range), halved
+//! and updated every block of `block` (0.1 s). Over a whole period the swing is the vibration's
+//! amplitude whatever its phase and mean (a tare, a drift), and higher modes barely move it;
+//! a crest-by-crest estimate did not (they made neighbouring crests differ by ×4, seen live).
+//! The log-ratio `g_k = ln(a_k / a_{k−1})` from one block to the next is then the loop's decay:
 //!
-//! - a damped loop between excitations: `g ≈ −σ T/2`, h2-tuned on the paper's rig −0.4
-//!   (75 % gone in 0.6 s);
-//! - a loop on a wrong model (a first mode 40 % low, seen live): `g ≈ +0.06`, ×1.4 per second;
+//! - a damped loop between excitations: `g ≤ 0`, −1.15 over a window for h2-tuned on the
+//!   paper's rig (75 % gone in 0.6 s), 0 while the biggest crest is still in the window;
+//! - a loop on a wrong model (a first mode 40 % low, seen live): `g ≈ +0.034`, ×1.4 per second;
 //! - an excitation (a strike, a knock, a restart's takeover): the envelope jumps within a
-//!   half-cycle, `g ≥ ln(excitation_ratio)`, ×1.3 per half-cycle being ×4 per second, a
-//!   growth no loop reaches before the saturation or innovation monitors have it.
+//!   block, `g ≥ ln(excitation_ratio)`, ×1.3 per 0.1 s being ×14 per second, a growth no loop
+//!   reaches before the saturation or innovation monitors have it.
 //!
 //! The statistic is a one-sided CUSUM (Page 1954; Basseville & Nikiforov 1993, §2.2) of the
-//! log-growth over the half-cycles that are not excitations:
-//! `S_i = max(0, S_{i−1} + g_i − ν)`, with drift ν per half-cycle. An excitation's own jump
-//! is left out (the energy came from outside), but the growth already accumulated is kept:
-//! a loop going unstable under a storm of knocks still sums its growth between them. A
-//! damped loop pulls `S` back to 0 within a half-cycle or two after any strike. It trips when
-//! `S ≥ ln(growth_total)` after `S` has stayed above 0 for `growth_min_s`: a growth sustained
-//! over several periods, not one knock landing at a lucky phase.
+//! log-growth over the blocks that are not excitations: `S_k = max(0, S_{k−1} + g_k − ν)`,
+//! with drift ν per block. An excitation's own jump is left out (the energy came from
+//! outside), but the growth already summed is kept: a loop going unstable under a storm of
+//! knocks still sums its growth between them. A damped loop pulls `S` back to 0 once a
+//! strike's crest has left the window. It trips when `S ≥ ln(growth_total)` after `S` has
+//! stayed above 0 for `growth_min`: growth sustained over several periods, not one knock
+//! landing at a lucky phase.
 //!
 //! Why a CUSUM: among tests of a change in mean with a given false-alarm rate, it has the
 //! least worst-case delay (Lorden 1971). The drift ν makes a steady vibration (a friction
@@ -31,34 +32,35 @@
 //! telescope), so the false-alarm rate of a steady signal is set by the floor's signal to
 //! noise, not by how long it runs.
 //!
-//! Fast growth (half-cycles each rising by more than the excitation ratio) is not summed by
-//! the CUSUM; `fast_half_cycles` rising half-cycles in a row with a total above `fast_total`
-//! trip on their own. A strike gives two or three rising half-cycles (its first crest may be
-//! cut short by its phase), so eight in a row take four strikes no more than 0.35 s apart,
-//! each landing in phase.
+//! Fast growth (blocks each rising by more than the excitation ratio) is not summed by the
+//! CUSUM; `fast_blocks` rising blocks in a row with a total above `fast_total` trip on their
+//! own. A strike raises the envelope over two blocks (its first crest, then the opposite
+//! one), so ten in a row take five strikes 0.2 s apart, each landing in phase.
 //!
-//! Pure: fed the deviation from the mean and the sample's time; the shell never sees a half
-//! cycle, only a [`DecayTrip`].
+//! Pure: fed the wrist torque and the sample's time; never allocates.
+
+/// The most blocks a window holds.
+pub const MAX_BLOCKS: usize = 32;
 
 /// The decay test's thresholds, in the rig's units.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct DecayThresholds {
-    /// Half-cycles whose swing is below this (N·m) are noise: not judged, the test restarts.
+    /// Envelopes (half the swing) below this (N·m) are noise: not judged, the test restarts.
     pub floor_nm: f64,
-    /// The zero-crossing hysteresis (N·m).
-    pub band_nm: f64,
-    /// A half-cycle whose swing rose by this factor or more is an excitation.
+    /// The envelope's update step (ns).
+    pub block_ns: u64,
+    /// The envelope's span, in blocks (≤ [`MAX_BLOCKS`]).
+    pub window_blocks: usize,
+    /// A block whose envelope rose by this factor or more is an excitation.
     pub excitation_ratio: f64,
-    /// The CUSUM's drift per half-cycle (log).
+    /// The CUSUM's drift per block (log).
     pub drift: f64,
     /// The CUSUM's threshold, as a growth factor.
     pub growth_total: f64,
     /// The CUSUM must have been above 0 this long (ns) to trip.
     pub growth_min_ns: u64,
-    pub fast_half_cycles: u32,
+    pub fast_blocks: u32,
     pub fast_total: f64,
-    /// No crossing for this long (ns): no vibration to judge; the test restarts.
-    pub max_half_ns: u64,
 }
 
 /// Why the decay test trips.
@@ -66,23 +68,24 @@ pub struct DecayThresholds {
 pub struct DecayTrip {
     /// The growth the CUSUM summed (×) or the fast run's growth.
     pub growth: f64,
-    pub half_cycles: u32,
-    /// The swing now (N·m).
+    /// The blocks it was summed over.
+    pub blocks: u32,
+    /// The envelope now (N·m).
     pub amplitude_nm: f64,
     /// True for the fast-growth rule.
     pub fast: bool,
-    /// From the half-cycle before the growth began to the trip (ns).
+    /// The block before the growth began (ns).
     pub onset_ns: u64,
     /// Excitations seen while the CUSUM was summing.
     pub excitations: u32,
 }
 
-/// One closed half-cycle, for a replay's trace.
+/// One envelope update, for a replay's trace.
 #[derive(Debug, Clone, Copy, PartialEq)]
-pub struct HalfCycle {
+pub struct Envelope {
     pub t_ns: u64,
     pub amplitude_nm: f64,
-    /// ln(a_i / a_{i−1}); 0 for the first.
+    /// ln(a_k / a_{k−1}).
     pub log_ratio: f64,
     pub excitation: bool,
     /// The CUSUM after it (log).
@@ -92,14 +95,12 @@ pub struct HalfCycle {
 #[derive(Debug, Clone)]
 pub struct DecayTest {
     k: DecayThresholds,
-    /// The side of the band the signal is on (+1, −1), 0 before the first excursion.
-    side: i8,
-    /// The current half-cycle's crest and when it began.
-    peak: f64,
-    peak_t_ns: u64,
-    half_t0_ns: u64,
-    last_crest: Option<f64>,
-    /// The previous swing and its time.
+    /// The block being summed: its start, max and min, samples in it.
+    block: (u64, f64, f64, u32),
+    /// The newest blocks' (max, min), a ring; how many are filled; the next slot.
+    ring: [(f64, f64); MAX_BLOCKS],
+    filled: usize,
+    next: usize,
     last_amp: Option<(f64, u64)>,
     cusum: f64,
     cusum_t0_ns: u64,
@@ -109,18 +110,17 @@ pub struct DecayTest {
     rising_log: f64,
     rising_t0_ns: u64,
     last_excitation_ns: Option<u64>,
-    newest: Option<HalfCycle>,
+    newest: Option<Envelope>,
 }
 
 impl DecayTest {
     pub fn new(k: DecayThresholds) -> Self {
         DecayTest {
             k,
-            side: 0,
-            peak: 0.0,
-            peak_t_ns: 0,
-            half_t0_ns: 0,
-            last_crest: None,
+            block: (0, f64::NEG_INFINITY, f64::INFINITY, 0),
+            ring: [(0.0, 0.0); MAX_BLOCKS],
+            filled: 0,
+            next: 0,
             last_amp: None,
             cusum: 0.0,
             cusum_t0_ns: 0,
@@ -144,12 +144,12 @@ impl DecayTest {
         self.cusum.exp()
     }
 
-    /// The newest closed half-cycle.
-    pub fn newest(&self) -> Option<HalfCycle> {
+    /// The newest envelope update.
+    pub fn newest(&self) -> Option<Envelope> {
         self.newest
     }
 
-    /// When the newest excitation's half-cycle closed.
+    /// When the newest excitation's block closed.
     pub fn last_excitation_ns(&self) -> Option<u64> {
         self.last_excitation_ns
     }
@@ -162,60 +162,42 @@ impl DecayTest {
         self.rising_log = 0.0;
     }
 
-    /// A sample: the wrist torque minus its mean (N·m) at `t_ns`. Returns a trip when a
-    /// half-cycle closes on one. Never allocates.
-    pub fn on_sample(&mut self, dev_nm: f64, t_ns: u64) -> Option<DecayTrip> {
-        if !dev_nm.is_finite() {
+    /// A sample: the wrist torque (N·m) at `t_ns`. Returns a trip when a block closes on
+    /// one. Never allocates.
+    pub fn on_sample(&mut self, torque_nm: f64, t_ns: u64) -> Option<DecayTrip> {
+        if !torque_nm.is_finite() {
             return None;
         }
-        let side: i8 = if dev_nm > self.k.band_nm {
-            1
-        } else if dev_nm < -self.k.band_nm {
-            -1
-        } else {
-            0
-        };
-        if self.side == 0 {
-            if side != 0 {
-                self.side = side;
-                self.peak = dev_nm.abs();
-                self.peak_t_ns = t_ns;
-                self.half_t0_ns = t_ns;
+        if self.block.3 == 0 {
+            self.block.0 = t_ns;
+        }
+        let mut trip = None;
+        if t_ns.saturating_sub(self.block.0) >= self.k.block_ns && self.block.3 > 0 {
+            let (_, hi, lo, _) = self.block;
+            self.ring[self.next] = (hi, lo);
+            let n = self.k.window_blocks.clamp(1, MAX_BLOCKS);
+            self.next = (self.next + 1) % n;
+            self.filled = (self.filled + 1).min(n);
+            if self.filled == n {
+                let hi = self.ring[..n].iter().map(|b| b.0).fold(f64::NEG_INFINITY, f64::max);
+                let lo = self.ring[..n].iter().map(|b| b.1).fold(f64::INFINITY, f64::min);
+                trip = self.on_envelope(0.5 * (hi - lo), t_ns);
             }
-            return None;
+            self.block = (t_ns, f64::NEG_INFINITY, f64::INFINITY, 0);
         }
-        if side == -self.side {
-            let crest = self.peak;
-            let crest_t = self.peak_t_ns;
-            self.side = side;
-            self.peak = dev_nm.abs();
-            self.peak_t_ns = t_ns;
-            self.half_t0_ns = t_ns;
-            return self.on_crest(crest, crest_t);
-        }
-        if f64::from(self.side) * dev_nm > self.peak {
-            self.peak = dev_nm.abs();
-            self.peak_t_ns = t_ns;
-        }
-        if t_ns.saturating_sub(self.half_t0_ns) > self.k.max_half_ns {
-            // Too slow for the beam's modes: a drift or an offset, not a vibration.
-            self.side = 0;
-            self.last_crest = None;
-            self.last_amp = None;
-            self.restart_growth();
-        }
-        None
+        self.block.1 = self.block.1.max(torque_nm);
+        self.block.2 = self.block.2.min(torque_nm);
+        self.block.3 += 1;
+        trip
     }
 
-    fn on_crest(&mut self, crest: f64, t_ns: u64) -> Option<DecayTrip> {
-        let prev_crest = self.last_crest.replace(crest)?;
-        let amp = 0.5 * (crest + prev_crest);
+    fn on_envelope(&mut self, amp: f64, t_ns: u64) -> Option<DecayTrip> {
         let Some((prev_amp, prev_t)) = self.last_amp.replace((amp, t_ns)) else {
             return None;
         };
         if amp < self.k.floor_nm {
             self.restart_growth();
-            self.newest = Some(HalfCycle {
+            self.newest = Some(Envelope {
                 t_ns,
                 amplitude_nm: amp,
                 log_ratio: 0.0,
@@ -261,7 +243,7 @@ impl DecayTest {
             {
                 trip = Some(DecayTrip {
                     growth: self.cusum.exp(),
-                    half_cycles: self.cusum_n,
+                    blocks: self.cusum_n,
                     amplitude_nm: amp,
                     fast: false,
                     onset_ns: self.cusum_t0_ns,
@@ -270,19 +252,19 @@ impl DecayTest {
             }
         }
         if trip.is_none()
-            && self.rising >= self.k.fast_half_cycles
+            && self.rising >= self.k.fast_blocks
             && self.rising_log >= self.k.fast_total.ln()
         {
             trip = Some(DecayTrip {
                 growth: self.rising_log.exp(),
-                half_cycles: self.rising,
+                blocks: self.rising,
                 amplitude_nm: amp,
                 fast: true,
                 onset_ns: self.rising_t0_ns,
                 excitations: 0,
             });
         }
-        self.newest = Some(HalfCycle {
+        self.newest = Some(Envelope {
             t_ns,
             amplitude_nm: amp,
             log_ratio: g,
@@ -305,14 +287,14 @@ mod tests {
     fn k() -> DecayThresholds {
         DecayThresholds {
             floor_nm: 0.02,
-            band_nm: 0.006,
+            block_ns: 100_000_000,
+            window_blocks: 5,
             excitation_ratio: 1.3,
-            drift: 0.02,
+            drift: 0.01,
             growth_total: 1.5,
             growth_min_ns: 1_500_000_000,
-            fast_half_cycles: 8,
+            fast_blocks: 10,
             fast_total: 3.0,
-            max_half_ns: 1_000_000_000,
         }
     }
 
@@ -326,7 +308,7 @@ mod tests {
         let mut d = DecayTest::new(k());
         for n in 1..=(seconds * 200.0) as u64 {
             let t = n as f64 * 0.005;
-            if let Some(trip) = d.on_sample(x(t) + noise(n), n * P) {
+            if let Some(trip) = d.on_sample(0.3 + x(t) + noise(n), n * P) {
                 return Some((trip, t));
             }
         }
@@ -408,12 +390,17 @@ mod tests {
     }
 
     #[test]
-    fn fast_growth_trips_on_its_own_rule() {
-        // ×5 per second: every half-cycle rises by more than the excitation ratio.
+    fn fast_growth_trips_too() {
         let w = 2.0 * std::f64::consts::PI * 2.7;
+        // ×5 per second: summed by the CUSUM.
         let (trip, t) = run(|t| 0.01 * 5f64.powf(t) * (w * t).sin(), 10.0).expect("a trip");
-        assert!(trip.fast, "{trip:?}");
+        assert!(!trip.fast, "{trip:?}");
         assert!(t < 2.5, "tripped at {t} s");
+        // ×20 per second: every block rises by more than the excitation ratio, so the CUSUM
+        // leaves it out and the fast rule has it.
+        let (trip, t) = run(|t| 0.005 * 20f64.powf(t) * (w * t).sin(), 10.0).expect("a trip");
+        assert!(trip.fast, "{trip:?}");
+        assert!(t < 2.0, "tripped at {t} s");
     }
 
     #[test]

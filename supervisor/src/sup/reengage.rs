@@ -135,9 +135,18 @@ impl Reengage {
         &self.state
     }
 
-    /// A fallback of `instance` by `monitor`, to `fallen`. Returns what is decided, for the
-    /// event log.
-    pub fn on_fallback(&mut self, monitor: &str, fallen: Fallen, instance: u64, now_ns: u64) -> String {
+    /// A fallback of `instance` by `monitor`, to `fallen`; `proven` when the instance runs
+    /// the deployment's own design (a swap's new design has no record yet: a window monitor
+    /// rejecting it is the first verdict on it, and it is not re-tried). Returns what is
+    /// decided, for the event log.
+    pub fn on_fallback(
+        &mut self,
+        monitor: &str,
+        fallen: Fallen,
+        proven: bool,
+        instance: u64,
+        now_ns: u64,
+    ) -> String {
         let on_probation = matches!(self.state,
             State::Probation { instance: i, until_ns, .. } if i == instance && now_ns <= until_ns);
         let (state, text) = if on_probation {
@@ -166,6 +175,14 @@ impl Reengage {
             (
                 State::Idle,
                 "re-engagement: none needed (a fresh instance resumes the schedule)".into(),
+            )
+        } else if !proven {
+            (
+                State::Final {
+                    instance,
+                    why: format!("{monitor} rejected a design swapped in, not the deployment's"),
+                },
+                format!("re-engagement: none (a swapped-in design that {monitor} rejected)"),
             )
         } else if !is_window_monitor(monitor) {
             (
@@ -369,7 +386,7 @@ mod tests {
     #[test]
     fn a_window_monitors_fallback_is_re_engaged_once_after_quiet() {
         let mut r = Reengage::new(k(ReengagePolicy::Once));
-        let text = r.on_fallback("vibration_growth", Fallen::Pd, 7, 10 * S);
+        let text = r.on_fallback("vibration_growth", Fallen::Pd, true, 7, 10 * S);
         assert!(text.contains("once more"), "{text}");
         // Still vibrating for 4 s: not quiet, no re-engagement.
         assert_eq!(feed(&mut r, 10 * S, 4.0, 0.3, 0.5), None);
@@ -379,7 +396,7 @@ mod tests {
         assert!(t >= 14 * S + S && t <= 16 * S, "{t}");
         assert!(matches!(r.state(), State::Probation { .. }));
         // A second trip within probation: final.
-        let text = r.on_fallback("persistent_vibration", Fallen::Pd, 7, t + 5 * S);
+        let text = r.on_fallback("persistent_vibration", Fallen::Pd, true, 7, t + 5 * S);
         assert!(text.contains("final"), "{text}");
         assert_eq!(feed(&mut r, t + 5 * S, 20.0, 0.01, 0.2), None);
         assert_eq!(r.report(|t| t as f64 * 1e-9).state, "final");
@@ -388,11 +405,11 @@ mod tests {
     #[test]
     fn after_probation_a_new_false_alarm_is_re_engaged_again() {
         let mut r = Reengage::new(k(ReengagePolicy::Once));
-        r.on_fallback("saturation", Fallen::Pd, 7, 0);
+        r.on_fallback("saturation", Fallen::Pd, true, 7, 0);
         let (_, t) = feed(&mut r, 0, 10.0, 0.01, 0.2).expect("re-engaged");
         assert_eq!(r.tick(t + 11 * S, RigMode::Damping, false, 7, true), None);
         assert_eq!(r.state(), &State::Idle);
-        r.on_fallback("vibration_growth", Fallen::Pd, 7, t + 20 * S);
+        r.on_fallback("vibration_growth", Fallen::Pd, true, 7, t + 20 * S);
         assert!(feed(&mut r, t + 20 * S, 10.0, 0.01, 0.2).is_some());
     }
 
@@ -406,11 +423,14 @@ mod tests {
             ("estimate_not_finite", Fallen::Restart),
         ] {
             let mut r = Reengage::new(k(ReengagePolicy::Once));
-            r.on_fallback(monitor, fallen, 7, 0);
+            r.on_fallback(monitor, fallen, true, 7, 0);
             assert_eq!(feed(&mut r, 0, 20.0, 0.01, 0.2), None, "{monitor}");
         }
+        let mut r = Reengage::new(k(ReengagePolicy::Once));
+        r.on_fallback("vibration_growth", Fallen::Pd, false, 7, 0);
+        assert_eq!(feed(&mut r, 0, 20.0, 0.01, 0.2), None, "a swapped-in design");
         let mut r = Reengage::new(k(ReengagePolicy::Never));
-        r.on_fallback("vibration_growth", Fallen::Pd, 7, 0);
+        r.on_fallback("vibration_growth", Fallen::Pd, true, 7, 0);
         assert_eq!(feed(&mut r, 0, 20.0, 0.01, 0.2), None);
         assert_eq!(r.report(|_| 0.0).policy, "never");
     }
@@ -418,13 +438,13 @@ mod tests {
     #[test]
     fn saturation_the_operator_or_another_instance_stop_the_wait() {
         let mut r = Reengage::new(k(ReengagePolicy::Once));
-        r.on_fallback("vibration_growth", Fallen::Pd, 7, 0);
+        r.on_fallback("vibration_growth", Fallen::Pd, true, 7, 0);
         // Quiet torque but the output at the limit: not quiet.
         assert_eq!(feed(&mut r, 0, 10.0, 0.01, 5.32), None);
         r.on_operator();
         assert_eq!(feed(&mut r, 10 * S, 10.0, 0.01, 0.2), None);
         let mut r = Reengage::new(k(ReengagePolicy::Once));
-        r.on_fallback("vibration_growth", Fallen::Pd, 7, 0);
+        r.on_fallback("vibration_growth", Fallen::Pd, true, 7, 0);
         assert_eq!(r.tick(S, RigMode::Pd, false, 8, true), None);
         assert_eq!(r.state(), &State::Idle);
     }

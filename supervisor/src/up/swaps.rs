@@ -165,6 +165,8 @@ impl<H: Host> Supervisor<H> {
         let now = self.host.now_ns();
         let from_instance = self.schedule.active_instance();
         let from_controller = self.active_controller().name.clone();
+        // The deployment's own design has a record; a swap's new one does not yet.
+        let proven = self.active_controller() == &self.plan.controller;
         if self.swaps.current().is_some() {
             if self.swaps.rolling_back() {
                 return;
@@ -232,7 +234,7 @@ impl<H: Host> Supervisor<H> {
         let next = self
             .monitors
             .reengage
-            .on_fallback(trip.monitor, fallen, from_instance, now);
+            .on_fallback(trip.monitor, fallen, proven, from_instance, now);
         self.event(EventKind::Reengage, &next);
         self.monitors.fallbacks.push(FallbackRecord {
             time_s: now.saturating_sub(self.view.start_ns) as f64 * 1e-9,
@@ -276,7 +278,10 @@ impl<H: Host> Supervisor<H> {
         let mut statuses = Vec::new();
         self.host.statuses(&mut statuses);
         for st in statuses.iter().filter(|st| st.seq != 0) {
-            self.monitors.assurance.on_applied(st.applied_v);
+            let commanded = st.source == flexdamp_msg::source::CONTROLLER;
+            self.monitors
+                .assurance
+                .on_status(st.seq, st.applied_v, commanded);
             self.monitors.reengage.on_applied(st.applied_v);
         }
         for s in samples {
