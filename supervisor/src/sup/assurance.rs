@@ -144,7 +144,7 @@ pub struct AssuranceConfig {
     pub growth_drift: f64,
     /// The CUSUM must have summed growth this long before it trips (s).
     pub growth_min_s: f64,
-    /// Rising blocks in a row, each maybe an excitation, that trip by themselves when they
+    /// Blocks in a row each rising by the excitation ratio, that trip by themselves when they
     /// grew by `fast_growth_total` in all.
     pub fast_blocks: u32,
     pub fast_growth_total: f64,

@@ -12,9 +12,9 @@
 //! - a damped loop between excitations: `g ≤ 0`, −1.15 over a window for h2-tuned on the
 //!   paper's rig (75 % gone in 0.6 s), 0 while the biggest crest is still in the window;
 //! - a loop on a wrong model (a first mode 40 % low, seen live): `g ≈ +0.034`, ×1.4 per second;
-//! - an excitation (a strike, a knock, a restart's takeover): the envelope jumps within a
-//!   block, `g ≥ ln(excitation_ratio)`, ×1.3 per 0.1 s being ×14 per second, a growth no loop
-//!   reaches before the saturation or innovation monitors have it.
+//! - an excitation (a strike, a knock, a restart's takeover): the envelope jumps ×1.3 or more
+//!   within one block or two (×3.7 per second, against ×1.4 for the wrong model), and the
+//!   block after the jump is left out with it (the swing completes within half a period).
 //!
 //! The statistic is a one-sided CUSUM (Page 1954; Basseville & Nikiforov 1993, §2.2) of the
 //! log-growth over the blocks that are not excitations: `S_k = max(0, S_{k−1} + g_k − ν)`,
@@ -33,9 +33,10 @@
 //! noise, not by how long it runs.
 //!
 //! Fast growth (blocks each rising by more than the excitation ratio) is not summed by the
-//! CUSUM; `fast_blocks` rising blocks in a row with a total above `fast_total` trip on their
-//! own. A strike raises the envelope over two blocks (its first crest, then the opposite
-//! one), so ten in a row take five strikes 0.2 s apart, each landing in phase.
+//! CUSUM; `fast_blocks` such blocks in a row with a total above `fast_total` trip on their
+//! own. A strike raises the envelope over two or three blocks (its first crest, then the
+//! opposite one), and the blocks after it hold or fall, so ten in a row take four strikes
+//! 0.25 s apart, each landing in phase and each at least doubling the vibration.
 //!
 //! Pure: fed the wrist torque and the sample's time; never allocates.
 
@@ -102,6 +103,9 @@ pub struct DecayTest {
     filled: usize,
     next: usize,
     last_amp: Option<(f64, u64)>,
+    /// The envelope two blocks back, and whether the previous block jumped.
+    amp_before: Option<f64>,
+    excited_before: bool,
     cusum: f64,
     cusum_t0_ns: u64,
     cusum_n: u32,
@@ -122,6 +126,8 @@ impl DecayTest {
             filled: 0,
             next: 0,
             last_amp: None,
+            amp_before: None,
+            excited_before: false,
             cusum: 0.0,
             cusum_t0_ns: 0,
             cusum_n: 0,
@@ -195,6 +201,7 @@ impl DecayTest {
         let Some((prev_amp, prev_t)) = self.last_amp.replace((amp, t_ns)) else {
             return None;
         };
+        let before_prev = self.amp_before.replace(prev_amp);
         if amp < self.k.floor_nm {
             self.restart_growth();
             self.newest = Some(Envelope {
@@ -207,14 +214,21 @@ impl DecayTest {
             return None;
         }
         let g = (amp / prev_amp.max(1e-12)).ln();
-        let excitation = g >= self.k.excitation_ratio.ln();
-        if g > 0.0 {
+        // A jump over one block or two (a strike at a block's end shows its first crest in
+        // one block and the opposite one in the next), and the block after it (the swing
+        // completes within half a period): energy from outside.
+        let ratio = self.k.excitation_ratio.ln();
+        let jump = g >= ratio
+            || before_prev.is_some_and(|b| (amp / b.max(1e-12)).ln() >= ratio);
+        let excitation = jump || self.excited_before;
+        self.excited_before = jump;
+        if jump {
             if self.rising == 0 {
                 self.rising_t0_ns = prev_t;
                 self.rising_log = 0.0;
             }
             self.rising += 1;
-            self.rising_log += g;
+            self.rising_log += g.max(0.0);
         } else {
             self.rising = 0;
             self.rising_log = 0.0;
@@ -380,10 +394,15 @@ mod tests {
         assert!(!trip.fast, "{trip:?}");
         assert!(trip.growth >= 1.5, "{trip:?}");
         assert!((1.5..3.0).contains(&t), "tripped at {t} s");
-        // The same growth after a strike, and under a storm of knocks that the test forgives.
+        // The same loop struck three times: each strike's response grows as the loop does
+        // (the loop is linear), and the test forgives the jumps, not the growth.
         let x = |t: f64| {
             0.03 * 1.4f64.powf(t) * (w * t).sin()
-                + struck(t, &[(0.5, 0.1), (1.2, 0.1), (1.9, 0.1)], 0.43)
+                + [0.5, 1.2, 1.9]
+                    .iter()
+                    .filter(|t0| t >= **t0)
+                    .map(|t0| 0.1 * 1.4f64.powf(t - t0) * (w * (t - t0)).sin())
+                    .sum::<f64>()
         };
         let (_, t) = run(x, 10.0).expect("a trip under strikes");
         assert!(t < 4.0, "tripped at {t} s");
@@ -392,13 +411,13 @@ mod tests {
     #[test]
     fn fast_growth_trips_too() {
         let w = 2.0 * std::f64::consts::PI * 2.7;
-        // ×5 per second: summed by the CUSUM.
-        let (trip, t) = run(|t| 0.01 * 5f64.powf(t) * (w * t).sin(), 10.0).expect("a trip");
+        // ×2.5 per second: summed by the CUSUM.
+        let (trip, t) = run(|t| 0.01 * 2.5f64.powf(t) * (w * t).sin(), 10.0).expect("a trip");
         assert!(!trip.fast, "{trip:?}");
-        assert!(t < 2.5, "tripped at {t} s");
-        // ×20 per second: every block rises by more than the excitation ratio, so the CUSUM
-        // leaves it out and the fast rule has it.
-        let (trip, t) = run(|t| 0.005 * 20f64.powf(t) * (w * t).sin(), 10.0).expect("a trip");
+        assert!(t < 3.0, "tripped at {t} s");
+        // ×30 per second: the blocks rise by more than the excitation ratio, so the CUSUM
+        // leaves them out; the fast rule has it.
+        let (trip, t) = run(|t| 0.005 * 30f64.powf(t) * (w * t).sin(), 10.0).expect("a trip");
         assert!(trip.fast, "{trip:?}");
         assert!(t < 2.0, "tripped at {t} s");
     }
