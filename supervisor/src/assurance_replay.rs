@@ -172,7 +172,8 @@ fn folder_of(path: &Path) -> PathBuf {
     if path.is_dir() {
         path.to_path_buf()
     } else {
-        path.parent().map_or_else(|| PathBuf::from("."), Path::to_path_buf)
+        path.parent()
+            .map_or_else(|| PathBuf::from("."), Path::to_path_buf)
     }
 }
 
@@ -181,8 +182,8 @@ fn folder_of(path: &Path) -> PathBuf {
 pub fn table_of(file: &Path) -> Result<AssuranceConfig> {
     let text =
         std::fs::read_to_string(file).with_context(|| format!("reading {}", file.display()))?;
-    let value: toml::Value = toml::from_str(&text)
-        .with_context(|| format!("{} is not TOML", file.display()))?;
+    let value: toml::Value =
+        toml::from_str(&text).with_context(|| format!("{} is not TOML", file.display()))?;
     let Some(table) = value.get("assurance") else {
         bail!(
             "{} has no [assurance] table (expected a deployment or a file with one)",
@@ -190,7 +191,9 @@ pub fn table_of(file: &Path) -> Result<AssuranceConfig> {
         );
     };
     let over = toml::to_string(&toml::Value::Table(
-        [("assurance".to_string(), table.clone())].into_iter().collect(),
+        [("assurance".to_string(), table.clone())]
+            .into_iter()
+            .collect(),
     ))?;
     Ok(crate::deploy::Deployment::from_toml_str(&over, &file.display().to_string())?.assurance)
 }
@@ -314,37 +317,49 @@ pub fn replay(files: &[PathBuf], table: &AssuranceConfig, cfg: &RigConfig) -> Re
         }
         let mut items: Vec<(u64, Item)> = Vec::new();
         use recorder::topics;
-        items.extend(decoded::<SampleRecord>(&rec, topics::SENSOR)?.into_iter().map(|(t, v)| {
-            let s = SensorSample {
-                seq: v.seq,
-                t_sample_ns: v.t_sample_ns,
-                t_woke_ns: v.t_woke_ns,
-                t_published_ns: v.t_published_ns,
-                angle_rad: v.angle_rad,
-                torque_nm: v.torque_nm,
-                encoder_counts: v.encoder_counts,
-                torque_counts: v.torque_counts,
-                flags: v.flags,
-            };
-            (t, Item::Sample(s))
-        }));
-        items.extend(decoded::<CommandRecord>(&rec, topics::COMMAND)?.into_iter().map(|(t, v)| {
-            let c = ControlCommand {
-                instance_id: v.instance_id,
-                seq: v.seq,
-                t_sample_ns: v.t_sample_ns,
-                innovation: v.innovation,
-                law: v.law,
-                ..ControlCommand::default()
-            };
-            (t, Item::Command(c))
-        }));
+        items.extend(
+            decoded::<SampleRecord>(&rec, topics::SENSOR)?
+                .into_iter()
+                .map(|(t, v)| {
+                    let s = SensorSample {
+                        seq: v.seq,
+                        t_sample_ns: v.t_sample_ns,
+                        t_woke_ns: v.t_woke_ns,
+                        t_published_ns: v.t_published_ns,
+                        angle_rad: v.angle_rad,
+                        torque_nm: v.torque_nm,
+                        encoder_counts: v.encoder_counts,
+                        torque_counts: v.torque_counts,
+                        flags: v.flags,
+                    };
+                    (t, Item::Sample(s))
+                }),
+        );
+        items.extend(
+            decoded::<CommandRecord>(&rec, topics::COMMAND)?
+                .into_iter()
+                .map(|(t, v)| {
+                    let c = ControlCommand {
+                        instance_id: v.instance_id,
+                        seq: v.seq,
+                        t_sample_ns: v.t_sample_ns,
+                        innovation: v.innovation,
+                        law: v.law,
+                        ..ControlCommand::default()
+                    };
+                    (t, Item::Command(c))
+                }),
+        );
         items.extend(
             decoded::<StatusRecord>(&rec, topics::ACTUATOR)?
                 .into_iter()
                 .map(|(t, v)| (t, Item::Status(v))),
         );
-        items.extend(rec.decoded::<SupervisorState>()?.into_iter().map(|(t, v)| (t, Item::State(v))));
+        items.extend(
+            rec.decoded::<SupervisorState>()?
+                .into_iter()
+                .map(|(t, v)| (t, Item::State(v))),
+        );
         items.extend(
             decoded::<BeatRecord>(&rec, topics::HEARTBEAT)?
                 .into_iter()
@@ -474,7 +489,10 @@ pub fn excerpt(files: &[PathBuf], from_s: f64, to_s: f64, out: &Path) -> Result<
     let mut written = 0usize;
     for f in files {
         let rec = Recording::read_partial(f)?;
-        let first = rec.decoded::<SensorSample>()?.first().map(|(_, s)| s.t_sample_ns);
+        let first = rec
+            .decoded::<SensorSample>()?
+            .first()
+            .map(|(_, s)| s.t_sample_ns);
         let t0 = *t0.get_or_insert(first.unwrap_or(0));
         let (a, b) = (t0 + (from_s * 1e9) as u64, t0 + (to_s * 1e9) as u64);
         let state_before = rec
@@ -487,7 +505,9 @@ pub fn excerpt(files: &[PathBuf], from_s: f64, to_s: f64, out: &Path) -> Result<
                 continue;
             }
             let inside = (a..=b).contains(&m.log_time_ns);
-            if !(inside || (m.topic == recorder::topics::STATE && Some(m.log_time_ns) == state_before)) {
+            if !(inside
+                || (m.topic == recorder::topics::STATE && Some(m.log_time_ns) == state_before))
+            {
                 continue;
             }
             if declared.insert(m.topic.clone()) {
@@ -507,7 +527,10 @@ pub fn excerpt(files: &[PathBuf], from_s: f64, to_s: f64, out: &Path) -> Result<
     let errors = w.write_errors;
     w.finish()?;
     if errors > 0 {
-        bail!("{errors} messages could not be written to {}", out.display());
+        bail!(
+            "{errors} messages could not be written to {}",
+            out.display()
+        );
     }
     Ok(written)
 }
@@ -585,7 +608,20 @@ pub fn run(o: &ReplayOptions) -> Result<()> {
     );
     println!(
         "{:>8} {:<9} {:>10} {:>9} {:>9} {:>5} {:>8} {:>8} {:>8} {:>6} {:>6} {:>5} {:>5} {:>4}",
-        "t (s)", "mode", "instance", "growth×", "envelope", "exc", "RMS", "persist", "sat %", "offset", "innov", "high", "stuck", "open"
+        "t (s)",
+        "mode",
+        "instance",
+        "growth×",
+        "envelope",
+        "exc",
+        "RMS",
+        "persist",
+        "sat %",
+        "offset",
+        "innov",
+        "high",
+        "stuck",
+        "open"
     );
     let step = o.every_s.max(0.05);
     let mut next = 0.0;
@@ -746,7 +782,10 @@ fn plot(r: &ReplayReport, png: &Path) -> Result<()> {
             .map_err(|e| anyhow::anyhow!("{e}"))?;
         for (name, color, f) in &series {
             chart
-                .draw_series(LineSeries::new(r.trace.iter().map(|p| (p.t_s, f(p))), color))
+                .draw_series(LineSeries::new(
+                    r.trace.iter().map(|p| (p.t_s, f(p))),
+                    color,
+                ))
                 .map_err(|e| anyhow::anyhow!("{e}"))?
                 .label(*name)
                 .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 16, y)], color));
@@ -831,7 +870,11 @@ mod tests {
             trip.t_s,
             live.t_s
         );
-        assert!(old.damping_s > 5.0, "{} s of damping replayed", old.damping_s);
+        assert!(
+            old.damping_s > 5.0,
+            "{} s of damping replayed",
+            old.damping_s
+        );
         // With the decay test: no monitor trips over the same samples.
         let new = replay_run("false-alarm-reproduced", GrowthTest::Decay);
         assert_eq!(new.samples, old.samples);
@@ -892,7 +935,11 @@ mod tests {
         let files = recordings_of(&data("false-alarm-seed41")).unwrap();
         let swap_ns = files
             .iter()
-            .find_map(|f| Recording::read_partial(f).unwrap().event_time("operator: swap"))
+            .find_map(|f| {
+                Recording::read_partial(f)
+                    .unwrap()
+                    .event_time("operator: swap")
+            })
             .expect("the swap's request recorded");
         let (live_s, new_s) = (
             live.t_ns.saturating_sub(swap_ns) as f64 * 1e-9,
@@ -908,7 +955,12 @@ mod tests {
     fn a_folder_is_replayed_in_the_recorders_order_and_a_bad_path_is_named() {
         let dir = std::env::temp_dir().join(format!("replay-order-{}", std::process::id()));
         std::fs::create_dir_all(&dir).unwrap();
-        for name in ["recording-10.mcap", "recording.mcap", "recording-2.mcap", "notes.txt"] {
+        for name in [
+            "recording-10.mcap",
+            "recording.mcap",
+            "recording-2.mcap",
+            "notes.txt",
+        ] {
             std::fs::write(dir.join(name), b"").unwrap();
         }
         let names: Vec<String> = recordings_of(&dir)
@@ -916,7 +968,10 @@ mod tests {
             .iter()
             .map(|p| p.file_name().unwrap().to_string_lossy().into_owned())
             .collect();
-        assert_eq!(names, ["recording.mcap", "recording-2.mcap", "recording-10.mcap"]);
+        assert_eq!(
+            names,
+            ["recording.mcap", "recording-2.mcap", "recording-10.mcap"]
+        );
         let err = recordings_of(&dir.join("nowhere")).unwrap_err().to_string();
         assert!(err.contains("no such recording or run folder"), "{err}");
         std::fs::remove_dir_all(&dir).unwrap();

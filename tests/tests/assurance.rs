@@ -327,7 +327,11 @@ fn a_storm_of_strikes_raises_no_fallback() {
             "--config",
             &cfg,
         ]);
-        assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+        assert!(
+            out.status.success(),
+            "{}",
+            String::from_utf8_lossy(&out.stderr)
+        );
         strikes += 1;
         std::thread::sleep(Duration::from_millis(200 + (n >> 20) % 1300));
     }
@@ -336,7 +340,10 @@ fn a_storm_of_strikes_raises_no_fallback() {
     assert!(strikes >= 6, "{strikes} strikes");
     assert_eq!(s.fallbacks_total, 0, "false alarm: {:?}", s.fallbacks);
     assert_eq!(s.mode, flexdamp_msg::RigMode::Damping);
-    assert_eq!((s.reengage.policy.as_str(), s.reengage.state.as_str()), ("once", "idle"));
+    assert_eq!(
+        (s.reengage.policy.as_str(), s.reengage.state.as_str()),
+        ("once", "idle")
+    );
     let rec = dep.down(&deployment);
     assert!(rec
         .event_time_of(flexdamp_msg::EventKind::Fallback)
@@ -369,7 +376,11 @@ fn a_window_monitors_false_alarm_is_re_engaged_once_and_a_second_is_final() {
     };
     let s = strike_until_fallback(1);
     let f = &s.fallbacks[0];
-    assert_eq!((f.monitor.as_str(), f.to.as_str()), ("vibration_growth", "pd"), "{f:?}");
+    assert_eq!(
+        (f.monitor.as_str(), f.to.as_str()),
+        ("vibration_growth", "pd"),
+        "{f:?}"
+    );
     let instance = f.from_instance;
     // Waiting for quiet under PD, then damping again under the same instance.
     let s = dep
@@ -406,7 +417,11 @@ fn rig_assurance_replays_the_recorded_false_alarm_and_a_wrong_model_run() {
     let data = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("data");
     let run = |args: &[&str]| {
         let out = dep.rig(args);
-        assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+        assert!(
+            out.status.success(),
+            "{}",
+            String::from_utf8_lossy(&out.stderr)
+        );
         String::from_utf8_lossy(&out.stdout).to_string()
     };
     let alarm = data.join("false-alarm-reproduced");
@@ -426,7 +441,10 @@ fn rig_assurance_replays_the_recorded_false_alarm_and_a_wrong_model_run() {
     let png = std::fs::read(plots.join("assurance.png")).unwrap();
     assert!(png.starts_with(b"\x89PNG"), "{} bytes", png.len());
     let text = run(&["assurance", "--replay", alarm]);
-    assert!(text.contains("TRIP at") && text.contains("vibration_growth"), "{text}");
+    assert!(
+        text.contains("TRIP at") && text.contains("vibration_growth"),
+        "{text}"
+    );
     let wrong = data.join("false-alarm-seed41");
     let text = run(&["assurance", "--replay", wrong.to_str().unwrap(), "--json"]);
     let v: serde_json::Value = serde_json::from_str(&text).unwrap();

@@ -235,7 +235,12 @@ impl AssuranceConfig {
             ("growth_min_s", self.growth_min_s, 0.0, 60.0),
             ("fast_growth_total", self.fast_growth_total, 1.0, 1e6),
             ("reengage_quiet_s", self.reengage_quiet_s, 0.0, 3600.0),
-            ("reengage_probation_s", self.reengage_probation_s, 0.0, 3600.0),
+            (
+                "reengage_probation_s",
+                self.reengage_probation_s,
+                0.0,
+                3600.0,
+            ),
         ] {
             if !(v.is_finite() && v >= lo && v <= hi) {
                 return bad(k, format!("{v:?}"), &format!("a number from {lo} to {hi}"));

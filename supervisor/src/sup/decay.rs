@@ -185,8 +185,14 @@ impl DecayTest {
             self.next = (self.next + 1) % n;
             self.filled = (self.filled + 1).min(n);
             if self.filled == n {
-                let hi = self.ring[..n].iter().map(|b| b.0).fold(f64::NEG_INFINITY, f64::max);
-                let lo = self.ring[..n].iter().map(|b| b.1).fold(f64::INFINITY, f64::min);
+                let hi = self.ring[..n]
+                    .iter()
+                    .map(|b| b.0)
+                    .fold(f64::NEG_INFINITY, f64::max);
+                let lo = self.ring[..n]
+                    .iter()
+                    .map(|b| b.1)
+                    .fold(f64::INFINITY, f64::min);
                 trip = self.on_envelope(0.5 * (hi - lo), t_ns);
             }
             self.block = (t_ns, f64::NEG_INFINITY, f64::INFINITY, 0);
@@ -218,8 +224,7 @@ impl DecayTest {
         // one block and the opposite one in the next), and the block after it (the swing
         // completes within half a period): energy from outside.
         let ratio = self.k.excitation_ratio.ln();
-        let jump = g >= ratio
-            || before_prev.is_some_and(|b| (amp / b.max(1e-12)).ln() >= ratio);
+        let jump = g >= ratio || before_prev.is_some_and(|b| (amp / b.max(1e-12)).ln() >= ratio);
         let excitation = jump || self.excited_before;
         self.excited_before = jump;
         if jump {
@@ -344,20 +349,32 @@ mod tests {
         // Three knocks in 2 s (what issue 30 recorded), then storms: 2–5 strikes within 3 s,
         // up to 0.35 N·m (a 0.05 N·s strike), at every spacing from 0.2 s, on the slowest
         // preset's decay (75 % in 0.6 s).
-        assert_eq!(run(|t| struck(t, &[(1.0, 0.2), (2.0, 0.2), (3.1, 0.2)], 0.43), 10.0), None);
+        assert_eq!(
+            run(
+                |t| struck(t, &[(1.0, 0.2), (2.0, 0.2), (3.1, 0.2)], 0.43),
+                10.0
+            ),
+            None
+        );
         for spacing in [0.2, 0.25, 0.3, 0.37, 0.45, 0.6, 0.8, 1.1, 1.5] {
             for amps in [[0.35, 0.35, 0.35, 0.35, 0.35], [0.05, 0.1, 0.2, 0.3, 0.35]] {
                 let s: Vec<(f64, f64)> = (0..5)
                     .map(|i| (1.0 + spacing * i as f64, amps[i]))
                     .collect();
-                assert_eq!(run(|t| struck(t, &s, 0.43), 12.0), None, "{spacing} s {amps:?}");
+                assert_eq!(
+                    run(|t| struck(t, &s, 0.43), 12.0),
+                    None,
+                    "{spacing} s {amps:?}"
+                );
             }
         }
         // A 10 s storm at pseudo-random 0.2–1.5 s intervals, amplitudes 0.02–0.35 N·m.
         let mut s = Vec::new();
         let (mut t, mut n) = (0.5, 1u64);
         while t < 10.5 {
-            n = n.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
+            n = n
+                .wrapping_mul(6364136223846793005)
+                .wrapping_add(1442695040888963407);
             let u = (n >> 33) as f64 / (1u64 << 31) as f64;
             let v = ((n >> 11) & 0xffff) as f64 / 65536.0;
             s.push((t, 0.02 + 0.33 * v));

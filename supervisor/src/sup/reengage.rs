@@ -85,7 +85,10 @@ pub enum State {
         until_ns: u64,
     },
     /// No re-engagement (why), until the operator asks for damping.
-    Final { instance: u64, why: String },
+    Final {
+        instance: u64,
+        why: String,
+    },
 }
 
 /// Where a fallback sent the loop.
@@ -281,9 +284,9 @@ impl Reengage {
                     return None;
                 }
                 let waited = now_ns.saturating_sub(since_ns) >= self.k.quiet_ns;
-                let quiet_long = self
-                    .quiet_since_ns
-                    .is_some_and(|t| now_ns.saturating_sub(t) >= self.k.quiet_ns.min(self.k.window_ns * 2));
+                let quiet_long = self.quiet_since_ns.is_some_and(|t| {
+                    now_ns.saturating_sub(t) >= self.k.quiet_ns.min(self.k.window_ns * 2)
+                });
                 if waited && quiet_long && self.quiet && !moving && ready {
                     self.reengaged += 1;
                     self.state = State::Probation {
@@ -332,7 +335,10 @@ impl Reengage {
                 "probation",
                 Some(*instance),
                 Some(since_start_s(*since_ns)),
-                format!("re-engaged; a trip before {:.1} s is final", since_start_s(*until_ns)),
+                format!(
+                    "re-engaged; a trip before {:.1} s is final",
+                    since_start_s(*until_ns)
+                ),
             ),
             State::Final { instance, why } => ("final", Some(*instance), None, why.clone()),
         };
@@ -365,7 +371,13 @@ mod tests {
     }
 
     /// Feeds `seconds` of a vibration of RMS `rms` from `t0` under PD; the first action.
-    fn feed(r: &mut Reengage, t0: u64, seconds: f64, rms: f64, u: f64) -> Option<(ReengageAction, u64)> {
+    fn feed(
+        r: &mut Reengage,
+        t0: u64,
+        seconds: f64,
+        rms: f64,
+        u: f64,
+    ) -> Option<(ReengageAction, u64)> {
         for n in 0..(seconds * 200.0) as u64 {
             let t = t0 + n * 5_000_000;
             let s = SensorSample {
@@ -392,7 +404,10 @@ mod tests {
         assert_eq!(feed(&mut r, 10 * S, 4.0, 0.3, 0.5), None);
         // Quiet from 14 s: re-engaged 3 s after the fallback at the earliest, once quiet.
         let (a, t) = feed(&mut r, 14 * S, 5.0, 0.01, 0.2).expect("re-engaged");
-        assert!(matches!(a, ReengageAction::Damping { instance: 7, .. }), "{a:?}");
+        assert!(
+            matches!(a, ReengageAction::Damping { instance: 7, .. }),
+            "{a:?}"
+        );
         assert!(t >= 14 * S + S && t <= 16 * S, "{t}");
         assert!(matches!(r.state(), State::Probation { .. }));
         // A second trip within probation: final.
@@ -428,7 +443,11 @@ mod tests {
         }
         let mut r = Reengage::new(k(ReengagePolicy::Once));
         r.on_fallback("vibration_growth", Fallen::Pd, false, 7, 0);
-        assert_eq!(feed(&mut r, 0, 20.0, 0.01, 0.2), None, "a swapped-in design");
+        assert_eq!(
+            feed(&mut r, 0, 20.0, 0.01, 0.2),
+            None,
+            "a swapped-in design"
+        );
         let mut r = Reengage::new(k(ReengagePolicy::Never));
         r.on_fallback("vibration_growth", Fallen::Pd, true, 7, 0);
         assert_eq!(feed(&mut r, 0, 20.0, 0.01, 0.2), None);

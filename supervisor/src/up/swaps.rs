@@ -231,10 +231,10 @@ impl<H: Host> Supervisor<H> {
             trip.monitor, trip.reason, trip.detect_ms
         );
         self.event(EventKind::Fallback, &text);
-        let next = self
-            .monitors
-            .reengage
-            .on_fallback(trip.monitor, fallen, proven, from_instance, now);
+        let next =
+            self.monitors
+                .reengage
+                .on_fallback(trip.monitor, fallen, proven, from_instance, now);
         self.event(EventKind::Reengage, &next);
         self.monitors.fallbacks.push(FallbackRecord {
             time_s: now.saturating_sub(self.view.start_ns) as f64 * 1e-9,
