@@ -204,9 +204,7 @@ impl DecayTest {
     }
 
     fn on_envelope(&mut self, amp: f64, t_ns: u64) -> Option<DecayTrip> {
-        let Some((prev_amp, prev_t)) = self.last_amp.replace((amp, t_ns)) else {
-            return None;
-        };
+        let (prev_amp, prev_t) = self.last_amp.replace((amp, t_ns))?;
         let before_prev = self.amp_before.replace(prev_amp);
         if amp < self.k.floor_nm {
             self.restart_growth();

@@ -408,7 +408,7 @@ mod tests {
             matches!(a, ReengageAction::Damping { instance: 7, .. }),
             "{a:?}"
         );
-        assert!(t >= 14 * S + S && t <= 16 * S, "{t}");
+        assert!((15 * S..=16 * S).contains(&t), "{t}");
         assert!(matches!(r.state(), State::Probation { .. }));
         // A second trip within probation: final.
         let text = r.on_fallback("persistent_vibration", Fallen::Pd, true, 7, t + 5 * S);
