@@ -59,6 +59,11 @@
 
 use flexdamp_msg::{ControlCommand, ControlLaw, RigMode, SensorSample};
 
+/// Samples without an actuator status after which the loop counts as open: 4 (20 ms at
+/// 200 Hz, the actuator's stale-data rule), a hang or a restart of actuator-proc, not a missed
+/// period of the sensor's nor a status still in flight behind its command.
+const OPEN_LOOP_SAMPLES: u64 = 4;
+
 /// What a trip says about the cause, and so where the loop goes.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum Reaction {
@@ -570,6 +575,20 @@ impl Assurance {
         if mode != RigMode::Damping || ControlLaw::from_wire(c.law) != ControlLaw::Damping {
             return None;
         }
+        // No status for the last samples while commands still come: actuator-proc hangs or
+        // restarts, the DAC is at 0 V and the estimator, predicting with its own commands,
+        // drifts from the rig (an innovation of 1.33 after 0.5 s, `rig faults --seed 3` in
+        // issue 30's campaign). Its innovation says nothing about its model until the loop
+        // is closed again and the grace has passed.
+        if self
+            .last_status_seq
+            .is_some_and(|last| c.seq > last + OPEN_LOOP_SAMPLES)
+        {
+            self.loop_open = true;
+            self.innov_seen = 0;
+            self.innov_bits = 0;
+            return None;
+        }
         self.innov_seen = self.innov_seen.saturating_add(1);
         if self.innov_seen <= self.k.innovation_grace_samples {
             return None;
@@ -665,9 +684,9 @@ impl Assurance {
     /// false alarm of `rig faults --seed 41`, trial 32, in the issue-30 campaign).
     pub fn on_status(&mut self, seq: u64, applied_v: f64, commanded: bool) {
         self.on_applied(applied_v);
-        // Four samples missing (20 ms, the actuator's stale-data rule): a hang or a restart,
-        // not a missed period of the sensor's.
-        let gap = self.last_status_seq.is_some_and(|last| seq > last + 4);
+        let gap = self
+            .last_status_seq
+            .is_some_and(|last| seq > last + OPEN_LOOP_SAMPLES);
         if self.last_status_seq.is_none_or(|last| seq > last) {
             self.last_status_seq = Some(seq);
         }
@@ -1188,6 +1207,36 @@ mod tests {
         let mut m = Assurance::new(k());
         assert_eq!(innovations(&mut m, 1, &[3.0; 50], 7), None);
         assert!(innovations(&mut m, 51, &[3.0; 4], 7).is_some());
+    }
+
+    #[test]
+    fn an_open_loop_is_not_held_against_the_estimator() {
+        // actuator-proc answers up to sample 100, then hangs: its statuses stop while the
+        // estimator's commands go on, their innovation growing (the DAC is at 0 V).
+        let mut m = Assurance::new(k());
+        for n in 1..=100 {
+            m.on_status(n, 0.3, true);
+        }
+        assert_eq!(innovations(&mut m, 1, &[0.01; 100], 7), None);
+        let drift: Vec<f64> = (0..100).map(|i| 0.02 * f64::from(i)).collect();
+        assert_eq!(innovations(&mut m, 101, &drift, 7), None);
+        assert!(m.statistics().loop_open);
+        // A new actuator-proc answers from sample 201 (a gap in its statuses): the grace
+        // starts over, then the innovation is judged again.
+        for n in 201..=260 {
+            m.on_status(n, 0.3, true);
+        }
+        assert_eq!(innovations(&mut m, 201, &[3.0; 50], 7), None);
+        for n in 261..=300 {
+            m.on_status(n, 0.3, true);
+        }
+        assert!(innovations(&mut m, 251, &[3.0; 4], 7).is_some());
+        // The actuator's own action (a safe hold) opens the loop too.
+        let mut m = Assurance::new(k());
+        for n in 1..=100 {
+            m.on_status(n, 0.3, n < 90);
+        }
+        assert_eq!(innovations(&mut m, 60, &[3.0; 41], 7), None);
     }
 
     /// The paper's experiment in the offline loop (the plant, the controller and the
