@@ -485,15 +485,19 @@ pub fn excerpt(files: &[PathBuf], from_s: f64, to_s: f64, out: &Path) -> Result<
     }
     let mut w = recorder::RecordingWriter::create(out)?;
     let mut declared = std::collections::BTreeSet::new();
-    let mut t0 = None;
+    let mut t0_first: Option<u64> = None;
     let mut written = 0usize;
     for f in files {
         let rec = Recording::read_partial(f)?;
-        let first = rec
-            .decoded::<SensorSample>()?
+        let first = decoded::<SampleRecord>(&rec, recorder::topics::SENSOR)?
             .first()
             .map(|(_, s)| s.t_sample_ns);
-        let t0 = *t0.get_or_insert(first.unwrap_or(0));
+        // The time base is the files' first sample, as the replay's; a file before it
+        // (no sample) has nothing in the stretch.
+        let Some(t0) = t0_first.or(first) else {
+            continue;
+        };
+        t0_first.get_or_insert(t0);
         let (a, b) = (t0 + (from_s * 1e9) as u64, t0 + (to_s * 1e9) as u64);
         let state_before = rec
             .topic(recorder::topics::STATE)
