@@ -8,6 +8,7 @@
 //! Depends on the supervisor's library for one bring-up path and the operator's client; the
 //! supervisor depends on nothing here. Must not decide what the supervisor decides.
 
+pub mod assurance_replay;
 pub mod design;
 pub mod design_bench;
 pub mod experiment;

@@ -59,6 +59,11 @@
 
 use flexdamp_msg::{ControlCommand, ControlLaw, RigMode, SensorSample};
 
+/// Samples without an actuator status after which the loop counts as open: 4 (20 ms at
+/// 200 Hz, the actuator's stale-data rule), a hang or a restart of actuator-proc, not a missed
+/// period of the sensor's nor a status still in flight behind its command.
+const OPEN_LOOP_SAMPLES: u64 = 4;
+
 /// What a trip says about the cause, and so where the loop goes.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum Reaction {
@@ -128,6 +133,44 @@ pub struct AssuranceConfig {
     pub innovation_samples: u32,
     pub innovation_window: u32,
     pub innovation_grace_s: f64,
+    /// Which test judges the vibration's growth: the decay test on the envelope
+    /// ([`crate::sup::decay`], the default), or issue 13's trend across windows (kept so that
+    /// a replay can compare the two; it takes knocks in quick succession for growth).
+    pub growth_test: GrowthTest,
+    /// The decay test: envelopes (half the swing over a window) below this many noise σ are
+    /// not judged.
+    pub decay_floor_noise: f64,
+    /// The decay test's envelope is updated every block of this long (s).
+    pub decay_block_s: f64,
+    /// A block whose envelope rose by this factor or more is an excitation (a strike, a
+    /// knock): its jump is not counted as growth.
+    pub excitation_ratio: f64,
+    /// The decay test's CUSUM drift per block (log): a steady vibration drifts down.
+    pub growth_drift: f64,
+    /// The CUSUM must have summed growth this long before it trips (s).
+    pub growth_min_s: f64,
+    /// Blocks in a row each rising by the excitation ratio, that trip by themselves when they
+    /// grew by `fast_growth_total` in all.
+    pub fast_blocks: u32,
+    pub fast_growth_total: f64,
+    /// After a fallback to PD by a window monitor: re-engage the same instance once, or never.
+    pub reengage: crate::sup::reengage::ReengagePolicy,
+    /// PD this long, the last window's vibration under the persistent floor and the
+    /// voltage off the limit, before damping is re-engaged (s).
+    pub reengage_quiet_s: f64,
+    /// After a re-engagement, a trip of any monitor within this long is final (s).
+    pub reengage_probation_s: f64,
+}
+
+/// Which test judges growth.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "snake_case")]
+#[repr(u32)]
+pub enum GrowthTest {
+    /// The decay between excitations, on the envelope ([`crate::sup::decay`]).
+    Decay = 0,
+    /// Issue 13's: window RMS growing window after window.
+    WindowTrend = 1,
 }
 
 impl Default for AssuranceConfig {
@@ -153,6 +196,17 @@ impl Default for AssuranceConfig {
             innovation_samples: 4,
             innovation_window: 10,
             innovation_grace_s: 0.25,
+            growth_test: GrowthTest::Decay,
+            decay_floor_noise: 10.0,
+            decay_block_s: 0.1,
+            excitation_ratio: 1.3,
+            growth_drift: 0.01,
+            growth_min_s: 1.5,
+            fast_blocks: 10,
+            fast_growth_total: 3.0,
+            reengage: crate::sup::reengage::ReengagePolicy::Once,
+            reengage_quiet_s: 3.0,
+            reengage_probation_s: 10.0,
         }
     }
 }
@@ -179,6 +233,19 @@ impl AssuranceConfig {
                 100.0,
             ),
             ("innovation_grace_s", self.innovation_grace_s, 0.0, 60.0),
+            ("decay_floor_noise", self.decay_floor_noise, 1.0, 1e6),
+            ("decay_block_s", self.decay_block_s, 0.005, 10.0),
+            ("excitation_ratio", self.excitation_ratio, 1.01, 100.0),
+            ("growth_drift", self.growth_drift, 0.0, 1.0),
+            ("growth_min_s", self.growth_min_s, 0.0, 60.0),
+            ("fast_growth_total", self.fast_growth_total, 1.0, 1e6),
+            ("reengage_quiet_s", self.reengage_quiet_s, 0.0, 3600.0),
+            (
+                "reengage_probation_s",
+                self.reengage_probation_s,
+                0.0,
+                3600.0,
+            ),
         ] {
             if !(v.is_finite() && v >= lo && v <= hi) {
                 return bad(k, format!("{v:?}"), &format!("a number from {lo} to {hi}"));
@@ -192,10 +259,23 @@ impl AssuranceConfig {
             ("persist_windows", self.persist_windows as u32),
             ("innovation_samples", self.innovation_samples),
             ("innovation_window", self.innovation_window.min(32)),
+            ("fast_blocks", self.fast_blocks),
         ] {
             if !(1..=100).contains(&v) {
                 return bad(k, v.to_string(), "a whole number from 1 to 100");
             }
+        }
+        let blocks = self.window_s / self.decay_block_s;
+        if !(1.0..=crate::sup::decay::MAX_BLOCKS as f64).contains(&blocks.round()) {
+            return bad(
+                "decay_block_s",
+                format!("{:?}", self.decay_block_s),
+                &format!(
+                    "a block that window_s ({}) holds 1 to {} times",
+                    self.window_s,
+                    crate::sup::decay::MAX_BLOCKS
+                ),
+            );
         }
         if self.innovation_window > 32 || self.innovation_samples > self.innovation_window {
             return bad(
@@ -238,6 +318,8 @@ pub struct Thresholds {
     pub innovation_samples: u32,
     pub innovation_window: u32,
     pub innovation_grace_samples: u32,
+    pub growth_test: GrowthTest,
+    pub decay: crate::sup::decay::DecayThresholds,
 }
 
 impl Thresholds {
@@ -289,6 +371,19 @@ impl Thresholds {
             innovation_samples: c.innovation_samples,
             innovation_window: c.innovation_window,
             innovation_grace_samples: (c.innovation_grace_s * sample_rate_hz).ceil() as u32,
+            growth_test: c.growth_test,
+            decay: crate::sup::decay::DecayThresholds {
+                floor_nm: (c.decay_floor_noise * torque_noise_std_nm).max(1e-4),
+                block_ns: (c.decay_block_s * 1e9) as u64,
+                window_blocks: ((c.window_s / c.decay_block_s).round() as usize)
+                    .clamp(1, crate::sup::decay::MAX_BLOCKS),
+                excitation_ratio: c.excitation_ratio,
+                drift: c.growth_drift,
+                growth_total: c.growth_total,
+                growth_min_ns: (c.growth_min_s * 1e9) as u64,
+                fast_blocks: c.fast_blocks,
+                fast_total: c.fast_growth_total,
+            },
         }
     }
 }
@@ -355,6 +450,9 @@ pub struct Assurance {
     tare: Option<f64>,
     offset_streak: u32,
     offset_t0_ns: u64,
+    /// The newest window's offset from the tare (N·m) and saturated fraction, for the trace.
+    last_offset_nm: f64,
+    last_saturated_fraction: f64,
     /// Beats in a row with a non-finite innovation from the active instance, and the first's time.
     nonfinite: (u32, u64),
     /// The commands judged: under which instance and mode, how many so far, which of the
@@ -363,6 +461,44 @@ pub struct Assurance {
     innov_seen: u32,
     innov_bits: u32,
     innov_times: [u64; 32],
+    innov_last: f64,
+    /// The newest actuator status's sample, and whether the loop was open there.
+    last_status_seq: Option<u64>,
+    loop_open: bool,
+    /// The decay test (when `growth_test` is `decay`).
+    decay: crate::sup::decay::DecayTest,
+    /// The decay test's newest excitation that the window monitors have taken into account.
+    excitation_seen_ns: Option<u64>,
+}
+
+/// Each monitor's statistic now, for a replay's trace (`rig assurance --replay`).
+#[derive(Debug, Clone, Copy, PartialEq, Default, serde::Serialize)]
+pub struct Statistics {
+    /// The newest complete window's RMS (N·m).
+    pub window_rms_nm: f64,
+    /// The newest window's mean minus the tare (N·m).
+    pub offset_nm: f64,
+    /// The fraction of the newest window's applied voltages at the limit.
+    pub saturated_fraction: f64,
+    /// The newest window's RMS over the oldest of the persistence span's (1 until full).
+    pub persist_ratio: f64,
+    /// Issue 13's growth streak: windows, growth (×).
+    pub trend_windows: u32,
+    pub trend_growth: f64,
+    /// The decay test's CUSUM as a growth factor (×), the newest envelope (N·m) and its
+    /// log-ratio, and whether it was an excitation.
+    pub decay_growth: f64,
+    pub envelope_nm: f64,
+    pub envelope_log_ratio: f64,
+    pub excitation: bool,
+    /// Equal torque readings in a row.
+    pub stuck_samples: u32,
+    /// Innovations above the limit in the window, and the newest applied command's.
+    pub innovation_high: u32,
+    pub innovation: f64,
+    /// The loop was open (the applied instance's command not applied: statuses missing or
+    /// the actuator's own action) at the newest status.
+    pub loop_open: bool,
 }
 
 impl Assurance {
@@ -383,11 +519,45 @@ impl Assurance {
             tare: None,
             offset_streak: 0,
             offset_t0_ns: 0,
+            last_offset_nm: 0.0,
+            last_saturated_fraction: 0.0,
             nonfinite: (0, 0),
             innov_under: None,
             innov_seen: 0,
             innov_bits: 0,
             innov_times: [0; 32],
+            innov_last: 0.0,
+            last_status_seq: None,
+            loop_open: false,
+            decay: crate::sup::decay::DecayTest::new(k.decay),
+            excitation_seen_ns: None,
+        }
+    }
+
+    /// Each monitor's statistic now. Not real-time (a replay's trace).
+    pub fn statistics(&self) -> Statistics {
+        let newest = self.history.back().map_or(0.0, |h| h.1);
+        let env = self.decay.newest();
+        Statistics {
+            window_rms_nm: newest,
+            offset_nm: self.last_offset_nm,
+            saturated_fraction: self.last_saturated_fraction,
+            persist_ratio: match self.history.front() {
+                Some(&(_, old)) if self.history.len() > self.k.persist_windows && old > 0.0 => {
+                    newest / old
+                }
+                _ => 1.0,
+            },
+            trend_windows: self.streak,
+            trend_growth: self.streak_growth,
+            decay_growth: self.decay.growth(),
+            envelope_nm: env.map_or(0.0, |h| h.amplitude_nm),
+            envelope_log_ratio: env.map_or(0.0, |h| h.log_ratio),
+            excitation: env.is_some_and(|h| h.excitation),
+            stuck_samples: self.stuck.map_or(0, |s| s.1),
+            innovation_high: self.innov_bits.count_ones(),
+            innovation: self.innov_last,
+            loop_open: self.loop_open,
         }
     }
 
@@ -405,6 +575,20 @@ impl Assurance {
         if mode != RigMode::Damping || ControlLaw::from_wire(c.law) != ControlLaw::Damping {
             return None;
         }
+        // No status for the last samples while commands still come: actuator-proc hangs or
+        // restarts, the DAC is at 0 V and the estimator, predicting with its own commands,
+        // drifts from the rig (an innovation of 1.33 after 0.5 s, `rig faults --seed 3` in
+        // issue 30's campaign). Its innovation says nothing about its model until the loop
+        // is closed again and the grace has passed.
+        if self
+            .last_status_seq
+            .is_some_and(|last| c.seq > last + OPEN_LOOP_SAMPLES)
+        {
+            self.loop_open = true;
+            self.innov_seen = 0;
+            self.innov_bits = 0;
+            return None;
+        }
         self.innov_seen = self.innov_seen.saturating_add(1);
         if self.innov_seen <= self.k.innovation_grace_samples {
             return None;
@@ -414,6 +598,7 @@ impl Assurance {
         } else {
             (1u32 << self.k.innovation_window) - 1
         };
+        self.innov_last = c.innovation;
         let high = c.innovation > self.k.innovation_limit;
         self.innov_bits = ((self.innov_bits << 1) | u32::from(high)) & mask;
         self.innov_times.copy_within(0..31, 1);
@@ -451,6 +636,8 @@ impl Assurance {
         self.innov_under = None;
         self.innov_seen = 0;
         self.innov_bits = 0;
+        self.decay.reset();
+        self.excitation_seen_ns = None;
     }
 
     /// A heartbeat of estimator instance `instance`, active or not, at `t_ns`: its innovation.
@@ -485,6 +672,29 @@ impl Assurance {
         };
         self.rearm();
         Some(trip)
+    }
+
+    /// actuator-proc's status for sample `seq`: the voltage it applied, and whether that was
+    /// the applied instance's command (`commanded`; else its own safe action). Statuses
+    /// missing (actuator-proc hung or restarted) or a safe action mean the loop was open:
+    /// the estimator predicted with commands the rig never got, so its innovation says
+    /// nothing about its model until it has followed the rig again. The innovation monitor
+    /// starts its grace over, as after a takeover (a hang of actuator-proc, 0.4 s at 0 V,
+    /// left an innovation of 1.85 that a 0.25 s grace from the takeover did not cover: the
+    /// false alarm of `rig faults --seed 41`, trial 32, in the issue-30 campaign).
+    pub fn on_status(&mut self, seq: u64, applied_v: f64, commanded: bool) {
+        self.on_applied(applied_v);
+        let gap = self
+            .last_status_seq
+            .is_some_and(|last| seq > last + OPEN_LOOP_SAMPLES);
+        if self.last_status_seq.is_none_or(|last| seq > last) {
+            self.last_status_seq = Some(seq);
+        }
+        self.loop_open = gap || !commanded;
+        if self.loop_open {
+            self.innov_seen = 0;
+            self.innov_bits = 0;
+        }
     }
 
     /// An applied voltage (actuator-proc's status for a sample).
@@ -536,6 +746,30 @@ impl Assurance {
             self.rearm();
             return Some(trip);
         }
+        if self.k.growth_test == GrowthTest::Decay {
+            {
+                if let Some(d) = self.decay.on_sample(s.torque_nm, s.t_sample_ns) {
+                    let trip = Trip {
+                        monitor: "vibration_growth",
+                        reaction: Reaction::Rollback,
+                        reason: if d.fast {
+                            format!(
+                                "the wrist torque's vibration rose in {} blocks of {:.1} s in a row, {:.2}× in all (now {:.4} N·m), faster than any excitation decays",
+                                d.blocks, self.k.decay.block_ns as f64 * 1e-9, d.growth, d.amplitude_nm
+                            )
+                        } else {
+                            format!(
+                                "the wrist torque's vibration did not decay between excitations: it grew {:.2}× net over {:.1} s ({} excitations left out; now {:.4} N·m) under damping",
+                                d.growth, f64::from(d.blocks) * self.k.decay.block_ns as f64 * 1e-9, d.excitations, d.amplitude_nm
+                            )
+                        },
+                        detect_ms: s.t_sample_ns.saturating_sub(d.onset_ns) as f64 / 1e6,
+                    };
+                    self.rearm();
+                    return Some(trip);
+                }
+            }
+        }
         let w = self.current.get_or_insert(Window {
             t0_ns: s.t_sample_ns,
             ..Window::default()
@@ -560,6 +794,19 @@ impl Assurance {
     fn judge(&mut self, w: &Window, now_ns: u64) -> Option<Trip> {
         let since = |t0: u64| now_ns.saturating_sub(t0) as f64 / 1e6;
         let rms = w.rms();
+        self.last_offset_nm = self.tare.map_or(0.0, |t| w.mean() - t);
+        self.last_saturated_fraction = if w.statuses > 0 {
+            f64::from(w.saturated) / f64::from(w.statuses)
+        } else {
+            0.0
+        };
+        // An excitation since the last window (the decay test saw the envelope jump): the
+        // vibration's persistence is judged from its new level, not across the knock.
+        let excited = self.decay.last_excitation_ns() != self.excitation_seen_ns;
+        if excited {
+            self.excitation_seen_ns = self.decay.last_excitation_ns();
+            self.history.clear();
+        }
         match self.tare {
             // An offset, not a vibration's window mean (which stays below its RMS).
             Some(tare)
@@ -651,6 +898,9 @@ impl Assurance {
                 self.rearm();
                 return Some(trip);
             }
+        }
+        if self.k.growth_test != GrowthTest::WindowTrend {
+            return None;
         }
         match prev {
             Some(p) if rms > self.k.floor_nm && p > 0.0 && rms >= self.k.growth_ratio * p => {
@@ -957,6 +1207,36 @@ mod tests {
         let mut m = Assurance::new(k());
         assert_eq!(innovations(&mut m, 1, &[3.0; 50], 7), None);
         assert!(innovations(&mut m, 51, &[3.0; 4], 7).is_some());
+    }
+
+    #[test]
+    fn an_open_loop_is_not_held_against_the_estimator() {
+        // actuator-proc answers up to sample 100, then hangs: its statuses stop while the
+        // estimator's commands go on, their innovation growing (the DAC is at 0 V).
+        let mut m = Assurance::new(k());
+        for n in 1..=100 {
+            m.on_status(n, 0.3, true);
+        }
+        assert_eq!(innovations(&mut m, 1, &[0.01; 100], 7), None);
+        let drift: Vec<f64> = (0..100).map(|i| 0.02 * f64::from(i)).collect();
+        assert_eq!(innovations(&mut m, 101, &drift, 7), None);
+        assert!(m.statistics().loop_open);
+        // A new actuator-proc answers from sample 201 (a gap in its statuses): the grace
+        // starts over, then the innovation is judged again.
+        for n in 201..=260 {
+            m.on_status(n, 0.3, true);
+        }
+        assert_eq!(innovations(&mut m, 201, &[3.0; 50], 7), None);
+        for n in 261..=300 {
+            m.on_status(n, 0.3, true);
+        }
+        assert!(innovations(&mut m, 251, &[3.0; 4], 7).is_some());
+        // The actuator's own action (a safe hold) opens the loop too.
+        let mut m = Assurance::new(k());
+        for n in 1..=100 {
+            m.on_status(n, 0.3, n < 90);
+        }
+        assert_eq!(innovations(&mut m, 60, &[3.0; 41], 7), None);
     }
 
     /// The paper's experiment in the offline loop (the plant, the controller and the

@@ -167,6 +167,8 @@ impl<H: Host> Supervisor<H> {
         let now = self.host.now_ns();
         let from_instance = self.schedule.active_instance();
         let from_controller = self.active_controller().name.clone();
+        // The deployment's own design has a record; a swap's new one does not yet.
+        let proven = self.active_controller() == &self.plan.controller;
         if self.swaps.current().is_some() {
             if self.swaps.rolling_back() {
                 return;
@@ -220,11 +222,22 @@ impl<H: Host> Supervisor<H> {
                 ("restart".to_string(), None)
             }
         };
+        use crate::sup::reengage::Fallen;
+        let fallen = match plan {
+            Plan::Rollback { .. } => Fallen::Rollback,
+            Plan::Baseline => Fallen::Pd,
+            Plan::Restart => Fallen::Restart,
+        };
         let text = format!(
             "fallback: {from_controller} (instance {from_instance}) → {to}: {} ({}; detected in {:.0} ms)",
             trip.monitor, trip.reason, trip.detect_ms
         );
         self.event(EventKind::Fallback, &text);
+        let next =
+            self.monitors
+                .reengage
+                .on_fallback(trip.monitor, fallen, proven, from_instance, now);
+        self.event(EventKind::Reengage, &next);
         self.monitors.fallbacks.push(FallbackRecord {
             time_s: now.saturating_sub(self.view.start_ns) as f64 * 1e-9,
             from_controller,
@@ -261,12 +274,41 @@ impl<H: Host> Supervisor<H> {
         self.perform_swaps(acts);
     }
 
-    /// Feeds the monitors every sample and applied voltage since the last tick.
+    /// Feeds the monitors every sample and applied voltage since the last tick; re-engages
+    /// damping when the policy says so.
     pub(super) fn assurance_tick(&mut self, samples: &[SensorSample]) {
         let mut statuses = Vec::new();
         self.host.statuses(&mut statuses);
         for st in statuses.iter().filter(|st| st.seq != 0) {
-            self.monitors.assurance.on_applied(st.applied_v);
+            let commanded = st.source == flexdamp_msg::source::CONTROLLER;
+            self.monitors
+                .assurance
+                .on_status(st.seq, st.applied_v, commanded);
+            self.monitors.reengage.on_applied(st.applied_v);
+        }
+        for s in samples {
+            self.monitors.reengage.on_sample(s);
+        }
+        let now = self.host.now_ns();
+        let active = self.schedule.active_instance();
+        let action = self.monitors.reengage.tick(
+            now,
+            self.schedule.mode_at(now),
+            self.schedule.moving(now),
+            active,
+            self.table.ready(active),
+        );
+        if let Some(crate::sup::reengage::ReengageAction::Damping { text, .. }) = action {
+            match self.with_schedule(|s, t, _, now, out| s.reengage_damping(&text, now, t, out)) {
+                Ok(()) => {
+                    self.event(EventKind::Reengage, &text);
+                    self.monitors.assurance.rearm();
+                }
+                Err(why) => self.event(
+                    EventKind::Reengage,
+                    &format!("re-engagement refused: {why}"),
+                ),
+            }
         }
         let mut trip = None;
         for s in samples {
