@@ -483,6 +483,12 @@ pub fn excerpt(files: &[PathBuf], from_s: f64, to_s: f64, out: &Path) -> Result<
     if !(from_s.is_finite() && to_s.is_finite() && from_s >= 0.0 && to_s > from_s) {
         bail!("--from {from_s} --to {to_s}: expected 0 ≤ from < to (s from the first sample)");
     }
+    // A file its recorder's kill cut short has no summary, so no schemas: the same run's
+    // other files (the same channels) have them.
+    let mut schemas = std::collections::BTreeMap::new();
+    for f in files {
+        schemas.extend(Recording::read_partial(f)?.schemas);
+    }
     let mut w = recorder::RecordingWriter::create(out)?;
     let mut declared = std::collections::BTreeSet::new();
     let mut t0_first: Option<u64> = None;
@@ -515,8 +521,12 @@ pub fn excerpt(files: &[PathBuf], from_s: f64, to_s: f64, out: &Path) -> Result<
                 continue;
             }
             if declared.insert(m.topic.clone()) {
-                let Some(schema) = rec.schemas.get(&m.topic) else {
-                    bail!("{}: no schema for {} in its summary", f.display(), m.topic);
+                let Some(schema) = rec.schemas.get(&m.topic).or(schemas.get(&m.topic)) else {
+                    bail!(
+                        "{}: no schema for {} in its summary nor in the other files'",
+                        f.display(),
+                        m.topic
+                    );
                 };
                 let name = serde_json::from_str::<serde_json::Value>(schema)
                     .ok()
@@ -953,6 +963,21 @@ mod tests {
             trip.t_ns > swap_ns && new_s <= 1.2 * live_s,
             "tripped {new_s:.2} s after the swap, live {live_s:.2} s"
         );
+    }
+
+    #[test]
+    fn the_actuator_hang_false_alarm_is_not_held_against_the_estimator() {
+        // `rig faults --seed 3` in issue 30's campaign, trial "hang actuator-proc": while
+        // actuator-proc was SIGSTOPped the estimator's innovation grew to 1.33 and the live
+        // supervisor fell back to PD on it. The loop was open (no actuator status for 0.5 s):
+        // today's monitors do not judge the innovation there.
+        let r = replay_run("false-alarm-actuator-hang", GrowthTest::Decay);
+        assert!(
+            r.live_fallbacks.iter().any(|f| f.text.contains("innovation")),
+            "{:?}",
+            r.live_fallbacks
+        );
+        assert!(r.trips.is_empty(), "{:?}", r.trips);
     }
 
     #[test]
