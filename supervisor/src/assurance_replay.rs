@@ -973,7 +973,9 @@ mod tests {
         // today's monitors do not judge the innovation there.
         let r = replay_run("false-alarm-actuator-hang", GrowthTest::Decay);
         assert!(
-            r.live_fallbacks.iter().any(|f| f.text.contains("innovation")),
+            r.live_fallbacks
+                .iter()
+                .any(|f| f.text.contains("innovation")),
             "{:?}",
             r.live_fallbacks
         );
