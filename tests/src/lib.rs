@@ -433,7 +433,7 @@ pub fn stalled_between(
 }
 
 /// The fault classes of `rig faults` (one trial each makes the short campaign).
-pub const FAULT_CLASSES: usize = 23;
+pub const FAULT_CLASSES: usize = 24;
 
 /// A simulated EtherCAT link for tests: a veth pair, and rig-sim serving its segment on one end.
 pub mod ethercat {

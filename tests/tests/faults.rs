@@ -57,6 +57,7 @@ fn every_fault_class_is_survived() {
             "safe_ms_max",
             "recover_ms_p50",
             "recover_ms_max",
+            "false_alarms",
         ] {
             assert!(!c[k].is_null(), "{k} missing in {c}");
         }
