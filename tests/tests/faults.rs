@@ -44,6 +44,7 @@ fn all_survived(r: &CampaignReport, ok: bool, classes: &[FaultClass]) {
     assert_eq!(ran, expected, "every class ran, in order");
     for c in &r.classes {
         assert_eq!(c.survived, c.trials, "{c:?}");
+        assert_eq!(c.false_alarms, 0, "{c:?}");
         assert!(
             c.safe_ms_max.is_some() && c.recover_ms_max.is_some(),
             "{c:?}"
