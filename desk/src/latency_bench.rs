@@ -265,14 +265,8 @@ pub fn latency(o: &LatencyOptions) -> Result<()> {
     b.finish_and_clear();
     let (base, base_jitter, base_missed) = baseline?;
 
-    // (a) The pipeline: four processes over iceoryx2, placed as the deployment says.
-    let placed = |name: &str| -> Vec<String> {
-        placement
-            .get(name)
-            .map(supervisor::deploy::ProcessSpec::placement_args)
-            .unwrap_or_default()
-    };
-    let _ = placed;
+    // (a) The pipeline: the deployment as `rig up` brings it up, each process placed as the
+    // deployment says.
     let mut d = dep.clone();
     d.controller = "h2-tuned".into();
     d.foxglove = String::new();

@@ -71,6 +71,21 @@ impl SimRigIo {
 /// registers it has (ns).
 const LATCH_TIMEOUT_NS: u64 = 1_000_000;
 
+impl SimRigIo {
+    /// Takes every register set that arrived (the newest becomes `last`); the one converted
+    /// at `requested`, if it came. Real-time: yes.
+    fn drain_for(&mut self, requested: u64) -> Option<RawHardware> {
+        let mut on_grid = None;
+        while let Ok(Some(s)) = self.raw.receive() {
+            if s.t_ns == requested {
+                on_grid = Some(*s);
+            }
+            self.last = *s;
+        }
+        on_grid
+    }
+}
+
 impl RigIo for SimRigIo {
     /// The registers rig-sim converted at `t_convert_ns` on its grid, read without waiting
     /// (a hardware-timed DAQ has them at the deadline); behind a MainDevice, waited for at
@@ -87,13 +102,7 @@ impl RigIo for SimRigIo {
         } else {
             now
         };
-        let mut on_grid = None;
-        while let Ok(Some(s)) = self.raw.receive() {
-            if s.t_ns == requested {
-                on_grid = Some(*s);
-            }
-            self.last = *s;
-        }
+        let mut on_grid = self.drain_for(requested);
         let _ = self.raw_event.try_wait(|_| {});
         // Behind a MainDevice, the instant's registers are one round trip away.
         let wait_until = now + self.grid_wait_ns;
@@ -105,12 +114,7 @@ impl RigIo for SimRigIo {
             let _ = self
                 .raw_event
                 .timed_wait(|_| {}, core::time::Duration::from_nanos(wait_until - t));
-            while let Ok(Some(s)) = self.raw.receive() {
-                if s.t_ns == requested {
-                    on_grid = Some(*s);
-                }
-                self.last = *s;
-            }
+            on_grid = self.drain_for(requested).or(on_grid);
         }
         if let Some(r) = on_grid {
             self.last = r;
