@@ -1163,4 +1163,44 @@ mod tests {
         }
         assert_eq!(ProcessKind::LAUNCH_ORDER.last(), Some(&ProcessKind::Sensor));
     }
+
+    /// The wire layout of every message, pinned: a field's type may become typed (an enum's
+    /// code, a flag set), never wider, narrower or moved. A change of these numbers is a new
+    /// layout, and needs a new version in the type's name.
+    #[test]
+    fn the_wire_layouts_keep_their_size_alignment_and_offsets() {
+        use core::mem::{align_of, offset_of, size_of};
+        macro_rules! layout {
+            ($($t:ty => $size:literal, $align:literal;)*) => {
+                $(assert_eq!(
+                    (size_of::<$t>(), align_of::<$t>()),
+                    ($size, $align),
+                    "{}: (size, alignment)",
+                    stringify!($t)
+                );)*
+            };
+        }
+        layout! {
+            SensorSample => 64, 8;
+            ControlCommand => 80, 8;
+            ActuatorStatus => 64, 8;
+            DacWrite => 24, 8;
+            RawHardware => 24, 8;
+            LatchRequest => 8, 8;
+            BusExchange => 40, 8;
+            BusStatus => 104, 8;
+            SimTruth => 72, 8;
+            SimCommand => 16, 8;
+            SupervisorState => 136, 8;
+            Heartbeat => 128, 8;
+            SupervisorEvent => 176, 8;
+            OperatorRequest => 516, 4;
+            OperatorResponse => 16388, 4;
+            PayloadEstimate => 48, 8;
+            ProcessLog => 344, 8;
+        }
+        assert_eq!(offset_of!(SensorSample, flags), 60);
+        assert_eq!(offset_of!(ActuatorStatus, source), 56);
+        assert_eq!(offset_of!(DacWrite, source), 20);
+    }
 }
