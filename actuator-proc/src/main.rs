@@ -198,7 +198,7 @@ fn run<R: RigIo>(ctx: &ProcessContext, args: &Args, io: &mut R) -> Result<()> {
     io.flush();
     let _ = status.send_copy(ActuatorStatus {
         t_dac_written_ns: now_ns(),
-        source: flexdamp_msg::source::ZERO,
+        source: flexdamp_msg::Source::Zero as u32,
         ..ActuatorStatus::default()
     });
     let _ = status_event.notify();

@@ -236,7 +236,7 @@ struct SampleRecord {
     torque_nm: f64,
     encoder_counts: i64,
     torque_counts: i32,
-    flags: u32,
+    flags: flexdamp_msg::SampleFlags,
 }
 
 #[derive(serde::Deserialize)]
@@ -387,7 +387,8 @@ pub fn replay(files: &[PathBuf], table: &AssuranceConfig, cfg: &RigConfig) -> Re
                         m.on_status(
                             st.seq,
                             st.applied_v,
-                            st.source == flexdamp_msg::source::CONTROLLER,
+                            flexdamp_msg::Source::try_from(st.source)
+                                == Ok(flexdamp_msg::Source::Controller),
                         );
                     }
                     None

@@ -17,7 +17,7 @@ use flexdamp_msg::operator::{
 };
 use flexdamp_msg::sim_command::bus_fault_value;
 use flexdamp_msg::ProcessKind;
-use flexdamp_msg::{source, ActuatorStatus, RigMode, SensorSample, SimTruth, SupervisorState};
+use flexdamp_msg::{ActuatorStatus, RigMode, SensorSample, SimTruth, Source, SupervisorState};
 use flexdamp_msg::{BusState, SimCommandKind};
 use flexdamp_runtime::ipc::{self, publisher, services, subscriber_with_buffer, RECORDER_BUFFER};
 use flexdamp_runtime::rt::now_ns;
@@ -231,7 +231,7 @@ struct Observer {
     state: Option<SupervisorState>,
     last_sample: Option<SensorSample>,
     /// Newest actuator statuses: (t_sample, source, instance).
-    recent: std::collections::VecDeque<(u64, u32, u64)>,
+    recent: std::collections::VecDeque<(u64, Result<Source, u32>, u64)>,
 }
 
 /// What one observation window saw.
@@ -282,17 +282,17 @@ impl Observer {
             seen.max_u = seen.max_u.max(st.applied_v.abs());
             if st.seq != 0 {
                 self.recent
-                    .push_back((st.t_sample_ns, st.source, st.instance_id));
+                    .push_back((st.t_sample_ns, st.source(), st.instance_id));
                 while self.recent.len() > 16 {
                     self.recent.pop_front();
                 }
             }
             // A safe authority holds the output: the actuator's own action, or the loop
             // answering a sample taken after the fault.
-            if st.source != source::CONTROLLER && st.seq != 0 && st.t_sample_ns >= t_fault {
+            if st.source() != Ok(Source::Controller) && st.seq != 0 && st.t_sample_ns >= t_fault {
                 seen.safe_actions += 1;
             }
-            let safe = st.source != source::CONTROLLER || st.t_sample_ns > t_fault;
+            let safe = st.source() != Ok(Source::Controller) || st.t_sample_ns > t_fault;
             if safe && st.t_dac_written_ns >= t_fault && seen.t_safe.is_none() {
                 seen.t_safe = Some(st.t_dac_written_ns);
             }
@@ -301,7 +301,7 @@ impl Observer {
             self.state = Some(*s);
         }
         while let Ok(Some(s)) = self.samples.receive() {
-            if s.flags == 0 && s.angle_rad.is_finite() {
+            if s.flags.is_empty() && s.angle_rad.is_finite() {
                 self.last_sample = Some(*s);
             }
         }
@@ -329,7 +329,7 @@ impl Observer {
         st.mode_at(now) == RigMode::Damping
             && self.recent.len() >= 8
             && self.recent.iter().rev().take(8).all(|&(t, src, inst)| {
-                src == source::CONTROLLER
+                src == Ok(Source::Controller)
                     && inst == st.active_instance
                     && now.saturating_sub(t) < 200_000_000
             })

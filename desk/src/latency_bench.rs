@@ -13,7 +13,7 @@ use anyhow::{anyhow, Result};
 use flexdamp_control::pipeline::{ActuatorStage, EstimatorStage, Loop, SensorStage};
 use flexdamp_model::config::RigIoKind;
 use flexdamp_msg::operator::Request;
-use flexdamp_msg::{source, ControlCommand, ExchangeKind, ProcessKind, SensorSample};
+use flexdamp_msg::{ControlCommand, ExchangeKind, ProcessKind, SensorSample, Source};
 use flexdamp_runtime::ipc::{services, subscriber_with_buffer, Domain, RECORDER_BUFFER};
 use flexdamp_runtime::rt::{now_ns, PeriodicClock};
 use hdrhistogram::Histogram;
@@ -246,7 +246,7 @@ pub fn latency(o: &LatencyOptions) -> Result<()> {
             while now_ns() < end {
                 let tick = clock.wait(start);
                 let rec = lp.run_sample(&mut rig, tick.index, tick.deadline_ns, None);
-                if rec.answer.is_some_and(|d| d.source == source::CONTROLLER) {
+                if rec.answer.is_some_and(|d| d.source == Source::Controller) {
                     record(&mut base, tick.deadline_ns, now_ns());
                 }
                 record(&mut jitter, tick.deadline_ns, tick.woke_ns);
@@ -293,7 +293,7 @@ pub fn latency(o: &LatencyOptions) -> Result<()> {
     loop {
         let mut controlling = false;
         while let Ok(Some(st)) = statuses.receive() {
-            controlling |= st.source == source::CONTROLLER;
+            controlling |= st.source() == Ok(Source::Controller);
         }
         if controlling {
             break;
@@ -373,7 +373,7 @@ pub fn latency(o: &LatencyOptions) -> Result<()> {
             if st.t_sample_ns < warmup || st.t_sample_ns > end || st.seq == 0 {
                 continue;
             }
-            if st.source != source::CONTROLLER {
+            if st.source() != Ok(Source::Controller) {
                 safe += 1;
                 continue;
             }

@@ -208,17 +208,7 @@ pub fn wire_enums(title: &str) -> Vec<WireEnum> {
         "ActuatorStatus" => vec![(
             "source",
             "Source",
-            [Source::Controller, Source::SafeHold, Source::Zero]
-                .iter()
-                .map(|s| {
-                    let name = match s {
-                        Source::Controller => "controller",
-                        Source::SafeHold => "safe_hold",
-                        Source::Zero => "zero",
-                    };
-                    (*s as u32, name)
-                })
-                .collect(),
+            Source::ALL.iter().map(|s| (*s as u32, s.name())).collect(),
         )],
         "SupervisorState" => vec![
             ("mode", "RigMode", modes()),

@@ -104,7 +104,7 @@ fn the_bridge_publishes_grid_registers_and_a_dac_write_moves_the_encoder() {
             seq,
             t_written_ns: flexdamp_runtime::rt::now_ns(),
             code,
-            source: flexdamp_msg::source::CONTROLLER,
+            source: flexdamp_msg::Source::Controller as u32,
         })
         .unwrap();
         dac_event.notify().unwrap();
@@ -122,7 +122,7 @@ fn the_bridge_publishes_grid_registers_and_a_dac_write_moves_the_encoder() {
             seq,
             t_written_ns: flexdamp_runtime::rt::now_ns(),
             code: 0,
-            source: flexdamp_msg::source::ZERO,
+            source: flexdamp_msg::Source::Zero as u32,
         });
         let _ = dac_event.notify();
         std::thread::sleep(Duration::from_millis(5));

@@ -3,8 +3,8 @@
 //! refuses to start, names the deployment and the process that holds the role, and the
 //! running loop is not disturbed. Real processes, real iceoryx2.
 
-use flexdamp_msg::source;
 use flexdamp_msg::ActuatorStatus;
+use flexdamp_msg::Source;
 use std::process::Command;
 use std::time::{Duration, Instant};
 use tests::{stalled_between, TestDeployment};
@@ -69,7 +69,7 @@ fn a_second_copy_of_a_loop_process_refuses_to_start() {
             .unwrap()
             .iter()
             .filter(|a| (t0..t1).contains(&a.t_sample_ns))
-            .filter(|a| a.source != source::CONTROLLER)
+            .filter(|a| a.source() != Ok(Source::Controller))
             .count();
         assert_eq!(
             safe, 0,

@@ -2,7 +2,7 @@
 //! and actuator-proc as separate OS processes over real iceoryx2 shared memory.
 
 use flexdamp_model::presets::preset_design;
-use flexdamp_msg::{source, ActuatorStatus, ControlCommand, SensorSample, SimTruth};
+use flexdamp_msg::{ActuatorStatus, ControlCommand, SensorSample, SimTruth, Source};
 use flexdamp_runtime::ipc::{pubsub, services, Domain};
 use flexdamp_sim::experiment::run;
 use flexdamp_sim::metrics::settling_time;
@@ -126,7 +126,7 @@ fn machine_stalled(obs: &Observed, period_ns: u64) -> Option<String> {
     let safe = obs
         .statuses
         .iter()
-        .filter(|s| s.seq > 0 && s.source != source::CONTROLLER)
+        .filter(|s| s.seq > 0 && s.source() != Ok(Source::Controller))
         .count();
     (gap > 3 * period_ns || safe > 0).then(|| {
         format!(
@@ -208,7 +208,7 @@ fn pd_move_then_damping_settles_like_the_offline_experiment() {
     let by_controller = obs
         .statuses
         .iter()
-        .filter(|s| s.source == source::CONTROLLER)
+        .filter(|s| s.source() == Ok(Source::Controller))
         .count();
     assert!(
         by_controller as f64 > 0.9 * obs.statuses.len() as f64,
@@ -255,7 +255,7 @@ fn sigkill_of_the_estimator_puts_the_actuator_into_safe_hold() {
     let last_ctrl = obs
         .statuses
         .iter()
-        .filter(|s| s.source == source::CONTROLLER)
+        .filter(|s| s.source() == Ok(Source::Controller))
         .map(|s| s.seq)
         .max()
         .unwrap();
@@ -275,10 +275,10 @@ fn sigkill_of_the_estimator_puts_the_actuator_into_safe_hold() {
     );
     // Safe hold on the newest encoder sample; 0 V only where the sensor data went stale (a
     // stall of this machine of more than deployment.sensor_stale_s).
-    assert!(after.iter().all(|s| s.source != source::CONTROLLER));
+    assert!(after.iter().all(|s| s.source() != Ok(Source::Controller)));
     let held = after
         .iter()
-        .filter(|s| s.source == source::SAFE_HOLD)
+        .filter(|s| s.source() == Ok(Source::SafeHold))
         .count();
     assert!(
         held as f64 >= 0.9 * after.len() as f64,

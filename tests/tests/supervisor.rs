@@ -3,7 +3,7 @@
 //! SIGSTOP, and the MCAP recording read back with the `mcap` crate.
 
 use flexdamp_msg::operator::ProcessState;
-use flexdamp_msg::source;
+use flexdamp_msg::Source;
 use flexdamp_msg::{ActuatorStatus, ControlCommand, Heartbeat, SensorSample, SimTruth};
 use flexdamp_msg::{EventKind, RigMode};
 use recorder::{topics, FoxgloveLog, RecorderSummary, Recording};
@@ -324,7 +324,7 @@ fn check_safe_then_recovered(
     let first_seq = after[0].seq;
     let first_safe = after
         .iter()
-        .find(|a| a.source != source::CONTROLLER)
+        .find(|a| a.source() != Ok(Source::Controller))
         .expect("a safe action after the fault");
     let safe_seq = first_safe.seq;
     assert!(
@@ -342,7 +342,7 @@ fn check_safe_then_recovered(
     let wrong: Vec<u64> = statuses
         .iter()
         .filter(|a| a.t_sample_ns > t_back)
-        .filter(|a| a.source == source::CONTROLLER)
+        .filter(|a| a.source() == Ok(Source::Controller))
         .map(|a| a.instance_id)
         .filter(|&i| i != new_instance)
         .collect();

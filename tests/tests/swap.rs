@@ -3,8 +3,8 @@
 
 use flexdamp_model::presets::preset_design;
 use flexdamp_msg::operator::SwapPhase;
-use flexdamp_msg::{source, RigMode};
 use flexdamp_msg::{ActuatorStatus, ControlCommand, Heartbeat, SimTruth, SupervisorState};
+use flexdamp_msg::{RigMode, Source};
 use recorder::Recording;
 use std::path::Path;
 use std::process::Command;
@@ -76,11 +76,11 @@ fn swap_once(attempt: u32, last: bool) -> bool {
         .map(|s| s.instance_switch_seq)
         .find(|&s| s != 0)
         .expect("a scheduled switch");
-    let applied: std::collections::BTreeMap<u64, (f64, u64, u32)> = rec
+    let applied: std::collections::BTreeMap<u64, (f64, u64, Result<Source, u32>)> = rec
         .all::<ActuatorStatus>()
         .unwrap()
         .iter()
-        .map(|a| (a.seq, (a.applied_v, a.instance_id, a.source)))
+        .map(|a| (a.seq, (a.applied_v, a.instance_id, a.source())))
         .collect();
     let period_ns = (1e9 / dep.cfg.model.sample_rate_hz) as u64;
     let t_switch = at * period_ns;
@@ -96,12 +96,12 @@ fn swap_once(attempt: u32, last: bool) -> bool {
         return false;
     }
     let (u0, by, src) = applied[&at];
-    if (by, src) != (second, source::CONTROLLER) && stalled && !last {
+    if (by, src) != (second, Ok(Source::Controller)) && stalled && !last {
         // The machine stalled at the switch and the actuator's deadline action answered the
         // switch sample: the transfer cannot be judged in this run.
         return false;
     }
-    assert_eq!((by, src), (second, source::CONTROLLER), "sample {at}");
+    assert_eq!((by, src), (second, Ok(Source::Controller)), "sample {at}");
     let (u1, by1, _) = applied[&(at - 1)];
     assert_eq!(
         by1, first,
@@ -119,7 +119,7 @@ fn swap_once(attempt: u32, last: bool) -> bool {
     // After the switch only the new instance drives the DAC.
     let late_old = applied
         .range(at..)
-        .filter(|(_, (_, i, s))| *s == source::CONTROLLER && *i != second)
+        .filter(|(_, (_, i, s))| *s == Ok(Source::Controller) && *i != second)
         .count();
     assert_eq!(late_old, 0);
     // The vibration keeps settling: the tip's amplitude in the last half second is well below
@@ -265,22 +265,22 @@ fn sigkill_of_the_new_instance_in_shadow_leaves_the_old_one_in_control() {
     let unanswered = rec.samples_without_dac_write().unwrap();
     assert!(unanswered.is_empty(), "{unanswered:?}");
     // Instance 1 answered every sample around the kill: no safe action, nothing from 2.
-    let around: Vec<(u64, u32)> = rec
+    let around: Vec<(u64, Result<Source, u32>)> = rec
         .all::<ActuatorStatus>()
         .unwrap()
         .iter()
         .filter(|a| a.t_sample_ns > t_kill - 500_000_000 && a.t_sample_ns < t_kill + 500_000_000)
-        .map(|a| (a.instance_id, a.source))
+        .map(|a| (a.instance_id, a.source()))
         .collect();
     assert!(!around.is_empty());
     let others = around
         .iter()
-        .filter(|(i, s)| *s == source::CONTROLLER && *i != first)
+        .filter(|(i, s)| *s == Ok(Source::Controller) && *i != first)
         .count();
     assert_eq!(others, 0, "the shadow's commands were applied");
     let safe = around
         .iter()
-        .filter(|(_, s)| *s != source::CONTROLLER)
+        .filter(|(_, s)| *s != Ok(Source::Controller))
         .count();
     // A VM stall can make the actuator's own deadline run out; the kill itself must not.
     let period_ns = (1e9 / dep.cfg.model.sample_rate_hz) as u64;

@@ -12,7 +12,7 @@ use crate::{
 use flexdamp_model::config::RigConfig;
 use flexdamp_model::synthesis::ControllerDesign;
 use flexdamp_msg::{
-    flags, source, ActuatorStatus, ControlCommand, RigMode, SensorSample, SupervisorState,
+    ActuatorStatus, ControlCommand, RigMode, SampleFlags, SensorSample, Source, SupervisorState,
 };
 
 /// Largest joint angle accepted as data (rad): beyond it the encoder reading is garbage.
@@ -44,17 +44,17 @@ impl SensorStage {
 
     /// Converts and validates one reading taken at `t_ns`. Real-time: yes.
     pub fn sample(&mut self, raw: RawReading, t_ns: u64, seq: u64) -> SensorSample {
-        let mut f = 0;
+        let mut f = SampleFlags::NONE;
         let angle = self.scaling.joint_angle_rad(raw.encoder_counts);
         let torque = self.scaling.wrist_torque_nm(raw.torque_counts);
         if !(angle.is_finite() && angle.abs() <= ANGLE_LIMIT_RAD) {
-            f |= flags::ANGLE_INVALID;
+            f |= SampleFlags::ANGLE_INVALID;
         }
         if !torque.is_finite() {
-            f |= flags::TORQUE_INVALID;
+            f |= SampleFlags::TORQUE_INVALID;
         }
         if self.scaling.torque_saturated(raw.torque_counts) {
-            f |= flags::TORQUE_SATURATED | flags::TORQUE_INVALID;
+            f |= SampleFlags::TORQUE_SATURATED | SampleFlags::TORQUE_INVALID;
         }
         if self.last_raw == Some(raw) {
             self.repeats = self.repeats.saturating_add(1);
@@ -62,10 +62,10 @@ impl SensorStage {
             self.repeats = 0;
         }
         if self.repeats >= FROZEN_AFTER {
-            f |= flags::FROZEN;
+            f |= SampleFlags::FROZEN;
         }
         if t_ns <= self.last_t_ns {
-            f |= flags::TIME_INVALID;
+            f |= SampleFlags::TIME_INVALID;
         }
         self.last_raw = Some(raw);
         self.last_t_ns = self.last_t_ns.max(t_ns);
@@ -74,12 +74,12 @@ impl SensorStage {
             t_sample_ns: t_ns,
             t_woke_ns: t_ns,
             t_published_ns: t_ns,
-            angle_rad: if f & flags::ANGLE_INVALID == 0 {
+            angle_rad: if !f.intersects(SampleFlags::ANGLE_INVALID) {
                 angle
             } else {
                 0.0
             },
-            torque_nm: if f & flags::TORQUE_INVALID == 0 {
+            torque_nm: if !f.intersects(SampleFlags::TORQUE_INVALID) {
                 torque
             } else {
                 0.0
@@ -92,7 +92,7 @@ impl SensorStage {
 
     /// sensor-proc's acquisition: the rig converted at the deadline `t_convert_ns`, stamped
     /// with the instant its registers really belong to (an older one if the read was stale,
-    /// so that [`flags::TIME_INVALID`] catches a repeat). Real-time: yes (blocks only as
+    /// so that [`SampleFlags::TIME_INVALID`] catches a repeat). Real-time: yes (blocks only as
     /// long as the [`RigIo`] does).
     pub fn acquire<R: RigIo + ?Sized>(
         &mut self,
@@ -113,15 +113,20 @@ pub const TORQUE_LIMIT_NM: f64 = 100.0;
 /// flags say, since a sample on the bus may be corrupt — finite and in range. Real-time: yes.
 pub fn usable(s: &SensorSample) -> bool {
     angle_usable(s)
-        && s.flags & flags::TORQUE_INVALID == 0
+        && !s.flags.intersects(SampleFlags::TORQUE_INVALID)
         && s.torque_nm.is_finite()
         && s.torque_nm.abs() <= TORQUE_LIMIT_NM
 }
 
+/// The flags that make a sample's joint angle unusable, whatever its torque.
+const ANGLE_UNUSABLE: SampleFlags = SampleFlags::ANGLE_INVALID
+    .union(SampleFlags::FROZEN)
+    .union(SampleFlags::TIME_INVALID);
+
 /// Whether a sample's joint angle may be used as data, whatever its torque: the wrist sensor
 /// at full scale says nothing about the encoder. Real-time: yes.
 pub fn angle_usable(s: &SensorSample) -> bool {
-    s.flags & (flags::ANGLE_INVALID | flags::FROZEN | flags::TIME_INVALID) == 0
+    !s.flags.intersects(ANGLE_UNUSABLE)
         && s.angle_rad.is_finite()
         && s.angle_rad.abs() <= ANGLE_LIMIT_RAD
 }
@@ -513,7 +518,7 @@ pub struct Decision {
     pub applied_v: f64,
     /// The friction compensation inside `applied_v` (V).
     pub compensation_v: f64,
-    pub source: u32,
+    pub source: Source,
     pub saturated: bool,
     pub instance_id: u64,
 }
@@ -521,7 +526,7 @@ pub struct Decision {
 impl Decision {
     /// The actuator law's answer `a`, written for sample `seq` on behalf of `source`.
     /// Real-time: yes.
-    pub fn of(seq: u64, a: &Actuation, source: u32, instance_id: u64) -> Self {
+    pub fn of(seq: u64, a: &Actuation, source: Source, instance_id: u64) -> Self {
         Decision {
             seq,
             dac_code: a.dac_code,
@@ -554,7 +559,7 @@ impl Decision {
             instance_id: self.instance_id,
             applied_v: self.applied_v,
             compensation_v: self.compensation_v,
-            source: self.source,
+            source: self.source as u32,
             saturated: u32::from(self.saturated),
             ..ActuatorStatus::default()
         }
@@ -724,7 +729,7 @@ impl ActuatorStage {
         };
         let a = self.law.apply(&out);
         self.written_seq = Some(c.seq);
-        Some(Decision::of(c.seq, &a, source::CONTROLLER, c.instance_id))
+        Some(Decision::of(c.seq, &a, Source::Controller, c.instance_id))
     }
 
     /// Time until the pending sample's deadline (ns), if one is pending. Real-time: yes.
@@ -792,7 +797,7 @@ impl ActuatorStage {
             estimated_speed_rad_s: 0.0,
         };
         let a = self.law.apply(&out);
-        Decision::of(seq, &a, source::SAFE_HOLD, 0)
+        Decision::of(seq, &a, Source::SafeHold, 0)
     }
 
     /// A 0 V write that answers no sample (seq 0): what actuator-proc writes each period while
@@ -804,7 +809,7 @@ impl ActuatorStage {
             dac_code: self.law.scaling.dac_code(0.0),
             applied_v: 0.0,
             compensation_v: 0.0,
-            source: source::ZERO,
+            source: Source::Zero,
             saturated: false,
             instance_id: 0,
         }

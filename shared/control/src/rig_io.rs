@@ -29,11 +29,13 @@ pub struct Reading {
 }
 
 /// What a DAC write is recorded with: the sample it answers (0 = none, a keep-alive) and
-/// who decided it (`flexdamp_msg::source`). Hardware without a record ignores it.
-#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+/// who decided it. Hardware without a record ignores it.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub struct DacTag {
+    /// The sample the write answers (0: none, a keep-alive write of 0 V).
     pub seq: u64,
-    pub source: u32,
+    /// Who decided the value: the controller, actuator-proc's safe hold, or 0 V.
+    pub source: flexdamp_msg::Source,
 }
 
 /// The hardware interface, the whole of what the loop processes ask of the rig: a DAQ driver

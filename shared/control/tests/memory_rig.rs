@@ -8,7 +8,7 @@ use flexdamp_control::pipeline::{
 };
 use flexdamp_control::rig_io::{DacTag, IoScaling, RawReading, Reading, RigIo};
 use flexdamp_model::config::RigConfig;
-use flexdamp_msg::{flags, source};
+use flexdamp_msg::{SampleFlags, Source};
 
 const PERIOD: u64 = 5_000_000;
 
@@ -105,7 +105,7 @@ fn the_loop_moves_a_joint_on_another_rig_io_one_tagged_write_per_sample() {
             *tag,
             DacTag {
                 seq: i as u64 + 1,
-                source: source::CONTROLLER
+                source: Source::Controller
             }
         );
     }
@@ -122,9 +122,9 @@ fn a_stale_read_is_flagged_counted_and_still_answered() {
         if n == 50 {
             // Stamped with the instant its registers belong to, a repeat of the previous one.
             assert_eq!(rec.sample.t_sample_ns, 49 * PERIOD);
-            assert_ne!(rec.sample.flags & flags::TIME_INVALID, 0);
+            assert!(rec.sample.flags.contains(SampleFlags::TIME_INVALID));
         } else {
-            assert_eq!(rec.sample.flags, 0, "sample {n}");
+            assert_eq!(rec.sample.flags, SampleFlags::NONE, "sample {n}");
         }
         assert!(rec.answer.is_some(), "sample {n} unanswered");
     }
@@ -160,15 +160,15 @@ fn the_actuators_writes_reach_any_rig_io_with_their_tags() {
         [
             DacTag {
                 seq: 10,
-                source: source::SAFE_HOLD
+                source: Source::SafeHold
             },
             DacTag {
                 seq: 0,
-                source: source::ZERO
+                source: Source::Zero
             },
             DacTag {
                 seq: 0,
-                source: source::ZERO
+                source: Source::Zero
             },
         ]
     );
@@ -176,7 +176,7 @@ fn the_actuators_writes_reach_any_rig_io_with_their_tags() {
     // A lost command in the loop is the same deadline path.
     let mut lp = pd_loop(&cfg);
     let rec = lp.run_sample_with(&mut rig, 11, 11 * PERIOD, None, CommandPath::Lost);
-    assert_eq!(rec.answer.map(|d| d.source), Some(source::SAFE_HOLD));
+    assert_eq!(rec.answer.map(|d| d.source), Some(Source::SafeHold));
 }
 
 #[test]
@@ -207,7 +207,7 @@ fn a_non_finite_command_is_refused_and_the_sample_held_safe() {
     act.time_passed(&mut rig, deadline, t, |d, a| {
         seen.push((d.seq, a, d.source))
     });
-    assert_eq!(seen, [(10, Answer::Deadline, source::SAFE_HOLD)]);
+    assert_eq!(seen, [(10, Answer::Deadline, Source::SafeHold)]);
 }
 
 /// What actuator-proc's spin window waits for: the newest sample's command from the active

@@ -11,18 +11,82 @@ use iceoryx2::prelude::ZeroCopySend;
 
 pub mod operator;
 
-/// Flags of a [`SensorSample`]: a flagged value is never to be used as data.
-pub mod flags {
+/// The validity flags of a [`SensorSample`], a set of bits: a value whose flag is set is
+/// never to be used as data ([`SampleFlags::ANGLE_INVALID`] for the angle, and so on). On the
+/// wire and in the recording it is the `u32` of its bits; bits this build does not name are
+/// kept, so a newer sensor-proc's flag still marks a sample as flagged.
+#[derive(
+    Debug,
+    Clone,
+    Copy,
+    Default,
+    PartialEq,
+    Eq,
+    Hash,
+    ZeroCopySend,
+    serde::Serialize,
+    serde::Deserialize,
+)]
+#[serde(transparent)]
+#[repr(C)]
+pub struct SampleFlags(u32);
+
+impl SampleFlags {
+    /// No flag: angle and torque are data.
+    pub const NONE: SampleFlags = SampleFlags(0);
     /// The joint angle is not finite or out of range.
-    pub const ANGLE_INVALID: u32 = 1 << 0;
+    pub const ANGLE_INVALID: SampleFlags = SampleFlags(1 << 0);
     /// The wrist torque is not finite or out of range.
-    pub const TORQUE_INVALID: u32 = 1 << 1;
+    pub const TORQUE_INVALID: SampleFlags = SampleFlags(1 << 1);
     /// The wrist torque is at the sensor's full scale.
-    pub const TORQUE_SATURATED: u32 = 1 << 2;
+    pub const TORQUE_SATURATED: SampleFlags = SampleFlags(1 << 2);
     /// The raw reading did not change for many samples (a frozen DAQ).
-    pub const FROZEN: u32 = 1 << 3;
+    pub const FROZEN: SampleFlags = SampleFlags(1 << 3);
     /// The sample time did not advance (clock went backwards or repeated).
-    pub const TIME_INVALID: u32 = 1 << 4;
+    pub const TIME_INVALID: SampleFlags = SampleFlags(1 << 4);
+
+    /// The flags of a wire value, every bit kept. Real-time: yes.
+    pub const fn from_bits(bits: u32) -> Self {
+        SampleFlags(bits)
+    }
+
+    /// The wire value. Real-time: yes.
+    pub const fn bits(self) -> u32 {
+        self.0
+    }
+
+    /// Whether no flag is set. Real-time: yes.
+    pub const fn is_empty(self) -> bool {
+        self.0 == 0
+    }
+
+    /// Whether every flag of `other` is set. Real-time: yes.
+    pub const fn contains(self, other: SampleFlags) -> bool {
+        self.0 & other.0 == other.0
+    }
+
+    /// Whether any flag of `other` is set. Real-time: yes.
+    pub const fn intersects(self, other: SampleFlags) -> bool {
+        self.0 & other.0 != 0
+    }
+
+    /// The flags of both (`|`, usable in a constant). Real-time: yes.
+    pub const fn union(self, other: SampleFlags) -> SampleFlags {
+        SampleFlags(self.0 | other.0)
+    }
+}
+
+impl core::ops::BitOr for SampleFlags {
+    type Output = SampleFlags;
+    fn bitor(self, other: SampleFlags) -> SampleFlags {
+        self.union(other)
+    }
+}
+
+impl core::ops::BitOrAssign for SampleFlags {
+    fn bitor_assign(&mut self, other: SampleFlags) {
+        *self = self.union(other);
+    }
 }
 
 /// One sample of the loop, published by sensor-proc at the loop rate.
@@ -47,8 +111,8 @@ pub struct SensorSample {
     pub torque_nm: f64,
     pub encoder_counts: i64,
     pub torque_counts: i32,
-    /// [`flags`] bits.
-    pub flags: u32,
+    /// What of it is not data ([`SampleFlags`]).
+    pub flags: SampleFlags,
 }
 
 /// Source of a DAC value: who decided what the DAC outputs.
@@ -64,24 +128,25 @@ pub enum Source {
     Zero = 2,
 }
 
-impl TryFrom<u32> for Source {
-    type Error = u32;
-    fn try_from(v: u32) -> Result<Self, u32> {
-        match v {
-            0 => Ok(Source::Controller),
-            1 => Ok(Source::SafeHold),
-            2 => Ok(Source::Zero),
-            other => Err(other),
+impl Source {
+    /// Every source, in wire order.
+    pub const ALL: [Source; 3] = [Source::Controller, Source::SafeHold, Source::Zero];
+
+    /// Its name, as serde writes it ("controller", "safe_hold", "zero").
+    pub const fn name(self) -> &'static str {
+        match self {
+            Source::Controller => "controller",
+            Source::SafeHold => "safe_hold",
+            Source::Zero => "zero",
         }
     }
 }
 
-/// [`Source`] as wire values.
-pub mod source {
-    use super::Source;
-    pub const CONTROLLER: u32 = Source::Controller as u32;
-    pub const SAFE_HOLD: u32 = Source::SafeHold as u32;
-    pub const ZERO: u32 = Source::Zero as u32;
+impl TryFrom<u32> for Source {
+    type Error = u32;
+    fn try_from(v: u32) -> Result<Self, u32> {
+        Self::ALL.into_iter().find(|s| *s as u32 == v).ok_or(v)
+    }
 }
 
 /// The control law a loop runs: what estimator-proc computed a command with. Not the rig's
@@ -169,9 +234,19 @@ pub struct ActuatorStatus {
     pub applied_v: f64,
     /// The friction compensation inside `applied_v` (V); the estimator is fed the difference.
     pub compensation_v: f64,
-    /// [`Source`] of the value, as u32.
+    /// Who decided the value: [`Source`]'s code ([`ActuatorStatus::source`]).
     pub source: u32,
     pub saturated: u32,
+}
+
+impl ActuatorStatus {
+    /// Who decided the applied value, or the wire value no [`Source`] has. The field stays a
+    /// `u32` on the wire: shared memory written by another build (or corrupted) may hold any
+    /// bits, and an enum field holding an unknown one would be undefined behaviour.
+    /// Real-time: yes.
+    pub fn source(&self) -> Result<Source, u32> {
+        Source::try_from(self.source)
+    }
 }
 
 /// A write of the DAC register, actuator-proc → the rig (the simulated rig's hardware bus).
@@ -182,7 +257,15 @@ pub struct DacWrite {
     pub seq: u64,
     pub t_written_ns: u64,
     pub code: i32,
+    /// Who decided the value: [`Source`]'s code ([`DacWrite::source`]).
     pub source: u32,
+}
+
+impl DacWrite {
+    /// Who decided the written value, or the wire value no [`Source`] has. Real-time: yes.
+    pub fn source(&self) -> Result<Source, u32> {
+        Source::try_from(self.source)
+    }
 }
 
 /// The simulated rig's hardware registers, rig-sim → sensor-proc (what a DAQ card latches).
@@ -1120,8 +1203,10 @@ mod tests {
         }
         assert_eq!(ControlLaw::try_from(2), Err(2));
         assert_eq!(ControlLaw::from_wire(7), ControlLaw::Pd);
-        for s in [Source::Controller, Source::SafeHold, Source::Zero] {
+        for s in Source::ALL {
             assert_eq!(Source::try_from(s as u32), Ok(s));
+            let json = serde_json::to_string(&s).unwrap();
+            assert_eq!(json, format!("\"{}\"", s.name()));
         }
         assert_eq!(Source::try_from(3), Err(3));
         for k in [
@@ -1141,6 +1226,26 @@ mod tests {
         }
         assert_eq!(BusState::try_from(3), Err(3));
         assert_eq!(BusState::from_wire(9), BusState::Down);
+    }
+
+    #[test]
+    fn sample_flags_are_their_bits_on_the_wire_and_in_json() {
+        let f = SampleFlags::TORQUE_SATURATED | SampleFlags::TORQUE_INVALID;
+        assert_eq!(f.bits(), 0b110);
+        assert!(f.contains(SampleFlags::TORQUE_INVALID) && !f.contains(SampleFlags::FROZEN));
+        assert!(f.intersects(SampleFlags::TORQUE_INVALID | SampleFlags::FROZEN));
+        assert!(SampleFlags::NONE.is_empty() && SampleFlags::default().is_empty());
+        // A bit this build does not name is kept: the sample stays flagged.
+        let newer = SampleFlags::from_bits(1 << 9);
+        assert!(!newer.is_empty() && newer.bits() == 1 << 9);
+        let s = SensorSample {
+            flags: f,
+            ..SensorSample::default()
+        };
+        let json = serde_json::to_value(s).unwrap();
+        assert_eq!(json["flags"], serde_json::json!(6));
+        let back: SensorSample = serde_json::from_value(json).unwrap();
+        assert_eq!(back.flags, f);
     }
 
     #[test]

@@ -165,7 +165,7 @@ impl RigIo for SimRigIo {
             seq: tag.seq,
             t_written_ns: crate::rt::now_ns(),
             code,
-            source: tag.source,
+            source: tag.source as u32,
         });
         self.unflushed = true;
     }

@@ -446,7 +446,9 @@ pub fn run_adaptive(
             now,
             rec.sample.angle_rad,
             rec.sample.torque_nm,
-            rec.sample.flags & flexdamp_msg::flags::TORQUE_SATURATED != 0,
+            rec.sample
+                .flags
+                .contains(flexdamp_msg::SampleFlags::TORQUE_SATURATED),
         );
         // The newest fit, then the free-decay fit when it is due (or that it found none).
         let mut steps = [None, None];

@@ -189,7 +189,7 @@ fn supervised_steps_and_heartbeats_allocate_nothing() {
         damping += u64::from(lp.estimator.mode() == RigMode::Damping);
         if let Some(d) = rec.answer {
             let _ = hist.record(30_000 + n);
-            off += u64::from(d.source == flexdamp_msg::source::ZERO);
+            off += u64::from(d.source == flexdamp_msg::Source::Zero);
         }
         for b in &mut beats {
             if let Some(hb) = b.due(t) {

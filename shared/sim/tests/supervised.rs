@@ -4,7 +4,7 @@
 use flexdamp_control::pipeline::{ActuatorStage, EstimatorStage};
 use flexdamp_model::config::RigConfig;
 use flexdamp_model::presets::preset_design;
-use flexdamp_msg::{source, ActuatorStatus, RigMode, SensorSample, SupervisorState};
+use flexdamp_msg::{ActuatorStatus, RigMode, SensorSample, Source, SupervisorState};
 
 const PERIOD: u64 = 5_000_000;
 
@@ -44,7 +44,7 @@ fn supervised_actuator_is_off_until_told_and_follows_the_state() {
     // No state yet: 0 V at once, no command accepted.
     assert!(act.on_sample(&sample(1, 0.0), 1).is_none());
     let d = act.immediate(2).expect("OFF answers at once");
-    assert_eq!((d.source, d.applied_v), (source::ZERO, 0.0));
+    assert_eq!((d.source, d.applied_v), (Source::Zero, 0.0));
     let mut st = SupervisorState {
         mode: RigMode::Damping as u32,
         next_mode: RigMode::Damping as u32,
@@ -71,7 +71,7 @@ fn supervised_actuator_is_off_until_told_and_follows_the_state() {
         let d = act
             .on_command(&cmd(right))
             .expect("the active instance's command");
-        assert_eq!((d.source, d.instance_id), (source::CONTROLLER, right));
+        assert_eq!((d.source, d.instance_id), (Source::Controller, right));
     }
     st.mode = RigMode::SafeHold as u32;
     st.next_mode = RigMode::SafeHold as u32;
@@ -80,7 +80,7 @@ fn supervised_actuator_is_off_until_told_and_follows_the_state() {
     let d = act
         .immediate(8 * PERIOD)
         .expect("SAFE_HOLD answers at once");
-    assert_eq!(d.source, source::SAFE_HOLD);
+    assert_eq!(d.source, Source::SafeHold);
     let c = flexdamp_msg::ControlCommand {
         instance_id: 4,
         seq: 8,

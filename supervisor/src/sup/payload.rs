@@ -6,7 +6,7 @@
 
 use flexdamp_model::config::RigConfig;
 use flexdamp_msg::operator::{Refusal, SwapReason};
-use flexdamp_msg::{flags, PayloadEstimate, SensorSample, ShaperKind, SupervisorState};
+use flexdamp_msg::{PayloadEstimate, SampleFlags, SensorSample, ShaperKind, SupervisorState};
 use flexdamp_sim::adaptive::{Adaptive, AdaptiveConfig, MoveShaper, Step, SwapOutcome};
 use flexdamp_sim::ident::{IdentConfig, PayloadIdentifier};
 
@@ -94,7 +94,7 @@ impl PayloadMachine {
     pub fn on_samples(&mut self, samples: &[SensorSample], now_ns: u64) -> Vec<PayloadAction> {
         let mut out = Vec::new();
         for s in samples {
-            let clipped_ok = s.flags & flags::TORQUE_SATURATED != 0
+            let clipped_ok = s.flags.contains(SampleFlags::TORQUE_SATURATED)
                 && flexdamp_control::pipeline::angle_usable(s)
                 && s.torque_nm.is_finite();
             let ok = flexdamp_control::pipeline::usable(s) || clipped_ok;

@@ -280,7 +280,7 @@ impl<H: Host> Supervisor<H> {
         let mut statuses = Vec::new();
         self.host.statuses(&mut statuses);
         for st in statuses.iter().filter(|st| st.seq != 0) {
-            let commanded = st.source == flexdamp_msg::source::CONTROLLER;
+            let commanded = st.source() == Ok(flexdamp_msg::Source::Controller);
             self.monitors
                 .assurance
                 .on_status(st.seq, st.applied_v, commanded);
