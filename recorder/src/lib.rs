@@ -12,27 +12,10 @@ use std::fs::File;
 use std::io::BufWriter;
 use std::path::Path;
 
+pub mod channels;
 pub mod live;
 
-/// The recording's topics.
-pub mod topics {
-    use flexdamp_runtime::ipc::topics as t;
-    pub const SENSOR: &str = t::SENSOR;
-    pub const COMMAND: &str = t::COMMAND;
-    pub const ACTUATOR: &str = t::ACTUATOR;
-    pub const STATE: &str = t::SUPERVISOR_STATE;
-    pub const EVENT: &str = t::SUPERVISOR_EVENT;
-    pub const HEARTBEAT: &str = t::HEARTBEAT;
-    pub const TRUTH: &str = t::SIM_TRUTH;
-    pub const PAYLOAD: &str = t::PAYLOAD;
-    pub const BUS: &str = t::HW_BUS;
-    /// A hole in a sequence: `{topic, after_seq, next_seq, missing}`.
-    pub const GAP: &str = "/rig/recorder/gap";
-    /// The recorder's final counts.
-    pub const SUMMARY: &str = "/rig/recorder/summary";
-    /// The supervisor's events as `foxglove.Log`, for Foxglove's Log panel.
-    pub const LOG: &str = "/rig/log";
-}
+pub use channels::topics;
 
 /// The `foxglove.Log` message (github.com/foxglove/schemas), JSON-encoded.
 #[derive(Debug, Clone, PartialEq, Serialize, serde::Deserialize)]
@@ -84,32 +67,11 @@ pub struct RecorderSummary {
     pub actuator_missing: u64,
 }
 
-/// A message type of the recording: the topic it is recorded on. [`Recording::decoded`]
-/// reads a topic back into its type, so that the writer and every reader share one struct.
+/// A message type of the recording: the topic it is recorded on (from the channel table,
+/// [`channels`]). [`Recording::decoded`] reads a topic back into its type, so that the writer
+/// and every reader share one struct.
 pub trait Recorded: serde::de::DeserializeOwned {
     const TOPIC: &'static str;
-}
-
-macro_rules! recorded {
-    ($($t:ty => $topic:expr;)*) => {
-        $(impl Recorded for $t {
-            const TOPIC: &'static str = $topic;
-        })*
-    };
-}
-
-recorded! {
-    flexdamp_msg::SensorSample => topics::SENSOR;
-    flexdamp_msg::ControlCommand => topics::COMMAND;
-    flexdamp_msg::ActuatorStatus => topics::ACTUATOR;
-    flexdamp_msg::SupervisorState => topics::STATE;
-    flexdamp_msg::Heartbeat => topics::HEARTBEAT;
-    flexdamp_msg::SimTruth => topics::TRUTH;
-    flexdamp_msg::PayloadEstimate => topics::PAYLOAD;
-    EventRecord => topics::EVENT;
-    GapRecord => topics::GAP;
-    RecorderSummary => topics::SUMMARY;
-    FoxgloveLog => topics::LOG;
 }
 
 /// `foxglove.Time`.

@@ -10,24 +10,19 @@ use iceoryx2::prelude::*;
 use iceoryx2::service::port_factory::{event, publish_subscribe};
 use thiserror::Error;
 
-/// The services of a deployment, defined once: each service's name, its
-/// recording topic (for [`topics`]: the name under `/`), the message it carries ([`services`]), who
-/// publishes it and who subscribes. The recorder, the docs (checked by a test) and every
-/// process take names from here.
+/// The services of a deployment, defined once: each service's name, its recording topic (the
+/// name under `/`), the message it carries ([`services`]), who publishes it and who
+/// subscribes. The recorder (its channel table, `recorder::channels`), the docs (checked by a
+/// test) and every process take names from here.
 macro_rules! service_table {
     ($($(#[$doc:meta])* $id:ident = $name:literal : $msg:ty, $publishers:literal -> $subscribers:literal;)*) => {
-        /// The recording topic of each service: its name under `/`.
-        pub mod topics {
-            $(pub const $id: &str = concat!("/", $name);)*
-        }
-
         /// Each service with the one message type it carries: the only way to open one, so
         /// that a type cannot be paired with another service's name.
         pub mod services {
             use super::Service;
             #[allow(unused_imports)]
             use flexdamp_msg::*;
-            $($(#[$doc])* pub const $id: Service<$msg> = Service::new($name);)*
+            $($(#[$doc])* pub const $id: Service<$msg> = Service::new($name, concat!("/", $name));)*
         }
 
         /// The whole table, as data.
@@ -48,13 +43,16 @@ macro_rules! service_table {
 pub struct Service<T> {
     /// The service's name (under the deployment's prefix).
     pub name: &'static str,
+    /// Its recording topic: the name under `/` (`/rig/sensor`).
+    pub topic: &'static str,
     _message: core::marker::PhantomData<fn() -> T>,
 }
 
 impl<T> Service<T> {
-    const fn new(name: &'static str) -> Self {
+    const fn new(name: &'static str, topic: &'static str) -> Self {
         Service {
             name,
+            topic,
             _message: core::marker::PhantomData,
         }
     }
@@ -64,7 +62,7 @@ impl<T> Service<T> {
     /// The same service as a build with another message layout `U` would open it: only
     /// for the tests of what such a mismatch is told.
     pub const fn as_another_build<U>(self) -> Service<U> {
-        Service::new(self.name)
+        Service::new(self.name, self.topic)
     }
 }
 
