@@ -12,6 +12,7 @@ use std::time::Duration;
 use tests::{stalled_between, TestDeployment};
 
 /// `rig up --duration 3 --json` on the test's deployment, with `extra` arguments; its report.
+/// The run must succeed and its shutdown sweep nothing.
 fn rig_up_json(dep: &TestDeployment, extra: &[&str]) -> serde_json::Value {
     let deployment = dep.deployment_file("");
     let mut args = vec!["up", "--config", deployment.to_str().unwrap()];
@@ -19,11 +20,17 @@ fn rig_up_json(dep: &TestDeployment, extra: &[&str]) -> serde_json::Value {
     args.extend(["--duration", "3", "--json"]);
     let out = dep.rig(&args);
     let stdout = String::from_utf8_lossy(&out.stdout);
+    let stderr = String::from_utf8_lossy(&out.stderr);
     assert!(
         out.status.success(),
-        "rig up {extra:?} failed: {stdout}\n{}\n{}",
-        String::from_utf8_lossy(&out.stderr),
+        "rig up {extra:?} failed: {stdout}\n{stderr}\n{}",
         dep.logs()
+    );
+    // Nothing was killed: the shutdown's sweep for services a process killed mid-cleanup
+    // left must find none (the supervisor's own ports are closed before it looks).
+    assert!(
+        !stderr.contains("killed mid-cleanup left"),
+        "a clean rig up {extra:?} swept services at its shutdown:\n{stderr}"
     );
     serde_json::from_str(&stdout).expect("rig up --json")
 }
