@@ -11,6 +11,7 @@
 
 // `!(x > 0.0)` is how this crate says "not a positive number, NaN included": the negated
 // comparison is the point, not an accident.
+#![warn(missing_docs)]
 #![allow(clippy::neg_cmp_op_on_partial_ord)]
 
 pub mod pipeline;
@@ -25,30 +26,60 @@ use thiserror::Error;
 /// Why a design cannot be run.
 #[derive(Debug, Clone, PartialEq, Error)]
 pub enum ControllerError {
+    /// A gain or model matrix has the wrong shape for the rig's design.
     #[error("design {name}: {what} has shape {found:?}, expected {expected:?}")]
     Dimension {
+        /// The design's name.
         name: String,
+        /// The matrix ("K", "L", "A", …).
         what: &'static str,
+        /// The (rows, columns) the design's model calls for.
         expected: (usize, usize),
+        /// The (rows, columns) it has.
         found: (usize, usize),
     },
+    /// A gain or model matrix holds NaN or an infinity.
     #[error("design {name}: {what} holds a non-finite number")]
-    NonFinite { name: String, what: &'static str },
+    NonFinite {
+        /// The design's name.
+        name: String,
+        /// The matrix ("K", "L", "A", …).
+        what: &'static str,
+    },
+    /// The closed loop of plant and estimator is unstable on the design's own model.
     #[error("design {name}: its closed loop is unstable (spectral radius {rho}) on its own model")]
-    Unstable { name: String, rho: f64 },
+    Unstable {
+        /// The design's name.
+        name: String,
+        /// Spectral radius of the closed loop (≥ 1).
+        rho: f64,
+    },
+    /// The design's model is not the rig's shape: [θ, q₁..qₙ, θ̇, q̇₁..q̇ₙ] with n ≥ 1.
     #[error(
         "design {name}: its model has {found} states but the rig's design needs an even count ≥ 4"
     )]
-    States { name: String, found: usize },
+    States {
+        /// The design's name.
+        name: String,
+        /// The number of states its model has.
+        found: usize,
+    },
+    /// The design was made for another sample rate than the loop's.
     #[error("design {name} was made for {design_hz} Hz but the loop runs at {loop_hz} Hz (model.sample_rate_hz)")]
     SampleRate {
+        /// The design's name.
         name: String,
+        /// The rate its model was discretized at (Hz).
         design_hz: f64,
+        /// The loop's rate, `model.sample_rate_hz` (Hz).
         loop_hz: f64,
     },
     /// The configuration's design model, which PD's feed-forward inverts, cannot be built.
     #[error("PD's feed-forward: {detail}")]
-    FeedForward { detail: String },
+    FeedForward {
+        /// Why the model could not be built.
+        detail: String,
+    },
 }
 
 /// The move of Section 4: a cubic polynomial from `start` to `end` in `duration`, starting at
@@ -56,9 +87,13 @@ pub enum ControllerError {
 /// is what excites the beam ("the fast start and stop of the motion").
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct CubicMove {
+    /// Joint angle at the start (rad).
     pub start_rad: f64,
+    /// Joint angle at the end (rad).
     pub end_rad: f64,
+    /// When the move starts, on the loop's sample clock (s).
     pub t0_s: f64,
+    /// How long it lasts (s).
     pub duration_s: f64,
 }
 
@@ -105,6 +140,7 @@ pub struct PdController {
 }
 
 impl PdController {
+    /// The PD of `cfg.pd` (gains, velocity filter) for a loop of period `ts_s` (s).
     pub fn new(cfg: &RigConfig, ts_s: f64) -> Self {
         let wc = 2.0 * std::f64::consts::PI * cfg.pd.velocity_filter_hz;
         PdController {
@@ -422,6 +458,7 @@ pub use flexdamp_msg::ControlLaw;
 pub struct ControlOutput {
     /// Requested voltage, before friction compensation and saturation.
     pub u_request_v: f64,
+    /// Which law computed it: PD (the move, or holding its end) or damping.
     pub law: ControlLaw,
     /// Estimated joint speed (rad/s), for the actuator's friction compensation.
     pub estimated_speed_rad_s: f64,
@@ -511,6 +548,7 @@ impl JointController {
         &self.shaper
     }
 
+    /// The law in force: PD or damping.
     pub fn law(&self) -> ControlLaw {
         self.law
     }
@@ -524,10 +562,13 @@ impl JointController {
         };
     }
 
+    /// The damping controller, if the loop has a design; mutable, to reset its estimate or
+    /// shift its setpoint.
     pub fn damping_mut(&mut self) -> Option<&mut DampingController> {
         self.damping.as_mut()
     }
 
+    /// The damping controller, if the loop has a design.
     pub fn damping(&self) -> Option<&DampingController> {
         self.damping.as_ref()
     }
@@ -638,11 +679,13 @@ impl JointController {
 /// What the actuator did with a request.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Actuation {
+    /// The DAC code written: the applied voltage quantized.
     pub dac_code: i32,
     /// The voltage the DAC really outputs (after compensation, saturation, quantization).
     pub applied_v: f64,
     /// The friction compensation inside `applied_v` (V; 0 outside damping or in the dead band).
     pub compensation_v: f64,
+    /// Whether the request was clipped at the voltage limit.
     pub saturated: bool,
 }
 
@@ -670,13 +713,20 @@ pub fn estimator_input_v(applied_v: f64, compensation_v: f64) -> f64 {
 /// actuator-proc and by the offline experiment alike.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct ActuatorLaw {
+    /// Largest |voltage| the DAC is allowed to output (V, DAC side of the amplifier).
     pub limit_v: f64,
+    /// The friction compensation's magnitude (V, DAC side): Section 3.3's constant motor voltage
+    /// over the amplifier's gain.
     pub friction_compensation_v: f64,
+    /// Estimated joint speeds below this (rad/s) get no compensation: no sign to push with.
     pub deadband_rad_s: f64,
+    /// The conversion of volts to DAC codes.
     pub scaling: crate::rig_io::IoScaling,
 }
 
 impl ActuatorLaw {
+    /// The law of `cfg`: its voltage limit, the friction compensation and its dead band, and the
+    /// DAC's scaling of the deployment's I/O.
     pub fn new(cfg: &RigConfig) -> Self {
         ActuatorLaw {
             limit_v: cfg.voltage_limit_v(),

@@ -33,6 +33,7 @@ pub struct SensorStage {
 }
 
 impl SensorStage {
+    /// The stage for `cfg`'s I/O: its counts-to-SI scaling, no reading yet.
     pub fn new(cfg: &RigConfig) -> Self {
         SensorStage {
             scaling: IoScaling::from_config(cfg),
@@ -291,14 +292,18 @@ impl EstimatorStage {
         self.mode
     }
 
+    /// Its instance id: the commands it publishes carry it, and actuator-proc applies only the
+    /// active instance's.
     pub fn instance_id(&self) -> u64 {
         self.instance_id
     }
 
+    /// The joint controller (PD, the move, the damping design).
     pub fn controller(&self) -> &JointController {
         &self.ctl
     }
 
+    /// The joint controller, mutable (a test's or the experiment's direct access).
     pub fn controller_mut(&mut self) -> &mut JointController {
         &mut self.ctl
     }
@@ -441,8 +446,11 @@ impl EstimatorStage {
 pub struct LocalPlan {
     /// The rest before the move (ns).
     pub hold_ns: u64,
+    /// The move's start angle (rad).
     pub move_from_rad: f64,
+    /// The move's end angle (rad).
     pub move_to_rad: f64,
+    /// The move's duration (s), before any shaping adds to it.
     pub move_duration_s: f64,
     /// The move's input shaper and the mode it is made for (Hz, damping ratio).
     pub shaper: (crate::shaping::ShaperKind, f64, f64),
@@ -513,13 +521,19 @@ impl LocalPlan {
 /// What actuator-proc writes for a sample.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Decision {
+    /// The sample it answers (0: none, a keep-alive write).
     pub seq: u64,
+    /// The DAC code written.
     pub dac_code: i32,
+    /// The voltage the DAC outputs (V).
     pub applied_v: f64,
     /// The friction compensation inside `applied_v` (V).
     pub compensation_v: f64,
+    /// Who decided it: the controller, actuator-proc's safe hold, or 0 V.
     pub source: Source,
+    /// Whether the request was clipped at the voltage limit.
     pub saturated: bool,
+    /// The instance whose command it applies (0 for actuator-proc's own action).
     pub instance_id: u64,
 }
 
@@ -898,14 +912,18 @@ pub enum Answer {
 /// one (a controller dead, late, or descheduled) leaves the sample to the actuator's deadline.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum CommandPath {
+    /// The command reaches the actuator before the deadline.
     Delivered,
+    /// The command never arrives.
     Lost,
 }
 
 /// What one sample produced in a [`Loop`].
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct SampleRecord {
+    /// The sample sensor-proc published.
     pub sample: SensorSample,
+    /// The command estimator-proc computed for it (published or not).
     pub command: ControlCommand,
     /// The previous sample's safe action, written late when this one arrived.
     pub late: Option<Decision>,
@@ -929,12 +947,16 @@ impl SampleRecord {
 /// instant, which is also when every message is received.
 #[derive(Debug, Clone)]
 pub struct Loop {
+    /// sensor-proc's stage.
     pub sensor: SensorStage,
+    /// estimator-proc's stage.
     pub estimator: EstimatorStage,
+    /// actuator-proc's stage.
     pub actuator: ActuatorStage,
 }
 
 impl Loop {
+    /// The loop of the three stages.
     pub fn new(sensor: SensorStage, estimator: EstimatorStage, actuator: ActuatorStage) -> Self {
         Loop {
             sensor,

@@ -18,6 +18,7 @@ pub struct RawReading {
 /// What a read returns: the registers and the instant they were converted at.
 #[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
 pub struct Reading {
+    /// The registers, in the hardware's units.
     pub raw: RawReading,
     /// When the registers were converted (ns, CLOCK_MONOTONIC). The asked instant for a fresh
     /// reading; for a stale one, the older instant the registers really belong to, so the
@@ -72,11 +73,18 @@ pub trait RigIo {
 /// Unit conversions of the I/O boundary.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct IoScaling {
+    /// Joint angle per encoder count (rad), through the gear.
     pub rad_per_count: f64,
+    /// Wrist torque per sensor count (N·m).
     pub nm_per_count: f64,
+    /// The sensor's full scale in counts: a reading at or beyond it in magnitude is clipped
+    /// (saturated).
     pub torque_max_counts: i32,
+    /// DAC output voltage per code (V).
     pub volts_per_code: f64,
+    /// Highest DAC code.
     pub dac_max_code: i32,
+    /// Lowest DAC code.
     pub dac_min_code: i32,
 }
 

@@ -9,14 +9,24 @@ use serde::{Deserialize, Serialize};
 /// (For a continuous plant, ẋ replaces x⁺ and [`GeneralizedPlant::c2d_zoh`] discretizes it.)
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct GeneralizedPlant {
+    /// State matrix A (n × n).
     pub a: DMatrix<f64>,
+    /// Disturbance input B₁ (n × n_w): how the exogenous inputs w (process noise, sensor
+    /// noise, references) enter the state.
     pub b1: DMatrix<f64>,
+    /// Control input B₂ (n × n_u): how the actuator voltage u enters the state.
     pub b2: DMatrix<f64>,
+    /// Performance output C₁ (n_z × n): the weighted signals z the design makes small.
     pub c1: DMatrix<f64>,
+    /// Feedthrough D₁₁ (n_z × n_w) from w to z.
     pub d11: DMatrix<f64>,
+    /// Feedthrough D₁₂ (n_z × n_u) from u to z: the control weighting.
     pub d12: DMatrix<f64>,
+    /// Measurement output C₂ (n_y × n): what the sensors see of the state.
     pub c2: DMatrix<f64>,
+    /// Feedthrough D₂₁ (n_y × n_w) from w to y: the measurement noise.
     pub d21: DMatrix<f64>,
+    /// Feedthrough D₂₂ (n_y × n_u) from u to y.
     pub d22: DMatrix<f64>,
 }
 

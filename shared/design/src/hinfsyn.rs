@@ -46,9 +46,13 @@ pub const HINFSYN_TOLERANCE: f64 = 2e-3;
 /// controller in observer form.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct HinfDesign {
+    /// The controller's state matrix A_K.
     pub ak: DMatrix<f64>,
+    /// The controller's input matrix B_K (from the measurements y).
     pub bk: DMatrix<f64>,
+    /// The controller's output matrix C_K (to the control u).
     pub ck: DMatrix<f64>,
+    /// The controller's feedthrough D_K from y to u.
     pub dk: DMatrix<f64>,
     /// The level the controller was designed for.
     pub gamma: f64,

@@ -10,6 +10,7 @@
 //! only: it must not pull in IPC, a command line, a
 //! logger or signal handling, so that a user who wants `dare` compiles the numerics alone.
 
+#![warn(missing_docs)]
 #![allow(clippy::neg_cmp_op_on_partial_ord)]
 
 mod c2d;

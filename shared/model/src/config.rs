@@ -24,16 +24,30 @@ pub const PAPER_TORQUE_RANGE_NM: f64 = 39.0 * 0.112_984_829;
 pub enum ConfigError {
     // `cause`, not `source`: the message already says it, and an error chain would say it
     // twice.
+    /// The file could not be read.
     #[error("cannot read configuration file {path}: {cause}")]
-    Io { path: String, cause: std::io::Error },
+    Io {
+        /// The configuration file.
+        path: String,
+        /// The operating system's error.
+        cause: std::io::Error,
+    },
     /// Syntax, unknown key or wrong type; the parser's message names the key and the line.
     #[error("invalid configuration{origin}: {message}")]
-    Parse { origin: String, message: String },
+    Parse {
+        /// Where the text came from (" in FILE", or empty for embedded text).
+        origin: String,
+        /// The TOML parser's message.
+        message: String,
+    },
     /// A value of the right type but outside its physical domain.
     #[error("invalid configuration: {key} = {value}: expected {expected}")]
     Invalid {
+        /// The key, with its table (`model.sample_rate_hz`).
         key: String,
+        /// The value it was given, as text.
         value: String,
+        /// Its domain, in words.
         expected: String,
     },
 }
@@ -42,11 +56,13 @@ pub enum ConfigError {
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct BeamConfig {
+    /// Table 1: the beam's length from the clamp to the free end (m).
     pub length_m: f64,
     /// Table 1 "length in z".
     pub width_m: f64,
     /// Table 1 "length in y" (printed 1.321×10³ m, a typo for 1.321×10⁻³ m).
     pub thickness_m: f64,
+    /// Table 1: the aluminium's density (kg/m³).
     pub density_kg_m3: f64,
     /// Young's modulus is not in the paper: it is chosen so that the first clamped-free mode
     /// has this frequency (Table 5: 2.912 Hz).
@@ -74,6 +90,7 @@ pub struct MotorConfig {
     pub torque_constant_nm_per_a: f64,
     /// Kₘ (Table 4: 0.0401 V/(rad/s)).
     pub back_emf_v_s_per_rad: f64,
+    /// The armature's resistance Rₘ (Ω).
     pub resistance_ohm: f64,
     /// Iₘ. Table 4 prints 4.3×10⁻⁷ with a garbled unit; taken as kgf·m·s² → 4.217×10⁻⁶ kg·m².
     pub rotor_inertia_kg_m2: f64,
@@ -275,7 +292,9 @@ pub struct TunedConfig {
     pub modes: usize,
     /// Tip mass of the tuned design model (kg): the design point among the payloads.
     pub tip_mass_kg: f64,
+    /// LQR + Kalman weights of `lqr-tuned`.
     pub lqr: LqrConfig,
+    /// H2 weights of `h2-tuned`.
     pub h2: H2Config,
     /// The robust preset `hinf-robust` (absent in a configuration file: the defaults).
     #[serde(default)]
@@ -415,7 +434,10 @@ pub enum RigIoKind {
     #[default]
     Sim,
     /// The EtherCAT segment on `iface`, bridged by `ethercat-io` (`[ethercat]` scales them).
-    Ethercat { iface: String },
+    Ethercat {
+        /// The network interface the segment is wired to (`eth1`, say).
+        iface: String,
+    },
 }
 
 impl RigIoKind {
@@ -508,21 +530,37 @@ impl H2Config {
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct RigConfig {
+    /// Table 1: the beam.
     pub beam: BeamConfig,
+    /// Table 3: the rigid parts between the motor and the beam.
     pub hub: HubConfig,
+    /// Table 4: the motor and its gear.
     pub motor: MotorConfig,
+    /// The amplifier between the DAC and the motor.
     pub amplifier: AmplifierConfig,
+    /// The design model: modes, sample rate, tip mass.
     pub model: ModelConfig,
+    /// The paper's LQR + Kalman weights (`lqr-paper`).
     pub lqr: LqrConfig,
+    /// The paper's H2 weights (`h2-paper`).
     pub h2: H2Config,
+    /// The simulated rig's truth plant, richer than any design model.
     pub truth: TruthConfig,
+    /// The DAC that drives the amplifier.
     pub dac: DacConfig,
+    /// The joint encoder.
     pub encoder: EncoderConfig,
+    /// The wrist force/torque sensor.
     pub torque_sensor: TorqueSensorConfig,
+    /// The PD joint controller and its move.
     pub pd: PdConfig,
+    /// The damping controller's run-time settings.
     pub damping: DampingConfig,
+    /// The offline experiment (`rig experiment`).
     pub experiment: ExperimentConfig,
+    /// The tuned and robust presets.
     pub tuned: TunedConfig,
+    /// How the processes of one deployment find each other and run.
     pub deployment: DeploymentConfig,
     /// The real rig's EtherCAT segment (used when `deployment.io` is `"ethercat:IFACE"`).
     #[serde(default)]
@@ -1143,6 +1181,7 @@ fn validate_h2(section: &str, h: &H2Config) -> Result<(), ConfigError> {
     Ok(())
 }
 
+/// The refusal of `key = value`, with the domain it should lie in (`expected`, in words).
 pub fn invalid(key: &str, value: f64, expected: &str) -> ConfigError {
     ConfigError::Invalid {
         key: key.to_string(),
@@ -1159,6 +1198,7 @@ fn format_value(v: f64) -> String {
     }
 }
 
+/// `key = v` must be finite and > 0.
 pub fn positive(key: &str, v: f64, expected: &str) -> Result<(), ConfigError> {
     if v.is_finite() && v > 0.0 {
         Ok(())
@@ -1167,6 +1207,7 @@ pub fn positive(key: &str, v: f64, expected: &str) -> Result<(), ConfigError> {
     }
 }
 
+/// `key = v` must be finite and ≥ 0.
 pub fn non_negative(key: &str, v: f64, expected: &str) -> Result<(), ConfigError> {
     if v.is_finite() && v >= 0.0 {
         Ok(())
@@ -1175,6 +1216,7 @@ pub fn non_negative(key: &str, v: f64, expected: &str) -> Result<(), ConfigError
     }
 }
 
+/// `key = v` must be finite and in [lo, hi).
 pub fn within(key: &str, v: f64, lo: f64, hi: f64, expected: &str) -> Result<(), ConfigError> {
     if v.is_finite() && v >= lo && v < hi {
         Ok(())

@@ -86,6 +86,7 @@ pub struct EncoderSignal {
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct AnalogOutput {
+    /// Position of the device on the bus (0 = the first after the MainDevice).
     pub position: usize,
     /// The output PDO (0x1600–0x17FF), which names the channel (EL4132: 0x1600 ch 1).
     pub pdo: u16,
@@ -99,6 +100,7 @@ pub struct AnalogOutput {
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct AnalogInput {
+    /// Position of the device on the bus (0 = the first after the MainDevice).
     pub position: usize,
     /// The input PDO (0x1A00–0x1BFF), which names the channel (EL3102: 0x1A00 ch 1).
     pub pdo: u16,
@@ -122,8 +124,11 @@ pub struct EthercatConfig {
     pub state_timeout_s: f64,
     /// The devices in bus order.
     pub devices: Vec<EthercatDevice>,
+    /// Where the joint encoder's counter is, and its counts per radian.
     pub encoder: EncoderSignal,
+    /// Where the amplifier's command is, and its volts per code.
     pub amplifier: AnalogOutput,
+    /// Where the wrist torque's voltage is, and its scaling.
     pub torque: AnalogInput,
 }
 

@@ -51,12 +51,15 @@ pub fn mode_shapes_at(modes: usize, xi: f64) -> Vec<f64> {
 /// One clamped-free mode shape, evaluated without the cancellation of cosh − σ sinh.
 #[derive(Debug, Clone, Copy)]
 pub struct ModeShape {
+    /// The dimensionless root βᵢ of the clamped-free characteristic equation cos β cosh β = −1
+    /// (β₁ ≈ 1.875): the mode's wavenumber times the beam's length.
     pub beta: f64,
     sigma: f64,
     one_minus_sigma: f64,
 }
 
 impl ModeShape {
+    /// The shape of root `beta`, with σ = (cosh β + cos β) / (sinh β + sin β) precomputed.
     pub fn new(beta: f64) -> Self {
         let den = beta.sinh() + beta.sin();
         ModeShape {
@@ -78,6 +81,8 @@ impl ModeShape {
 /// The rig's linear model in second-order form, M ẍ + D ẋ + K x = B u over [θ, q₁..qₙ].
 #[derive(Debug, Clone, Serialize, Deserialize)]
 pub struct PhysicalModel {
+    /// Number of the beam's assumed modes n (the model has n + 1 degrees of freedom: the joint
+    /// and the modes).
     pub modes: usize,
     /// Sum of the point masses at the free end (kg).
     pub tip_mass_kg: f64,
@@ -109,10 +114,13 @@ pub struct PhysicalModel {
 /// Continuous state space ẋ = A x + B u, y = C x + D u, and the evaluation-only tip output.
 #[derive(Debug, Clone, Serialize, Deserialize)]
 pub struct StateSpace {
+    /// State matrix A over x = [θ, q₁..qₙ, θ̇, q̇₁..q̇ₙ] (SI: rad, modal coordinates, and their rates).
     pub a: DMatrix<f64>,
+    /// Input matrix B: the motor voltage u (V) through the amplifier, motor and gear.
     pub b: DMatrix<f64>,
     /// Rows: joint angle θ (rad), wrist torque τ_payload (N·m).
     pub c: DMatrix<f64>,
+    /// Feedthrough D: the wrist torque responds to u at once (the joint's acceleration).
     pub d: DMatrix<f64>,
     /// Tip deflection v(L) (m), for evaluation only: never fed back.
     pub c_tip: DMatrix<f64>,
@@ -134,6 +142,7 @@ fn integrate(f: impl Fn(f64) -> f64) -> f64 {
 /// A point mass on the beam: the tip accelerometer, or one of the weights of Table 6.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 pub struct PointMass {
+    /// The point mass (kg).
     pub mass_kg: f64,
     /// Position along the beam as a fraction of its length, 0 (clamp) to 1 (free end).
     pub position: f64,

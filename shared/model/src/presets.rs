@@ -116,10 +116,15 @@ pub fn hinf_robust(cfg: &RigConfig) -> Result<(ControllerDesign, HinfReport), De
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, serde::Serialize, serde::Deserialize)]
 #[serde(rename_all = "kebab-case")]
 pub enum Preset {
+    /// `lqr-paper`: LQR + Kalman with the paper's weights (Section 4.2) on the paper's design model.
     LqrPaper,
+    /// `h2-paper`: H2 with the paper's weights (Section 4.3) on the paper's design model.
     H2Paper,
+    /// `lqr-tuned`: LQR + Kalman with the tuned weights on the tuned design model (`[tuned]`).
     LqrTuned,
+    /// `h2-tuned`: H2 with the tuned weights on the tuned design model (`[tuned]`).
     H2Tuned,
+    /// `hinf-robust`: discrete H∞ with the 0–100 g payload as an uncertainty (`[tuned.hinf]`).
     HinfRobust,
 }
 
@@ -168,6 +173,7 @@ impl Preset {
 pub enum Controller {
     /// The PD joint controller alone (no damping design).
     Pd,
+    /// An embedded preset, designed from the rig's configuration at start-up.
     Preset(Preset),
     /// A design file written by `rig design --out FILE`.
     Design(std::path::PathBuf),
@@ -225,8 +231,10 @@ impl std::fmt::Display for Controller {
 /// Why a controller's design could not be had.
 #[derive(Debug, thiserror::Error)]
 pub enum ControllerLoadError {
+    /// A preset's design failed on this configuration.
     #[error(transparent)]
     Preset(#[from] DesignSetError),
+    /// A design file could not be read.
     #[error(transparent)]
     File(#[from] crate::synthesis::DesignFileError),
 }

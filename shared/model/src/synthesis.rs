@@ -16,15 +16,24 @@ use serde::{Deserialize, Serialize};
 /// u[n] still acts (this is what makes the −D u[n] of eq 6 exact).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct DiscreteModel {
+    /// Sample period T (s): 1 / the loop's rate.
     pub ts_s: f64,
+    /// A_d = e^{A T}, over the continuous model's state.
     pub ad: DMatrix<f64>,
+    /// B_d = ∫₀ᵀ e^{A s} ds · B: the held voltage's effect over one period.
     pub bd: DMatrix<f64>,
+    /// Rows: joint angle θ (rad), wrist torque τ (N·m), as in the continuous model.
     pub c: DMatrix<f64>,
+    /// The measurement's direct dependence on u (the wrist torque's, through the joint's
+    /// acceleration).
     pub d: DMatrix<f64>,
+    /// Tip deflection v(L) (m), for evaluation only: never fed back.
     pub c_tip: DMatrix<f64>,
 }
 
 impl DiscreteModel {
+    /// The zero-order-hold discretization of `ss` at period `ts_s` (s); C, D and the tip row
+    /// are kept as they are.
     pub fn from_continuous(ss: &StateSpace, ts_s: f64) -> Result<Self, DesignError> {
         let (ad, bd) = c2d_zoh(&ss.a, &ss.b, ts_s)?;
         Ok(DiscreteModel {
@@ -42,8 +51,11 @@ impl DiscreteModel {
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "lowercase")]
 pub enum DesignKind {
+    /// LQR state feedback with the current Kalman estimator (the paper's Section 4.2).
     Lqr,
+    /// H2 synthesis on the weighted generalized plant (Section 4.3).
     H2,
+    /// Discrete H∞ synthesis with the payload as an uncertainty (`hinf-robust`).
     Hinf,
 }
 
@@ -52,8 +64,11 @@ pub enum DesignKind {
 /// an H∞ design adds the worst-case disturbance terms of [`WorstCase`].
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct ControllerDesign {
+    /// The preset's or the file's name ("lqr-paper", "h2-tuned", …).
     pub name: String,
+    /// Which synthesis produced it.
     pub kind: DesignKind,
+    /// The discrete model it was designed on and whose states its estimator tracks.
     pub model: DiscreteModel,
     /// State feedback, 1 × 2(n+1).
     pub k: DMatrix<f64>,
@@ -101,6 +116,7 @@ impl WorstCase {
 pub struct DesignReport {
     /// Eigenvalues of the closed loop (plant and estimator), as (re, im).
     pub closed_loop_poles: Vec<(f64, f64)>,
+    /// Largest |eigenvalue| of the closed loop: below 1 for a stable loop.
     pub closed_loop_spectral_radius: f64,
     /// ‖T_zw‖₂ of the closed loop on the H2 generalized plant built from the configured
     /// weights, so LQR and H2 designs are compared on one criterion.
@@ -247,19 +263,43 @@ pub fn h2_design(
     })
 }
 
-/// Why a design file cannot be read.
+/// Why a design file cannot be read or written.
 #[derive(Debug, thiserror::Error)]
 pub enum DesignFileError {
     // `cause`, not `source`: the message already says it, and an error chain would say it
     // twice.
+    /// The file could not be read.
     #[error("reading design file {path}: {cause}")]
-    Read { path: String, cause: std::io::Error },
+    Read {
+        /// The design file.
+        path: String,
+        /// The operating system's error.
+        cause: std::io::Error,
+    },
+    /// The file's content is not a design.
     #[error("{path} is not a design file (written by `rig design --out FILE`): {detail}")]
-    Format { path: String, detail: String },
+    Format {
+        /// The design file.
+        path: String,
+        /// What the decoder found wrong.
+        detail: String,
+    },
+    /// The file could not be written.
     #[error("writing design file {path}: {cause}")]
-    Write { path: String, cause: std::io::Error },
+    Write {
+        /// The design file.
+        path: String,
+        /// The operating system's error.
+        cause: std::io::Error,
+    },
+    /// The design could not be serialized.
     #[error("encoding design {name}: {detail}")]
-    Encode { name: String, detail: String },
+    Encode {
+        /// The design's name.
+        name: String,
+        /// What the encoder refused.
+        detail: String,
+    },
 }
 
 impl ControllerDesign {
@@ -447,27 +487,38 @@ impl ControllerDesign {
 /// Everything `rig design` computes for one configuration.
 #[derive(Debug, Clone)]
 pub struct DesignSet {
+    /// The physical model of the wrist and beam.
     pub model: PhysicalModel,
+    /// Its continuous state space.
     pub continuous: StateSpace,
+    /// The state space sampled with a zero-order hold at the loop's period.
     pub discrete: DiscreteModel,
+    /// The H2 design's generalized plant, discretized.
     pub plant: GeneralizedPlant,
+    /// The paper's LQR + Kalman design.
     pub lqr: ControllerDesign,
+    /// The paper's H2 design.
     pub h2: ControllerDesign,
 }
 
 /// Why a design set could not be computed.
 #[derive(Debug, thiserror::Error)]
 pub enum DesignSetError {
+    /// The configuration does not describe a rig.
     #[error(transparent)]
     Config(#[from] crate::config::ConfigError),
+    /// A stage of the design failed.
     #[error("{stage}: {cause}")]
     Design {
+        /// The stage ("discretization", "LQR design", …).
         stage: &'static str,
+        /// The numerics' error.
         cause: DesignError,
     },
 }
 
 impl DesignSet {
+    /// Computes the model, its discretization and both of the paper's designs for `cfg`.
     pub fn new(cfg: &RigConfig) -> Result<Self, DesignSetError> {
         let model = PhysicalModel::from_config(cfg)?;
         let continuous = model.state_space();
