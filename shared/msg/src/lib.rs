@@ -7,6 +7,8 @@
 //! Owns the wire format only: no logic beyond decoding a field, no IPC port, no allocation in
 //! anything a loop calls.
 
+#![warn(missing_docs)]
+
 use iceoryx2::prelude::ZeroCopySend;
 
 pub mod operator;
@@ -109,7 +111,9 @@ pub struct SensorSample {
     pub angle_rad: f64,
     /// Wrist torque about the joint axis (N·m), untared.
     pub torque_nm: f64,
+    /// The encoder's raw count (counts since power-up), as converted.
     pub encoder_counts: i64,
+    /// The torque sensor's raw count, as converted.
     pub torque_counts: i32,
     /// What of it is not data ([`SampleFlags`]).
     pub flags: SampleFlags,
@@ -169,6 +173,7 @@ impl ControlLaw {
         ControlLaw::try_from(v).unwrap_or(ControlLaw::Pd)
     }
 
+    /// Its name, as serde writes it ("pd", "damping").
     pub fn name(self) -> &'static str {
         match self {
             ControlLaw::Pd => "pd",
@@ -199,8 +204,11 @@ pub struct ControlCommand {
     pub instance_id: u64,
     /// The sample it answers.
     pub seq: u64,
+    /// The conversion instant of the sample it answers (ns, CLOCK_MONOTONIC).
     pub t_sample_ns: u64,
+    /// When estimator-proc received that sample (ns).
     pub t_received_ns: u64,
+    /// When it published this command (ns): minus `t_received_ns`, the controller's computation.
     pub t_published_ns: u64,
     /// Requested voltage before friction compensation and saturation (V).
     pub u_request_v: f64,
@@ -212,6 +220,7 @@ pub struct ControlCommand {
     pub innovation: f64,
     /// [`ControlLaw`] as u32.
     pub law: u32,
+    /// Padding to the struct's alignment; 0.
     pub _reserved: u32,
 }
 
@@ -222,13 +231,16 @@ pub struct ControlCommand {
 #[repr(C)]
 #[type_name("rig_ActuatorStatus_v2")]
 pub struct ActuatorStatus {
+    /// The sample it answers (0: a keep-alive write that answers none).
     pub seq: u64,
     /// Instance whose command was applied (0 if none).
     pub instance_id: u64,
+    /// The conversion instant of that sample (ns, CLOCK_MONOTONIC).
     pub t_sample_ns: u64,
     /// When actuator-proc received what it answers: the command, or for its own action the
     /// sample (ns).
     pub t_received_ns: u64,
+    /// When the DAC register was written (ns): minus `t_sample_ns`, the loop's latency.
     pub t_dac_written_ns: u64,
     /// The voltage the DAC outputs now (V).
     pub applied_v: f64,
@@ -236,6 +248,7 @@ pub struct ActuatorStatus {
     pub compensation_v: f64,
     /// Who decided the value: [`Source`]'s code ([`ActuatorStatus::source`]).
     pub source: u32,
+    /// 1 if the request was clipped at the voltage limit, else 0.
     pub saturated: u32,
 }
 
@@ -254,8 +267,12 @@ impl ActuatorStatus {
 #[repr(C)]
 #[type_name("rig_DacWrite_v1")]
 pub struct DacWrite {
+    /// The sample the write answers (0: a keep-alive write).
     pub seq: u64,
+    /// When actuator-proc wrote it (ns, CLOCK_MONOTONIC): the instant the amplifier follows it
+    /// from.
     pub t_written_ns: u64,
+    /// The DAC code (signed; the range of the deployment's DAC).
     pub code: i32,
     /// Who decided the value: [`Source`]'s code ([`DacWrite::source`]).
     pub source: u32,
@@ -273,9 +290,13 @@ impl DacWrite {
 #[repr(C)]
 #[type_name("rig_RawHardware_v1")]
 pub struct RawHardware {
+    /// The conversion instant the registers belong to (ns, CLOCK_MONOTONIC).
     pub t_ns: u64,
+    /// The encoder counter (counts since power-up; ethercat-io unwraps the EL5101's 16 bits).
     pub encoder_counts: i64,
+    /// The wrist-torque input's code.
     pub torque_counts: i32,
+    /// The DAC register as the rig holds it (unused by the loop: 0).
     pub dac_code: i32,
 }
 
@@ -286,6 +307,7 @@ pub struct RawHardware {
 #[repr(C)]
 #[type_name("rig_LatchRequest_v1")]
 pub struct LatchRequest {
+    /// The instant to convert at (ns, CLOCK_MONOTONIC).
     pub t_ns: u64,
 }
 
@@ -359,7 +381,9 @@ pub struct BusExchange {
     pub t_ns: u64,
     /// The DAC write's sample (Write); 0 otherwise.
     pub seq: u64,
+    /// When the frame was sent (ns).
     pub t_sent_ns: u64,
+    /// When it came back (ns); 0 if it was lost.
     pub t_back_ns: u64,
     /// [`ExchangeKind`] as u32.
     pub kind: u32,
@@ -378,6 +402,7 @@ pub const BUS_MAX_DEVICES: usize = 16;
 #[repr(C)]
 #[type_name("rig_BusStatus_v1")]
 pub struct BusStatus {
+    /// When the status was taken (ns, CLOCK_MONOTONIC).
     pub t_ns: u64,
     /// Process-data exchanges sent (grid, DAC write and latch exchanges).
     pub exchanges: u64,
@@ -391,8 +416,9 @@ pub struct BusStatus {
     pub op_requests: u64,
     /// Times the segment was initialised again (after the link or the devices were lost).
     pub reinits: u64,
-    /// Round trip of the newest exchange and the largest so far (ns).
+    /// Round trip of the newest exchange (ns).
     pub last_rtt_ns: u64,
+    /// The largest round trip so far (ns).
     pub max_rtt_ns: u64,
     /// [`BusState`] as u32.
     pub state: u32,
@@ -408,6 +434,7 @@ pub struct BusStatus {
 }
 
 impl BusStatus {
+    /// The segment's state; an unknown wire value is Down. Real-time: yes.
     pub fn bus_state(&self) -> BusState {
         BusState::from_wire(self.state)
     }
@@ -420,13 +447,18 @@ impl BusStatus {
 #[repr(C)]
 #[type_name("rig_SimTruth_v2")]
 pub struct SimTruth {
+    /// When the truth was sampled (ns, CLOCK_MONOTONIC).
     pub t_ns: u64,
+    /// The simulation's own time (s since the plant was built).
     pub sim_time_s: f64,
+    /// The joint's true angle (rad).
     pub angle_rad: f64,
     /// The beam's elastic deflection at the tip (m).
     pub tip_deflection_m: f64,
     /// The tip accelerometer: the tip's transverse acceleration (m/s²).
     pub tip_acceleration_m_s2: f64,
+    /// The voltage the amplifier's input sees (V): the DAC's output, or 0 while the watchdog
+    /// holds it.
     pub dac_v: f64,
     /// DAC writes received so far.
     pub dac_writes: u64,
@@ -434,6 +466,7 @@ pub struct SimTruth {
     pub watchdog_trips: u64,
     /// Whether the amplifier's watchdog holds the output at 0 V now.
     pub watchdog_active: u32,
+    /// Padding to the struct's alignment; 0.
     pub _reserved: u32,
 }
 
@@ -518,7 +551,9 @@ pub mod sim_command {
 pub struct SimCommand {
     /// [`SimCommandKind`] as u32.
     pub kind: u32,
+    /// Padding to the struct's alignment; 0.
     pub _reserved: u32,
+    /// The command's argument: its unit is the kind's ([`SimCommandKind`]).
     pub value: f64,
 }
 
@@ -565,6 +600,7 @@ impl RigMode {
         }
     }
 
+    /// Its name, as serde writes it ("off", "pd", "damping", "safe_hold").
     pub fn name(self) -> &'static str {
         match self {
             RigMode::Off => "off",
@@ -574,6 +610,7 @@ impl RigMode {
         }
     }
 
+    /// Every mode, in wire order.
     pub const ALL: [RigMode; 4] = [
         RigMode::Off,
         RigMode::Pd,
@@ -608,34 +645,44 @@ impl TryFrom<u32> for RigMode {
 pub struct SupervisorState {
     /// +1 per change.
     pub revision: u64,
+    /// The supervisor's pid: a process tells a new supervisor's state from an old one's.
     pub supervisor_pid: u64,
+    /// When it was published (ns, CLOCK_MONOTONIC).
     pub t_published_ns: u64,
     /// [`RigMode`] as u32.
     pub mode: u32,
+    /// The mode from `mode_switch_ns` on ([`RigMode`] as u32).
     pub next_mode: u32,
     /// Sample time (CLOCK_MONOTONIC ns) from which `next_mode` holds; 0 = no switch planned.
     pub mode_switch_ns: u64,
     /// The estimator-proc instance whose commands are applied.
     pub active_instance: u64,
+    /// The instance whose commands are applied from `instance_switch_seq` on.
     pub next_instance: u64,
     /// First sample sequence number answered by `next_instance`; 0 = no switch planned.
     pub instance_switch_seq: u64,
     /// +1 per move; a controller starts the move when it sees a new id.
     pub move_id: u64,
+    /// The move's start angle (rad).
     pub move_from_rad: f64,
+    /// The move's end angle (rad).
     pub move_to_rad: f64,
     /// Sample time the move starts at (ns).
     pub move_t0_ns: u64,
+    /// The move's duration before shaping (s).
     pub move_duration_s: f64,
     /// The wrist torque sensor's tare (N·m), measured at rest by the first estimator and
     /// handed to its successors (a restarted estimator finds the beam moving and cannot tare).
     pub torque_tare_nm: f64,
+    /// 1 once `torque_tare_nm` holds a measured tare, else 0.
     pub tare_valid: u32,
     /// The move's input shaper ([`ShaperKind`] as u32; 0 = none), for a mode of
     /// `move_shaper_hz` and damping ratio `move_shaper_zeta`: the move lasts
     /// `move_duration_s` + [`shaper_duration_s`] and damping starts after it.
     pub move_shaper: u32,
+    /// Frequency of the mode the move's shaper is made for (Hz).
     pub move_shaper_hz: f64,
+    /// Damping ratio of that mode.
     pub move_shaper_zeta: f64,
 }
 
@@ -657,6 +704,7 @@ pub enum ShaperKind {
 }
 
 impl ShaperKind {
+    /// Every shaper, in wire order.
     pub const ALL: [ShaperKind; 4] = [
         ShaperKind::None,
         ShaperKind::Zv,
@@ -664,6 +712,7 @@ impl ShaperKind {
         ShaperKind::Zvdd,
     ];
 
+    /// Its name, as the operator types it ("none", "zv", "zvd", "zvdd").
     pub const fn name(self) -> &'static str {
         match self {
             ShaperKind::None => "none",
@@ -751,13 +800,18 @@ impl SupervisorState {
 #[serde(rename_all = "kebab-case")]
 #[repr(u32)]
 pub enum ProcessKind {
+    /// The simulated rig (or, on a real rig, the EtherCAT bridge in its role).
     RigSim = 0,
+    /// sensor-proc: the loop's clock, acquisition and validation.
     #[serde(rename = "sensor-proc")]
     Sensor = 1,
+    /// estimator-proc: the controller (PD, the move, the damping design); one per instance.
     #[serde(rename = "estimator-proc")]
     Estimator = 2,
+    /// actuator-proc: the actuator law, its watchdog and safe hold, the DAC write.
     #[serde(rename = "actuator-proc")]
     Actuator = 3,
+    /// The recorder.
     Recorder = 4,
 }
 
@@ -783,6 +837,7 @@ impl ProcessKind {
         }
     }
 
+    /// The kind whose [`ProcessKind::name`] is `name`, if any.
     pub fn from_name(name: &str) -> Option<ProcessKind> {
         Self::LAUNCH_ORDER.into_iter().find(|k| k.name() == name)
     }
@@ -811,11 +866,13 @@ pub struct Heartbeat {
     pub process: u32,
     /// The estimator's effective [`RigMode`] (others: 0).
     pub mode: u32,
+    /// The sender's pid.
     pub pid: u64,
     /// estimator-proc's instance id (others: 0).
     pub instance_id: u64,
     /// +1 per heartbeat.
     pub beat: u64,
+    /// When it was sent (ns, CLOCK_MONOTONIC).
     pub t_ns: u64,
     /// Loop iterations: samples published (sensor), commands published (estimator), DAC writes
     /// (actuator, rig-sim), records written (recorder).
@@ -828,13 +885,17 @@ pub struct Heartbeat {
     pub refused: u64,
     /// Newest sample sequence number handled.
     pub last_seq: u64,
-    /// Sensor → DAC latency percentiles (actuator), ns.
+    /// Sensor → DAC latency, median (actuator), ns.
     pub latency_p50_ns: u64,
+    /// Sensor → DAC latency, 99th percentile (actuator), ns.
     pub latency_p99_ns: u64,
+    /// Sensor → DAC latency, largest (actuator), ns.
     pub latency_max_ns: u64,
-    /// The estimator's wrist-torque tare (N·m) and whether it is complete.
+    /// The estimator's wrist-torque tare (N·m).
     pub torque_tare_nm: f64,
+    /// 1 once the tare is complete (the rest before the first move measured), else 0.
     pub tare_valid: u32,
+    /// Padding to the struct's alignment; 0.
     pub _reserved: u32,
     /// Norm of the estimator's innovation.
     pub innovation: f64,
@@ -855,15 +916,25 @@ impl Heartbeat {
 #[serde(rename_all = "snake_case")]
 #[repr(u32)]
 pub enum EventKind {
+    /// A process was launched.
     Started = 1,
+    /// A process exited or was killed.
     Exited = 2,
+    /// A process stopped beating within its deadline and was killed.
     Hung = 3,
+    /// A failed process was started again.
     Restarted = 4,
+    /// The rig's mode changed.
     Mode = 5,
+    /// A move was scheduled.
     Move = 6,
+    /// An operator's request was done or refused.
     Operator = 7,
+    /// A process failed more often than its restart policy allows and is left down.
     GiveUp = 8,
+    /// The shutdown began or a stage of it ended.
     Shutdown = 9,
+    /// A live swap of the damping controller: started, switched, abandoned, rolled back.
     Swap = 10,
     /// The runtime monitors judged the closed loop unsafe: fallback.
     Fallback = 11,
@@ -878,6 +949,7 @@ pub enum EventKind {
 }
 
 impl EventKind {
+    /// Every kind, in wire order.
     pub const ALL: [EventKind; 15] = [
         EventKind::Started,
         EventKind::Exited,
@@ -896,6 +968,7 @@ impl EventKind {
         EventKind::Reengage,
     ];
 
+    /// Its name, as serde and the recording write it ("started", "give_up", …).
     pub fn name(self) -> &'static str {
         match self {
             EventKind::Started => "started",
@@ -945,9 +1018,11 @@ pub const EVENT_TEXT_LEN: usize = 160;
 #[repr(C)]
 #[type_name("rig_SupervisorEvent_v1")]
 pub struct SupervisorEvent {
+    /// When it happened (ns, CLOCK_MONOTONIC).
     pub t_ns: u64,
     /// [`EventKind`] as u32 ([`SupervisorEvent::kind_name`]).
     pub kind: u32,
+    /// Length of the text in `text` (bytes).
     pub text_len: u32,
     /// UTF-8, `text_len` bytes.
     pub text: [u8; EVENT_TEXT_LEN],
@@ -965,6 +1040,7 @@ impl SupervisorEvent {
         }
     }
 
+    /// The event's text (for people).
     pub fn text(&self) -> &str {
         text_of(&self.text, self.text_len)
     }
@@ -975,6 +1051,7 @@ impl SupervisorEvent {
     }
 }
 
+/// Room for an operator request's JSON (bytes).
 pub const REQUEST_LEN: usize = 512;
 
 /// An operator's [`operator::Request`] (JSON) for the supervisor.
@@ -982,22 +1059,27 @@ pub const REQUEST_LEN: usize = 512;
 #[repr(C)]
 #[type_name("rig_OperatorRequest_v2")]
 pub struct OperatorRequest {
+    /// Length of the JSON in `payload` (bytes).
     pub len: u32,
+    /// The request as JSON (UTF-8), `len` bytes of it.
     pub payload: [u8; REQUEST_LEN],
 }
 
 impl OperatorRequest {
+    /// The request encoded; an error if its JSON does not fit [`REQUEST_LEN`].
     pub fn new(r: &operator::Request) -> Result<Self, operator::DecodeError> {
         let mut payload = [0u8; REQUEST_LEN];
         let len = operator::encode(r, &mut payload)?;
         Ok(OperatorRequest { len, payload })
     }
 
+    /// The request decoded; an error names what is wrong with it.
     pub fn request(&self) -> Result<operator::Request, operator::DecodeError> {
         operator::decode(&self.payload, self.len)
     }
 }
 
+/// Room for a supervisor reply's JSON (bytes): a status report fits.
 pub const RESPONSE_LEN: usize = 16 * 1024;
 
 /// The supervisor's [`operator::Reply`] (JSON).
@@ -1005,7 +1087,9 @@ pub const RESPONSE_LEN: usize = 16 * 1024;
 #[repr(C)]
 #[type_name("rig_OperatorResponse_v3")]
 pub struct OperatorResponse {
+    /// Length of the JSON in `payload` (bytes).
     pub len: u32,
+    /// The reply as JSON (UTF-8), `len` bytes of it.
     pub payload: [u8; RESPONSE_LEN],
 }
 
@@ -1020,6 +1104,7 @@ impl OperatorResponse {
         OperatorResponse { len, payload }
     }
 
+    /// The reply decoded; an error names what is wrong with it.
     pub fn reply(&self) -> Result<operator::Reply, operator::DecodeError> {
         operator::decode(&self.payload, self.len)
     }
@@ -1036,14 +1121,18 @@ impl OperatorResponse {
 pub struct PayloadEstimate {
     /// Sample time of the fit (ns).
     pub t_ns: u64,
+    /// The beam's first mode with its root driven (Hz), as identified.
     pub first_mode_hz: f64,
+    /// Its damping ratio, as identified.
     pub damping_ratio: f64,
     /// The added mass for that mode (g); meaningful when `mass_valid` is 1 (the mode lies
     /// within the model's map).
     pub added_mass_g: f64,
     /// 0 (nothing to go on) to 1.
     pub confidence: f64,
+    /// 1 when `added_mass_g` holds (the mode lies within the model's map), else 0.
     pub mass_valid: u32,
+    /// Padding to the struct's alignment; 0.
     pub _reserved: u32,
 }
 
@@ -1060,6 +1149,7 @@ pub const LOG_SOURCE_LEN: usize = 64;
 pub struct ProcessLog {
     /// CLOCK_MONOTONIC (ns).
     pub t_ns: u64,
+    /// The process's pid.
     pub pid: u32,
     /// [`ProcessKind`] as u32 (the supervisor: [`ProcessLog::SUPERVISOR`]).
     pub process: u32,
@@ -1069,8 +1159,11 @@ pub struct ProcessLog {
     pub level: u32,
     /// The source line of the event (0: unknown).
     pub line: u32,
+    /// Length of the text in `text` (bytes).
     pub text_len: u32,
+    /// Length of the module path in `source` (bytes).
     pub source_len: u32,
+    /// Padding to the struct's alignment; 0.
     pub _reserved: u32,
     /// UTF-8, `text_len` bytes: the message and its fields.
     pub text: [u8; LOG_TEXT_LEN],
@@ -1083,13 +1176,18 @@ pub struct ProcessLog {
 #[serde(rename_all = "snake_case")]
 #[repr(u32)]
 pub enum LogLevel {
+    /// Diagnostics for developers.
     Debug = 1,
+    /// Normal operation.
     Info = 2,
+    /// Something went wrong and was handled.
     Warning = 3,
+    /// Something failed.
     Error = 4,
 }
 
 impl LogLevel {
+    /// Every level, in wire order.
     pub const ALL: [LogLevel; 4] = [
         LogLevel::Debug,
         LogLevel::Info,
@@ -1137,10 +1235,12 @@ impl ProcessLog {
         }
     }
 
+    /// The message and its fields.
     pub fn text(&self) -> &str {
         text_of(&self.text, self.text_len)
     }
 
+    /// The module path of the code that logged it.
     pub fn source(&self) -> &str {
         text_of(&self.source, self.source_len)
     }

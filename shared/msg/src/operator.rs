@@ -73,39 +73,52 @@ impl std::fmt::Display for ProcessTarget {
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case", deny_unknown_fields)]
 pub enum Request {
+    /// The supervisor's view of the deployment ([`StatusReport`]).
     Status,
+    /// Set the rig's mode (off, pd, damping, hold).
     Mode {
+        /// The mode asked for.
         mode: RigMode,
     },
     /// A PD move of the joint to `to_rad` in `duration_s`, then damping; shaped (`shaper`
     /// other than none) for the first mode the online identification holds.
     Move {
+        /// The joint's target angle (rad).
         to_rad: f64,
+        /// How long the move takes before shaping (s).
         duration_s: f64,
+        /// The input shaper (none by default).
         #[serde(default)]
         shaper: crate::ShaperKind,
     },
     /// Strike the simulated beam's tip (N·s).
     Impulse {
+        /// The strike's impulse (N·s; the sign gives its direction).
         impulse_n_s: f64,
     },
     /// Change the simulated rig's added mass at run time (g), as an operator puts a new
     /// payload on.
     Payload {
+        /// The added mass (g).
         added_mass_g: f64,
     },
     /// SIGKILL a process (fault injection).
     Kill {
+        /// The process (and estimator instance) to kill.
         target: ProcessTarget,
     },
+    /// Swap the damping controller live: start it in shadow, switch when ready.
     Swap {
+        /// The controller to install.
         controller: ControllerRef,
     },
     /// Fault injection into the loop, for tests and campaigns: refused unless the
     /// deployment sets `fault_injection = true`.
     InjectFault {
+        /// The fault to inject.
         fault: InjectedFault,
     },
+    /// Shut the deployment down in order (actuator to 0 V first).
     Down,
 }
 
@@ -118,7 +131,10 @@ pub enum InjectedFault {
     /// The wrist-torque reading stays at its value of the moment.
     TorqueStuck,
     /// A bias step of `nm` N·m on the wrist-torque reading.
-    TorqueBias { nm: f64 },
+    TorqueBias {
+        /// The bias (N·m).
+        nm: f64,
+    },
     /// The active estimator instance's estimate overwritten with NaN.
     EstimatorState,
     /// The sensor faults cleared (the channel repaired).
@@ -147,16 +163,21 @@ impl InjectedFault {
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case", deny_unknown_fields)]
 pub enum Reply {
+    /// The status report asked for.
     Status(Box<StatusReport>),
     /// Done (or started), with what was done.
     Done {
+        /// What was done, for the terminal.
         message: String,
     },
     /// A swap started: its id (its outcome appears in [`StatusReport::swaps`]) and the new
     /// instance running in shadow.
     SwapStarted {
+        /// The swap's id.
         id: u64,
+        /// The new instance's id.
         instance: u64,
+        /// What was started, for the terminal.
         message: String,
     },
     /// Not done, and why; nothing changed.
@@ -171,56 +192,122 @@ pub enum Reply {
 #[serde(rename_all = "snake_case", deny_unknown_fields)]
 pub enum Refusal {
     /// The request could not be decoded.
-    Unreadable { reason: String },
+    Unreadable {
+        /// What the decoder found wrong.
+        reason: String,
+    },
     /// A strike beyond what the simulated tip takes (N·s).
-    ImpulseOutOfRange { impulse_n_s: f64, max_n_s: f64 },
+    ImpulseOutOfRange {
+        /// The impulse asked for (N·s).
+        impulse_n_s: f64,
+        /// The largest impulse accepted in magnitude (N·s).
+        max_n_s: f64,
+    },
     /// A payload beyond the simulated beam's range (g).
-    PayloadOutOfRange { added_mass_g: f64, max_g: f64 },
+    PayloadOutOfRange {
+        /// The added mass asked for (g).
+        added_mass_g: f64,
+        /// The largest accepted (g).
+        max_g: f64,
+    },
     /// A torque bias beyond the sensor's configured full scale (N·m).
-    BiasOutOfRange { bias_nm: f64, range_nm: f64 },
+    BiasOutOfRange {
+        /// The bias asked for (N·m).
+        bias_nm: f64,
+        /// The sensor's full scale (N·m).
+        range_nm: f64,
+    },
     /// A move target beyond ±180° (degrees, as the operator typed it).
-    MoveTargetOutOfRange { target_deg: f64 },
+    MoveTargetOutOfRange {
+        /// The target asked for (°).
+        target_deg: f64,
+    },
     /// A move time outside the allowed span (s).
     MoveTimeOutOfRange {
+        /// The time asked for (s).
         duration_s: f64,
+        /// The shortest move allowed (s).
         min_s: f64,
+        /// The longest move allowed (s).
         max_s: f64,
     },
     /// A shaped move needs the identification's estimate, and there is none yet (or it is not
     /// confident).
-    NoPayloadEstimate { detail: String },
+    NoPayloadEstimate {
+        /// What the identification holds instead.
+        detail: String,
+    },
     /// No ready estimator instance to follow a move.
     NoReadyEstimator,
     /// DAMPING asked of a deployment whose controller is PD.
     NoDampingController,
     /// The active instance is not running and ready (or a takeover is pending).
-    ActiveNotReady { instance: u64 },
+    ActiveNotReady {
+        /// The active instance.
+        instance: u64,
+    },
     /// `rig kill` names no running process.
     NoSuchProcess {
+        /// The name given.
         target: String,
+        /// The names that would have been accepted.
         expected: Vec<String>,
     },
     /// Another swap is in progress.
-    SwapInProgress { id: u64, to_instance: u64 },
+    SwapInProgress {
+        /// The swap in progress.
+        id: u64,
+        /// Its new instance.
+        to_instance: u64,
+    },
     /// A swap to PD: it installs no damping controller.
     SwapToPd,
     /// The controller of a swap cannot be used: unknown preset, unreadable design file, or
     /// a design this loop cannot run.
-    BadController { controller: String, reason: String },
+    BadController {
+        /// The controller asked for.
+        controller: String,
+        /// Why it cannot be used.
+        reason: String,
+    },
     /// The design's closed loop around the rig's model is unstable.
-    DesignUnstable { name: String, spectral_radius: f64 },
+    DesignUnstable {
+        /// The design's name.
+        name: String,
+        /// The closed loop's spectral radius (≥ 1).
+        spectral_radius: f64,
+    },
     /// The design cannot be checked against the rig's model.
-    DesignUncheckable { name: String, reason: String },
+    DesignUncheckable {
+        /// The design's name.
+        name: String,
+        /// Why the check could not be made.
+        reason: String,
+    },
     /// The shadow instance could not be started.
-    SpawnFailed { reason: String },
+    SpawnFailed {
+        /// The operating system's error.
+        reason: String,
+    },
     /// Fault injection is off in this deployment.
     FaultInjectionOff,
     /// The estimator fault needs a running active instance.
-    NoActiveInstance { instance: u64 },
+    NoActiveInstance {
+        /// The active instance's id, not running.
+        instance: u64,
+    },
     /// A signal could not be delivered.
-    SignalFailed { instance: u64, pid: u32 },
+    SignalFailed {
+        /// The instance signalled.
+        instance: u64,
+        /// Its pid.
+        pid: u32,
+    },
     /// A command for the simulated rig could not be sent.
-    SimUnreachable { reason: String },
+    SimUnreachable {
+        /// The IPC error.
+        reason: String,
+    },
 }
 
 impl std::fmt::Display for Refusal {
@@ -310,11 +397,13 @@ impl std::error::Error for Refusal {}
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]
 pub enum ProcessState {
+    /// Started and not failed.
     Running,
     /// Waiting for its restart (backoff).
     Restarting,
     /// Restarts exhausted, or restart policy "never".
     Failed,
+    /// Stopped by the supervisor (shutdown, or retired after a swap).
     Stopped,
 }
 
@@ -322,23 +411,32 @@ pub enum ProcessState {
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct ProcessStatus {
+    /// The process's name (its binary's).
     pub name: String,
+    /// Its pid (its newest incarnation's).
     pub pid: u32,
+    /// Where it is in its lifecycle.
     pub state: ProcessState,
+    /// How often it was restarted.
     pub restarts: u32,
     /// estimator-proc's instance (others: 0).
     pub instance_id: u64,
     /// Since its newest heartbeat; `None` before the first.
     pub heartbeat_age_ms: Option<f64>,
+    /// Its loop counter from its newest heartbeat (what the count means: [`crate::Heartbeat`]'s
+    /// `loops`).
     pub loops: u64,
     /// How its previous incarnation ended ("" if none did).
     pub last_exit: String,
 }
 
+/// The estimator instance whose commands are applied, and its controller.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct ActiveController {
+    /// Its instance id.
     pub instance_id: u64,
+    /// Its controller: "pd", a preset's name, or a design file's.
     pub controller: String,
 }
 
@@ -346,11 +444,15 @@ pub struct ActiveController {
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct LatencyUs {
+    /// Median (µs).
     pub p50: f64,
+    /// 99th percentile (µs).
     pub p99: f64,
+    /// Largest (µs).
     pub max: f64,
 }
 
+/// The loop's misses so far, from the processes' heartbeats.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct DeadlineMisses {
@@ -358,6 +460,7 @@ pub struct DeadlineMisses {
     pub sensor_missed_periods: u64,
     /// Samples actuator-proc answered with its own safe action (no command in time).
     pub actuator_safe_actions: u64,
+    /// Commands actuator-proc refused (another instance's, late, for another sample, not finite).
     pub refused_commands: u64,
 }
 
@@ -375,15 +478,21 @@ pub enum SwapPhase {
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct SwapStatus {
+    /// The swap's id.
     pub id: u64,
+    /// The instance it replaces.
     pub from_instance: u64,
+    /// The new instance, in shadow.
     pub to_instance: u64,
+    /// The new instance's controller.
     pub to_controller: String,
+    /// Shadow or switching.
     pub phase: SwapPhase,
     /// Consecutive samples that met the readiness criteria.
     pub good_samples: u64,
     /// Why the last sample did not count.
     pub last_reason: String,
+    /// Since the request (ms).
     pub elapsed_ms: f64,
 }
 
@@ -391,16 +500,23 @@ pub struct SwapStatus {
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct SwapRecord {
+    /// The swap's id.
     pub id: u64,
+    /// The instance it replaced (or meant to).
     pub from_instance: u64,
+    /// The new instance.
     pub to_instance: u64,
+    /// The replaced instance's controller.
     pub from_controller: String,
+    /// The new instance's controller.
     pub to_controller: String,
     /// "switched", or why not.
     pub outcome: String,
+    /// Whether the new instance took over.
     pub switched: bool,
     /// From the request to the first sample the new instance answered (ms).
     pub request_to_switch_ms: Option<f64>,
+    /// The first sample the new instance answered, if it switched.
     pub switch_seq: Option<u64>,
     /// Who asked for it.
     pub reason: SwapReason,
@@ -425,15 +541,19 @@ pub enum SwapReason {
 pub struct FallbackRecord {
     /// Since the supervisor started (s).
     pub time_s: f64,
+    /// The controller the monitors judged.
     pub from_controller: String,
+    /// Its instance.
     pub from_instance: u64,
     /// Where the rig went: the controller it returned to (the instance on probation), "pd"
     /// (the encoder-only baseline) or "restart" (the broken instance restarted fresh).
     pub to: String,
+    /// The instance the rig went to (none for PD).
     pub to_instance: Option<u64>,
     /// Which monitor tripped: "vibration_growth", "persistent_vibration", "saturation",
     /// "sensor_stuck", "torque_offset" or "estimate_not_finite".
     pub monitor: String,
+    /// The monitor's reason, with its statistic and threshold.
     pub reason: String,
     /// From the onset the monitor saw to its trip (ms).
     pub detect_ms: f64,
@@ -449,9 +569,11 @@ pub struct ReengageReport {
     /// "idle", "waiting" (for quiet under PD), "probation" (re-engaged; a trip is final) or
     /// "final" (PD until the operator asks for damping).
     pub state: String,
+    /// The instance concerned, if any.
     pub instance: Option<u64>,
     /// When the state began (s since the supervisor started).
     pub since_s: Option<f64>,
+    /// What the machine last decided, in words.
     pub detail: String,
     /// Re-engagements so far.
     pub reengaged_total: u32,
@@ -463,6 +585,7 @@ pub struct ReengageReport {
 pub struct ForeignNode {
     /// Its iceoryx2 node's name: the role it claims.
     pub node: String,
+    /// Its pid.
     pub pid: u32,
     /// When the supervisor first saw it (s since it started).
     pub seen_s: f64,
@@ -474,7 +597,9 @@ pub struct ForeignNode {
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct ProbationStatus {
+    /// The instance's id.
     pub instance: u64,
+    /// Its controller.
     pub controller: String,
     /// Samples left before it is stopped.
     pub samples_left: u64,
@@ -484,35 +609,49 @@ pub struct ProbationStatus {
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct StatusReport {
+    /// The deployment's prefix (`deployment.prefix`).
     pub prefix: String,
+    /// The supervisor's pid.
     pub supervisor_pid: u32,
+    /// Since the supervisor started (s).
     pub uptime_s: f64,
     /// The mode now.
     pub mode: RigMode,
     /// The mode a scheduled switch (a move's end) goes to.
     pub next_mode: Option<RigMode>,
+    /// The instance whose commands are applied.
     pub active_controller: ActiveController,
     /// An estimator instance started to take over, not ready yet.
     pub pending_instance: Option<u64>,
+    /// The loop's measured rate, from sensor-proc's heartbeats (Hz).
     pub loop_rate_hz: f64,
+    /// The rate the loop is configured for, `model.sample_rate_hz` (Hz).
     pub nominal_rate_hz: f64,
     /// The simulated rig's added mass (g), as last set (deployment, then `rig payload`).
     pub added_mass_g: f64,
     /// What the online identification believes of the payload (None before its first fit).
     pub payload: Option<PayloadStatus>,
+    /// The loop's sensor → DAC latency.
     pub latency_us: LatencyUs,
+    /// The loop's misses so far.
     pub deadline_misses: DeadlineMisses,
+    /// The joint's setpoint: the newest move's end (degrees).
     pub setpoint_deg: f64,
+    /// Every process of the deployment, one row per role (and per estimator instance).
     pub processes: Vec<ProcessStatus>,
+    /// Mode transitions so far.
     pub transitions_total: usize,
     /// The newest transitions only: the answer has a fixed size.
     pub transitions: Vec<String>,
+    /// The swap in progress, if any.
     pub swap: Option<SwapStatus>,
+    /// Swaps so far.
     pub swaps_total: usize,
     /// The newest swaps only.
     pub swaps: Vec<SwapRecord>,
     /// The replaced instance on probation, if any.
     pub probation: Option<ProbationStatus>,
+    /// Fallbacks so far.
     pub fallbacks_total: usize,
     /// The newest fallbacks only.
     pub fallbacks: Vec<FallbackRecord>,
@@ -520,9 +659,11 @@ pub struct StatusReport {
     pub reengage: ReengageReport,
     /// Processes holding a loop role in this deployment that the supervisor did not launch.
     pub foreign: Vec<ForeignNode>,
+    /// The recording's path, when a recorder runs.
     pub recording: Option<String>,
     /// The live view's `ws://HOST:PORT`, when the deployment serves one.
     pub live_view: Option<String>,
+    /// The run's folder (configuration, logs, recording).
     pub run_dir: String,
     /// Where the rig's I/O is: `sim` or `ethercat:IFACE`.
     pub io: String,
@@ -534,21 +675,33 @@ pub struct StatusReport {
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct BusReport {
+    /// The segment's state.
     pub state: crate::BusState,
     /// Seconds since the bridge's newest report.
     pub age_s: f64,
+    /// Devices found on the segment.
     pub devices: u32,
     /// Each device's AL state (1 INIT, 2 PRE-OP, 4 SAFE-OP, 8 OP, 0 unknown), in bus order.
     pub al_states: Vec<u8>,
+    /// Process-data exchanges sent.
     pub exchanges: u64,
+    /// Exchanges with another working counter than expected.
     pub wkc_errors: u64,
+    /// Exchanges lost (not back in time, or not sent).
     pub lost: u64,
+    /// Grid instants with no registers published.
     pub missed_grid: u64,
+    /// Requests to bring a device back to OP.
     pub op_requests: u64,
+    /// Times the segment was initialised again.
     pub reinits: u64,
+    /// The working counter an exchange must come back with.
     pub expected_wkc: u32,
+    /// The newest exchange's working counter.
     pub last_wkc: u32,
+    /// Round trip of the newest exchange (µs).
     pub last_rtt_us: f64,
+    /// The largest round trip so far (µs).
     pub max_rtt_us: f64,
 }
 
@@ -580,6 +733,7 @@ impl BusReport {
 pub struct PayloadStatus {
     /// The beam's first mode with its root driven (Hz).
     pub first_mode_hz: f64,
+    /// Its damping ratio.
     pub damping_ratio: f64,
     /// The added mass the model gives for it (g); None outside the model's map.
     pub added_mass_g: Option<f64>,
