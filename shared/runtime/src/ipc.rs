@@ -83,11 +83,15 @@ impl<T> core::fmt::Debug for Service<T> {
 /// One row of the service table.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub struct ServiceInfo {
+    /// The service's name under the deployment's prefix (`rig/sensor`).
     pub name: &'static str,
+    /// Its recording topic (`/rig/sensor`).
     pub topic: &'static str,
     /// The message type (in flexdamp_msg).
     pub message: &'static str,
+    /// Who publishes it, in words.
     pub publishers: &'static str,
+    /// Who subscribes, in words.
     pub subscribers: &'static str,
 }
 
@@ -139,7 +143,9 @@ pub const RECORDER_BUFFER: usize = 2048;
 #[derive(Debug, Error)]
 #[error("iceoryx2: {what}: {source:?}{hint}")]
 pub struct IpcError {
+    /// What was asked ("opening service rig/sensor", "creating node …").
     pub what: String,
+    /// iceoryx2's own error, kept as the source so that it can be matched by type.
     #[source]
     pub source: Box<dyn std::error::Error + Send + Sync + 'static>,
     /// The likely cause, when one can be named (empty otherwise).
@@ -160,13 +166,19 @@ fn err(what: impl Into<String>, e: impl std::error::Error + Send + Sync + 'stati
 /// section it is built from ([`flexdamp_model::config::DeploymentConfig`]).
 #[derive(Debug, Clone)]
 pub struct Domain {
+    /// The iceoryx2 configuration every node of the deployment uses.
     pub config: iceoryx2::config::Config,
+    /// The deployment's prefix: the file-name prefix of all its shared-memory resources.
     pub prefix: String,
+    /// The folder its node and service files live in (ends with `/`).
     pub root_path: String,
 }
 
+/// A publish-subscribe service's port factory, carrying `T`.
 pub type PubSub<T> = publish_subscribe::PortFactory<ipc::Service, T, ()>;
+/// An event service's port factory.
 pub type Event = event::PortFactory<ipc::Service>;
+/// A node of the deployment, on iceoryx2's inter-process service.
 pub type IpcNode = Node<ipc::Service>;
 
 impl Domain {

@@ -11,7 +11,9 @@ use std::process::{Child, Command, Stdio};
 /// How to start one process.
 #[derive(Debug, Clone)]
 pub struct Launch {
+    /// The binary to run.
     pub binary: PathBuf,
+    /// Its arguments.
     pub args: Vec<String>,
     /// Its stderr (the process's log).
     pub log: PathBuf,
@@ -22,6 +24,7 @@ pub struct Launch {
 }
 
 impl Launch {
+    /// `binary` with no arguments, stderr to `log`, neither grouped nor tied to its starter.
     pub fn new(binary: impl Into<PathBuf>, log: impl Into<PathBuf>) -> Self {
         Launch {
             binary: binary.into(),
@@ -32,6 +35,7 @@ impl Launch {
         }
     }
 
+    /// Appends arguments.
     pub fn args<I, S>(mut self, args: I) -> Self
     where
         I: IntoIterator<Item = S>,

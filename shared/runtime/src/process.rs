@@ -56,9 +56,14 @@ pub fn load_config(path: Option<&Path>) -> Result<RigConfig, ConfigError> {
 
 /// What every process binary sets up before its loop.
 pub struct ProcessContext {
+    /// The rig's configuration (`--config`, or the embedded default).
     pub cfg: RigConfig,
+    /// Set by SIGTERM or SIGINT: the loop stops at its next check and the process shuts down
+    /// in order.
     pub term: Arc<AtomicBool>,
+    /// The deployment's iceoryx2 domain (prefix and root path).
     pub deployment: crate::ipc::Domain,
+    /// The process's node, named after its role: every port it opens hangs on it.
     pub node: crate::ipc::IpcNode,
     /// Publishes this process's warnings and errors for the recording.
     pub logs: crate::logfwd::LogForwarder,
@@ -67,21 +72,29 @@ pub struct ProcessContext {
 /// Why a process could not start.
 #[derive(Debug, thiserror::Error)]
 pub enum StartError {
+    /// The configuration could not be loaded.
     #[error(transparent)]
     Config(#[from] ConfigError),
+    /// The node or a port could not be had.
     #[error(transparent)]
     Ipc(#[from] crate::ipc::IpcError),
+    /// The signal handlers could not be installed.
     #[error("installing the signal handlers: {0}")]
     Signals(#[from] std::io::Error),
+    /// Another process already holds this role in the deployment.
     #[error(
         "deployment {prefix:?} (root path {root:?}) already runs {role} (pid {pid}): refusing to \
          start a second copy — one loop has one clock, one DAQ and one actuator; stop that one \
          first, or give this one another deployment.prefix"
     )]
     Duplicate {
+        /// The role (the node's name).
         role: String,
+        /// The pid of the process that holds it.
         pid: i32,
+        /// The deployment's prefix.
         prefix: String,
+        /// The deployment's root path.
         root: String,
     },
 }
@@ -203,6 +216,7 @@ pub struct SpinArgs {
 }
 
 impl SpinArgs {
+    /// The spin window the arguments describe.
     pub fn window(&self) -> crate::rt::SpinWindow {
         crate::rt::SpinWindow::from_us(self.spin_lead_us, self.spin_us)
     }

@@ -64,6 +64,7 @@ impl PeriodicClock {
         }
     }
 
+    /// The period (ns).
     pub fn period_ns(&self) -> u64 {
         self.period_ns
     }
@@ -96,6 +97,7 @@ impl PeriodicClock {
 /// What [`apply_realtime`] could and could not do; not permitted is not an error.
 #[derive(Debug, Clone, Default)]
 pub struct RealtimeReport {
+    /// What could not be done (no permission for SCHED_FIFO, the CPU absent, …), for the log.
     pub warnings: Vec<String>,
 }
 
@@ -155,14 +157,23 @@ pub struct SpinWindow {
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum Wait {
     /// Poll until the input arrives or this instant passes (ns, CLOCK_MONOTONIC).
-    Spin { until_ns: u64 },
+    Spin {
+        /// The end of the window (ns, CLOCK_MONOTONIC).
+        until_ns: u64,
+    },
     /// Block on the stage's events for at most this long (ns).
-    Block { timeout_ns: u64 },
+    Block {
+        /// The longest wait (ns).
+        timeout_ns: u64,
+    },
     /// Sleep to this instant, when the window opens (ns, CLOCK_MONOTONIC), on the clock
     /// alone: nothing is due before it, and a blocking wait's timeout wakes too late to open
     /// a window of tens of µs (measured: a WaitSet timeout came back 260 µs late here,
     /// after the sample it was to wait for).
-    Sleep { until_ns: u64 },
+    Sleep {
+        /// When the window opens (ns, CLOCK_MONOTONIC).
+        until_ns: u64,
+    },
 }
 
 impl SpinWindow {

@@ -154,6 +154,7 @@ impl AdaptiveConfig {
 /// How a move is made.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct MovePlan {
+    /// The input shaper and the mode it is made for.
     pub shaper: MoveShaper,
     /// The base move's duration (s): the requested one, or shorter for a shaped move
     /// ([`AdaptiveConfig::move_budget_s`]).
@@ -246,6 +247,7 @@ impl Adaptive {
         }
     }
 
+    /// Its settings.
     pub fn config(&self) -> &AdaptiveConfig {
         &self.cfg
     }

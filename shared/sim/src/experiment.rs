@@ -89,8 +89,11 @@ pub use flexdamp_control::shaping::ShaperKind;
 /// The move's input shaper for a run: the kind and the mode it is made for.
 #[derive(Debug, Clone, Copy, PartialEq, Default, Serialize)]
 pub struct MoveShaping {
+    /// The shaper (none: the paper's cubic as it is).
     pub kind: flexdamp_control::shaping::ShaperKind,
+    /// Frequency of the mode it is made for (Hz).
     pub mode_hz: f64,
+    /// Damping ratio of that mode.
     pub damping_ratio: f64,
     /// Damping (with a design) acts from the move's start, following the move's reference
     /// ([`flexdamp_control::DampingController::command_tracking`]), instead of from its end.
@@ -121,13 +124,19 @@ impl MoveShaping {
 /// The record of one run, one entry per sample.
 #[derive(Debug, Clone, Default, Serialize)]
 pub struct Trace {
+    /// Sample times from the run's start (s).
     pub t_s: Vec<f64>,
+    /// The encoder's joint angle (rad).
     pub joint_angle_rad: Vec<f64>,
+    /// The truth plant's tip deflection (m): evaluation only.
     pub tip_deflection_m: Vec<f64>,
     /// The tip accelerometer (m/s²).
     pub tip_acceleration_m_s2: Vec<f64>,
+    /// The wrist torque as the controller sees it, tared (N·m).
     pub wrist_torque_nm: Vec<f64>,
+    /// The voltage the DAC applied (V).
     pub voltage_v: Vec<f64>,
+    /// Whether the damping controller computed the sample's command.
     pub damping: Vec<bool>,
 }
 
@@ -157,19 +166,27 @@ impl Trace {
 /// One run's figures.
 #[derive(Debug, Clone, Serialize)]
 pub struct RunResult {
+    /// "pd" or the design's name.
     pub controller: String,
+    /// The payload added at the beam's tip (g).
     pub added_mass_g: f64,
+    /// The paper's settling time of the tip deflection (None: no vibration to settle).
     pub settling: Option<Settling>,
+    /// The same criterion on the wrist torque, the signal the rig itself measures.
     pub settling_torque: Option<Settling>,
+    /// The largest |applied voltage| (V).
     pub peak_voltage_v: f64,
+    /// Share of the samples whose voltage was clipped at the limit (0–1).
     pub saturation_share: f64,
     /// The tip's largest excursion from its mean over the last [`RESIDUAL_WINDOW_S`] (m): what
     /// the settling metric cannot see, a small limit cycle or a slow hunt of the joint.
     pub residual_tip_m: f64,
+    /// When the tip came to rest, and its peaks during and after the move.
     #[serde(flatten)]
     pub rest: TipRest,
     /// The move's shaping (none: the paper's cubic).
     pub shaping: MoveShaping,
+    /// The run's samples, for the figures (not serialized).
     #[serde(skip)]
     pub trace: Trace,
 }
@@ -282,11 +299,15 @@ fn run_result(
 /// A scheduled design's swap in an adaptive run.
 #[derive(Debug, Clone, Serialize)]
 pub struct AdaptiveSwap {
-    /// From the start's move (s): the request, and the switch.
+    /// The request (s from the start's move).
     pub requested_s: f64,
+    /// The switch (s from the start's move).
     pub switched_s: f64,
+    /// The design swapped in.
     pub to_controller: String,
+    /// The payload it was scheduled for (g).
     pub added_mass_g: f64,
+    /// Why it was swapped in ("payload").
     pub reason: &'static str,
 }
 
@@ -296,6 +317,7 @@ pub struct AdaptiveSwap {
 /// the paper's move again, made for it.
 #[derive(Debug, Clone, Serialize)]
 pub struct AdaptiveRun {
+    /// The payload put on before the second move (g).
     pub added_mass_g: f64,
     /// The start's move, on the bare beam.
     pub bare: RunResult,
@@ -307,6 +329,7 @@ pub struct AdaptiveRun {
     pub identified: Option<PayloadEstimate>,
     /// From the start's move (s): when damping took over after a move.
     pub damping_from_s: Vec<f64>,
+    /// The scheduled designs' swaps.
     pub swaps: Vec<AdaptiveSwap>,
     /// Every fit that counted (time from the start's move).
     #[serde(skip)]
@@ -586,6 +609,8 @@ pub fn paper_table7(controller: &str, added_mass_g: f64) -> Option<f64> {
     Some(row[col])
 }
 
+/// The paper's Table 6: the first mode measured at that added mass (Hz), for 0, 30, 60 and
+/// 100 g; None for any other.
 pub fn paper_table6(added_mass_g: f64) -> Option<f64> {
     let col = [0.0, 30.0, 60.0, 100.0]
         .iter()
@@ -596,14 +621,20 @@ pub fn paper_table6(added_mass_g: f64) -> Option<f64> {
 /// Everything `rig experiment` reports.
 #[derive(Debug, Clone, Serialize)]
 pub struct ExperimentReport {
+    /// One run per controller and payload (and shaping variant).
     pub settling: Vec<RunResult>,
+    /// The first mode identified from each payload's PD run.
     pub frequencies: Vec<FrequencyResult>,
 }
 
+/// The first mode the PD run at one payload shows in its tip deflection (Table 6's column).
 #[derive(Debug, Clone, Serialize)]
 pub struct FrequencyResult {
+    /// The payload (g).
     pub added_mass_g: f64,
+    /// The identified frequency (Hz); None: no decay to fit.
     pub first_mode_hz: Option<f64>,
+    /// The identified damping ratio.
     pub damping_ratio: Option<f64>,
 }
 
@@ -721,12 +752,17 @@ pub fn run_grid_shaped(
 /// One point of the robustness map ([`sweep_mass`]).
 #[derive(Debug, Clone, Serialize)]
 pub struct SweepPoint {
+    /// "pd" or the design's name.
     pub controller: String,
+    /// The payload (g).
     pub added_mass_g: f64,
     /// The paper's settling time of the tip (s from the move's start); None: never settled.
     pub settling_s: Option<f64>,
+    /// The tip's largest excursion from its mean over the last [`RESIDUAL_WINDOW_S`] (m).
     pub residual_tip_m: f64,
+    /// The largest |applied voltage| (V).
     pub peak_voltage_v: f64,
+    /// Share of the samples clipped at the voltage limit (0–1).
     pub saturation_share: f64,
     /// ρ of the design's closed loop, its estimator on its own model, around the physical
     /// model of the design's order with the truth plant's masses at this payload
@@ -738,6 +774,7 @@ pub struct SweepPoint {
 /// Where one controller's closed loop first goes unstable along the sweep.
 #[derive(Debug, Clone, Serialize)]
 pub struct StabilityEdge {
+    /// "pd" or the design's name.
     pub controller: String,
     /// The first swept payload with ρ ≥ 1 (g); None: stable over the whole sweep.
     pub unstable_from_g: Option<f64>,
@@ -748,8 +785,11 @@ pub struct StabilityEdge {
 /// `rig experiment --sweep-mass`: the robustness map.
 #[derive(Debug, Clone, Serialize)]
 pub struct MassSweep {
+    /// The swept payloads (g).
     pub added_masses_g: Vec<f64>,
+    /// Every controller at every payload.
     pub points: Vec<SweepPoint>,
+    /// Where each controller goes unstable.
     pub edges: Vec<StabilityEdge>,
 }
 

@@ -35,6 +35,7 @@ use std::collections::VecDeque;
 /// How the identifier fits.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct IdentConfig {
+    /// The rate of the samples it is fed (Hz): the loop's.
     pub sample_rate_hz: f64,
     /// The fit's window (s).
     pub window_s: f64,
@@ -78,7 +79,9 @@ impl IdentConfig {
 /// One fit's first mode.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct ModeFit {
+    /// The mode's undamped natural frequency (Hz).
     pub natural_hz: f64,
+    /// Its damping ratio.
     pub damping_ratio: f64,
 }
 
@@ -147,6 +150,7 @@ pub struct PayloadIdentifier {
 }
 
 impl PayloadIdentifier {
+    /// An identifier fed at `cfg.sample_rate_hz`, mapping modes to payloads by `map`.
     pub fn new(cfg: IdentConfig, map: PayloadMap) -> Self {
         let capacity = (cfg.window_s * cfg.sample_rate_hz).round().max(40.0) as usize;
         PayloadIdentifier {

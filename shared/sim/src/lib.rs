@@ -15,6 +15,7 @@
 
 // `!(x > 0.0)` is how this crate says "not a positive number, NaN included": the negated
 // comparison is the point, not an accident.
+#![warn(missing_docs)]
 #![allow(clippy::neg_cmp_op_on_partial_ord)]
 
 pub mod adaptive;

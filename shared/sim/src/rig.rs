@@ -56,9 +56,11 @@ pub struct SimRig {
 /// conversion the card hands out, never to the plant.
 #[derive(Debug, Clone, Copy, Default, PartialEq)]
 pub struct TorqueFault {
+    /// The torque reading changes sign (a miswired channel).
     pub sign_flip: bool,
     /// Stuck: `Some(None)` until the next conversion, then held at that conversion's counts.
     pub stuck: Option<Option<i32>>,
+    /// Added to every torque reading (counts): a bias step.
     pub bias_counts: i32,
 }
 
@@ -79,10 +81,14 @@ impl TorqueFault {
 /// What a [`SimCommand`] did.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub enum SimEvent {
+    /// The tip was struck.
     Struck {
+        /// The impulse (N·s).
         impulse_n_s: f64,
     },
+    /// The added mass changed (the plant rebuilt, its state kept where it can).
     PayloadChanged {
+        /// The new added mass (kg).
         added_mass_kg: f64,
     },
     /// The wrist-torque channel's injected fault changed.
@@ -92,10 +98,21 @@ pub enum SimEvent {
 /// Why a [`SimCommand`] was refused; the rig is unchanged.
 #[derive(Debug, thiserror::Error)]
 pub enum SimCommandError {
+    /// A kind no [`flexdamp_msg::SimCommandKind`] has.
     #[error("unknown sim command kind {kind}")]
-    Unknown { kind: u32 },
+    Unknown {
+        /// The wire value no [`flexdamp_msg::SimCommandKind`] has.
+        kind: u32,
+    },
+    /// A value that is not finite.
     #[error("sim command kind {kind} needs a finite value, got {value}")]
-    InvalidValue { kind: u32, value: f64 },
+    InvalidValue {
+        /// The command's kind (wire value).
+        kind: u32,
+        /// The value it carried.
+        value: f64,
+    },
+    /// The new added mass is outside the configuration's domain.
     #[error("refused payload change: {0}")]
     Payload(#[from] ConfigError),
 }
@@ -338,22 +355,27 @@ impl SimRig {
         self.plant_ns
     }
 
+    /// The truth plant, for evaluation (the tip, the true angle).
     pub fn plant(&self) -> &TruthPlant {
         &self.plant
     }
 
+    /// The added mass at `truth.added_mass_position` (kg).
     pub fn added_mass_kg(&self) -> f64 {
         self.added_mass_kg
     }
 
+    /// DAC writes received so far.
     pub fn dac_writes(&self) -> u64 {
         self.writes
     }
 
+    /// Times the amplifier's watchdog dropped the output to 0 V.
     pub fn watchdog_trips(&self) -> u64 {
         self.trips
     }
 
+    /// Whether the watchdog holds the output at 0 V now.
     pub fn watchdog_active(&self) -> bool {
         self.watchdog_active
     }
