@@ -37,22 +37,32 @@ use thiserror::Error;
 /// Why the bridge stopped.
 #[derive(Debug, Error)]
 pub enum BridgeError {
+    /// The segment could not be brought up.
     #[error(transparent)]
     BringUp(#[from] BringUpError),
+    /// An iceoryx2 port could not be had.
     #[error(transparent)]
     Ipc(#[from] IpcError),
+    /// The deployment's I/O is not an EtherCAT segment.
     #[error(
         "deployment.io is {io:?}: ethercat-io bridges the EtherCAT segment of \
          deployment.io = \"ethercat:IFACE\" (the loop processes scale the registers by it)"
     )]
-    NotEthercat { io: String },
+    NotEthercat {
+        /// The deployment's `deployment.io`.
+        io: String,
+    },
+    /// Another process already owns the rig's registers.
     #[error(
         "deployment {prefix:?} already runs {role} (pid {pid}): one process owns the rig's \
          registers (rig/hw/*); stop it first"
     )]
     HardwareTaken {
+        /// Its role ("rig-sim" or "ethercat-io").
         role: &'static str,
+        /// Its pid.
         pid: i32,
+        /// The deployment's prefix.
         prefix: String,
     },
 }

@@ -34,33 +34,60 @@ pub type OpGroup = SubDeviceGroup<MAX_DEVICES, MAX_PROCESS_IMAGE_BYTES, DefaultL
 /// Why the segment could not be brought up.
 #[derive(Debug, Error)]
 pub enum BringUpError {
+    /// The raw socket could not be opened.
     #[error(transparent)]
     Open(#[from] OpenError),
+    /// The process already made a MainDevice: ethercrab's PDU storage can be split only once.
     #[error("the PDU storage was already taken (one MainDevice per process)")]
     Storage,
+    /// No frame came back from the interface.
     #[error(
         "no EtherCAT segment answers on {iface}: {cause} (is the cable in, the segment powered, \
          the interface up?)"
     )]
-    NoAnswer { iface: String, cause: String },
+    NoAnswer {
+        /// The network interface.
+        iface: String,
+        /// ethercrab's error.
+        cause: String,
+    },
+    /// The segment is not the one `[ethercat]` describes; nothing was written to it.
     #[error("the segment on {iface} is not the one [ethercat] expects: {mismatch}")]
     Segment {
+        /// The network interface.
         iface: String,
+        /// What differs.
         mismatch: SegmentMismatch,
     },
+    /// ethercrab could not map the devices' process data.
     #[error("mapping the process image failed: {cause}")]
-    Mapping { cause: String },
+    Mapping {
+        /// ethercrab's error.
+        cause: String,
+    },
+    /// The segment refused a state transition.
     #[error("the segment did not reach {state}: {cause}")]
-    Transition { state: &'static str, cause: String },
+    Transition {
+        /// The state asked for ("PRE-OP", "SAFE-OP", "OP").
+        state: &'static str,
+        /// ethercrab's error.
+        cause: String,
+    },
+    /// A device stayed out of OP past `state_timeout_s`.
     #[error(
         "device at position {position} ({name}) did not reach OP within {timeout_s} s: it is in \
          {state} (AL status code {code})"
     )]
     NotOp {
+        /// Its position on the bus.
         position: usize,
+        /// Its name.
         name: String,
+        /// The AL state it is in.
         state: String,
+        /// Its AL status code, as text.
         code: String,
+        /// How long it was given (s).
         timeout_s: f64,
     },
 }
@@ -88,11 +115,15 @@ pub enum ExchangeError {
 /// What one exchange brought back.
 #[derive(Debug, Clone, Copy, Default)]
 pub struct Exchange {
+    /// The working counter the frame came back with.
     pub wkc: u16,
     /// The devices' AL states, in bus order (0 = not reported).
     pub states: [u8; MAX_DEVICES],
+    /// Whether every device reported OP.
     pub all_op: bool,
+    /// The EL5101's 16-bit counter, as read.
     pub encoder_raw: u16,
+    /// The EL3102 channel 1's INT16 code, as read.
     pub torque_code: i16,
     /// From sending to the reply (ns).
     pub rtt_ns: u64,
@@ -102,6 +133,7 @@ pub struct Exchange {
 
 /// The MainDevice on one interface, and its group once up.
 pub struct Bus {
+    /// The network interface it owns.
     pub iface: String,
     md: &'static MainDevice<'static>,
     _txrx: TxRx,
@@ -159,6 +191,7 @@ impl Bus {
         &self._txrx.counters
     }
 
+    /// Whether the segment is up: checked and its group in OP.
     pub fn is_up(&self) -> bool {
         self.group.is_some()
     }

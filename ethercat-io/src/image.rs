@@ -8,11 +8,15 @@ use thiserror::Error;
 /// A device as the bus reports it after init.
 #[derive(Debug, Clone, PartialEq, Eq)]
 pub struct FoundDevice {
+    /// Its name from its SII (`EL5101`, …).
     pub name: String,
+    /// Its vendor id.
     pub vendor_id: u32,
+    /// Its product code.
     pub product_code: u32,
     /// Its process image as mapped (bytes).
     pub input_bytes: usize,
+    /// Its mapped process-data outputs (bytes).
     pub output_bytes: usize,
 }
 
@@ -20,40 +24,60 @@ pub struct FoundDevice {
 /// is written to the outputs.
 #[derive(Debug, Clone, PartialEq, Eq, Error)]
 pub enum SegmentMismatch {
+    /// The bus has another number of devices than `ethercat.devices`.
     #[error(
         "the bus has {found} devices ({found_list}), ethercat.devices expects {expected} \
          ({expected_list})"
     )]
     Count {
+        /// Devices `ethercat.devices` lists.
         expected: usize,
+        /// Devices on the bus.
         found: usize,
+        /// The expected devices' names, in bus order.
         expected_list: String,
+        /// The found devices' names, in bus order.
         found_list: String,
     },
+    /// A device at a position is not the one expected.
     #[error(
         "device at position {position}: expected {expected_name} (vendor {expected_vendor:#010x}, \
          product {expected_product:#010x}), found {found_name} (vendor {found_vendor:#010x}, \
          product {found_product:#010x})"
     )]
     Identity {
+        /// Its position on the bus (0 = the first after the MainDevice).
         position: usize,
+        /// The expected device's name.
         expected_name: String,
+        /// The expected vendor id.
         expected_vendor: u32,
+        /// The expected product code.
         expected_product: u32,
+        /// The found device's name.
         found_name: String,
+        /// The found vendor id.
         found_vendor: u32,
+        /// The found product code.
         found_product: u32,
     },
+    /// A device's mapped process image has another size than configured.
     #[error(
         "device at position {position} ({name}): its {direction} are {found} bytes, \
          ethercat.devices[{position}].{direction_key} expects {expected}"
     )]
     ImageSize {
+        /// Its position on the bus.
         position: usize,
+        /// Its name.
         name: String,
+        /// "inputs" or "outputs".
         direction: &'static str,
+        /// The configuration key (`input_bytes` or `output_bytes`).
         direction_key: &'static str,
+        /// The size configured (bytes).
         expected: usize,
+        /// The size mapped (bytes).
         found: usize,
     },
 }
@@ -131,12 +155,16 @@ pub fn check_image_sizes(
 /// Where the three signals are: device positions and byte offsets in their images.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub struct SignalMap {
+    /// The joint encoder's counter: (device position, byte offset in its inputs).
     pub encoder: (usize, usize),
+    /// The wrist torque's input: (device position, byte offset in its inputs).
     pub torque: (usize, usize),
+    /// The amplifier's command: (device position, byte offset in its outputs).
     pub amplifier: (usize, usize),
 }
 
 impl SignalMap {
+    /// The places `[ethercat]` configures.
     pub fn new(cfg: &EthercatConfig) -> Self {
         SignalMap {
             encoder: (cfg.encoder.position, cfg.encoder.offset_bytes),
@@ -183,6 +211,7 @@ pub struct CounterUnwrap {
 }
 
 impl CounterUnwrap {
+    /// The count after the raw reading `raw`. Real-time: yes.
     pub fn update(&mut self, raw: u16) -> i64 {
         self.count = match self.last {
             None => raw as i16 as i64,
@@ -197,9 +226,13 @@ impl CounterUnwrap {
 /// for the median (1 µs bins up to 10 ms, the rest in the last bin), filled without
 /// allocating. Real-time: yes (after [`RttStats::new`]).
 pub struct RttStats {
+    /// The newest round trip (ns).
     pub last_ns: u64,
+    /// The smallest so far (ns).
     pub min_ns: u64,
+    /// The largest so far (ns).
     pub max_ns: u64,
+    /// Round trips recorded.
     pub count: u64,
     bins: Box<[u32; RTT_BINS]>,
 }
@@ -224,6 +257,7 @@ impl RttStats {
         }
     }
 
+    /// Records one round trip (ns). Real-time: yes.
     pub fn record(&mut self, rtt_ns: u64) {
         self.last_ns = rtt_ns;
         self.min_ns = self.min_ns.min(rtt_ns);

@@ -5,6 +5,8 @@
 //! [`txrx`] owns the raw socket; [`bus`] is the segment through ethercrab; [`bridge`] the
 //! loop between it and iceoryx2.
 
+#![warn(missing_docs)]
+
 pub mod bridge;
 pub mod bus;
 pub mod image;

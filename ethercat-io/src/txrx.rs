@@ -21,23 +21,33 @@ const ETHERCAT_ETHERTYPE: u16 = 0x88A4;
 /// Why the interface could not be opened.
 #[derive(Debug, Error)]
 pub enum OpenError {
+    /// The process may not open a raw socket (it needs CAP_NET_RAW).
     #[error(
         "no permission for a raw socket on {iface}: ethercat-io needs CAP_NET_RAW (run it as \
          root, or `setcap cap_net_raw+ep` its binary) ({cause})"
     )]
     NoPermission {
+        /// The network interface.
         iface: String,
+        /// The operating system's error.
         cause: std::io::Error,
     },
+    /// No such network interface.
     #[error("network interface {iface:?} does not exist ({cause})")]
     NoInterface {
+        /// The interface's name as given.
         iface: String,
+        /// The operating system's error.
         cause: std::io::Error,
     },
+    /// A socket call failed.
     #[error("network interface {iface:?}: {what}: {cause}")]
     Socket {
+        /// The network interface.
         iface: String,
+        /// The call that failed ("socket(AF_PACKET)", "bind", "eventfd", …).
         what: &'static str,
+        /// The operating system's error.
         cause: std::io::Error,
     },
 }
@@ -45,7 +55,9 @@ pub enum OpenError {
 /// What the TX/RX thread saw, for the bus status (read outside the cycle).
 #[derive(Debug, Default)]
 pub struct TxRxCounters {
+    /// Frames sent.
     pub sent: AtomicU64,
+    /// Frames received and handed to ethercrab.
     pub received: AtomicU64,
     /// Sends that failed (the link is down, the interface went away).
     pub send_errors: AtomicU64,
@@ -171,6 +183,7 @@ pub struct TxRx {
     stop: Arc<AtomicBool>,
     wake: Waker,
     thread: Option<std::thread::JoinHandle<()>>,
+    /// Its frame counters, shared with the TX/RX thread.
     pub counters: Arc<TxRxCounters>,
 }
 

@@ -5,6 +5,8 @@
 //!
 //! Off the real-time path: this crate allocates and does file I/O freely.
 
+#![warn(missing_docs)]
+
 use anyhow::{Context, Result};
 use serde::{Deserialize as _, Serialize};
 use std::collections::BTreeMap;
@@ -21,13 +23,18 @@ pub use channels::topics;
 #[derive(Debug, Clone, PartialEq, Serialize, serde::Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct FoxgloveLog {
+    /// When it was logged, on the wall clock (the run's anchor).
     pub timestamp: FoxgloveTime,
     /// 1 DEBUG, 2 INFO, 3 WARNING, 4 ERROR, 5 FATAL.
     pub level: u8,
+    /// The log line's text.
     pub message: String,
     /// Who logged it.
     pub name: String,
+    /// Where it was logged: the module path (a process's warning) or the event's kind (the
+    /// supervisor's).
     pub file: String,
+    /// The source line (0: unknown).
     pub line: u32,
 }
 
@@ -35,9 +42,11 @@ pub struct FoxgloveLog {
 #[derive(Debug, Clone, Default, PartialEq, Serialize, serde::Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct EventRecord {
+    /// When it happened (ns, CLOCK_MONOTONIC).
     pub t_ns: u64,
     /// [`flexdamp_msg::EventKind::name`].
     pub kind: String,
+    /// The event's text, for people.
     pub text: String,
 }
 
@@ -47,8 +56,11 @@ pub struct EventRecord {
 pub struct GapRecord {
     /// The topic whose sequence has the hole.
     pub topic: String,
+    /// The last sequence number before the hole.
     pub after_seq: u64,
+    /// The first after it.
     pub next_seq: u64,
+    /// Numbers missing in it (`next_seq − after_seq − 1`).
     pub missing: u64,
 }
 
@@ -56,14 +68,20 @@ pub struct GapRecord {
 #[derive(Debug, Clone, Copy, Default, PartialEq, Serialize, serde::Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct RecorderSummary {
+    /// Messages written to the file, the summary excepted.
     pub records_written: u64,
+    /// Messages that could not be serialized or written.
     pub write_errors: u64,
+    /// Holes in the samples' sequence.
     pub sample_gaps: u64,
+    /// Samples missing in those holes.
     pub samples_missing: u64,
     /// Periods sensor-proc itself reported missed (its last heartbeat): holes that are the
     /// loop's, not the recorder's.
     pub sensor_missed_periods: u64,
+    /// Holes in the actuator statuses' sequence (keep-alive writes left out).
     pub actuator_gaps: u64,
+    /// Statuses missing in those holes.
     pub actuator_missing: u64,
 }
 
@@ -71,6 +89,7 @@ pub struct RecorderSummary {
 /// [`channels`]). [`Recording::decoded`] reads a topic back into its type, so that the writer
 /// and every reader share one struct.
 pub trait Recorded: serde::de::DeserializeOwned {
+    /// The topic its messages are recorded on.
     const TOPIC: &'static str;
 }
 
@@ -78,7 +97,9 @@ pub trait Recorded: serde::de::DeserializeOwned {
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, serde::Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct FoxgloveTime {
+    /// Seconds since the Unix epoch (UTC).
     pub sec: u64,
+    /// Nanoseconds within the second.
     pub nsec: u32,
 }
 
@@ -208,7 +229,9 @@ pub struct RunInfo {
     pub instance: u64,
     /// The simulated rig's added mass (g); 0 on a real rig.
     pub added_mass_g: f64,
+    /// The deployment's `deployment.prefix`.
     pub deployment_prefix: String,
+    /// The loop's rate, `model.sample_rate_hz` (Hz).
     pub sample_rate_hz: f64,
     /// The project version (`CARGO_PKG_VERSION`) of the supervisor that ran.
     pub version: String,
@@ -267,6 +290,7 @@ pub struct RecordingWriter {
 }
 
 impl RecordingWriter {
+    /// Creates the MCAP file at `path` (LZ4-compressed chunks), with no channel yet.
     pub fn create(path: &Path) -> Result<Self> {
         let file = File::create(path).with_context(|| format!("creating {}", path.display()))?;
         let writer = mcap::WriteOptions::new()
@@ -404,8 +428,11 @@ fn run_info_of(bytes: &[u8]) -> Option<RunInfo> {
 /// One message of a recording.
 #[derive(Debug, Clone)]
 pub struct Message {
+    /// Its channel's topic.
     pub topic: String,
+    /// Its log time (ns, CLOCK_MONOTONIC: the message's own stamp).
     pub log_time_ns: u64,
+    /// The message, as the JSON it was recorded as.
     pub value: serde_json::Value,
 }
 
@@ -415,6 +442,7 @@ pub const MCAP_MAGIC: &[u8; 8] = b"\x89MCAP0\r\n";
 /// A whole recording in memory, in file order.
 #[derive(Debug, Clone, Default)]
 pub struct Recording {
+    /// Every JSON message, in file order.
     pub messages: Vec<Message>,
     /// The file ended before its summary: its recorder was killed (what it had written to
     /// complete chunks is here; the rest went with it).

@@ -15,7 +15,9 @@ use std::sync::Arc;
 /// A `HOST:PORT` to serve on, checked at the configuration boundary.
 #[derive(Debug, Clone, PartialEq, Eq)]
 pub struct LiveAddr {
+    /// The host or address to bind (`127.0.0.1`).
     pub host: String,
+    /// The TCP port (0: any free one).
     pub port: u16,
 }
 
