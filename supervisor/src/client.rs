@@ -75,6 +75,7 @@ impl OperatorClient {
         }
     }
 
+    /// The supervisor's status report.
     pub fn status(&self) -> Result<StatusReport> {
         match self.done(&Request::Status)? {
             Reply::Status(s) => Ok(*s),

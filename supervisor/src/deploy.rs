@@ -26,10 +26,13 @@ pub const PROCESSES: [&str; 5] = {
     ]
 };
 
+/// When a process that failed is started again.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "lowercase")]
 pub enum Restart {
+    /// After every failure, with backoff, up to `max_restarts`.
     Always,
+    /// Never: a failure is final (the rest runs on).
     Never,
 }
 
@@ -43,17 +46,24 @@ pub struct ProcessSpec {
     pub config: String,
     /// rig-sim: its step rate; sensor-proc: the loop rate. Not accepted for the others.
     pub rate_hz: Option<f64>,
+    /// SCHED_FIFO priority (0: normal scheduling).
     pub priority: i32,
+    /// The CPU it is pinned to (−1: none).
     pub cpu: i32,
     /// estimator-proc and actuator-proc: the bounded spin window around the grid instant of
     /// their next input (µs; 0 = always block). See `flexdamp_runtime::rt::SpinWindow`.
     #[serde(default)]
     pub spin_us: f64,
+    /// How long before the grid instant the spin window opens (µs).
     #[serde(default)]
     pub spin_lead_us: f64,
+    /// Whether a failed process is started again.
     pub restart: Restart,
+    /// Restarts after which a failing process is left down.
     pub max_restarts: u32,
+    /// The first restart's delay (s); it doubles with every restart.
     pub backoff_initial_s: f64,
+    /// The longest delay between restarts (s).
     pub backoff_max_s: f64,
 }
 
@@ -83,14 +93,23 @@ impl ProcessSpec {
 /// whose design model takes a payload.
 pub const ADAPTIVE_CONTROLLERS: [&str; 3] = ["pd", "lqr-tuned", "h2-tuned"];
 
+/// A deployment of `rig up`: the rig, the controller, the supervisor's deadlines and
+/// judges, the runtime monitors, and each process's settings (`assets/deployment.toml`
+/// documents every key).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct Deployment {
+    /// The rig's configuration file ("" = the paper's rig), relative to the deployment file.
     pub rig_config: String,
+    /// The damping controller: a preset's name, or "pd" (no damping).
     pub controller: String,
+    /// A design file written by `rig design --out FILE` ("" = none), in `controller`'s place.
     pub design: String,
+    /// The simulated rig's added mass at the tip (g).
     pub added_mass_g: f64,
+    /// The seed of the simulated sensors' noise.
     pub seed: u64,
+    /// Where each run's folder is made, relative to the deployment file.
     pub runs_dir: String,
     /// The live view's HOST:PORT ("" = off).
     pub foxglove: String,
@@ -100,13 +119,22 @@ pub struct Deployment {
     /// Where the rig's I/O is: "sim" or "ethercat:IFACE" (`deployment.io` of every
     /// process's configuration).
     pub io: String,
+    /// A process whose heartbeat stops for this long has failed (s).
     pub heartbeat_timeout_s: f64,
+    /// A started process must send its first heartbeat within this long (s).
     pub start_timeout_s: f64,
+    /// A new estimator instance is ready after this many commands with a finite innovation.
     pub ready_samples: u64,
+    /// A swap's shadow instance is ready after this many good samples in a row.
     pub swap_ready_samples: u64,
+    /// A shadow's innovation may be at most this many times the active instance's (plus the
+    /// floor).
     pub swap_innovation_ratio: f64,
+    /// … plus this much (the norm of the angle and torque residuals).
     pub swap_innovation_floor: f64,
+    /// A shadow's command must stay within this many times the voltage limit.
     pub swap_request_limit_factor: f64,
+    /// A shadow not ready within this long abandons the swap (s).
     pub swap_timeout_s: f64,
     /// After a swap the replaced instance runs on in shadow this long (s), so that a
     /// fallback to it is immediate.
@@ -116,7 +144,9 @@ pub struct Deployment {
     pub swap_model_check: bool,
     /// `rig inject` may corrupt the loop (tests and campaigns only).
     pub fault_injection: bool,
+    /// The runtime monitors' thresholds (`[assurance]`).
     pub assurance: crate::sup::assurance::AssuranceConfig,
+    /// Each process's settings, by name (`[process.NAME]`).
     pub process: BTreeMap<String, ProcessSpec>,
 }
 
@@ -181,6 +211,7 @@ impl Deployment {
         Ok(d)
     }
 
+    /// The deployment in `path` laid over the embedded default, or the default itself.
     pub fn load(path: Option<&Path>) -> Result<Self> {
         match path {
             None => Self::embedded(),
@@ -192,6 +223,9 @@ impl Deployment {
         }
     }
 
+    /// Checks every key's domain and the keys that depend on each other (the adaptive rig's
+    /// controller, the live view's address, each process's settings and rate, the
+    /// deadlines, the swap's judges, the `[assurance]` table); the error names the key.
     pub fn validate(&self) -> Result<(), ConfigError> {
         if self.adaptive
             && !(self.design.is_empty() && ADAPTIVE_CONTROLLERS.contains(&self.controller.as_str()))
@@ -359,6 +393,7 @@ impl Deployment {
         Ok(())
     }
 
+    /// The settings of process `name` (a name of [`PROCESSES`]; panics on any other).
     pub fn spec(&self, name: &str) -> &ProcessSpec {
         &self.process[name]
     }
@@ -410,13 +445,18 @@ pub fn wait_or_kill(mut child: std::process::Child, timeout: std::time::Duration
 /// dir, the paper's rig under a prefix and root path of its own, and a deployment file (the
 /// embedded default with `extra` TOML laid over it).
 pub struct Scratch {
+    /// Its folder (under the temp dir), holding the rig configuration, the deployment file and
+    /// the run folders.
     pub dir: PathBuf,
+    /// The paper's rig under the scratch deployment's own prefix and root path.
     pub cfg: RigConfig,
     /// The deployment file.
     pub file: PathBuf,
 }
 
 impl Scratch {
+    /// A scratch deployment tagged `tag` (the prefix is `tag`, the pid and `_`), with `extra` TOML
+    /// laid over the embedded default.
     pub fn new(tag: &str, extra: &str) -> Result<Self> {
         let prefix = format!("{tag}{}_", std::process::id());
         let dir = std::env::temp_dir().join(format!("rig-{prefix}"));

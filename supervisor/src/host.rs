@@ -52,11 +52,16 @@ pub struct IpcHost {
 /// Why the supervisor's IPC could not be opened.
 #[derive(Debug, thiserror::Error)]
 pub enum HostError {
+    /// A node or a port could not be had.
     #[error(transparent)]
     Ipc(#[from] ipc::IpcError),
+    /// The operator service's one server slot is taken: another supervisor runs this
+    /// deployment.
     #[error("{source}: a supervisor already runs for deployment prefix {prefix:?}")]
     AlreadyRunning {
+        /// The deployment's prefix.
         prefix: String,
+        /// iceoryx2's refusal to create the operator server (`ExceedsMaxSupportedServers`).
         #[source]
         source: ipc::IpcError,
     },

@@ -11,6 +11,8 @@
 //! `desk` crate), compute anything a process of the pipeline also computes, or sit on the
 //! real-time path.
 
+#![warn(missing_docs)]
+
 pub mod cleanup;
 pub mod client;
 pub mod deploy;

@@ -82,7 +82,12 @@ pub enum Reaction {
 #[derive(Debug, Clone, PartialEq, Eq)]
 pub enum Plan<'a> {
     /// A bumpless swap back to this instance (on probation in shadow) and controller.
-    Rollback { instance: u64, controller: &'a str },
+    Rollback {
+        /// The instance on probation.
+        instance: u64,
+        /// Its controller.
+        controller: &'a str,
+    },
     /// The mode becomes PD: the paper's joint PD on the encoder, no damping.
     Baseline,
     /// The active instance is killed; the supervisor holds safe and restarts it.
@@ -109,29 +114,47 @@ pub fn plan(reaction: Reaction, probation: Option<(u64, &str)>) -> Plan<'_> {
 pub struct AssuranceConfig {
     /// No monitor judges anything (a rig under manual test).
     pub enabled: bool,
+    /// Length of the windows the window monitors judge (s).
     pub window_s: f64,
+    /// Issue 13's growth test: RMS below this many noise σ is not judged.
     pub growth_floor_noise: f64,
+    /// Issue 13's growth test: the least growth per window that counts (×).
     pub growth_ratio: f64,
+    /// Issue 13's growth test: windows in a row that must grow.
     pub growth_windows: u32,
+    /// Issue 13's growth test: the growth they must sum to (×); also the decay test's CUSUM
+    /// limit.
     pub growth_total: f64,
+    /// Persistent vibration: RMS above this many noise σ must halve within `persist_windows`.
     pub persist_floor_noise: f64,
+    /// Persistent vibration: the windows the RMS has to halve in.
     pub persist_windows: usize,
     /// Fraction of the voltage limit counted as saturated.
     pub saturation_level: f64,
+    /// Share of a window's applied voltages at the saturation level beyond which the window
+    /// counts as saturated.
     pub saturation_fraction: f64,
+    /// Saturated windows in a row that trip.
     pub saturation_windows: u32,
+    /// A saturated window whose RMS did not fall below this fraction of the window before
+    /// trips at once.
     pub saturated_decay: f64,
     /// A stuck torque reading trips after this long (s), and never before a run whose
     /// chance under the sensor's noise is below 10⁻¹².
     pub stuck_s: f64,
     /// 0 disables the offset monitor (a rig whose beam moves against gravity).
     pub offset_floor_noise: f64,
+    /// Windows in a row with the offset that trip.
     pub offset_windows: u32,
+    /// Heartbeats in a row with a non-finite innovation from the active instance that trip.
     pub nonfinite_beats: u32,
     /// Innovation limit as a fraction of the torque sensor's range.
     pub innovation_range_fraction: f64,
+    /// Innovations above the limit that trip, among the newest `innovation_window`.
     pub innovation_samples: u32,
+    /// The commands the innovation monitor counts over (at most 32).
     pub innovation_window: u32,
+    /// Under the same instance and mode, the innovation is not judged for this long (s).
     pub innovation_grace_s: f64,
     /// Which test judges the vibration's growth: the decay test on the envelope
     /// ([`crate::sup::decay`], the default), or issue 13's trend across windows (kept so that
@@ -152,6 +175,7 @@ pub struct AssuranceConfig {
     /// Blocks in a row each rising by the excitation ratio, that trip by themselves when they
     /// grew by `fast_growth_total` in all.
     pub fast_blocks: u32,
+    /// The growth the fast blocks must sum to (×) to trip.
     pub fast_growth_total: f64,
     /// After a fallback to PD by a window monitor: re-engage the same instance once, or never.
     pub reengage: crate::sup::reengage::ReengagePolicy,
@@ -291,34 +315,50 @@ impl AssuranceConfig {
 /// The monitors' thresholds, in the rig's units.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Thresholds {
+    /// Whether any monitor judges.
     pub enabled: bool,
+    /// Length of a window (s).
     pub window_s: f64,
     /// RMS below this (N·m) is noise: never judged as growth.
     pub floor_nm: f64,
+    /// Issue 13's growth test: the least growth per window that counts (×).
     pub growth_ratio: f64,
+    /// Issue 13's growth test: windows in a row that must grow.
     pub growth_windows: u32,
+    /// Issue 13's growth test: the growth they must sum to (×).
     pub growth_total: f64,
     /// RMS above this (N·m) must halve within `persist_windows` windows.
     pub persist_floor_nm: f64,
+    /// The windows the RMS has to halve in.
     pub persist_windows: usize,
     /// |u| at or above this (V) counts as saturated.
     pub saturated_v: f64,
+    /// Share of a window's voltages at the limit beyond which it counts as saturated.
     pub saturation_fraction: f64,
+    /// Saturated windows in a row that trip.
     pub saturation_windows: u32,
     /// A saturated window whose RMS is at least this fraction of the previous one's trips at
     /// once (the loop is at its limit and not damping).
     pub saturated_decay: f64,
+    /// Equal torque counts in a row under damping that trip.
     pub stuck_samples: u32,
     /// |window mean − tare| beyond this (N·m) counts as an offset; ∞ disables.
     pub offset_nm: f64,
+    /// Windows in a row with the offset that trip.
     pub offset_windows: u32,
+    /// Heartbeats in a row with a non-finite innovation that trip.
     pub nonfinite_beats: u32,
     /// Innovation above this counts; ∞ disables.
     pub innovation_limit: f64,
+    /// Innovations above the limit that trip, among the newest `innovation_window`.
     pub innovation_samples: u32,
+    /// The commands the innovation monitor counts over.
     pub innovation_window: u32,
+    /// Commands under the same instance and mode before the innovation is judged.
     pub innovation_grace_samples: u32,
+    /// Which test judges growth.
     pub growth_test: GrowthTest,
+    /// The decay test's thresholds, in the rig's units.
     pub decay: crate::sup::decay::DecayThresholds,
 }
 
@@ -391,8 +431,11 @@ impl Thresholds {
 /// Why the loop is judged unsafe.
 #[derive(Debug, Clone, PartialEq)]
 pub struct Trip {
+    /// The monitor that tripped ("vibration_growth", "sensor_stuck", …).
     pub monitor: &'static str,
+    /// What the trip says about the cause, and so where the loop goes.
     pub reaction: Reaction,
+    /// The statistic against its threshold, in words.
     pub reason: String,
     /// From the onset the monitor saw (the start of the first bad window) to the trip (ms).
     pub detect_ms: f64,
@@ -427,6 +470,9 @@ impl Window {
     }
 }
 
+/// The runtime monitors of the closed loop: fed the samples, the actuator's statuses, the
+/// commands and the estimators' heartbeats, they return a [`Trip`] when the loop leaves its
+/// safe region.
 #[derive(Debug, Clone)]
 pub struct Assurance {
     k: Thresholds,
@@ -482,19 +528,23 @@ pub struct Statistics {
     pub saturated_fraction: f64,
     /// The newest window's RMS over the oldest of the persistence span's (1 until full).
     pub persist_ratio: f64,
-    /// Issue 13's growth streak: windows, growth (×).
+    /// Issue 13's growth streak: windows in a row that grew.
     pub trend_windows: u32,
+    /// Its growth in all (×).
     pub trend_growth: f64,
-    /// The decay test's CUSUM as a growth factor (×), the newest envelope (N·m) and its
-    /// log-ratio, and whether it was an excitation.
+    /// The decay test's CUSUM as a growth factor (×).
     pub decay_growth: f64,
+    /// The decay test's newest envelope: half the torque's swing over a window (N·m).
     pub envelope_nm: f64,
+    /// The envelope's log-ratio over the block before.
     pub envelope_log_ratio: f64,
+    /// Whether that block was an excitation (a strike, a knock): its rise not counted.
     pub excitation: bool,
     /// Equal torque readings in a row.
     pub stuck_samples: u32,
-    /// Innovations above the limit in the window, and the newest applied command's.
+    /// Innovations above the limit among the newest judged.
     pub innovation_high: u32,
+    /// The newest applied command's innovation.
     pub innovation: f64,
     /// The loop was open (the applied instance's command not applied: statuses missing or
     /// the actuator's own action) at the newest status.
@@ -502,6 +552,7 @@ pub struct Statistics {
 }
 
 impl Assurance {
+    /// Monitors with thresholds `k`, nothing seen yet.
     pub fn new(k: Thresholds) -> Self {
         Assurance {
             window_ns: (k.window_s * 1e9) as u64,

@@ -60,7 +60,9 @@ pub struct DecayThresholds {
     pub growth_total: f64,
     /// The CUSUM must have been above 0 this long (ns) to trip.
     pub growth_min_ns: u64,
+    /// Blocks in a row each rising by the excitation ratio that trip by themselves …
     pub fast_blocks: u32,
+    /// … when their rise sums to this (×).
     pub fast_total: f64,
 }
 
@@ -84,15 +86,20 @@ pub struct DecayTrip {
 /// One envelope update, for a replay's trace.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Envelope {
+    /// The block's end (ns).
     pub t_ns: u64,
+    /// The envelope: half the torque's swing over the window (N·m).
     pub amplitude_nm: f64,
     /// ln(a_k / a_{k−1}).
     pub log_ratio: f64,
+    /// Whether the block was an excitation (its rise not counted).
     pub excitation: bool,
     /// The CUSUM after it (log).
     pub cusum: f64,
 }
 
+/// The vibration-growth test on the wrist torque's envelope: a CUSUM of its log-growth
+/// between excitations.
 #[derive(Debug, Clone)]
 pub struct DecayTest {
     k: DecayThresholds,
@@ -118,6 +125,7 @@ pub struct DecayTest {
 }
 
 impl DecayTest {
+    /// A test with thresholds `k`, nothing seen yet.
     pub fn new(k: DecayThresholds) -> Self {
         DecayTest {
             k,

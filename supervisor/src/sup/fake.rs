@@ -20,8 +20,11 @@ use std::time::Duration;
 /// One process of the fake world.
 #[derive(Debug, Clone)]
 pub struct FakeProc {
+    /// Its role.
     pub kind: ProcessKind,
+    /// The arguments it was launched with.
     pub args: Vec<String>,
+    /// estimator-proc's instance id, from its `--instance` argument (others: 0).
     pub instance: u64,
     /// Running (not yet reaped by the supervisor, if it exited).
     pub alive: bool,
@@ -29,6 +32,7 @@ pub struct FakeProc {
     pub exited: Option<String>,
     /// SIGSTOPped: no heartbeats, no output.
     pub hung: bool,
+    /// The signals the supervisor sent it, in order.
     pub signals: Vec<Signal>,
     /// The estimator's innovation norm, in its heartbeats and commands.
     pub innovation: f64,
@@ -40,20 +44,30 @@ pub struct FakeProc {
 /// The world a [`FakeHost`] shows; the test keeps a handle to it.
 #[derive(Debug, Default)]
 pub struct World {
+    /// The fake clock (ns); the test advances it.
     pub now_ns: u64,
+    /// The loop's period (ns).
     pub period_ns: u64,
+    /// The simulated torque sensor's noise (N·m, one σ).
     pub noise_std_nm: f64,
+    /// The processes, by pid.
     pub procs: BTreeMap<u32, FakeProc>,
     next_pid: u32,
+    /// Every supervisor state the shell published.
     pub states: Vec<SupervisorState>,
+    /// Every event it published.
     pub events: Vec<SupervisorEvent>,
+    /// Every payload estimate it published.
     pub payloads: Vec<PayloadEstimate>,
+    /// Every command it sent the simulated rig.
     pub sims: Vec<SimCommand>,
+    /// Every operator reply, by request token.
     pub replies: Vec<(u64, Reply)>,
     requests: Vec<Incoming>,
     next_token: u64,
     /// Foreign nodes the deployment lists.
     pub foreign: Vec<(String, u32)>,
+    /// Whether the shell closed its ports (the shutdown's end).
     pub closed: bool,
     /// The bridge's statuses the test sends.
     pub bus: Vec<BusStatus>,
@@ -252,6 +266,7 @@ impl World {
 
 /// The shell's host in the tests.
 pub struct FakeHost {
+    /// The world this host shows; the test holds the same handle.
     pub world: Rc<RefCell<World>>,
     pid: u32,
 }

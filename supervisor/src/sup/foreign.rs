@@ -17,24 +17,42 @@ pub fn loop_role(name: &str) -> bool {
         || name == crate::sup::plan::ETHERCAT_BRIDGE
 }
 
+/// What the shell does about a foreign process.
 #[derive(Debug, Clone, PartialEq, Eq)]
 pub enum Action {
     /// Report (log, event) and SIGTERM.
-    Term { node: String, pid: u32 },
+    Term {
+        /// Its node's name.
+        node: String,
+        /// Its pid.
+        pid: u32,
+    },
     /// Still there: SIGKILL.
-    Kill { node: String, pid: u32 },
+    Kill {
+        /// Its node's name.
+        node: String,
+        /// Its pid.
+        pid: u32,
+    },
 }
 
+/// A foreign process the watch has seen.
 #[derive(Debug, Clone, PartialEq)]
 pub struct Seen {
+    /// Its node's name: the role it claims.
     pub node: String,
+    /// When it was first seen (ns).
     pub first_ns: u64,
+    /// Whether it was SIGKILLed.
     pub killed: bool,
 }
 
+/// The watch for foreign processes of the loop.
 #[derive(Debug, Clone, Default)]
 pub struct Foreign {
+    /// Every foreign process seen, by pid.
     pub seen: BTreeMap<u32, Seen>,
+    /// How long after the SIGTERM a foreign process still there is SIGKILLed (ns).
     pub kill_after_ns: u64,
     /// The next look is due then (ns).
     next_look_ns: u64,
@@ -44,6 +62,7 @@ pub struct Foreign {
 }
 
 impl Foreign {
+    /// A watch that kills `kill_after_ns` after the SIGTERM.
     pub fn new(kill_after_ns: u64) -> Self {
         Foreign {
             seen: BTreeMap::new(),

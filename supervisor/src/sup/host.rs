@@ -28,6 +28,7 @@ pub enum Signal {
 /// An operator's request as received, with the token its reply goes back with.
 #[derive(Debug, Clone)]
 pub struct Incoming {
+    /// Names the request for [`Host::reply`].
     pub token: u64,
     /// The decoded request, or why it could not be read.
     pub request: Result<Request, String>,

@@ -1,10 +1,15 @@
 //! The supervisor's decisions, one job per module, each a pure machine unit-tested without
 //! processes: the process table and its restart policy ([`procs`]), heartbeats and hang
 //! detection ([`health`]), the schedule of modes, moves, re-homing and takeover
-//! ([`schedule`]), the swap's phases and readiness judge ([`swap`]), the operator's requests
-//! ([`operator`]), the shutdown order ([`shutdown`]), the closed loop's monitors and their fallbacks
-//! ([`assurance`]), processes of the loop the supervisor did not launch ([`foreign`]). `up.rs` is the thin shell that receives,
-//! asks them, and performs what they decide (spawn, kill, publish).
+//! ([`schedule`]), the swap's phases and readiness judge ([`swap`]) and the swaps of a run
+//! ([`swaps`]), the operator's requests ([`operator`]), the shutdown order ([`shutdown`]),
+//! the closed loop's monitors and their fallbacks ([`assurance`], [`decay`]) and what follows a
+//! fallback ([`reengage`]), the payload machine ([`payload`]), the controllers a swap may run
+//! ([`controllers`]), processes of the loop the supervisor did not launch ([`foreign`]), the
+//! systemd notices ([`notify`]), and the run plan ([`plan`]). [`crate::up`] is the thin shell
+//! that receives, asks them, and performs what they decide (spawn, kill, publish) on a
+//! [`host::Host`]. docs/architecture.md's table of these modules is checked against this
+//! folder by a test.
 
 pub mod assurance;
 pub mod controllers;

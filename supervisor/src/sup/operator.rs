@@ -80,7 +80,9 @@ pub fn sensor_fault(
 /// One row of the process table as `rig kill` sees it.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub struct KillCandidate<'a> {
+    /// The process's name.
     pub name: &'a str,
+    /// estimator-proc's instance (others: 0).
     pub instance: u64,
     /// Has a live child.
     pub running: bool,

@@ -16,14 +16,23 @@ pub enum PayloadAction {
     /// Publish the estimate (a fit that counts).
     Publish(PayloadEstimate),
     /// Switch PD to damping now, if the rig is in PD: the ringing is identified.
-    Damp { why: String },
+    Damp {
+        /// Why, for the event.
+        why: String,
+    },
     /// Swap to the deployment's preset designed for `g` grams (reason `payload`).
-    ScheduleDesign { g: f64, estimate: PayloadEstimate },
+    ScheduleDesign {
+        /// The payload the design is made for (g).
+        g: f64,
+        /// The estimate that asked for it.
+        estimate: PayloadEstimate,
+    },
 }
 
 /// How a requested move is made.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct MoveChoice {
+    /// The input shaper and the mode it is made for.
     pub shaper: MoveShaper,
     /// The base move's duration (s).
     pub duration_s: f64,

@@ -20,13 +20,17 @@ use std::path::{Path, PathBuf};
 /// Options of `rig up`.
 #[derive(Debug, Clone, Default)]
 pub struct UpOptions {
+    /// The deployment file (`--config`; None: the embedded default).
     pub config: Option<PathBuf>,
     /// Run this long after the move starts, then shut down (default: the experiment's length).
     pub duration_s: Option<f64>,
+    /// Run until `rig down` (or a signal) instead of for a duration.
     pub keep_running: bool,
+    /// Print the run's report as JSON.
     pub json: bool,
     /// Overrides of the deployment (the tests' own prefix, say).
     pub rig_config: Option<PathBuf>,
+    /// Where the run folder is made, overriding the deployment's `runs_dir`.
     pub runs_dir: Option<PathBuf>,
     /// The loop rate (Hz), overriding the deployment's.
     pub rate_hz: Option<f64>,
@@ -78,7 +82,9 @@ pub const STALL_FRACTION: f64 = 0.5;
 /// One process of the plan.
 #[derive(Debug, Clone)]
 pub struct PlannedProc {
+    /// Its role.
     pub kind: ProcessKind,
+    /// Its deployment settings.
     pub spec: ProcessSpec,
     /// The configuration file it is started with.
     pub config_path: PathBuf,
@@ -87,8 +93,12 @@ pub struct PlannedProc {
 /// What `rig up` will do.
 #[derive(Debug, Clone)]
 pub struct RunPlan {
+    /// The effective deployment: the file laid over the default, the command line's overrides
+    /// applied.
     pub dep: Deployment,
+    /// The effective rig configuration every process gets.
     pub cfg: RigConfig,
+    /// The run's folder (configuration, logs, recording).
     pub run_dir: PathBuf,
     /// The controller the deployment starts with.
     pub controller: ControllerChoice,
@@ -97,16 +107,21 @@ pub struct RunPlan {
     /// The files of the run's folder and their contents: the configurations and the
     /// effective deployment (the recording's metadata, `run.json`, is written beside them).
     pub files: Vec<(PathBuf, String)>,
+    /// When a swap's shadow is ready.
     pub criteria: Criteria,
+    /// The runtime monitors' thresholds, in the rig's units.
     pub thresholds: Thresholds,
+    /// The experiment the run starts with (rest, the move, damping).
     pub experiment: ExperimentPlan,
     /// A replaced instance's probation (samples).
     pub probation_samples: u64,
     /// A run's length after the experiment's start (ns), unless it keeps running.
     pub duration_ns: u64,
+    /// Run until `rig down` instead of for `duration_ns`.
     pub keep_running: bool,
-    /// Heartbeat deadlines (ns).
+    /// A running process's heartbeat deadline (ns).
     pub heartbeat_timeout_ns: u64,
+    /// A started process's first heartbeat must come within this (ns).
     pub start_timeout_ns: u64,
 }
 

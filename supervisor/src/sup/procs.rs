@@ -10,17 +10,21 @@ use flexdamp_msg::operator::{ProcessState, ProcessStatus};
 use flexdamp_msg::{Heartbeat, ProcessKind};
 use std::path::PathBuf;
 
+/// Where a row's process is in its lifecycle, as the supervisor decides it.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum ProcState {
+    /// Started, and not seen to fail.
     Running,
     /// Waiting for its restart at this instant (ns).
     Backoff(u64),
     /// Restarts exhausted, or policy "never".
     Failed,
+    /// Not started yet, or stopped on purpose (the shutdown, a retired instance).
     Stopped,
 }
 
 impl ProcState {
+    /// The state as `rig status` reports it.
     pub fn public(self) -> ProcessState {
         match self {
             ProcState::Running => ProcessState::Running,
@@ -35,7 +39,9 @@ impl ProcState {
 /// file's own name, say).
 #[derive(Debug, Clone, PartialEq, Eq)]
 pub struct ControllerChoice {
+    /// The controller, typed: PD, a preset, or a design file.
     pub controller: flexdamp_model::presets::Controller,
+    /// The name the instance reports (a design file's own name, say).
     pub name: String,
 }
 
@@ -57,27 +63,40 @@ impl ControllerChoice {
 /// Why a row's process is gone or going.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum Failure {
+    /// It exited (or was killed by a signal not the supervisor's).
     Exited,
     /// Silent past its heartbeat deadline (and killed for it).
     Hung,
 }
 
+/// One row of the process table: a role (or an estimator instance), its spec, its
+/// incarnation and what its heartbeats said.
 pub struct Proc {
+    /// Which role it plays.
     pub kind: ProcessKind,
+    /// Its deployment settings (binary, placement, restart policy).
     pub spec: ProcessSpec,
+    /// The rig configuration file it is started with.
     pub config_path: PathBuf,
     /// An incarnation runs and has not been reaped (its pid is `pid`).
     pub alive: bool,
+    /// The pid of its newest incarnation (0: never started).
     pub pid: u32,
+    /// estimator-proc's instance id (others: 0).
     pub instance: u64,
+    /// When the newest incarnation was started (supervisor time, ns).
     pub started_ns: u64,
     /// Supervisor time of the last heartbeat (0 = none yet from this incarnation).
     pub last_beat_ns: u64,
+    /// Its newest heartbeat.
     pub last_hb: Heartbeat,
+    /// Restarts so far after failures.
     pub restarts: u32,
     /// Incarnations so far (numbers its log files).
     pub spawned: u32,
+    /// Where it is in its lifecycle.
     pub state: ProcState,
+    /// How its previous incarnation ended ("" if none did).
     pub exit: String,
     /// estimator-proc only.
     pub controller: ControllerChoice,
@@ -113,6 +132,7 @@ impl Proc {
         }
     }
 
+    /// Its role's name (its binary's).
     pub fn name(&self) -> &'static str {
         self.kind.name()
     }
@@ -154,6 +174,7 @@ impl Proc {
         matches!(self.state, ProcState::Backoff(at) if now_ns >= at)
     }
 
+    /// The row as `rig status` shows it, at supervisor time `now_ns`.
     pub fn status(&self, now_ns: u64) -> ProcessStatus {
         ProcessStatus {
             name: self.name().to_string(),
@@ -171,6 +192,7 @@ impl Proc {
 
 /// The table, and the facts the schedule asks of it.
 pub struct ProcTable {
+    /// One row per role, and per estimator instance.
     pub rows: Vec<Proc>,
     /// Samples an estimator must have run before it counts as ready.
     pub ready_samples: u64,
@@ -179,12 +201,14 @@ pub struct ProcTable {
 }
 
 impl ProcTable {
+    /// The row of estimator instance `instance`.
     pub fn estimator(&self, instance: u64) -> Option<&Proc> {
         self.rows
             .iter()
             .find(|p| p.kind == ProcessKind::Estimator && p.instance == instance)
     }
 
+    /// The row of estimator instance `instance`, mutable.
     pub fn estimator_mut(&mut self, instance: u64) -> Option<&mut Proc> {
         self.rows
             .iter_mut()

@@ -40,6 +40,7 @@ pub enum ReengagePolicy {
 }
 
 impl ReengagePolicy {
+    /// Its name in the `[assurance]` table ("never", "once").
     pub const fn name(self) -> &'static str {
         match self {
             ReengagePolicy::Never => "never",
@@ -57,11 +58,16 @@ pub fn is_window_monitor(monitor: &str) -> bool {
     )
 }
 
+/// The re-engagement's settings, in the rig's units.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct ReengageConfig {
+    /// Once or never.
     pub policy: ReengagePolicy,
+    /// The quiet time under PD before damping is re-engaged (ns).
     pub quiet_ns: u64,
+    /// After a re-engagement, a trip within this long is final (ns).
     pub probation_ns: u64,
+    /// The window the quiet is judged over (ns).
     pub window_ns: u64,
     /// The newest window's RMS must be under this (N·m).
     pub quiet_rms_nm: f64,
@@ -69,24 +75,34 @@ pub struct ReengageConfig {
     pub saturated_v: f64,
 }
 
+/// Where the re-engagement of a fallback stands.
 #[derive(Debug, Clone, PartialEq)]
 pub enum State {
+    /// No fallback to re-engage.
     Idle,
     /// Waiting for quiet under PD after `monitor`'s fallback of `instance` at `since_ns`.
     Waiting {
+        /// The instance that fell back.
         instance: u64,
+        /// The monitor that tripped.
         monitor: String,
+        /// When it fell back (ns).
         since_ns: u64,
     },
     /// Re-engaged at `since_ns`; a trip before `until_ns` is final.
     Probation {
+        /// The re-engaged instance.
         instance: u64,
+        /// When it was re-engaged (ns).
         since_ns: u64,
+        /// The end of its probation (ns).
         until_ns: u64,
     },
     /// No re-engagement (why), until the operator asks for damping.
     Final {
+        /// The instance that stays disengaged.
         instance: u64,
+        /// Why, in words.
         why: String,
     },
 }
@@ -106,9 +122,16 @@ pub enum Fallen {
 #[derive(Debug, Clone, PartialEq, Eq)]
 pub enum ReengageAction {
     /// Damping again under `instance`, with this text for the event.
-    Damping { instance: u64, text: String },
+    Damping {
+        /// The instance that damps again.
+        instance: u64,
+        /// The event's text.
+        text: String,
+    },
 }
 
+/// The re-engagement machine: fed the fallbacks, the samples, the applied voltages and the
+/// clock, it says when to damp again.
 #[derive(Debug, Clone)]
 pub struct Reengage {
     k: ReengageConfig,
@@ -122,6 +145,7 @@ pub struct Reengage {
 }
 
 impl Reengage {
+    /// The machine of `k`, idle.
     pub fn new(k: ReengageConfig) -> Self {
         Reengage {
             k,
@@ -133,6 +157,7 @@ impl Reengage {
         }
     }
 
+    /// Where it stands (for the tests).
     #[cfg(test)]
     pub fn state(&self) -> &State {
         &self.state

@@ -49,8 +49,11 @@ pub trait ProcessView {
 /// The paper's experiment, started once the loop runs: a rest (tare), then the move.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct ExperimentPlan {
+    /// The move's end angle from the rest angle (rad).
     pub move_angle_rad: f64,
+    /// The move's duration before shaping (s).
     pub move_duration_s: f64,
+    /// The rest before the move, during which the wrist torque is tared (s).
     pub hold_before_s: f64,
     /// PD → DAMPING at the move's end (the paper's); the adaptive rig holds PD and switches
     /// once the ringing has been identified (`flexdamp_sim::adaptive`).
@@ -78,6 +81,8 @@ struct Resume {
     switch_ns: u64,
 }
 
+/// The schedule of modes, moves and instances: the one truth the supervisor publishes
+/// (`SupervisorState`), every transition at a sample boundary.
 #[derive(Debug, Clone)]
 pub struct Schedule {
     state: SupervisorState,
@@ -124,26 +129,32 @@ impl Schedule {
         }
     }
 
+    /// The state as published.
     pub fn state(&self) -> &SupervisorState {
         &self.state
     }
 
+    /// The mode for a sample taken at `now_ns`.
     pub fn mode_at(&self, now_ns: u64) -> RigMode {
         self.state.mode_at(now_ns)
     }
 
+    /// The instance whose commands are applied now.
     pub fn active_instance(&self) -> u64 {
         self.state.active_instance
     }
 
+    /// An estimator instance started to take over, not ready yet.
     pub fn pending_instance(&self) -> Option<u64> {
         self.pending_instance
     }
 
+    /// Whether the experiment's rest and move have been scheduled.
     pub fn experiment_started(&self) -> bool {
         self.experiment_started
     }
 
+    /// When the experiment started (ns), once it has.
     pub fn experiment_t0_ns(&self) -> Option<u64> {
         self.experiment_t0_ns
     }

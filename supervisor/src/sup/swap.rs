@@ -23,23 +23,36 @@ pub const SWITCH_LEAD_SAMPLES: u64 = 3;
 /// Samples between a swap's switch and the old instance's stop (100 ms at 200 Hz).
 pub const RETIRE_AFTER_SAMPLES: u64 = 20;
 
+/// When a swap's shadow instance counts as ready, from the deployment's `swap_*` keys.
 #[derive(Debug, Clone, Copy)]
 pub struct Criteria {
+    /// Good samples in a row that make the shadow ready (`swap_ready_samples`).
     pub ready_samples: u64,
+    /// The shadow's innovation may be at most this many times the active instance's …
     pub innovation_ratio: f64,
+    /// … plus this much (the norm of the angle (rad) and torque (N·m) residuals).
     pub innovation_floor: f64,
+    /// The largest |request| a shadow's command may have (V): `swap_request_limit_factor` × the
+    /// voltage limit.
     pub max_request_v: f64,
+    /// A swap not ready within this long is abandoned (ns).
     pub timeout_ns: u64,
 }
 
 /// A swap in progress.
 #[derive(Debug, Clone)]
 pub struct Swap {
+    /// The swap's id (+1 per swap of the supervisor).
     pub id: u64,
+    /// The instance it replaces.
     pub old_instance: u64,
+    /// The instance it installs, in shadow until the switch.
     pub new_instance: u64,
+    /// The replaced instance's controller.
     pub from_controller: String,
+    /// The new instance's controller.
     pub to_controller: String,
+    /// When it was requested (supervisor time, ns).
     pub requested_ns: u64,
     /// Consecutive samples that met the criteria.
     pub good: u64,
@@ -58,14 +71,17 @@ pub struct Swap {
 /// What the shell does next for a swap in progress.
 #[derive(Debug, Clone, PartialEq)]
 pub enum SwapStep {
+    /// Not ready yet: keep judging.
     Wait,
     /// Ready: the new instance answers from sample `at_seq` on (publish it).
     ScheduleSwitch {
+        /// The first sample the new instance answers.
         at_seq: u64,
     },
     /// Sample `at_seq` has passed: the new instance is the active one; the old one is
     /// retired and stopped [`RETIRE_AFTER_SAMPLES`] later.
     Commit {
+        /// The first sample the new instance answered.
         at_seq: u64,
     },
     /// Not ready in time: abandoned, nothing changed.
@@ -87,7 +103,9 @@ pub enum SwapFailure {
 /// after a swap (not a fallback), it is on probation: a fallback may return to it.
 #[derive(Debug, Clone, PartialEq, Eq)]
 pub struct Retiring {
+    /// The instance to stop.
     pub instance: u64,
+    /// The first sample at which it is stopped.
     pub from_seq: u64,
     /// Its controller, while it is on probation.
     pub on_probation: Option<String>,
@@ -110,6 +128,8 @@ impl Retiring {
 }
 
 impl Swap {
+    /// A swap requested at `requested_ns` from `old_instance` to `new_instance`, in shadow,
+    /// nothing judged yet.
     pub fn new(
         id: u64,
         old_instance: u64,
@@ -160,6 +180,7 @@ impl Swap {
         }
     }
 
+    /// Whether the shadow is ready: good for `ready_samples` in a row, or a rollback.
     pub fn ready(&self, k: &Criteria) -> bool {
         self.rollback || self.good >= k.ready_samples
     }
@@ -221,6 +242,7 @@ impl Swap {
         }
     }
 
+    /// The swap as `rig status` shows it, at supervisor time `now_ns`.
     pub fn status(&self, now_ns: u64) -> SwapStatus {
         SwapStatus {
             id: self.id,
@@ -238,6 +260,7 @@ impl Swap {
         }
     }
 
+    /// Its record once it ended: `outcome` in words, and when it switched (None: it did not).
     pub fn record(&self, outcome: String, switched_ns: Option<u64>) -> SwapRecord {
         SwapRecord {
             id: self.id,

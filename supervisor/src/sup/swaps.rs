@@ -13,22 +13,39 @@ use flexdamp_msg::ControlCommand;
 pub enum SwapAction {
     /// The instance's probation is over (or it was a rollback's bad instance): demote and
     /// stop it.
-    Stop { instance: u64 },
+    Stop {
+        /// The instance to stop.
+        instance: u64,
+    },
     /// The new instance answers from sample `at_seq` on: tell the schedule.
-    ScheduleSwitch { id: u64, instance: u64, at_seq: u64 },
+    ScheduleSwitch {
+        /// The swap's id.
+        id: u64,
+        /// The new instance.
+        instance: u64,
+        /// The first sample it answers.
+        at_seq: u64,
+    },
     /// The switch happened: the schedule commits it; the old instance is retired (its exit
     /// is not a failure), the monitors are re-armed.
     Committed {
+        /// The new instance.
         new_instance: u64,
+        /// The instance it replaced.
         old_instance: u64,
+        /// Who asked for the swap.
         reason: SwapReason,
+        /// The event's text.
         text: String,
     },
     /// Abandoned, nothing changed: the schedule cancels the switch; the new instance is
     /// retired and killed.
     Abandoned {
+        /// The new instance, to be killed.
         new_instance: u64,
+        /// Who asked for the swap.
         reason: SwapReason,
+        /// The event's text.
         text: String,
     },
 }
@@ -48,6 +65,8 @@ pub struct SwapManager {
 }
 
 impl SwapManager {
+    /// A manager with no swap yet: `criteria` judge a shadow, a replaced instance stays on
+    /// probation `probation_samples`, on a loop of period `period_ns` (ns).
     pub fn new(criteria: Criteria, probation_samples: u64, period_ns: u64) -> Self {
         SwapManager {
             swap: None,

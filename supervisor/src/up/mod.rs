@@ -59,14 +59,22 @@ const LAST_WORDS: std::time::Duration = std::time::Duration::from_millis(80);
 /// What `rig up` measured, for its report.
 #[derive(Debug, Clone, serde::Serialize)]
 pub struct UpReport {
+    /// The run's folder.
     pub run_dir: String,
+    /// The recording files of the run, in order (`recording.mcap`, `recording-1.mcap`, …).
     pub recordings: Vec<String>,
+    /// The controller the run started with.
     pub controller: String,
+    /// The simulated rig's added mass (g).
     pub added_mass_g: f64,
+    /// The mode transitions, in words, in order.
     pub transitions: Vec<String>,
+    /// Restarts of failed processes over the run.
     pub restarts: u32,
     /// The runtime monitors' fallbacks over the run: on a good run, false alarms.
     pub fallbacks: Vec<FallbackRecord>,
+    /// Files of the deployment left in shared memory or on disk after the shutdown (none on a
+    /// clean run).
     pub leftover_files: Vec<String>,
 }
 
@@ -105,6 +113,7 @@ struct LoopView {
 /// Whether the run goes on.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum Flow {
+    /// The run goes on.
     Continue,
     /// Over: its duration, `rig down`, SIGTERM/SIGINT.
     Done,
@@ -233,10 +242,12 @@ impl<H: Host> Supervisor<H> {
         })
     }
 
+    /// The run's folder.
     pub fn run_dir(&self) -> &Path {
         &self.plan.run_dir
     }
 
+    /// The rig configuration every process runs with.
     pub fn config(&self) -> &RigConfig {
         &self.plan.cfg
     }
@@ -396,6 +407,7 @@ impl<H: Host> Supervisor<H> {
         self.host.close()
     }
 
+    /// The run's report, with the files the shutdown left behind.
     pub fn report(&self, leftover_files: Vec<String>) -> UpReport {
         UpReport {
             run_dir: self.plan.run_dir.display().to_string(),
@@ -414,6 +426,7 @@ impl<H: Host> Supervisor<H> {
         }
     }
 
+    /// The effective deployment.
     pub fn deployment(&self) -> &crate::deploy::Deployment {
         &self.plan.dep
     }
