@@ -34,8 +34,11 @@ pub struct ReplayOptions {
     /// The rig configuration (the torque sensor's noise, range, the voltage limit, the
     /// rate); default: `rig.toml` beside the recordings, else the paper's rig.
     pub rig: Option<PathBuf>,
+    /// The growth test to replay with, overriding the table's (`--growth-test`).
     pub growth_test: Option<GrowthTest>,
+    /// Where to draw `assurance.png` (`--plots DIR`; None: no figure).
     pub plots: Option<PathBuf>,
+    /// Print the report as JSON.
     pub json: bool,
     /// The printed trace's step (s).
     pub every_s: f64,
@@ -48,40 +51,62 @@ pub struct ReplayOptions {
 pub struct TracePoint {
     /// Since the first sample replayed (s).
     pub t_s: f64,
+    /// The rig's mode for the sample ("pd", "damping", …).
     pub mode: &'static str,
+    /// The instance whose commands answered it.
     pub instance: u64,
+    /// Its wrist torque, tared (N·m).
     pub torque_nm: f64,
+    /// Each monitor's statistic after it.
     pub stats: Statistics,
 }
 
 /// Where a monitor trips in the replay.
 #[derive(Debug, Clone, serde::Serialize)]
 pub struct ReplayTrip {
+    /// Since the first sample replayed (s).
     pub t_s: f64,
+    /// The sample, command or heartbeat time it is dated at (ns, CLOCK_MONOTONIC).
     pub t_ns: u64,
+    /// The monitor that tripped.
     pub monitor: &'static str,
+    /// Its reaction ("rollback", "baseline", "restart").
     pub reaction: String,
+    /// The statistic against its threshold, in words.
     pub reason: String,
+    /// From the onset the monitor saw to the trip (ms).
     pub detect_ms: f64,
 }
 
 /// A fallback the live supervisor recorded.
 #[derive(Debug, Clone, serde::Serialize)]
 pub struct LiveFallback {
+    /// Since the first sample replayed (s).
     pub t_s: f64,
+    /// When the live supervisor recorded it (ns, CLOCK_MONOTONIC).
     pub t_ns: u64,
+    /// The fallback event's text.
     pub text: String,
 }
 
+/// What `rig assurance --replay` found.
 #[derive(Debug, Clone, serde::Serialize)]
 pub struct ReplayReport {
+    /// The recordings replayed, in order.
     pub files: Vec<String>,
+    /// The growth test replayed with.
     pub growth_test: GrowthTest,
+    /// The thresholds replayed with, in the rig's units.
     pub thresholds: ThresholdsReport,
+    /// Samples replayed.
     pub samples: usize,
+    /// Time under DAMPING replayed (s).
     pub damping_s: f64,
+    /// Every trip of the replay.
     pub trips: Vec<ReplayTrip>,
+    /// The fallbacks the live run recorded, to compare.
     pub live_fallbacks: Vec<LiveFallback>,
+    /// Each monitor's statistic over time, for the figure.
     #[serde(skip)]
     pub trace: Vec<TracePoint>,
 }
@@ -89,19 +114,33 @@ pub struct ReplayReport {
 /// The thresholds in the rig's units, as printed.
 #[derive(Debug, Clone, Copy, serde::Serialize)]
 pub struct ThresholdsReport {
+    /// The window monitors' window (s).
     pub window_s: f64,
+    /// The decay test's CUSUM limit (×).
     pub decay_growth_total: f64,
+    /// Envelopes below this are not judged by the decay test (N·m).
     pub decay_floor_nm: f64,
+    /// A block rising by this factor is an excitation.
     pub excitation_ratio: f64,
+    /// The decay test's CUSUM must sum growth this long to trip (s).
     pub decay_min_s: f64,
+    /// Issue 13's test: windows in a row that must grow.
     pub trend_windows: u32,
+    /// Issue 13's test: the growth they must sum to (×).
     pub trend_growth_total: f64,
+    /// Persistent vibration: the RMS floor (N·m).
     pub persist_floor_nm: f64,
+    /// Persistent vibration: the ratio the RMS must fall to (½).
     pub persist_ratio: f64,
+    /// Share of a window at the limit that counts as saturated.
     pub saturation_fraction: f64,
+    /// The torque offset that counts (N·m).
     pub offset_nm: f64,
+    /// Equal torque counts in a row that trip.
     pub stuck_samples: u32,
+    /// The innovation limit.
     pub innovation_limit: f64,
+    /// Innovations above the limit that trip.
     pub innovation_samples: u32,
 }
 

@@ -8,6 +8,7 @@ use nalgebra::DMatrix;
 use serde_json::json;
 use std::path::Path;
 
+/// `rig config`: prints the configuration (the default, or `path` laid over it) as TOML.
 pub fn config(path: Option<&Path>) -> Result<()> {
     let cfg = RigConfig::load_or_default(path)?;
     print!("{}", cfg.to_toml());
@@ -46,6 +47,8 @@ fn fmt_poles(p: &[(f64, f64)]) -> String {
         .join(", ")
 }
 
+/// `rig design`: the model, its discretization and the designs of the configuration, with
+/// Table 5 and each design's closed loop (as JSON with `as_json`).
 pub fn design(path: Option<&Path>, as_json: bool) -> Result<()> {
     let cfg = RigConfig::load_or_default(path)?;
     let set = DesignSet::new(&cfg)?;

@@ -113,6 +113,8 @@ fn kern(c: &Value, kernels: &str, key: &str) -> String {
     }
 }
 
+/// `rig bench design`: times the design numerics on the problems (`only`: one of them) for
+/// `seconds` each, beside scipy's with `with_scipy`.
 pub fn design(as_json: bool, with_scipy: bool, seconds: f64, only: Option<&str>) -> Result<()> {
     let mut problems = problems()?;
     if let Some(name) = only {

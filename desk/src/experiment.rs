@@ -59,18 +59,27 @@ fn load_designs(paths: &[std::path::PathBuf]) -> Result<Vec<ControllerDesign>> {
 
 /// `rig experiment`'s options.
 pub struct ExperimentArgs<'a> {
+    /// The rig configuration (`--config`; None: the paper's rig).
     pub config: Option<&'a Path>,
+    /// Print the report as JSON instead of the tables.
     pub as_json: bool,
+    /// Where to draw the figures (`--plots DIR`; None: no figures).
     pub plots: Option<&'a Path>,
+    /// The sensor noise's seed (run i uses seed + i).
     pub seed: u64,
+    /// Design files run beside the presets (`--design FILE`, repeatable).
     pub design_files: &'a [std::path::PathBuf],
     /// Overrides experiment.added_masses_g when not empty.
     pub masses: &'a [f64],
+    /// The shaper of the shaped runs beside the plain ones (none: plain runs only).
     pub shaper: ShaperKind,
     /// Every design also with damping during the move.
     pub during: bool,
 }
 
+/// `rig experiment`: PD alone and every preset (and design file) at every payload on the
+/// simulated rig, shaped and during-the-move variants as asked; Tables 6 and 7 beside the
+/// paper's values, or JSON, and the figures.
 pub fn experiment(a: &ExperimentArgs) -> Result<()> {
     let (as_json, plots, seed) = (a.as_json, a.plots, a.seed);
     let mut cfg = RigConfig::load_or_default(a.config)?;

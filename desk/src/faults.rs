@@ -31,39 +31,71 @@ use std::time::Duration;
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
 #[repr(u32)]
 pub enum FaultClass {
+    /// SIGKILL of rig-sim.
     KillRigSim,
+    /// SIGKILL of sensor-proc.
     KillSensor,
+    /// SIGKILL of the active estimator-proc instance.
     KillEstimator,
+    /// SIGKILL of actuator-proc.
     KillActuator,
+    /// SIGKILL of the recorder.
     KillRecorder,
+    /// SIGSTOP of rig-sim for 100–800 ms, then SIGCONT.
     HangRigSim,
+    /// SIGSTOP of sensor-proc for 100–800 ms, then SIGCONT.
     HangSensor,
+    /// SIGSTOP of the active estimator instance for 100–800 ms, then SIGCONT.
     HangEstimator,
+    /// SIGSTOP of actuator-proc for 100–800 ms, then SIGCONT.
     HangActuator,
+    /// SIGSTOP of the recorder for 100–800 ms, then SIGCONT.
     HangRecorder,
+    /// A live swap, then SIGKILL of the new or the active instance 20–250 ms later.
     KillDuringSwap,
+    /// SIGKILL of `rig up` itself; a new `rig up` takes the deployment over.
     KillSupervisor,
+    /// SIGKILL of one loop process and, at the same instant, SIGKILL or SIGSTOP of another.
     TwoFaultsAtOnce,
+    /// Ten corrupt samples on `rig/sensor` (NaN, infinite, out of range, frozen, time going
+    /// backwards).
     CorruptSensorData,
+    /// Four busy threads at normal priority for 0.3–1.5 s.
     CpuLoadBurst,
+    /// A control fault: a swap to a design made for a beam 40 % softer, then a strike.
     WrongModelDesign,
+    /// A control fault: the wrist-torque channel's sign flipped, then a strike.
     TorqueSignFlip,
+    /// A control fault: the wrist-torque reading held, then a strike.
     TorqueStuck,
+    /// A control fault: a ±0.15–0.5 N·m bias step on the wrist torque.
     TorqueBiasStep,
+    /// A control fault: the active estimator's estimate overwritten with NaN.
     CorruptEstimator,
+    /// A second copy of each loop process started by hand: each must refuse, or be stopped.
     SecondCopy,
+    /// Not a fault: 50–300 g put on, a strike, then taken off; any fallback is a false alarm.
     PayloadChange,
+    /// Not a fault: four moves of up to ±30° and back; any fallback is a false alarm.
     MoveSequence,
+    /// Not a fault: 10 s of strikes of 0.005–0.05 N·s; any fallback is a false alarm.
     StrikeStorm,
+    /// The bus: the veth link down for 50 ms.
     BusLinkDownShort,
+    /// The bus: the veth link down for 1 s.
     BusLinkDownLong,
+    /// The bus: the segment loses the next 3–40 frames.
     BusFramesLost,
+    /// The bus: a terminal misses 3–40 process-data frames (a short working counter).
     BusWkcError,
+    /// The bus: a terminal drops to SAFE-OP until the MainDevice asks it back.
     BusTerminalSafeOp,
+    /// The bus: a terminal drops to INIT until the segment is brought up again.
     BusTerminalInit,
 }
 
 impl FaultClass {
+    /// Every class, in the order trials cycle through them.
     pub const ALL: [FaultClass; 30] = [
         FaultClass::KillRigSim,
         FaultClass::KillSensor,
@@ -204,14 +236,23 @@ const RECOVERY_TIMEOUT_S: f64 = 15.0;
 /// One trial of the campaign.
 #[derive(Debug, Clone, serde::Serialize, serde::Deserialize)]
 pub struct Trial {
+    /// The trial's number, from 0.
     pub index: usize,
+    /// The class's name ([`FaultClass::name`]).
     pub fault: String,
+    /// What exactly was injected, in words.
     pub detail: String,
+    /// Whether the output stayed safe and the rig recovered in time.
     pub survived: bool,
+    /// Why not, if it did not survive ("" otherwise).
     pub why: String,
+    /// From the fault to a safe output (ms).
     pub safe_ms: Option<f64>,
+    /// From the fault to recovery: damping again, every process running (ms).
     pub recover_ms: Option<f64>,
+    /// The largest |DAC voltage| over the trial (V).
     pub max_abs_u_v: f64,
+    /// The largest |tip deflection| over the trial (m).
     pub max_tip_m: f64,
     #[serde(skip)]
     t_fault_ns: u64,
@@ -1310,36 +1351,60 @@ fn recording_gaps(runs: &Path, trials: &[Trial], period_ns: u64) -> Result<Vec<(
 /// One class's row of the report.
 #[derive(Debug, Clone, serde::Serialize, serde::Deserialize)]
 pub struct ClassSummary {
+    /// The class's name.
     pub fault: String,
     /// Fallbacks of the runtime monitors in this class's trials that were not its fault's.
     pub false_alarms: usize,
+    /// Trials of the class.
     pub trials: usize,
+    /// Trials that survived.
     pub survived: usize,
+    /// Median time to a safe output (ms).
     pub safe_ms_p50: Option<f64>,
+    /// Longest time to a safe output (ms).
     pub safe_ms_max: Option<f64>,
+    /// Median time to recovery (ms).
     pub recover_ms_p50: Option<f64>,
+    /// Longest time to recovery (ms).
     pub recover_ms_max: Option<f64>,
+    /// The largest |DAC voltage| over its trials (V).
     pub max_abs_u_v: f64,
+    /// The largest |tip deflection| over its trials (m).
     pub max_tip_m: f64,
+    /// Samples missing in the recordings of its trials.
     pub recording_samples_missing: u64,
+    /// Of those, samples missing in holes the recording does not explain (no gap record, no
+    /// change of recording file across them).
     pub recording_gaps_unannotated: u64,
 }
 
 /// What `rig faults --json` prints.
 #[derive(Debug, Clone, serde::Serialize, serde::Deserialize)]
 pub struct CampaignReport {
+    /// Trials run.
     pub trials: usize,
+    /// The seed of the random instants and arguments.
     pub seed: u64,
     /// Where the loop's I/O was: "sim", or "ethercat" (a simulated segment of its own).
     pub io: String,
+    /// Trials that survived.
     pub survived: usize,
+    /// The deployment's voltage limit (V), the bound on |u|.
     pub voltage_limit_v: f64,
+    /// One row per class.
     pub classes: Vec<ClassSummary>,
+    /// Files of the campaign's deployment left behind after its shutdown.
     pub leftover_files: Vec<String>,
+    /// Samples missing in the recordings in holes they do not explain (no gap record, no
+    /// change of recording file across them).
     pub recording_gaps_unannotated: u64,
+    /// Fallbacks that were no control fault's.
     pub false_alarms: usize,
+    /// The texts of those fallbacks' events.
     pub false_alarm_events: Vec<String>,
+    /// The trials that did not survive.
     pub lost: Vec<Trial>,
+    /// Every trial.
     pub details: Vec<Trial>,
 }
 

@@ -176,6 +176,7 @@ pub struct LatencyOptions<'a> {
     pub rate: Option<f64>,
     /// Seconds each side runs.
     pub seconds: f64,
+    /// Print the report as JSON.
     pub json: bool,
     /// Where the loop's I/O is (default the deployment's `io`).
     pub io: Option<RigIoKind>,

@@ -8,6 +8,8 @@
 //! Depends on the supervisor's library for one bring-up path and the operator's client; the
 //! supervisor depends on nothing here. Must not decide what the supervisor decides.
 
+#![warn(missing_docs)]
+
 pub mod assurance_replay;
 pub mod design;
 pub mod design_bench;

@@ -21,10 +21,13 @@ pub(crate) fn register_font() -> Result<()> {
 /// by eye), the limits drawn, and when the move ends.
 #[derive(Debug, Clone, Copy)]
 pub struct FigureFrame {
+    /// The tip deflection's axis (mm).
     pub tip_mm: (f64, f64),
     /// The tip accelerometer's axis (m/s²).
     pub tip_acc_m_s2: (f64, f64),
+    /// The wrist torque's axis (N·m).
     pub torque_nm: (f64, f64),
+    /// The voltage's axis (V).
     pub voltage_v: (f64, f64),
     /// The DAC's ± limit (V).
     pub voltage_limit_v: f64,

@@ -202,7 +202,9 @@ pub fn export_csv(file: &Path, dir: &Path) -> Result<()> {
 pub struct SwitchJump {
     /// The first sample the new instance answered.
     pub seq: u64,
+    /// The instance that answered the sample before.
     pub from_instance: u64,
+    /// The instance that answered from `seq` on.
     pub to_instance: u64,
     /// |u(seq) − u(seq − 1)| (V).
     pub jump_v: f64,

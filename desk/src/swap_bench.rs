@@ -22,6 +22,8 @@ fn status(dep: &Path) -> Option<StatusReport> {
         .ok()
 }
 
+/// `rig bench swap`: `swaps` live swaps between the two presets on a deployment of its own,
+/// each measured (request → switch, the voltage's jump at the switch against the step before).
 pub fn bench(swaps: usize, presets: (&str, &str), json: bool) -> Result<()> {
     let scratch =
         supervisor::deploy::Scratch::new("swapbench", &format!("controller = {:?}\n", presets.0))?;

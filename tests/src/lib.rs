@@ -3,6 +3,8 @@
 //!
 //! Real processes, real iceoryx2 shared memory, real signals: nothing here mocks the IPC.
 
+#![warn(missing_docs)]
+
 use flexdamp_model::config::RigConfig;
 use flexdamp_msg::operator::StatusReport;
 use std::path::{Path, PathBuf};
@@ -51,13 +53,18 @@ pub fn release_dir() -> PathBuf {
 
 /// A deployment of its own for one test: unique prefix and root path, config file on disk.
 pub struct TestDeployment {
+    /// The test's rig configuration: the paper's rig under the test's own prefix and root path.
     pub cfg: RigConfig,
+    /// Where that configuration is written (`rig.toml` in `dir`).
     pub config_path: PathBuf,
+    /// The test's folder under the temp dir.
     pub dir: PathBuf,
     children: Vec<(String, Child)>,
 }
 
 impl TestDeployment {
+    /// A deployment tagged `tag` (the prefix is the tag and the pid), its configuration edited
+    /// by `edit`, memory locked.
     pub fn new(tag: &str, edit: impl FnOnce(&mut RigConfig)) -> Self {
         let unique = format!("{tag}{}_", std::process::id());
         let dir = std::env::temp_dir().join(format!("rigtest-{unique}"));
