@@ -296,7 +296,8 @@ pub struct RawHardware {
     pub encoder_counts: i64,
     /// The wrist-torque input's code.
     pub torque_counts: i32,
-    /// The DAC register as the rig holds it (unused by the loop: 0).
+    /// The DAC register as the rig holds it: ethercat-io's EL4132 output code; rig-sim
+    /// sends 0 (the loop does not read it).
     pub dac_code: i32,
 }
 
