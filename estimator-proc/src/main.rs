@@ -58,6 +58,43 @@ fn load_design(
     Ok(controller.design(cfg)?)
 }
 
+const ORPHAN_NO: u32 = 0;
+const ORPHAN_DAMPING_KEPT: u32 = 1;
+const ORPHAN_PD: u32 = 2;
+
+/// Logs each change of the loop's orphan state (off the loop's thread; the log reaches the
+/// recording through the log forwarder, which does not need a supervisor either).
+fn spawn_orphan_reporter(code: std::sync::Arc<std::sync::atomic::AtomicU32>, instance: u64) -> Result<()> {
+    std::thread::Builder::new()
+        .name("orphan-report".into())
+        .spawn(move || {
+            let mut last = ORPHAN_NO;
+            loop {
+                std::thread::sleep(Duration::from_millis(100));
+                let now = code.load(std::sync::atomic::Ordering::Relaxed);
+                if now == last {
+                    continue;
+                }
+                match now {
+                    ORPHAN_DAMPING_KEPT => tracing::warn!(
+                        instance,
+                        "no supervisor within orphan_hold_s: the loop holds safe on its own \
+                         (damping kept while its innovation stays healthy)"
+                    ),
+                    ORPHAN_PD => tracing::warn!(
+                        instance,
+                        "orphaned, and the damping's innovation is unhealthy: PD holds the \
+                         setpoint until a supervisor speaks again"
+                    ),
+                    _ => tracing::info!(instance, "a supervisor speaks for the loop again"),
+                }
+                last = now;
+            }
+        })
+        .context("starting the orphan reporter thread")?;
+    Ok(())
+}
+
 fn main() -> Result<()> {
     let args = Args::parse();
     if args.instance == 0 {
@@ -94,6 +131,10 @@ fn main() -> Result<()> {
     } else {
         None
     };
+    // What the loop found about its supervisor, said by a thread of its own: the loop stores
+    // a code, never logs.
+    let orphan = std::sync::Arc::new(std::sync::atomic::AtomicU32::new(ORPHAN_NO));
+    spawn_orphan_reporter(orphan.clone(), args.instance)?;
     ctx.enter_realtime_from(&args.common);
     tracing::info!(
         instance = args.instance,
@@ -124,6 +165,8 @@ fn main() -> Result<()> {
             tare_valid: u32::from(valid),
             innovation,
             state_revision: stage.state_revision(),
+            state_t_ns: stage.state_published_ns(),
+            orphaned: u32::from(stage.orphaned().0),
             ..hb
         });
     };
@@ -166,6 +209,16 @@ fn main() -> Result<()> {
         while let Ok(Some(s)) = samples.receive() {
             newest = Some(stage.on_sample(&s, now_ns()));
             expected = Some(s.t_sample_ns.saturating_add(period_ns));
+        }
+        if newest.is_some() {
+            orphan.store(
+                match stage.orphaned() {
+                    (false, _) => ORPHAN_NO,
+                    (true, false) => ORPHAN_DAMPING_KEPT,
+                    (true, true) => ORPHAN_PD,
+                },
+                std::sync::atomic::Ordering::Relaxed,
+            );
         }
         if let Some(mut cmd) = newest {
             cmd.t_published_ns = now_ns();

@@ -102,6 +102,9 @@ pub struct Deployment {
     pub io: String,
     pub heartbeat_timeout_s: f64,
     pub start_timeout_s: f64,
+    /// How long the loop runs on its last state with no supervisor before it holds safe on
+    /// its own (s); see [`flexdamp_msg::SupervisorState::orphan_hold_ns`].
+    pub orphan_hold_s: f64,
     pub ready_samples: u64,
     pub swap_ready_samples: u64,
     pub swap_innovation_ratio: f64,
@@ -299,6 +302,15 @@ impl Deployment {
             if !(v.is_finite() && v >= lo && v <= 600.0) {
                 return Err(invalid(k, v, &format!("a time in [{lo}, 600] s")));
             }
+        }
+        // Several state republications (every 0.1 s) must fit in it, or a busy supervisor
+        // would orphan its own loop.
+        if !(self.orphan_hold_s.is_finite() && (0.5..=3600.0).contains(&self.orphan_hold_s)) {
+            return Err(invalid(
+                "orphan_hold_s",
+                self.orphan_hold_s,
+                "a time in [0.5, 3600] s",
+            ));
         }
         if !(self.added_mass_g.is_finite() && (0.0..=2000.0).contains(&self.added_mass_g)) {
             return Err(invalid("added_mass_g", self.added_mass_g, "0 to 2000 g"));

@@ -45,6 +45,11 @@ pub struct IpcHost {
     node: Option<ipc::IpcNode>,
     ports: Option<Ports>,
     children: HashMap<u32, Child>,
+    /// Processes a predecessor started, taken over: a pidfd each (a pid could be reused by
+    /// another process once this one exits; its pidfd cannot).
+    adopted: HashMap<u32, std::os::fd::OwnedFd>,
+    /// Where the supervisor's record for a successor is ([`IpcHost::record_path`]).
+    record_path: std::path::PathBuf,
     pending: HashMap<u64, ActiveRequest>,
     next_token: u64,
 }
@@ -100,14 +105,67 @@ impl IpcHost {
             server,
         };
         Ok(IpcHost {
+            record_path: Self::record_path(d),
             domain,
             node: Some(node),
             ports: Some(ports),
             children: HashMap::new(),
+            adopted: HashMap::new(),
             pending: HashMap::new(),
             next_token: 1,
         })
     }
+}
+
+impl IpcHost {
+    /// The supervisor's record for its successor: in the deployment's iceoryx2 root path,
+    /// named with its prefix, so that it belongs to the one deployment and a clean shutdown
+    /// that forgot it would list it as left behind.
+    pub fn record_path(d: &DeploymentConfig) -> std::path::PathBuf {
+        std::path::Path::new(&d.root_path).join(format!("{}supervisor.json", d.prefix))
+    }
+}
+
+/// Whether the process behind a pidfd has exited, waiting up to `timeout_ms`.
+fn pidfd_exited(fd: &std::os::fd::OwnedFd, timeout_ms: i32) -> bool {
+    use std::os::fd::AsRawFd;
+    let mut p = libc::pollfd {
+        fd: fd.as_raw_fd(),
+        events: libc::POLLIN,
+        revents: 0,
+    };
+    // SAFETY: poll(2) on one valid pollfd that lives for the call.
+    let n = unsafe { libc::poll(&mut p, 1, timeout_ms) };
+    n > 0 && p.revents & (libc::POLLIN | libc::POLLHUP | libc::POLLERR) != 0
+}
+
+/// Sends `sig` through a pidfd (never to a process that reused the pid).
+fn pidfd_signal(fd: &std::os::fd::OwnedFd, sig: libc::c_int) -> std::io::Result<()> {
+    use std::os::fd::AsRawFd;
+    // SAFETY: pidfd_send_signal(2) with a valid pidfd, no siginfo, no flags.
+    let rc = unsafe {
+        libc::syscall(
+            libc::SYS_pidfd_send_signal,
+            fd.as_raw_fd(),
+            sig,
+            std::ptr::null::<libc::siginfo_t>(),
+            0,
+        )
+    };
+    if rc == 0 {
+        Ok(())
+    } else {
+        Err(std::io::Error::last_os_error())
+    }
+}
+
+/// SIGTERM through the pidfd, SIGKILL if it has not exited within `grace_ms`.
+fn pidfd_terminate(fd: &std::os::fd::OwnedFd, grace_ms: u64) {
+    if pidfd_signal(fd, libc::SIGTERM).is_err() || pidfd_exited(fd, grace_ms as i32) {
+        return;
+    }
+    let _ = pidfd_signal(fd, libc::SIGKILL);
+    let _ = pidfd_exited(fd, 1000);
 }
 
 fn pid_of(pid: u32) -> Option<rustix::process::Pid> {
@@ -153,6 +211,14 @@ impl Host for IpcHost {
     }
 
     fn try_wait(&mut self, pid: u32) -> Option<String> {
+        if let Some(fd) = self.adopted.get(&pid) {
+            if !pidfd_exited(fd, 0) {
+                return None;
+            }
+            self.adopted.remove(&pid);
+            // Not our child: its exit status went to whoever reaps it.
+            return Some("exited (adopted; its status is its parent's)".into());
+        }
         let c = self.children.get_mut(&pid)?;
         match c.try_wait() {
             Ok(Some(st)) => {
@@ -174,6 +240,11 @@ impl Host for IpcHost {
     }
 
     fn kill(&mut self, pid: u32) {
+        if let Some(fd) = self.adopted.remove(&pid) {
+            let _ = pidfd_signal(&fd, libc::SIGKILL);
+            let _ = pidfd_exited(&fd, 1000);
+            return;
+        }
         if let Some(mut c) = self.children.remove(&pid) {
             let _ = c.kill();
             let _ = c.wait();
@@ -181,13 +252,17 @@ impl Host for IpcHost {
     }
 
     fn terminate(&mut self, pid: u32, grace_ms: u64) {
+        if let Some(fd) = self.adopted.remove(&pid) {
+            pidfd_terminate(&fd, grace_ms);
+            return;
+        }
         if let Some(c) = self.children.remove(&pid) {
             let _ = crate::sup::shutdown::terminate(c, grace_ms, crate::up::TICK);
         }
     }
 
     fn demote(&mut self, pid: u32) {
-        if !self.children.contains_key(&pid) {
+        if !self.children.contains_key(&pid) && !self.adopted.contains_key(&pid) {
             return;
         }
         let param = libc::sched_param { sched_priority: 0 };
@@ -272,6 +347,46 @@ impl Host for IpcHost {
 
     fn clean_dead_nodes(&mut self) -> usize {
         self.domain.clean_dead_nodes()
+    }
+
+    fn adopt(&mut self, pid: u32) -> bool {
+        let Some(p) = pid_of(pid) else {
+            return false;
+        };
+        match rustix::process::pidfd_open(p, rustix::process::PidfdFlags::empty()) {
+            Ok(fd) if !pidfd_exited(&fd, 0) => {
+                self.adopted.insert(pid, fd);
+                true
+            }
+            _ => false,
+        }
+    }
+
+    fn read_record(&mut self) -> Option<Result<crate::sup::adopt::DeploymentRecord, String>> {
+        let text = match std::fs::read_to_string(&self.record_path) {
+            Ok(t) => t,
+            Err(e) if e.kind() == std::io::ErrorKind::NotFound => return None,
+            Err(e) => return Some(Err(format!("{}: {e}", self.record_path.display()))),
+        };
+        Some(
+            serde_json::from_str(&text)
+                .map_err(|e| format!("{}: {e}", self.record_path.display())),
+        )
+    }
+
+    fn write_record(&mut self, r: &crate::sup::adopt::DeploymentRecord) -> Result<(), SendError> {
+        let tmp = self.record_path.with_extension("json.new");
+        let text = serde_json::to_string_pretty(r).map_err(|e| SendError(e.to_string()))?;
+        if let Some(dir) = self.record_path.parent() {
+            let _ = std::fs::create_dir_all(dir);
+        }
+        std::fs::write(&tmp, text)
+            .and_then(|()| std::fs::rename(&tmp, &self.record_path))
+            .map_err(|e| SendError(format!("{}: {e}", self.record_path.display())))
+    }
+
+    fn remove_record(&mut self) {
+        let _ = std::fs::remove_file(&self.record_path);
     }
 
     fn alive_nodes(&mut self) -> Vec<(String, u32)> {

@@ -163,7 +163,20 @@ pub struct EstimatorStage {
     /// The bumpless transfer's offset (V), fading by `bumpless_decay` per sample.
     bumpless_offset: f64,
     bumpless_decay: f64,
+    /// The newest state is older than its `orphan_hold_ns`: no supervisor speaks for the
+    /// loop any more, and the stage judges its own damping.
+    orphaned: bool,
+    /// Consecutive orphaned samples whose innovation was unhealthy.
+    unhealthy_run: u32,
+    /// An orphaned stage found its damping unhealthy: PD holds the setpoint until a
+    /// supervisor speaks again (latched, so that a marginal estimate cannot chatter the law).
+    damping_unhealthy: bool,
 }
+
+/// Consecutive unhealthy samples (25 ms at 200 Hz) before an orphaned stage gives up its
+/// damping: one wild innovation after a strike is a disturbance, a run of them is a broken
+/// estimate.
+pub const ORPHAN_UNHEALTHY_SAMPLES: u32 = 5;
 
 impl EstimatorStage {
     /// The stage under a schedule from outside (the supervisor's [`SupervisorState`], see
@@ -205,6 +218,9 @@ impl EstimatorStage {
             was_applied: false,
             bumpless_offset: 0.0,
             bumpless_decay: (-1.0 / (cfg.model.sample_rate_hz * cfg.damping.bumpless_tau_s)).exp(),
+            orphaned: false,
+            unhealthy_run: 0,
+            damping_unhealthy: false,
         })
     }
 
@@ -281,6 +297,17 @@ impl EstimatorStage {
         self.state.map_or(0, |s| s.revision)
     }
 
+    /// When the newest supervisor state was published (0 = none).
+    pub fn state_published_ns(&self) -> u64 {
+        self.state.map_or(0, |s| s.t_published_ns)
+    }
+
+    /// Whether the last sample found the loop orphaned (no state within its
+    /// `orphan_hold_ns`), and whether the stage then gave up its damping for PD.
+    pub fn orphaned(&self) -> (bool, bool) {
+        (self.orphaned, self.damping_unhealthy)
+    }
+
     /// The mode the last sample ran in.
     pub fn mode(&self) -> RigMode {
         self.mode
@@ -351,9 +378,22 @@ impl EstimatorStage {
             );
             self.setpoint_rad = s.angle_rad;
         }
-        self.mode = self
+        let planned = self
             .state
             .map_or(RigMode::Off, |st| st.mode_at(s.t_sample_ns));
+        self.orphaned = self.state.is_some_and(|st| st.orphaned_at(s.t_sample_ns));
+        if !self.orphaned {
+            self.unhealthy_run = 0;
+            self.damping_unhealthy = false;
+        }
+        // Orphaned, the loop goes on with what it was told (a move ends at its target, a
+        // planned switch happens at its sample) and holds safe on its own: damping while it
+        // stays healthy, PD at the setpoint once it does not.
+        self.mode = if self.damping_unhealthy && planned == RigMode::Damping {
+            RigMode::Pd
+        } else {
+            planned
+        };
         self.ctl.set_law(if self.mode == RigMode::Damping {
             ControlLaw::Damping
         } else {
@@ -413,6 +453,20 @@ impl EstimatorStage {
             let i = d.innovation();
             (i[0] * i[0] + i[1] * i[1]).sqrt()
         });
+        if self.orphaned && self.ctl.damping().is_some() {
+            let limit = self
+                .state
+                .map_or(f64::INFINITY, |st| st.orphan_innovation_limit);
+            let judged = limit.is_finite() && limit > 0.0;
+            if !innovation.is_finite() || (judged && innovation > limit) {
+                self.unhealthy_run = self.unhealthy_run.saturating_add(1);
+            } else {
+                self.unhealthy_run = 0;
+            }
+            if self.unhealthy_run >= ORPHAN_UNHEALTHY_SAMPLES {
+                self.damping_unhealthy = true;
+            }
+        }
         ControlCommand {
             instance_id: self.instance_id,
             seq: s.seq,

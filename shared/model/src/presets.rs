@@ -164,7 +164,8 @@ impl Preset {
 /// The controller an estimator-proc instance runs: PD alone, a preset, or a design file. It
 /// travels typed from the deployment file and the operator's request to the process's
 /// arguments ([`Controller::args`]), and is never read back from them.
-#[derive(Debug, Clone, PartialEq, Eq)]
+#[derive(Debug, Clone, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "kebab-case")]
 pub enum Controller {
     /// The PD joint controller alone (no damping design).
     Pd,

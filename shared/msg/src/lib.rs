@@ -521,7 +521,7 @@ impl TryFrom<u32> for RigMode {
     Debug, Clone, Copy, Default, PartialEq, ZeroCopySend, serde::Serialize, serde::Deserialize,
 )]
 #[repr(C)]
-#[type_name("rig_SupervisorState_v2")]
+#[type_name("rig_SupervisorState_v3")]
 pub struct SupervisorState {
     /// +1 per change.
     pub revision: u64,
@@ -554,6 +554,16 @@ pub struct SupervisorState {
     pub move_shaper: u32,
     pub move_shaper_hz: f64,
     pub move_shaper_zeta: f64,
+    /// How long the loop runs on this state with no supervisor (ns; 0 = for ever): a loop
+    /// whose newest state was published longer ago than this is orphaned and holds safe on
+    /// its own (PD at its setpoint, damping kept while it stays healthy). Republished with
+    /// the state, so the deployment's `orphan_hold_s` reaches every loop process typed.
+    #[serde(default)]
+    pub orphan_hold_ns: u64,
+    /// An orphaned loop's damping is unhealthy, and PD takes over, when the estimator's
+    /// innovation norm stays above this (0 or ∞: only a non-finite estimate is unhealthy).
+    #[serde(default)]
+    pub orphan_innovation_limit: f64,
 }
 
 /// Which input shaper a move is convolved with (Singer & Seering 1990's family: one more
@@ -642,6 +652,13 @@ impl SupervisorState {
         self.move_t0_ns + (d.max(0.0) * 1e9).round() as u64
     }
 
+    /// Whether a loop that has heard nothing newer by sample time `t_sample_ns` is orphaned:
+    /// the state was published longer than `orphan_hold_ns` before it. Real-time: yes.
+    pub fn orphaned_at(&self, t_sample_ns: u64) -> bool {
+        self.orphan_hold_ns != 0
+            && t_sample_ns > self.t_published_ns.saturating_add(self.orphan_hold_ns)
+    }
+
     /// The mode for a sample taken at `t_sample_ns`. Real-time: yes.
     pub fn mode_at(&self, t_sample_ns: u64) -> RigMode {
         if self.mode_switch_ns != 0 && t_sample_ns >= self.mode_switch_ns {
@@ -722,7 +739,7 @@ impl TryFrom<u32> for ProcessKind {
     Debug, Clone, Copy, Default, PartialEq, ZeroCopySend, serde::Serialize, serde::Deserialize,
 )]
 #[repr(C)]
-#[type_name("rig_Heartbeat_v2")]
+#[type_name("rig_Heartbeat_v3")]
 pub struct Heartbeat {
     /// [`ProcessKind`] as u32 ([`Heartbeat::kind`]).
     pub process: u32,
@@ -752,11 +769,18 @@ pub struct Heartbeat {
     /// The estimator's wrist-torque tare (N·m) and whether it is complete.
     pub torque_tare_nm: f64,
     pub tare_valid: u32,
-    pub _reserved: u32,
+    /// 1 while the process runs without a supervisor past the state's `orphan_hold_ns`
+    /// (the estimator then holds safe on its own; see [`SupervisorState::orphan_hold_ns`]).
+    #[serde(default)]
+    pub orphaned: u32,
     /// Norm of the estimator's innovation.
     pub innovation: f64,
     /// The revision of the newest supervisor state the process has seen (0 = none yet).
     pub state_revision: u64,
+    /// When that state was published (the supervisor's `t_published_ns`; 0 = none yet): a
+    /// supervisor that adopts the loop learns from it how long the loop ran without one.
+    #[serde(default)]
+    pub state_t_ns: u64,
 }
 
 impl Heartbeat {
@@ -792,10 +816,13 @@ pub enum EventKind {
     BusOp = 14,
     /// After a fallback: what re-engagement decided, and a re-engagement itself.
     Reengage = 15,
+    /// A supervisor took over a running loop its predecessor left (what it found, and what
+    /// of the predecessor's own state is lost).
+    Adopted = 16,
 }
 
 impl EventKind {
-    pub const ALL: [EventKind; 15] = [
+    pub const ALL: [EventKind; 16] = [
         EventKind::Started,
         EventKind::Exited,
         EventKind::Hung,
@@ -811,6 +838,7 @@ impl EventKind {
         EventKind::BusFault,
         EventKind::BusOp,
         EventKind::Reengage,
+        EventKind::Adopted,
     ];
 
     pub fn name(self) -> &'static str {
@@ -830,6 +858,7 @@ impl EventKind {
             EventKind::BusFault => "bus_fault",
             EventKind::BusOp => "bus_op",
             EventKind::Reengage => "reengage",
+            EventKind::Adopted => "adopted",
         }
     }
 

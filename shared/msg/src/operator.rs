@@ -480,6 +480,44 @@ pub struct ProbationStatus {
     pub samples_left: u64,
 }
 
+/// What of a predecessor's own state a supervisor that adopted its loop could not recover.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case", deny_unknown_fields)]
+pub enum LostState {
+    /// The replaced instance's probation after a swap: it was stopped, and the instance that
+    /// replaced it runs without a probation behind it.
+    Probation { instance: u64 },
+    /// A swap that had not switched yet: aborted, the old controller kept, the shadow stopped.
+    SwapAborted { from_instance: u64, to_instance: u64 },
+    /// A swap whose switch the loop made on its own after the supervisor died: it stands, with
+    /// no probation (the replaced instance is stopped).
+    SwapCommittedWithoutProbation { from_instance: u64, to_instance: u64 },
+    /// The payload identification's estimate: it starts over from the next excitation.
+    PayloadEstimate,
+}
+
+/// A supervisor that took over a running loop (`rig status`'s `adoption`).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct AdoptionReport {
+    /// The supervisor whose loop it took over.
+    pub from_supervisor_pid: u32,
+    /// When (s since this supervisor started).
+    pub at_s: f64,
+    /// How long the loop ran without a supervisor (s), from when the active estimator last
+    /// heard one; None until its first heartbeat after the takeover.
+    pub without_supervisor_s: Option<f64>,
+    /// Whether the loop had gone orphaned meanwhile (past `orphan_hold_s`, holding safe on
+    /// its own).
+    pub orphaned: bool,
+    /// The processes taken over as they ran: "name pid".
+    pub adopted: Vec<String>,
+    /// Recorded processes that were gone, restarted by this supervisor.
+    pub restarted: Vec<String>,
+    /// What of the predecessor's own state is lost.
+    pub lost: Vec<LostState>,
+}
+
 /// `rig status`: the supervisor's view of the deployment.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
@@ -528,6 +566,10 @@ pub struct StatusReport {
     pub io: String,
     /// The EtherCAT segment's health, on `io = "ethercat:…"` once the bridge reported.
     pub bus: Option<BusReport>,
+    /// Whether this supervisor adopted a running loop rather than launching it.
+    pub adopted: bool,
+    /// What the adoption found and lost, when it adopted.
+    pub adoption: Option<AdoptionReport>,
 }
 
 /// The EtherCAT segment as `rig status` shows it (from `ethercat-io`'s `BusStatus`).

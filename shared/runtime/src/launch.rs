@@ -1,9 +1,9 @@
 //! The one way a process of the rig is started: a binary with its arguments, stdout to null,
 //! stderr to a log file, optionally in a process group of its own (a Ctrl-C at the terminal
-//! then reaches the starter only, which stops the processes in order) and tied to its
-//! starter's life (if the starter dies, SIGKILL included, the process gets SIGTERM and stops
-//! as on Ctrl-C: actuator-proc writes 0 V on its way out). Used by the supervisor's process
-//! table, `rig bench`, `rig faults` and the tests.
+//! then reaches the starter only, which stops the processes in order). A process is never
+//! tied to its starter's life: the loop outlives a supervisor that dies (it holds safe on its
+//! own after the state's `orphan_hold_ns`, and a restarted supervisor adopts it). Used by the
+//! supervisor's process table, `rig bench`, `rig faults` and the tests.
 
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Stdio};
@@ -17,8 +17,6 @@ pub struct Launch {
     pub log: PathBuf,
     /// In a process group of its own.
     pub own_group: bool,
-    /// SIGTERM when the starter dies.
-    pub die_with_starter: bool,
 }
 
 impl Launch {
@@ -28,7 +26,6 @@ impl Launch {
             args: Vec::new(),
             log: log.into(),
             own_group: false,
-            die_with_starter: false,
         }
     }
 
@@ -41,10 +38,10 @@ impl Launch {
         self
     }
 
-    /// Supervised: its own process group, and stopped with its starter.
+    /// Supervised: a process group of its own, so that a signal to the supervisor's group
+    /// (Ctrl-C, a killed session) does not reach the loop.
     pub fn supervised(mut self) -> Self {
         self.own_group = true;
-        self.die_with_starter = true;
         self
     }
 
@@ -59,20 +56,6 @@ impl Launch {
         cmd.args(&self.args).stdout(Stdio::null()).stderr(log);
         if self.own_group {
             std::os::unix::process::CommandExt::process_group(&mut cmd, 0);
-        }
-        if self.die_with_starter {
-            let starter = std::process::id() as libc::pid_t;
-            // SAFETY: between fork and exec only async-signal-safe calls (prctl, getppid, raise).
-            unsafe {
-                std::os::unix::process::CommandExt::pre_exec(&mut cmd, move || {
-                    libc::prctl(libc::PR_SET_PDEATHSIG, libc::SIGTERM);
-                    // The starter died between fork and prctl: nobody would send it.
-                    if libc::getppid() != starter {
-                        libc::raise(libc::SIGTERM);
-                    }
-                    Ok(())
-                });
-            }
         }
         cmd.spawn().map_err(|e| named("starting", &self.binary, e))
     }

@@ -54,6 +54,8 @@ pub struct World {
     next_token: u64,
     /// Foreign nodes the deployment lists.
     pub foreign: Vec<(String, u32)>,
+    /// The supervisor's record for a successor, as written (JSON).
+    pub record: Option<String>,
     pub closed: bool,
     /// The bridge's statuses the test sends.
     pub bus: Vec<BusStatus>,
@@ -172,6 +174,7 @@ impl World {
         let now = self.now_ns;
         let pids: Vec<u32> = self.procs.keys().copied().collect();
         let revision = self.state().revision;
+        let state_t_ns = self.state().t_published_ns;
         for pid in &pids {
             let p = self.procs.get_mut(pid).expect("listed");
             if !p.alive || p.exited.is_some() || p.hung {
@@ -188,6 +191,7 @@ impl World {
                     t_ns: now,
                     loops: p.loops,
                     state_revision: revision,
+                    state_t_ns,
                     innovation: p.innovation,
                     tare_valid: 1,
                     ..Heartbeat::default()
@@ -215,6 +219,8 @@ impl World {
                 t_sample_ns: t,
                 angle_rad: angle,
                 torque_nm: torque,
+                // The raw reading, quantized finer than the noise, as a real channel's is.
+                torque_counts: (torque / (self.noise_std_nm / 4.0).max(1e-9)).round() as i32,
                 ..SensorSample::default()
             });
             if let Some(p) = self.procs.get_mut(&sensor) {
@@ -257,6 +263,12 @@ pub struct FakeHost {
 }
 
 impl FakeHost {
+    /// A second host on the same world: a successor supervisor (pid `pid`) after the first
+    /// one died.
+    pub fn successor(world: Rc<RefCell<World>>, pid: u32) -> Self {
+        FakeHost { world, pid }
+    }
+
     /// A fresh world at t = 1 s, sampled every `period_ns`, with the torque sensor's noise.
     pub fn new(period_ns: u64, noise_std_nm: f64) -> (Self, Rc<RefCell<World>>) {
         let world = Rc::new(RefCell::new(World {
@@ -431,13 +443,44 @@ impl Host for FakeHost {
         0
     }
 
+    fn adopt(&mut self, pid: u32) -> bool {
+        let w = self.world.borrow();
+        w.procs
+            .get(&pid)
+            .is_some_and(|p| p.alive && p.exited.is_none())
+    }
+
+    fn read_record(&mut self) -> Option<Result<crate::sup::adopt::DeploymentRecord, String>> {
+        let w = self.world.borrow();
+        w.record
+            .as_ref()
+            .map(|t| serde_json::from_str(t).map_err(|e| e.to_string()))
+    }
+
+    fn write_record(&mut self, r: &crate::sup::adopt::DeploymentRecord) -> Result<(), SendError> {
+        let text = serde_json::to_string(r).map_err(|e| SendError(e.to_string()))?;
+        self.world.borrow_mut().record = Some(text);
+        Ok(())
+    }
+
+    fn remove_record(&mut self) {
+        self.world.borrow_mut().record = None;
+    }
+
     fn alive_nodes(&mut self) -> Vec<(String, u32)> {
         let w = self.world.borrow();
         let mut nodes: Vec<_> = w
             .procs
             .iter()
             .filter(|(_, p)| p.alive && p.exited.is_none())
-            .map(|(pid, p)| (p.kind.name().to_string(), *pid))
+            .map(|(pid, p)| {
+                let node = if p.kind == ProcessKind::Estimator {
+                    format!("estimator-{}", p.instance)
+                } else {
+                    p.kind.name().to_string()
+                };
+                (node, *pid)
+            })
             .collect();
         nodes.extend(w.foreign.iter().cloned());
         nodes

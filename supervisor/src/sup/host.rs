@@ -86,6 +86,16 @@ pub trait Host {
     /// Answers the request of `token`.
     fn reply(&mut self, token: u64, reply: &Reply);
 
+    /// Takes over a process this host did not start (a predecessor's, found running): its
+    /// exit is seen by `try_wait`, and `kill`/`terminate` stop it. False if it is gone.
+    fn adopt(&mut self, pid: u32) -> bool;
+    /// The predecessor's record of the deployment (None: there is none; Err: unreadable).
+    fn read_record(&mut self) -> Option<Result<crate::sup::adopt::DeploymentRecord, String>>;
+    /// Writes the record for a successor (atomically: a reader sees the old or the new one).
+    fn write_record(&mut self, r: &crate::sup::adopt::DeploymentRecord) -> Result<(), SendError>;
+    /// Removes the record (a clean shutdown leaves nothing to adopt).
+    fn remove_record(&mut self);
+
     /// Removes what dead nodes of the deployment left behind; returns how many.
     fn clean_dead_nodes(&mut self) -> usize;
     /// The live nodes of the deployment other than the supervisor's: name and pid.

@@ -6,6 +6,7 @@
 //! ([`assurance`]), processes of the loop the supervisor did not launch ([`foreign`]). `up.rs` is the thin shell that receives,
 //! asks them, and performs what they decide (spawn, kill, publish).
 
+pub mod adopt;
 pub mod assurance;
 pub mod controllers;
 pub mod decay;

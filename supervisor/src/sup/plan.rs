@@ -108,6 +108,9 @@ pub struct RunPlan {
     /// Heartbeat deadlines (ns).
     pub heartbeat_timeout_ns: u64,
     pub start_timeout_ns: u64,
+    /// How the supervisor comes up: launching, or adopting the loop a predecessor left
+    /// ([`crate::sup::adopt::decide`], once the deployment's nodes can be seen).
+    pub bring_up: crate::sup::adopt::BringUp,
 }
 
 impl RunPlan {
@@ -242,6 +245,7 @@ impl RunPlan {
             keep_running: false,
             heartbeat_timeout_ns: (dep.heartbeat_timeout_s * 1e9) as u64,
             start_timeout_ns: (dep.start_timeout_s * 1e9) as u64,
+            bring_up: crate::sup::adopt::BringUp::Fresh { note: None },
             criteria,
             thresholds,
             experiment,
@@ -252,6 +256,30 @@ impl RunPlan {
             procs,
             files,
         }
+    }
+
+    /// The run goes on in a predecessor's run folder (adoption): every path of the plan that
+    /// was in the new folder is in that one, and nothing is written (the folder has its
+    /// files, and its `run.json` anchors the recording's clock).
+    pub fn rebase(&mut self, run_dir: &Path) {
+        let old = std::mem::replace(&mut self.run_dir, run_dir.to_path_buf());
+        let moved = |p: &Path| match p.strip_prefix(&old) {
+            Ok(rest) => run_dir.join(rest),
+            Err(_) => p.to_path_buf(),
+        };
+        for p in &mut self.procs {
+            p.config_path = moved(&p.config_path);
+        }
+        self.files.clear();
+    }
+
+    /// The orphan policy the states carry: `orphan_hold_s`, and the monitors' innovation
+    /// limit (∞ when they do not judge it).
+    pub fn orphan_policy(&self) -> (u64, f64) {
+        (
+            (self.dep.orphan_hold_s * 1e9) as u64,
+            self.thresholds.innovation_limit,
+        )
     }
 
     /// The loop's sample period (ns).
@@ -297,6 +325,9 @@ impl RunPlan {
     /// Performs the plan's files: the run's folder, its configurations, the deployment, and
     /// the recording's metadata (`run_info`). Not real-time.
     pub fn write(&self, run_info: &recorder::RunInfo) -> Result<()> {
+        if matches!(self.bring_up, crate::sup::adopt::BringUp::Adopt(_)) {
+            return Ok(());
+        }
         std::fs::create_dir_all(&self.run_dir)
             .with_context(|| format!("creating the run folder {}", self.run_dir.display()))?;
         let info = (

@@ -129,6 +129,26 @@ impl Proc {
         self.state = ProcState::Running;
     }
 
+    /// A predecessor's incarnation, taken over as it runs (adoption): the silence deadline
+    /// counts from now, as for a start.
+    pub fn adopted(&mut self, p: &crate::sup::adopt::RecordedProcess, now_ns: u64) {
+        self.pid = p.pid;
+        self.alive = true;
+        self.instance = p.instance;
+        self.started_ns = now_ns;
+        self.last_beat_ns = now_ns;
+        self.last_hb = Heartbeat::default();
+        self.spawned = p.spawned;
+        self.restarts = p.restarts;
+        self.state = ProcState::Running;
+        if p.kind == ProcessKind::Estimator {
+            self.controller = ControllerChoice {
+                controller: p.controller.clone(),
+                name: p.controller_name.clone(),
+            };
+        }
+    }
+
     /// Pure: the state after its process failed — a restart after the backoff, or given up.
     pub fn after_failure(&self, now_ns: u64) -> ProcState {
         if self.spec.restart == Restart::Never || self.restarts >= self.spec.max_restarts {

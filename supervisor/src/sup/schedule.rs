@@ -128,6 +128,35 @@ impl Schedule {
         &self.state
     }
 
+    /// How long the loop runs on without this supervisor, and when its damping counts as
+    /// unhealthy then: carried by every state it publishes.
+    pub fn set_orphan_policy(&mut self, hold_ns: u64, innovation_limit: f64) {
+        self.state.orphan_hold_ns = hold_ns;
+        self.state.orphan_innovation_limit = innovation_limit;
+    }
+
+    /// Takes over the state a predecessor left (adoption): the loop runs on it, so it is
+    /// published again unchanged but for the supervisor, the orphan policy and a new
+    /// revision; the experiment, if it ran, is not started again.
+    pub fn adopt(
+        &mut self,
+        state: SupervisorState,
+        experiment_t0_ns: Option<u64>,
+        now_ns: u64,
+        out: &mut Vec<Action>,
+    ) {
+        let own = (self.state.supervisor_pid, self.state.orphan_hold_ns, self.state.orphan_innovation_limit);
+        self.state = state;
+        (
+            self.state.supervisor_pid,
+            self.state.orphan_hold_ns,
+            self.state.orphan_innovation_limit,
+        ) = own;
+        self.experiment_started = true;
+        self.experiment_t0_ns = experiment_t0_ns.or(Some(now_ns));
+        self.publish(now_ns, out);
+    }
+
     pub fn mode_at(&self, now_ns: u64) -> RigMode {
         self.state.mode_at(now_ns)
     }

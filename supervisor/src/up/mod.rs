@@ -14,6 +14,7 @@
 //! Not real-time: the supervisor allocates, logs and sleeps. The loop never waits for it: a
 //! stalled supervisor delays a restart, never a sample.
 
+mod adopt;
 mod operator;
 mod procs;
 mod status;
@@ -123,6 +124,7 @@ pub struct Supervisor<H: Host = IpcHost> {
     payload: PayloadMachine,
     notify: Notify,
     view: LoopView,
+    takeover: crate::sup::adopt::Takeover,
     term: Arc<AtomicBool>,
 }
 
@@ -171,21 +173,35 @@ impl Supervisor<IpcHost> {
 impl<H: Host> Supervisor<H> {
     /// The shell for a plan, on a host. Starts nothing.
     pub fn with_host(
-        plan: RunPlan,
-        host: H,
+        mut plan: RunPlan,
+        mut host: H,
         term: Arc<AtomicBool>,
         watchdog_usec: Option<u64>,
     ) -> Result<Self> {
         let pid = host.own_pid();
+        // A predecessor's loop may still run: adopt it, clean it, or start fresh.
+        let live: Vec<(String, u32)> = host
+            .alive_nodes()
+            .into_iter()
+            .filter(|(_, p)| *p != pid)
+            .collect();
+        plan.bring_up =
+            crate::sup::adopt::decide(host.read_record(), &plan.cfg.deployment.prefix, &live);
+        if let crate::sup::adopt::BringUp::Adopt(a) = &plan.bring_up {
+            let dir = a.record.run_dir.clone();
+            plan.rebase(&dir);
+        }
         // Its pid in the high bits: an estimator left over from an earlier supervisor of the
         // deployment can never carry an id this one makes active.
         let instance_base = (u64::from(pid) << 16) + 1;
-        let schedule = Schedule::new(
+        let mut schedule = Schedule::new(
             u64::from(pid),
             instance_base,
             plan.controller.has_design(),
             plan.experiment,
         );
+        let (hold_ns, innovation_limit) = plan.orphan_policy();
+        schedule.set_orphan_policy(hold_ns, innovation_limit);
         let rows = plan
             .procs
             .iter()
@@ -226,6 +242,7 @@ impl<H: Host> Supervisor<H> {
                 last_tick_ns: now,
                 ..LoopView::default()
             },
+            takeover: crate::sup::adopt::Takeover::default(),
             schedule,
             plan,
             host,
@@ -286,8 +303,27 @@ impl<H: Host> Supervisor<H> {
         r
     }
 
-    /// Launches every process, the loop clock last. Not real-time.
+    /// Brings the deployment up as the plan says: adopts a predecessor's running loop, or
+    /// stops what is left of one and launches, or launches. Not real-time.
     pub fn launch(&mut self) -> Result<()> {
+        use crate::sup::adopt::BringUp;
+        match std::mem::replace(&mut self.plan.bring_up, BringUp::Fresh { note: None }) {
+            BringUp::Adopt(a) => {
+                let r = self.adopt(a);
+                self.keep_record();
+                return r;
+            }
+            BringUp::CleanFirst { stop, why } => self.clean_first(&stop, &why),
+            BringUp::Fresh { note: Some(note) } => tracing::info!("starting fresh: {note}"),
+            BringUp::Fresh { note: None } => {}
+        }
+        self.launch_fresh()?;
+        self.keep_record();
+        Ok(())
+    }
+
+    /// Launches every process, the loop clock last.
+    fn launch_fresh(&mut self) -> Result<()> {
         let mut out = Vec::new();
         self.schedule.publish(self.host.now_ns(), &mut out);
         self.perform(out);
@@ -337,6 +373,7 @@ impl<H: Host> Supervisor<H> {
         let notices = self.notify.tick(now, self.schedule.mode_at(now));
         send_notices(&notices);
         self.serve();
+        self.keep_record();
         if self.term.load(Ordering::Relaxed) || self.view.down_requested {
             return Ok(Flow::Done);
         }
@@ -376,6 +413,8 @@ impl<H: Host> Supervisor<H> {
     /// files of the prefix that are still there.
     pub fn shutdown(&mut self) -> Vec<String> {
         send_notices(&self.notify.stopping());
+        // Nothing is left to adopt: a successor starts fresh.
+        self.host.remove_record();
         self.event(EventKind::Shutdown, "shutting down: actuator first");
         if self.schedule.mode_at(self.host.now_ns()) != RigMode::Off {
             self.with_schedule(|s, _, _, now, out| s.set_mode(RigMode::Off, "shutdown", now, out));

@@ -93,6 +93,8 @@ impl<H: Host> Supervisor<H> {
             bus: self.view.bus.map(|(b, at)| {
                 flexdamp_msg::operator::BusReport::of(&b, now.saturating_sub(at) as f64 * 1e-9)
             }),
+            adopted: self.adoption().is_some(),
+            adoption: self.adoption().cloned(),
         }
     }
 }

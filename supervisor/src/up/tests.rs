@@ -31,14 +31,24 @@ impl Drop for TempDir {
 }
 
 fn rig_with(edit: impl FnOnce(&mut Deployment)) -> Rig {
+    rig_on(edit, None)
+}
+
+/// A supervisor on a fresh world, or (`successor`) a second one, with its own pid, on the
+/// world a first one left when it died.
+fn rig_on(
+    edit: impl FnOnce(&mut Deployment),
+    successor: Option<(Rc<RefCell<World>>, u32)>,
+) -> Rig {
     let mut dep = Deployment::load(None).expect("the embedded deployment");
     edit(&mut dep);
     dep.validate().expect("a valid deployment");
     let cfg = RigConfig::paper();
     let dir = std::env::temp_dir().join(format!(
-        "flexdamp-shell-{}-{:?}",
+        "flexdamp-shell-{}-{:?}-{}",
         std::process::id(),
-        std::thread::current().id()
+        std::thread::current().id(),
+        successor.as_ref().map_or(0, |(_, pid)| *pid)
     ));
     std::fs::create_dir_all(&dir).unwrap();
     let procs = ProcessKind::LAUNCH_ORDER
@@ -56,7 +66,10 @@ fn rig_with(edit: impl FnOnce(&mut Deployment)) -> Rig {
     let noise = cfg.torque_sensor.noise_std_nm;
     let mut plan = RunPlan::from_parts(dep, cfg, dir.clone(), controller, procs, Vec::new());
     plan.keep_running = true;
-    let (host, world) = FakeHost::new(period_ns, noise);
+    let (host, world) = match successor {
+        None => FakeHost::new(period_ns, noise),
+        Some((world, pid)) => (FakeHost::successor(world.clone(), pid), world),
+    };
     let sup = Supervisor::with_host(plan, host, Arc::new(AtomicBool::new(false)), None).unwrap();
     Rig {
         sup,
@@ -584,6 +597,155 @@ fn a_bus_leaving_op_and_coming_back_is_an_event_and_in_the_status() {
 }
 
 /// What the operator's terminal shows of a reply.
+/// The first supervisor dies (SIGKILL: no shutdown, its record stays) and a second one comes
+/// up on the same world.
+fn successor(r: Rig) -> Rig {
+    let Rig { sup, world, _dir } = r;
+    drop(sup);
+    let mut next = rig_on(|_| {}, Some((world, 5151)));
+    next.sup.launch().expect("bring-up");
+    next
+}
+
+fn spawned(r: &Rig) -> usize {
+    r.world.borrow().procs.len()
+}
+
+#[test]
+fn every_state_tells_the_loop_how_long_to_run_without_a_supervisor() {
+    let mut r = rig();
+    r.up();
+    let st = r.world.borrow().state();
+    assert_eq!(st.orphan_hold_ns, 3_000_000_000, "the default orphan_hold_s");
+    assert!(r.world.borrow().record.is_some(), "a record for a successor");
+}
+
+#[test]
+fn a_successor_adopts_the_running_loop_with_the_same_state_and_no_restart() {
+    let mut r = rig();
+    r.after_the_move();
+    assert_eq!(r.mode(), RigMode::Damping);
+    let before = r.world.borrow().state();
+    let pids: Vec<u32> = r.status().processes.iter().map(|p| p.pid).collect();
+    let n = spawned(&r);
+    let mut r = successor(r);
+    assert_eq!(spawned(&r), n, "nothing was started");
+    let after = r.world.borrow().state();
+    assert_eq!(after.revision, before.revision + 1);
+    assert_eq!(after.supervisor_pid, 5151);
+    for (what, a, b) in [
+        ("mode", after.mode, before.mode),
+        ("next_mode", after.next_mode, before.next_mode),
+    ] {
+        assert_eq!(a, b, "{what}");
+    }
+    assert_eq!(after.active_instance, before.active_instance);
+    assert_eq!(after.move_id, before.move_id, "no new move: no bump");
+    assert_eq!(after.move_to_rad, before.move_to_rad);
+    assert_eq!(after.torque_tare_nm, before.torque_tare_nm);
+    r.run_ms(1000);
+    let s = r.status();
+    assert!(s.adopted);
+    let mut now: Vec<u32> = s.processes.iter().map(|p| p.pid).collect();
+    let mut was = pids.clone();
+    now.sort();
+    was.sort();
+    assert_eq!(now, was, "the same processes");
+    let a = s.adoption.expect("the adoption report");
+    assert_eq!(a.adopted.len(), 5);
+    assert!(a.restarted.is_empty() && a.lost.is_empty(), "{a:?}");
+    assert!(a.without_supervisor_s.is_some(), "{a:?}");
+    assert_eq!(s.mode, RigMode::Damping, "{:?}", r.events());
+    assert!(
+        !r.world
+            .borrow()
+            .states
+            .iter()
+            .any(|st| RigMode::from_wire(st.mode) == RigMode::SafeHold),
+        "no safe action at the takeover"
+    );
+    // The adopted loop is the supervisor's: a move and a shutdown work as usual.
+    let reply = r.request(Request::Move {
+        to_rad: 0.2,
+        duration_s: 0.5,
+        shaper: ShaperKind::None,
+    });
+    assert!(matches!(reply, Reply::Done { .. }), "{reply:?}");
+    r.sup.shutdown();
+    assert!(r.world.borrow().record.is_none(), "a clean stop leaves nothing to adopt");
+    assert!(r.world.borrow().estimators().is_empty());
+}
+
+#[test]
+fn a_successor_restarts_an_estimator_that_died_with_no_supervisor() {
+    let mut r = rig();
+    r.after_the_move();
+    let est = r.world.borrow().pid_of(ProcessKind::Estimator).unwrap();
+    r.world.borrow_mut().crash(est);
+    r.world.borrow_mut().procs.get_mut(&est).unwrap().alive = false;
+    let n = spawned(&r);
+    let mut r = successor(r);
+    assert!(
+        r.run_until(3000, |w| RigMode::from_wire(w.state().mode) == RigMode::Damping
+            && w.estimators().len() == 1
+            && w.procs.len() == n + 1),
+        "{:?}",
+        r.events()
+    );
+    let a = r.status().adoption.expect("adopted");
+    assert_eq!(a.adopted.len(), 4);
+    assert_eq!(a.restarted.len(), 1, "{a:?}");
+}
+
+#[test]
+fn a_deployment_without_its_loop_clock_is_stopped_and_started_fresh() {
+    let mut r = rig();
+    r.after_the_move();
+    let sensor = r.world.borrow().pid_of(ProcessKind::Sensor).unwrap();
+    r.world.borrow_mut().crash(sensor);
+    r.world.borrow_mut().procs.get_mut(&sensor).unwrap().alive = false;
+    let old: Vec<u32> = r.world.borrow().procs.keys().copied().collect();
+    let r = successor(r);
+    let w = r.world.borrow();
+    for pid in &old {
+        assert!(
+            w.procs[pid].exited.is_some(),
+            "pid {pid} of the old deployment still runs"
+        );
+    }
+    assert_eq!(w.procs.len(), old.len() + 5, "a fresh deployment");
+    drop(w);
+    assert!(r.world.borrow().said("sensor-proc"), "{:?}", r.events());
+}
+
+#[test]
+fn a_swap_under_way_when_the_supervisor_died_is_aborted_and_the_old_controller_kept() {
+    let mut r = rig();
+    r.after_the_move();
+    let old = r.world.borrow().state().active_instance;
+    let Reply::SwapStarted { instance, .. } = r.request(Request::Swap {
+        controller: ControllerRef::Preset("lqr-tuned".into()),
+    }) else {
+        panic!()
+    };
+    assert_eq!(r.world.borrow().estimators().len(), 2, "the shadow runs");
+    let mut r = successor(r);
+    r.run_ms(500);
+    let w = r.world.borrow();
+    assert_eq!(w.state().active_instance, old);
+    assert_eq!(w.state().next_instance, 0);
+    assert!(
+        w.estimators().iter().all(|&(_, i)| i != instance),
+        "the shadow is stopped"
+    );
+    drop(w);
+    let a = r.status().adoption.unwrap();
+    assert!(
+        matches!(a.lost[..], [flexdamp_msg::operator::LostState::SwapAborted { .. }]),
+        "{a:?}"
+    );
+}
+
 fn reply_text(r: &Reply) -> String {
     crate::client::message(r)
 }
