@@ -64,7 +64,10 @@ const ORPHAN_PD: u32 = 2;
 
 /// Logs each change of the loop's orphan state (off the loop's thread; the log reaches the
 /// recording through the log forwarder, which does not need a supervisor either).
-fn spawn_orphan_reporter(code: std::sync::Arc<std::sync::atomic::AtomicU32>, instance: u64) -> Result<()> {
+fn spawn_orphan_reporter(
+    code: std::sync::Arc<std::sync::atomic::AtomicU32>,
+    instance: u64,
+) -> Result<()> {
     std::thread::Builder::new()
         .name("orphan-report".into())
         .spawn(move || {

@@ -219,7 +219,8 @@ enum Command {
         #[arg(long)]
         config: Option<PathBuf>,
     },
-    /// Shut the running deployment down in order.
+    /// Shut the running deployment down in order (its supervisor does; with none, the
+    /// orphaned loop is stopped in the same order).
     Down {
         #[arg(long)]
         config: Option<PathBuf>,
@@ -438,7 +439,7 @@ fn main() -> ExitCode {
             design,
             config,
         } => operate::swap(config.as_deref(), controller.as_deref(), design.as_deref()),
-        Command::Down { config } => operate::simple(config.as_deref(), &Request::Down),
+        Command::Down { config } => operate::down(config.as_deref()),
         Command::Install {
             systemd,
             prefix,

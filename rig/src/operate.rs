@@ -250,6 +250,40 @@ pub fn simple(config: Option<&Path>, req: &Request) -> Result<()> {
     Ok(())
 }
 
+/// `rig down`: the supervisor shuts the deployment down in order; with no supervisor (it
+/// died and nobody adopted its loop), the orphaned loop is stopped in the same order here.
+pub fn down(config: Option<&Path>) -> Result<()> {
+    if supervisor::client::supervisor_alive(config)? {
+        return simple(config, &Request::Down);
+    }
+    let cfg = supervisor::client::deployment_config(config)?;
+    let s = supervisor::orphans::stop(&cfg.deployment)?;
+    if s.stopped.is_empty() {
+        println!(
+            "rig down: nothing of deployment {:?} runs",
+            cfg.deployment.prefix
+        );
+    } else {
+        let list: Vec<String> = s
+            .stopped
+            .iter()
+            .map(|(n, pid)| format!("{n} ({pid})"))
+            .collect();
+        println!(
+            "rig down: no supervisor; stopped the orphaned loop in order: {}",
+            list.join(", ")
+        );
+    }
+    if !s.leftovers.is_empty() {
+        bail!(
+            "{} files of the deployment were left behind: {:?}",
+            s.leftovers.len(),
+            s.leftovers
+        );
+    }
+    Ok(())
+}
+
 /// `rig kill NAME[#INSTANCE]`.
 pub fn kill(config: Option<&Path>, process: &str) -> Result<()> {
     let target = ProcessTarget::parse(process).map_err(|e| anyhow!("rig kill {e}"))?;

@@ -16,16 +16,36 @@ pub struct OperatorClient {
     _node: flexdamp_runtime::ipc::IpcNode,
 }
 
+/// The rig configuration of the deployment `config` names (the embedded one for None).
+pub fn deployment_config(config: Option<&Path>) -> Result<flexdamp_model::config::RigConfig> {
+    let dep = crate::deploy::Deployment::load(config)?;
+    let base = config
+        .and_then(Path::parent)
+        .map(Path::to_path_buf)
+        .unwrap_or_else(|| ".".into());
+    dep.rig_config(&base)
+}
+
+/// Whether a live supervisor serves the deployment `config` names: its node is alive (a dead
+/// one's operator service is only a leftover).
+pub fn supervisor_alive(config: Option<&Path>) -> Result<bool> {
+    let cfg = deployment_config(config)?;
+    let d = flexdamp_runtime::ipc::Domain::new(&cfg.deployment)?;
+    // No operator service, no supervisor: and no node of ours made (its management files
+    // would outlive it in a deployment with nothing else).
+    if !flexdamp_runtime::ipc::operator_service_exists(&d) {
+        return Ok(false);
+    }
+    d.clean_dead_nodes();
+    let me = d.node(&format!("rig-cli-{}", std::process::id()))?;
+    Ok(d.alive_nodes(&me).iter().any(|(n, _)| n == "supervisor"))
+}
+
 impl OperatorClient {
     /// Connects to the supervisor of the deployment `config` names. Errors in one line: no
     /// supervisor.
     pub fn connect(config: Option<&Path>) -> Result<Self> {
-        let dep = crate::deploy::Deployment::load(config)?;
-        let base = config
-            .and_then(Path::parent)
-            .map(Path::to_path_buf)
-            .unwrap_or_else(|| ".".into());
-        let cfg = dep.rig_config(&base)?;
+        let cfg = deployment_config(config)?;
         let d = flexdamp_runtime::ipc::Domain::new(&cfg.deployment)?;
         let prefix = cfg.deployment.prefix.clone();
         let none = || {

@@ -428,6 +428,16 @@ pub struct Scratch {
     pub file: PathBuf,
 }
 
+/// Whatever its user did to it (a killed supervisor leaves its loop running), a scratch
+/// deployment stops in order when it goes.
+impl Drop for Scratch {
+    fn drop(&mut self) {
+        if let Err(e) = crate::orphans::stop(&self.cfg.deployment) {
+            tracing::warn!("stopping the scratch deployment's orphaned processes: {e:#}");
+        }
+    }
+}
+
 impl Scratch {
     pub fn new(tag: &str, extra: &str) -> Result<Self> {
         let prefix = format!("{tag}{}_", std::process::id());

@@ -2,6 +2,7 @@
 //! [`Launch`], and `CLOCK_MONOTONIC`. It moves what the shell asks and reports what it sees;
 //! it decides nothing.
 
+use crate::pidfd::{pidfd_exited, pidfd_signal, pidfd_terminate};
 use crate::sup::host::{Host, Incoming, SendError, Signal};
 use flexdamp_model::config::DeploymentConfig;
 use flexdamp_msg::operator::Reply;
@@ -124,48 +125,6 @@ impl IpcHost {
     pub fn record_path(d: &DeploymentConfig) -> std::path::PathBuf {
         std::path::Path::new(&d.root_path).join(format!("{}supervisor.json", d.prefix))
     }
-}
-
-/// Whether the process behind a pidfd has exited, waiting up to `timeout_ms`.
-fn pidfd_exited(fd: &std::os::fd::OwnedFd, timeout_ms: i32) -> bool {
-    use std::os::fd::AsRawFd;
-    let mut p = libc::pollfd {
-        fd: fd.as_raw_fd(),
-        events: libc::POLLIN,
-        revents: 0,
-    };
-    // SAFETY: poll(2) on one valid pollfd that lives for the call.
-    let n = unsafe { libc::poll(&mut p, 1, timeout_ms) };
-    n > 0 && p.revents & (libc::POLLIN | libc::POLLHUP | libc::POLLERR) != 0
-}
-
-/// Sends `sig` through a pidfd (never to a process that reused the pid).
-fn pidfd_signal(fd: &std::os::fd::OwnedFd, sig: libc::c_int) -> std::io::Result<()> {
-    use std::os::fd::AsRawFd;
-    // SAFETY: pidfd_send_signal(2) with a valid pidfd, no siginfo, no flags.
-    let rc = unsafe {
-        libc::syscall(
-            libc::SYS_pidfd_send_signal,
-            fd.as_raw_fd(),
-            sig,
-            std::ptr::null::<libc::siginfo_t>(),
-            0,
-        )
-    };
-    if rc == 0 {
-        Ok(())
-    } else {
-        Err(std::io::Error::last_os_error())
-    }
-}
-
-/// SIGTERM through the pidfd, SIGKILL if it has not exited within `grace_ms`.
-fn pidfd_terminate(fd: &std::os::fd::OwnedFd, grace_ms: u64) {
-    if pidfd_signal(fd, libc::SIGTERM).is_err() || pidfd_exited(fd, grace_ms as i32) {
-        return;
-    }
-    let _ = pidfd_signal(fd, libc::SIGKILL);
-    let _ = pidfd_exited(fd, 1000);
 }
 
 fn pid_of(pid: u32) -> Option<rustix::process::Pid> {
@@ -353,8 +312,8 @@ impl Host for IpcHost {
         let Some(p) = pid_of(pid) else {
             return false;
         };
-        match rustix::process::pidfd_open(p, rustix::process::PidfdFlags::empty()) {
-            Ok(fd) if !pidfd_exited(&fd, 0) => {
+        match crate::pidfd::open(p) {
+            Some(fd) if !pidfd_exited(&fd, 0) => {
                 self.adopted.insert(pid, fd);
                 true
             }
@@ -369,8 +328,7 @@ impl Host for IpcHost {
             Err(e) => return Some(Err(format!("{}: {e}", self.record_path.display()))),
         };
         Some(
-            serde_json::from_str(&text)
-                .map_err(|e| format!("{}: {e}", self.record_path.display())),
+            serde_json::from_str(&text).map_err(|e| format!("{}: {e}", self.record_path.display())),
         )
     }
 

@@ -392,6 +392,11 @@ impl Drop for TestDeployment {
             let _ = c.kill();
             let _ = c.wait();
         }
+        // A supervisor killed by the test leaves its loop running (it outlives its
+        // supervisor): stopped here, in order, as `rig down` would.
+        if let Err(e) = supervisor::orphans::stop(&self.cfg.deployment) {
+            eprintln!("stopping the deployment's orphaned processes: {e:#}");
+        }
         // Processes spawned directly (not through `spawn`) count too: whatever ran in this
         // deployment has stopped by now.
         self.remove_global_segment();

@@ -202,7 +202,6 @@ fn a_command_with_no_supervisor_says_so_and_fails() {
         vec!["move", "--to", "10"],
         vec!["impulse"],
         vec!["kill", "estimator-proc"],
-        vec!["down"],
     ] {
         let mut a = args.clone();
         a.extend(["--config", deployment.to_str().unwrap()]);
@@ -217,6 +216,19 @@ fn a_command_with_no_supervisor_says_so_and_fails() {
             "{args:?}: {err}"
         );
     }
+    // `rig down` with nothing to stop has nothing to do, and says so (a unit's ExecStop may
+    // run it after everything stopped).
+    let out = dep.rig(&["down", "--config", deployment.to_str().unwrap()]);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    assert!(
+        String::from_utf8_lossy(&out.stdout).contains("nothing of deployment"),
+        "{}",
+        String::from_utf8_lossy(&out.stdout)
+    );
     assert!(dep.leftovers().is_empty(), "{:?}", dep.leftovers());
 }
 

@@ -488,10 +488,16 @@ pub enum LostState {
     /// replaced it runs without a probation behind it.
     Probation { instance: u64 },
     /// A swap that had not switched yet: aborted, the old controller kept, the shadow stopped.
-    SwapAborted { from_instance: u64, to_instance: u64 },
+    SwapAborted {
+        from_instance: u64,
+        to_instance: u64,
+    },
     /// A swap whose switch the loop made on its own after the supervisor died: it stands, with
     /// no probation (the replaced instance is stopped).
-    SwapCommittedWithoutProbation { from_instance: u64, to_instance: u64 },
+    SwapCommittedWithoutProbation {
+        from_instance: u64,
+        to_instance: u64,
+    },
     /// The payload identification's estimate: it starts over from the next excitation.
     PayloadEstimate,
 }

@@ -240,3 +240,79 @@ fn standalone_is_the_supervised_stage_on_a_local_schedule() {
     );
     assert!(laws[switch..].iter().all(|&l| l == 1));
 }
+
+#[test]
+fn an_orphaned_estimator_keeps_damping_while_healthy_then_holds_with_pd() {
+    let cfg = RigConfig::paper();
+    let design = preset_design(&cfg, "h2-tuned").unwrap();
+    let mut est = EstimatorStage::new(&cfg, Some(&design), 1).unwrap();
+    let hold_ns = 1_000_000_000;
+    est.on_state(&SupervisorState {
+        revision: 3,
+        t_published_ns: 10 * PERIOD,
+        mode: RigMode::Damping as u32,
+        next_mode: RigMode::Damping as u32,
+        active_instance: 1,
+        orphan_hold_ns: hold_ns,
+        ..Default::default()
+    });
+    let orphan_seq = 10 + hold_ns / PERIOD + 1;
+    for seq in 11..orphan_seq + 20 {
+        let cmd = est.on_sample(&sample(seq, 0.0), seq * PERIOD);
+        assert_eq!(est.orphaned().0, seq >= orphan_seq, "sample {seq}");
+        assert_eq!(
+            est.mode(),
+            RigMode::Damping,
+            "a healthy estimate keeps damping"
+        );
+        assert!(cmd.u_request_v.is_finite());
+    }
+    // A broken estimate, with nobody to judge it: PD takes over after a run of unhealthy
+    // samples, and stays (latched) until a supervisor speaks again.
+    est.controller_mut()
+        .damping_mut()
+        .unwrap()
+        .corrupt_estimate();
+    let mut pd_from = None;
+    for seq in orphan_seq + 20..orphan_seq + 40 {
+        est.on_sample(&sample(seq, 0.0), seq * PERIOD);
+        if est.mode() == RigMode::Pd && pd_from.is_none() {
+            pd_from = Some(seq - (orphan_seq + 20));
+        }
+    }
+    let after = pd_from.expect("PD holds the setpoint");
+    assert!(
+        after <= u64::from(flexdamp_control::pipeline::ORPHAN_UNHEALTHY_SAMPLES) + 1,
+        "{after}"
+    );
+    assert_eq!(est.orphaned(), (true, true));
+    // A supervisor again: its state rules.
+    let seq = orphan_seq + 40;
+    est.on_state(&SupervisorState {
+        revision: 4,
+        t_published_ns: seq * PERIOD,
+        mode: RigMode::Pd as u32,
+        next_mode: RigMode::Pd as u32,
+        active_instance: 1,
+        orphan_hold_ns: hold_ns,
+        ..Default::default()
+    });
+    est.on_sample(&sample(seq + 1, 0.0), (seq + 1) * PERIOD);
+    assert_eq!(est.orphaned(), (false, false));
+}
+
+#[test]
+fn a_state_without_an_orphan_hold_never_orphans() {
+    let st = SupervisorState {
+        t_published_ns: 1,
+        ..Default::default()
+    };
+    assert!(!st.orphaned_at(u64::MAX));
+    let st = SupervisorState {
+        t_published_ns: 1_000,
+        orphan_hold_ns: 500,
+        ..Default::default()
+    };
+    assert!(!st.orphaned_at(1_500));
+    assert!(st.orphaned_at(1_501));
+}

@@ -82,7 +82,10 @@ pub enum BringUp {
     Fresh { note: Option<String> },
     /// Part of the recorded deployment runs, not the loop: stop these (node, pid) in the
     /// shutdown order, then launch fresh.
-    CleanFirst { stop: Vec<(String, u32)>, why: String },
+    CleanFirst {
+        stop: Vec<(String, u32)>,
+        why: String,
+    },
     /// Take the running loop over.
     Adopt(Adoption),
 }
@@ -147,8 +150,7 @@ pub fn decide(
         .map(|k| k.name())
         .collect();
     if !core_gone.is_empty() {
-        let mut stop: Vec<(String, u32)> =
-            found.iter().map(|p| (p.node.clone(), p.pid)).collect();
+        let mut stop: Vec<(String, u32)> = found.iter().map(|p| (p.node.clone(), p.pid)).collect();
         stop.sort_by_key(|(node, _)| shutdown_rank(node));
         return BringUp::CleanFirst {
             stop,
@@ -342,7 +344,10 @@ mod tests {
     }
 
     fn live(r: &DeploymentRecord) -> Vec<(String, u32)> {
-        r.processes.iter().map(|p| (p.node.clone(), p.pid)).collect()
+        r.processes
+            .iter()
+            .map(|p| (p.node.clone(), p.pid))
+            .collect()
     }
 
     #[test]
@@ -384,7 +389,10 @@ mod tests {
             decide(Some(Ok(r.clone())), "other_", &live(&r)),
             BringUp::Fresh { note: Some(n) } if n.contains("other_")
         ));
-        let old = DeploymentRecord { format: 0, ..r.clone() };
+        let old = DeploymentRecord {
+            format: 0,
+            ..r.clone()
+        };
         assert!(matches!(
             decide(Some(Ok(old)), "rig_", &live(&r)),
             BringUp::Fresh { .. }
@@ -444,7 +452,10 @@ mod tests {
         assert!(matches!(before.lost[..], [LostState::SwapAborted { .. }]));
         let after = estimators(&a, Some(500));
         assert_eq!((after.keep, after.stop.clone()), (8, vec![7]));
-        assert_eq!(after.state.active_instance, 8, "the switch the loop made stands");
+        assert_eq!(
+            after.state.active_instance, 8,
+            "the switch the loop made stands"
+        );
         assert!(matches!(
             after.lost[..],
             [LostState::SwapCommittedWithoutProbation { .. }]
@@ -477,10 +488,7 @@ mod tests {
         };
         assert!(t.record_due(k.clone()));
         assert!(!t.record_due(k.clone()));
-        assert!(t.record_due(RecordKey {
-            revision: 2,
-            ..k
-        }));
+        assert!(t.record_due(RecordKey { revision: 2, ..k }));
     }
 
     #[test]

@@ -145,7 +145,11 @@ impl Schedule {
         now_ns: u64,
         out: &mut Vec<Action>,
     ) {
-        let own = (self.state.supervisor_pid, self.state.orphan_hold_ns, self.state.orphan_innovation_limit);
+        let own = (
+            self.state.supervisor_pid,
+            self.state.orphan_hold_ns,
+            self.state.orphan_innovation_limit,
+        );
         self.state = state;
         (
             self.state.supervisor_pid,

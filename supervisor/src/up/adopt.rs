@@ -25,6 +25,7 @@ impl<H: Host> Supervisor<H> {
         // the active estimator last heard a supervisor.
         let mut newest_seq = None;
         let mut heard: Option<(u64, bool)> = None;
+        let mut all_beats = Vec::new();
         let active = a.record.state.active_instance;
         let deadline = started + LISTEN_NS;
         while self.host.now_ns() < deadline && (newest_seq.is_none() || heard.is_none()) {
@@ -36,6 +37,7 @@ impl<H: Host> Supervisor<H> {
             }
             let mut beats = Vec::new();
             self.host.heartbeats(&mut beats);
+            all_beats.extend(beats.iter().copied());
             for h in beats {
                 let ours = a.found.iter().any(|p| u64::from(p.pid) == h.pid);
                 let est = h.kind() == Some(ProcessKind::Estimator) && ours;
@@ -63,11 +65,20 @@ impl<H: Host> Supervisor<H> {
                 self.host.terminate(p.pid, crate::sup::shutdown::GRACE_MS);
                 continue;
             }
-            if let Some(row) = self.table.rows.iter_mut().find(|r| r.kind == p.kind && !r.alive)
+            if let Some(row) = self
+                .table
+                .rows
+                .iter_mut()
+                .find(|r| r.kind == p.kind && !r.alive)
             {
                 row.adopted(p, now);
                 adopted.push(format!("{} {}", p.node, p.pid));
             }
+        }
+        // What the adopted processes said while the takeover listened counts: an adopted
+        // estimator is ready at once, as it was.
+        for h in &all_beats {
+            self.table.on_heartbeat(h, now);
         }
         self.view.recordings = a.record.recordings.clone();
         let mut out = Vec::new();
@@ -175,9 +186,7 @@ impl<H: Host> Supervisor<H> {
     fn record(&self) -> DeploymentRecord {
         let io_node = match self.plan.cfg.deployment.io {
             flexdamp_model::config::RigIoKind::Sim => ProcessKind::RigSim.name(),
-            flexdamp_model::config::RigIoKind::Ethercat { .. } => {
-                crate::sup::plan::ETHERCAT_BRIDGE
-            }
+            flexdamp_model::config::RigIoKind::Ethercat { .. } => crate::sup::plan::ETHERCAT_BRIDGE,
         };
         DeploymentRecord {
             format: adopt::RECORD_FORMAT,

@@ -36,10 +36,7 @@ fn rig_with(edit: impl FnOnce(&mut Deployment)) -> Rig {
 
 /// A supervisor on a fresh world, or (`successor`) a second one, with its own pid, on the
 /// world a first one left when it died.
-fn rig_on(
-    edit: impl FnOnce(&mut Deployment),
-    successor: Option<(Rc<RefCell<World>>, u32)>,
-) -> Rig {
+fn rig_on(edit: impl FnOnce(&mut Deployment), successor: Option<(Rc<RefCell<World>>, u32)>) -> Rig {
     let mut dep = Deployment::load(None).expect("the embedded deployment");
     edit(&mut dep);
     dep.validate().expect("a valid deployment");
@@ -616,8 +613,14 @@ fn every_state_tells_the_loop_how_long_to_run_without_a_supervisor() {
     let mut r = rig();
     r.up();
     let st = r.world.borrow().state();
-    assert_eq!(st.orphan_hold_ns, 3_000_000_000, "the default orphan_hold_s");
-    assert!(r.world.borrow().record.is_some(), "a record for a successor");
+    assert_eq!(
+        st.orphan_hold_ns, 3_000_000_000,
+        "the default orphan_hold_s"
+    );
+    assert!(
+        r.world.borrow().record.is_some(),
+        "a record for a successor"
+    );
 }
 
 #[test]
@@ -672,7 +675,10 @@ fn a_successor_adopts_the_running_loop_with_the_same_state_and_no_restart() {
     });
     assert!(matches!(reply, Reply::Done { .. }), "{reply:?}");
     r.sup.shutdown();
-    assert!(r.world.borrow().record.is_none(), "a clean stop leaves nothing to adopt");
+    assert!(
+        r.world.borrow().record.is_none(),
+        "a clean stop leaves nothing to adopt"
+    );
     assert!(r.world.borrow().estimators().is_empty());
 }
 
@@ -686,7 +692,8 @@ fn a_successor_restarts_an_estimator_that_died_with_no_supervisor() {
     let n = spawned(&r);
     let mut r = successor(r);
     assert!(
-        r.run_until(3000, |w| RigMode::from_wire(w.state().mode) == RigMode::Damping
+        r.run_until(3000, |w| RigMode::from_wire(w.state().mode)
+            == RigMode::Damping
             && w.estimators().len() == 1
             && w.procs.len() == n + 1),
         "{:?}",
@@ -741,7 +748,10 @@ fn a_swap_under_way_when_the_supervisor_died_is_aborted_and_the_old_controller_k
     drop(w);
     let a = r.status().adoption.unwrap();
     assert!(
-        matches!(a.lost[..], [flexdamp_msg::operator::LostState::SwapAborted { .. }]),
+        matches!(
+            a.lost[..],
+            [flexdamp_msg::operator::LostState::SwapAborted { .. }]
+        ),
         "{a:?}"
     );
 }
