@@ -87,7 +87,7 @@ pub enum BringUp {
         why: String,
     },
     /// Take the running loop over.
-    Adopt(Adoption),
+    Adopt(Box<Adoption>),
 }
 
 /// What adoption takes over.
@@ -161,11 +161,11 @@ pub fn decide(
             ),
         };
     }
-    BringUp::Adopt(Adoption {
+    BringUp::Adopt(Box::new(Adoption {
         record,
         found,
         missing,
-    })
+    }))
 }
 
 /// A node's place in the shutdown order (actuator first, recorder last).

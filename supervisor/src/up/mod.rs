@@ -309,7 +309,7 @@ impl<H: Host> Supervisor<H> {
         use crate::sup::adopt::BringUp;
         match std::mem::replace(&mut self.plan.bring_up, BringUp::Fresh { note: None }) {
             BringUp::Adopt(a) => {
-                let r = self.adopt(a);
+                let r = self.adopt(*a);
                 self.keep_record();
                 return r;
             }
