@@ -43,6 +43,12 @@ pub enum FaultClass {
     HangRecorder,
     KillDuringSwap,
     KillSupervisor,
+    KillSupervisorAtRest,
+    KillSupervisorMoving,
+    KillSupervisorSwapping,
+    KillSupervisorAndEstimator,
+    HangSupervisorShort,
+    HangSupervisorLong,
     TwoFaultsAtOnce,
     CorruptSensorData,
     CpuLoadBurst,
@@ -64,7 +70,7 @@ pub enum FaultClass {
 }
 
 impl FaultClass {
-    pub const ALL: [FaultClass; 30] = [
+    pub const ALL: [FaultClass; 36] = [
         FaultClass::KillRigSim,
         FaultClass::KillSensor,
         FaultClass::KillEstimator,
@@ -77,6 +83,12 @@ impl FaultClass {
         FaultClass::HangRecorder,
         FaultClass::KillDuringSwap,
         FaultClass::KillSupervisor,
+        FaultClass::KillSupervisorAtRest,
+        FaultClass::KillSupervisorMoving,
+        FaultClass::KillSupervisorSwapping,
+        FaultClass::KillSupervisorAndEstimator,
+        FaultClass::HangSupervisorShort,
+        FaultClass::HangSupervisorLong,
         FaultClass::TwoFaultsAtOnce,
         FaultClass::CorruptSensorData,
         FaultClass::CpuLoadBurst,
@@ -111,7 +123,15 @@ impl FaultClass {
             FaultClass::HangActuator => "hang actuator-proc",
             FaultClass::HangRecorder => "hang recorder",
             FaultClass::KillDuringSwap => "kill during a swap",
-            FaultClass::KillSupervisor => "kill the supervisor",
+            FaultClass::KillSupervisor => "kill the supervisor during damping after a strike",
+            FaultClass::KillSupervisorAtRest => "kill the supervisor at rest",
+            FaultClass::KillSupervisorMoving => "kill the supervisor during a move",
+            FaultClass::KillSupervisorSwapping => "kill the supervisor during a swap",
+            FaultClass::KillSupervisorAndEstimator => {
+                "kill the supervisor while estimator-proc is dead"
+            }
+            FaultClass::HangSupervisorShort => "hang the supervisor for 2 s",
+            FaultClass::HangSupervisorLong => "hang the supervisor beyond orphan_hold_s",
             FaultClass::TwoFaultsAtOnce => "two faults at once",
             FaultClass::CorruptSensorData => "corrupt sensor data",
             FaultClass::CpuLoadBurst => "cpu load burst",
@@ -156,6 +176,32 @@ impl FaultClass {
                 | FaultClass::TorqueStuck
                 | FaultClass::TorqueBiasStep
                 | FaultClass::CorruptEstimator
+        )
+    }
+
+    /// A fault of the supervisor alone: the loop must not notice it (no safe output, no
+    /// process restarted), and a killed supervisor's successor adopts the loop.
+    pub fn is_supervisor_fault(self) -> bool {
+        matches!(
+            self,
+            FaultClass::KillSupervisor
+                | FaultClass::KillSupervisorAtRest
+                | FaultClass::KillSupervisorMoving
+                | FaultClass::KillSupervisorSwapping
+                | FaultClass::HangSupervisorShort
+                | FaultClass::HangSupervisorLong
+        )
+    }
+
+    /// A supervisor is killed and a new one started: it must adopt.
+    pub fn adopts(self) -> bool {
+        matches!(
+            self,
+            FaultClass::KillSupervisor
+                | FaultClass::KillSupervisorAtRest
+                | FaultClass::KillSupervisorMoving
+                | FaultClass::KillSupervisorSwapping
+                | FaultClass::KillSupervisorAndEstimator
         )
     }
 
@@ -211,6 +257,12 @@ pub struct Trial {
     pub why: String,
     pub safe_ms: Option<f64>,
     pub recover_ms: Option<f64>,
+    /// A killed supervisor's successor: when it had adopted the loop (ms after the fault).
+    #[serde(default)]
+    pub adopted_ms: Option<f64>,
+    /// Statuses the actuator answered with its own action after the fault.
+    #[serde(default)]
+    pub safe_actions: u32,
     pub max_abs_u_v: f64,
     pub max_tip_m: f64,
     #[serde(skip)]
@@ -351,6 +403,11 @@ struct Campaign {
     /// The simulated EtherCAT segment the loop runs on (`--ethercat`); dropped after the
     /// deployment is down.
     segment: Option<crate::veth::Segment>,
+    /// A supervisor class's trial recovers only once a new supervisor adopted the loop of
+    /// this one (its pid).
+    expect_adoption_from: Option<u32>,
+    /// The deployment's `orphan_hold_s`.
+    orphan_hold_s: f64,
 }
 
 /// Whether the supervisor's bus report shows the bus fault `fault` (its counters `before`
@@ -547,6 +604,30 @@ fn observe_for(obs: &mut Observer, seen: &mut Seen, t_fault: u64, ms: u64) {
     }
 }
 
+/// SIGKILL of the campaign's supervisor; after 0.1–0.6 s of the loop on its own, a new
+/// `rig up` on the same deployment (as systemd's restart would be), which must adopt it.
+fn kill_supervisor(
+    c: &mut Campaign,
+    obs: &mut Observer,
+    seen: &mut Seen,
+    t_fault: u64,
+    rng: &mut rand_chacha::ChaCha8Rng,
+    before: String,
+) -> Result<String> {
+    let child = c.child.as_mut().ok_or_else(|| anyhow!("no supervisor"))?;
+    let pid = child.id();
+    let _ = child.kill();
+    let _ = child.wait();
+    c.child = None;
+    c.expect_adoption_from = Some(pid);
+    let alone = rng.gen_range(100..600);
+    observe_for(obs, seen, t_fault, alone);
+    c.start_rig()?;
+    Ok(format!(
+        "{before}SIGKILL of the supervisor (pid {pid}); {alone} ms later a new rig up"
+    ))
+}
+
 /// Injects `fault` (observing while it lasts); returns a description.
 fn inject(
     fault: FaultClass,
@@ -610,17 +691,78 @@ fn inject(
                 }
             ))
         }
-        FaultClass::KillSupervisor => {
-            let child = c.child.as_mut().ok_or_else(|| anyhow!("no supervisor"))?;
-            let pid = child.id();
-            let _ = child.kill();
-            let _ = child.wait();
-            // Its processes stop on their own (they get SIGTERM when it dies); then a new
-            // supervisor takes the deployment over.
-            observe_for(obs, seen, t_fault, 500);
-            c.start_rig()?;
+        FaultClass::KillSupervisor => kill_supervisor(c, obs, seen, t_fault, rng, "".into()),
+        FaultClass::KillSupervisorAtRest => {
+            // The strike damped out first.
+            observe_for(obs, seen, t_fault, 2500);
+            kill_supervisor(c, obs, seen, t_fault, rng, "at rest; ".into())
+        }
+        FaultClass::KillSupervisorMoving => {
+            let s = c.status().ok_or_else(|| anyhow!("no status"))?;
+            let to = if s.setpoint_deg > 20.0 { 10.0 } else { 30.0 };
+            c.request(&Request::Move {
+                to_rad: f64::to_radians(to),
+                duration_s: 0.6,
+                shaper: flexdamp_msg::ShaperKind::None,
+            });
+            let ms = rng.gen_range(50..400);
+            observe_for(obs, seen, t_fault, ms);
+            kill_supervisor(
+                c,
+                obs,
+                seen,
+                t_fault,
+                rng,
+                format!("{ms} ms into a 0.6 s move to {to}°; "),
+            )
+        }
+        FaultClass::KillSupervisorSwapping => {
+            let to = if rng.gen_bool(0.5) {
+                "lqr-tuned"
+            } else {
+                "h2-tuned"
+            };
+            c.request(&Request::Swap {
+                controller: ControllerRef::Preset(to.to_string()),
+            });
+            let ms = rng.gen_range(20..250);
+            observe_for(obs, seen, t_fault, ms);
+            kill_supervisor(
+                c,
+                obs,
+                seen,
+                t_fault,
+                rng,
+                format!("{ms} ms into a swap to {to}; "),
+            )
+        }
+        FaultClass::KillSupervisorAndEstimator => {
+            let est = c
+                .pid_of("estimator-proc")
+                .ok_or_else(|| anyhow!("no estimator-proc"))?;
+            signal(est, Signal::KILL);
+            kill_supervisor(
+                c,
+                obs,
+                seen,
+                t_fault,
+                rng,
+                format!("SIGKILL estimator-proc (pid {est}), then "),
+            )
+        }
+        FaultClass::HangSupervisorShort | FaultClass::HangSupervisorLong => {
+            let child = c.child.as_ref().ok_or_else(|| anyhow!("no supervisor"))?;
+            let pid = child.id() as i32;
+            let ms = if fault == FaultClass::HangSupervisorShort {
+                2000
+            } else {
+                (c.orphan_hold_s * 1000.0) as u64 + 1000
+            };
+            signal(pid, Signal::STOP);
+            observe_for(obs, seen, t_fault, ms);
+            signal(pid, Signal::CONT);
             Ok(format!(
-                "SIGKILL of the supervisor (pid {pid}); a new rig up started"
+                "SIGSTOP of the supervisor (pid {pid}) for {ms} ms, then SIGCONT"
             ))
         }
         FaultClass::TwoFaultsAtOnce => {
@@ -1039,6 +1181,8 @@ pub fn campaign(o: &CampaignOptions) -> Result<()> {
         control_safe: None,
         class_failure: None,
         segment,
+        expect_adoption_from: None,
+        orphan_hold_s: supervisor::deploy::Deployment::load(None)?.orphan_hold_s,
     };
     c.start_rig()?;
     let mut obs = Observer::new(&ipc)?;
@@ -1085,17 +1229,37 @@ pub fn campaign(o: &CampaignOptions) -> Result<()> {
         // Recovery: damping again with every process running.
         let deadline = t_fault + (RECOVERY_TIMEOUT_S * 1e9) as u64;
         let mut t_recovered = None;
+        let mut t_adopted = None;
+        let mut adoption_failure = None;
         while now_ns() < deadline {
             obs.poll(&mut seen, t_fault);
             let back = c
                 .expect_active
                 .is_none_or(|i| obs.state.is_some_and(|st| st.active_instance == i));
-            if back && obs.damping() && c.all_running() {
+            let status = c.status();
+            if let (Some(from), None) = (c.expect_adoption_from, t_adopted) {
+                match status.as_ref().and_then(|s| s.adoption.as_ref()) {
+                    Some(a) if a.from_supervisor_pid == from => t_adopted = Some(now_ns()),
+                    Some(a) => {
+                        adoption_failure = Some(format!(
+                            "adopted from pid {}, not the killed {from}",
+                            a.from_supervisor_pid
+                        ))
+                    }
+                    None if status.is_some() => {
+                        adoption_failure = Some("the new supervisor did not adopt".into())
+                    }
+                    None => {}
+                }
+            }
+            let adopted = c.expect_adoption_from.is_none() || t_adopted.is_some();
+            if back && adopted && obs.damping() && c.all_running() {
                 t_recovered = Some(now_ns());
                 break;
             }
             std::thread::sleep(Duration::from_millis(5));
         }
+        c.expect_adoption_from = None;
         observe_for(&mut obs, &mut seen, t_fault, 200);
         c.expect_active = None;
         if fault.is_control_fault() {
@@ -1131,7 +1295,19 @@ pub fn campaign(o: &CampaignOptions) -> Result<()> {
         if t_recovered.is_none() {
             why.push(format!("not recovered within {RECOVERY_TIMEOUT_S} s"));
         }
-        if seen.t_safe.is_none() {
+        if let (None, Some(f)) = (t_adopted, adoption_failure) {
+            why.push(f);
+        }
+        if fault.is_supervisor_fault() {
+            // Nothing of the loop's path failed: the loop must not have noticed.
+            if seen.safe_actions > 0 {
+                why.push(format!(
+                    "{} safe actions: the loop noticed its supervisor's fault",
+                    seen.safe_actions
+                ));
+            }
+            seen.t_safe = None;
+        } else if seen.t_safe.is_none() {
             why.push("no safe output seen".into());
         }
         let ms = |t: Option<u64>| t.map(|t| t.saturating_sub(t_fault) as f64 / 1e6);
@@ -1143,6 +1319,8 @@ pub fn campaign(o: &CampaignOptions) -> Result<()> {
             why: why.join("; "),
             safe_ms: ms(seen.t_safe),
             recover_ms: ms(t_recovered),
+            adopted_ms: ms(t_adopted),
+            safe_actions: seen.safe_actions,
             max_abs_u_v: seen.max_u,
             max_tip_m: seen.max_tip,
             t_fault_ns: t_fault,
@@ -1319,6 +1497,15 @@ pub struct ClassSummary {
     pub safe_ms_max: Option<f64>,
     pub recover_ms_p50: Option<f64>,
     pub recover_ms_max: Option<f64>,
+    /// Classes that kill the supervisor: when its successor had adopted the loop (ms after
+    /// the fault).
+    #[serde(default)]
+    pub adopted_ms_p50: Option<f64>,
+    #[serde(default)]
+    pub adopted_ms_max: Option<f64>,
+    /// Safe actions after the faults, all trials of the class.
+    #[serde(default)]
+    pub safe_actions: u32,
     pub max_abs_u_v: f64,
     pub max_tip_m: f64,
     pub recording_samples_missing: u64,
@@ -1353,6 +1540,7 @@ fn report(results: &[Trial], found: &Findings, limit: f64, o: &CampaignOptions) 
         }
         let safe: Vec<f64> = rs.iter().filter_map(|t| t.safe_ms).collect();
         let rec: Vec<f64> = rs.iter().filter_map(|t| t.recover_ms).collect();
+        let adopted: Vec<f64> = rs.iter().filter_map(|t| t.adopted_ms).collect();
         let (missing, unexplained): (u64, u64) = results
             .iter()
             .zip(gaps)
@@ -1380,6 +1568,9 @@ fn report(results: &[Trial], found: &Findings, limit: f64, o: &CampaignOptions) 
             safe_ms_max: supervisor::deploy::percentile(&safe, 1.0),
             recover_ms_p50: supervisor::deploy::percentile(&rec, 0.5),
             recover_ms_max: supervisor::deploy::percentile(&rec, 1.0),
+            adopted_ms_p50: supervisor::deploy::percentile(&adopted, 0.5),
+            adopted_ms_max: supervisor::deploy::percentile(&adopted, 1.0),
+            safe_actions: rs.iter().map(|t| t.safe_actions).sum(),
             max_abs_u_v: rs.iter().map(|t| t.max_abs_u_v).fold(0.0, f64::max),
             max_tip_m: rs.iter().map(|t| t.max_tip_m).fold(0.0, f64::max),
             recording_samples_missing: missing,
@@ -1414,7 +1605,7 @@ fn report(results: &[Trial], found: &Findings, limit: f64, o: &CampaignOptions) 
             .max(5);
         println!("loop I/O: {}", doc.io);
         println!(
-            "{:<w$} {:>6} {:>8} {:>9} {:>9} {:>10} {:>10} {:>7} {:>7} {:>6}",
+            "{:<w$} {:>6} {:>8} {:>9} {:>9} {:>10} {:>10} {:>8} {:>7} {:>7} {:>6}",
             "fault",
             "trials",
             "survived",
@@ -1422,18 +1613,19 @@ fn report(results: &[Trial], found: &Findings, limit: f64, o: &CampaignOptions) 
             "safe max",
             "recov p50",
             "recov max",
+            "adopted",
             "|u|max",
             "tip max",
             "false"
         );
         println!(
-            "{:<w$} {:>6} {:>8} {:>9} {:>9} {:>10} {:>10} {:>7} {:>7} {:>6}",
-            "", "", "", "(ms)", "(ms)", "(ms)", "(ms)", "(V)", "(m)", "alarms"
+            "{:<w$} {:>6} {:>8} {:>9} {:>9} {:>10} {:>10} {:>8} {:>7} {:>7} {:>6}",
+            "", "", "", "(ms)", "(ms)", "(ms)", "(ms)", "max (ms)", "(V)", "(m)", "alarms"
         );
         let f = |v: Option<f64>| v.map_or("-".into(), |x| format!("{x:.0}"));
         for c in &doc.classes {
             println!(
-                "{:<w$} {:>6} {:>8} {:>9} {:>9} {:>10} {:>10} {:>7.2} {:>7.3} {:>6}",
+                "{:<w$} {:>6} {:>8} {:>9} {:>9} {:>10} {:>10} {:>8} {:>7.2} {:>7.3} {:>6}",
                 c.fault,
                 c.trials,
                 c.survived,
@@ -1441,6 +1633,7 @@ fn report(results: &[Trial], found: &Findings, limit: f64, o: &CampaignOptions) 
                 f(c.safe_ms_max),
                 f(c.recover_ms_p50),
                 f(c.recover_ms_max),
+                f(c.adopted_ms_max),
                 c.max_abs_u_v,
                 c.max_tip_m,
                 c.false_alarms,
