@@ -1,6 +1,6 @@
 //! The fault-injection campaign, short (issue 7): `rig faults` runs its own deployment and
 //! injects every fault class once — real SIGKILL and SIGSTOP of every process and of the
-//! supervisor, a kill during a swap, two faults at once, corrupt samples on the sensor bus, a
+//! supervisor (whose successor adopts the running loop), a kill during a swap, two faults at once, corrupt samples on the sensor bus, a
 //! CPU load burst — and must survive every trial, leaving nothing behind. On a simulated
 //! EtherCAT segment (issue 26), the bus classes too: the link really down (`ip link`), lost
 //! frames, a short working counter, a terminal out of OP.
@@ -42,13 +42,17 @@ fn all_survived(r: &CampaignReport, ok: bool, classes: &[FaultClass]) {
     let ran: Vec<&str> = r.classes.iter().map(|c| c.fault.as_str()).collect();
     let expected: Vec<&str> = classes.iter().map(|c| c.name()).collect();
     assert_eq!(ran, expected, "every class ran, in order");
-    for c in &r.classes {
+    for (c, class) in r.classes.iter().zip(classes) {
         assert_eq!(c.survived, c.trials, "{c:?}");
         assert_eq!(c.false_alarms, 0, "{c:?}");
-        assert!(
-            c.safe_ms_max.is_some() && c.recover_ms_max.is_some(),
-            "{c:?}"
-        );
+        assert!(c.recover_ms_max.is_some(), "{c:?}");
+        if class.is_supervisor_fault() {
+            // The loop did not notice its supervisor's death or hang.
+            assert!(c.safe_ms_max.is_none() && c.safe_actions == 0, "{c:?}");
+        } else {
+            assert!(c.safe_ms_max.is_some(), "{c:?}");
+        }
+        assert_eq!(class.adopts(), c.adopted_ms_max.is_some(), "{c:?}");
         assert!(c.max_abs_u_v <= r.voltage_limit_v + 1e-9, "{c:?}");
     }
     assert!(r.leftover_files.is_empty());
