@@ -222,6 +222,10 @@ enum Command {
     /// Shut the running deployment down in order (its supervisor does; with none, the
     /// orphaned loop is stopped in the same order).
     Down {
+        /// Only ask a live supervisor; with none, leave the loop running (for a service
+        /// manager's stop after a crash: the restarted supervisor adopts the loop).
+        #[arg(long)]
+        supervisor_only: bool,
         #[arg(long)]
         config: Option<PathBuf>,
     },
@@ -439,7 +443,10 @@ fn main() -> ExitCode {
             design,
             config,
         } => operate::swap(config.as_deref(), controller.as_deref(), design.as_deref()),
-        Command::Down { config } => operate::down(config.as_deref()),
+        Command::Down {
+            config,
+            supervisor_only,
+        } => operate::down(config.as_deref(), supervisor_only),
         Command::Install {
             systemd,
             prefix,

@@ -252,9 +252,13 @@ pub fn simple(config: Option<&Path>, req: &Request) -> Result<()> {
 
 /// `rig down`: the supervisor shuts the deployment down in order; with no supervisor (it
 /// died and nobody adopted its loop), the orphaned loop is stopped in the same order here.
-pub fn down(config: Option<&Path>) -> Result<()> {
+pub fn down(config: Option<&Path>, supervisor_only: bool) -> Result<()> {
     if supervisor::client::supervisor_alive(config)? {
         return simple(config, &Request::Down);
+    }
+    if supervisor_only {
+        println!("rig down: no supervisor; the loop is left for the next one to adopt");
+        return Ok(());
     }
     let cfg = supervisor::client::deployment_config(config)?;
     let s = supervisor::orphans::stop(&cfg.deployment)?;

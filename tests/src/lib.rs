@@ -200,6 +200,11 @@ impl TestDeployment {
         self.spawn_as_rig(cmd)
     }
 
+    /// Spawns `cmd` (`rig` run through another tool: setpriv, say) as the child named "rig".
+    pub fn spawn_command_as_rig(&mut self, cmd: Command) -> u32 {
+        self.spawn_as_rig(cmd)
+    }
+
     /// Spawns `cmd` as the child named "rig", stdout piped, stderr to a log file.
     fn spawn_as_rig(&mut self, mut cmd: Command) -> u32 {
         let log = std::fs::File::create(self.dir.join(format!("rig-{}.log", self.children.len())))
