@@ -260,6 +260,10 @@ pub struct Trial {
     /// A killed supervisor's successor: when it had adopted the loop (ms after the fault).
     #[serde(default)]
     pub adopted_ms: Option<f64>,
+    /// A control fault: its first fallback's event in the recording, ms after the fault (the
+    /// supervisor's own instant, not when the campaign's polling of `rig status` saw it).
+    #[serde(default)]
+    pub detect_ms: Option<f64>,
     /// Statuses the actuator answered with its own action after the fault.
     #[serde(default)]
     pub safe_actions: u32,
@@ -1320,6 +1324,7 @@ pub fn campaign(o: &CampaignOptions) -> Result<()> {
             safe_ms: ms(seen.t_safe),
             recover_ms: ms(t_recovered),
             adopted_ms: ms(t_adopted),
+            detect_ms: None,
             safe_actions: seen.safe_actions,
             max_abs_u_v: seen.max_u,
             max_tip_m: seen.max_tip,
@@ -1354,6 +1359,10 @@ pub fn campaign(o: &CampaignOptions) -> Result<()> {
         .map(|t| (t.t_fault_ns, t.t_end_ns))
         .collect();
     let alarms = false_alarms(&dir.join("runs"), &windows)?;
+    let found = detections(&dir.join("runs"), &results_windows(&results))?;
+    for (t, d) in results.iter_mut().zip(found) {
+        t.detect_ms = d;
+    }
     report(
         &results,
         &Findings {
@@ -1414,6 +1423,46 @@ fn false_alarms(runs: &Path, control_windows: &[(u64, u64)]) -> Result<Vec<(u64,
         );
     }
     Ok(out)
+}
+
+/// Every trial's window, `None` for a trial whose class is not a control fault.
+fn results_windows(results: &[Trial]) -> Vec<Option<(u64, u64)>> {
+    results
+        .iter()
+        .map(|t| {
+            FaultClass::from_name(&t.fault)
+                .is_some_and(FaultClass::is_control_fault)
+                .then_some((t.t_fault_ns, t.t_end_ns))
+        })
+        .collect()
+}
+
+/// Per trial window: the first fallback event of the recordings inside it, ms after its
+/// start (None outside control faults, or when no fallback was recorded).
+fn detections(runs: &Path, windows: &[Option<(u64, u64)>]) -> Result<Vec<Option<f64>>> {
+    let mut falls: Vec<u64> = Vec::new();
+    for f in &recordings(runs)? {
+        let Ok(rec) = recorder::Recording::read_partial(f) else {
+            continue;
+        };
+        if let Ok(events) = rec.all::<recorder::EventRecord>() {
+            falls.extend(
+                events
+                    .into_iter()
+                    .filter(|e| e.kind == flexdamp_msg::EventKind::Fallback.name())
+                    .map(|e| e.t_ns),
+            );
+        }
+    }
+    falls.sort_unstable();
+    Ok(windows
+        .iter()
+        .map(|w| {
+            let (a, b) = (*w)?;
+            let t = falls.iter().find(|&&t| t >= a && t <= b)?;
+            Some((t - a) as f64 / 1e6)
+        })
+        .collect())
 }
 
 /// Per trial: samples missing from the recordings in its window, and how many of them no
@@ -1506,6 +1555,11 @@ pub struct ClassSummary {
     /// Safe actions after the faults, all trials of the class.
     #[serde(default)]
     pub safe_actions: u32,
+    /// Control faults: from the fault to its fallback, as the supervisor recorded it (ms).
+    #[serde(default)]
+    pub detect_ms_min: Option<f64>,
+    #[serde(default)]
+    pub detect_ms_max: Option<f64>,
     pub max_abs_u_v: f64,
     pub max_tip_m: f64,
     pub recording_samples_missing: u64,
@@ -1541,6 +1595,7 @@ fn report(results: &[Trial], found: &Findings, limit: f64, o: &CampaignOptions) 
         let safe: Vec<f64> = rs.iter().filter_map(|t| t.safe_ms).collect();
         let rec: Vec<f64> = rs.iter().filter_map(|t| t.recover_ms).collect();
         let adopted: Vec<f64> = rs.iter().filter_map(|t| t.adopted_ms).collect();
+        let detect: Vec<f64> = rs.iter().filter_map(|t| t.detect_ms).collect();
         let (missing, unexplained): (u64, u64) = results
             .iter()
             .zip(gaps)
@@ -1571,6 +1626,8 @@ fn report(results: &[Trial], found: &Findings, limit: f64, o: &CampaignOptions) 
             adopted_ms_p50: supervisor::deploy::percentile(&adopted, 0.5),
             adopted_ms_max: supervisor::deploy::percentile(&adopted, 1.0),
             safe_actions: rs.iter().map(|t| t.safe_actions).sum(),
+            detect_ms_min: supervisor::deploy::percentile(&detect, 0.0),
+            detect_ms_max: supervisor::deploy::percentile(&detect, 1.0),
             max_abs_u_v: rs.iter().map(|t| t.max_abs_u_v).fold(0.0, f64::max),
             max_tip_m: rs.iter().map(|t| t.max_tip_m).fold(0.0, f64::max),
             recording_samples_missing: missing,
@@ -1605,7 +1662,7 @@ fn report(results: &[Trial], found: &Findings, limit: f64, o: &CampaignOptions) 
             .max(5);
         println!("loop I/O: {}", doc.io);
         println!(
-            "{:<w$} {:>6} {:>8} {:>9} {:>9} {:>10} {:>10} {:>8} {:>7} {:>7} {:>6}",
+            "{:<w$} {:>6} {:>8} {:>9} {:>9} {:>10} {:>10} {:>8} {:>8} {:>7} {:>7} {:>6}",
             "fault",
             "trials",
             "survived",
@@ -1614,18 +1671,30 @@ fn report(results: &[Trial], found: &Findings, limit: f64, o: &CampaignOptions) 
             "recov p50",
             "recov max",
             "adopted",
+            "detect",
             "|u|max",
             "tip max",
             "false"
         );
         println!(
-            "{:<w$} {:>6} {:>8} {:>9} {:>9} {:>10} {:>10} {:>8} {:>7} {:>7} {:>6}",
-            "", "", "", "(ms)", "(ms)", "(ms)", "(ms)", "max (ms)", "(V)", "(m)", "alarms"
+            "{:<w$} {:>6} {:>8} {:>9} {:>9} {:>10} {:>10} {:>8} {:>8} {:>7} {:>7} {:>6}",
+            "",
+            "",
+            "",
+            "(ms)",
+            "(ms)",
+            "(ms)",
+            "(ms)",
+            "max (ms)",
+            "max (ms)",
+            "(V)",
+            "(m)",
+            "alarms"
         );
         let f = |v: Option<f64>| v.map_or("-".into(), |x| format!("{x:.0}"));
         for c in &doc.classes {
             println!(
-                "{:<w$} {:>6} {:>8} {:>9} {:>9} {:>10} {:>10} {:>8} {:>7.2} {:>7.3} {:>6}",
+                "{:<w$} {:>6} {:>8} {:>9} {:>9} {:>10} {:>10} {:>8} {:>8} {:>7.2} {:>7.3} {:>6}",
                 c.fault,
                 c.trials,
                 c.survived,
@@ -1634,6 +1703,7 @@ fn report(results: &[Trial], found: &Findings, limit: f64, o: &CampaignOptions) 
                 f(c.recover_ms_p50),
                 f(c.recover_ms_max),
                 f(c.adopted_ms_max),
+                f(c.detect_ms_max),
                 c.max_abs_u_v,
                 c.max_tip_m,
                 c.false_alarms,
