@@ -126,46 +126,8 @@ impl ThresholdsReport {
     }
 }
 
-/// The recordings of `path`: the file itself, or a folder's `recording*.mcap` in the order
-/// the recorder wrote them (`recording.mcap`, `recording-1.mcap`, `recording-2.mcap`, …).
-pub fn recordings_of(path: &Path) -> Result<Vec<PathBuf>> {
-    if path.is_file() {
-        return Ok(vec![path.to_path_buf()]);
-    }
-    if !path.is_dir() {
-        bail!(
-            "{}: no such recording or run folder (expected an .mcap file or a folder of them)",
-            path.display()
-        );
-    }
-    let mut files: Vec<(u64, PathBuf)> = Vec::new();
-    for e in std::fs::read_dir(path).with_context(|| format!("reading {}", path.display()))? {
-        let p = e?.path();
-        let Some(name) = p.file_name().and_then(|n| n.to_str()) else {
-            continue;
-        };
-        let Some(stem) = name.strip_suffix(".mcap") else {
-            continue;
-        };
-        let index = match stem.strip_prefix("recording") {
-            Some("") => 0,
-            Some(rest) => match rest.strip_prefix('-').and_then(|n| n.parse::<u64>().ok()) {
-                Some(n) => n,
-                None => continue,
-            },
-            None => continue,
-        };
-        files.push((index, p));
-    }
-    files.sort();
-    if files.is_empty() {
-        bail!(
-            "{}: no recording in it (expected recording.mcap, recording-1.mcap, …)",
-            path.display()
-        );
-    }
-    Ok(files.into_iter().map(|(_, p)| p).collect())
-}
+/// The recordings of `path`: the file itself, or a run folder's in the recorder's order.
+pub use recorder::recordings_of;
 
 /// The folder a replay's defaults are looked for in.
 fn folder_of(path: &Path) -> PathBuf {

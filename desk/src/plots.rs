@@ -108,7 +108,18 @@ fn range(series: &[&[f64]]) -> (f64, f64) {
     (lo - pad, hi + pad)
 }
 
-type Panel<'a> = (&'a str, &'a [f64]);
+/// One line of a panel: its name, its times (s) and its values.
+type Panel<'a> = (&'a str, &'a [f64], &'a [f64]);
+
+/// A stretch of a run no file holds (the recorder restarted): shaded on every panel, no line
+/// drawn across it, labelled on the first.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Gap {
+    /// From the move's start (s).
+    pub from_s: f64,
+    pub to_s: f64,
+    pub label: String,
+}
 
 const COLORS: [RGBColor; 6] = [
     RGBColor(120, 120, 120),
@@ -131,18 +142,47 @@ struct PanelSpec<'a> {
     colors: &'a [usize],
     /// Width of the legend strip right of the plot (pixels); 0: no legend.
     legend_px: u32,
+    /// Stretches with no data, shaded.
+    gaps: &'a [Gap],
+    /// Whether the gaps are labelled here.
+    gap_labels: bool,
+}
+
+/// The runs of consecutive points of a line that no gap separates.
+fn segments<'a>(t: &'a [f64], y: &'a [f64], gaps: &[Gap]) -> Vec<Vec<(f64, f64)>> {
+    let mut out: Vec<Vec<(f64, f64)>> = vec![Vec::new()];
+    let mut prev: Option<f64> = None;
+    for (&x, &v) in t.iter().zip(y) {
+        if let Some(p) = prev {
+            if gaps.iter().any(|g| p <= g.from_s && x >= g.to_s) {
+                out.push(Vec::new());
+            }
+        }
+        prev = Some(x);
+        if let Some(last) = out.last_mut() {
+            last.push((x, v));
+        }
+    }
+    out
 }
 
 fn panel(
     area: &DrawingArea<BitMapBackend, plotters::coord::Shift>,
-    t: &[f64],
     lines: &[Panel],
     spec: &PanelSpec,
 ) -> Result<()> {
     let e = |x: &dyn std::fmt::Display| anyhow!("plot: {x}");
     let (w, _) = area.dim_in_pixel();
     let (plot, legend) = area.split_horizontally(w.saturating_sub(spec.legend_px));
-    let t_end = t.last().copied().unwrap_or(1.0);
+    let t_end = lines
+        .iter()
+        .filter_map(|(_, t, _)| t.last().copied())
+        .fold(f64::NAN, f64::max);
+    let t_end = if t_end.is_finite() && t_end > 0.0 {
+        t_end
+    } else {
+        1.0
+    };
     let (lo, hi) = spec.y;
     let mut chart = ChartBuilder::on(&plot)
         .margin(8)
@@ -199,18 +239,37 @@ fn panel(
             )))
             .map_err(|x| e(&x))?;
     }
-    for (i, (_, y)) in lines.iter().enumerate() {
-        let c = COLORS[spec.colors.get(i).copied().unwrap_or(i) % COLORS.len()];
+    for g in spec.gaps {
         chart
-            .draw_series(LineSeries::new(
-                t.iter().copied().zip(y.iter().copied()),
-                c.stroke_width(2),
-            ))
+            .draw_series(std::iter::once(Rectangle::new(
+                [(g.from_s, lo), (g.to_s, hi)],
+                RGBColor(230, 160, 30).mix(0.25).filled(),
+            )))
             .map_err(|x| e(&x))?;
+        if spec.gap_labels {
+            chart
+                .draw_series(std::iter::once(Text::new(
+                    g.label.clone(),
+                    (g.to_s, lo + 0.04 * (hi - lo)),
+                    ("sans-serif", 13)
+                        .into_font()
+                        .color(&RGBColor(150, 90, 0))
+                        .pos(Pos::new(HPos::Left, VPos::Bottom)),
+                )))
+                .map_err(|x| e(&x))?;
+        }
+    }
+    for (i, (_, t, y)) in lines.iter().enumerate() {
+        let c = COLORS[spec.colors.get(i).copied().unwrap_or(i) % COLORS.len()];
+        for seg in segments(t, y, spec.gaps) {
+            chart
+                .draw_series(LineSeries::new(seg, c.stroke_width(2)))
+                .map_err(|x| e(&x))?;
+        }
     }
     // The legend beside the plot, never over the data (the residual is at the right end).
     if spec.legend_px > 0 {
-        for (i, (name, _)) in lines.iter().enumerate() {
+        for (i, (name, _, _)) in lines.iter().enumerate() {
             let c = COLORS[spec.colors.get(i).copied().unwrap_or(i) % COLORS.len()];
             let y = 24 + 22 * i as i32;
             legend
@@ -243,18 +302,30 @@ fn marks(d: &RunResult, frame: &FigureFrame) -> Vec<(f64, &'static str)> {
 }
 
 /// One comparison figure (tip displacement, the tip accelerometer, wrist torque, voltage): `d`
-/// beside the PD-alone run, on the axes of `frame`.
+/// beside the PD-alone run, on the axes of `frame`; each drawn over its own times, the
+/// stretches of `gaps` (where `d`'s recording has no data) shaded and labelled.
 pub fn comparison_figure(
     path: &Path,
     pd: &RunResult,
     d: &RunResult,
     frame: &FigureFrame,
+    gaps: &[Gap],
 ) -> Result<()> {
     register_font()?;
-    comparison(path, pd, d, frame)
+    comparison_with(path, pd, d, frame, gaps)
 }
 
 fn comparison(path: &Path, pd: &RunResult, d: &RunResult, frame: &FigureFrame) -> Result<()> {
+    comparison_with(path, pd, d, frame, &[])
+}
+
+fn comparison_with(
+    path: &Path,
+    pd: &RunResult,
+    d: &RunResult,
+    frame: &FigureFrame,
+    gaps: &[Gap],
+) -> Result<()> {
     let root = BitMapBackend::new(path, (1100, 1150)).into_drawing_area();
     root.fill(&WHITE).map_err(|e| anyhow!("plot: {e}"))?;
     let title = format!(
@@ -269,9 +340,7 @@ fn comparison(path: &Path, pd: &RunResult, d: &RunResult, frame: &FigureFrame) -
         .titled(&title, ("sans-serif", 20))
         .map_err(|e| anyhow!("plot: {e}"))?;
     let areas = root.split_evenly((4, 1));
-    let n = pd.trace.t_s.len().min(d.trace.t_s.len());
-    let t = &pd.trace.t_s[..n];
-    let mm = |v: &[f64]| v[..n].iter().map(|x| x * 1e3).collect::<Vec<_>>();
+    let mm = |v: &[f64]| v.iter().map(|x| x * 1e3).collect::<Vec<_>>();
     let (tip_pd, tip_d) = (
         mm(&pd.trace.tip_deflection_m),
         mm(&d.trace.tip_deflection_m),
@@ -281,25 +350,28 @@ fn comparison(path: &Path, pd: &RunResult, d: &RunResult, frame: &FigureFrame) -
     let v_label = format!("±{:.2} V DAC limit", frame.voltage_limit_v);
     let tau_label = format!("±{:.2} N·m sensor range", frame.torque_range_nm);
     let name = d.controller.as_str();
+    let (t_pd, t_d) = (pd.trace.t_s.as_slice(), d.trace.t_s.as_slice());
+    let spec = |ylabel, y, bounds, first| PanelSpec {
+        ylabel,
+        y,
+        bounds,
+        marks: &marks,
+        colors: &colors,
+        legend_px: 190,
+        gaps,
+        gap_labels: first,
+    };
     panel(
         &areas[0],
-        t,
-        &[("PD alone", &tip_pd), (name, &tip_d)],
-        &PanelSpec {
-            ylabel: "tip displacement (mm)",
-            y: frame.tip_mm,
-            bounds: None,
-            marks: &marks,
-            colors: &colors,
-            legend_px: 190,
-        },
+        &[("PD alone", t_pd, &tip_pd), (name, t_d, &tip_d)],
+        &spec("tip displacement (mm)", frame.tip_mm, None, true),
     )?;
     // A recording made before the accelerometer was simulated has none: the panel stays
     // empty rather than the figure failing.
     let acc = |r: &RunResult| -> Vec<f64> {
         let a = &r.trace.tip_acceleration_m_s2;
-        if a.len() >= n {
-            a[..n].to_vec()
+        if a.len() >= r.trace.t_s.len() {
+            a[..r.trace.t_s.len()].to_vec()
         } else {
             Vec::new()
         }
@@ -307,48 +379,34 @@ fn comparison(path: &Path, pd: &RunResult, d: &RunResult, frame: &FigureFrame) -
     let (acc_pd, acc_d) = (acc(pd), acc(d));
     panel(
         &areas[1],
-        t,
-        &[("PD alone", &acc_pd), (name, &acc_d)],
-        &PanelSpec {
-            ylabel: "tip acceleration (m/s²)",
-            y: frame.tip_acc_m_s2,
-            bounds: None,
-            marks: &marks,
-            colors: &colors,
-            legend_px: 190,
-        },
+        &[("PD alone", t_pd, &acc_pd), (name, t_d, &acc_d)],
+        &spec("tip acceleration (m/s²)", frame.tip_acc_m_s2, None, false),
     )?;
     panel(
         &areas[2],
-        t,
         &[
-            ("PD alone", &pd.trace.wrist_torque_nm[..n]),
-            (name, &d.trace.wrist_torque_nm[..n]),
+            ("PD alone", t_pd, &pd.trace.wrist_torque_nm),
+            (name, t_d, &d.trace.wrist_torque_nm),
         ],
-        &PanelSpec {
-            ylabel: "wrist torque (N·m)",
-            y: frame.torque_nm,
-            bounds: Some((frame.torque_range_nm, &tau_label)),
-            marks: &marks,
-            colors: &colors,
-            legend_px: 190,
-        },
+        &spec(
+            "wrist torque (N·m)",
+            frame.torque_nm,
+            Some((frame.torque_range_nm, tau_label.as_str())),
+            false,
+        ),
     )?;
     panel(
         &areas[3],
-        t,
         &[
-            ("PD alone", &pd.trace.voltage_v[..n]),
-            (name, &d.trace.voltage_v[..n]),
+            ("PD alone", t_pd, &pd.trace.voltage_v),
+            (name, t_d, &d.trace.voltage_v),
         ],
-        &PanelSpec {
-            ylabel: "voltage (V)",
-            y: frame.voltage_v,
-            bounds: Some((frame.voltage_limit_v, &v_label)),
-            marks: &marks,
-            colors: &colors,
-            legend_px: 190,
-        },
+        &spec(
+            "voltage (V)",
+            frame.voltage_v,
+            Some((frame.voltage_limit_v, v_label.as_str())),
+            false,
+        ),
     )?;
     root.present()
         .map_err(|e| anyhow!("writing {}: {e}", path.display()))?;
@@ -392,10 +450,10 @@ fn overview(
         let cell = cell
             .titled(&label, ("sans-serif", 16))
             .map_err(|e| anyhow!("plot: {e}"))?;
+        let t = &pd.trace.t_s[..n];
         panel(
             &cell,
-            &pd.trace.t_s[..n],
-            &[("PD alone", &tip_pd), (&r.controller, &tip_r)],
+            &[("PD alone", t, &tip_pd), (&r.controller, t, &tip_r)],
             &PanelSpec {
                 ylabel: "tip (mm)",
                 y: frame.tip_mm,
@@ -403,6 +461,8 @@ fn overview(
                 marks: &marks,
                 colors: &[0, 1],
                 legend_px: 0,
+                gaps: &[],
+                gap_labels: false,
             },
         )?;
     }

@@ -1,6 +1,8 @@
 //! Reading a recording back: the run it holds, on the offline experiment's time base (from the
 //! move's start, one entry per sample), for `rig up`'s report and `rig plot`; and
-//! `rig export --csv`.
+//! `rig export --csv`. Each takes a file or a run folder (`runs/<run>/`), whose files are
+//! read as one run ([`recorder::run`]), every restart of the recorder noted in the output and
+//! shaded on the figure.
 
 use anyhow::{anyhow, bail, Context, Result};
 use flexdamp_model::config::RigConfig;
@@ -103,9 +105,14 @@ pub fn live_run(rec: &Recording, controller: &str, added_mass_g: f64) -> Result<
     })
 }
 
-/// The rig configuration a recording was made with: `rig.toml` beside it, or the paper's rig.
+/// The rig configuration a recording was made with: `rig.toml` beside it (in it, for a run
+/// folder), or the paper's rig.
 pub fn config_beside(file: &Path) -> Result<RigConfig> {
-    let p = file.with_file_name("rig.toml");
+    let p = if file.is_dir() {
+        file.join("rig.toml")
+    } else {
+        file.with_file_name("rig.toml")
+    };
     if p.exists() {
         Ok(RigConfig::load(&p)?)
     } else {
@@ -113,20 +120,61 @@ pub fn config_beside(file: &Path) -> Result<RigConfig> {
     }
 }
 
+/// Reads a file or a run folder, saying on stderr what a reader must know: each file cut
+/// short (read up to the cut), the duplicates left out, each restart of the recorder.
 fn read_noting_truncation(file: &Path) -> Result<Recording> {
     let rec = Recording::read_partial(file)?;
-    if rec.truncated {
-        eprintln!(
-            "rig: {} was cut short (its recorder was killed): using the {} messages before the cut",
-            file.display(),
-            rec.messages.len()
-        );
+    for p in &rec.parts {
+        if p.truncated {
+            eprintln!(
+                "rig: {} was cut short (its recorder was killed): using the {} messages before the cut",
+                p.file.display(),
+                p.messages
+            );
+        }
+        if p.duplicates > 0 {
+            eprintln!(
+                "rig: {}: {} messages an earlier file of the run already holds (handed again \
+                 to the restarted recorder) left out",
+                p.file.display(),
+                p.duplicates
+            );
+        }
+    }
+    for r in &rec.restarts {
+        eprintln!("rig: {}", r.describe());
     }
     Ok(rec)
 }
 
-/// `rig plot FILE --out DIR`: the live run beside the offline PD-alone run of its rig, at the
-/// added mass the recording's metadata names.
+/// The recorder's restarts of `rec` on the time base of `run` (from the move's start at
+/// `move_t0_ns`), for the figure.
+pub fn restart_gaps(rec: &Recording, move_t0_ns: u64) -> Vec<crate::plots::Gap> {
+    let s = |t: u64| (t as f64 - move_t0_ns as f64) * 1e-9;
+    rec.restarts
+        .iter()
+        .filter_map(|r| {
+            let (a, b) = (r.last_sample_ns?, r.next_sample_ns?);
+            Some(crate::plots::Gap {
+                from_s: s(a),
+                to_s: s(b),
+                label: format!(
+                    "recorder restarted: {} samples missing ({})",
+                    r.samples_missing,
+                    r.why
+                        .split(';')
+                        .next()
+                        .unwrap_or("")
+                        .trim_start_matches("its recorder ")
+                ),
+            })
+        })
+        .collect()
+}
+
+/// `rig plot PATH --out DIR`: the live run beside the offline PD-alone run of its rig, at the
+/// added mass the recording's metadata names. PATH is a recording or a run folder; each
+/// restart of the recorder is shaded and labelled on the figure, and said on stdout.
 pub fn plot(file: &Path, out: &Path) -> Result<()> {
     let rec = read_noting_truncation(file)?;
     let cfg = config_beside(file)?;
@@ -142,13 +190,25 @@ pub fn plot(file: &Path, out: &Path) -> Result<()> {
         }
     };
     let live = live_run(&rec, &label, added_mass_g)?;
+    let t0 = rec
+        .all::<SupervisorState>()?
+        .iter()
+        .find(|s| s.move_id >= 1)
+        .map_or(0, |s| s.move_t0_ns);
+    let gaps = restart_gaps(&rec, t0);
     let pd = flexdamp_sim::experiment::run(&cfg, None, added_mass_g, 1)
         .map_err(|e| anyhow!("the offline PD-alone run: {e}"))?;
     std::fs::create_dir_all(out).with_context(|| format!("creating {}", out.display()))?;
     let path = out.join("live_vs_pd.png");
     let frame = crate::plots::FigureFrame::for_runs(&cfg, &[&pd, &live]);
-    crate::plots::comparison_figure(&path, &pd, &live, &frame)?;
+    crate::plots::comparison_figure(&path, &pd, &live, &frame, &gaps)?;
     println!("{}", path.display());
+    for g in &gaps {
+        println!(
+            "  marked on it: {:.3}–{:.3} s from the move's start: {}",
+            g.from_s, g.to_s, g.label
+        );
+    }
     Ok(())
 }
 
@@ -162,10 +222,47 @@ fn cell(v: &serde_json::Value) -> String {
     }
 }
 
-/// `rig export FILE --csv DIR`: one CSV per topic, a column per field, `log_time_ns` first.
+/// One restart of the recorder as a row of `restarts.csv`.
+#[derive(serde::Serialize)]
+struct RestartRow<'a> {
+    before: &'a str,
+    after: &'a str,
+    last_seq: Option<u64>,
+    next_seq: Option<u64>,
+    samples_missing: u64,
+    last_sample_ns: Option<u64>,
+    next_sample_ns: Option<u64>,
+    gap_s: Option<f64>,
+    why: &'a str,
+}
+
+/// `rig export PATH --csv DIR`: one CSV per topic, a column per field, `log_time_ns` first.
+/// PATH is a recording or a run folder (its files as one run: one CSV per topic for the whole
+/// run, and `restarts.csv` with each restart of the recorder, its hole and why).
 pub fn export_csv(file: &Path, dir: &Path) -> Result<()> {
     let rec = read_noting_truncation(file)?;
     std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
+    if !rec.restarts.is_empty() {
+        let path = dir.join("restarts.csv");
+        let writing = || format!("writing {}", path.display());
+        let mut w = csv::Writer::from_path(&path).with_context(writing)?;
+        for r in &rec.restarts {
+            w.serialize(RestartRow {
+                before: &r.before,
+                after: &r.after,
+                last_seq: r.last_seq,
+                next_seq: r.next_seq,
+                samples_missing: r.samples_missing,
+                last_sample_ns: r.last_sample_ns,
+                next_sample_ns: r.next_sample_ns,
+                gap_s: r.gap_s(),
+                why: &r.why,
+            })
+            .with_context(writing)?;
+        }
+        w.flush().with_context(writing)?;
+        println!("{} ({} rows)", path.display(), rec.restarts.len());
+    }
     for (topic, count) in rec.topics() {
         let mut columns: Vec<String> = Vec::new();
         for m in rec.topic(&topic) {

@@ -13,6 +13,9 @@ use std::io::BufWriter;
 use std::path::Path;
 
 pub mod live;
+pub mod run;
+
+pub use run::{recordings_of, Part, RecorderRestart, Restart};
 
 /// The recording's topics.
 pub mod topics {
@@ -339,9 +342,9 @@ impl RecordingWriter {
         self.live = Some(view);
     }
 
-    /// The live view's port and the messages handed to it, when it runs.
-    pub fn live_stats(&self) -> Option<(u16, u64)> {
-        self.live.as_ref().map(|v| (v.port(), v.sent))
+    /// What the live view has done, when it runs.
+    pub fn live_stats(&self) -> Option<live::LiveStats> {
+        self.live.as_ref().map(live::LiveView::stats)
     }
 
     /// Declares a topic with its jsonschema (on the live view too, when it runs).
@@ -405,6 +408,17 @@ impl RecordingWriter {
             .context("writing the run's metadata")
     }
 
+    /// Records what this recorder was told of the run's previous one, as the metadata record
+    /// [`run::RESTART_METADATA`]: a restart, and why, that every reader of the run can tell.
+    pub fn restart_info(&mut self, info: &RecorderRestart) -> Result<()> {
+        self.writer
+            .write_metadata(&mcap::records::Metadata {
+                name: run::RESTART_METADATA.into(),
+                metadata: info.to_metadata(),
+            })
+            .context("writing the restart's metadata")
+    }
+
     /// Attaches a file (the run's configuration, say) under its file name.
     pub fn attach_file(&mut self, path: &Path, media_type: &str, log_time_ns: u64) -> Result<()> {
         let data = std::fs::read(path).with_context(|| format!("reading {}", path.display()))?;
@@ -430,13 +444,13 @@ impl RecordingWriter {
     }
 }
 
-/// The first [`RUN_METADATA`] record of an MCAP file, if it has one that parses (the records
-/// before a cut are read; what follows it is not needed).
-fn run_info_of(bytes: &[u8]) -> Option<RunInfo> {
+/// The first metadata record `name` of an MCAP file, if it has one whose `json` parses (the
+/// records before a cut are read; what follows it is not needed).
+fn metadata_of<T: serde::de::DeserializeOwned>(bytes: &[u8], name: &str) -> Option<T> {
     let reader = mcap::read::LinearReader::new(bytes).ok()?;
     for record in reader {
         match record {
-            Ok(mcap::records::Record::Metadata(m)) if m.name == RUN_METADATA => {
+            Ok(mcap::records::Record::Metadata(m)) if m.name == name => {
                 return m
                     .metadata
                     .get("json")
@@ -460,13 +474,18 @@ pub struct Message {
 /// The eight bytes every MCAP file begins (and ends) with: 0x89, "MCAP0", CR, LF.
 pub const MCAP_MAGIC: &[u8; 8] = b"\x89MCAP0\r\n";
 
-/// A whole recording in memory, in file order.
+/// A whole recording in memory, in file order: one file, or a run folder's files in the
+/// order their recorders wrote them ([`run`]).
 #[derive(Debug, Clone, Default)]
 pub struct Recording {
     pub messages: Vec<Message>,
-    /// The file ended before its summary: its recorder was killed (what it had written to
-    /// complete chunks is here; the rest went with it).
+    /// A file ended before its summary: its recorder was killed (what it had written to
+    /// complete chunks is here; the rest went with it). [`Recording::parts`] says which.
     pub truncated: bool,
+    /// The files read, in order (one for a file).
+    pub parts: Vec<Part>,
+    /// The recorder's restarts between them, with the hole each left and why.
+    pub restarts: Vec<Restart>,
     /// What ran, from the metadata record [`RUN_METADATA`]; None in a recording without it.
     pub run: Option<RunInfo>,
     /// The names of the attached files, from the summary (empty when the file was cut short).
@@ -479,18 +498,27 @@ pub struct Recording {
 
 impl Recording {
     /// Reads and parses an MCAP file written by the recorder (or any MCAP file with JSON
-    /// messages; others are skipped).
+    /// messages; others are skipped), or a run folder's files as one run ([`run`]: every
+    /// file but the last may be cut short, a restart followed it).
     pub fn read(path: &Path) -> Result<Self> {
         Self::read_impl(path, false)
     }
 
     /// [`Recording::read`], but a file cut short (its recorder killed) gives the messages up
-    /// to the cut, with `truncated` set, instead of an error.
+    /// to the cut, with `truncated` set, instead of an error; the last file of a run folder
+    /// too.
     pub fn read_partial(path: &Path) -> Result<Self> {
         Self::read_impl(path, true)
     }
 
     fn read_impl(path: &Path, partial: bool) -> Result<Self> {
+        if path.is_dir() {
+            return run::read_run(path, partial);
+        }
+        Self::read_file(path, partial)
+    }
+
+    fn read_file(path: &Path, partial: bool) -> Result<Self> {
         let bytes = std::fs::read(path).with_context(|| format!("reading {}", path.display()))?;
         // Refused before anything is parsed: without this, a text file read "partially" came
         // back as a recording cut short with no message in it.
@@ -547,9 +575,17 @@ impl Recording {
         }
         let summary = mcap::Summary::read(&bytes).ok().flatten();
         Ok(Recording {
+            parts: vec![Part {
+                file: path.to_path_buf(),
+                messages: messages.len(),
+                truncated,
+                duplicates: 0,
+                restart: metadata_of(&bytes, run::RESTART_METADATA),
+            }],
+            restarts: Vec::new(),
             messages,
             truncated,
-            run: run_info_of(&bytes),
+            run: metadata_of(&bytes, RUN_METADATA),
             attachments: summary
                 .as_ref()
                 .map(|s| {

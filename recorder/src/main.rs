@@ -37,9 +37,14 @@ struct Args {
     /// file's `run` metadata, with the files it lists attached.
     #[arg(long)]
     run_info: Option<PathBuf>,
-    /// Serve the recorded channels live over the Foxglove WebSocket protocol on HOST:PORT.
+    /// Serve the recorded channels live over the Foxglove WebSocket protocol on HOST:PORT
+    /// (`foxglove.sdk.v1`/`v1.1` and the classic `foxglove.websocket.v1`).
     #[arg(long)]
     foxglove: Option<recorder::live::LiveAddr>,
+    /// This recorder restarts the run's recording: how the previous recorder ended (the
+    /// supervisor's words), recorded as the file's `restart` metadata.
+    #[arg(long, value_name = "TEXT")]
+    previous_exit: Option<String>,
 }
 
 /// Holes in a sequence that should increase by one.
@@ -89,15 +94,25 @@ fn main() -> Result<()> {
         std::fs::create_dir_all(dir)?;
     }
     let mut rec = RecordingWriter::create(&args.out)?;
+    if let Some(previous_exit) = &args.previous_exit {
+        rec.restart_info(&recorder::RecorderRestart {
+            previous_exit: previous_exit.clone(),
+            started_ns: now_ns(),
+        })?;
+    }
+    let mut live_out = None;
     if let Some(addr) = &args.foxglove {
         let view = recorder::live::LiveView::start(addr, "rig")?;
         tracing::info!(
-            "live view: Foxglove → Open connection → ws://{}:{}",
+            "live view: Foxglove, Lichtblick, PlotJuggler → ws://{}:{} (foxglove.sdk.v1, \
+             foxglove.websocket.v1)",
             addr.host,
             view.port()
         );
         rec.serve_live(view);
+        live_out = Some(publisher(node, services::LIVE_VIEW)?);
     }
+    let mut next_live_ns = 0u64;
     let mut run_info: Option<RunInfo> = None;
     if let Some(path) = &args.run_info {
         let text = std::fs::read_to_string(path)
@@ -287,6 +302,22 @@ fn main() -> Result<()> {
                 ..hb
             });
         }
+        if let (Some(out), Some(l)) = (&live_out, rec.live_stats()) {
+            if now >= next_live_ns {
+                next_live_ns = now + 1_000_000_000;
+                let _ = out.send_copy(flexdamp_msg::LiveViewStatus {
+                    t_ns: now,
+                    port: u32::from(l.port),
+                    sdk_clients: l.sdk_clients as u32,
+                    classic_clients: l.classic_clients as u32,
+                    _reserved: 0,
+                    sdk_messages: l.sdk_messages,
+                    classic_messages: l.classic_messages,
+                    classic_dropped: l.classic_dropped,
+                    refused: l.refused,
+                });
+            }
+        }
         if draining_last {
             break;
         }
@@ -311,7 +342,9 @@ fn main() -> Result<()> {
         sample_gaps = summary.sample_gaps,
         samples_missing = summary.samples_missing,
         sensor_missed_periods = summary.sensor_missed_periods,
-        live_messages = live.map_or(0, |(_, n)| n),
+        live_messages_sdk = live.map_or(0, |l| l.sdk_messages),
+        live_messages_classic = live.map_or(0, |l| l.classic_messages),
+        live_dropped_classic = live.map_or(0, |l| l.classic_dropped),
         "recorder stopped"
     );
     Ok(())

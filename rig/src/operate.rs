@@ -38,7 +38,10 @@ pub fn up(opts: &UpOptions) -> Result<()> {
             sup.run_dir().display()
         );
         if let Some(url) = sup.live_view() {
-            println!("rig up: live view on {url} (Foxglove → Open connection)");
+            println!(
+                "rig up: live view on {url} (Foxglove, Lichtblick, PlotJuggler: open a Foxglove \
+                 WebSocket connection)"
+            );
         }
     }
     let outcome = sup.launch().and_then(|()| sup.run());
@@ -50,7 +53,8 @@ pub fn up(opts: &UpOptions) -> Result<()> {
         .first()
         .cloned()
         .ok_or_else(|| anyhow!("no recording was made"))?;
-    let rec = recorder::Recording::read_partial(Path::new(&recording))?;
+    // The whole run: every recorder incarnation's file, restarts noted.
+    let rec = recorder::Recording::read_partial(sup.run_dir())?;
     let summary = rec
         .all::<recorder::RecorderSummary>()
         .ok()
@@ -112,6 +116,9 @@ pub fn up(opts: &UpOptions) -> Result<()> {
             n(|s| s.write_errors),
             n(|s| s.samples_missing),
         );
+        for r in &rec.restarts {
+            println!("  {}", r.describe());
+        }
         println!(
             "  runtime assurance: {} fallbacks{}",
             report.fallbacks.len(),
@@ -178,6 +185,20 @@ pub fn status(config: Option<&Path>, json: bool) -> Result<()> {
             b.reinits
         ),
         None => println!("io {}", v.io),
+    }
+    if let Some(url) = &v.live_view {
+        match &v.live_clients {
+            Some(l) => println!(
+                "live view {url}: {} foxglove.sdk.v1 and {} foxglove.websocket.v1 clients; {} + {} messages sent, {} dropped by slow clients, {} connections refused",
+                l.sdk_clients,
+                l.classic_clients,
+                l.sdk_messages,
+                l.classic_messages,
+                l.classic_dropped,
+                l.refused
+            ),
+            None => println!("live view {url}: no report from the recorder yet"),
+        }
     }
     println!(
         "{:<16} {:>8} {:>11} {:>9} {:>9} {:>10}",

@@ -36,6 +36,7 @@ struct Ports {
     statuses: ipc::Subscriber<ActuatorStatus>,
     commands: ipc::Subscriber<ControlCommand>,
     bus: ipc::Subscriber<BusStatus>,
+    live: ipc::Subscriber<flexdamp_msg::LiveViewStatus>,
     server: ipc::OperatorServer,
 }
 
@@ -97,6 +98,7 @@ impl IpcHost {
             statuses: ipc::subscriber_with_buffer(&node, services::ACTUATOR, ipc::RECORDER_BUFFER)?,
             commands: ipc::subscriber_with_buffer(&node, services::COMMAND, ipc::RECORDER_BUFFER)?,
             bus: ipc::subscriber(&node, services::HW_BUS)?,
+            live: ipc::subscriber(&node, services::LIVE_VIEW)?,
             server,
         };
         Ok(IpcHost {
@@ -245,6 +247,10 @@ impl Host for IpcHost {
 
     fn bus(&mut self, out: &mut Vec<BusStatus>) {
         drain(self.ports.as_ref().map(|p| &p.bus), out);
+    }
+
+    fn live_view(&mut self, out: &mut Vec<flexdamp_msg::LiveViewStatus>) {
+        drain(self.ports.as_ref().map(|p| &p.live), out);
     }
 
     fn requests(&mut self) -> Vec<Incoming> {

@@ -1094,6 +1094,32 @@ fn text_of(buf: &[u8], len: u32) -> &str {
     core::str::from_utf8(&buf[..n]).unwrap_or("<invalid utf-8>")
 }
 
+/// The recorder's live view (`--foxglove HOST:PORT`), recorder → supervisor (`rig status`),
+/// once a second while it serves: its clients of each protocol and what they were handed.
+#[derive(
+    Debug, Clone, Copy, Default, PartialEq, ZeroCopySend, serde::Serialize, serde::Deserialize,
+)]
+#[repr(C)]
+#[type_name("rig_LiveViewStatus_v1")]
+pub struct LiveViewStatus {
+    pub t_ns: u64,
+    /// The port served on.
+    pub port: u32,
+    /// Clients connected now through the official SDK's server (`foxglove.sdk.v1`, `v1.1`).
+    pub sdk_clients: u32,
+    /// Clients connected now through the classic protocol (`foxglove.websocket.v1`).
+    pub classic_clients: u32,
+    pub _reserved: u32,
+    /// Messages handed to the SDK's server (a client subscribed to their channel).
+    pub sdk_messages: u64,
+    /// Messages handed to classic clients' queues.
+    pub classic_messages: u64,
+    /// Messages a classic client's full backlog could not take (it reads too slowly).
+    pub classic_dropped: u64,
+    /// Connections refused (neither protocol offered, or not a WebSocket upgrade).
+    pub refused: u64,
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

@@ -523,11 +523,48 @@ pub struct StatusReport {
     pub recording: Option<String>,
     /// The live view's `ws://HOST:PORT`, when the deployment serves one.
     pub live_view: Option<String>,
+    /// Its clients of each protocol, once the recorder reported.
+    pub live_clients: Option<LiveViewReport>,
     pub run_dir: String,
     /// Where the rig's I/O is: `sim` or `ethercat:IFACE`.
     pub io: String,
     /// The EtherCAT segment's health, on `io = "ethercat:…"` once the bridge reported.
     pub bus: Option<BusReport>,
+}
+
+/// The live view as `rig status` shows it (from the recorder's `LiveViewStatus`).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct LiveViewReport {
+    /// Seconds since the recorder's newest report.
+    pub age_s: f64,
+    pub port: u32,
+    /// Clients of the official SDK's server (`foxglove.sdk.v1`, `v1.1`) connected now.
+    pub sdk_clients: u32,
+    /// Clients of the classic protocol (`foxglove.websocket.v1`) connected now.
+    pub classic_clients: u32,
+    pub sdk_messages: u64,
+    pub classic_messages: u64,
+    /// Messages a classic client's full backlog could not take.
+    pub classic_dropped: u64,
+    /// Connections refused (neither protocol offered).
+    pub refused: u64,
+}
+
+impl LiveViewReport {
+    /// The report of a recorder's status, `age_s` after it was sent.
+    pub fn of(l: &crate::LiveViewStatus, age_s: f64) -> Self {
+        LiveViewReport {
+            age_s,
+            port: l.port,
+            sdk_clients: l.sdk_clients,
+            classic_clients: l.classic_clients,
+            sdk_messages: l.sdk_messages,
+            classic_messages: l.classic_messages,
+            classic_dropped: l.classic_dropped,
+            refused: l.refused,
+        }
+    }
 }
 
 /// The EtherCAT segment as `rig status` shows it (from `ethercat-io`'s `BusStatus`).

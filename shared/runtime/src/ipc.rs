@@ -126,6 +126,8 @@ service_table! {
     PAYLOAD = "rig/payload": PayloadEstimate, "supervisor" -> "recorder";
     /// The processes' own warnings and errors, forwarded off their loops.
     PROCESS_LOG = "rig/process/log": ProcessLog, "every process (a thread of its own)" -> "recorder";
+    /// The recorder's live view: its clients of each protocol, once a second.
+    LIVE_VIEW = "rig/recorder/live": LiveViewStatus, "recorder" -> "supervisor";
     /// Operator requests → replies (request-response).
     OPERATOR = "rig/operator": OperatorRequest, "rig status|mode|move|impulse|kill|swap|down" -> "supervisor";
 }

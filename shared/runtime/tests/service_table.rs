@@ -5,7 +5,7 @@ fn docs_architecture_lists_every_service_with_its_message() {
     let path = concat!(env!("CARGO_MANIFEST_DIR"), "/../../docs/architecture.md");
     let doc = std::fs::read_to_string(path).expect("docs/architecture.md");
     let services = flexdamp_runtime::ipc::services();
-    assert_eq!(services.len(), 16);
+    assert_eq!(services.len(), 17);
     for s in &services {
         let row = doc
             .lines()

@@ -57,6 +57,8 @@ pub struct World {
     pub closed: bool,
     /// The bridge's statuses the test sends.
     pub bus: Vec<BusStatus>,
+    /// The recorder's live-view statuses for the next drain.
+    pub live_view: Vec<flexdamp_msg::LiveViewStatus>,
     /// No process ever beats or samples (a deployment that cannot come up).
     pub mute: bool,
     /// The first mode (Hz) and damping ratio the torque rings with after a move, if any.
@@ -417,6 +419,10 @@ impl Host for FakeHost {
 
     fn bus(&mut self, out: &mut Vec<BusStatus>) {
         out.append(&mut self.world.borrow_mut().bus);
+    }
+
+    fn live_view(&mut self, out: &mut Vec<flexdamp_msg::LiveViewStatus>) {
+        out.append(&mut self.world.borrow_mut().live_view);
     }
 
     fn requests(&mut self) -> Vec<Incoming> {

@@ -81,6 +81,9 @@ pub trait Host {
     /// Every status of the EtherCAT bridge received since the last call (none on `io =
     /// "sim"`).
     fn bus(&mut self, out: &mut Vec<BusStatus>);
+    /// Every status of the recorder's live view received since the last call (none without
+    /// `--foxglove`).
+    fn live_view(&mut self, out: &mut Vec<flexdamp_msg::LiveViewStatus>);
     /// The operator's requests received since the last call.
     fn requests(&mut self) -> Vec<Incoming>;
     /// Answers the request of `token`.

@@ -100,6 +100,8 @@ struct LoopView {
     last_tick_ns: u64,
     /// The EtherCAT bridge's newest status, and the supervisor's time it came at (ns).
     bus: Option<(flexdamp_msg::BusStatus, u64)>,
+    /// The recorder's live view's newest status, and the supervisor's time it came at (ns).
+    live: Option<(flexdamp_msg::LiveViewStatus, u64)>,
 }
 
 /// Whether the run goes on.
@@ -246,6 +248,15 @@ impl<H: Host> Supervisor<H> {
         (!self.plan.dep.foxglove.is_empty()).then(|| format!("ws://{}", self.plan.dep.foxglove))
     }
 
+    /// The recorder's newest live-view status: its clients of each protocol.
+    fn live_view_tick(&mut self) {
+        let mut statuses = Vec::new();
+        self.host.live_view(&mut statuses);
+        if let Some(newest) = statuses.last().copied() {
+            self.view.live = Some((newest, self.host.now_ns()));
+        }
+    }
+
     fn event(&mut self, kind: EventKind, text: &str) {
         if kind.is_failure() {
             tracing::warn!(event = kind.name(), "{text}")
@@ -323,6 +334,7 @@ impl<H: Host> Supervisor<H> {
         }
         self.assurance_tick(&samples);
         self.bus_tick();
+        self.live_view_tick();
         self.foreign_tick();
         self.reap();
         self.check_hangs(stalled);

@@ -58,6 +58,10 @@ impl<H: Host> Supervisor<H> {
                 if !self.plan.dep.foxglove.is_empty() {
                     args.extend(["--foxglove".into(), self.plan.dep.foxglove.clone()]);
                 }
+                // A restart: the new file says how the previous recorder ended.
+                if n > 0 {
+                    args.extend(["--previous-exit".into(), p.exit.clone()]);
+                }
                 self.view.recordings.push(file);
             }
             ProcessKind::RigSim | ProcessKind::Sensor | ProcessKind::Actuator => {}

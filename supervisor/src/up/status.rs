@@ -88,6 +88,9 @@ impl<H: Host> Supervisor<H> {
             reengage: self.monitors.reengage.report(since_start),
             recording: self.view.recordings.last().map(|p| p.display().to_string()),
             live_view: self.live_view(),
+            live_clients: self.view.live.map(|(l, at)| {
+                flexdamp_msg::operator::LiveViewReport::of(&l, now.saturating_sub(at) as f64 * 1e-9)
+            }),
             run_dir: self.plan.run_dir.display().to_string(),
             io: self.plan.cfg.deployment.io.to_string(),
             bus: self.view.bus.map(|(b, at)| {
