@@ -133,7 +133,13 @@ pub fn route(head: &[u8]) -> Route {
         req.headers
             .iter()
             .filter(|h| h.name.eq_ignore_ascii_case(name))
-            .flat_map(|h| String::from_utf8_lossy(h.value).into_owned().split(',').map(|v| v.trim().to_string()).collect::<Vec<_>>())
+            .flat_map(|h| {
+                String::from_utf8_lossy(h.value)
+                    .into_owned()
+                    .split(',')
+                    .map(|v| v.trim().to_string())
+                    .collect::<Vec<_>>()
+            })
             .filter(|v| !v.is_empty())
             .collect()
     };
@@ -155,7 +161,10 @@ pub fn route(head: &[u8]) -> Route {
         );
     }
     let offered = values("sec-websocket-protocol");
-    if offered.iter().any(|o| SDK_SUBPROTOCOLS.contains(&o.as_str())) {
+    if offered
+        .iter()
+        .any(|o| SDK_SUBPROTOCOLS.contains(&o.as_str()))
+    {
         return Route::Sdk;
     }
     if !offered.iter().any(|o| o == classic::SUBPROTOCOL) {
@@ -388,8 +397,7 @@ async fn connection(
     hub: Arc<classic::Hub>,
     refused: Arc<AtomicU64>,
 ) {
-    let (buf, n) = match tokio::time::timeout(HANDSHAKE_TIMEOUT, read_request(&mut stream)).await
-    {
+    let (buf, n) = match tokio::time::timeout(HANDSHAKE_TIMEOUT, read_request(&mut stream)).await {
         Ok(Ok(r)) => r,
         Ok(Err(why)) => {
             tracing::info!(peer = %peer, "live view: {why}");

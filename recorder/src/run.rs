@@ -145,8 +145,10 @@ pub fn recordings_of(path: &Path) -> Result<Vec<PathBuf>> {
 }
 
 fn file_name(p: &Path) -> String {
-    p.file_name()
-        .map_or_else(|| p.display().to_string(), |n| n.to_string_lossy().into_owned())
+    p.file_name().map_or_else(
+        || p.display().to_string(),
+        |n| n.to_string_lossy().into_owned(),
+    )
 }
 
 /// The sample numbers and times of `messages` (those that decode), in order.
@@ -192,17 +194,13 @@ pub(crate) fn read_run(dir: &Path, partial: bool) -> Result<Recording> {
     let mut held: HashMap<(String, u64), Vec<usize>> = HashMap::new();
     for (k, f) in files.iter().enumerate() {
         let rec = Recording::read_file(f, partial || k + 1 < n)?;
-        let mut part = rec
-            .parts
-            .first()
-            .cloned()
-            .unwrap_or_else(|| Part {
-                file: f.clone(),
-                messages: rec.messages.len(),
-                truncated: rec.truncated,
-                duplicates: 0,
-                restart: None,
-            });
+        let mut part = rec.parts.first().cloned().unwrap_or_else(|| Part {
+            file: f.clone(),
+            messages: rec.messages.len(),
+            truncated: rec.truncated,
+            duplicates: 0,
+            restart: None,
+        });
         let first_new = out.messages.len();
         for m in rec.messages {
             let key = (m.topic.clone(), m.log_time_ns);

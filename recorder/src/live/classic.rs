@@ -298,7 +298,9 @@ struct Unsubscribe {
 }
 
 fn text<T: Serialize>(msg: &T) -> Option<Message> {
-    serde_json::to_string(msg).ok().map(|s| Message::Text(s.into()))
+    serde_json::to_string(msg)
+        .ok()
+        .map(|s| Message::Text(s.into()))
 }
 
 fn status(level: u8, message: String) -> Option<Message> {
@@ -362,7 +364,13 @@ fn on_client_text(hub: &Hub, client: u64, raw: &str) -> Vec<Message> {
 /// Serves one client that chose `foxglove.websocket.v1`: the handshake's answer (the request
 /// was read and checked by the caller: `key` is its `Sec-WebSocket-Key`, `rest` what the client
 /// sent after it), then the protocol until the client leaves or the server stops.
-pub async fn serve(mut stream: TcpStream, peer: SocketAddr, key: &str, rest: Vec<u8>, hub: Arc<Hub>) {
+pub async fn serve(
+    mut stream: TcpStream,
+    peer: SocketAddr,
+    key: &str,
+    rest: Vec<u8>,
+    hub: Arc<Hub>,
+) {
     let accept = tokio_tungstenite::tungstenite::handshake::derive_accept_key(key.as_bytes());
     let response = format!(
         "HTTP/1.1 101 Switching Protocols\r\nUpgrade: websocket\r\nConnection: Upgrade\r\n\
@@ -381,12 +389,7 @@ pub async fn serve(mut stream: TcpStream, peer: SocketAddr, key: &str, rest: Vec
     hub.disconnect(id);
 }
 
-async fn run(
-    ws: WebSocketStream<TcpStream>,
-    id: u64,
-    mut queue: mpsc::Receiver<Frame>,
-    hub: &Hub,
-) {
+async fn run(ws: WebSocketStream<TcpStream>, id: u64, mut queue: mpsc::Receiver<Frame>, hub: &Hub) {
     let (mut sink, mut source) = ws.split();
     let mut registry = hub.registry.subscribe();
     let info = ServerInfo {
