@@ -248,11 +248,16 @@ fn free_port() -> u16 {
 
 /// Connects offering the SDK's subprotocol; returns the client and the one the server chose.
 fn connect(port: u16) -> (Client, String) {
+    connect_offering(port, "foxglove.sdk.v1")
+}
+
+/// Connects offering `protocol`.
+fn connect_offering(port: u16, protocol: &str) -> (Client, String) {
     let mut req = format!("ws://127.0.0.1:{port}")
         .into_client_request()
         .unwrap();
     req.headers_mut()
-        .insert("Sec-WebSocket-Protocol", "foxglove.sdk.v1".parse().unwrap());
+        .insert("Sec-WebSocket-Protocol", protocol.parse().unwrap());
     let start = Instant::now();
     loop {
         match tungstenite::connect(req.clone()) {
@@ -464,18 +469,19 @@ fn the_live_view_streams_every_sample_to_a_websocket_client_and_a_dead_client_co
         samples[0].1
     );
 
-    // A client that subscribes and never reads, and one that subscribes and vanishes.
-    let (mut stuck, _) = connect(port);
-    let stuck_channels = advertised(&mut stuck);
-    subscribe(
-        &mut stuck,
-        &[(
-            SENSOR_SUB,
-            stuck_channels[topics::SENSOR]["id"].as_u64().unwrap(),
-        )],
-    );
-    {
-        let (mut gone, _) = connect(port);
+    // Of each protocol, a client that subscribes and never reads, and one that subscribes
+    // and vanishes.
+    let mut stuck = Vec::new();
+    for protocol in ["foxglove.sdk.v1", "foxglove.websocket.v1"] {
+        let (mut c, chosen) = connect_offering(port, protocol);
+        assert_eq!(chosen, protocol);
+        let channels = advertised(&mut c);
+        subscribe(
+            &mut c,
+            &[(SENSOR_SUB, channels[topics::SENSOR]["id"].as_u64().unwrap())],
+        );
+        stuck.push(c);
+        let (mut gone, _) = connect_offering(port, protocol);
         let gone_channels = advertised(&mut gone);
         subscribe(
             &mut gone,
@@ -518,25 +524,32 @@ fn the_live_view_streams_every_sample_to_a_websocket_client_and_a_dead_client_co
     }
     let (later, logs) = read_samples(&mut ws, 600);
     assert!(later.len() >= 600, "{} samples after", later.len());
-    assert_streamed(&later, "the first client, with a stuck and a vanished one");
+    assert_streamed(
+        &later,
+        "the first client, with a stuck and a vanished one of each protocol",
+    );
     let live_warning = logs
         .iter()
         .any(|l| l.name == "rig-sim" && l.level == 3 && l.message.contains("fault injection"));
     assert!(live_warning, "rig-sim's warning not live: {logs:?}");
     // Both kinds of client, as `rig status` counts them: this one and the stuck one through
-    // the SDK, the JavaScript client through the classic protocol.
+    // the SDK, the JavaScript client and the stuck one through the classic protocol (the
+    // vanished ones gone); the unknown subprotocol refused.
     let s = dep.wait_status(&deployment, Duration::from_secs(10), |s| {
         s.live_clients
-            .is_some_and(|l| l.sdk_clients == 2 && l.classic_clients == 1)
+            .is_some_and(|l| l.sdk_clients == 2 && l.classic_clients == 2)
     });
     let l = s
         .and_then(|s| s.live_clients)
-        .unwrap_or_else(|| panic!("rig status never showed 2 + 1 live clients"));
-    assert!(l.sdk_messages > 0 && l.classic_messages > 0, "{l:?}");
+        .unwrap_or_else(|| panic!("rig status never showed 2 + 2 live clients"));
+    assert!(
+        l.sdk_messages > 0 && l.classic_messages > 0 && l.refused >= 1,
+        "{l:?}"
+    );
     let out = dep.rig(&["status", "--config", cfg]);
     let text = String::from_utf8_lossy(&out.stdout);
     assert!(
-        text.contains("2 foxglove.sdk.v1 and 1 foxglove.websocket.v1 clients"),
+        text.contains("2 foxglove.sdk.v1 and 2 foxglove.websocket.v1 clients"),
         "{text}"
     );
     let js_report = js_samples_and_logs(&js, js_events);
