@@ -148,19 +148,26 @@ struct PanelSpec<'a> {
     gap_labels: bool,
 }
 
-/// The runs of consecutive points of a line that no gap separates.
+/// The runs of consecutive points of a line that no gap separates; a value that is not finite
+/// (a sample no DAC write answered in the recording) is no point, and breaks the line too.
 fn segments<'a>(t: &'a [f64], y: &'a [f64], gaps: &[Gap]) -> Vec<Vec<(f64, f64)>> {
     let mut out: Vec<Vec<(f64, f64)>> = vec![Vec::new()];
     let mut prev: Option<f64> = None;
     for (&x, &v) in t.iter().zip(y) {
-        if let Some(p) = prev {
-            if gaps.iter().any(|g| p <= g.from_s && x >= g.to_s) {
+        let split = match prev {
+            Some(p) => gaps.iter().any(|g| p <= g.from_s && x >= g.to_s),
+            None => false,
+        };
+        if split || !v.is_finite() {
+            if out.last().is_some_and(|l| !l.is_empty()) {
                 out.push(Vec::new());
             }
         }
         prev = Some(x);
-        if let Some(last) = out.last_mut() {
-            last.push((x, v));
+        if v.is_finite() {
+            if let Some(last) = out.last_mut() {
+                last.push((x, v));
+            }
         }
     }
     out

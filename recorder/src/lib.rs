@@ -302,6 +302,11 @@ impl RunInfo {
     }
 }
 
+/// How often the open chunk is closed and written out: a recorder killed loses at most what
+/// it received since (without it, a kill lost the whole chunk, up to 1 MiB of JSON: 1.5 s
+/// of a run at 200 Hz, all of it for a recorder killed in its first second).
+pub const FLUSH_EVERY: std::time::Duration = std::time::Duration::from_secs(1);
+
 /// Writes a recording. A message that cannot be written is counted, never dropped silently.
 pub struct RecordingWriter {
     writer: mcap::Writer<BufWriter<File>>,
@@ -315,6 +320,8 @@ pub struct RecordingWriter {
     live: Option<live::LiveView>,
     /// The wall-clock anchor of the log times, for the live view.
     anchor: Option<RunInfo>,
+    /// When the open chunk was last written out.
+    flushed: std::time::Instant,
 }
 
 impl RecordingWriter {
@@ -334,6 +341,7 @@ impl RecordingWriter {
             write_errors: 0,
             live: None,
             anchor: None,
+            flushed: std::time::Instant::now(),
         })
     }
 
@@ -384,6 +392,12 @@ impl RecordingWriter {
         match self.writer.write_to_known_channel(&header, &data) {
             Ok(()) => self.written += 1,
             Err(_) => self.write_errors += 1,
+        }
+        if self.flushed.elapsed() >= FLUSH_EVERY {
+            self.flushed = std::time::Instant::now();
+            if self.writer.flush().is_err() {
+                self.write_errors += 1;
+            }
         }
         if let Some(v) = &mut self.live {
             let wall = match &self.anchor {

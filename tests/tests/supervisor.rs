@@ -578,3 +578,161 @@ fn a_file_that_is_not_a_recording_is_refused_by_export_and_plot() {
         }
     }
 }
+
+/// A row of `rig export`'s `restarts.csv`.
+#[derive(Debug, serde::Deserialize)]
+struct RestartRow {
+    before: String,
+    after: String,
+    last_seq: u64,
+    next_seq: u64,
+    samples_missing: u64,
+    gap_s: f64,
+    why: String,
+}
+
+/// The columns of `rig_sensor.csv` this test reads.
+#[derive(Debug, serde::Deserialize)]
+struct SensorRow {
+    seq: u64,
+}
+
+#[test]
+fn a_run_whose_recorder_is_killed_is_one_export_and_one_figure_with_the_gap_annotated() {
+    let _serial = tests::serial();
+    let mut dep = TestDeployment::new("reckill", |_| {});
+    let deployment = dep.start_supervisor("");
+    // Killed once its file holds samples (it writes its chunk out every second).
+    let first = dep.dir.join("runs");
+    let holds_samples = || {
+        std::fs::read_dir(&first)
+            .ok()
+            .and_then(|rd| rd.flatten().map(|e| e.path()).max())
+            .and_then(|run| Recording::read_partial(&run.join("recording.mcap")).ok())
+            .is_some_and(|r| r.topic(topics::SENSOR).next().is_some())
+    };
+    let start = std::time::Instant::now();
+    while !holds_samples() {
+        assert!(
+            start.elapsed() < Duration::from_secs(15),
+            "recording.mcap holds no sample after 15 s"
+        );
+        std::thread::sleep(Duration::from_millis(100));
+    }
+    let s = dep.status(&deployment).expect("status");
+    let recorder = s
+        .processes
+        .iter()
+        .find(|p| p.name == "recorder")
+        .expect("a recorder");
+    // SAFETY: kill(2) on the recorder the supervisor started for this test's deployment.
+    unsafe {
+        libc::kill(recorder.pid as i32, libc::SIGKILL);
+    }
+    let first_pid = recorder.pid;
+    // Restarted, and recording again: its heartbeat counts the records it wrote.
+    let s = dep.wait_status(&deployment, Duration::from_secs(15), |s| {
+        s.processes.iter().any(|p| {
+            p.name == "recorder"
+                && p.pid != first_pid
+                && p.restarts == 1
+                && p.state == ProcessState::Running
+                && p.loops > 1000
+        })
+    });
+    assert!(
+        s.is_some(),
+        "the recorder was not restarted\n{}",
+        dep.logs()
+    );
+    let out = dep.rig(&["down", "--config", deployment.to_str().unwrap()]);
+    assert!(out.status.success());
+    assert!(dep.wait_output("rig", Duration::from_secs(30)).is_some());
+    let run = std::fs::read_dir(dep.dir.join("runs"))
+        .unwrap()
+        .flatten()
+        .map(|e| e.path())
+        .max()
+        .expect("a run folder");
+    assert!(run.join("recording-1.mcap").exists());
+    let run_arg = run.to_str().unwrap();
+
+    // One export of the whole run, the restart in restarts.csv and on stderr.
+    let csv_dir = dep.dir.join("csv");
+    let out = dep.rig(&["export", run_arg, "--csv", csv_dir.to_str().unwrap()]);
+    let (stdout, stderr) = (
+        String::from_utf8_lossy(&out.stdout),
+        String::from_utf8_lossy(&out.stderr),
+    );
+    assert!(out.status.success(), "{stderr}");
+    assert!(
+        stdout.contains("restarts.csv (1 rows)"),
+        "{stdout}\n{stderr}"
+    );
+    assert!(
+        stderr.contains("recording.mcap was cut short")
+            && stderr.contains("recorder restarted between recording.mcap and recording-1.mcap"),
+        "{stderr}"
+    );
+    let restarts: Vec<RestartRow> = csv::Reader::from_path(csv_dir.join("restarts.csv"))
+        .unwrap()
+        .deserialize()
+        .collect::<Result<_, _>>()
+        .unwrap();
+    assert_eq!(restarts.len(), 1, "{restarts:?}");
+    let r = &restarts[0];
+    assert_eq!(
+        (r.before.as_str(), r.after.as_str()),
+        ("recording.mcap", "recording-1.mcap")
+    );
+    assert!(
+        r.why.contains("SIGKILL") && r.why.contains("cut short"),
+        "{r:?}"
+    );
+    assert!(r.next_seq > r.last_seq + 1 && r.gap_s > 0.0, "{r:?}");
+    assert_eq!(r.samples_missing, r.next_seq - r.last_seq - 1);
+    let seqs: Vec<u64> = csv::Reader::from_path(csv_dir.join("rig_sensor.csv"))
+        .unwrap()
+        .deserialize::<SensorRow>()
+        .map(|row| row.unwrap().seq)
+        .collect();
+    // No sample twice, none out of order; the hole is the restart's.
+    assert!(
+        seqs.windows(2).all(|w| w[1] > w[0]),
+        "a sample exported twice or out of order"
+    );
+    let jump = seqs
+        .windows(2)
+        .max_by_key(|w| w[1] - w[0])
+        .expect("samples");
+    assert_eq!((jump[0], jump[1]), (r.last_seq, r.next_seq));
+    // The typed reader of the folder agrees.
+    let rec = Recording::read(&run).unwrap();
+    assert_eq!(rec.parts.len(), 2);
+    assert!(rec.parts[0].truncated && !rec.parts[1].truncated);
+    assert_eq!(rec.restarts.len(), 1);
+    assert_eq!(rec.restarts[0].samples_missing, r.samples_missing);
+    let typed: Vec<u64> = rec
+        .all::<SensorSample>()
+        .unwrap()
+        .iter()
+        .map(|s| s.seq)
+        .collect();
+    assert_eq!(typed, seqs);
+
+    // One figure of the whole run, the gap marked on it.
+    let figs = dep.dir.join("figs");
+    let out = dep.rig(&["plot", run_arg, "--out", figs.to_str().unwrap()]);
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    assert!(figs.join("live_vs_pd.png").exists());
+    assert!(
+        stdout.contains("marked on it:")
+            && stdout.contains(&format!("{} samples missing", r.samples_missing)),
+        "{stdout}"
+    );
+}
