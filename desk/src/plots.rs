@@ -158,10 +158,8 @@ fn segments<'a>(t: &'a [f64], y: &'a [f64], gaps: &[Gap]) -> Vec<Vec<(f64, f64)>
             Some(p) => gaps.iter().any(|g| p <= g.from_s && x >= g.to_s),
             None => false,
         };
-        if split || !v.is_finite() {
-            if out.last().is_some_and(|l| !l.is_empty()) {
-                out.push(Vec::new());
-            }
+        if (split || !v.is_finite()) && out.last().is_some_and(|l| !l.is_empty()) {
+            out.push(Vec::new());
         }
         prev = Some(x);
         if v.is_finite() {

@@ -135,7 +135,6 @@ pub fn route(head: &[u8]) -> Route {
             .filter(|h| h.name.eq_ignore_ascii_case(name))
             .flat_map(|h| {
                 String::from_utf8_lossy(h.value)
-                    .into_owned()
                     .split(',')
                     .map(|v| v.trim().to_string())
                     .collect::<Vec<_>>()
@@ -447,4 +446,212 @@ async fn respond(stream: &mut TcpStream, status: u16, reason: &str) {
     );
     let _ = stream.write_all(text.as_bytes()).await;
     let _ = stream.shutdown().await;
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn request(protocols: Option<&str>, extra: &str) -> Vec<u8> {
+        let mut r = String::from(
+            "GET / HTTP/1.1\r\nHost: 127.0.0.1\r\nUpgrade: websocket\r\nConnection: Upgrade\r\n\
+             Sec-WebSocket-Version: 13\r\nSec-WebSocket-Key: dGhlIHNhbXBsZSBub25jZQ==\r\n",
+        );
+        if let Some(p) = protocols {
+            r.push_str(&format!("Sec-WebSocket-Protocol: {p}\r\n"));
+        }
+        r.push_str(extra);
+        r.push_str("\r\n");
+        r.into_bytes()
+    }
+
+    #[test]
+    fn each_upgrade_goes_to_the_server_of_its_subprotocol_and_the_rest_is_refused_with_why() {
+        assert_eq!(route(&request(Some("foxglove.sdk.v1"), "")), Route::Sdk);
+        assert_eq!(route(&request(Some("foxglove.sdk.v1.1"), "")), Route::Sdk);
+        // Current Foxglove offers both: the SDK answers it.
+        assert_eq!(
+            route(&request(Some("foxglove.websocket.v1, foxglove.sdk.v1"), "")),
+            Route::Sdk
+        );
+        let classic = Route::Classic {
+            key: "dGhlIHNhbXBsZSBub25jZQ==".into(),
+        };
+        assert_eq!(route(&request(Some("foxglove.websocket.v1"), "")), classic);
+        // Offered over two headers.
+        assert_eq!(
+            route(&request(
+                Some("x.other"),
+                "Sec-WebSocket-Protocol: foxglove.websocket.v1\r\n"
+            )),
+            classic
+        );
+        for (req, status, says) in [
+            (
+                request(Some("foxglove.websocket.v0"), ""),
+                400,
+                "offered foxglove.websocket.v0",
+            ),
+            (request(None, ""), 400, "offered none"),
+            (
+                b"GET / HTTP/1.1\r\nHost: x\r\n\r\n".to_vec(),
+                426,
+                "the rig's live view",
+            ),
+            (
+                b"POST / HTTP/1.1\r\nHost: x\r\n\r\n".to_vec(),
+                405,
+                "method \"POST\"",
+            ),
+            (
+                b"\x16\x03\x01garbage\r\n\r\n".to_vec(),
+                400,
+                "not an HTTP request",
+            ),
+        ] {
+            match route(&req) {
+                Route::Refuse { status: s, reason } => {
+                    assert_eq!(s, status, "{reason}");
+                    assert!(reason.contains(says), "{reason}");
+                    if status == 400 && says.starts_with("offered") {
+                        assert!(
+                            reason.contains("foxglove.sdk.v1")
+                                && reason.contains("foxglove.websocket.v1"),
+                            "{reason}"
+                        );
+                    }
+                }
+                other => panic!("{:?}: {other:?}", String::from_utf8_lossy(&req)),
+            }
+        }
+        let no_key = b"GET / HTTP/1.1\r\nUpgrade: websocket\r\nSec-WebSocket-Version: 13\r\n\
+                       Sec-WebSocket-Protocol: foxglove.websocket.v1\r\n\r\n";
+        assert!(matches!(route(no_key), Route::Refuse { status: 400, .. }));
+    }
+
+    /// A text message of the server, as a client reads it.
+    #[derive(Debug, serde::Deserialize)]
+    struct ServerMsg {
+        op: String,
+        name: Option<String>,
+        channels: Option<Vec<Advertised>>,
+        message: Option<String>,
+    }
+
+    #[derive(Debug, serde::Deserialize)]
+    #[serde(rename_all = "camelCase")]
+    struct Advertised {
+        id: u64,
+        topic: String,
+        schema_name: String,
+    }
+
+    #[test]
+    fn a_classic_client_gets_server_info_the_channels_and_its_subscriptions_messages() {
+        use tungstenite::client::IntoClientRequest;
+        let mut view = LiveView::start(
+            &LiveAddr {
+                host: "127.0.0.1".into(),
+                port: 0,
+            },
+            "rig",
+        )
+        .unwrap();
+        view.channel("/a", "rig.A", r#"{"type":"object"}"#).unwrap();
+        let mut req = format!("ws://127.0.0.1:{}", view.port())
+            .into_client_request()
+            .unwrap();
+        req.headers_mut().insert(
+            "Sec-WebSocket-Protocol",
+            classic::SUBPROTOCOL.parse().unwrap(),
+        );
+        let (mut ws, resp) = tungstenite::connect(req).unwrap();
+        assert_eq!(
+            resp.headers()["Sec-WebSocket-Protocol"],
+            classic::SUBPROTOCOL
+        );
+        let text = |ws: &mut tungstenite::WebSocket<_>| -> ServerMsg {
+            match ws.read().unwrap() {
+                tungstenite::Message::Text(t) => serde_json::from_str(t.as_str()).unwrap(),
+                other => panic!("{other:?}"),
+            }
+        };
+        let info = text(&mut ws);
+        assert_eq!(
+            (info.op.as_str(), info.name.as_deref()),
+            ("serverInfo", Some("rig"))
+        );
+        let ad = text(&mut ws);
+        assert_eq!(ad.op, "advertise");
+        let channels = ad.channels.unwrap();
+        let id = channels[0].id;
+        assert_eq!(
+            (channels[0].topic.as_str(), channels[0].schema_name.as_str()),
+            ("/a", "rig.A")
+        );
+        // A channel declared later is advertised to a client already there.
+        view.channel("/b", "rig.B", r#"{"type":"object"}"#).unwrap();
+        let ad = text(&mut ws);
+        assert_eq!(ad.channels.unwrap()[0].topic, "/b");
+        // A bad subscription is answered with a status naming it; a good one streams.
+        let sub = format!(
+            r#"{{"op":"subscribe","subscriptions":[{{"id":7,"channelId":{id}}},{{"id":8,"channelId":999}}]}}"#
+        );
+        ws.send(tungstenite::Message::Text(sub.into())).unwrap();
+        let st = text(&mut ws);
+        assert_eq!(st.op, "status");
+        assert!(st
+            .message
+            .unwrap()
+            .contains("channel 999 is not advertised"));
+        // The subscription is in place once the status is back (the same message).
+        view.log("/a", 42, br#"{"x":1}"#);
+        match ws.read().unwrap() {
+            tungstenite::Message::Binary(b) => {
+                assert_eq!(b[0], 1);
+                assert_eq!(u32::from_le_bytes(b[1..5].try_into().unwrap()), 7);
+                assert_eq!(u64::from_le_bytes(b[5..13].try_into().unwrap()), 42);
+                assert_eq!(&b[13..], br#"{"x":1}"#);
+            }
+            other => panic!("{other:?}"),
+        }
+        ws.send(tungstenite::Message::Text(
+            r#"{"op":"getParameters"}"#.into(),
+        ))
+        .unwrap();
+        let st = text(&mut ws);
+        assert!(st
+            .message
+            .unwrap()
+            .contains("\"getParameters\" is not supported"));
+        ws.send(tungstenite::Message::Text("not json".into()))
+            .unwrap();
+        let st = text(&mut ws);
+        assert!(st.message.unwrap().contains("JSON object"));
+        let stats = view.stats();
+        assert_eq!((stats.classic_clients, stats.classic_messages), (1, 1));
+    }
+
+    #[test]
+    fn a_classic_client_that_never_reads_loses_messages_and_never_holds_the_writer() {
+        let hub = classic::Hub::new("rig", "s".into());
+        hub.advertise(classic::ChannelInfo {
+            id: 1,
+            topic: "/a".into(),
+            encoding: "json".into(),
+            schema_name: "A".into(),
+            schema: "{}".into(),
+            schema_encoding: "jsonschema".into(),
+        });
+        let (client, _queue) = hub.connect_for_test();
+        hub.subscribe_for_test(client, 3, 1).unwrap();
+        let start = std::time::Instant::now();
+        for i in 0..(classic::BACKLOG as u64 + 500) {
+            hub.publish(1, i, b"{}");
+        }
+        // Never waited for the reader: the backlog is full, the rest counted as dropped.
+        assert!(start.elapsed() < Duration::from_secs(5));
+        assert_eq!(hub.sent.load(Ordering::Relaxed), classic::BACKLOG as u64);
+        assert_eq!(hub.dropped.load(Ordering::Relaxed), 500);
+    }
 }

@@ -256,3 +256,120 @@ pub(crate) fn read_run(dir: &Path, partial: bool) -> Result<Recording> {
     }
     Ok(out)
 }
+
+#[cfg(test)]
+mod tests {
+    use crate::{flat_schema, topics, Recording, RecordingWriter};
+    use flexdamp_msg::{SensorSample, SupervisorState};
+
+    fn sample(seq: u64) -> SensorSample {
+        SensorSample {
+            seq,
+            t_sample_ns: seq * 5_000_000,
+            ..SensorSample::default()
+        }
+    }
+
+    fn writer(path: &std::path::Path) -> RecordingWriter {
+        let mut w = RecordingWriter::create(path).unwrap();
+        w.channel(
+            topics::SENSOR,
+            "rig.SensorSample",
+            &flat_schema::<SensorSample>("SensorSample"),
+        )
+        .unwrap();
+        w.channel(
+            topics::STATE,
+            "rig.SupervisorState",
+            &flat_schema::<SupervisorState>("SupervisorState"),
+        )
+        .unwrap();
+        w
+    }
+
+    #[test]
+    fn a_killed_recorders_files_read_as_one_run_without_duplicates_and_with_the_hole_and_why() {
+        let dir = std::env::temp_dir().join(format!("run-stitch-{}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&dir);
+        std::fs::create_dir_all(&dir).unwrap();
+        // The first recorder: a state, samples 1–50 written out as a chunk, 51–60 in the
+        // chunk its kill cut off (the file is cut where that chunk begins).
+        let first = dir.join("recording.mcap");
+        let state = SupervisorState {
+            revision: 4,
+            ..SupervisorState::default()
+        };
+        let mut w = writer(&first);
+        w.write(topics::STATE, 3, &state);
+        for s in 1..=50 {
+            w.write(topics::SENSOR, s * 5_000_000, &sample(s));
+        }
+        w.writer.flush().unwrap();
+        for s in 51..=60 {
+            w.write(topics::SENSOR, s * 5_000_000, &sample(s));
+        }
+        w.finish().unwrap();
+        let bytes = std::fs::read(&first).unwrap();
+        let summary = mcap::Summary::read(&bytes).unwrap().unwrap();
+        let cut = summary.chunk_indexes[1].chunk_start_offset as usize;
+        std::fs::write(&first, &bytes[..cut]).unwrap();
+        // The restarted one: told why, handed the newest state and sample again (history),
+        // then samples from 71 on.
+        let mut w = writer(&dir.join("recording-1.mcap"));
+        w.restart_info(&super::RecorderRestart {
+            previous_exit: "exited: signal: 9 (SIGKILL)".into(),
+            started_ns: 340_000_000,
+        })
+        .unwrap();
+        w.write(topics::STATE, 3, &state);
+        w.write(topics::SENSOR, 50 * 5_000_000, &sample(50));
+        for s in 71..=100 {
+            w.write(topics::SENSOR, s * 5_000_000, &sample(s));
+        }
+        w.finish().unwrap();
+        std::fs::write(dir.join("notes.txt"), "not a recording").unwrap();
+
+        let rec = Recording::read(&dir).unwrap();
+        let seqs: Vec<u64> = rec
+            .all::<SensorSample>()
+            .unwrap()
+            .iter()
+            .map(|s| s.seq)
+            .collect();
+        let want: Vec<u64> = (1..=50).chain(71..=100).collect();
+        assert_eq!(seqs, want);
+        assert_eq!(rec.all::<SupervisorState>().unwrap().len(), 1);
+        assert_eq!(rec.parts.len(), 2);
+        assert!(rec.parts[0].truncated && !rec.parts[1].truncated && rec.truncated);
+        assert_eq!((rec.parts[0].duplicates, rec.parts[1].duplicates), (0, 2));
+        let r = &rec.restarts[..];
+        assert_eq!(r.len(), 1);
+        assert_eq!(
+            (r[0].last_seq, r[0].next_seq, r[0].samples_missing),
+            (Some(50), Some(71), 20)
+        );
+        assert!((r[0].gap_s().unwrap() - 0.105).abs() < 1e-9);
+        assert!(
+            r[0].why.contains("SIGKILL") && r[0].why.contains("recording.mcap was cut short"),
+            "{}",
+            r[0].why
+        );
+        // The cut file has no summary: its schemas come from the other.
+        assert!(rec.schemas.contains_key(topics::SENSOR));
+        // A run whose last file is cut short is read only partially, and says so.
+        let bytes = std::fs::read(dir.join("recording-1.mcap")).unwrap();
+        std::fs::write(dir.join("recording-2.mcap"), &bytes[..bytes.len() / 2]).unwrap();
+        assert!(Recording::read(&dir).is_err());
+        let rec = Recording::read_partial(&dir).unwrap();
+        assert_eq!(rec.parts.len(), 3);
+        assert_eq!(rec.restarts.len(), 2);
+        assert!(
+            rec.restarts[1]
+                .why
+                .contains("; recording-1.mcap was closed"),
+            "{}",
+            rec.restarts[1].why
+        );
+        std::fs::remove_dir_all(&dir).unwrap();
+    }
+}

@@ -53,7 +53,7 @@ pub struct ChannelInfo {
 
 /// One message for one subscription of one client.
 #[derive(Debug)]
-struct Frame {
+pub(super) struct Frame {
     subscription: u32,
     log_time_ns: u64,
     payload: Arc<[u8]>,
@@ -242,6 +242,22 @@ impl Hub {
                 "unsubscribe: no subscription {subscription} on this connection"
             )),
         }
+    }
+}
+
+#[cfg(test)]
+impl Hub {
+    pub(super) fn connect_for_test(&self) -> (u64, mpsc::Receiver<Frame>) {
+        self.connect(SocketAddr::from(([127, 0, 0, 1], 0)))
+    }
+
+    pub(super) fn subscribe_for_test(
+        &self,
+        client: u64,
+        sub: u32,
+        channel: u64,
+    ) -> Result<(), String> {
+        self.subscribe(client, sub, channel)
     }
 }
 
