@@ -303,8 +303,8 @@ impl RunInfo {
 }
 
 /// How often the open chunk is closed and written out: a recorder killed loses at most what
-/// it received since (without it, a kill lost the whole chunk, up to 1 MiB of JSON: 1.5 s
-/// of a run at 200 Hz, all of it for a recorder killed in its first second).
+/// it received since (without it, a kill lost the whole open chunk, 1 MiB of JSON before
+/// compression: a recorder killed 1.5 s after its start had left no sample in its file).
 pub const FLUSH_EVERY: std::time::Duration = std::time::Duration::from_secs(1);
 
 /// Writes a recording. A message that cannot be written is counted, never dropped silently.
