@@ -31,7 +31,7 @@ fn ws_protocol_node_path() -> std::path::PathBuf {
         .parent()
         .map(std::path::Path::to_path_buf)
         .unwrap_or_else(std::env::temp_dir)
-        .join("ws-protocol-node");
+        .join("ws-protocol-node-0.8.0");
     let modules = dir.join("node_modules");
     let installed = |m: &std::path::Path| {
         m.join("@foxglove/ws-protocol/package.json").exists() && m.join("ws/package.json").exists()
@@ -60,7 +60,7 @@ fn ws_protocol_node_path() -> std::path::PathBuf {
 
 /// The official client (the version the issue was found with) and the WebSocket it runs on.
 const WS_PROTOCOL_NPM: &str = "@foxglove/ws-protocol@0.8.0";
-const WS_NPM: &str = "ws@8";
+const WS_NPM: &str = "ws@8.23.4";
 
 /// A channel as a client is told of it: the same fields in both protocols.
 #[derive(Debug, Clone, PartialEq, Eq, serde::Deserialize)]
