@@ -200,6 +200,10 @@ pub const NOT_RECORDED: &[(&str, &str)] = &[
         "commands to the simulated rig: the supervisor's events record the operator's, the truth their effect",
     ),
     (
+        services::LIVE_VIEW.name,
+        "the recorder's own count of its live view's clients, for `rig status`: no loop data",
+    ),
+    (
         services::OPERATOR.name,
         "request-response, no samples: the supervisor's events record what it did with each",
     ),

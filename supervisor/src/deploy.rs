@@ -123,6 +123,9 @@ pub struct Deployment {
     pub heartbeat_timeout_s: f64,
     /// A started process must send its first heartbeat within this long (s).
     pub start_timeout_s: f64,
+    /// How long the loop runs on its last state with no supervisor before it holds safe on
+    /// its own (s); see [`flexdamp_msg::SupervisorState::orphan_hold_ns`].
+    pub orphan_hold_s: f64,
     /// A new estimator instance is ready after this many commands with a finite innovation.
     pub ready_samples: u64,
     /// A swap's shadow instance is ready after this many good samples in a row.
@@ -334,6 +337,15 @@ impl Deployment {
                 return Err(invalid(k, v, &format!("a time in [{lo}, 600] s")));
             }
         }
+        // Several state republications (every 0.1 s) must fit in it, or a busy supervisor
+        // would orphan its own loop.
+        if !(self.orphan_hold_s.is_finite() && (0.5..=3600.0).contains(&self.orphan_hold_s)) {
+            return Err(invalid(
+                "orphan_hold_s",
+                self.orphan_hold_s,
+                "a time in [0.5, 3600] s",
+            ));
+        }
         if !(self.added_mass_g.is_finite() && (0.0..=2000.0).contains(&self.added_mass_g)) {
             return Err(invalid("added_mass_g", self.added_mass_g, "0 to 2000 g"));
         }
@@ -452,6 +464,16 @@ pub struct Scratch {
     pub cfg: RigConfig,
     /// The deployment file.
     pub file: PathBuf,
+}
+
+/// Whatever its user did to it (a killed supervisor leaves its loop running), a scratch
+/// deployment stops in order when it goes.
+impl Drop for Scratch {
+    fn drop(&mut self) {
+        if let Err(e) = crate::orphans::stop(&self.cfg.deployment) {
+            tracing::warn!("stopping the scratch deployment's orphaned processes: {e:#}");
+        }
+    }
 }
 
 impl Scratch {

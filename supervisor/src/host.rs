@@ -2,6 +2,7 @@
 //! [`Launch`], and `CLOCK_MONOTONIC`. It moves what the shell asks and reports what it sees;
 //! it decides nothing.
 
+use crate::pidfd::{pidfd_exited, pidfd_signal, pidfd_terminate};
 use crate::sup::host::{Host, Incoming, SendError, Signal};
 use flexdamp_model::config::DeploymentConfig;
 use flexdamp_msg::operator::Reply;
@@ -36,6 +37,7 @@ struct Ports {
     statuses: ipc::Subscriber<ActuatorStatus>,
     commands: ipc::Subscriber<ControlCommand>,
     bus: ipc::Subscriber<BusStatus>,
+    live: ipc::Subscriber<flexdamp_msg::LiveViewStatus>,
     server: ipc::OperatorServer,
 }
 
@@ -45,6 +47,11 @@ pub struct IpcHost {
     node: Option<ipc::IpcNode>,
     ports: Option<Ports>,
     children: HashMap<u32, Child>,
+    /// Processes a predecessor started, taken over: a pidfd each (a pid could be reused by
+    /// another process once this one exits; its pidfd cannot).
+    adopted: HashMap<u32, std::os::fd::OwnedFd>,
+    /// Where the supervisor's record for a successor is ([`IpcHost::record_path`]).
+    record_path: std::path::PathBuf,
     pending: HashMap<u64, ActiveRequest>,
     next_token: u64,
 }
@@ -102,16 +109,28 @@ impl IpcHost {
             statuses: ipc::subscriber_with_buffer(&node, services::ACTUATOR, ipc::RECORDER_BUFFER)?,
             commands: ipc::subscriber_with_buffer(&node, services::COMMAND, ipc::RECORDER_BUFFER)?,
             bus: ipc::subscriber(&node, services::HW_BUS)?,
+            live: ipc::subscriber(&node, services::LIVE_VIEW)?,
             server,
         };
         Ok(IpcHost {
+            record_path: Self::record_path(d),
             domain,
             node: Some(node),
             ports: Some(ports),
             children: HashMap::new(),
+            adopted: HashMap::new(),
             pending: HashMap::new(),
             next_token: 1,
         })
+    }
+}
+
+impl IpcHost {
+    /// The supervisor's record for its successor: in the deployment's iceoryx2 root path,
+    /// named with its prefix, so that it belongs to the one deployment and a clean shutdown
+    /// that forgot it would list it as left behind.
+    pub fn record_path(d: &DeploymentConfig) -> std::path::PathBuf {
+        std::path::Path::new(&d.root_path).join(format!("{}supervisor.json", d.prefix))
     }
 }
 
@@ -158,6 +177,14 @@ impl Host for IpcHost {
     }
 
     fn try_wait(&mut self, pid: u32) -> Option<String> {
+        if let Some(fd) = self.adopted.get(&pid) {
+            if !pidfd_exited(fd, 0) {
+                return None;
+            }
+            self.adopted.remove(&pid);
+            // Not our child: its exit status went to whoever reaps it.
+            return Some("exited (adopted; its status is its parent's)".into());
+        }
         let c = self.children.get_mut(&pid)?;
         match c.try_wait() {
             Ok(Some(st)) => {
@@ -179,6 +206,11 @@ impl Host for IpcHost {
     }
 
     fn kill(&mut self, pid: u32) {
+        if let Some(fd) = self.adopted.remove(&pid) {
+            let _ = pidfd_signal(&fd, libc::SIGKILL);
+            let _ = pidfd_exited(&fd, 1000);
+            return;
+        }
         if let Some(mut c) = self.children.remove(&pid) {
             let _ = c.kill();
             let _ = c.wait();
@@ -186,13 +218,17 @@ impl Host for IpcHost {
     }
 
     fn terminate(&mut self, pid: u32, grace_ms: u64) {
+        if let Some(fd) = self.adopted.remove(&pid) {
+            pidfd_terminate(&fd, grace_ms);
+            return;
+        }
         if let Some(c) = self.children.remove(&pid) {
             let _ = crate::sup::shutdown::terminate(c, grace_ms, crate::up::TICK);
         }
     }
 
     fn demote(&mut self, pid: u32) {
-        if !self.children.contains_key(&pid) {
+        if !self.children.contains_key(&pid) && !self.adopted.contains_key(&pid) {
             return;
         }
         let param = libc::sched_param { sched_priority: 0 };
@@ -252,6 +288,10 @@ impl Host for IpcHost {
         drain(self.ports.as_ref().map(|p| &p.bus), out);
     }
 
+    fn live_view(&mut self, out: &mut Vec<flexdamp_msg::LiveViewStatus>) {
+        drain(self.ports.as_ref().map(|p| &p.live), out);
+    }
+
     fn requests(&mut self) -> Vec<Incoming> {
         let mut out = Vec::new();
         let Some(p) = &self.ports else {
@@ -277,6 +317,45 @@ impl Host for IpcHost {
 
     fn clean_dead_nodes(&mut self) -> usize {
         self.domain.clean_dead_nodes()
+    }
+
+    fn adopt(&mut self, pid: u32) -> bool {
+        let Some(p) = pid_of(pid) else {
+            return false;
+        };
+        match crate::pidfd::open(p) {
+            Some(fd) if !pidfd_exited(&fd, 0) => {
+                self.adopted.insert(pid, fd);
+                true
+            }
+            _ => false,
+        }
+    }
+
+    fn read_record(&mut self) -> Option<Result<crate::sup::adopt::DeploymentRecord, String>> {
+        let text = match std::fs::read_to_string(&self.record_path) {
+            Ok(t) => t,
+            Err(e) if e.kind() == std::io::ErrorKind::NotFound => return None,
+            Err(e) => return Some(Err(format!("{}: {e}", self.record_path.display()))),
+        };
+        Some(
+            serde_json::from_str(&text).map_err(|e| format!("{}: {e}", self.record_path.display())),
+        )
+    }
+
+    fn write_record(&mut self, r: &crate::sup::adopt::DeploymentRecord) -> Result<(), SendError> {
+        let tmp = self.record_path.with_extension("json.new");
+        let text = serde_json::to_string_pretty(r).map_err(|e| SendError(e.to_string()))?;
+        if let Some(dir) = self.record_path.parent() {
+            let _ = std::fs::create_dir_all(dir);
+        }
+        std::fs::write(&tmp, text)
+            .and_then(|()| std::fs::rename(&tmp, &self.record_path))
+            .map_err(|e| SendError(format!("{}: {e}", self.record_path.display())))
+    }
+
+    fn remove_record(&mut self) {
+        let _ = std::fs::remove_file(&self.record_path);
     }
 
     fn alive_nodes(&mut self) -> Vec<(String, u32)> {

@@ -207,6 +207,11 @@ impl TestDeployment {
         self.spawn_as_rig(cmd)
     }
 
+    /// Spawns `cmd` (`rig` run through another tool: setpriv, say) as the child named "rig".
+    pub fn spawn_command_as_rig(&mut self, cmd: Command) -> u32 {
+        self.spawn_as_rig(cmd)
+    }
+
     /// Spawns `cmd` as the child named "rig", stdout piped, stderr to a log file.
     fn spawn_as_rig(&mut self, mut cmd: Command) -> u32 {
         let log = std::fs::File::create(self.dir.join(format!("rig-{}.log", self.children.len())))
@@ -398,6 +403,11 @@ impl Drop for TestDeployment {
             }
             let _ = c.kill();
             let _ = c.wait();
+        }
+        // A supervisor killed by the test leaves its loop running (it outlives its
+        // supervisor): stopped here, in order, as `rig down` would.
+        if let Err(e) = supervisor::orphans::stop(&self.cfg.deployment) {
+            eprintln!("stopping the deployment's orphaned processes: {e:#}");
         }
         // Processes spawned directly (not through `spawn`) count too: whatever ran in this
         // deployment has stopped by now.

@@ -642,7 +642,7 @@ impl TryFrom<u32> for RigMode {
     Debug, Clone, Copy, Default, PartialEq, ZeroCopySend, serde::Serialize, serde::Deserialize,
 )]
 #[repr(C)]
-#[type_name("rig_SupervisorState_v2")]
+#[type_name("rig_SupervisorState_v3")]
 pub struct SupervisorState {
     /// +1 per change.
     pub revision: u64,
@@ -685,6 +685,16 @@ pub struct SupervisorState {
     pub move_shaper_hz: f64,
     /// Damping ratio of that mode.
     pub move_shaper_zeta: f64,
+    /// How long the loop runs on this state with no supervisor (ns; 0 = for ever): a loop
+    /// whose newest state was published longer ago than this is orphaned and holds safe on
+    /// its own (PD at its setpoint, damping kept while it stays healthy). Republished with
+    /// the state, so the deployment's `orphan_hold_s` reaches every loop process typed.
+    #[serde(default)]
+    pub orphan_hold_ns: u64,
+    /// An orphaned loop's damping is unhealthy, and PD takes over, when the estimator's
+    /// innovation norm stays above this (0 or ∞: only a non-finite estimate is unhealthy).
+    #[serde(default)]
+    pub orphan_innovation_limit: f64,
 }
 
 /// Which input shaper a move is convolved with (Singer & Seering 1990's family: one more
@@ -775,6 +785,13 @@ impl SupervisorState {
         self.move_t0_ns + (d.max(0.0) * 1e9).round() as u64
     }
 
+    /// Whether a loop that has heard nothing newer by sample time `t_sample_ns` is orphaned:
+    /// the state was published longer than `orphan_hold_ns` before it. Real-time: yes.
+    pub fn orphaned_at(&self, t_sample_ns: u64) -> bool {
+        self.orphan_hold_ns != 0
+            && t_sample_ns > self.t_published_ns.saturating_add(self.orphan_hold_ns)
+    }
+
     /// The mode for a sample taken at `t_sample_ns`. Real-time: yes.
     pub fn mode_at(&self, t_sample_ns: u64) -> RigMode {
         if self.mode_switch_ns != 0 && t_sample_ns >= self.mode_switch_ns {
@@ -861,7 +878,7 @@ impl TryFrom<u32> for ProcessKind {
     Debug, Clone, Copy, Default, PartialEq, ZeroCopySend, serde::Serialize, serde::Deserialize,
 )]
 #[repr(C)]
-#[type_name("rig_Heartbeat_v2")]
+#[type_name("rig_Heartbeat_v3")]
 pub struct Heartbeat {
     /// [`ProcessKind`] as u32 ([`Heartbeat::kind`]).
     pub process: u32,
@@ -896,12 +913,18 @@ pub struct Heartbeat {
     pub torque_tare_nm: f64,
     /// 1 once the tare is complete (the rest before the first move measured), else 0.
     pub tare_valid: u32,
-    /// Padding to the struct's alignment; 0.
-    pub _reserved: u32,
+    /// 1 while the process runs without a supervisor past the state's `orphan_hold_ns`
+    /// (the estimator then holds safe on its own; see [`SupervisorState::orphan_hold_ns`]).
+    #[serde(default)]
+    pub orphaned: u32,
     /// Norm of the estimator's innovation.
     pub innovation: f64,
     /// The revision of the newest supervisor state the process has seen (0 = none yet).
     pub state_revision: u64,
+    /// When that state was published (the supervisor's `t_published_ns`; 0 = none yet): a
+    /// supervisor that adopts the loop learns from it how long the loop ran without one.
+    #[serde(default)]
+    pub state_t_ns: u64,
 }
 
 impl Heartbeat {
@@ -947,11 +970,14 @@ pub enum EventKind {
     BusOp = 14,
     /// After a fallback: what re-engagement decided, and a re-engagement itself.
     Reengage = 15,
+    /// A supervisor took over a running loop its predecessor left (what it found, and what
+    /// of the predecessor's own state is lost).
+    Adopted = 16,
 }
 
 impl EventKind {
     /// Every kind, in wire order.
-    pub const ALL: [EventKind; 15] = [
+    pub const ALL: [EventKind; 16] = [
         EventKind::Started,
         EventKind::Exited,
         EventKind::Hung,
@@ -967,6 +993,7 @@ impl EventKind {
         EventKind::BusFault,
         EventKind::BusOp,
         EventKind::Reengage,
+        EventKind::Adopted,
     ];
 
     /// Its name, as serde and the recording write it ("started", "give_up", …).
@@ -987,6 +1014,7 @@ impl EventKind {
             EventKind::BusFault => "bus_fault",
             EventKind::BusOp => "bus_op",
             EventKind::Reengage => "reengage",
+            EventKind::Adopted => "adopted",
         }
     }
 
@@ -1276,6 +1304,32 @@ fn fixed_text<const N: usize>(s: &str) -> ([u8; N], u32) {
 fn text_of(buf: &[u8], len: u32) -> &str {
     let n = (len as usize).min(buf.len());
     core::str::from_utf8(&buf[..n]).unwrap_or("<invalid utf-8>")
+}
+
+/// The recorder's live view (`--foxglove HOST:PORT`), recorder → supervisor (`rig status`),
+/// once a second while it serves: its clients of each protocol and what they were handed.
+#[derive(
+    Debug, Clone, Copy, Default, PartialEq, ZeroCopySend, serde::Serialize, serde::Deserialize,
+)]
+#[repr(C)]
+#[type_name("rig_LiveViewStatus_v1")]
+pub struct LiveViewStatus {
+    pub t_ns: u64,
+    /// The port served on.
+    pub port: u32,
+    /// Clients connected now through the official SDK's server (`foxglove.sdk.v1`, `v1.1`).
+    pub sdk_clients: u32,
+    /// Clients connected now through the classic protocol (`foxglove.websocket.v1`).
+    pub classic_clients: u32,
+    pub _reserved: u32,
+    /// Messages handed to the SDK's server (a client subscribed to their channel).
+    pub sdk_messages: u64,
+    /// Messages handed to classic clients' queues.
+    pub classic_messages: u64,
+    /// Messages a classic client's full backlog could not take (it reads too slowly).
+    pub classic_dropped: u64,
+    /// Connections refused (neither protocol offered, or not a WebSocket upgrade).
+    pub refused: u64,
 }
 
 #[cfg(test)]

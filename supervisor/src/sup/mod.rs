@@ -6,11 +6,13 @@
 //! the closed loop's monitors and their fallbacks ([`assurance`], [`decay`]) and what follows a
 //! fallback ([`reengage`]), the payload machine ([`payload`]), the controllers a swap may run
 //! ([`controllers`]), processes of the loop the supervisor did not launch ([`foreign`]), the
-//! systemd notices ([`notify`]), and the run plan ([`plan`]). [`crate::up`] is the thin shell
+//! systemd notices ([`notify`]), the run plan ([`plan`]), and the adoption of a loop a dead
+//! supervisor left ([`adopt`]). [`crate::up`] is the thin shell
 //! that receives, asks them, and performs what they decide (spawn, kill, publish) on a
 //! [`host::Host`]. docs/architecture.md's table of these modules is checked against this
 //! folder by a test.
 
+pub mod adopt;
 pub mod assurance;
 pub mod controllers;
 pub mod decay;
