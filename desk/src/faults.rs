@@ -1601,18 +1601,21 @@ pub struct ClassSummary {
     pub recover_ms_p50: Option<f64>,
     /// Longest time to recovery (ms).
     pub recover_ms_max: Option<f64>,
-    /// Classes that kill the supervisor: when its successor had adopted the loop (ms after
-    /// the fault).
+    /// Classes that kill the supervisor: the median time to its successor's adoption of the
+    /// loop (ms after the fault).
     #[serde(default)]
     pub adopted_ms_p50: Option<f64>,
+    /// Classes that kill the supervisor: the longest time to adoption (ms after the fault).
     #[serde(default)]
     pub adopted_ms_max: Option<f64>,
     /// Safe actions after the faults, all trials of the class.
     #[serde(default)]
     pub safe_actions: u32,
-    /// Control faults: from the fault to its fallback, as the supervisor recorded it (ms).
+    /// Control faults: the shortest time from the fault to its fallback, as the supervisor
+    /// recorded it (ms).
     #[serde(default)]
     pub detect_ms_min: Option<f64>,
+    /// Control faults: the longest time from the fault to its recorded fallback (ms).
     #[serde(default)]
     pub detect_ms_max: Option<f64>,
     /// The largest |DAC voltage| over its trials (V).

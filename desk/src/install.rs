@@ -21,10 +21,15 @@ pub const SERVICE_USER: &str = "flexdamp";
 /// made from one description.
 #[derive(Debug, Clone, PartialEq)]
 pub struct UnitSpec {
+    /// The unit's file name ([`unit_name`] of the deployment's prefix).
     pub name: String,
+    /// The rig configuration file the unit's `rig up` is given.
     pub rig: PathBuf,
+    /// The deployment file it is given (None: the embedded default).
     pub deployment: Option<PathBuf>,
+    /// The deployment's prefix.
     pub prefix: String,
+    /// The user the service runs as ([`SERVICE_USER`]).
     pub user: String,
     /// The only capabilities the processes hold: real-time scheduling (`CAP_SYS_NICE`) and
     /// locked memory (`CAP_IPC_LOCK`), and raw sockets (`CAP_NET_RAW`) where `io` is a

@@ -120,7 +120,9 @@ type Panel<'a> = (&'a str, &'a [f64], &'a [f64]);
 pub struct Gap {
     /// From the move's start (s).
     pub from_s: f64,
+    /// To the move's start (s).
     pub to_s: f64,
+    /// What happened there (the recorder's restart, and why), written on the first panel.
     pub label: String,
 }
 

@@ -97,9 +97,17 @@ pub enum Route {
     /// The SDK's server (`foxglove.sdk.v1.1`, `foxglove.sdk.v1`).
     Sdk,
     /// The classic protocol, with the request's `Sec-WebSocket-Key`.
-    Classic { key: String },
+    Classic {
+        /// The client's `Sec-WebSocket-Key`, for the accept header.
+        key: String,
+    },
     /// Refused: the status and the reason sent back.
-    Refuse { status: u16, reason: String },
+    Refuse {
+        /// The HTTP status.
+        status: u16,
+        /// Why, in the response's body.
+        reason: String,
+    },
 }
 
 /// The upgrade request's head: where it ends, or that more must be read.
@@ -200,6 +208,7 @@ pub fn route(head: &[u8]) -> Route {
 /// `flexdamp_msg::LiveViewStatus`) and the recorder's last log line.
 #[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
 pub struct LiveStats {
+    /// The port served on.
     pub port: u16,
     /// Clients of the SDK's server (`foxglove.sdk.v1`, `v1.1`) connected now.
     pub sdk_clients: usize,

@@ -48,6 +48,7 @@ impl RecorderRestart {
 /// One file of a recording.
 #[derive(Debug, Clone, PartialEq, Serialize)]
 pub struct Part {
+    /// The file.
     pub file: PathBuf,
     /// Messages read from it (duplicates included).
     pub messages: usize,
@@ -62,16 +63,20 @@ pub struct Part {
 /// A restart of the recorder between two files of a run: the hole in the samples, and why.
 #[derive(Debug, Clone, PartialEq, Serialize)]
 pub struct Restart {
-    /// The file before the restart and the one after (file names).
+    /// The file before the restart (its file name) …
     pub before: String,
+    /// … and the file after it.
     pub after: String,
     /// Why the recorder of `before` stopped, as far as the run says.
     pub why: String,
-    /// The last sample (`/rig/sensor`) the run holds before the restart, and the first after:
-    /// sequence numbers and sample times (CLOCK_MONOTONIC ns).
+    /// The last sample (`/rig/sensor`) the run holds before the restart: its sequence
+    /// number.
     pub last_seq: Option<u64>,
+    /// The first sample's sequence number after the restart.
     pub next_seq: Option<u64>,
+    /// That sample's time (ns, CLOCK_MONOTONIC).
     pub last_sample_ns: Option<u64>,
+    /// The first sample's time after the restart (ns, CLOCK_MONOTONIC).
     pub next_sample_ns: Option<u64>,
     /// Samples in neither file (the loop made them; no recorder wrote them).
     pub samples_missing: u64,

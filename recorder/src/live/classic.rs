@@ -44,10 +44,15 @@ const MAX_CLIENT_MESSAGE: usize = 1 << 20;
 pub struct ChannelInfo {
     /// The SDK's channel id: a client of either kind sees the same id.
     pub id: u64,
+    /// The channel's topic.
     pub topic: String,
+    /// Its messages' encoding ("json").
     pub encoding: String,
+    /// Its schema's name.
     pub schema_name: String,
+    /// Its schema's text.
     pub schema: String,
+    /// The schema's encoding ("jsonschema").
     pub schema_encoding: String,
 }
 
@@ -104,6 +109,7 @@ pub struct Hub {
 }
 
 impl Hub {
+    /// A hub with no client yet, announcing itself as `server_name` with this session id.
     pub fn new(server_name: &str, session_id: String) -> Self {
         Hub {
             clients: Mutex::new(Clients::default()),

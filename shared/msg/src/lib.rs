@@ -1314,6 +1314,7 @@ fn text_of(buf: &[u8], len: u32) -> &str {
 #[repr(C)]
 #[type_name("rig_LiveViewStatus_v1")]
 pub struct LiveViewStatus {
+    /// When the status was taken (ns, CLOCK_MONOTONIC).
     pub t_ns: u64,
     /// The port served on.
     pub port: u32,
@@ -1321,6 +1322,7 @@ pub struct LiveViewStatus {
     pub sdk_clients: u32,
     /// Clients connected now through the classic protocol (`foxglove.websocket.v1`).
     pub classic_clients: u32,
+    /// Padding to the struct's alignment; 0.
     pub _reserved: u32,
     /// Messages handed to the SDK's server (a client subscribed to their channel).
     pub sdk_messages: u64,

@@ -611,16 +611,23 @@ pub struct ProbationStatus {
 pub enum LostState {
     /// The replaced instance's probation after a swap: it was stopped, and the instance that
     /// replaced it runs without a probation behind it.
-    Probation { instance: u64 },
+    Probation {
+        /// The instance that was on probation, stopped.
+        instance: u64,
+    },
     /// A swap that had not switched yet: aborted, the old controller kept, the shadow stopped.
     SwapAborted {
+        /// The instance that stays active.
         from_instance: u64,
+        /// The shadow instance, stopped.
         to_instance: u64,
     },
     /// A swap whose switch the loop made on its own after the supervisor died: it stands, with
     /// no probation (the replaced instance is stopped).
     SwapCommittedWithoutProbation {
+        /// The instance replaced, stopped.
         from_instance: u64,
+        /// The instance that now runs.
         to_instance: u64,
     },
     /// The payload identification's estimate: it starts over from the next excitation.
@@ -727,12 +734,15 @@ pub struct StatusReport {
 pub struct LiveViewReport {
     /// Seconds since the recorder's newest report.
     pub age_s: f64,
+    /// The port the live view serves on.
     pub port: u32,
     /// Clients of the official SDK's server (`foxglove.sdk.v1`, `v1.1`) connected now.
     pub sdk_clients: u32,
     /// Clients of the classic protocol (`foxglove.websocket.v1`) connected now.
     pub classic_clients: u32,
+    /// Messages handed to the SDK's server so far.
     pub sdk_messages: u64,
+    /// Messages handed to the classic clients' queues so far.
     pub classic_messages: u64,
     /// Messages a classic client's full backlog could not take.
     pub classic_dropped: u64,

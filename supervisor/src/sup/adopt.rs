@@ -31,16 +31,21 @@ pub const RECORD_FORMAT: u32 = 1;
 #[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct DeploymentRecord {
+    /// The record's format ([`RECORD_FORMAT`]).
     pub format: u32,
     /// The deployment's iceoryx2 prefix: a record of another deployment is not ours.
     pub prefix: String,
+    /// The pid of the supervisor that wrote it.
     pub supervisor_pid: u32,
+    /// Its run folder: an adopting supervisor goes on writing into it.
     pub run_dir: PathBuf,
     /// The recordings so far, one per recorder incarnation.
     pub recordings: Vec<PathBuf>,
     /// The state last published (its revision included): what the loop runs on.
     pub state: SupervisorState,
+    /// When the experiment started (ns), if it did: an adoption does not start it again.
     pub experiment_t0_ns: Option<u64>,
+    /// Every process it supervised, one row per role and estimator instance.
     pub processes: Vec<RecordedProcess>,
     /// A swap started and not yet switched: its (old, new) instances.
     pub swap: Option<(u64, u64)>,
@@ -54,16 +59,21 @@ pub struct DeploymentRecord {
 #[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct RecordedProcess {
+    /// Its role.
     pub kind: ProcessKind,
     /// The iceoryx2 node it runs as (`estimator-<instance>`, `ethercat-io`, …).
     pub node: String,
+    /// Its pid.
     pub pid: u32,
     /// estimator-proc only (else 0).
     pub instance: u64,
+    /// The controller it runs (meaningful for estimator-proc only).
     pub controller: Controller,
+    /// The name the controller reports.
     pub controller_name: String,
     /// Incarnations so far (numbers the next log file).
     pub spawned: u32,
+    /// Restarts so far after failures.
     pub restarts: u32,
     /// Stopped on purpose (a swap's replaced instance): not to be kept.
     pub retired: bool,
@@ -79,11 +89,16 @@ impl RecordedProcess {
 #[derive(Debug, Clone, PartialEq)]
 pub enum BringUp {
     /// Launch the deployment. `note` says why a record was not used.
-    Fresh { note: Option<String> },
+    Fresh {
+        /// Why a record was not used (None: there was none).
+        note: Option<String>,
+    },
     /// Part of the recorded deployment runs, not the loop: stop these (node, pid) in the
     /// shutdown order, then launch fresh.
     CleanFirst {
+        /// The (node, pid) of each recorded process still running, to stop.
         stop: Vec<(String, u32)>,
+        /// Why the record could not be adopted, in words.
         why: String,
     },
     /// Take the running loop over.
@@ -93,6 +108,7 @@ pub enum BringUp {
 /// What adoption takes over.
 #[derive(Debug, Clone, PartialEq)]
 pub struct Adoption {
+    /// The predecessor's record.
     pub record: DeploymentRecord,
     /// Recorded and alive: taken over (retired ones to be stopped).
     pub found: Vec<RecordedProcess>,
@@ -192,10 +208,13 @@ pub fn shutdown_rank(node: &str) -> usize {
 /// probation is lost); an instance on probation is stopped.
 #[derive(Debug, Clone, PartialEq)]
 pub struct EstimatorPlan {
+    /// The estimator instance kept: the one that answers the loop's newest sample.
     pub keep: u64,
+    /// The instances stopped.
     pub stop: Vec<u64>,
     /// The state to publish: the record's, with a pending switch cancelled or committed.
     pub state: SupervisorState,
+    /// What the adoption could not carry over.
     pub lost: Vec<LostState>,
 }
 
@@ -245,12 +264,17 @@ pub fn estimators(a: &Adoption, newest_seq: Option<u64>) -> EstimatorPlan {
 /// What changes the record: when its key changes, the record is rewritten.
 #[derive(Debug, Clone, PartialEq, Eq, Default)]
 pub struct RecordKey {
+    /// The state's revision.
     pub revision: u64,
     /// (pid, instance, alive, retired) per row.
     pub rows: Vec<(u32, u64, bool, bool)>,
+    /// Recording files so far.
     pub recordings: usize,
+    /// The swap under way: (old, new) instances.
     pub swap: Option<(u64, u64)>,
+    /// The instance on probation.
     pub probation: Option<u64>,
+    /// Whether the payload identification holds an estimate.
     pub payload_estimated: bool,
 }
 
@@ -271,6 +295,7 @@ impl Takeover {
         true
     }
 
+    /// Keeps the adoption's report for `rig status`.
     pub fn adopted(&mut self, report: AdoptionReport) {
         self.report = Some(report);
     }
@@ -289,6 +314,7 @@ impl Takeover {
         }
     }
 
+    /// What the adoption found, if this supervisor adopted the loop.
     pub fn report(&self) -> Option<&AdoptionReport> {
         self.report.as_ref()
     }
