@@ -133,7 +133,7 @@ fn a_killed_supervisor_leaves_the_loop_running_and_a_new_one_adopts_it() {
         .expect("statuses")
         .into_iter()
         .filter(|s| s.t_sample_ns > t_damping && s.t_sample_ns < t_off)
-        .filter(|s| s.source == Source::Zero as u32)
+        .filter(|s| s.source() == Ok(Source::Zero))
         .count();
     assert_eq!(zero, 0, "0 V written while the loop ran");
     assert!(dep.leftovers().is_empty(), "{:?}", dep.leftovers());

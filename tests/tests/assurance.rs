@@ -4,7 +4,7 @@
 //! real swap, the real monitors.
 
 use flexdamp_model::config::RigConfig;
-use flexdamp_msg::{ActuatorStatus, SimTruth};
+use flexdamp_msg::{ActuatorStatus, SimTruth, Source};
 use recorder::Recording;
 use std::time::Duration;
 use tests::{stalled_between, TestDeployment};
@@ -121,7 +121,7 @@ fn a_wrong_model_swapped_in_and_struck_is_rolled_back_and_the_tip_damped_again()
             .unwrap()
             .iter()
             .filter(|(t, _)| *t > t_back + 500_000_000)
-            .filter(|(_, a)| a.instance_id != first && a.source == 0)
+            .filter(|(_, a)| a.instance_id != first && a.source() == Ok(Source::Controller))
             .count();
         assert_eq!(late_bad, 0, "the rolled-back instance still drove the DAC");
         let period_ns = (1e9 / dep.cfg.model.sample_rate_hz) as u64;
