@@ -1426,40 +1426,43 @@ mod tests {
         assert_eq!(ProcessKind::LAUNCH_ORDER.last(), Some(&ProcessKind::Sensor));
     }
 
-    /// The wire layout of every message, pinned: a field's type may become typed (an enum's
-    /// code, a flag set), never wider, narrower or moved. A change of these numbers is a new
-    /// layout, and needs a new version in the type's name.
+    /// The wire layout of every message, pinned with its versioned type name: a field's type
+    /// may become typed (an enum's code, a flag set), never wider, narrower or moved without
+    /// a new layout version in the type's name, which iceoryx2 compares with the size and
+    /// alignment when a service is opened. A change of a size here needs that new name too.
     #[test]
     fn the_wire_layouts_keep_their_size_alignment_and_offsets() {
         use core::mem::{align_of, offset_of, size_of};
         macro_rules! layout {
-            ($($t:ty => $size:literal, $align:literal;)*) => {
+            ($($t:ty => $name:literal, $size:literal, $align:literal;)*) => {
                 $(assert_eq!(
-                    (size_of::<$t>(), align_of::<$t>()),
-                    ($size, $align),
-                    "{}: (size, alignment)",
+                    // SAFETY: the name is a constant; nothing is read from shared memory.
+                    (unsafe { <$t as ZeroCopySend>::type_name() }, size_of::<$t>(), align_of::<$t>()),
+                    ($name, $size, $align),
+                    "{}: (type name, size, alignment)",
                     stringify!($t)
                 );)*
             };
         }
         layout! {
-            SensorSample => 64, 8;
-            ControlCommand => 80, 8;
-            ActuatorStatus => 64, 8;
-            DacWrite => 24, 8;
-            RawHardware => 24, 8;
-            LatchRequest => 8, 8;
-            BusExchange => 40, 8;
-            BusStatus => 104, 8;
-            SimTruth => 72, 8;
-            SimCommand => 16, 8;
-            SupervisorState => 136, 8;
-            Heartbeat => 128, 8;
-            SupervisorEvent => 176, 8;
-            OperatorRequest => 516, 4;
-            OperatorResponse => 16388, 4;
-            PayloadEstimate => 48, 8;
-            ProcessLog => 344, 8;
+            SensorSample => "rig_SensorSample_v3", 64, 8;
+            ControlCommand => "rig_ControlCommand_v2", 80, 8;
+            ActuatorStatus => "rig_ActuatorStatus_v2", 64, 8;
+            DacWrite => "rig_DacWrite_v1", 24, 8;
+            RawHardware => "rig_RawHardware_v1", 24, 8;
+            LatchRequest => "rig_LatchRequest_v1", 8, 8;
+            BusExchange => "rig_BusExchange_v1", 40, 8;
+            BusStatus => "rig_BusStatus_v1", 104, 8;
+            SimTruth => "rig_SimTruth_v2", 72, 8;
+            SimCommand => "rig_SimCommand_v1", 16, 8;
+            SupervisorState => "rig_SupervisorState_v3", 152, 8;
+            Heartbeat => "rig_Heartbeat_v3", 136, 8;
+            SupervisorEvent => "rig_SupervisorEvent_v1", 176, 8;
+            OperatorRequest => "rig_OperatorRequest_v2", 516, 4;
+            OperatorResponse => "rig_OperatorResponse_v3", 16388, 4;
+            PayloadEstimate => "rig_PayloadEstimate_v1", 48, 8;
+            ProcessLog => "rig_ProcessLog_v1", 344, 8;
+            LiveViewStatus => "rig_LiveViewStatus_v1", 56, 8;
         }
         assert_eq!(offset_of!(SensorSample, flags), 60);
         assert_eq!(offset_of!(ActuatorStatus, source), 56);
