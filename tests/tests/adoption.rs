@@ -127,7 +127,12 @@ fn a_killed_supervisor_leaves_the_loop_running_and_a_new_one_adopts_it() {
         );
     }
     let t_damping = states[first_damping].t_published_ns;
-    let t_off = states.get(off).map_or(u64::MAX, |s| s.t_published_ns);
+    // The shutdown's OFF also answers, with 0 V, a sample taken just before it whose answer
+    // was still due (within the command deadline, later on a stalled machine): the window
+    // ends 50 ms before the OFF.
+    let t_off = states
+        .get(off)
+        .map_or(u64::MAX, |s| s.t_published_ns.saturating_sub(50_000_000));
     let zero = rec
         .all::<ActuatorStatus>()
         .expect("statuses")
