@@ -1401,13 +1401,10 @@ pub fn campaign(o: &CampaignOptions) -> Result<()> {
     let leftovers = supervisor::cleanup::leftovers(&tag, Path::new(&cfg.deployment.root_path));
     let period_ns = (1e9 / cfg.model.sample_rate_hz).round() as u64;
     let gaps = recording_gaps(&dir.join("runs"), &results, period_ns)?;
-    let windows: Vec<(u64, u64)> = results
-        .iter()
-        .filter(|t| FaultClass::from_name(&t.fault).is_some_and(FaultClass::is_control_fault))
-        .map(|t| (t.t_fault_ns, t.t_end_ns))
-        .collect();
+    let per_trial = results_windows(&results);
+    let windows: Vec<(u64, u64)> = per_trial.iter().flatten().copied().collect();
     let alarms = false_alarms(&dir.join("runs"), &windows)?;
-    let found = detections(&dir.join("runs"), &results_windows(&results))?;
+    let found = detections(&dir.join("runs"), &per_trial)?;
     for (t, d) in results.iter_mut().zip(found) {
         t.detect_ms = d;
     }

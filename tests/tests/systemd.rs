@@ -11,12 +11,12 @@ use std::os::unix::net::UnixDatagram;
 use std::time::{Duration, Instant};
 use tests::TestDeployment;
 
-#[test]
-fn the_unit_that_rig_install_writes_verifies() {
-    let _serial = tests::serial();
-    let dep = TestDeployment::new("unit", |_| {});
-    let deployment = dep.deployment_file("");
-    let units = dep.dir.join("units");
+/// `rig install --systemd --prefix UNITS --config DEPLOYMENT`: the unit file it wrote.
+fn install(
+    dep: &TestDeployment,
+    units: &std::path::Path,
+    deployment: &std::path::Path,
+) -> std::path::PathBuf {
     let out = dep.rig(&[
         "install",
         "--systemd",
@@ -30,7 +30,16 @@ fn the_unit_that_rig_install_writes_verifies() {
         "{}",
         String::from_utf8_lossy(&out.stderr)
     );
-    let path = String::from_utf8_lossy(&out.stdout).trim().to_string();
+    std::path::PathBuf::from(String::from_utf8_lossy(&out.stdout).trim())
+}
+
+#[test]
+fn the_unit_that_rig_install_writes_verifies() {
+    let _serial = tests::serial();
+    let dep = TestDeployment::new("unit", |_| {});
+    let deployment = dep.deployment_file("");
+    let units = dep.dir.join("units");
+    let path = install(&dep, &units, &deployment).display().to_string();
     let text = std::fs::read_to_string(&path).unwrap();
     assert!(
         text.contains("Restart=on-failure") && text.contains("Type=notify"),
@@ -171,20 +180,7 @@ fn the_installed_unit_is_hardened() {
         ),
     ] {
         let deployment = dep.deployment_file(extra);
-        let out = dep.rig(&[
-            "install",
-            "--systemd",
-            "--prefix",
-            units.to_str().unwrap(),
-            "--config",
-            deployment.to_str().unwrap(),
-        ]);
-        assert!(
-            out.status.success(),
-            "{}",
-            String::from_utf8_lossy(&out.stderr)
-        );
-        let path = std::path::PathBuf::from(String::from_utf8_lossy(&out.stdout).trim());
+        let path = install(&dep, &units, &deployment);
         let e = exposure(&path);
         assert!(e <= 3.0, "exposure {e} (wide: {wide})");
         // The measure can fail: the unit as it was before hardening rates UNSAFE.

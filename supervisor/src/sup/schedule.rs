@@ -151,17 +151,12 @@ impl Schedule {
         now_ns: u64,
         out: &mut Vec<Action>,
     ) {
-        let own = (
-            self.state.supervisor_pid,
-            self.state.orphan_hold_ns,
-            self.state.orphan_innovation_limit,
-        );
-        self.state = state;
-        (
-            self.state.supervisor_pid,
-            self.state.orphan_hold_ns,
-            self.state.orphan_innovation_limit,
-        ) = own;
+        self.state = SupervisorState {
+            supervisor_pid: self.state.supervisor_pid,
+            orphan_hold_ns: self.state.orphan_hold_ns,
+            orphan_innovation_limit: self.state.orphan_innovation_limit,
+            ..state
+        };
         self.experiment_started = true;
         self.experiment_t0_ns = experiment_t0_ns.or(Some(now_ns));
         self.publish(now_ns, out);

@@ -97,13 +97,8 @@ impl<H: Host> Supervisor<H> {
             else {
                 continue;
             };
-            let row = &mut self.table.rows[i];
-            row.instance = p.instance;
-            row.spawned = p.spawned;
-            row.restarts = p.restarts;
-            row.alive = true;
-            row.state = crate::sup::procs::ProcState::Running;
-            row.pid = p.pid;
+            // Its row as it was, then failed as a supervised process's would.
+            self.table.rows[i].adopted(p, now);
             restarted.push(format!("{} {}", p.node, p.pid));
             self.on_failure(
                 i,
@@ -164,6 +159,13 @@ impl<H: Host> Supervisor<H> {
         self.clean_dead_nodes();
     }
 
+    /// The swap a successor would abort: (old, new) instances.
+    fn swap_under_way(&self) -> Option<(u64, u64)> {
+        self.swaps
+            .current()
+            .map(|sw| (sw.old_instance, sw.new_instance))
+    }
+
     fn record_key(&self) -> RecordKey {
         RecordKey {
             revision: self.schedule.state().revision,
@@ -174,10 +176,7 @@ impl<H: Host> Supervisor<H> {
                 .map(|r| (r.pid, r.instance, r.alive, r.retired))
                 .collect(),
             recordings: self.view.recordings.len(),
-            swap: self
-                .swaps
-                .current()
-                .map(|sw| (sw.old_instance, sw.new_instance)),
+            swap: self.swap_under_way(),
             probation: self.swaps.retiring().map(|r| r.instance),
             payload_estimated: self.payload.estimate().is_some(),
         }
@@ -217,10 +216,7 @@ impl<H: Host> Supervisor<H> {
                     retired: r.retired,
                 })
                 .collect(),
-            swap: self
-                .swaps
-                .current()
-                .map(|sw| (sw.old_instance, sw.new_instance)),
+            swap: self.swap_under_way(),
             probation: self.swaps.retiring().map(|r| r.instance),
             payload_estimated: self.payload.estimate().is_some(),
         }
