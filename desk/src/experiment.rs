@@ -6,7 +6,7 @@ use flexdamp_model::presets::PRESETS;
 use flexdamp_model::synthesis::ControllerDesign;
 use flexdamp_sim::experiment::{
     paper_table6, paper_table7, run_grid_shaped, ExperimentReport, RunResult, ShaperKind, TipRest,
-    RESIDUAL_WINDOW_S,
+    AT_REST_FROM_S, RESIDUAL_WINDOW_S,
 };
 use serde_json::json;
 use std::path::Path;
@@ -140,18 +140,20 @@ pub fn adaptive(config: Option<&Path>, as_json: bool, seed: u64, masses: &[f64])
         "The adaptive rig on h2-tuned (seed {seed}): the bare beam's move, the payload put on, \
          the move that identifies it, the move after it"
     );
-    row("", masses.iter().map(|m| format!("{m} g")), 14);
+    row_with("", 44, masses.iter().map(|m| format!("{m} g")), 14);
     let opt = |v: Option<f64>| v.map_or("-".into(), |v| format!("{v:.2}"));
-    row(
+    row_with(
         "identified (g)",
+        44,
         runs.iter().map(|r| {
             r.identified
                 .map_or("-".into(), |e| format!("{:.0}", e.added_mass_g))
         }),
         14,
     );
-    row(
+    row_with(
         "design (g)",
+        44,
         runs.iter().map(|r| {
             r.swaps
                 .last()
@@ -165,25 +167,67 @@ pub fn adaptive(config: Option<&Path>, as_json: bool, seed: u64, masses: &[f64])
         ("the move after", |r| &r.second),
     ];
     for (name, of) in moves {
-        row(
+        row_with(
             &format!("{name}: base (s)"),
+            44,
             runs.iter().map(|r| opt(of(r).shaping.base_duration_s)),
             14,
         );
-        row(
+        row_with(
             &format!("{name}: rest_s"),
+            44,
             runs.iter().map(|r| opt(of(r).rest.rest_s)),
             14,
         );
-        row(
+        row_with(
             &format!("{name}: peak (mm)"),
+            44,
             runs.iter()
                 .map(|r| format!("{:.1}", 1e3 * of(r).rest.peak_tip_move_m)),
             14,
         );
-        row(
+        row_with(
             &format!("{name}: peak V"),
+            44,
             runs.iter().map(|r| format!("{:.2}", of(r).peak_voltage_v)),
+            14,
+        );
+        row_with(
+            &format!("{name}: rest_1mm_s"),
+            44,
+            runs.iter().map(|r| opt(of(r).rest.rest_1mm_s)),
+            14,
+        );
+        row_with(
+            &format!("{name}: rest_half_mm_s"),
+            44,
+            runs.iter().map(|r| opt(of(r).rest.rest_half_mm_s)),
+            14,
+        );
+        let mm = |v: Option<f64>, k: f64| v.map_or("-".into(), |v| format!("{:.2}", v * k));
+        row_with(
+            &format!("{name}: tip p-p at rest (mm)"),
+            44,
+            runs.iter().map(|r| mm(of(r).rest.tip_p2p_at_rest_m, 1e3)),
+            14,
+        );
+        row_with(
+            &format!("{name}: joint off setpoint at rest (mrad)"),
+            44,
+            runs.iter()
+                .map(|r| mm(of(r).rest.joint_dev_at_rest_rad, 1e3)),
+            14,
+        );
+        row_with(
+            &format!("{name}: V RMS at rest [about mean] (mV)"),
+            44,
+            runs.iter().map(|r| {
+                format!(
+                    "{}[{}]",
+                    mm(of(r).rest.voltage_rms_at_rest_v, 1e3),
+                    mm(of(r).rest.voltage_ac_rms_at_rest_v, 1e3)
+                )
+            }),
             14,
         );
     }
@@ -378,6 +422,34 @@ fn print_tables(cfg: &RigConfig, r: &ExperimentReport, extra: &[ControllerDesign
         });
         row(name, cells, 24);
     }
+    println!(
+        "\nAt rest, from {AT_REST_FROM_S} s after the move's start: within ±0.5 mm for good (s) / \
+         tip p-p (mm) / joint's largest distance from its setpoint (mrad) / voltage RMS \
+         [about its mean] (mV)"
+    );
+    for &name in &names {
+        let cells = masses.iter().map(|m| {
+            result(r, name, *m)
+                .map(|s| at_rest_cell(&s.rest))
+                .unwrap_or_default()
+        });
+        row(name, cells, 34);
+    }
+}
+
+/// A run's figures at rest, for the tables: ±0.5 mm rest time, tip p-p, joint's distance from
+/// its setpoint, voltage RMS [about its mean].
+pub fn at_rest_cell(r: &TipRest) -> String {
+    let o = |v: Option<f64>, k: f64, d: usize| v.map_or("-".into(), |v| format!("{:.d$}", v * k));
+    format!(
+        "{} / {} / {} / {} [{}]",
+        r.rest_half_mm_s
+            .map_or(">end".into(), |v| format!("{v:.2}")),
+        o(r.tip_p2p_at_rest_m, 1e3, 2),
+        o(r.joint_dev_at_rest_rad, 1e3, 2),
+        o(r.voltage_rms_at_rest_v, 1e3, 0),
+        o(r.voltage_ac_rms_at_rest_v, 1e3, 0),
+    )
 }
 
 /// The run of `controller` with `added_mass_g` added.
@@ -393,9 +465,14 @@ fn result<'a>(
 
 /// One table row: a label, then right-aligned cells of `width` characters.
 fn row(label: &str, cells: impl Iterator<Item = String>, width: usize) {
-    print!("  {label:<22}");
+    row_with(label, 22, cells, width);
+}
+
+/// [`row`] with a label of `label_width` characters; every cell after a space.
+fn row_with(label: &str, label_width: usize, cells: impl Iterator<Item = String>, width: usize) {
+    print!("  {label:<label_width$}");
     for c in cells {
-        print!("{c:>width$}");
+        print!(" {c:>width$}");
     }
     println!();
 }

@@ -93,11 +93,7 @@ pub fn live_run(rec: &Recording, controller: &str, added_mass_g: f64) -> Result<
         settling_torque: None,
         peak_voltage_v: peak,
         saturation_share: 0.0,
-        rest: flexdamp_sim::experiment::TipRest::of(
-            &trace.t_s,
-            &trace.tip_deflection_m,
-            move_end_s,
-        ),
+        rest: flexdamp_sim::experiment::TipRest::of_trace(&trace, move_end_s, state.move_to_rad),
         shaping,
         trace,
     })

@@ -101,6 +101,12 @@ pub fn up(opts: &UpOptions) -> Result<()> {
                 r.peak_tip_move_m * 1e3,
                 r.peak_tip_after_m * 1e3
             );
+            println!(
+                "  at rest from {} s after the move's start (±0.5 mm for good / tip p-p mm / \
+                 joint off its setpoint mrad / voltage RMS [about its mean] mV): {}",
+                flexdamp_sim::experiment::AT_REST_FROM_S,
+                desk::experiment::at_rest_cell(&r)
+            );
         }
         let n = |f: fn(&recorder::RecorderSummary) -> u64| {
             summary.as_ref().map_or("?".into(), |s| f(s).to_string())

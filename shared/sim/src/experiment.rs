@@ -28,6 +28,8 @@ pub fn residual_swing(v: &[f64], n: usize) -> f64 {
 
 /// The tip's way to rest, measured from the move's start (issue 17): what a user of a flexible
 /// payload waits for, where the paper's settling time (75 % attenuation) is near its floor.
+/// And what the rig does once at rest (issue 28): the tip's and the joint's swing, the joint's
+/// distance from its setpoint and the voltage, from [`AT_REST_FROM_S`] to the record's end.
 #[derive(Debug, Clone, Copy, Default, PartialEq, Serialize, serde::Deserialize)]
 pub struct TipRest {
     /// From then on the tip stays within ±[`REST_BAND_M`] of its final position (the mean over
@@ -36,10 +38,31 @@ pub struct TipRest {
     pub rest_s: Option<f64>,
     /// The same within ±1 mm.
     pub rest_1mm_s: Option<f64>,
+    /// The same within ±0.5 mm.
+    #[serde(default)]
+    pub rest_half_mm_s: Option<f64>,
     /// The largest |tip deflection| until the move (shaped or not) ends (m).
     pub peak_tip_move_m: f64,
     /// The largest |tip deflection| after it (m).
     pub peak_tip_after_m: f64,
+    /// The tip's peak-to-peak from [`AT_REST_FROM_S`] to the record's end (m).
+    #[serde(default)]
+    pub tip_p2p_at_rest_m: Option<f64>,
+    /// The tip's largest distance from its final position over the same stretch (m).
+    #[serde(default)]
+    pub tip_dev_at_rest_m: Option<f64>,
+    /// The joint's (encoder's) peak-to-peak over the same stretch (rad).
+    #[serde(default)]
+    pub joint_p2p_at_rest_rad: Option<f64>,
+    /// The joint's largest distance from its setpoint (the move's end) over it (rad).
+    #[serde(default)]
+    pub joint_dev_at_rest_rad: Option<f64>,
+    /// The applied voltage's RMS over it (V), and its RMS about its own mean there (V): the
+    /// chatter, without the steady voltage that holds the joint against a bias.
+    #[serde(default)]
+    pub voltage_rms_at_rest_v: Option<f64>,
+    #[serde(default)]
+    pub voltage_ac_rms_at_rest_v: Option<f64>,
 }
 
 /// The band of [`TipRest::rest_s`] (m).
@@ -47,9 +70,13 @@ pub const REST_BAND_M: f64 = 2e-3;
 /// How long a record must show the tip within its band after a rest time for it to count
 /// (s): a limit cycle passing through the band at the record's end is not at rest.
 pub const REST_HOLD_S: f64 = 1.0;
+/// From this long after a move's start the rig counts as at rest for [`TipRest`]'s figures
+/// at rest (s): issue 28's window, "from 1.5 s after the move's start to the end of the record".
+pub const AT_REST_FROM_S: f64 = 1.5;
 
 impl TipRest {
-    /// Measured on a trace whose move ends at `move_end_s` (from the move's start).
+    /// Measured on a trace whose move ends at `move_end_s` (from the move's start): the tip's
+    /// figures only (the joint and the voltage: [`TipRest::of_trace`]).
     pub fn of(t_s: &[f64], tip_m: &[f64], move_end_s: f64) -> Self {
         let n = t_s.len().min(tip_m.len());
         let (t_s, tip_m) = (&t_s[..n], &tip_m[..n]);
@@ -75,13 +102,65 @@ impl TipRest {
                 .filter(|(t, _)| keep(**t))
                 .fold(0.0_f64, |m, (_, x)| m.max(x.abs()))
         };
+        let at_rest: Vec<f64> = t_s
+            .iter()
+            .zip(tip_m)
+            .filter(|(t, _)| **t >= AT_REST_FROM_S)
+            .map(|(_, x)| *x)
+            .collect();
         TipRest {
             rest_s: rest(REST_BAND_M),
             rest_1mm_s: rest(1e-3),
+            rest_half_mm_s: rest(0.5e-3),
             peak_tip_move_m: peak(&|t| t <= move_end_s),
             peak_tip_after_m: peak(&|t| t > move_end_s),
+            tip_p2p_at_rest_m: peak_to_peak(&at_rest),
+            tip_dev_at_rest_m: max_deviation(&at_rest, final_m),
+            ..TipRest::default()
         }
     }
+
+    /// [`TipRest::of`], and the joint's and the voltage's figures at rest, on a trace whose
+    /// move ends at `move_end_s` at the setpoint `setpoint_rad`.
+    pub fn of_trace(trace: &Trace, move_end_s: f64, setpoint_rad: f64) -> Self {
+        let mut r = TipRest::of(&trace.t_s, &trace.tip_deflection_m, move_end_s);
+        let from = trace.t_s.partition_point(|t| *t < AT_REST_FROM_S);
+        let joint = trace.joint_angle_rad.get(from..).unwrap_or(&[]);
+        // A live recording may miss an actuator status: a sample without its voltage.
+        let volts: Vec<f64> = trace
+            .voltage_v
+            .get(from..)
+            .unwrap_or(&[])
+            .iter()
+            .copied()
+            .filter(|v| v.is_finite())
+            .collect();
+        r.joint_p2p_at_rest_rad = peak_to_peak(joint);
+        r.joint_dev_at_rest_rad = max_deviation(joint, setpoint_rad);
+        if !volts.is_empty() {
+            let n = volts.len() as f64;
+            let mean = volts.iter().sum::<f64>() / n;
+            r.voltage_rms_at_rest_v = Some((volts.iter().map(|v| v * v).sum::<f64>() / n).sqrt());
+            r.voltage_ac_rms_at_rest_v =
+                Some((volts.iter().map(|v| (v - mean).powi(2)).sum::<f64>() / n).sqrt());
+        }
+        r
+    }
+}
+
+/// max − min of `v`; None when empty.
+fn peak_to_peak(v: &[f64]) -> Option<f64> {
+    let (lo, hi) = v
+        .iter()
+        .fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), &x| {
+            (a.min(x), b.max(x))
+        });
+    (lo <= hi).then_some(hi - lo)
+}
+
+/// The largest |v − about|; None when empty.
+fn max_deviation(v: &[f64], about: f64) -> Option<f64> {
+    (!v.is_empty()).then(|| v.iter().fold(0.0_f64, |m, x| m.max((x - about).abs())))
 }
 
 pub use flexdamp_control::shaping::ShaperKind;
@@ -242,6 +321,7 @@ pub fn run_shaped(
         trace,
         saturated,
         shaping,
+        cfg.pd.move_angle_deg.to_radians(),
     ))
 }
 
@@ -253,6 +333,7 @@ fn run_result(
     trace: Trace,
     saturated: usize,
     shaping: MoveShaping,
+    setpoint_rad: f64,
 ) -> RunResult {
     let ts = 1.0 / cfg.model.sample_rate_hz;
     let torque_final = tail_mean(&trace.wrist_torque_nm, 0.5 / ts);
@@ -273,7 +354,7 @@ fn run_result(
             &trace.tip_deflection_m,
             (RESIDUAL_WINDOW_S / ts).round() as usize,
         ),
-        rest: TipRest::of(&trace.t_s, &trace.tip_deflection_m, shaping.move_end_s(cfg)),
+        rest: TipRest::of_trace(&trace, shaping.move_end_s(cfg), setpoint_rad),
         shaping,
         trace,
     }
@@ -514,7 +595,15 @@ pub fn run_adaptive(
     let [bare, first, second] = traces;
     Ok(AdaptiveRun {
         added_mass_g,
-        bare: run_result(cfg, name.clone(), 0.0, bare, saturated[0], shapings[0]),
+        bare: run_result(
+            cfg,
+            name.clone(),
+            0.0,
+            bare,
+            saturated[0],
+            shapings[0],
+            angle,
+        ),
         first: run_result(
             cfg,
             name.clone(),
@@ -522,8 +611,17 @@ pub fn run_adaptive(
             first,
             saturated[1],
             shapings[1],
+            0.0,
         ),
-        second: run_result(cfg, name, added_mass_g, second, saturated[2], shapings[2]),
+        second: run_result(
+            cfg,
+            name,
+            added_mass_g,
+            second,
+            saturated[2],
+            shapings[2],
+            angle,
+        ),
         identified,
         damping_from_s,
         swaps,

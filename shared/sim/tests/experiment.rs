@@ -208,6 +208,63 @@ fn the_rest_time_is_where_the_tip_stays_within_its_band_for_good() {
     assert_eq!((r.rest_s, r.rest_1mm_s), (None, None));
 }
 
+/// Issue 28: the figures at rest, from 1.5 s after the move's start: the tip's and the joint's
+/// swing, the joint's distance from its setpoint, the voltage's RMS and its chatter about its
+/// mean, on a synthetic trace with known answers.
+#[test]
+fn the_figures_at_rest_are_taken_from_one_and_a_half_seconds_on() {
+    use flexdamp_sim::experiment::{TipRest, Trace, AT_REST_FROM_S};
+    let t: Vec<f64> = (0..1200).map(|i| i as f64 * 5e-3).collect();
+    let setpoint = 0.7;
+    let mut tr = Trace::default();
+    for &t in &t {
+        let rest = t >= AT_REST_FROM_S;
+        tr.t_s.push(t);
+        // Before the window: big; in it a 0.3 mm square wave on the tip, the joint 2 mrad
+        // off its setpoint with 0.5 mrad of swing, the voltage 0.1 V ± 0.05 V.
+        let square = if (t * 4.0).floor() as i64 % 2 == 0 {
+            1.0
+        } else {
+            -1.0
+        };
+        tr.tip_deflection_m
+            .push(if rest { 0.15e-3 * square } else { 0.05 });
+        tr.joint_angle_rad.push(if rest {
+            setpoint + 2e-3 + 0.25e-3 * square
+        } else {
+            0.0
+        });
+        tr.voltage_v
+            .push(if rest { 0.1 + 0.05 * square } else { 5.0 });
+        tr.damping.push(true);
+    }
+    let r = TipRest::of_trace(&tr, 0.3, setpoint);
+    let near = |a: Option<f64>, b: f64| a.is_some_and(|a| (a - b).abs() < 1e-9);
+    assert!(near(r.tip_p2p_at_rest_m, 0.3e-3), "{r:?}");
+    assert!(near(r.joint_p2p_at_rest_rad, 0.5e-3), "{r:?}");
+    assert!(near(r.joint_dev_at_rest_rad, 2.25e-3), "{r:?}");
+    assert!(
+        near(
+            r.voltage_rms_at_rest_v,
+            (0.15f64.powi(2) / 2.0 + 0.05f64.powi(2) / 2.0).sqrt()
+        ),
+        "{r:?}"
+    );
+    assert!(
+        r.voltage_ac_rms_at_rest_v
+            .is_some_and(|v| (v - 0.05).abs() < 1e-4),
+        "{r:?}"
+    );
+    // At rest within ±0.5 mm from the window's start, within ±2 mm too.
+    assert!(near(r.rest_half_mm_s, AT_REST_FROM_S), "{r:?}");
+    assert_eq!(r.rest_s, r.rest_half_mm_s);
+    // The tip alone knows nothing of the joint and the voltage.
+    let tip_only = TipRest::of(&tr.t_s, &tr.tip_deflection_m, 0.3);
+    assert_eq!(tip_only.joint_dev_at_rest_rad, None);
+    assert_eq!(tip_only.voltage_rms_at_rest_v, None);
+    assert_eq!(tip_only.tip_p2p_at_rest_m, r.tip_p2p_at_rest_m);
+}
+
 /// Issue 17: a move shaped (ZVD) for the first mode identified from the wrist torque's free
 /// decay after a PD-alone move brings the tip to rest sooner than the best damping preset,
 /// with half its swing or less during the move, within the voltage limit.
