@@ -13,6 +13,7 @@
 // comparison is the point, not an accident.
 #![allow(clippy::neg_cmp_op_on_partial_ord)]
 
+pub mod friction;
 pub mod pipeline;
 pub mod rig_io;
 pub mod shaping;
@@ -425,6 +426,8 @@ pub struct ControlOutput {
     pub law: ControlLaw,
     /// Estimated joint speed (rad/s), for the actuator's friction compensation.
     pub estimated_speed_rad_s: f64,
+    /// Whether the actuator compensates the joint's friction by its observer for it.
+    pub compensate_friction: bool,
 }
 
 /// The whole control law of one loop: PD during the move; afterwards PD or damping as the
@@ -446,6 +449,14 @@ pub struct JointController {
     pd_periods: u32,
     law: ControlLaw,
     started: bool,
+    /// PD's integral force feedback: gain (rad per N·m·s), leak per sample, and the reference
+    /// shift it holds (rad).
+    iff_gain: f64,
+    iff_keep: f64,
+    iff_shift_rad: f64,
+    /// The payload side's rigid inertia the wrist torque is corrected by during a move
+    /// (kg·m²; None: no torque feedback during a move).
+    iff_inertia: Option<f64>,
 }
 
 impl JointController {
@@ -480,6 +491,22 @@ impl JointController {
             pd_periods: 0,
             law: ControlLaw::Pd,
             started: false,
+            iff_gain: cfg.pd.torque_feedback_rad_per_nm_s * ts_s,
+            iff_keep: (-2.0 * std::f64::consts::PI * cfg.pd.torque_feedback_leak_hz * ts_s).exp(),
+            iff_shift_rad: 0.0,
+            iff_inertia: if cfg.pd.torque_feedback_during_move_g >= 0.0 {
+                let m = flexdamp_model::physical::PhysicalModel::with_payload(
+                    cfg,
+                    1,
+                    cfg.pd.torque_feedback_during_move_g * 1e-3,
+                )
+                .map_err(|e| ControllerError::FeedForward {
+                    detail: e.to_string(),
+                })?;
+                Some(m.payload_inertia_kg_m2)
+            } else {
+                None
+            },
         })
     }
 
@@ -504,6 +531,11 @@ impl JointController {
         self.motion = motion;
         self.shaper = shaper;
         self.feed_forward.start(shaper.mode(), motion.t0_s);
+    }
+
+    /// PD's integral force feedback's reference shift now (rad).
+    pub fn iff_shift_rad(&self) -> f64 {
+        self.iff_shift_rad
     }
 
     /// The move's shaper.
@@ -602,7 +634,24 @@ impl JointController {
                 None => d.predict(held(periods)),
             }
         }
-        let reference = self.shaper.reference(&self.motion, t_s);
+        let mut reference = self.shaper.reference(&self.motion, t_s);
+        let ended = t_s >= self.motion.t0_s + self.motion.duration_s + self.shaper.duration_s();
+        let started = t_s >= self.motion.t0_s;
+        let during = started && !ended && self.iff_inertia.is_some();
+        if (ended || during) && self.iff_gain != 0.0 {
+            if let Some(y) = y {
+                let rigid = if during {
+                    self.iff_inertia.unwrap_or(0.0) * self.shaper.acceleration(&self.motion, t_s)
+                } else {
+                    0.0
+                };
+                self.iff_shift_rad =
+                    self.iff_keep * self.iff_shift_rad + self.iff_gain * (y[1] + rigid);
+            }
+            reference.0 += self.iff_shift_rad;
+        } else {
+            self.iff_shift_rad = 0.0;
+        }
         self.pd_periods = self.pd_periods.saturating_add(periods.clamp(1, 100));
         let u_pd = match angle_rad {
             Some(angle) => {
@@ -622,6 +671,7 @@ impl JointController {
                 u_request_v: d.command_tracking(reference.0 - setpoint, reference.1),
                 law: ControlLaw::Damping,
                 estimated_speed_rad_s: d.estimated_joint_speed(),
+                compensate_friction: true,
             },
             _ => ControlOutput {
                 u_request_v: u_pd,
@@ -630,6 +680,7 @@ impl JointController {
                     .damping
                     .as_ref()
                     .map_or(0.0, |d| d.estimated_joint_speed()),
+                compensate_friction: (ended || during) && self.iff_gain != 0.0,
             },
         }
     }
@@ -671,6 +722,9 @@ pub fn estimator_input_v(applied_v: f64, compensation_v: f64) -> f64 {
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct ActuatorLaw {
     pub limit_v: f64,
+    /// How friction is compensated under damping.
+    pub compensation: flexdamp_model::config::FrictionCompensation,
+    /// `velocity_sign`'s voltage at the DAC and its dead band.
     pub friction_compensation_v: f64,
     pub deadband_rad_s: f64,
     pub scaling: crate::rig_io::IoScaling,
@@ -680,26 +734,69 @@ impl ActuatorLaw {
     pub fn new(cfg: &RigConfig) -> Self {
         ActuatorLaw {
             limit_v: cfg.voltage_limit_v(),
+            compensation: cfg.damping.friction_compensation,
             friction_compensation_v: cfg.damping.friction_compensation_motor_v / cfg.amplifier.gain,
             deadband_rad_s: cfg.damping.friction_deadband_rad_s,
             scaling: crate::rig_io::IoScaling::from_config(cfg),
         }
     }
 
-    /// Adds the friction compensation in damping mode (Section 3.3: a constant voltage in the
-    /// direction of the estimated joint velocity), saturates at the limit and quantizes.
-    /// A non-finite request gives 0 V. Real-time: yes.
+    /// The hub's disturbance observer this law takes its compensation from
+    /// (`damping.friction_compensation = "observer"`), None otherwise. Not real-time.
+    pub fn observer(cfg: &RigConfig) -> Option<friction::FrictionObserver> {
+        if cfg.damping.friction_compensation
+            != flexdamp_model::config::FrictionCompensation::Observer
+        {
+            return None;
+        }
+        // The hub's model holds no beam and no payload.
+        let hub = flexdamp_model::physical::HubModel::of(cfg);
+        Some(friction::FrictionObserver::new(
+            friction::FrictionObserverConfig {
+                hub_inertia_kg_m2: hub.inertia_kg_m2,
+                damping_nm_s_per_rad: hub.damping_nm_s_per_rad,
+                torque_per_volt: hub.torque_per_volt,
+                period_s: 1.0 / cfg.model.sample_rate_hz,
+                bandwidth_hz: cfg.damping.friction_observer_hz,
+                limit_nm: cfg.damping.friction_observer_limit_nm,
+                hold_band_rad: cfg.damping.friction_hold_band_rad,
+                // Two counts of the encoder.
+                still_rad: 2.0 * std::f64::consts::TAU / f64::from(cfg.encoder.counts_per_rev),
+            },
+        ))
+    }
+
+    /// Adds the friction compensation in damping mode (`velocity_sign`, Section 3.3: a
+    /// constant voltage in the direction of the estimated joint velocity; `observer`: the
+    /// hub's disturbance observer's, [`ActuatorLaw::apply_with`]), saturates at the limit and
+    /// quantizes. A non-finite request gives 0 V. Real-time: yes.
     pub fn apply(&self, out: &ControlOutput) -> Actuation {
+        self.apply_with(out, 0.0)
+    }
+
+    /// [`ActuatorLaw::apply`] with `observer_v` the observer's compensation (V at the DAC;
+    /// used under damping when the law's compensation is `observer`). Real-time: yes.
+    pub fn apply_with(&self, out: &ControlOutput, observer_v: f64) -> Actuation {
+        use flexdamp_model::config::FrictionCompensation as F;
         let mut u = if out.u_request_v.is_finite() {
             out.u_request_v
         } else {
             0.0
         };
         let mut compensation_v = 0.0;
-        if out.law == ControlLaw::Damping && out.estimated_speed_rad_s.abs() > self.deadband_rad_s {
-            compensation_v = self.friction_compensation_v * out.estimated_speed_rad_s.signum();
-            u += compensation_v;
+        if out.law == ControlLaw::Damping {
+            match self.compensation {
+                F::VelocitySign if out.estimated_speed_rad_s.abs() > self.deadband_rad_s => {
+                    compensation_v =
+                        self.friction_compensation_v * out.estimated_speed_rad_s.signum();
+                }
+                _ => {}
+            }
         }
+        if out.compensate_friction && self.compensation == F::Observer && observer_v.is_finite() {
+            compensation_v = observer_v;
+        }
+        u += compensation_v;
         let saturated = u.abs() > self.limit_v;
         let u = u.clamp(-self.limit_v, self.limit_v);
         let mut code = self.scaling.dac_code(u);

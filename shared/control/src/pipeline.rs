@@ -478,7 +478,7 @@ impl EstimatorStage {
             setpoint_rad: self.setpoint_rad,
             innovation,
             law: out.law as u32,
-            _reserved: 0,
+            _reserved: u32::from(out.compensate_friction),
         }
     }
 }
@@ -643,6 +643,9 @@ pub struct ActuatorStage {
     /// Mode and active instance, from the supervisor's [`SupervisorState`] (or a local one,
     /// [`ActuatorStage::standalone`]); OFF until a state arrives.
     state: Option<SupervisorState>,
+    /// The hub's disturbance observer (`damping.friction_compensation = "observer"`), fed
+    /// every usable sample and every DAC write.
+    observer: Option<crate::friction::FrictionObserver>,
 }
 
 impl ActuatorStage {
@@ -666,6 +669,19 @@ impl ActuatorStage {
             safe_actions: 0,
             refused: 0,
             state: None,
+            observer: ActuatorLaw::observer(cfg),
+        }
+    }
+
+    /// The hub's disturbance observer, if the law compensates by it.
+    pub fn observer(&self) -> Option<&crate::friction::FrictionObserver> {
+        self.observer.as_ref()
+    }
+
+    /// A decision was written to the DAC: the observer learns the voltage. Real-time: yes.
+    fn wrote(&mut self, d: &Decision) {
+        if let Some(o) = self.observer.as_mut() {
+            o.wrote(d.applied_v);
         }
     }
 
@@ -733,6 +749,19 @@ impl ActuatorStage {
             }
             self.last_angle = Some((s.angle_rad, s.t_sample_ns));
         }
+        if let Some(o) = self.observer.as_mut() {
+            if usable(s) {
+                // The wrist torque as the controllers see it: tared, once a tare is known.
+                let tare = self
+                    .state
+                    .filter(|st| st.tare_valid != 0 && st.torque_tare_nm.is_finite())
+                    .map_or(0.0, |st| st.torque_tare_nm);
+                let error = self.setpoint_rad.map_or(f64::NAN, |sp| s.angle_rad - sp);
+                o.on_sample(s.angle_rad, s.torque_nm - tare, error);
+            } else {
+                o.reset();
+            }
+        }
         self.newest = Some(*s);
         self.newest_rx_ns = rx_ns;
         pending
@@ -775,8 +804,10 @@ impl ActuatorStage {
             } else {
                 0.0
             },
+            compensate_friction: c._reserved & 1 != 0,
         };
-        let a = self.law.apply(&out);
+        let observer_v = self.observer.as_ref().map_or(0.0, |o| o.compensation_v());
+        let a = self.law.apply_with(&out, observer_v);
         self.written_seq = Some(c.seq);
         Some(Decision::of(c.seq, &a, source::CONTROLLER, c.instance_id))
     }
@@ -844,6 +875,7 @@ impl ActuatorStage {
             u_request_v: self.kp * (target - angle) - self.kd * self.speed,
             law: ControlLaw::Pd,
             estimated_speed_rad_s: 0.0,
+            compensate_friction: false,
         };
         let a = self.law.apply(&out);
         Decision::of(seq, &a, source::SAFE_HOLD, 0)
@@ -881,10 +913,12 @@ impl ActuatorStage {
     ) {
         if let Some(d) = self.on_sample(s, rx_ns) {
             d.write_to(io);
+            self.wrote(&d);
             written(&d, Answer::Late);
         }
         if let Some(d) = self.immediate(rx_ns) {
             d.write_to(io);
+            self.wrote(&d);
             written(&d, Answer::Immediate);
         }
     }
@@ -899,6 +933,7 @@ impl ActuatorStage {
     ) {
         if let Some(d) = self.on_command(c) {
             d.write_to(io);
+            self.wrote(&d);
             written(&d, Answer::Command);
         }
     }
@@ -916,12 +951,14 @@ impl ActuatorStage {
     ) {
         if let Some(d) = self.on_timeout(now_ns) {
             d.write_to(io);
+            self.wrote(&d);
             written(&d, Answer::Deadline);
         } else if self.sensor_stale(now_ns)
             && now_ns.saturating_sub(last_write_ns) >= self.keepalive_ns
         {
             let d = self.keepalive_zero();
             d.write_to(io);
+            self.wrote(&d);
             written(&d, Answer::KeepAlive);
         }
     }

@@ -177,15 +177,52 @@ pub struct TruthConfig {
     pub coulomb_friction_nm: f64,
     /// Stribeck velocity at the joint (rad/s): static friction fades into Coulomb above it.
     pub stribeck_velocity_rad_s: f64,
-    /// Width of the smoothed sign() of friction at the joint (rad/s); keeps the explicit
-    /// integration stable at `integration_step_s`.
+    /// Width of the smoothed sign() of friction at the joint (rad/s) in the `tanh` model;
+    /// keeps the explicit integration stable at `integration_step_s`.
     pub friction_smoothing_rad_s: f64,
+    /// The friction model at the joint: `lugre` (the joint sticks: below the breakaway torque
+    /// it deflects by at most a bristle's presliding displacement, and does not creep) or
+    /// `tanh` (the smoothed-sign Stribeck curve, under which a joint with any torque below the
+    /// breakaway creeps at a speed of about `friction_smoothing_rad_s` × atanh(τ/τ_s): kinder
+    /// to a position loop than any real joint). docs/model.md §13.
+    #[serde(default)]
+    pub friction_model: FrictionModel,
+    /// LuGre's bristle stiffness σ₀ at the joint (N·m/rad): the static friction level over it
+    /// is the largest presliding displacement (1.294 N·m / 1.3×10⁴ N·m/rad ≈ 0.1 mrad).
+    #[serde(default = "default_bristle_stiffness")]
+    pub bristle_stiffness_nm_per_rad: f64,
+    /// LuGre's bristle damping σ₁ at the joint (N·m·s/rad): about critical for the presliding
+    /// oscillation of the joint's inertia on σ₀.
+    #[serde(default = "default_bristle_damping")]
+    pub bristle_damping_nm_s_per_rad: f64,
     /// Gravity on the joint and on the beam modes (the beam swings in a vertical plane).
     pub gravity: bool,
     /// Angle of the beam above the horizontal at θ = 0 (deg), for gravity.
     pub start_angle_deg: f64,
     /// Integration step (s), ≤ 1 ms; the input is held between DAC updates.
     pub integration_step_s: f64,
+}
+
+/// The truth plant's friction model at the joint ([`TruthConfig::friction_model`]).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum FrictionModel {
+    /// LuGre (Canudas de Wit, Olsson, Åström & Lischinsky 1995): a bristle state z,
+    /// ż = v − σ₀|v|z/g(v), F = σ₀z + σ₁ż, g the Stribeck curve.
+    #[default]
+    Lugre,
+    /// The Stribeck curve times tanh(v / `friction_smoothing_rad_s`): no sticking.
+    Tanh,
+}
+
+/// [`TruthConfig::bristle_stiffness_nm_per_rad`]'s default (N·m/rad).
+pub fn default_bristle_stiffness() -> f64 {
+    1.3e4
+}
+
+/// [`TruthConfig::bristle_damping_nm_s_per_rad`]'s default (N·m·s/rad).
+pub fn default_bristle_damping() -> f64 {
+    45.0
 }
 
 /// The DAC that drives the amplifier.
@@ -235,24 +272,89 @@ pub struct PdConfig {
     /// ... in this time (s), on a cubic polynomial (zero velocity at both ends, acceleration
     /// jumping at start and stop: what excites the beam).
     pub move_duration_s: f64,
+    /// PD's integral force feedback at a move's end (rad per N·m·s; 0: off): the joint's
+    /// reference shifted by this times the leaky integral of the tared wrist torque.
+    #[serde(default)]
+    pub torque_feedback_rad_per_nm_s: f64,
+    /// The integral's leak (Hz).
+    #[serde(default = "default_torque_feedback_leak")]
+    pub torque_feedback_leak_hz: f64,
+    /// During the move too, its rigid-body torque taken out for this payload (g); negative:
+    /// only at its end.
+    #[serde(default = "default_iff_during")]
+    pub torque_feedback_during_move_g: f64,
+}
+
+fn default_iff_during() -> f64 {
+    -1.0
+}
+
+/// [`PdConfig::torque_feedback_leak_hz`]'s default (Hz).
+pub fn default_torque_feedback_leak() -> f64 {
+    0.5
 }
 
 /// The damping controller's run-time settings (not its design).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct DampingConfig {
-    /// Constant voltage at the motor (amplifier output) in the direction of the estimated joint
-    /// velocity (Section 3.3: 0.5 V, "determined experimentally for the robot wrist motor").
-    /// The DAC adds it divided by the amplifier gain (0.116 V).
+    /// How the actuator takes out the joint's friction under damping: `observer` (the hub's
+    /// disturbance observer on the encoder, the DAC's voltage and the wrist torque, with a
+    /// dead-zone-aware integral at rest; issue 28) or `velocity_sign` (the paper's constant
+    /// voltage in the estimated speed's direction), or `none`. docs/model.md §13.
+    #[serde(default)]
+    pub friction_compensation: FrictionCompensation,
+    /// `velocity_sign`: constant voltage at the motor (amplifier output) in the direction of
+    /// the estimated joint velocity (Section 3.3: 0.5 V, "determined experimentally for the
+    /// robot wrist motor"). The DAC adds it divided by the amplifier gain (0.116 V).
     pub friction_compensation_motor_v: f64,
-    /// Below this estimated speed no compensation is added (rad/s), so that noise at rest
-    /// does not chatter the joint.
+    /// `velocity_sign`: below this estimated speed no compensation is added (rad/s), so that
+    /// noise at rest does not chatter the joint.
     pub friction_deadband_rad_s: f64,
+    /// `observer`: the disturbance estimate's low-pass corner (Hz).
+    #[serde(default = "default_observer_hz")]
+    pub friction_observer_hz: f64,
+    /// `observer`: the largest disturbance torque it compensates (N·m at the joint).
+    #[serde(default = "default_observer_limit")]
+    pub friction_observer_limit_nm: f64,
+    /// `observer`: within this distance of the setpoint (rad), the joint still, the estimate
+    /// is held (the integral's dead zone).
+    #[serde(default = "default_hold_band")]
+    pub friction_hold_band_rad: f64,
     /// Bumpless transfer: when a controller instance's commands start being applied (a swap,
     /// a recovered estimator, the end of a safe hold), the difference between the voltage
     /// applied just before and its own command is added to its command and fades out with
     /// this time constant (s).
     pub bumpless_tau_s: f64,
+}
+
+/// How the actuator compensates the joint's friction ([`DampingConfig::friction_compensation`]).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum FrictionCompensation {
+    /// The hub's disturbance observer (`flexdamp_control::friction`).
+    #[default]
+    Observer,
+    /// The paper's: a constant voltage in the estimated speed's direction.
+    VelocitySign,
+    /// None.
+    None,
+}
+
+/// [`DampingConfig::friction_observer_hz`]'s default (Hz).
+pub fn default_observer_hz() -> f64 {
+    10.0
+}
+
+/// [`DampingConfig::friction_observer_limit_nm`]'s default (N·m): twice the paper's static
+/// friction at the joint (Table 4: 1.2 gf·m at the motor, × 110).
+pub fn default_observer_limit() -> f64 {
+    2.6
+}
+
+/// [`DampingConfig::friction_hold_band_rad`]'s default (rad).
+pub fn default_hold_band() -> f64 {
+    2e-4
 }
 
 /// The offline experiment of Section 4 (`rig experiment`).
@@ -577,6 +679,9 @@ impl RigConfig {
                 coulomb_friction_nm: 1.0 * 1.2e-3 * g,
                 stribeck_velocity_rad_s: 0.05,
                 friction_smoothing_rad_s: 0.01,
+                friction_model: FrictionModel::Lugre,
+                bristle_stiffness_nm_per_rad: default_bristle_stiffness(),
+                bristle_damping_nm_s_per_rad: default_bristle_damping(),
                 gravity: false,
                 start_angle_deg: 0.0,
                 integration_step_s: 5e-4,
@@ -600,10 +705,17 @@ impl RigConfig {
                 velocity_filter_hz: 50.0,
                 move_angle_deg: 40.0,
                 move_duration_s: 0.3,
+                torque_feedback_rad_per_nm_s: 0.0,
+                torque_feedback_leak_hz: default_torque_feedback_leak(),
+                torque_feedback_during_move_g: default_iff_during(),
             },
             damping: DampingConfig {
+                friction_compensation: FrictionCompensation::Observer,
                 friction_compensation_motor_v: 0.5,
                 friction_deadband_rad_s: 0.02,
+                friction_observer_hz: default_observer_hz(),
+                friction_observer_limit_nm: default_observer_limit(),
+                friction_hold_band_rad: default_hold_band(),
                 bumpless_tau_s: 0.1,
             },
             experiment: ExperimentConfig {
@@ -852,6 +964,16 @@ impl RigConfig {
             t.friction_smoothing_rad_s,
             "a finite speed > 0 rad/s",
         )?;
+        positive(
+            "truth.bristle_stiffness_nm_per_rad",
+            t.bristle_stiffness_nm_per_rad,
+            "a finite stiffness > 0 N·m/rad",
+        )?;
+        non_negative(
+            "truth.bristle_damping_nm_s_per_rad",
+            t.bristle_damping_nm_s_per_rad,
+            "a finite damping ≥ 0 N·m·s/rad",
+        )?;
         within(
             "truth.start_angle_deg",
             t.start_angle_deg,
@@ -948,6 +1070,24 @@ impl RigConfig {
             "damping.friction_deadband_rad_s",
             self.damping.friction_deadband_rad_s,
             "a finite speed ≥ 0 rad/s",
+        )?;
+        // Below Nyquist, with room: the observer differentiates the encoder twice.
+        within(
+            "damping.friction_observer_hz",
+            self.damping.friction_observer_hz,
+            0.1,
+            0.25 * md.sample_rate_hz,
+            "a corner from 0.1 Hz to a quarter of model.sample_rate_hz",
+        )?;
+        non_negative(
+            "damping.friction_observer_limit_nm",
+            self.damping.friction_observer_limit_nm,
+            "a finite torque ≥ 0 N·m",
+        )?;
+        non_negative(
+            "damping.friction_hold_band_rad",
+            self.damping.friction_hold_band_rad,
+            "a finite angle ≥ 0 rad",
         )?;
         within(
             "damping.bumpless_tau_s",

@@ -75,6 +75,34 @@ impl ModeShape {
     }
 }
 
+/// The motor side of the wrist sensor, about the joint axis: what the hub's equation
+/// J θ̈ + b θ̇ = G u + τ_wrist + d holds besides the wrist torque (no beam, no payload).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct HubModel {
+    /// The rotor through the gear and the force sensor's own inertia (kg·m²).
+    pub inertia_kg_m2: f64,
+    /// Back-EMF and viscous friction through the gear (N·m·s/rad).
+    pub damping_nm_s_per_rad: f64,
+    /// Joint torque per DAC volt at standstill (N·m/V).
+    pub torque_per_volt: f64,
+}
+
+impl HubModel {
+    pub fn of(cfg: &RigConfig) -> Self {
+        let mot = &cfg.motor;
+        let eta = mot.gear_ratio;
+        HubModel {
+            inertia_kg_m2: eta * eta * mot.rotor_inertia_kg_m2 + cfg.hub.force_sensor_inertia_kg_m2,
+            damping_nm_s_per_rad: eta
+                * eta
+                * (mot.torque_constant_nm_per_a * mot.back_emf_v_s_per_rad / mot.resistance_ohm
+                    + mot.viscous_friction_nm_s_per_rad),
+            torque_per_volt: eta * mot.torque_constant_nm_per_a * cfg.amplifier.gain
+                / mot.resistance_ohm,
+        }
+    }
+}
+
 /// The rig's linear model in second-order form, M ẍ + D ẋ + K x = B u over [θ, q₁..qₙ].
 #[derive(Debug, Clone, Serialize, Deserialize)]
 pub struct PhysicalModel {
@@ -228,14 +256,13 @@ impl PhysicalModel {
         let n = modes + 1;
         let m_beam = rho_a * l;
 
-        let mot = &cfg.motor;
-        let eta = mot.gear_ratio;
         let mut beam_inertia = m_beam * l * l / 3.0;
         for pm in masses {
             beam_inertia += pm.mass_kg * (pm.position * l).powi(2);
         }
         let payload_inertia = cfg.hub.gripper_inertia_kg_m2 + beam_inertia;
-        let hub_inertia = eta * eta * mot.rotor_inertia_kg_m2 + cfg.hub.force_sensor_inertia_kg_m2;
+        let hub = HubModel::of(cfg);
+        let hub_inertia = hub.inertia_kg_m2;
 
         let tip_shape = DVector::from_iterator(modes, shapes.iter().map(|s| s.phi(1.0)));
         let coupling = DVector::from_iterator(
@@ -266,10 +293,7 @@ impl PhysicalModel {
             }
         }
         let mut damping = DMatrix::zeros(n, n);
-        damping[(0, 0)] = eta
-            * eta
-            * (mot.torque_constant_nm_per_a * mot.back_emf_v_s_per_rad / mot.resistance_ohm
-                + mot.viscous_friction_nm_s_per_rad);
+        damping[(0, 0)] = hub.damping_nm_s_per_rad;
         let mut stiffness = DMatrix::zeros(n, n);
         for k in 0..modes {
             stiffness[(k + 1, k + 1)] = omega[k] * omega[k] * m_beam;
@@ -279,8 +303,7 @@ impl PhysicalModel {
             damping[(k + 1, k + 1)] = 2.0 * b.damping_ratio * omega[k] * m_beam;
         }
         let mut input = DMatrix::zeros(n, 1);
-        input[(0, 0)] =
-            eta * mot.torque_constant_nm_per_a * cfg.amplifier.gain / mot.resistance_ohm;
+        input[(0, 0)] = hub.torque_per_volt;
         let tip_mass_kg = masses
             .iter()
             .filter(|pm| pm.position == 1.0)
