@@ -78,6 +78,8 @@ pub fn live_run(rec: &Recording, controller: &str, added_mass_g: f64) -> Result<
         kind: state.shaper(),
         mode_hz: state.move_shaper_hz,
         damping_ratio: state.move_shaper_zeta,
+        mode_hz_high: state.move_shaper_hz_high,
+        hold: state.hold(),
         // Damping from the move's start: the mode scheduled at its start.
         damping_during_move: state.next_mode == flexdamp_msg::RigMode::Damping as u32
             && state.mode_switch_ns != 0

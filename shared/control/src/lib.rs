@@ -13,7 +13,6 @@
 // comparison is the point, not an accident.
 #![allow(clippy::neg_cmp_op_on_partial_ord)]
 
-pub mod friction;
 pub mod pipeline;
 pub mod rig_io;
 pub mod shaping;
@@ -205,8 +204,11 @@ impl MoveFeedForward {
     /// semi-implicit Euler, at most a second of it). Real-time: yes.
     pub fn voltage(&mut self, t_s: f64, speed: f64, acceleration: f64) -> f64 {
         let (w, z) = (self.omega, self.zeta);
-        let qdd =
-            |q: f64, qd: f64| -self.coupling_per_mass * acceleration - 2.0 * z * w * qd - w * w * q;
+        // No mode (ω = 0): the beam rigid, its mode's term left out.
+        let carried = if w > 0.0 { 1.0 } else { 0.0 };
+        let qdd = |q: f64, qd: f64| {
+            carried * (-self.coupling_per_mass * acceleration - 2.0 * z * w * qd - w * w * q)
+        };
         let dt = (t_s - self.t_s).clamp(0.0, 1.0);
         if dt > 0.0 {
             let steps = (dt / FF_STEP_S).ceil();
@@ -426,8 +428,6 @@ pub struct ControlOutput {
     pub law: ControlLaw,
     /// Estimated joint speed (rad/s), for the actuator's friction compensation.
     pub estimated_speed_rad_s: f64,
-    /// Whether the actuator compensates the joint's friction by its observer for it.
-    pub compensate_friction: bool,
 }
 
 /// The whole control law of one loop: PD during the move; afterwards PD or damping as the
@@ -449,14 +449,9 @@ pub struct JointController {
     pd_periods: u32,
     law: ControlLaw,
     started: bool,
-    /// PD's integral force feedback: gain (rad per N·m·s), leak per sample, and the reference
-    /// shift it holds (rad).
-    iff_gain: f64,
-    iff_keep: f64,
-    iff_shift_rad: f64,
-    /// The payload side's rigid inertia the wrist torque is corrected by during a move
-    /// (kg·m²; None: no torque feedback during a move).
-    iff_inertia: Option<f64>,
+    /// How PD holds the move's end, and the torque-feedback hold's state.
+    hold_law: HoldLaw,
+    hold: TorqueFeedbackHold,
 }
 
 impl JointController {
@@ -491,22 +486,8 @@ impl JointController {
             pd_periods: 0,
             law: ControlLaw::Pd,
             started: false,
-            iff_gain: cfg.pd.torque_feedback_rad_per_nm_s * ts_s,
-            iff_keep: (-2.0 * std::f64::consts::PI * cfg.pd.torque_feedback_leak_hz * ts_s).exp(),
-            iff_shift_rad: 0.0,
-            iff_inertia: if cfg.pd.torque_feedback_during_move_g >= 0.0 {
-                let m = flexdamp_model::physical::PhysicalModel::with_payload(
-                    cfg,
-                    1,
-                    cfg.pd.torque_feedback_during_move_g * 1e-3,
-                )
-                .map_err(|e| ControllerError::FeedForward {
-                    detail: e.to_string(),
-                })?;
-                Some(m.payload_inertia_kg_m2)
-            } else {
-                None
-            },
+            hold_law: HoldLaw::Pd,
+            hold: TorqueFeedbackHold::new(cfg, ts_s),
         })
     }
 
@@ -533,9 +514,19 @@ impl JointController {
         self.feed_forward.start(shaper.mode(), motion.t0_s);
     }
 
-    /// PD's integral force feedback's reference shift now (rad).
-    pub fn iff_shift_rad(&self) -> f64 {
-        self.iff_shift_rad
+    /// The torque-feedback hold (its state: the reference shift, the integral).
+    pub fn torque_feedback_hold(&self) -> &TorqueFeedbackHold {
+        &self.hold
+    }
+
+    /// How PD holds the move's end.
+    pub fn hold_law(&self) -> HoldLaw {
+        self.hold_law
+    }
+
+    /// Sets how PD holds the move's end (it applies from the move's end on). Real-time: yes.
+    pub fn set_hold_law(&mut self, law: HoldLaw) {
+        self.hold_law = law;
     }
 
     /// The move's shaper.
@@ -636,21 +627,11 @@ impl JointController {
         }
         let mut reference = self.shaper.reference(&self.motion, t_s);
         let ended = t_s >= self.motion.t0_s + self.motion.duration_s + self.shaper.duration_s();
-        let started = t_s >= self.motion.t0_s;
-        let during = started && !ended && self.iff_inertia.is_some();
-        if (ended || during) && self.iff_gain != 0.0 {
-            if let Some(y) = y {
-                let rigid = if during {
-                    self.iff_inertia.unwrap_or(0.0) * self.shaper.acceleration(&self.motion, t_s)
-                } else {
-                    0.0
-                };
-                self.iff_shift_rad =
-                    self.iff_keep * self.iff_shift_rad + self.iff_gain * (y[1] + rigid);
-            }
-            reference.0 += self.iff_shift_rad;
+        let holding = ended && self.hold_law == HoldLaw::TorqueFeedback;
+        if holding {
+            reference.0 += self.hold.shift(y.map(|y| y[1]));
         } else {
-            self.iff_shift_rad = 0.0;
+            self.hold.reset();
         }
         self.pd_periods = self.pd_periods.saturating_add(periods.clamp(1, 100));
         let u_pd = match angle_rad {
@@ -665,13 +646,17 @@ impl JointController {
             self.feed_forward.voltage(t_s, reference.1, acc)
         } else {
             0.0
+        } + if holding {
+            let error = angle_rad.map(|a| reference.0 - a);
+            self.hold.integral_v(error) + error.map_or(0.0, |e| self.hold.friction_v(e))
+        } else {
+            0.0
         };
         match (self.law, self.damping.as_ref()) {
             (ControlLaw::Damping, Some(d)) => ControlOutput {
                 u_request_v: d.command_tracking(reference.0 - setpoint, reference.1),
                 law: ControlLaw::Damping,
                 estimated_speed_rad_s: d.estimated_joint_speed(),
-                compensate_friction: true,
             },
             _ => ControlOutput {
                 u_request_v: u_pd,
@@ -680,9 +665,137 @@ impl JointController {
                     .damping
                     .as_ref()
                     .map_or(0.0, |d| d.estimated_joint_speed()),
-                compensate_friction: (ended || during) && self.iff_gain != 0.0,
             },
         }
+    }
+}
+
+pub use flexdamp_msg::HoldLaw;
+
+/// PD's hold of a move's end with torque feedback ([`HoldLaw::TorqueFeedback`], issue 28):
+///
+/// - **Integral force feedback** (Preumont's IFF): the joint's reference is shifted by
+///   g·∫τ, the wrist torque's leaky integral. The wrist sensor sits between the PD-held hub
+///   (a position actuator) and the beam, so this is the collocated force feedback whose
+///   closed-loop poles stay in the left half-plane for any gain and any payload: the beam's
+///   root moment makes the hub give way, in phase with the modal velocity. No model, no
+///   payload: measured ζ ≈ 0.4 of the first mode from 0 to 300 g with g = 1 rad/(N·m·s)
+///   (docs/model.md §13). The leak (a first-order high-pass on the feedback) returns the
+///   joint to its setpoint once the beam is still.
+/// - **A dead-zone integral on the joint**: PD's error integrated outside ±`band`, held
+///   inside it, limited to ±`limit`. PD alone stops the joint wherever its voltage falls below
+///   the static friction's (±3.8 mrad with Kp = 60 V/rad on the paper's motor); the integral
+///   takes it into the band and then holds still, so nothing hunts at rest.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct TorqueFeedbackHold {
+    /// g·T (rad per N·m per sample) and the leak per sample.
+    gain: f64,
+    keep: f64,
+    shift_rad: f64,
+    /// Ki·T (V per rad per sample), the band (rad), the limit (V).
+    ki: f64,
+    band_rad: f64,
+    limit_v: f64,
+    integral_v: f64,
+    /// The integral runs only while |shift| is below this (rad).
+    quiet_rad: f64,
+    /// The shift's rate over the last sample (rad/s), the sample period (s).
+    rate_rad_s: f64,
+    ts_s: f64,
+    /// The static friction at the DAC (V), and the errors of its smooth compensation (rad):
+    /// none within `friction_dead_rad`, tanh((|e| − dead)/`friction_scale_rad`) beyond.
+    friction_v: f64,
+    friction_dead_rad: f64,
+    friction_scale_rad: f64,
+    /// The wrist torque low-passed before the integral (per-sample gain).
+    torque_alpha: f64,
+    torque_f: f64,
+}
+
+impl TorqueFeedbackHold {
+    /// From `pd.torque_feedback_*` and `pd.hold_*`, at a sample period of `ts_s`.
+    pub fn new(cfg: &RigConfig, ts_s: f64) -> Self {
+        TorqueFeedbackHold {
+            gain: cfg.pd.torque_feedback_rad_per_nm_s * ts_s,
+            keep: (-2.0 * std::f64::consts::PI * cfg.pd.torque_feedback_leak_hz * ts_s).exp(),
+            shift_rad: 0.0,
+            ki: cfg.pd.hold_integral_v_per_rad_s * ts_s,
+            band_rad: cfg.pd.hold_band_rad,
+            limit_v: cfg.pd.hold_integral_limit_v,
+            integral_v: 0.0,
+            quiet_rad: cfg.pd.hold_quiet_rad,
+            rate_rad_s: 0.0,
+            ts_s,
+            friction_v: cfg.motor.static_friction_nm * cfg.motor.gear_ratio
+                / flexdamp_model::physical::HubModel::of(cfg).torque_per_volt,
+            friction_dead_rad: cfg.pd.hold_friction_dead_rad,
+            friction_scale_rad: cfg.pd.hold_friction_scale_rad,
+            torque_alpha: 1.0
+                - (-2.0 * std::f64::consts::PI * cfg.pd.torque_feedback_filter_hz * ts_s).exp(),
+            torque_f: 0.0,
+        }
+    }
+
+    /// Forgets its state (a new move). Real-time: yes.
+    pub fn reset(&mut self) {
+        self.shift_rad = 0.0;
+        self.integral_v = 0.0;
+        self.rate_rad_s = 0.0;
+        self.torque_f = 0.0;
+    }
+
+    /// The reference shift after one more sample of the tared wrist torque (N·m; None: an
+    /// unusable sample, the shift only leaks). Real-time: yes.
+    pub fn shift(&mut self, torque_nm: Option<f64>) -> f64 {
+        if let Some(t) = torque_nm {
+            self.torque_f += self.torque_alpha * (t - self.torque_f);
+        }
+        let before = self.shift_rad;
+        self.shift_rad = self.keep * self.shift_rad + self.gain * self.torque_f;
+        self.rate_rad_s = (self.shift_rad - before) / self.ts_s;
+        self.shift_rad
+    }
+
+    /// The shift's rate (rad/s): the speed the hub is asked to give way at.
+    pub fn rate_rad_s(&self) -> f64 {
+        self.rate_rad_s
+    }
+
+    /// The smooth Coulomb compensation for PD's error `error_rad` (V): the static friction's
+    /// voltage in the error's direction, none within the dead band (at rest nothing
+    /// chatters), rising as a tanh of the excess beyond it. A dead-zone inverse of the
+    /// friction on the position error: without it the hub sticks wherever PD's voltage is
+    /// below the static friction's (±3.8 mrad), the feedback cannot make it give way to a
+    /// small root moment, and the last millimetres ring on at the beam's own damping.
+    /// Real-time: yes.
+    pub fn friction_v(&self, error_rad: f64) -> f64 {
+        let excess = (error_rad.abs() - self.friction_dead_rad).max(0.0);
+        if !(excess > 0.0) || !(self.friction_scale_rad > 0.0) {
+            return 0.0;
+        }
+        self.friction_v * (excess / self.friction_scale_rad).tanh() * error_rad.signum()
+    }
+
+    /// The integral's voltage after one more sample of PD's error (rad; None: held).
+    /// Real-time: yes.
+    pub fn integral_v(&mut self, error_rad: Option<f64>) -> f64 {
+        // Only once the feedback has let the joint come back: while it damps, PD's error is
+        // the hub giving way on purpose.
+        let quiet = self.shift_rad.abs() <= self.quiet_rad;
+        if let Some(e) = error_rad.filter(|e| quiet && e.abs() > self.band_rad) {
+            self.integral_v = (self.integral_v + self.ki * e).clamp(-self.limit_v, self.limit_v);
+        }
+        self.integral_v
+    }
+
+    /// The reference shift now (rad).
+    pub fn shift_rad(&self) -> f64 {
+        self.shift_rad
+    }
+
+    /// The integral's voltage now (V).
+    pub fn held_integral_v(&self) -> f64 {
+        self.integral_v
     }
 }
 
@@ -722,9 +835,6 @@ pub fn estimator_input_v(applied_v: f64, compensation_v: f64) -> f64 {
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct ActuatorLaw {
     pub limit_v: f64,
-    /// How friction is compensated under damping.
-    pub compensation: flexdamp_model::config::FrictionCompensation,
-    /// `velocity_sign`'s voltage at the DAC and its dead band.
     pub friction_compensation_v: f64,
     pub deadband_rad_s: f64,
     pub scaling: crate::rig_io::IoScaling,
@@ -734,69 +844,26 @@ impl ActuatorLaw {
     pub fn new(cfg: &RigConfig) -> Self {
         ActuatorLaw {
             limit_v: cfg.voltage_limit_v(),
-            compensation: cfg.damping.friction_compensation,
             friction_compensation_v: cfg.damping.friction_compensation_motor_v / cfg.amplifier.gain,
             deadband_rad_s: cfg.damping.friction_deadband_rad_s,
             scaling: crate::rig_io::IoScaling::from_config(cfg),
         }
     }
 
-    /// The hub's disturbance observer this law takes its compensation from
-    /// (`damping.friction_compensation = "observer"`), None otherwise. Not real-time.
-    pub fn observer(cfg: &RigConfig) -> Option<friction::FrictionObserver> {
-        if cfg.damping.friction_compensation
-            != flexdamp_model::config::FrictionCompensation::Observer
-        {
-            return None;
-        }
-        // The hub's model holds no beam and no payload.
-        let hub = flexdamp_model::physical::HubModel::of(cfg);
-        Some(friction::FrictionObserver::new(
-            friction::FrictionObserverConfig {
-                hub_inertia_kg_m2: hub.inertia_kg_m2,
-                damping_nm_s_per_rad: hub.damping_nm_s_per_rad,
-                torque_per_volt: hub.torque_per_volt,
-                period_s: 1.0 / cfg.model.sample_rate_hz,
-                bandwidth_hz: cfg.damping.friction_observer_hz,
-                limit_nm: cfg.damping.friction_observer_limit_nm,
-                hold_band_rad: cfg.damping.friction_hold_band_rad,
-                // Two counts of the encoder.
-                still_rad: 2.0 * std::f64::consts::TAU / f64::from(cfg.encoder.counts_per_rev),
-            },
-        ))
-    }
-
-    /// Adds the friction compensation in damping mode (`velocity_sign`, Section 3.3: a
-    /// constant voltage in the direction of the estimated joint velocity; `observer`: the
-    /// hub's disturbance observer's, [`ActuatorLaw::apply_with`]), saturates at the limit and
-    /// quantizes. A non-finite request gives 0 V. Real-time: yes.
+    /// Adds the friction compensation in damping mode (Section 3.3: a constant voltage in the
+    /// direction of the estimated joint velocity), saturates at the limit and quantizes.
+    /// A non-finite request gives 0 V. Real-time: yes.
     pub fn apply(&self, out: &ControlOutput) -> Actuation {
-        self.apply_with(out, 0.0)
-    }
-
-    /// [`ActuatorLaw::apply`] with `observer_v` the observer's compensation (V at the DAC;
-    /// used under damping when the law's compensation is `observer`). Real-time: yes.
-    pub fn apply_with(&self, out: &ControlOutput, observer_v: f64) -> Actuation {
-        use flexdamp_model::config::FrictionCompensation as F;
         let mut u = if out.u_request_v.is_finite() {
             out.u_request_v
         } else {
             0.0
         };
         let mut compensation_v = 0.0;
-        if out.law == ControlLaw::Damping {
-            match self.compensation {
-                F::VelocitySign if out.estimated_speed_rad_s.abs() > self.deadband_rad_s => {
-                    compensation_v =
-                        self.friction_compensation_v * out.estimated_speed_rad_s.signum();
-                }
-                _ => {}
-            }
+        if out.law == ControlLaw::Damping && out.estimated_speed_rad_s.abs() > self.deadband_rad_s {
+            compensation_v = self.friction_compensation_v * out.estimated_speed_rad_s.signum();
+            u += compensation_v;
         }
-        if out.compensate_friction && self.compensation == F::Observer && observer_v.is_finite() {
-            compensation_v = observer_v;
-        }
-        u += compensation_v;
         let saturated = u.abs() > self.limit_v;
         let u = u.clamp(-self.limit_v, self.limit_v);
         let mut code = self.scaling.dac_code(u);

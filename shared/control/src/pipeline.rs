@@ -274,6 +274,7 @@ impl EstimatorStage {
                 self.setpoint_rad = motion.end_rad;
             }
         }
+        self.ctl.set_hold_law(st.hold());
         if st.tare_valid != 0 && st.torque_tare_nm.is_finite() {
             self.tare_sum = st.torque_tare_nm;
             self.tare_n = 1;
@@ -478,7 +479,7 @@ impl EstimatorStage {
             setpoint_rad: self.setpoint_rad,
             innovation,
             law: out.law as u32,
-            _reserved: u32::from(out.compensate_friction),
+            _reserved: 0,
         }
     }
 }
@@ -493,12 +494,14 @@ pub struct LocalPlan {
     pub move_from_rad: f64,
     pub move_to_rad: f64,
     pub move_duration_s: f64,
-    /// The move's input shaper and the mode it is made for (Hz, damping ratio).
-    pub shaper: (crate::shaping::ShaperKind, f64, f64),
+    /// The move's input shaper and the mode (or band) it is made for.
+    pub shaper: crate::shaping::MoveShaper,
     /// PD → DAMPING at the move's end.
     pub damping_after: bool,
     /// DAMPING from the move's start instead, following the move's reference.
     pub damping_during: bool,
+    /// How PD holds the move's end.
+    pub hold: flexdamp_msg::HoldLaw,
 }
 
 impl LocalPlan {
@@ -510,9 +513,10 @@ impl LocalPlan {
             move_from_rad: 0.0,
             move_to_rad: cfg.pd.move_angle_deg.to_radians(),
             move_duration_s: cfg.pd.move_duration_s,
-            shaper: (crate::shaping::ShaperKind::None, 0.0, 0.0),
+            shaper: crate::shaping::MoveShaper::NONE,
             damping_after: has_design,
             damping_during: false,
+            hold: flexdamp_msg::HoldLaw::Pd,
         }
     }
 
@@ -520,7 +524,6 @@ impl LocalPlan {
     /// active. Real-time: yes.
     pub fn state(&self, t_first_ns: u64, instance: u64) -> SupervisorState {
         let t0 = t_first_ns + self.hold_ns;
-        let (kind, hz, zeta) = self.shaper;
         let mut st = SupervisorState {
             revision: 1,
             mode: RigMode::Pd as u32,
@@ -531,11 +534,10 @@ impl LocalPlan {
             move_to_rad: self.move_to_rad,
             move_t0_ns: t0,
             move_duration_s: self.move_duration_s,
-            move_shaper: kind as u32,
-            move_shaper_hz: hz,
-            move_shaper_zeta: zeta,
             ..SupervisorState::default()
         };
+        st.set_move_shaper(&self.shaper);
+        st.move_hold = self.hold as u32;
         if self.damping_during {
             st.next_mode = RigMode::Damping as u32;
             st.mode_switch_ns = t0;
@@ -643,9 +645,6 @@ pub struct ActuatorStage {
     /// Mode and active instance, from the supervisor's [`SupervisorState`] (or a local one,
     /// [`ActuatorStage::standalone`]); OFF until a state arrives.
     state: Option<SupervisorState>,
-    /// The hub's disturbance observer (`damping.friction_compensation = "observer"`), fed
-    /// every usable sample and every DAC write.
-    observer: Option<crate::friction::FrictionObserver>,
 }
 
 impl ActuatorStage {
@@ -669,19 +668,6 @@ impl ActuatorStage {
             safe_actions: 0,
             refused: 0,
             state: None,
-            observer: ActuatorLaw::observer(cfg),
-        }
-    }
-
-    /// The hub's disturbance observer, if the law compensates by it.
-    pub fn observer(&self) -> Option<&crate::friction::FrictionObserver> {
-        self.observer.as_ref()
-    }
-
-    /// A decision was written to the DAC: the observer learns the voltage. Real-time: yes.
-    fn wrote(&mut self, d: &Decision) {
-        if let Some(o) = self.observer.as_mut() {
-            o.wrote(d.applied_v);
         }
     }
 
@@ -749,19 +735,6 @@ impl ActuatorStage {
             }
             self.last_angle = Some((s.angle_rad, s.t_sample_ns));
         }
-        if let Some(o) = self.observer.as_mut() {
-            if usable(s) {
-                // The wrist torque as the controllers see it: tared, once a tare is known.
-                let tare = self
-                    .state
-                    .filter(|st| st.tare_valid != 0 && st.torque_tare_nm.is_finite())
-                    .map_or(0.0, |st| st.torque_tare_nm);
-                let error = self.setpoint_rad.map_or(f64::NAN, |sp| s.angle_rad - sp);
-                o.on_sample(s.angle_rad, s.torque_nm - tare, error);
-            } else {
-                o.reset();
-            }
-        }
         self.newest = Some(*s);
         self.newest_rx_ns = rx_ns;
         pending
@@ -804,10 +777,8 @@ impl ActuatorStage {
             } else {
                 0.0
             },
-            compensate_friction: c._reserved & 1 != 0,
         };
-        let observer_v = self.observer.as_ref().map_or(0.0, |o| o.compensation_v());
-        let a = self.law.apply_with(&out, observer_v);
+        let a = self.law.apply(&out);
         self.written_seq = Some(c.seq);
         Some(Decision::of(c.seq, &a, source::CONTROLLER, c.instance_id))
     }
@@ -875,7 +846,6 @@ impl ActuatorStage {
             u_request_v: self.kp * (target - angle) - self.kd * self.speed,
             law: ControlLaw::Pd,
             estimated_speed_rad_s: 0.0,
-            compensate_friction: false,
         };
         let a = self.law.apply(&out);
         Decision::of(seq, &a, source::SAFE_HOLD, 0)
@@ -913,12 +883,10 @@ impl ActuatorStage {
     ) {
         if let Some(d) = self.on_sample(s, rx_ns) {
             d.write_to(io);
-            self.wrote(&d);
             written(&d, Answer::Late);
         }
         if let Some(d) = self.immediate(rx_ns) {
             d.write_to(io);
-            self.wrote(&d);
             written(&d, Answer::Immediate);
         }
     }
@@ -933,7 +901,6 @@ impl ActuatorStage {
     ) {
         if let Some(d) = self.on_command(c) {
             d.write_to(io);
-            self.wrote(&d);
             written(&d, Answer::Command);
         }
     }
@@ -951,14 +918,12 @@ impl ActuatorStage {
     ) {
         if let Some(d) = self.on_timeout(now_ns) {
             d.write_to(io);
-            self.wrote(&d);
             written(&d, Answer::Deadline);
         } else if self.sensor_stale(now_ns)
             && now_ns.saturating_sub(last_write_ns) >= self.keepalive_ns
         {
             let d = self.keepalive_zero();
             d.write_to(io);
-            self.wrote(&d);
             written(&d, Answer::KeepAlive);
         }
     }

@@ -4,15 +4,21 @@
 //! residual vibration with respect to ω there, and ZVDD the second derivative: each is more
 //! robust to an error in ω, and each adds half a damped period to the move.
 //!
-//! Pure and allocation-free: a [`Shaper`] is a fixed array of impulses, built off the loop
-//! (it takes a square root and an exponential) and evaluated on it.
+//! For a mode known only to lie in a band (a payload not yet identified), [`ShaperKind::Si`]
+//! (specified insensitivity, Singhose, Seering & Singer 1996) convolves three ZV shapers at
+//! frequencies spread over the band: the residual vibration stays under 0.9 % over the rig's
+//! 0–200 g (1.64–2.56 Hz) for 0.74 s of shaping, where a ZVD made for the band's middle
+//! leaves 16 % at its top (docs/model.md §13).
+//!
+//! Pure and allocation-free: a [`Shaper`] is a fixed array of impulses, built in bounded time
+//! (square roots, exponentials, a convolution of three pairs) and evaluated on the loop.
 
-pub use flexdamp_msg::ShaperKind;
-use flexdamp_msg::{shaper_half_period_s, SupervisorState};
+use flexdamp_msg::{shaper_half_period_s, si_frequencies_hz, SupervisorState};
+pub use flexdamp_msg::{MoveShaper, ShaperKind};
 use std::f64::consts::PI;
 
-/// The most impulses a shaper has (ZVDD).
-pub const MAX_IMPULSES: usize = 4;
+/// The most impulses a shaper has (SI: 2³).
+pub const MAX_IMPULSES: usize = 8;
 
 /// Impulses (amplitude, time from the first) whose amplitudes sum to 1.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -33,12 +39,68 @@ impl Default for Shaper {
 impl Shaper {
     /// One impulse of 1 at 0: the move unchanged.
     pub const fn none() -> Self {
+        let mut amplitude = [0.0; MAX_IMPULSES];
+        amplitude[0] = 1.0;
         Shaper {
             n: 1,
-            amplitude: [1.0, 0.0, 0.0, 0.0],
+            amplitude,
             time_s: [0.0; MAX_IMPULSES],
             mode: (0.0, 0.0),
         }
+    }
+
+    /// The shaper a [`MoveShaper`] names: [`Shaper::design`] for the binomial family,
+    /// [`Shaper::band`] for [`ShaperKind::Si`]. Real-time: yes.
+    pub fn of(spec: &MoveShaper) -> Option<Self> {
+        match spec.kind {
+            ShaperKind::Si => Shaper::band(spec.hz, spec.hz_high, spec.zeta),
+            k => Shaper::design(k, spec.hz, spec.zeta),
+        }
+    }
+
+    /// [`ShaperKind::Si`] for a mode of damping `zeta` somewhere in [`lo_hz`, `hi_hz`]: the
+    /// ZV shapers of the three frequencies [`si_frequencies_hz`] convolved (eight impulses).
+    /// Its mode, for PD's feed-forward, is the band's geometric middle. None for a band or a
+    /// damping it cannot be built for. Real-time: yes.
+    pub fn band(lo_hz: f64, hi_hz: f64, zeta: f64) -> Option<Self> {
+        let fs = si_frequencies_hz(lo_hz, hi_hz)?;
+        let mut s = Shaper::none();
+        for f in fs {
+            let zv = Shaper::design(ShaperKind::Zv, f, zeta)?;
+            s = s.convolved(&zv);
+        }
+        s.mode = ((lo_hz * hi_hz).sqrt(), zeta);
+        Some(s)
+    }
+
+    /// This shaper convolved with `other` (at most [`MAX_IMPULSES`] impulses in all; the
+    /// products beyond are dropped, which no shaper built here reaches). Real-time: yes.
+    fn convolved(&self, other: &Shaper) -> Shaper {
+        let mut out = Shaper {
+            n: 0,
+            amplitude: [0.0; MAX_IMPULSES],
+            time_s: [0.0; MAX_IMPULSES],
+            mode: self.mode,
+        };
+        for (a, ta) in self.impulses() {
+            for (b, tb) in other.impulses() {
+                if out.n < MAX_IMPULSES {
+                    out.amplitude[out.n] = a * b;
+                    out.time_s[out.n] = ta + tb;
+                    out.n += 1;
+                }
+            }
+        }
+        // In time order, the last impulse last (its time is the shaper's duration).
+        for i in 1..out.n {
+            let mut j = i;
+            while j > 0 && out.time_s[j - 1] > out.time_s[j] {
+                out.time_s.swap(j - 1, j);
+                out.amplitude.swap(j - 1, j);
+                j -= 1;
+            }
+        }
+        out
     }
 
     /// The shaper of `kind` for a mode of natural frequency `f_hz` and damping ratio `zeta`:
@@ -49,7 +111,8 @@ impl Shaper {
         if kind == ShaperKind::None {
             return Some(Shaper::none());
         }
-        let order = kind.order() as usize;
+        // The band shaper needs its band ([`Shaper::band`]).
+        let order = kind.order()? as usize;
         let half_period = shaper_half_period_s(f_hz, zeta)?;
         let k = (-zeta * PI / (1.0 - zeta * zeta).sqrt()).exp();
         // Binomial coefficients C(order, i).
@@ -80,8 +143,7 @@ impl Shaper {
     /// The shaper a supervisor state asks for its move (none when its mode is not one a
     /// shaper can be built for). Real-time: yes.
     pub fn of_state(st: &SupervisorState) -> Self {
-        Shaper::design(st.shaper(), st.move_shaper_hz, st.move_shaper_zeta)
-            .unwrap_or_else(Shaper::none)
+        Shaper::of(&st.move_shaper()).unwrap_or_else(Shaper::none)
     }
 
     /// The reference of `base` convolved with the impulses: angle and speed at `t_s`.
@@ -104,7 +166,8 @@ impl Shaper {
             .sum()
     }
 
-    /// The mode it is made for: natural frequency (Hz) and damping ratio ((0, 0) for none).
+    /// The mode it is made for: natural frequency (Hz) and damping ratio ((0, 0) for none;
+    /// the band's geometric middle for [`ShaperKind::Si`]).
     pub fn mode(&self) -> (f64, f64) {
         self.mode
     }

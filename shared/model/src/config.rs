@@ -272,21 +272,60 @@ pub struct PdConfig {
     /// ... in this time (s), on a cubic polynomial (zero velocity at both ends, acceleration
     /// jumping at start and stop: what excites the beam).
     pub move_duration_s: f64,
-    /// PD's integral force feedback at a move's end (rad per N·m·s; 0: off): the joint's
-    /// reference shifted by this times the leaky integral of the tared wrist torque.
-    #[serde(default)]
+    /// The torque-feedback hold of a move's end (`HoldLaw::TorqueFeedback`, issue 28): the
+    /// joint's reference shifted by this times the leaky integral of the tared wrist torque
+    /// (rad per N·m·s).
+    #[serde(default = "default_torque_feedback")]
     pub torque_feedback_rad_per_nm_s: f64,
     /// The integral's leak (Hz).
     #[serde(default = "default_torque_feedback_leak")]
     pub torque_feedback_leak_hz: f64,
-    /// During the move too, its rigid-body torque taken out for this payload (g); negative:
-    /// only at its end.
-    #[serde(default = "default_iff_during")]
-    pub torque_feedback_during_move_g: f64,
+    /// The hold's integral on the joint's error (V per rad·s) ...
+    #[serde(default = "default_hold_integral")]
+    pub hold_integral_v_per_rad_s: f64,
+    /// ... outside this band about the reference (rad), held inside it ...
+    #[serde(default = "default_pd_hold_band")]
+    pub hold_band_rad: f64,
+    /// ... and within ± this (V), and only while the feedback's shift is below this (rad).
+    #[serde(default = "default_hold_integral_limit")]
+    pub hold_integral_limit_v: f64,
+    #[serde(default = "default_hold_quiet")]
+    pub hold_quiet_rad: f64,
+    /// The wrist torque's low-pass before the feedback's integral (Hz).
+    #[serde(default = "default_torque_feedback_filter")]
+    pub torque_feedback_filter_hz: f64,
+    /// The hold's smooth Coulomb compensation in the direction of PD's error: none within
+    /// this error (rad) ...
+    #[serde(default = "default_hold_friction_dead")]
+    pub hold_friction_dead_rad: f64,
+    /// ... and a tanh of the excess over this (rad) beyond it.
+    #[serde(default = "default_hold_friction_scale")]
+    pub hold_friction_scale_rad: f64,
 }
 
-fn default_iff_during() -> f64 {
-    -1.0
+/// [`PdConfig::torque_feedback_filter_hz`]'s default (Hz).
+pub fn default_torque_feedback_filter() -> f64 {
+    10.0
+}
+
+/// [`PdConfig::hold_friction_dead_rad`]'s default (rad).
+pub fn default_hold_friction_dead() -> f64 {
+    2e-4
+}
+
+/// [`PdConfig::hold_friction_scale_rad`]'s default (rad).
+pub fn default_hold_friction_scale() -> f64 {
+    1e-3
+}
+
+/// [`PdConfig::hold_quiet_rad`]'s default (rad).
+pub fn default_hold_quiet() -> f64 {
+    1e-3
+}
+
+/// [`PdConfig::torque_feedback_rad_per_nm_s`]'s default.
+pub fn default_torque_feedback() -> f64 {
+    1.0
 }
 
 /// [`PdConfig::torque_feedback_leak_hz`]'s default (Hz).
@@ -294,67 +333,37 @@ pub fn default_torque_feedback_leak() -> f64 {
     0.5
 }
 
+/// [`PdConfig::hold_integral_v_per_rad_s`]'s default.
+pub fn default_hold_integral() -> f64 {
+    600.0
+}
+
+/// [`PdConfig::hold_band_rad`]'s default (rad).
+pub fn default_pd_hold_band() -> f64 {
+    2e-4
+}
+
+/// [`PdConfig::hold_integral_limit_v`]'s default (V).
+pub fn default_hold_integral_limit() -> f64 {
+    0.5
+}
+
 /// The damping controller's run-time settings (not its design).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct DampingConfig {
-    /// How the actuator takes out the joint's friction under damping: `observer` (the hub's
-    /// disturbance observer on the encoder, the DAC's voltage and the wrist torque, with a
-    /// dead-zone-aware integral at rest; issue 28) or `velocity_sign` (the paper's constant
-    /// voltage in the estimated speed's direction), or `none`. docs/model.md §13.
-    #[serde(default)]
-    pub friction_compensation: FrictionCompensation,
-    /// `velocity_sign`: constant voltage at the motor (amplifier output) in the direction of
-    /// the estimated joint velocity (Section 3.3: 0.5 V, "determined experimentally for the
-    /// robot wrist motor"). The DAC adds it divided by the amplifier gain (0.116 V).
+    /// Constant voltage at the motor (amplifier output) in the direction of the estimated joint
+    /// velocity (Section 3.3: 0.5 V, "determined experimentally for the robot wrist motor").
+    /// The DAC adds it divided by the amplifier gain (0.116 V).
     pub friction_compensation_motor_v: f64,
-    /// `velocity_sign`: below this estimated speed no compensation is added (rad/s), so that
-    /// noise at rest does not chatter the joint.
+    /// Below this estimated speed no compensation is added (rad/s), so that noise at rest
+    /// does not chatter the joint.
     pub friction_deadband_rad_s: f64,
-    /// `observer`: the disturbance estimate's low-pass corner (Hz).
-    #[serde(default = "default_observer_hz")]
-    pub friction_observer_hz: f64,
-    /// `observer`: the largest disturbance torque it compensates (N·m at the joint).
-    #[serde(default = "default_observer_limit")]
-    pub friction_observer_limit_nm: f64,
-    /// `observer`: within this distance of the setpoint (rad), the joint still, the estimate
-    /// is held (the integral's dead zone).
-    #[serde(default = "default_hold_band")]
-    pub friction_hold_band_rad: f64,
     /// Bumpless transfer: when a controller instance's commands start being applied (a swap,
     /// a recovered estimator, the end of a safe hold), the difference between the voltage
     /// applied just before and its own command is added to its command and fades out with
     /// this time constant (s).
     pub bumpless_tau_s: f64,
-}
-
-/// How the actuator compensates the joint's friction ([`DampingConfig::friction_compensation`]).
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
-#[serde(rename_all = "snake_case")]
-pub enum FrictionCompensation {
-    /// The hub's disturbance observer (`flexdamp_control::friction`).
-    #[default]
-    Observer,
-    /// The paper's: a constant voltage in the estimated speed's direction.
-    VelocitySign,
-    /// None.
-    None,
-}
-
-/// [`DampingConfig::friction_observer_hz`]'s default (Hz).
-pub fn default_observer_hz() -> f64 {
-    10.0
-}
-
-/// [`DampingConfig::friction_observer_limit_nm`]'s default (N·m): twice the paper's static
-/// friction at the joint (Table 4: 1.2 gf·m at the motor, × 110).
-pub fn default_observer_limit() -> f64 {
-    2.6
-}
-
-/// [`DampingConfig::friction_hold_band_rad`]'s default (rad).
-pub fn default_hold_band() -> f64 {
-    2e-4
 }
 
 /// The offline experiment of Section 4 (`rig experiment`).
@@ -629,6 +638,30 @@ pub struct RigConfig {
     /// The real rig's EtherCAT segment (used when `deployment.io` is `"ethercat:IFACE"`).
     #[serde(default)]
     pub ethercat: crate::ethercat::EthercatConfig,
+    /// The payloads the rig is made to carry (issue 28).
+    #[serde(default)]
+    pub payload: PayloadConfig,
+}
+
+/// The payloads the rig is made to carry: a move made before the payload has been identified
+/// is shaped for all of them (`ShaperKind::Si` over their first modes, docs/model.md §13).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct PayloadConfig {
+    /// The lightest and the heaviest payload (g, at `truth.added_mass_position`).
+    pub range_g: [f64; 2],
+    /// The damping ratio of the first mode that shaper is made for (the bare beam's is 4.5 %,
+    /// 200 g's 3.4 %).
+    pub damping_ratio: f64,
+}
+
+impl Default for PayloadConfig {
+    fn default() -> Self {
+        PayloadConfig {
+            range_g: [0.0, 200.0],
+            damping_ratio: 0.035,
+        }
+    }
 }
 
 impl Default for RigConfig {
@@ -705,17 +738,19 @@ impl RigConfig {
                 velocity_filter_hz: 50.0,
                 move_angle_deg: 40.0,
                 move_duration_s: 0.3,
-                torque_feedback_rad_per_nm_s: 0.0,
+                torque_feedback_rad_per_nm_s: default_torque_feedback(),
                 torque_feedback_leak_hz: default_torque_feedback_leak(),
-                torque_feedback_during_move_g: default_iff_during(),
+                hold_integral_v_per_rad_s: default_hold_integral(),
+                hold_band_rad: default_pd_hold_band(),
+                hold_integral_limit_v: default_hold_integral_limit(),
+                hold_quiet_rad: default_hold_quiet(),
+                torque_feedback_filter_hz: default_torque_feedback_filter(),
+                hold_friction_dead_rad: default_hold_friction_dead(),
+                hold_friction_scale_rad: default_hold_friction_scale(),
             },
             damping: DampingConfig {
-                friction_compensation: FrictionCompensation::Observer,
                 friction_compensation_motor_v: 0.5,
                 friction_deadband_rad_s: 0.02,
-                friction_observer_hz: default_observer_hz(),
-                friction_observer_limit_nm: default_observer_limit(),
-                friction_hold_band_rad: default_hold_band(),
                 bumpless_tau_s: 0.1,
             },
             experiment: ExperimentConfig {
@@ -751,6 +786,7 @@ impl RigConfig {
                 io: RigIoKind::Sim,
             },
             ethercat: crate::ethercat::EthercatConfig::default(),
+            payload: PayloadConfig::default(),
         }
     }
 
@@ -1071,24 +1107,52 @@ impl RigConfig {
             self.damping.friction_deadband_rad_s,
             "a finite speed ≥ 0 rad/s",
         )?;
-        // Below Nyquist, with room: the observer differentiates the encoder twice.
+        let p = &self.payload;
+        non_negative("payload.range_g[0]", p.range_g[0], "a finite mass ≥ 0 g")?;
+        if !(p.range_g[1].is_finite() && p.range_g[1] >= p.range_g[0] && p.range_g[1] <= 2000.0) {
+            return Err(invalid(
+                "payload.range_g[1]",
+                p.range_g[1],
+                "a mass from payload.range_g[0] to 2000 g",
+            ));
+        }
         within(
-            "damping.friction_observer_hz",
-            self.damping.friction_observer_hz,
-            0.1,
+            "payload.damping_ratio",
+            p.damping_ratio,
+            0.0,
+            0.5,
+            "a damping ratio from 0 to 0.5",
+        )?;
+        within(
+            "pd.torque_feedback_rad_per_nm_s",
+            pd.torque_feedback_rad_per_nm_s,
+            0.0,
+            100.0,
+            "a gain from 0 to 100 rad/(N·m·s)",
+        )?;
+        within(
+            "pd.torque_feedback_leak_hz",
+            pd.torque_feedback_leak_hz,
+            0.0,
             0.25 * md.sample_rate_hz,
-            "a corner from 0.1 Hz to a quarter of model.sample_rate_hz",
+            "a corner from 0 Hz to a quarter of model.sample_rate_hz",
         )?;
         non_negative(
-            "damping.friction_observer_limit_nm",
-            self.damping.friction_observer_limit_nm,
-            "a finite torque ≥ 0 N·m",
+            "pd.hold_integral_v_per_rad_s",
+            pd.hold_integral_v_per_rad_s,
+            "a finite gain ≥ 0 V/(rad·s)",
         )?;
         non_negative(
-            "damping.friction_hold_band_rad",
-            self.damping.friction_hold_band_rad,
+            "pd.hold_band_rad",
+            pd.hold_band_rad,
             "a finite angle ≥ 0 rad",
         )?;
+        non_negative(
+            "pd.hold_integral_limit_v",
+            pd.hold_integral_limit_v,
+            "a finite voltage ≥ 0 V",
+        )?;
+
         within(
             "damping.bumpless_tau_s",
             self.damping.bumpless_tau_s,

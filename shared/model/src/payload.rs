@@ -23,6 +23,16 @@ pub fn clamped_first_mode_hz(
     first_mode_hz(mqq, &kqq, added_mass_g)
 }
 
+/// The band of first modes (Hz, lowest first) of the payloads the rig carries
+/// (`payload.range_g`): what a move made before the payload is identified is shaped for.
+pub fn payload_band_hz(cfg: &RigConfig) -> Result<(f64, f64), ConfigError> {
+    let [lo_g, hi_g] = cfg.payload.range_g;
+    Ok((
+        clamped_first_mode_hz(cfg, cfg.truth.modes, hi_g)?,
+        clamped_first_mode_hz(cfg, cfg.truth.modes, lo_g)?,
+    ))
+}
+
 /// The lowest natural frequency of M q̈ + K q = 0 (Hz).
 fn first_mode_hz(
     mqq: DMatrix<f64>,

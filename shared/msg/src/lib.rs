@@ -521,7 +521,7 @@ impl TryFrom<u32> for RigMode {
     Debug, Clone, Copy, Default, PartialEq, ZeroCopySend, serde::Serialize, serde::Deserialize,
 )]
 #[repr(C)]
-#[type_name("rig_SupervisorState_v3")]
+#[type_name("rig_SupervisorState_v4")]
 pub struct SupervisorState {
     /// +1 per change.
     pub revision: u64,
@@ -554,6 +554,13 @@ pub struct SupervisorState {
     pub move_shaper: u32,
     pub move_shaper_hz: f64,
     pub move_shaper_zeta: f64,
+    /// The top of the band a [`ShaperKind::Si`] shaper covers, from `move_shaper_hz` (Hz;
+    /// 0 for the other kinds).
+    #[serde(default)]
+    pub move_shaper_hz_high: f64,
+    /// How PD holds the move's end ([`HoldLaw`] as u32): as it is, or with torque feedback.
+    #[serde(default)]
+    pub move_hold: u32,
     /// How long the loop runs on this state with no supervisor (ns; 0 = for ever): a loop
     /// whose newest state was published longer ago than this is orphaned and holds safe on
     /// its own (PD at its setpoint, damping kept while it stays healthy). Republished with
@@ -564,6 +571,37 @@ pub struct SupervisorState {
     /// innovation norm stays above this (0 or ∞: only a non-finite estimate is unhealthy).
     #[serde(default)]
     pub orphan_innovation_limit: f64,
+}
+
+/// How PD holds a move's end (issue 28).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "snake_case")]
+#[repr(u32)]
+pub enum HoldLaw {
+    /// The PD law as it moved.
+    #[default]
+    Pd = 0,
+    /// PD with integral force feedback on the wrist torque, a dead-zone integral on the joint
+    /// and the actuator's friction observer: the tip damped and the joint put on its setpoint
+    /// without a model of the payload (docs/model.md §13).
+    TorqueFeedback = 1,
+}
+
+impl HoldLaw {
+    /// The law of a wire value; an unknown one is PD. Real-time: yes.
+    pub fn from_wire(v: u32) -> HoldLaw {
+        match v {
+            1 => HoldLaw::TorqueFeedback,
+            _ => HoldLaw::Pd,
+        }
+    }
+
+    pub const fn name(self) -> &'static str {
+        match self {
+            HoldLaw::Pd => "pd",
+            HoldLaw::TorqueFeedback => "torque_feedback",
+        }
+    }
 }
 
 /// Which input shaper a move is convolved with (Singer & Seering 1990's family: one more
@@ -581,14 +619,20 @@ pub enum ShaperKind {
     Zvd = 2,
     /// Zero vibration, derivative and second derivative: four impulses, +1½ damped periods.
     Zvdd = 3,
+    /// Specified insensitivity over a band of frequencies (Singhose, Seering & Singer 1996):
+    /// for a mode known only to lie in [`MoveShaper::hz`, `MoveShaper::hz_high`] (a payload
+    /// not yet identified). Three ZV shapers convolved, at frequencies spread over the band
+    /// ([`si_frequencies_hz`]): eight impulses, half a damped period of each frequency.
+    Si = 4,
 }
 
 impl ShaperKind {
-    pub const ALL: [ShaperKind; 4] = [
+    pub const ALL: [ShaperKind; 5] = [
         ShaperKind::None,
         ShaperKind::Zv,
         ShaperKind::Zvd,
         ShaperKind::Zvdd,
+        ShaperKind::Si,
     ];
 
     pub const fn name(self) -> &'static str {
@@ -597,12 +641,17 @@ impl ShaperKind {
             ShaperKind::Zv => "zv",
             ShaperKind::Zvd => "zvd",
             ShaperKind::Zvdd => "zvdd",
+            ShaperKind::Si => "si",
         }
     }
 
-    /// Impulses after the first.
-    pub const fn order(self) -> u32 {
-        self as u32
+    /// The binomial family's order (impulses after the first, each half a damped period
+    /// later: 0 for none, 1 to 3 for ZV to ZVDD); [`ShaperKind::Si`] is not of the family.
+    pub const fn order(self) -> Option<u32> {
+        match self {
+            ShaperKind::Si => None,
+            k => Some(k as u32),
+        }
     }
 }
 
@@ -619,7 +668,7 @@ impl std::str::FromStr for ShaperKind {
         Self::ALL
             .into_iter()
             .find(|k| k.name() == s)
-            .ok_or_else(|| format!("{s:?}: expected one of none, zv, zvd, zvdd"))
+            .ok_or_else(|| format!("{s:?}: expected one of none, zv, zvd, zvdd, si"))
     }
 }
 
@@ -630,12 +679,83 @@ pub fn shaper_half_period_s(f_hz: f64, zeta: f64) -> Option<f64> {
     ok.then(|| 0.5 / (f_hz * (1.0 - zeta * zeta).sqrt()))
 }
 
+/// Where [`ShaperKind::Si`] puts its three ZV shapers in its band [f_lo, f_hi], as fractions
+/// of the band on a log scale: fᵢ = f_lo·(f_hi/f_lo)^xᵢ. A grid search for the least worst
+/// residual over the band (ζ = 3.5 %) found the same fractions, to ±0.025, for bands of
+/// ratio 1.2 to 2.2 (docs/model.md §13).
+pub const SI_FRACTIONS: [f64; 3] = [0.075, 0.55, 0.95];
+
+/// The three ZV frequencies of a [`ShaperKind::Si`] shaper over [f_lo, f_hi] (Hz); None for
+/// a band no shaper can be built for (not finite, f_lo ≤ 0, f_hi < f_lo). Real-time: yes.
+pub fn si_frequencies_hz(f_lo: f64, f_hi: f64) -> Option<[f64; 3]> {
+    let ok = f_lo.is_finite() && f_hi.is_finite() && f_lo > 0.0 && f_hi >= f_lo;
+    ok.then(|| SI_FRACTIONS.map(|x| f_lo * (f_hi / f_lo).powf(x)))
+}
+
+/// A move's input shaper: its kind and the mode it is made for (natural frequency, damping
+/// ratio), or for [`ShaperKind::Si`] the band `hz`..`hz_high` of the mode.
+#[derive(Debug, Clone, Copy, PartialEq, Default, serde::Serialize, serde::Deserialize)]
+pub struct MoveShaper {
+    pub kind: ShaperKind,
+    pub hz: f64,
+    pub zeta: f64,
+    /// The band's top (Hz; [`ShaperKind::Si`] only, 0 otherwise).
+    #[serde(default)]
+    pub hz_high: f64,
+}
+
+impl MoveShaper {
+    /// No shaping.
+    pub const NONE: MoveShaper = MoveShaper {
+        kind: ShaperKind::None,
+        hz: 0.0,
+        zeta: 0.0,
+        hz_high: 0.0,
+    };
+
+    /// A shaper of the binomial family (ZV, ZVD, ZVDD) for one mode.
+    pub const fn mode(kind: ShaperKind, hz: f64, zeta: f64) -> Self {
+        MoveShaper {
+            kind,
+            hz,
+            zeta,
+            hz_high: 0.0,
+        }
+    }
+
+    /// A [`ShaperKind::Si`] shaper for a mode in [`lo_hz`, `hi_hz`] of damping `zeta`.
+    pub const fn band(lo_hz: f64, hi_hz: f64, zeta: f64) -> Self {
+        MoveShaper {
+            kind: ShaperKind::Si,
+            hz: lo_hz,
+            zeta,
+            hz_high: hi_hz,
+        }
+    }
+
+    /// The time it adds to a move (s); 0 for none or for a mode it cannot be built for.
+    /// Real-time: yes.
+    pub fn duration_s(&self) -> f64 {
+        match self.kind.order() {
+            Some(n) => shaper_half_period_s(self.hz, self.zeta).map_or(0.0, |h| f64::from(n) * h),
+            None => si_frequencies_hz(self.hz, self.hz_high).map_or(0.0, |fs| {
+                fs.iter()
+                    .map(|&f| shaper_half_period_s(f, self.zeta).unwrap_or(f64::NAN))
+                    .sum::<f64>()
+            }),
+        }
+        .max(0.0)
+    }
+}
+
 /// The time a shaper adds to a move (s); 0 for none or for a mode it cannot be built for.
 /// Real-time: yes.
-pub fn shaper_duration_s(kind: ShaperKind, f_hz: f64, zeta: f64) -> f64 {
-    match (kind, shaper_half_period_s(f_hz, zeta)) {
-        (ShaperKind::None, _) | (_, None) => 0.0,
-        (k, Some(h)) => f64::from(k.order()) * h,
+pub fn shaper_duration_s(shaper: &MoveShaper) -> f64 {
+    let d = shaper.duration_s();
+    if d.is_finite() {
+        d
+    } else {
+        0.0
     }
 }
 
@@ -645,10 +765,32 @@ impl SupervisorState {
         ShaperKind::try_from(self.move_shaper).unwrap_or_default()
     }
 
+    /// The move's shaper with the mode (or band) it is made for. Real-time: yes.
+    pub fn move_shaper(&self) -> MoveShaper {
+        MoveShaper {
+            kind: self.shaper(),
+            hz: self.move_shaper_hz,
+            zeta: self.move_shaper_zeta,
+            hz_high: self.move_shaper_hz_high,
+        }
+    }
+
+    /// How PD holds the move's end. Real-time: yes.
+    pub fn hold(&self) -> HoldLaw {
+        HoldLaw::from_wire(self.move_hold)
+    }
+
+    /// Sets the move's shaper. Real-time: yes.
+    pub fn set_move_shaper(&mut self, s: &MoveShaper) {
+        self.move_shaper = s.kind as u32;
+        self.move_shaper_hz = s.hz;
+        self.move_shaper_zeta = s.zeta;
+        self.move_shaper_hz_high = s.hz_high;
+    }
+
     /// When the move, shaped, reaches its end (ns). Real-time: yes.
     pub fn move_end_ns(&self) -> u64 {
-        let d = self.move_duration_s
-            + shaper_duration_s(self.shaper(), self.move_shaper_hz, self.move_shaper_zeta);
+        let d = self.move_duration_s + shaper_duration_s(&self.move_shaper());
         self.move_t0_ns + (d.max(0.0) * 1e9).round() as u64
     }
 

@@ -37,12 +37,11 @@ use flexdamp_msg::{PayloadEstimate, ShaperKind};
 /// The least confidence an estimate needs to shape a move or schedule a design.
 pub const MIN_CONFIDENCE: f64 = 0.5;
 
-/// A move's input shaper and the mode it is made for: (kind, natural frequency in Hz,
-/// damping ratio).
-pub type MoveShaper = (ShaperKind, f64, f64);
+/// A move's input shaper and the mode (or band) it is made for.
+pub use flexdamp_msg::MoveShaper;
 
 /// No shaping.
-pub const UNSHAPED: MoveShaper = (ShaperKind::None, 0.0, 0.0);
+pub const UNSHAPED: MoveShaper = MoveShaper::NONE;
 
 /// The shaper of kind `kind` for the mode `estimate` holds, or why not (an explicit request:
 /// the operator's `rig move --shaper`, or the adaptive rig's own).
@@ -54,9 +53,9 @@ pub fn shaper_for(
         return Ok(UNSHAPED);
     }
     match estimate {
-        Some(e) if e.confidence >= MIN_CONFIDENCE && e.first_mode_hz.is_finite() => {
-            Ok((kind, e.first_mode_hz, e.damping_ratio.clamp(0.0, 0.5)))
-        }
+        Some(e) if e.confidence >= MIN_CONFIDENCE && e.first_mode_hz.is_finite() => Ok(
+            MoveShaper::mode(kind, e.first_mode_hz, e.damping_ratio.clamp(0.0, 0.5)),
+        ),
         Some(e) => Err(format!(
             "no payload estimate to shape the move for: the last one is {:.0} % sure (at \
              least {:.0} % needed); make a PD move or strike the beam in PD so that it rings",
@@ -127,6 +126,16 @@ pub struct AdaptiveConfig {
     /// 124 g, −4.7 %; 150 and 200 g −2.2 and −1.3 %), where the free decay of the PD-held
     /// beam is within 0.5 %. The cost: damping takes over up to 0.7 s later after that move.
     pub prefer_free_decay: bool,
+    /// The shaper of a move made before any confident estimate: [`ShaperKind::Si`] over the
+    /// rig's payload band ([`AdaptiveConfig::for_payloads`]), or none (the paper's move).
+    pub unknown: MoveShaper,
+    /// That move is planned to end within this long of its start (s), as
+    /// [`AdaptiveConfig::move_budget_s`] does for a known payload's.
+    pub unknown_budget_s: Option<f64>,
+    /// Damping takes over once the move's ringing is identified (issue 17). Off where every
+    /// move's end is held with torque feedback: the damping designs' friction-bound limit
+    /// cycle at rest is what that hold takes away (issue 28).
+    pub damp_after_identification: bool,
 }
 
 impl AdaptiveConfig {
@@ -147,9 +156,34 @@ impl AdaptiveConfig {
             window_s: ident.window_s,
             decay_after_s: ident.window_s,
             prefer_free_decay: true,
+            unknown: MoveShaper::NONE,
+            unknown_budget_s: None,
+            damp_after_identification: true,
         }
     }
+
+    /// [`AdaptiveConfig::for_rig`] for the payloads `cfg` carries (issue 28): a move made
+    /// before any payload is identified is shaped ([`ShaperKind::Si`]) for the band of their
+    /// first modes (`payload.range_g`) and planned to end within [`UNKNOWN_BUDGET_S`], and no
+    /// damping design takes over at rest (the rig holds every move's end with torque
+    /// feedback, `flexdamp_msg::HoldLaw::TorqueFeedback`).
+    pub fn for_payloads(
+        ident: &IdentConfig,
+        cfg: &flexdamp_model::config::RigConfig,
+    ) -> Result<Self, flexdamp_model::config::ConfigError> {
+        let (lo, hi) = flexdamp_model::payload::payload_band_hz(cfg)?;
+        Ok(AdaptiveConfig {
+            unknown: MoveShaper::band(lo, hi, cfg.payload.damping_ratio),
+            unknown_budget_s: Some(UNKNOWN_BUDGET_S),
+            damp_after_identification: false,
+            ..AdaptiveConfig::for_rig(ident)
+        })
+    }
 }
+
+/// [`AdaptiveConfig::unknown_budget_s`] on the paper's rig (s): the SI shaper over 0–200 g
+/// lasts 0.74 s, its base no shorter than the requested peak speed allows.
+pub const UNKNOWN_BUDGET_S: f64 = 0.85;
 
 /// How a move is made.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -270,11 +304,11 @@ impl Adaptive {
     /// begun, [`Adaptive::move_started`] says when it ends.
     /// `requested_s` is the base move's requested duration. Not real-time.
     pub fn plan_move(&self, requested_s: f64) -> MovePlan {
-        let shaper = shaper_for(self.cfg.shaper, self.estimate.as_ref()).unwrap_or(UNSHAPED);
-        let duration_s = match (
-            Shaper::design(shaper.0, shaper.1, shaper.2),
-            self.cfg.move_budget_s,
-        ) {
+        let (shaper, budget) = match shaper_for(self.cfg.shaper, self.estimate.as_ref()) {
+            Ok(s) => (s, self.cfg.move_budget_s),
+            Err(_) => (self.cfg.unknown, self.cfg.unknown_budget_s),
+        };
+        let duration_s = match (Shaper::of(&shaper), budget) {
             // A request that is not a duration stays the operator's, to be refused as such.
             (Some(s), Some(budget))
                 if s.duration_s() > 0.0 && requested_s.is_finite() && requested_s > 0.0 =>
@@ -330,6 +364,14 @@ impl Adaptive {
         let data_s = self.cfg.decay_after_s - DECAY_SETTLE_S;
         let periods = crate::ident::DECAY_CROSSINGS as f64 / 2.0;
         data_s > 0.0 && mode_hz * (1.0 + ARX_LOW_BIAS) >= periods / data_s
+    }
+
+    /// The payload was changed (the gripper took another one, the operator's
+    /// `rig payload`): the estimate no longer holds, and the next move is made for the
+    /// whole payload band ([`AdaptiveConfig::unknown`]) until the new one is identified.
+    pub fn payload_changed(&mut self) {
+        self.estimate = None;
+        self.candidate = None;
     }
 
     /// Damping was switched on or off by someone else (the operator, a fallback): nothing to
@@ -389,7 +431,7 @@ impl Adaptive {
         self.watch_after_ns = None;
         self.decay_from_ns = None;
         self.estimate = Some(*est);
-        step.damp = self.has_design;
+        step.damp = self.has_design && self.cfg.damp_after_identification;
         if !self.has_design || self.pending.is_some() {
             return step;
         }
@@ -573,8 +615,8 @@ mod tests {
         );
         hear(&mut a, 2 * S, 40.0, 0.95);
         let p = a.plan_move(0.3);
-        assert_eq!(p.shaper.0, ShaperKind::Zvd);
-        assert!((p.shaper.1 - (2.56 - 0.2)).abs() < 1e-12);
+        assert_eq!(p.shaper.kind, ShaperKind::Zvd);
+        assert!((p.shaper.hz - (2.56 - 0.2)).abs() < 1e-12);
         assert!(!p.damping_at_end);
         // A ZVD for 2.36 Hz adds 0.42 s: the requested 0.3 s base fits the 0.75 s budget.
         assert!((p.duration_s - 0.3).abs() < 1e-12, "{}", p.duration_s);
@@ -583,7 +625,7 @@ mod tests {
         // the move, its sub-moves apart, so it stops at half the base.
         hear(&mut a, 3 * S, 160.0, 0.95);
         let p = a.plan_move(0.3);
-        let added = flexdamp_msg::shaper_duration_s(p.shaper.0, p.shaper.1, p.shaper.2);
+        let added = flexdamp_msg::shaper_duration_s(&p.shaper);
         assert!((p.duration_s + added - MOVE_BUDGET_S).abs() < 1e-9);
         assert!(
             p.duration_s > 0.15 && p.duration_s < 0.3,
@@ -603,7 +645,7 @@ mod tests {
         );
         hear(&mut plain, 2 * S, 40.0, 0.95);
         let p = plain.plan_move(0.3);
-        assert_eq!((p.shaper.0, p.duration_s), (ShaperKind::Zvd, 0.3));
+        assert_eq!((p.shaper.kind, p.duration_s), (ShaperKind::Zvd, 0.3));
         // A short request is never planned shorter than the supervisor accepts, and one it
         // refuses stays the operator's own.
         hear(&mut a, 5 * S, 240.0, 0.95);

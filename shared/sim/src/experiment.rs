@@ -171,6 +171,11 @@ pub struct MoveShaping {
     pub kind: flexdamp_control::shaping::ShaperKind,
     pub mode_hz: f64,
     pub damping_ratio: f64,
+    /// The band's top for [`ShaperKind::Si`] (Hz; `mode_hz` its bottom), 0 otherwise.
+    #[serde(skip_serializing_if = "is_zero")]
+    pub mode_hz_high: f64,
+    /// How PD holds the move's end (PD as it is, or with torque feedback).
+    pub hold: flexdamp_msg::HoldLaw,
     /// Damping (with a design) acts from the move's start, following the move's reference
     /// ([`flexdamp_control::DampingController::command_tracking`]), instead of from its end.
     pub damping_during_move: bool,
@@ -180,10 +185,35 @@ pub struct MoveShaping {
     pub base_duration_s: Option<f64>,
 }
 
+fn is_zero(v: &f64) -> bool {
+    *v == 0.0
+}
+
 impl MoveShaping {
+    /// A move shaped by `shaper`, the configuration's base, damping (if any) after it.
+    pub fn of(shaper: &flexdamp_msg::MoveShaper) -> Self {
+        MoveShaping {
+            kind: shaper.kind,
+            mode_hz: shaper.hz,
+            damping_ratio: shaper.zeta,
+            mode_hz_high: shaper.hz_high,
+            ..MoveShaping::default()
+        }
+    }
+
+    /// The shaper it names.
+    pub fn spec(&self) -> flexdamp_msg::MoveShaper {
+        flexdamp_msg::MoveShaper {
+            kind: self.kind,
+            hz: self.mode_hz,
+            zeta: self.damping_ratio,
+            hz_high: self.mode_hz_high,
+        }
+    }
+
     /// The time the shaper adds to the move (s).
     pub fn duration_s(&self) -> f64 {
-        flexdamp_msg::shaper_duration_s(self.kind, self.mode_hz, self.damping_ratio)
+        flexdamp_msg::shaper_duration_s(&self.spec())
     }
 
     /// The base move's duration (s) in `cfg`.
@@ -281,7 +311,8 @@ pub fn run_shaped(
     let scaling = IoScaling::from_config(cfg);
     let instance = 1;
     let mut plan = flexdamp_control::pipeline::LocalPlan::experiment(cfg, design.is_some());
-    plan.shaper = (shaping.kind, shaping.mode_hz, shaping.damping_ratio);
+    plan.shaper = shaping.spec();
+    plan.hold = shaping.hold;
     plan.move_duration_s = shaping.base_s(cfg);
     plan.damping_during = shaping.damping_during_move && design.is_some();
     let mut lp = Loop::new(
@@ -427,7 +458,11 @@ pub fn run_adaptive(
     let ident_cfg = IdentConfig::for_rig(cfg.model.sample_rate_hz, cfg.torque_sensor.noise_std_nm);
     let map = flexdamp_model::payload::PayloadMap::new(cfg, cfg.truth.modes, 1000.0, 5.0)?;
     let mut ident = PayloadIdentifier::new(ident_cfg, map);
-    let mut adaptive = Adaptive::new(AdaptiveConfig::for_rig(&ident_cfg), 0.0, design.is_some());
+    let mut adaptive = Adaptive::new(
+        AdaptiveConfig::for_payloads(&ident_cfg, cfg)?,
+        0.0,
+        design.is_some(),
+    );
     let mut lp = Loop::new(
         SensorStage::new(cfg),
         EstimatorStage::new(cfg, design.as_ref(), 1)?,
@@ -464,6 +499,8 @@ pub fn run_adaptive(
                 flexdamp_msg::SimCommandKind::AddedMass,
                 added_mass_g * 1e-3,
             ))?;
+            // The rig knows it took another payload, not what it weighs.
+            adaptive.payload_changed();
         }
         let move_k = (n >= hold && (n - hold).is_multiple_of(per_move))
             .then(|| (n - hold) / per_move)
@@ -477,9 +514,11 @@ pub fn run_adaptive(
                     identified = adaptive.estimate().copied();
                 }
                 shapings[k] = MoveShaping {
-                    kind: plan.shaper.0,
-                    mode_hz: plan.shaper.1,
-                    damping_ratio: plan.shaper.2,
+                    kind: plan.shaper.kind,
+                    mode_hz: plan.shaper.hz,
+                    damping_ratio: plan.shaper.zeta,
+                    mode_hz_high: plan.shaper.hz_high,
+                    hold: flexdamp_msg::HoldLaw::TorqueFeedback,
                     damping_during_move: false,
                     base_duration_s: Some(plan.duration_s),
                 };
@@ -489,11 +528,8 @@ pub fn run_adaptive(
                 state.move_to_rad = to;
                 state.move_t0_ns = now;
                 state.move_duration_s = plan.duration_s;
-                (
-                    state.move_shaper,
-                    state.move_shaper_hz,
-                    state.move_shaper_zeta,
-                ) = (plan.shaper.0 as u32, plan.shaper.1, plan.shaper.2);
+                state.set_move_shaper(&plan.shaper);
+                state.move_hold = flexdamp_msg::HoldLaw::TorqueFeedback as u32;
                 state.mode = RigMode::Pd as u32;
                 state.next_mode = RigMode::Pd as u32;
                 state.mode_switch_ns = 0;
@@ -784,8 +820,7 @@ pub fn run_grid_shaped(
             // The decay gives the damped frequency; a shaper is designed on the natural one.
             mode_hz: fd.frequency_hz / (1.0 - zeta * zeta).sqrt(),
             damping_ratio: zeta,
-            damping_during_move: false,
-            base_duration_s: None,
+            ..MoveShaping::default()
         };
         for d in std::iter::once(None).chain(designs.iter().map(Some)) {
             let mut r = run_shaped(cfg, d, m, seed.wrapping_add(i as u64), shaping)?;

@@ -291,8 +291,7 @@ fn a_move_shaped_for_the_mode_identified_from_the_wrist_torque_rests_sooner() {
             kind: ShaperKind::Zvd,
             mode_hz: tau.frequency_hz / (1.0 - zeta * zeta).sqrt(),
             damping_ratio: zeta,
-            damping_during_move: false,
-            base_duration_s: None,
+            ..MoveShaping::default()
         };
         let shaped = run_shaped(&cfg, None, m, 1, shaping).unwrap();
         let damped = run(&cfg, Some(&h2), m, 1).unwrap();

@@ -55,11 +55,19 @@ impl PayloadMachine {
     ) -> Result<Self, flexdamp_model::config::ConfigError> {
         let ident = IdentConfig::for_rig(cfg.model.sample_rate_hz, cfg.torque_sensor.noise_std_nm);
         let map = flexdamp_model::payload::PayloadMap::new(cfg, cfg.truth.modes, 1000.0, 5.0)?;
+        let adaptive = if adaptive {
+            Some(Adaptive::new(
+                AdaptiveConfig::for_payloads(&ident, cfg)?,
+                0.0,
+                has_design,
+            ))
+        } else {
+            None
+        };
         Ok(PayloadMachine {
             identifier: PayloadIdentifier::new(ident, map),
             estimate: None,
-            adaptive: adaptive
-                .then(|| Adaptive::new(AdaptiveConfig::for_rig(&ident), 0.0, has_design)),
+            adaptive,
             move_id: 0,
             last_seq: None,
         })
@@ -246,7 +254,7 @@ mod tests {
     fn without_the_adaptive_rig_an_unshaped_move_ends_in_damping() {
         let m = PayloadMachine::new(&RigConfig::paper(), false, true).unwrap();
         let c = m.choose_move(ShaperKind::None, 1.0).unwrap();
-        assert_eq!(c.shaper.0, ShaperKind::None);
+        assert_eq!(c.shaper.kind, ShaperKind::None);
         assert!(c.damping_at_end);
         assert_eq!(c.duration_s, 1.0);
         // A shaped move needs an estimate.

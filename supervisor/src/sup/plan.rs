@@ -238,6 +238,13 @@ impl RunPlan {
             move_duration_s: cfg.pd.move_duration_s,
             hold_before_s: cfg.experiment.hold_before_s,
             damping_at_end: !dep.adaptive,
+            // The adaptive rig holds every move's end with torque feedback: it damps the tip
+            // and puts the joint on its setpoint whatever the payload (issue 28).
+            hold: if dep.adaptive {
+                flexdamp_msg::HoldLaw::TorqueFeedback
+            } else {
+                flexdamp_msg::HoldLaw::Pd
+            },
         };
         RunPlan {
             probation_samples: (dep.swap_probation_s * cfg.model.sample_rate_hz).round() as u64,

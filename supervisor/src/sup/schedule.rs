@@ -55,6 +55,8 @@ pub struct ExperimentPlan {
     /// PD → DAMPING at the move's end (the paper's); the adaptive rig holds PD and switches
     /// once the ringing has been identified (`flexdamp_sim::adaptive`).
     pub damping_at_end: bool,
+    /// How PD holds every move's end (the adaptive rig: with torque feedback).
+    pub hold: flexdamp_msg::HoldLaw,
 }
 
 /// A move of the joint: to `to_rad` in `duration_s`, starting `delay_s` from now.
@@ -419,11 +421,8 @@ impl Schedule {
         self.state.move_to_rad = to_rad;
         self.state.move_t0_ns = t0;
         self.state.move_duration_s = duration_s;
-        (
-            self.state.move_shaper,
-            self.state.move_shaper_hz,
-            self.state.move_shaper_zeta,
-        ) = (shaper.0 as u32, shaper.1, shaper.2);
+        self.state.set_move_shaper(&shaper);
+        self.state.move_hold = self.plan.hold as u32;
         let before = self.state.mode_at(now_ns);
         self.state.mode = RigMode::Pd as u32;
         self.state.next_mode = then as u32;
@@ -439,12 +438,22 @@ impl Schedule {
         }
         out.push(Action::Event(
             EventKind::Move,
-            if shaper.0 == flexdamp_msg::ShaperKind::None {
+            if shaper.kind == flexdamp_msg::ShaperKind::None {
                 format!(
                     "move {}: {:.2}° → {:.2}° in {duration_s} s ({move_why})",
                     self.state.move_id,
                     from.to_degrees(),
                     to_rad.to_degrees()
+                )
+            } else if shaper.kind == flexdamp_msg::ShaperKind::Si {
+                format!(
+                    "move {}: {:.2}° → {:.2}° in {duration_s} s, si for {:.3}–{:.3} Hz, ζ {:.3} ({move_why})",
+                    self.state.move_id,
+                    from.to_degrees(),
+                    to_rad.to_degrees(),
+                    shaper.hz,
+                    shaper.hz_high,
+                    shaper.zeta
                 )
             } else {
                 format!(
@@ -452,9 +461,9 @@ impl Schedule {
                     self.state.move_id,
                     from.to_degrees(),
                     to_rad.to_degrees(),
-                    shaper.0.name(),
-                    shaper.1,
-                    shaper.2
+                    shaper.kind.name(),
+                    shaper.hz,
+                    shaper.zeta
                 )
             },
         ));
@@ -747,6 +756,7 @@ mod tests {
             move_duration_s: 0.3,
             hold_before_s: 1.0,
             damping_at_end: true,
+            hold: flexdamp_msg::HoldLaw::Pd,
         }
     }
 
@@ -1020,7 +1030,7 @@ mod tests {
     fn a_shaped_move_switches_to_damping_when_its_last_impulse_has_moved_the_joint() {
         let (mut s, v, _) = started();
         let mut out = Vec::new();
-        let zvd = (flexdamp_msg::ShaperKind::Zvd, 2.0, 0.0);
+        let zvd = MoveShaper::mode(flexdamp_msg::ShaperKind::Zvd, 2.0, 0.0);
         s.request_move(
             0.2,
             0.3,
@@ -1055,7 +1065,7 @@ mod tests {
     fn a_move_held_by_pd_schedules_no_switch_to_damping() {
         let (mut s, v, _) = started();
         let mut out = Vec::new();
-        let zvd = (flexdamp_msg::ShaperKind::Zvd, 2.0, 0.0);
+        let zvd = MoveShaper::mode(flexdamp_msg::ShaperKind::Zvd, 2.0, 0.0);
         s.request_move(0.2, 0.3, zvd, false, 20 * S, None, &v, &mut out)
             .unwrap();
         let st = *s.state();
