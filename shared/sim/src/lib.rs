@@ -2,7 +2,8 @@
 //! hardware around it ([`rig::SimRig`]: the DAQ's conversions, the amplifier's watchdog), the
 //! offline experiment of the paper's Section 4, and the metrics a run is judged by; and the
 //! payload's online identification ([`ident`]: ARX and free-decay fits of the first mode from
-//! the wrist torque) with the payload-aware rig's policy ([`adaptive`]), which the supervisor
+//! the wrist torque; [`bank`]: the payload from a move under any controller, by a bank of
+//! payload models) with the payload-aware rig's policy ([`adaptive`]), which the supervisor
 //! runs live and the experiment offline, the same code. The real-time processes do not link
 //! this crate (`cargo tree -p estimator-proc -e normal` shows no flexdamp-sim): the presets
 //! they design live in `flexdamp_model::presets`.
@@ -18,6 +19,7 @@
 #![allow(clippy::neg_cmp_op_on_partial_ord)]
 
 pub mod adaptive;
+pub mod bank;
 pub mod experiment;
 pub mod ident;
 pub mod metrics;
