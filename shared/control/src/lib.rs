@@ -647,8 +647,7 @@ impl JointController {
         } else {
             0.0
         } + if holding {
-            let error = angle_rad.map(|a| reference.0 - a);
-            self.hold.integral_v(error) + error.map_or(0.0, |e| self.hold.friction_v(e))
+            angle_rad.map_or(0.0, |a| self.hold.friction_v(reference.0 - a))
         } else {
             0.0
         };
@@ -679,53 +678,38 @@ pub use flexdamp_msg::HoldLaw;
 ///   (a position actuator) and the beam, so this is the collocated force feedback whose
 ///   closed-loop poles stay in the left half-plane for any gain and any payload: the beam's
 ///   root moment makes the hub give way, in phase with the modal velocity. No model, no
-///   payload: measured ζ ≈ 0.4 of the first mode from 0 to 300 g with g = 1 rad/(N·m·s)
-///   (docs/model.md §13). The leak (a first-order high-pass on the feedback) returns the
-///   joint to its setpoint once the beam is still.
-/// - **A dead-zone integral on the joint**: PD's error integrated outside ±`band`, held
-///   inside it, limited to ±`limit`. PD alone stops the joint wherever its voltage falls below
-///   the static friction's (±3.8 mrad with Kp = 60 V/rad on the paper's motor); the integral
-///   takes it into the band and then holds still, so nothing hunts at rest.
+///   payload: measured ζ ≈ 0.4 of the first mode from 0 to 300 g (docs/model.md §13). The
+///   leak (a first-order high-pass on the feedback) returns the joint to its setpoint once
+///   the beam is still.
+/// - **A smooth Coulomb compensation on PD's error**: the static friction's voltage in the
+///   error's direction, none within a dead band, a tanh of the excess beyond it. PD alone
+///   stops the joint wherever its voltage falls below the static friction's (±3.8 mrad with
+///   Kp = 60 V/rad on the paper's motor): the hub then cannot give way to a small root
+///   moment, the feedback damps nothing, and the last millimetres ring at the beam's own
+///   damping. Within the band the compensation is zero, so nothing hunts at rest.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct TorqueFeedbackHold {
     /// g·T (rad per N·m per sample) and the leak per sample.
     gain: f64,
     keep: f64,
     shift_rad: f64,
-    /// Ki·T (V per rad per sample), the band (rad), the limit (V).
-    ki: f64,
-    band_rad: f64,
-    limit_v: f64,
-    integral_v: f64,
-    /// The integral runs only while |shift| is below this (rad).
-    quiet_rad: f64,
-    /// The shift's rate over the last sample (rad/s), the sample period (s).
-    rate_rad_s: f64,
-    ts_s: f64,
     /// The static friction at the DAC (V), and the errors of its smooth compensation (rad):
     /// none within `friction_dead_rad`, tanh((|e| − dead)/`friction_scale_rad`) beyond.
     friction_v: f64,
     friction_dead_rad: f64,
     friction_scale_rad: f64,
-    /// The wrist torque low-passed before the integral (per-sample gain).
+    /// The wrist torque low-passed before the integral (per-sample gain) and its state.
     torque_alpha: f64,
     torque_f: f64,
 }
 
 impl TorqueFeedbackHold {
-    /// From `pd.torque_feedback_*` and `pd.hold_*`, at a sample period of `ts_s`.
+    /// From `pd.torque_feedback_*` and `pd.hold_friction_*`, at a sample period of `ts_s`.
     pub fn new(cfg: &RigConfig, ts_s: f64) -> Self {
         TorqueFeedbackHold {
             gain: cfg.pd.torque_feedback_rad_per_nm_s * ts_s,
             keep: (-2.0 * std::f64::consts::PI * cfg.pd.torque_feedback_leak_hz * ts_s).exp(),
             shift_rad: 0.0,
-            ki: cfg.pd.hold_integral_v_per_rad_s * ts_s,
-            band_rad: cfg.pd.hold_band_rad,
-            limit_v: cfg.pd.hold_integral_limit_v,
-            integral_v: 0.0,
-            quiet_rad: cfg.pd.hold_quiet_rad,
-            rate_rad_s: 0.0,
-            ts_s,
             friction_v: cfg.motor.static_friction_nm * cfg.motor.gear_ratio
                 / flexdamp_model::physical::HubModel::of(cfg).torque_per_volt,
             friction_dead_rad: cfg.pd.hold_friction_dead_rad,
@@ -739,8 +723,6 @@ impl TorqueFeedbackHold {
     /// Forgets its state (a new move). Real-time: yes.
     pub fn reset(&mut self) {
         self.shift_rad = 0.0;
-        self.integral_v = 0.0;
-        self.rate_rad_s = 0.0;
         self.torque_f = 0.0;
     }
 
@@ -750,42 +732,8 @@ impl TorqueFeedbackHold {
         if let Some(t) = torque_nm {
             self.torque_f += self.torque_alpha * (t - self.torque_f);
         }
-        let before = self.shift_rad;
         self.shift_rad = self.keep * self.shift_rad + self.gain * self.torque_f;
-        self.rate_rad_s = (self.shift_rad - before) / self.ts_s;
         self.shift_rad
-    }
-
-    /// The shift's rate (rad/s): the speed the hub is asked to give way at.
-    pub fn rate_rad_s(&self) -> f64 {
-        self.rate_rad_s
-    }
-
-    /// The smooth Coulomb compensation for PD's error `error_rad` (V): the static friction's
-    /// voltage in the error's direction, none within the dead band (at rest nothing
-    /// chatters), rising as a tanh of the excess beyond it. A dead-zone inverse of the
-    /// friction on the position error: without it the hub sticks wherever PD's voltage is
-    /// below the static friction's (±3.8 mrad), the feedback cannot make it give way to a
-    /// small root moment, and the last millimetres ring on at the beam's own damping.
-    /// Real-time: yes.
-    pub fn friction_v(&self, error_rad: f64) -> f64 {
-        let excess = (error_rad.abs() - self.friction_dead_rad).max(0.0);
-        if !(excess > 0.0) || !(self.friction_scale_rad > 0.0) {
-            return 0.0;
-        }
-        self.friction_v * (excess / self.friction_scale_rad).tanh() * error_rad.signum()
-    }
-
-    /// The integral's voltage after one more sample of PD's error (rad; None: held).
-    /// Real-time: yes.
-    pub fn integral_v(&mut self, error_rad: Option<f64>) -> f64 {
-        // Only once the feedback has let the joint come back: while it damps, PD's error is
-        // the hub giving way on purpose.
-        let quiet = self.shift_rad.abs() <= self.quiet_rad;
-        if let Some(e) = error_rad.filter(|e| quiet && e.abs() > self.band_rad) {
-            self.integral_v = (self.integral_v + self.ki * e).clamp(-self.limit_v, self.limit_v);
-        }
-        self.integral_v
     }
 
     /// The reference shift now (rad).
@@ -793,9 +741,16 @@ impl TorqueFeedbackHold {
         self.shift_rad
     }
 
-    /// The integral's voltage now (V).
-    pub fn held_integral_v(&self) -> f64 {
-        self.integral_v
+    /// The smooth Coulomb compensation for PD's error `error_rad` (V): the static friction's
+    /// voltage in the error's direction, none within the dead band, rising as a tanh of the
+    /// excess beyond it (a dead-zone inverse of the friction on the position error).
+    /// Real-time: yes.
+    pub fn friction_v(&self, error_rad: f64) -> f64 {
+        let excess = (error_rad.abs() - self.friction_dead_rad).max(0.0);
+        if !(excess > 0.0) || !(self.friction_scale_rad > 0.0) {
+            return 0.0;
+        }
+        self.friction_v * (excess / self.friction_scale_rad).tanh() * error_rad.signum()
     }
 }
 

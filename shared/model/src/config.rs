@@ -280,17 +280,6 @@ pub struct PdConfig {
     /// The integral's leak (Hz).
     #[serde(default = "default_torque_feedback_leak")]
     pub torque_feedback_leak_hz: f64,
-    /// The hold's integral on the joint's error (V per rad·s) ...
-    #[serde(default = "default_hold_integral")]
-    pub hold_integral_v_per_rad_s: f64,
-    /// ... outside this band about the reference (rad), held inside it ...
-    #[serde(default = "default_pd_hold_band")]
-    pub hold_band_rad: f64,
-    /// ... and within ± this (V), and only while the feedback's shift is below this (rad).
-    #[serde(default = "default_hold_integral_limit")]
-    pub hold_integral_limit_v: f64,
-    #[serde(default = "default_hold_quiet")]
-    pub hold_quiet_rad: f64,
     /// The wrist torque's low-pass before the feedback's integral (Hz).
     #[serde(default = "default_torque_feedback_filter")]
     pub torque_feedback_filter_hz: f64,
@@ -318,34 +307,14 @@ pub fn default_hold_friction_scale() -> f64 {
     1e-3
 }
 
-/// [`PdConfig::hold_quiet_rad`]'s default (rad).
-pub fn default_hold_quiet() -> f64 {
-    1e-3
-}
-
 /// [`PdConfig::torque_feedback_rad_per_nm_s`]'s default.
 pub fn default_torque_feedback() -> f64 {
-    1.0
+    2.0
 }
 
 /// [`PdConfig::torque_feedback_leak_hz`]'s default (Hz).
 pub fn default_torque_feedback_leak() -> f64 {
-    0.5
-}
-
-/// [`PdConfig::hold_integral_v_per_rad_s`]'s default.
-pub fn default_hold_integral() -> f64 {
-    600.0
-}
-
-/// [`PdConfig::hold_band_rad`]'s default (rad).
-pub fn default_pd_hold_band() -> f64 {
-    2e-4
-}
-
-/// [`PdConfig::hold_integral_limit_v`]'s default (V).
-pub fn default_hold_integral_limit() -> f64 {
-    0.5
+    1.5
 }
 
 /// The damping controller's run-time settings (not its design).
@@ -740,10 +709,6 @@ impl RigConfig {
                 move_duration_s: 0.3,
                 torque_feedback_rad_per_nm_s: default_torque_feedback(),
                 torque_feedback_leak_hz: default_torque_feedback_leak(),
-                hold_integral_v_per_rad_s: default_hold_integral(),
-                hold_band_rad: default_pd_hold_band(),
-                hold_integral_limit_v: default_hold_integral_limit(),
-                hold_quiet_rad: default_hold_quiet(),
                 torque_feedback_filter_hz: default_torque_feedback_filter(),
                 hold_friction_dead_rad: default_hold_friction_dead(),
                 hold_friction_scale_rad: default_hold_friction_scale(),
@@ -1137,20 +1102,20 @@ impl RigConfig {
             0.25 * md.sample_rate_hz,
             "a corner from 0 Hz to a quarter of model.sample_rate_hz",
         )?;
-        non_negative(
-            "pd.hold_integral_v_per_rad_s",
-            pd.hold_integral_v_per_rad_s,
-            "a finite gain ≥ 0 V/(rad·s)",
+        positive(
+            "pd.torque_feedback_filter_hz",
+            pd.torque_feedback_filter_hz,
+            "a finite corner > 0 Hz",
         )?;
         non_negative(
-            "pd.hold_band_rad",
-            pd.hold_band_rad,
+            "pd.hold_friction_dead_rad",
+            pd.hold_friction_dead_rad,
             "a finite angle ≥ 0 rad",
         )?;
-        non_negative(
-            "pd.hold_integral_limit_v",
-            pd.hold_integral_limit_v,
-            "a finite voltage ≥ 0 V",
+        positive(
+            "pd.hold_friction_scale_rad",
+            pd.hold_friction_scale_rad,
+            "a finite angle > 0 rad",
         )?;
 
         within(

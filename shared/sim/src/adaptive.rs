@@ -259,6 +259,9 @@ pub struct Adaptive {
     candidate: Option<PayloadEstimate>,
     /// Whether the rig has a damping design to take over at all.
     has_design: bool,
+    /// The watched move's end: the payload bank's first confident estimate from then on is
+    /// the move's identification ([`Adaptive::on_bank`]).
+    bank_from_ns: Option<u64>,
 }
 
 impl Adaptive {
@@ -277,6 +280,7 @@ impl Adaptive {
             decay_from_ns: None,
             candidate: None,
             has_design,
+            bank_from_ns: None,
         }
     }
 
@@ -338,6 +342,24 @@ impl Adaptive {
         self.watch_after_ns = Some(ringing.max(clean));
         self.decay_from_ns = Some(end_ns);
         self.candidate = None;
+        self.bank_from_ns = Some(end_ns);
+    }
+
+    /// Whether an estimate of the payload bank ([`crate::bank`]) is awaited at sample time
+    /// `t_ns`: the watched move has ended and nothing has been taken for it yet.
+    pub fn bank_due(&self, t_ns: u64) -> bool {
+        self.bank_from_ns.is_some_and(|from| t_ns >= from)
+    }
+
+    /// The payload bank's estimate at `now_ns` (issue 28): the first sure one from the watched
+    /// move's end on is the move's identification, taken as [`Adaptive::on_estimate`] takes an
+    /// ARX fit. The bank identifies the payload from the move itself, whatever holds it
+    /// (torque feedback, damping), where the ARX fit needs the beam left ringing under PD.
+    pub fn on_bank(&mut self, now_ns: u64, est: &PayloadEstimate) -> Step {
+        if !self.bank_due(est.t_ns) || !usable(est) || est.confidence < self.cfg.take_confidence {
+            return Step::default();
+        }
+        self.take(now_ns, est)
     }
 
     /// Whether to ask for a free-decay fit now: the move's identification has not been
@@ -380,6 +402,7 @@ impl Adaptive {
         self.watch_after_ns = None;
         self.decay_from_ns = None;
         self.candidate = None;
+        self.bank_from_ns = None;
     }
 
     /// The free-decay fit asked for by [`Adaptive::decay_fit_due`] at `now_ns`, or None
@@ -430,6 +453,7 @@ impl Adaptive {
         let mut step = Step::default();
         self.watch_after_ns = None;
         self.decay_from_ns = None;
+        self.bank_from_ns = None;
         self.estimate = Some(*est);
         step.damp = self.has_design && self.cfg.damp_after_identification;
         if !self.has_design || self.pending.is_some() {

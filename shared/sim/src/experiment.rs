@@ -458,6 +458,7 @@ pub fn run_adaptive(
     let ident_cfg = IdentConfig::for_rig(cfg.model.sample_rate_hz, cfg.torque_sensor.noise_std_nm);
     let map = flexdamp_model::payload::PayloadMap::new(cfg, cfg.truth.modes, 1000.0, 5.0)?;
     let mut ident = PayloadIdentifier::new(ident_cfg, map);
+    let mut bank = crate::bank::PayloadBank::new(cfg, crate::bank::BankConfig::for_rig(cfg))?;
     let mut adaptive = Adaptive::new(
         AdaptiveConfig::for_payloads(&ident_cfg, cfg)?,
         0.0,
@@ -501,6 +502,7 @@ pub fn run_adaptive(
             ))?;
             // The rig knows it took another payload, not what it weighs.
             adaptive.payload_changed();
+            bank.reset();
         }
         let move_k = (n >= hold && (n - hold).is_multiple_of(per_move))
             .then(|| (n - hold) / per_move)
@@ -565,8 +567,15 @@ pub fn run_adaptive(
             rec.sample.torque_nm,
             rec.sample.flags & flexdamp_msg::flags::TORQUE_SATURATED != 0,
         );
-        // The newest fit, then the free-decay fit when it is due (or that it found none).
-        let mut steps = [None, None];
+        // As the supervisor feeds it: the angle and the tared torque, a clipped one not counted.
+        bank.push(
+            rec.sample.angle_rad,
+            torque,
+            flexdamp_control::pipeline::usable(&rec.sample),
+        );
+        // The newest fit, then the free-decay fit when it is due (or that it found none),
+        // then the bank's estimate when one is awaited.
+        let mut steps = [None, None, None];
         if let Some(est) = ident.take_latest() {
             estimates.push((t, est));
             steps[0] = Some(adaptive.on_estimate(now, &est));
@@ -577,6 +586,15 @@ pub fn run_adaptive(
                 estimates.push((t, est));
             }
             steps[1] = Some(adaptive.on_decay(now, decay.as_ref()));
+        }
+        if adaptive.bank_due(now) {
+            if let Some(est) = bank.estimate(now) {
+                let step = adaptive.on_bank(now, &est);
+                if adaptive.estimate().is_some_and(|e| e.t_ns == now) {
+                    estimates.push((t, est));
+                }
+                steps[2] = Some(step);
+            }
         }
         for step in steps.into_iter().flatten() {
             if step.damp {
