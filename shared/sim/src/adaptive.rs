@@ -52,6 +52,13 @@ pub fn shaper_for(
     if kind == ShaperKind::None {
         return Ok(UNSHAPED);
     }
+    if kind == ShaperKind::Si {
+        return Err(
+            "the SI shaper is made for the rig's payload band (payload.range_g), not for an \
+             estimate"
+                .into(),
+        );
+    }
     match estimate {
         Some(e) if e.confidence >= MIN_CONFIDENCE && e.first_mode_hz.is_finite() => Ok(
             MoveShaper::mode(kind, e.first_mode_hz, e.damping_ratio.clamp(0.0, 0.5)),
@@ -823,7 +830,7 @@ mod tests {
         let sure = est(S, 100.0, 0.9);
         assert_eq!(
             shaper_for(ShaperKind::Zvd, Some(&sure)),
-            Ok((ShaperKind::Zvd, sure.first_mode_hz, 0.02))
+            Ok(MoveShaper::mode(ShaperKind::Zvd, sure.first_mode_hz, 0.02))
         );
         let e = shaper_for(ShaperKind::Zvd, Some(&est(S, 100.0, 0.2))).unwrap_err();
         assert!(e.contains("20 % sure"), "{e}");

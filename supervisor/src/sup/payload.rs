@@ -8,6 +8,7 @@ use flexdamp_model::config::RigConfig;
 use flexdamp_msg::operator::{Refusal, SwapReason};
 use flexdamp_msg::{flags, PayloadEstimate, SensorSample, ShaperKind, SupervisorState};
 use flexdamp_sim::adaptive::{Adaptive, AdaptiveConfig, MoveShaper, Step, SwapOutcome};
+use flexdamp_sim::bank::{BankConfig, PayloadBank};
 use flexdamp_sim::ident::{IdentConfig, PayloadIdentifier};
 
 /// What the shell does for the payload, in order.
@@ -37,8 +38,14 @@ pub struct PayloadMachine {
     identifier: PayloadIdentifier,
     /// The newest estimate that counted.
     estimate: Option<PayloadEstimate>,
-    /// The payload-aware rig's decisions (deployment `adaptive`).
+    /// The payload-aware rig's decisions (deployment `adaptive`), and the bank of payload
+    /// models it identifies each move's payload with (issue 28).
     adaptive: Option<Adaptive>,
+    bank: Option<PayloadBank>,
+    /// The wrist torque's tare the loop uses (N·m), from the schedule's state.
+    tare_nm: f64,
+    /// The shaper for the rig's whole payload band (`rig move --shaper si`).
+    band: MoveShaper,
     /// The schedule's move the adaptive rig last followed.
     move_id: u64,
     /// The newest sample fed (its sequence number).
@@ -55,19 +62,28 @@ impl PayloadMachine {
     ) -> Result<Self, flexdamp_model::config::ConfigError> {
         let ident = IdentConfig::for_rig(cfg.model.sample_rate_hz, cfg.torque_sensor.noise_std_nm);
         let map = flexdamp_model::payload::PayloadMap::new(cfg, cfg.truth.modes, 1000.0, 5.0)?;
-        let adaptive = if adaptive {
-            Some(Adaptive::new(
-                AdaptiveConfig::for_payloads(&ident, cfg)?,
-                0.0,
-                has_design,
-            ))
+        let (adaptive, bank) = if adaptive {
+            (
+                Some(Adaptive::new(
+                    AdaptiveConfig::for_payloads(&ident, cfg)?,
+                    0.0,
+                    has_design,
+                )),
+                Some(PayloadBank::new(cfg, BankConfig::for_rig(cfg))?),
+            )
         } else {
-            None
+            (None, None)
         };
         Ok(PayloadMachine {
             identifier: PayloadIdentifier::new(ident, map),
             estimate: None,
             adaptive,
+            bank,
+            tare_nm: 0.0,
+            band: {
+                let (lo, hi) = flexdamp_model::payload::payload_band_hz(cfg)?;
+                MoveShaper::band(lo, hi, cfg.payload.damping_ratio)
+            },
             move_id: 0,
             last_seq: None,
         })
@@ -83,8 +99,23 @@ impl PayloadMachine {
         self.adaptive.as_ref().map_or(0.0, |a| a.active_g())
     }
 
+    /// The rig took another payload (the operator's `rig payload`): what was identified no
+    /// longer holds, and the next move is made for the whole payload band until the bank has
+    /// identified the new one.
+    pub fn payload_changed(&mut self) {
+        if let Some(a) = self.adaptive.as_mut() {
+            a.payload_changed();
+        }
+        if let Some(b) = self.bank.as_mut() {
+            b.reset();
+        }
+    }
+
     /// The schedule's state: a new move is followed for the ringing after its end.
     pub fn follow_move(&mut self, st: &SupervisorState) {
+        if st.tare_valid != 0 && st.torque_tare_nm.is_finite() {
+            self.tare_nm = st.torque_tare_nm;
+        }
         if st.move_id == self.move_id {
             return;
         }
@@ -106,6 +137,14 @@ impl PayloadMachine {
                 && flexdamp_control::pipeline::angle_usable(s)
                 && s.torque_nm.is_finite();
             let ok = flexdamp_control::pipeline::usable(s) || clipped_ok;
+            // The bank's models follow the angle sample by sample: a lost sample or an
+            // unusable one starts them again from rest.
+            let consecutive = self.last_seq.is_some_and(|l| s.seq == l + 1);
+            if let Some(b) = self.bank.as_mut() {
+                if !ok || (self.last_seq.is_some() && !consecutive) {
+                    b.reset();
+                }
+            }
             match self.last_seq {
                 _ if !ok => self.identifier.reset(),
                 // Out of order or repeated: the model spans consecutive samples only.
@@ -119,6 +158,28 @@ impl PayloadMachine {
             self.last_seq = Some(s.seq);
             if !ok {
                 continue;
+            }
+            if let Some(b) = self.bank.as_mut() {
+                b.push(
+                    s.angle_rad,
+                    s.torque_nm - self.tare_nm,
+                    flexdamp_control::pipeline::usable(s),
+                );
+                let due = self
+                    .adaptive
+                    .as_ref()
+                    .is_some_and(|a| a.bank_due(s.t_sample_ns));
+                if let (true, Some(est)) = (due, b.estimate(s.t_sample_ns)) {
+                    if let Some(a) = self.adaptive.as_mut() {
+                        let step = a.on_bank(now_ns, &est);
+                        if a.estimate().is_some_and(|e| e.t_ns == est.t_ns) {
+                            // The move's identification: what `rig status` shows.
+                            self.estimate = Some(est);
+                            out.push(PayloadAction::Publish(est));
+                        }
+                        act(&mut out, step, &est);
+                    }
+                }
             }
             if let Some(e) =
                 self.identifier
@@ -167,6 +228,12 @@ impl PayloadMachine {
                     damping_at_end: false,
                 })
             }
+            // The payload band needs no estimate.
+            (a, ShaperKind::Si) => Ok(MoveChoice {
+                shaper: self.band,
+                duration_s,
+                damping_at_end: a.is_none(),
+            }),
             (a, kind) => Ok(MoveChoice {
                 shaper: flexdamp_sim::adaptive::shaper_for(kind, self.estimate.as_ref())
                     .map_err(|detail| Refusal::NoPayloadEstimate { detail })?,

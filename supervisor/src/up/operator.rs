@@ -133,6 +133,8 @@ impl<H: Host> Supervisor<H> {
                     Ok(kg) => {
                         // A restarted rig-sim comes back with it.
                         self.plan.dep.added_mass_g = g;
+                        // The rig knows it took another payload, not what it weighs.
+                        self.payload.payload_changed();
                         self.sim_command(
                             SimCommandKind::AddedMass,
                             kg,

@@ -507,7 +507,7 @@ fn a_deployment_that_never_beats_fails_at_the_bring_up_limit() {
 }
 
 #[test]
-fn a_payload_identified_after_a_move_switches_to_damping_and_schedules_its_design() {
+fn a_payload_identified_after_a_move_schedules_its_design_and_the_hold_stays() {
     let mut r = rig_with(|d| d.adaptive = true);
     // The beam carries 150 g: after each move the wrist torque rings at its first mode.
     let cfg = RigConfig::paper();
@@ -519,15 +519,17 @@ fn a_payload_identified_after_a_move_switches_to_damping_and_schedules_its_desig
         w.ringing_nm = 0.4;
     }
     r.up();
-    // The adaptive rig holds PD at the move's end until the ringing is identified.
+    // The adaptive rig holds every move's end with PD's torque feedback (issue 28), and no
+    // damping design takes over at rest, identified or not.
     let st = r.world.borrow().state();
     assert_eq!(RigMode::from_wire(st.next_mode), RigMode::Pd);
+    assert_eq!(st.hold(), flexdamp_msg::HoldLaw::TorqueFeedback);
     assert!(
         r.run_until(8000, |w| w.said("payload scheduling")),
         "{:?}",
         r.events()
     );
-    assert_eq!(r.mode(), RigMode::Damping, "{:?}", r.events());
+    assert_eq!(r.mode(), RigMode::Pd, "{:?}", r.events());
     let e = *r
         .world
         .borrow()
