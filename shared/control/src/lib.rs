@@ -698,9 +698,11 @@ pub struct TorqueFeedbackHold {
     friction_v: f64,
     friction_dead_rad: f64,
     friction_scale_rad: f64,
-    /// The wrist torque low-passed before the integral (per-sample gain) and its state.
+    /// The wrist torque low-passed before the integral (per-sample gain) and its state, and
+    /// the dead band it is fed through (N·m).
     torque_alpha: f64,
     torque_f: f64,
+    torque_dead_nm: f64,
 }
 
 impl TorqueFeedbackHold {
@@ -717,6 +719,7 @@ impl TorqueFeedbackHold {
             torque_alpha: 1.0
                 - (-2.0 * std::f64::consts::PI * cfg.pd.torque_feedback_filter_hz * ts_s).exp(),
             torque_f: 0.0,
+            torque_dead_nm: cfg.pd.torque_feedback_dead_nm,
         }
     }
 
@@ -732,7 +735,10 @@ impl TorqueFeedbackHold {
         if let Some(t) = torque_nm {
             self.torque_f += self.torque_alpha * (t - self.torque_f);
         }
-        self.shift_rad = self.keep * self.shift_rad + self.gain * self.torque_f;
+        // The sensor's noise at rest feeds nothing: through the integral and the friction
+        // compensation's slope it was a chatter of 16 mV RMS at rest (measured).
+        let fed = (self.torque_f.abs() - self.torque_dead_nm).max(0.0) * self.torque_f.signum();
+        self.shift_rad = self.keep * self.shift_rad + self.gain * fed;
         self.shift_rad
     }
 

@@ -121,3 +121,64 @@ fn a_shaper_for_a_mode_that_cannot_be_is_refused() {
         Some(Shaper::none())
     );
 }
+
+/// Issue 28: the SI shaper over a band. Over the rig's 0–200 g (1.64–2.56 Hz) it keeps the
+/// residual vibration under 1 % of the unshaped move's at every frequency of the band (the
+/// minimax of its three ZV stages: 0.9 % at ζ = 3.5 %), where a ZVD made for the band's
+/// middle leaves 16 % at its top; outside the band it gives way; it lasts the sum of its
+/// stages' half periods; and a shaped move into a damped mode anywhere in the band leaves
+/// that share of the vibration (simulated, not assumed).
+#[test]
+fn the_si_shaper_holds_the_vibration_under_one_percent_over_its_band() {
+    let (lo, hi, zeta) = (1.64, 2.56, 0.035);
+    let s = Shaper::band(lo, hi, zeta).unwrap();
+    let band: Vec<f64> = (0..=92).map(|i| lo + i as f64 * 0.01).collect();
+    let worst = band
+        .iter()
+        .map(|&f| s.residual_vibration(f, zeta))
+        .fold(0.0, f64::max);
+    assert!(worst < 0.01, "SI's worst residual in its band: {worst}");
+    let zvd = Shaper::design(ShaperKind::Zvd, (lo * hi).sqrt(), zeta).unwrap();
+    let zvd_worst = band
+        .iter()
+        .map(|&f| zvd.residual_vibration(f, zeta))
+        .fold(0.0, f64::max);
+    assert!(zvd_worst > 0.12, "a ZVD at the middle: {zvd_worst}");
+    // Outside the band it is no longer insensitive (a payload of 400 g: 1.3 Hz).
+    assert!(s.residual_vibration(1.3, zeta) > 0.03);
+    // Eight impulses summing to 1, the last at the sum of the three half periods.
+    let sum: f64 = s.impulses().map(|(a, _)| a).sum();
+    assert!((sum - 1.0).abs() < 1e-12);
+    assert_eq!(s.impulses().count(), 8);
+    let fs = flexdamp_msg::si_frequencies_hz(lo, hi).unwrap();
+    let half: f64 = fs
+        .iter()
+        .map(|f| 0.5 / (f * (1.0 - zeta * zeta).sqrt()))
+        .sum();
+    assert!((s.duration_s() - half).abs() < 1e-12);
+    let spec = flexdamp_msg::MoveShaper::band(lo, hi, zeta);
+    assert!((spec.duration_s() - half).abs() < 1e-12);
+    assert_eq!(Shaper::of(&spec), Some(s));
+    // Simulated: a shaped move into a mode at the band's edges and inside it.
+    let base = CubicMove {
+        start_rad: 0.0,
+        end_rad: 0.7,
+        t0_s: 0.0,
+        duration_s: 0.12,
+    };
+    let t_end = base.duration_s + s.duration_s();
+    for f_true in [lo, 1.9, 2.2, hi] {
+        let late = s.duration_s();
+        let unshaped = residual_amplitude(|t| base.reference(t - late).0, f_true, zeta, t_end);
+        let shaped = residual_amplitude(|t| s.reference(&base, t).0, f_true, zeta, t_end);
+        assert!(
+            shaped / unshaped < 0.01,
+            "SI at {f_true} Hz: {}",
+            shaped / unshaped
+        );
+    }
+    // A band that is none is refused.
+    for (a, b) in [(2.0, 1.0), (0.0, 2.0), (f64::NAN, 2.0)] {
+        assert!(Shaper::band(a, b, zeta).is_none(), "{a}–{b}");
+    }
+}

@@ -280,9 +280,13 @@ pub struct PdConfig {
     /// The integral's leak (Hz).
     #[serde(default = "default_torque_feedback_leak")]
     pub torque_feedback_leak_hz: f64,
-    /// The wrist torque's low-pass before the feedback's integral (Hz).
+    /// The wrist torque's low-pass before the feedback's integral (Hz) ...
     #[serde(default = "default_torque_feedback_filter")]
     pub torque_feedback_filter_hz: f64,
+    /// ... and the dead band it is fed through (N·m): the sensor's noise at rest feeds
+    /// nothing.
+    #[serde(default = "default_torque_feedback_dead")]
+    pub torque_feedback_dead_nm: f64,
     /// The hold's smooth Coulomb compensation in the direction of PD's error: none within
     /// this error (rad) ...
     #[serde(default = "default_hold_friction_dead")]
@@ -297,6 +301,12 @@ pub fn default_torque_feedback_filter() -> f64 {
     10.0
 }
 
+/// [`PdConfig::torque_feedback_dead_nm`]'s default (N·m): one and a half times the paper's
+/// sensor's noise (2 mN·m).
+pub fn default_torque_feedback_dead() -> f64 {
+    3e-3
+}
+
 /// [`PdConfig::hold_friction_dead_rad`]'s default (rad).
 pub fn default_hold_friction_dead() -> f64 {
     2e-4
@@ -304,7 +314,7 @@ pub fn default_hold_friction_dead() -> f64 {
 
 /// [`PdConfig::hold_friction_scale_rad`]'s default (rad).
 pub fn default_hold_friction_scale() -> f64 {
-    1e-3
+    5e-4
 }
 
 /// [`PdConfig::torque_feedback_rad_per_nm_s`]'s default.
@@ -710,6 +720,7 @@ impl RigConfig {
                 torque_feedback_rad_per_nm_s: default_torque_feedback(),
                 torque_feedback_leak_hz: default_torque_feedback_leak(),
                 torque_feedback_filter_hz: default_torque_feedback_filter(),
+                torque_feedback_dead_nm: default_torque_feedback_dead(),
                 hold_friction_dead_rad: default_hold_friction_dead(),
                 hold_friction_scale_rad: default_hold_friction_scale(),
             },
@@ -1106,6 +1117,11 @@ impl RigConfig {
             "pd.torque_feedback_filter_hz",
             pd.torque_feedback_filter_hz,
             "a finite corner > 0 Hz",
+        )?;
+        non_negative(
+            "pd.torque_feedback_dead_nm",
+            pd.torque_feedback_dead_nm,
+            "a finite torque ≥ 0 N·m",
         )?;
         non_negative(
             "pd.hold_friction_dead_rad",

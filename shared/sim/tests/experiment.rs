@@ -358,3 +358,55 @@ fn damping_during_the_move_follows_it_and_swings_the_tip_less() {
     );
     assert!(miss(&during) < 1.0 && miss(&during) < 2.0 * miss(&after) + 0.1);
 }
+
+/// Issue 28: the torque-feedback hold's friction compensation on the sticking (LuGre) joint.
+/// A move of 0.2° is smaller than PD's stuck band (its voltage at 3.5 mrad, 0.21 V, is below
+/// the static friction's 0.23 V): PD alone leaves the joint where the friction holds it, the
+/// hold's smooth Coulomb compensation on PD's error takes it into its dead band, and then
+/// the voltage holds still (no chatter, no hunting).
+#[test]
+fn the_hold_takes_a_sticking_joint_onto_its_setpoint_and_holds_still() {
+    use flexdamp_sim::experiment::{run_shaped, MoveShaping};
+    let mut cfg = RigConfig::paper();
+    assert_eq!(
+        cfg.truth.friction_model,
+        flexdamp_model::config::FrictionModel::Lugre
+    );
+    cfg.pd.move_angle_deg = 0.2;
+    cfg.experiment.duration_s = 3.0;
+    let setpoint = cfg.pd.move_angle_deg.to_radians();
+    let off = |hold| {
+        let r = run_shaped(
+            &cfg,
+            None,
+            0.0,
+            1,
+            MoveShaping {
+                hold,
+                ..MoveShaping::default()
+            },
+        )
+        .unwrap();
+        (
+            r.rest,
+            (r.trace.joint_angle_rad.last().unwrap() - setpoint).abs(),
+        )
+    };
+    let (pd, pd_off) = off(flexdamp_msg::HoldLaw::Pd);
+    let (held, held_off) = off(flexdamp_msg::HoldLaw::TorqueFeedback);
+    eprintln!("PD: {pd_off} rad {pd:?}\nhold: {held_off} rad {held:?}");
+    assert!(
+        pd_off > 1e-3,
+        "PD alone is held short by the friction: {pd_off}"
+    );
+    // The dead band (0.2 mrad) and an encoder count or two.
+    assert!(held_off < 0.3e-3, "the hold: {held_off}");
+    assert!(
+        held.joint_dev_at_rest_rad.is_some_and(|d| d < 0.3e-3),
+        "{held:?}"
+    );
+    assert!(
+        held.voltage_ac_rms_at_rest_v.is_some_and(|v| v < 5e-3),
+        "the voltage at rest chatters: {held:?}"
+    );
+}
