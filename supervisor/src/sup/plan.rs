@@ -245,6 +245,8 @@ impl RunPlan {
             } else {
                 flexdamp_msg::HoldLaw::Pd
             },
+            // The shell plans the adaptive rig's (`up::Supervisor::new`).
+            shaper: crate::sup::schedule::UNSHAPED,
         };
         RunPlan {
             probation_samples: (dep.swap_probation_s * cfg.model.sample_rate_hz).round() as u64,

@@ -57,6 +57,8 @@ pub struct ExperimentPlan {
     pub damping_at_end: bool,
     /// How PD holds every move's end (the adaptive rig: with torque feedback).
     pub hold: flexdamp_msg::HoldLaw,
+    /// The move's shaper (the adaptive rig's plan for it; none: the paper's move).
+    pub shaper: MoveShaper,
 }
 
 /// A move of the joint: to `to_rad` in `duration_s`, starting `delay_s` from now.
@@ -529,7 +531,7 @@ impl Schedule {
                 to_rad: to,
                 duration_s: self.plan.move_duration_s,
                 delay_s: self.plan.hold_before_s,
-                shaper: UNSHAPED,
+                shaper: self.plan.shaper,
                 damping_at_end: self.plan.damping_at_end,
             },
             "the paper's experiment",
@@ -757,6 +759,7 @@ mod tests {
             hold_before_s: 1.0,
             damping_at_end: true,
             hold: flexdamp_msg::HoldLaw::Pd,
+            shaper: UNSHAPED,
         }
     }
 

@@ -194,11 +194,25 @@ impl<H: Host> Supervisor<H> {
         // Its pid in the high bits: an estimator left over from an earlier supervisor of the
         // deployment can never carry an id this one makes active.
         let instance_base = (u64::from(pid) << 16) + 1;
+        let payload =
+            PayloadMachine::new(&plan.cfg, plan.dep.adaptive, plan.controller.has_design())?;
+        // The start's move too is the adaptive rig's to plan (it knows no payload yet: the
+        // payload band's shaper), as offline.
+        let mut experiment = plan.experiment;
+        if plan.dep.adaptive {
+            // (An unshaped request is never refused.)
+            if let Ok(choice) =
+                payload.choose_move(flexdamp_msg::ShaperKind::None, experiment.move_duration_s)
+            {
+                experiment.shaper = choice.shaper;
+                experiment.move_duration_s = choice.duration_s;
+            }
+        }
         let mut schedule = Schedule::new(
             u64::from(pid),
             instance_base,
             plan.controller.has_design(),
-            plan.experiment,
+            experiment,
         );
         let (hold_ns, innovation_limit) = plan.orphan_policy();
         schedule.set_orphan_policy(hold_ns, innovation_limit);
@@ -214,8 +228,6 @@ impl<H: Host> Supervisor<H> {
                 )
             })
             .collect();
-        let payload =
-            PayloadMachine::new(&plan.cfg, plan.dep.adaptive, plan.controller.has_design())?;
         let now = host.now_ns();
         Ok(Supervisor {
             table: ProcTable {
