@@ -69,6 +69,8 @@ pub struct ExperimentArgs<'a> {
     pub shaper: ShaperKind,
     /// Every design also with damping during the move.
     pub during: bool,
+    /// PD with the torque-feedback hold too (rows pd+si+hold, pd+<shaper>+hold).
+    pub hold: bool,
 }
 
 pub fn experiment(a: &ExperimentArgs) -> Result<()> {
@@ -82,7 +84,12 @@ pub fn experiment(a: &ExperimentArgs) -> Result<()> {
     let extra = load_designs(a.design_files)?;
     let bar = runs_bar(as_json, "experiment")?;
     let started = std::time::Instant::now();
-    let report = run_grid_shaped(&cfg, &extra, seed, a.shaper, a.during, |done, total| {
+    let options = flexdamp_sim::experiment::GridOptions {
+        shaper: a.shaper,
+        during: a.during,
+        hold: a.hold,
+    };
+    let report = run_grid_shaped(&cfg, &extra, seed, options, |done, total| {
         bar.set_length(total as u64);
         bar.set_position(done as u64);
     })

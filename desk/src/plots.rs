@@ -90,7 +90,66 @@ pub fn experiment_figures(cfg: &RigConfig, report: &ExperimentReport, dir: &Path
             m,
             &frame,
         )?;
+        let every: Vec<&RunResult> = report
+            .settling
+            .iter()
+            .filter(|r| r.added_mass_g == m)
+            .collect();
+        last_millimetres(&dir.join(format!("rest_{}g.png", m.round())), &every, m)?;
     }
+    Ok(())
+}
+
+/// The last millimetres (issue 28): every run at one payload, PD alone and every preset and
+/// variant, on one axis zoomed to ±2.5 mm with the ±2 mm band drawn, each run in a panel of
+/// its own (the same axes), its rest times in its title.
+fn last_millimetres(path: &Path, runs: &[&RunResult], mass_g: f64) -> Result<()> {
+    if runs.is_empty() {
+        return Ok(());
+    }
+    let cols = 3;
+    let rows = runs.len().div_ceil(cols);
+    let root = BitMapBackend::new(path, (1500, 60 + 230 * rows as u32)).into_drawing_area();
+    root.fill(&WHITE).map_err(|e| anyhow!("plot: {e}"))?;
+    let root = root
+        .titled(
+            &format!(
+                "the last 2 mm, {mass_g} g added: the tip (mm), every controller on the same \
+                 zoomed axis; rest within ±2 / ±1 / ±0.5 mm (s)"
+            ),
+            ("sans-serif", 20),
+        )
+        .map_err(|e| anyhow!("plot: {e}"))?;
+    let cells = root.split_evenly((rows, cols));
+    let o = |v: Option<f64>| v.map_or("-".to_string(), |v| format!("{v:.2}"));
+    for (cell, r) in cells.iter().zip(runs) {
+        let tip: Vec<f64> = r.trace.tip_deflection_m.iter().map(|x| x * 1e3).collect();
+        let label = format!(
+            "{}: {} / {} / {}",
+            r.controller,
+            o(r.rest.rest_s),
+            o(r.rest.rest_1mm_s),
+            o(r.rest.rest_half_mm_s)
+        );
+        let cell = cell
+            .titled(&label, ("sans-serif", 15))
+            .map_err(|e| anyhow!("plot: {e}"))?;
+        panel(
+            &cell,
+            &r.trace.t_s,
+            &[(&r.controller, &tip)],
+            &PanelSpec {
+                ylabel: "tip (mm)",
+                y: (-2.5, 2.5),
+                bounds: Some((2.0, "±2 mm")),
+                marks: &[],
+                colors: &[1],
+                legend_px: 0,
+            },
+        )?;
+    }
+    root.present()
+        .map_err(|e| anyhow!("writing {}: {e}", path.display()))?;
     Ok(())
 }
 

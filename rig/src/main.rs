@@ -104,6 +104,12 @@ enum Command {
         /// the move's reference), not only after it: rows <controller>+during.
         #[arg(long, conflicts_with = "sweep_mass")]
         damping_during_move: bool,
+        /// Also PD with its torque-feedback hold of the move's end (issue 28): the move
+        /// shaped for the whole payload band (`payload.range_g`, SI), as for a payload not yet
+        /// identified (row pd+si+hold), and with --shaper, for the payload identified (row
+        /// pd+<shaper>+hold).
+        #[arg(long, conflicts_with = "sweep_mass")]
+        hold: bool,
     },
     /// Run the deployment (supervisor in the foreground). With no arguments: the paper's
     /// experiment on the simulated rig — PD move, automatic switch to damping — then the
@@ -526,6 +532,7 @@ fn main() -> ExitCode {
             shaper,
             adaptive: false,
             damping_during_move,
+            hold,
         } => experiment::experiment(&experiment::ExperimentArgs {
             config: config.as_deref(),
             as_json: json,
@@ -535,6 +542,7 @@ fn main() -> ExitCode {
             masses: &masses,
             shaper: shaper.unwrap_or_default(),
             during: damping_during_move,
+            hold,
         }),
         Command::Bench { what } => match what {
             BenchCommand::Design {

@@ -765,7 +765,21 @@ pub fn run_grid(
     seed: u64,
     progress: impl FnMut(usize, usize),
 ) -> Result<ExperimentReport, Box<dyn std::error::Error + Send + Sync>> {
-    run_grid_shaped(cfg, extra, seed, ShaperKind::None, false, progress)
+    run_grid_shaped(cfg, extra, seed, GridOptions::default(), progress)
+}
+
+/// What [`run_grid_shaped`] runs beside the paper's rows.
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct GridOptions {
+    /// Every controller again with its move shaped for the mode identified from the PD-alone
+    /// decay: rows `<controller>+<shaper>`.
+    pub shaper: ShaperKind,
+    /// Every design with damping during the move: rows `<controller>+during`.
+    pub during: bool,
+    /// PD with its torque-feedback hold (issue 28): the move shaped for the whole payload
+    /// band (row `pd+si+hold`), and with a shaper for the identified mode
+    /// (`pd+<shaper>+hold`).
+    pub hold: bool,
 }
 
 /// [`run_grid`], and with a `shaper` each controller again, its move shaped for the first
@@ -777,10 +791,18 @@ pub fn run_grid_shaped(
     cfg: &RigConfig,
     extra: &[ControllerDesign],
     seed: u64,
-    shaper: ShaperKind,
-    during: bool,
+    options: GridOptions,
     mut progress: impl FnMut(usize, usize),
 ) -> Result<ExperimentReport, Box<dyn std::error::Error + Send + Sync>> {
+    let GridOptions {
+        shaper,
+        during,
+        hold,
+    } = options;
+    let band = {
+        let (lo, hi) = flexdamp_model::payload::payload_band_hz(cfg)?;
+        flexdamp_msg::MoveShaper::band(lo, hi, cfg.payload.damping_ratio)
+    };
     let mut designs = Vec::new();
     for p in PRESETS {
         designs.push(preset_design(cfg, p)?);
@@ -788,7 +810,9 @@ pub fn run_grid_shaped(
     designs.extend(extra.iter().cloned());
     let masses = &cfg.experiment.added_masses_g;
     let variants = if shaper == ShaperKind::None { 1 } else { 2 };
-    let per_mass = (1 + designs.len()) * variants + usize::from(during) * designs.len() * variants;
+    let per_mass = (1 + designs.len()) * variants
+        + usize::from(during) * designs.len() * variants
+        + usize::from(hold) * variants;
     let total = masses.len() * per_mass;
     let mut settling = Vec::new();
     let mut frequencies = Vec::new();
@@ -823,6 +847,18 @@ pub fn run_grid_shaped(
                 progress(i, total);
             }
         }
+        if hold {
+            // The move a payload not yet identified gets: the band's SI, its base no longer
+            // than the unknown-payload budget allows (the adaptive rig's plan).
+            let mut s = MoveShaping::of(&band);
+            s.hold = flexdamp_msg::HoldLaw::TorqueFeedback;
+            s.base_duration_s = Some(unknown_base_s(cfg, &band));
+            let mut r = run_shaped(cfg, None, m, seed.wrapping_add(i as u64), s)?;
+            r.controller = "pd+si+hold".into();
+            settling.push(r);
+            i += 1;
+            progress(i, total);
+        }
         if shaper == ShaperKind::None {
             continue;
         }
@@ -847,6 +883,17 @@ pub fn run_grid_shaped(
             i += 1;
             progress(i, total);
         }
+        if hold {
+            let s = MoveShaping {
+                hold: flexdamp_msg::HoldLaw::TorqueFeedback,
+                ..shaping
+            };
+            let mut r = run_shaped(cfg, None, m, seed.wrapping_add(i as u64), s)?;
+            r.controller = format!("pd+{}+hold", shaper.name());
+            settling.push(r);
+            i += 1;
+            progress(i, total);
+        }
         if during {
             let shaping = MoveShaping {
                 damping_during_move: true,
@@ -865,6 +912,24 @@ pub fn run_grid_shaped(
         settling,
         frequencies,
     })
+}
+
+/// The base move the adaptive rig plans for a move with no payload identified (s): the
+/// configuration's, shortened to end within [`crate::adaptive::UNKNOWN_BUDGET_S`], no faster
+/// than it ([`crate::adaptive::Adaptive::plan_move`]).
+fn unknown_base_s(cfg: &RigConfig, band: &flexdamp_msg::MoveShaper) -> f64 {
+    let ident = crate::ident::IdentConfig::for_rig(
+        cfg.model.sample_rate_hz,
+        cfg.torque_sensor.noise_std_nm,
+    );
+    let a = crate::adaptive::AdaptiveConfig {
+        unknown: *band,
+        unknown_budget_s: Some(crate::adaptive::UNKNOWN_BUDGET_S),
+        ..crate::adaptive::AdaptiveConfig::for_rig(&ident)
+    };
+    crate::adaptive::Adaptive::new(a, 0.0, false)
+        .plan_move(cfg.pd.move_duration_s)
+        .duration_s
 }
 
 /// One point of the robustness map ([`sweep_mass`]).
