@@ -410,3 +410,67 @@ fn the_hold_takes_a_sticking_joint_onto_its_setpoint_and_holds_still() {
         "the voltage at rest chatters: {held:?}"
     );
 }
+
+/// Issue 28: a strike at rest (`rig impulse`'s default 0.02 N·s, 3 s after a ZVD move for
+/// the payload) under the torque-feedback hold: from 1.5 s after it the tip is within
+/// ±0.5 mm and the joint within ±1 mrad, where PD alone still rings at 4 mm (measured
+/// 0.08–0.41 mm and 0.14–0.63 mrad from 0 to 300 g; docs/benchmarks.md). `-- --nocapture`
+/// prints every payload's figures.
+#[test]
+fn a_strike_at_rest_is_damped_by_the_hold_and_the_joint_comes_back() {
+    use flexdamp_control::pipeline::{ActuatorStage, EstimatorStage, LocalPlan, Loop, SensorStage};
+    use flexdamp_sim::experiment::{TipRest, Trace};
+    use flexdamp_sim::rig::SimRig;
+    let cfg = RigConfig::paper();
+    let map = flexdamp_model::payload::PayloadMap::new(&cfg, cfg.truth.modes, 1000.0, 5.0).unwrap();
+    let setpoint = cfg.pd.move_angle_deg.to_radians();
+    let after = |m: f64, hold: flexdamp_msg::HoldLaw| {
+        let period_ns = (1e9 / cfg.model.sample_rate_hz) as u64;
+        let t_ns = |n: usize| (n as u64 + 1) * period_ns;
+        let mut rig = SimRig::new(&cfg, m * 1e-3, 3, t_ns(0)).unwrap();
+        let mut plan = LocalPlan::experiment(&cfg, false);
+        plan.shaper =
+            flexdamp_msg::MoveShaper::mode(flexdamp_msg::ShaperKind::Zvd, map.mode_hz(m), 0.03);
+        plan.hold = hold;
+        let mut lp = Loop::new(
+            SensorStage::new(&cfg),
+            EstimatorStage::standalone_with_plan(&cfg, None, 1, plan).unwrap(),
+            ActuatorStage::standalone(&cfg, 1),
+        );
+        let (strike_n, samples) = (640, 1240);
+        let mut tr = Trace::default();
+        for n in 0..samples {
+            if n == strike_n {
+                rig.on_command(&flexdamp_msg::SimCommand::new(
+                    flexdamp_msg::SimCommandKind::Strike,
+                    0.02,
+                ))
+                .unwrap();
+            }
+            let rec = lp.run_sample(&mut rig, n as u64 + 1, t_ns(n), None);
+            if n >= strike_n {
+                tr.t_s
+                    .push((n - strike_n) as f64 / cfg.model.sample_rate_hz);
+                tr.joint_angle_rad.push(rec.sample.angle_rad);
+                tr.tip_deflection_m.push(rig.plant().tip_deflection_m());
+                tr.voltage_v.push(rec.answer.unwrap().applied_v);
+            }
+        }
+        TipRest::of_trace(&tr, 0.0, setpoint)
+    };
+    for m in [0.0, 150.0, 300.0] {
+        let r = after(m, flexdamp_msg::HoldLaw::TorqueFeedback);
+        eprintln!("{m} g, the hold: {r:?}");
+        assert!(
+            r.tip_dev_at_rest_m.is_some_and(|d| d <= 0.5e-3),
+            "{m} g: {r:?}"
+        );
+        assert!(
+            r.joint_dev_at_rest_rad.is_some_and(|d| d <= 1e-3),
+            "{m} g: {r:?}"
+        );
+    }
+    let pd = after(150.0, flexdamp_msg::HoldLaw::Pd);
+    eprintln!("150 g, PD: {pd:?}");
+    assert!(pd.tip_dev_at_rest_m.is_some_and(|d| d > 2e-3), "{pd:?}");
+}
