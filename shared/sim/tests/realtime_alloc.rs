@@ -210,3 +210,61 @@ fn supervised_steps_and_heartbeats_allocate_nothing() {
         "allocations in a supervised step or a heartbeat"
     );
 }
+
+/// Issue 28: a move shaped for the payload band (the SI shaper, designed from the state on
+/// the loop), its end held with PD's torque feedback, a strike at rest, and a second move
+/// that a new state starts mid-hold: no allocation either.
+#[test]
+fn the_band_shaped_move_and_the_torque_feedback_hold_allocate_nothing() {
+    let _turn = TURN.lock().unwrap_or_else(|e| e.into_inner());
+    ALLOCATIONS.store(0, Ordering::SeqCst);
+    let cfg = RigConfig::paper();
+    let mut lp = Loop::new(
+        SensorStage::new(&cfg),
+        EstimatorStage::new(&cfg, None, 1).unwrap(),
+        ActuatorStage::new(&cfg),
+    );
+    let mut rig = SimRig::new(&cfg, 0.1, 3, PERIOD).unwrap();
+    let mut st = SupervisorState {
+        mode: RigMode::Pd as u32,
+        next_mode: RigMode::Pd as u32,
+        active_instance: 1,
+        move_id: 1,
+        move_from_rad: 0.0,
+        move_to_rad: 0.7,
+        move_t0_ns: 100 * PERIOD,
+        move_duration_s: 0.12,
+        move_hold: flexdamp_msg::HoldLaw::TorqueFeedback as u32,
+        ..Default::default()
+    };
+    st.set_move_shaper(&flexdamp_msg::MoveShaper::band(1.64, 2.56, 0.035));
+    let strike = SimCommand {
+        kind: flexdamp_msg::SimCommandKind::Strike as u32,
+        value: 0.05,
+        ..Default::default()
+    };
+    let mut shifted = 0u64;
+    ARMED.with(|a| a.set(true));
+    for n in 1..2000u64 {
+        if n == 1200 {
+            st.move_id = 2;
+            st.move_from_rad = 0.7;
+            st.move_to_rad = 0.0;
+            st.move_t0_ns = n * PERIOD;
+            st.revision += 1;
+        }
+        if n == 800 {
+            let _ = rig.on_command(&strike);
+        }
+        lp.run_sample(&mut rig, n, n * PERIOD, Some(&st));
+        shifted += u64::from(lp.estimator.controller().torque_feedback_hold().shift_rad() != 0.0);
+    }
+    ARMED.with(|a| a.set(false));
+    assert!(lp.estimator.controller().shaper().is_shaped());
+    assert!(shifted > 500, "the hold's feedback ran: {shifted}");
+    assert_eq!(
+        ALLOCATIONS.load(Ordering::SeqCst),
+        0,
+        "allocations in the band-shaped move or the hold"
+    );
+}
