@@ -1,6 +1,13 @@
-//! The payload-aware rig (issue 17): what it does with the online payload estimate
-//! ([`crate::ident`]) — the shaper of each move, when damping takes over after a move, and
-//! when the damping design is rescheduled for another payload.
+//! The payload-aware rig (issues 17 and 28): what it does with the online payload estimate
+//! ([`crate::ident`], [`crate::bank`]) — the shaper of each move, when damping takes over
+//! after a move, and when the damping design is rescheduled for another payload.
+//!
+//! Since issue 28 (docs/model.md §13), with [`AdaptiveConfig::for_payloads`]: a move made with
+//! no confident estimate (the start's, the first after [`Adaptive::payload_changed`]) is the
+//! SI shaper over the rig's payload band, every move's end is held with PD's torque feedback
+//! (`flexdamp_msg::HoldLaw::TorqueFeedback`, set by the caller), the bank of payload models
+//! identifies the payload from the move itself ([`Adaptive::on_bank`]), and no damping design
+//! takes over at rest. [`AdaptiveConfig::for_rig`] alone is the issue-17 policy below.
 //!
 //! Pure: estimates, moves and swap outcomes in, decisions out, the time handed in. The
 //! supervisor runs it live (its shell performs the decisions: a state, a swap); the offline

@@ -403,9 +403,10 @@ pub struct AdaptiveSwap {
 }
 
 /// An adaptive run, as `rig up --adaptive` then `rig payload --add-g G` and two moves live:
-/// the paper's move on the bare beam (unshaped: nothing is known yet), which identifies it;
-/// the payload put on; a move back (shaped for the bare beam), which identifies the payload;
-/// the paper's move again, made for it.
+/// the start's move on the bare beam (nothing is known yet: the payload band's SI shaper),
+/// which identifies it; the payload put on, the rig told it changed; a move back (the band's
+/// SI again: the payload is unknown), which identifies the payload; the paper's move again,
+/// made for it (ZVD). Every move's end held with PD's torque feedback.
 #[derive(Debug, Clone, Serialize)]
 pub struct AdaptiveRun {
     pub added_mass_g: f64,
@@ -432,8 +433,8 @@ pub const PAYLOAD_LEAD_S: f64 = 1.5;
 /// deployment's `swap_ready_samples`.
 pub const ADAPTIVE_SHADOW_SAMPLES: usize = 20;
 
-/// The adaptive rig offline (issue 17), with the code the supervisor runs live: the online
-/// identifier ([`crate::ident`]) fed every sample, the adaptive policy
+/// The adaptive rig offline (issues 17, 28), with the code the supervisor runs live: the online
+/// identifiers ([`crate::ident`], [`crate::bank`]) fed every sample, the adaptive policy
 /// ([`crate::adaptive`]) planning each move and scheduling the damping design for the
 /// identified payload, and the scheduled design started as a shadow instance (its estimator
 /// fed the live samples and statuses) that takes over at a sample boundary, bumplessly,

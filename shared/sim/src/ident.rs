@@ -26,6 +26,9 @@
 //! hold damped data are biased: the adaptive rig takes only fits whose window begins at or
 //! after its move's start.
 //!
+//! The payload under any controller, from the move itself, is the bank of payload models
+//! ([`crate::bank`], issue 28), which the adaptive rig now takes its identification from.
+//!
 //! Off the real-time path: allocates at construction, then works in place.
 
 use flexdamp_model::payload::PayloadMap;
