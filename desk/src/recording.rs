@@ -80,6 +80,8 @@ pub fn live_run(rec: &Recording, controller: &str, added_mass_g: f64) -> Result<
         kind: state.shaper(),
         mode_hz: state.move_shaper_hz,
         damping_ratio: state.move_shaper_zeta,
+        mode_hz_high: state.move_shaper_hz_high,
+        hold: state.hold(),
         // Damping from the move's start: the mode scheduled at its start.
         damping_during_move: state.next_mode == flexdamp_msg::RigMode::Damping as u32
             && state.mode_switch_ns != 0
@@ -95,11 +97,7 @@ pub fn live_run(rec: &Recording, controller: &str, added_mass_g: f64) -> Result<
         settling_torque: None,
         peak_voltage_v: peak,
         saturation_share: 0.0,
-        rest: flexdamp_sim::experiment::TipRest::of(
-            &trace.t_s,
-            &trace.tip_deflection_m,
-            move_end_s,
-        ),
+        rest: flexdamp_sim::experiment::TipRest::of_trace(&trace, move_end_s, state.move_to_rad),
         shaping,
         trace,
     })

@@ -240,8 +240,11 @@ impl MoveFeedForward {
     /// semi-implicit Euler, at most a second of it). Real-time: yes.
     pub fn voltage(&mut self, t_s: f64, speed: f64, acceleration: f64) -> f64 {
         let (w, z) = (self.omega, self.zeta);
-        let qdd =
-            |q: f64, qd: f64| -self.coupling_per_mass * acceleration - 2.0 * z * w * qd - w * w * q;
+        // No mode (ω = 0): the beam rigid, its mode's term left out.
+        let carried = if w > 0.0 { 1.0 } else { 0.0 };
+        let qdd = |q: f64, qd: f64| {
+            carried * (-self.coupling_per_mass * acceleration - 2.0 * z * w * qd - w * w * q)
+        };
         let dt = (t_s - self.t_s).clamp(0.0, 1.0);
         if dt > 0.0 {
             let steps = (dt / FF_STEP_S).ceil();
@@ -483,6 +486,9 @@ pub struct JointController {
     pd_periods: u32,
     law: ControlLaw,
     started: bool,
+    /// How PD holds the move's end, and the torque-feedback hold's state.
+    hold_law: HoldLaw,
+    hold: TorqueFeedbackHold,
 }
 
 impl JointController {
@@ -517,6 +523,8 @@ impl JointController {
             pd_periods: 0,
             law: ControlLaw::Pd,
             started: false,
+            hold_law: HoldLaw::Pd,
+            hold: TorqueFeedbackHold::new(cfg, ts_s),
         })
     }
 
@@ -541,6 +549,21 @@ impl JointController {
         self.motion = motion;
         self.shaper = shaper;
         self.feed_forward.start(shaper.mode(), motion.t0_s);
+    }
+
+    /// The torque-feedback hold (its state: the reference shift, the integral).
+    pub fn torque_feedback_hold(&self) -> &TorqueFeedbackHold {
+        &self.hold
+    }
+
+    /// How PD holds the move's end.
+    pub fn hold_law(&self) -> HoldLaw {
+        self.hold_law
+    }
+
+    /// Sets how PD holds the move's end (it applies from the move's end on). Real-time: yes.
+    pub fn set_hold_law(&mut self, law: HoldLaw) {
+        self.hold_law = law;
     }
 
     /// The move's shaper.
@@ -643,7 +666,14 @@ impl JointController {
                 None => d.predict(held(periods)),
             }
         }
-        let reference = self.shaper.reference(&self.motion, t_s);
+        let mut reference = self.shaper.reference(&self.motion, t_s);
+        let ended = t_s >= self.motion.t0_s + self.motion.duration_s + self.shaper.duration_s();
+        let holding = ended && self.hold_law == HoldLaw::TorqueFeedback;
+        if holding {
+            reference.0 += self.hold.shift(y.map(|y| y[1]));
+        } else {
+            self.hold.reset();
+        }
         self.pd_periods = self.pd_periods.saturating_add(periods.clamp(1, 100));
         let u_pd = match angle_rad {
             Some(angle) => {
@@ -655,6 +685,10 @@ impl JointController {
         } + if self.shaper.is_shaped() {
             let acc = self.shaper.acceleration(&self.motion, t_s);
             self.feed_forward.voltage(t_s, reference.1, acc)
+        } else {
+            0.0
+        } + if holding {
+            angle_rad.map_or(0.0, |a| self.hold.friction_v(reference.0 - a))
         } else {
             0.0
         };
@@ -673,6 +707,97 @@ impl JointController {
                     .map_or(0.0, |d| d.estimated_joint_speed()),
             },
         }
+    }
+}
+
+pub use flexdamp_msg::HoldLaw;
+
+/// PD's hold of a move's end with torque feedback ([`HoldLaw::TorqueFeedback`], issue 28):
+///
+/// - **Integral force feedback** (Preumont's IFF): the joint's reference is shifted by
+///   g·∫τ, the wrist torque's leaky integral. The wrist sensor sits between the PD-held hub
+///   (a position actuator) and the beam, so this is the collocated force feedback whose
+///   closed-loop poles stay in the left half-plane for any gain and any payload: the beam's
+///   root moment makes the hub give way, in phase with the modal velocity. No model, no
+///   payload: measured ζ ≈ 0.4 of the first mode from 0 to 300 g (docs/model.md §13). The
+///   leak (a first-order high-pass on the feedback) returns the joint to its setpoint once
+///   the beam is still.
+/// - **A smooth Coulomb compensation on PD's error**: the static friction's voltage in the
+///   error's direction, none within a dead band, a tanh of the excess beyond it. PD alone
+///   stops the joint wherever its voltage falls below the static friction's (±3.8 mrad with
+///   Kp = 60 V/rad on the paper's motor): the hub then cannot give way to a small root
+///   moment, the feedback damps nothing, and the last millimetres ring at the beam's own
+///   damping. Within the band the compensation is zero, so nothing hunts at rest.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct TorqueFeedbackHold {
+    /// g·T (rad per N·m per sample) and the leak per sample.
+    gain: f64,
+    keep: f64,
+    shift_rad: f64,
+    /// The static friction at the DAC (V), and the errors of its smooth compensation (rad):
+    /// none within `friction_dead_rad`, tanh((|e| − dead)/`friction_scale_rad`) beyond.
+    friction_v: f64,
+    friction_dead_rad: f64,
+    friction_scale_rad: f64,
+    /// The wrist torque low-passed before the integral (per-sample gain) and its state, and
+    /// the dead band it is fed through (N·m).
+    torque_alpha: f64,
+    torque_f: f64,
+    torque_dead_nm: f64,
+}
+
+impl TorqueFeedbackHold {
+    /// From `pd.torque_feedback_*` and `pd.hold_friction_*`, at a sample period of `ts_s`.
+    pub fn new(cfg: &RigConfig, ts_s: f64) -> Self {
+        TorqueFeedbackHold {
+            gain: cfg.pd.torque_feedback_rad_per_nm_s * ts_s,
+            keep: (-2.0 * std::f64::consts::PI * cfg.pd.torque_feedback_leak_hz * ts_s).exp(),
+            shift_rad: 0.0,
+            friction_v: cfg.motor.static_friction_nm * cfg.motor.gear_ratio
+                / flexdamp_model::physical::HubModel::of(cfg).torque_per_volt,
+            friction_dead_rad: cfg.pd.hold_friction_dead_rad,
+            friction_scale_rad: cfg.pd.hold_friction_scale_rad,
+            torque_alpha: 1.0
+                - (-2.0 * std::f64::consts::PI * cfg.pd.torque_feedback_filter_hz * ts_s).exp(),
+            torque_f: 0.0,
+            torque_dead_nm: cfg.pd.torque_feedback_dead_nm,
+        }
+    }
+
+    /// Forgets its state (a new move). Real-time: yes.
+    pub fn reset(&mut self) {
+        self.shift_rad = 0.0;
+        self.torque_f = 0.0;
+    }
+
+    /// The reference shift after one more sample of the tared wrist torque (N·m; None: an
+    /// unusable sample, the shift only leaks). Real-time: yes.
+    pub fn shift(&mut self, torque_nm: Option<f64>) -> f64 {
+        if let Some(t) = torque_nm {
+            self.torque_f += self.torque_alpha * (t - self.torque_f);
+        }
+        // The sensor's noise at rest feeds nothing: through the integral and the friction
+        // compensation's slope it was a chatter of 16 mV RMS at rest (measured).
+        let fed = (self.torque_f.abs() - self.torque_dead_nm).max(0.0) * self.torque_f.signum();
+        self.shift_rad = self.keep * self.shift_rad + self.gain * fed;
+        self.shift_rad
+    }
+
+    /// The reference shift now (rad).
+    pub fn shift_rad(&self) -> f64 {
+        self.shift_rad
+    }
+
+    /// The smooth Coulomb compensation for PD's error `error_rad` (V): the static friction's
+    /// voltage in the error's direction, none within the dead band, rising as a tanh of the
+    /// excess beyond it (a dead-zone inverse of the friction on the position error).
+    /// Real-time: yes.
+    pub fn friction_v(&self, error_rad: f64) -> f64 {
+        let excess = (error_rad.abs() - self.friction_dead_rad).max(0.0);
+        if !(excess > 0.0) || !(self.friction_scale_rad > 0.0) {
+            return 0.0;
+        }
+        self.friction_v * (excess / self.friction_scale_rad).tanh() * error_rad.signum()
     }
 }
 

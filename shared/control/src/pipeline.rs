@@ -280,6 +280,7 @@ impl EstimatorStage {
                 self.setpoint_rad = motion.end_rad;
             }
         }
+        self.ctl.set_hold_law(st.hold());
         if st.tare_valid != 0 && st.torque_tare_nm.is_finite() {
             self.tare_sum = st.torque_tare_nm;
             self.tare_n = 1;
@@ -506,12 +507,14 @@ pub struct LocalPlan {
     pub move_to_rad: f64,
     /// The move's duration (s), before any shaping adds to it.
     pub move_duration_s: f64,
-    /// The move's input shaper and the mode it is made for (Hz, damping ratio).
-    pub shaper: (crate::shaping::ShaperKind, f64, f64),
+    /// The move's input shaper and the mode (or band) it is made for.
+    pub shaper: crate::shaping::MoveShaper,
     /// PD → DAMPING at the move's end.
     pub damping_after: bool,
     /// DAMPING from the move's start instead, following the move's reference.
     pub damping_during: bool,
+    /// How PD holds the move's end.
+    pub hold: flexdamp_msg::HoldLaw,
 }
 
 impl LocalPlan {
@@ -523,9 +526,10 @@ impl LocalPlan {
             move_from_rad: 0.0,
             move_to_rad: cfg.pd.move_angle_deg.to_radians(),
             move_duration_s: cfg.pd.move_duration_s,
-            shaper: (crate::shaping::ShaperKind::None, 0.0, 0.0),
+            shaper: crate::shaping::MoveShaper::NONE,
             damping_after: has_design,
             damping_during: false,
+            hold: flexdamp_msg::HoldLaw::Pd,
         }
     }
 
@@ -533,7 +537,6 @@ impl LocalPlan {
     /// active. Real-time: yes.
     pub fn state(&self, t_first_ns: u64, instance: u64) -> SupervisorState {
         let t0 = t_first_ns + self.hold_ns;
-        let (kind, hz, zeta) = self.shaper;
         let mut st = SupervisorState {
             revision: 1,
             mode: RigMode::Pd as u32,
@@ -544,11 +547,10 @@ impl LocalPlan {
             move_to_rad: self.move_to_rad,
             move_t0_ns: t0,
             move_duration_s: self.move_duration_s,
-            move_shaper: kind as u32,
-            move_shaper_hz: hz,
-            move_shaper_zeta: zeta,
             ..SupervisorState::default()
         };
+        st.set_move_shaper(&self.shaper);
+        st.move_hold = self.hold as u32;
         if self.damping_during {
             st.next_mode = RigMode::Damping as u32;
             st.mode_switch_ns = t0;

@@ -194,15 +194,52 @@ pub struct TruthConfig {
     pub coulomb_friction_nm: f64,
     /// Stribeck velocity at the joint (rad/s): static friction fades into Coulomb above it.
     pub stribeck_velocity_rad_s: f64,
-    /// Width of the smoothed sign() of friction at the joint (rad/s); keeps the explicit
-    /// integration stable at `integration_step_s`.
+    /// Width of the smoothed sign() of friction at the joint (rad/s) in the `tanh` model;
+    /// keeps the explicit integration stable at `integration_step_s`.
     pub friction_smoothing_rad_s: f64,
+    /// The friction model at the joint: `lugre` (the joint sticks: below the breakaway torque
+    /// it deflects by at most a bristle's presliding displacement, and does not creep) or
+    /// `tanh` (the smoothed-sign Stribeck curve, under which a joint with any torque below the
+    /// breakaway creeps at a speed of about `friction_smoothing_rad_s` × atanh(τ/τ_s): kinder
+    /// to a position loop than any real joint). docs/model.md §13.
+    #[serde(default)]
+    pub friction_model: FrictionModel,
+    /// LuGre's bristle stiffness σ₀ at the joint (N·m/rad): the static friction level over it
+    /// is the largest presliding displacement (1.294 N·m / 1.3×10⁴ N·m/rad ≈ 0.1 mrad).
+    #[serde(default = "default_bristle_stiffness")]
+    pub bristle_stiffness_nm_per_rad: f64,
+    /// LuGre's bristle damping σ₁ at the joint (N·m·s/rad): about critical for the presliding
+    /// oscillation of the joint's inertia on σ₀.
+    #[serde(default = "default_bristle_damping")]
+    pub bristle_damping_nm_s_per_rad: f64,
     /// Gravity on the joint and on the beam modes (the beam swings in a vertical plane).
     pub gravity: bool,
     /// Angle of the beam above the horizontal at θ = 0 (deg), for gravity.
     pub start_angle_deg: f64,
     /// Integration step (s), ≤ 1 ms; the input is held between DAC updates.
     pub integration_step_s: f64,
+}
+
+/// The truth plant's friction model at the joint ([`TruthConfig::friction_model`]).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum FrictionModel {
+    /// LuGre (Canudas de Wit, Olsson, Åström & Lischinsky 1995): a bristle state z,
+    /// ż = v − σ₀|v|z/g(v), F = σ₀z + σ₁ż, g the Stribeck curve.
+    #[default]
+    Lugre,
+    /// The Stribeck curve times tanh(v / `friction_smoothing_rad_s`): no sticking.
+    Tanh,
+}
+
+/// [`TruthConfig::bristle_stiffness_nm_per_rad`]'s default (N·m/rad).
+pub fn default_bristle_stiffness() -> f64 {
+    1.3e4
+}
+
+/// [`TruthConfig::bristle_damping_nm_s_per_rad`]'s default (N·m·s/rad).
+pub fn default_bristle_damping() -> f64 {
+    45.0
 }
 
 /// The DAC that drives the amplifier.
@@ -252,6 +289,59 @@ pub struct PdConfig {
     /// ... in this time (s), on a cubic polynomial (zero velocity at both ends, acceleration
     /// jumping at start and stop: what excites the beam).
     pub move_duration_s: f64,
+    /// The torque-feedback hold of a move's end (`HoldLaw::TorqueFeedback`, issue 28): the
+    /// joint's reference shifted by this times the leaky integral of the tared wrist torque
+    /// (rad per N·m·s).
+    #[serde(default = "default_torque_feedback")]
+    pub torque_feedback_rad_per_nm_s: f64,
+    /// The integral's leak (Hz).
+    #[serde(default = "default_torque_feedback_leak")]
+    pub torque_feedback_leak_hz: f64,
+    /// The wrist torque's low-pass before the feedback's integral (Hz) ...
+    #[serde(default = "default_torque_feedback_filter")]
+    pub torque_feedback_filter_hz: f64,
+    /// ... and the dead band it is fed through (N·m): the sensor's noise at rest feeds
+    /// nothing.
+    #[serde(default = "default_torque_feedback_dead")]
+    pub torque_feedback_dead_nm: f64,
+    /// The hold's smooth Coulomb compensation in the direction of PD's error: none within
+    /// this error (rad) ...
+    #[serde(default = "default_hold_friction_dead")]
+    pub hold_friction_dead_rad: f64,
+    /// ... and a tanh of the excess over this (rad) beyond it.
+    #[serde(default = "default_hold_friction_scale")]
+    pub hold_friction_scale_rad: f64,
+}
+
+/// [`PdConfig::torque_feedback_filter_hz`]'s default (Hz).
+pub fn default_torque_feedback_filter() -> f64 {
+    10.0
+}
+
+/// [`PdConfig::torque_feedback_dead_nm`]'s default (N·m): one and a half times the paper's
+/// sensor's noise (2 mN·m).
+pub fn default_torque_feedback_dead() -> f64 {
+    3e-3
+}
+
+/// [`PdConfig::hold_friction_dead_rad`]'s default (rad).
+pub fn default_hold_friction_dead() -> f64 {
+    2e-4
+}
+
+/// [`PdConfig::hold_friction_scale_rad`]'s default (rad).
+pub fn default_hold_friction_scale() -> f64 {
+    5e-4
+}
+
+/// [`PdConfig::torque_feedback_rad_per_nm_s`]'s default.
+pub fn default_torque_feedback() -> f64 {
+    2.0
+}
+
+/// [`PdConfig::torque_feedback_leak_hz`]'s default (Hz).
+pub fn default_torque_feedback_leak() -> f64 {
+    1.5
 }
 
 /// The damping controller's run-time settings (not its design).
@@ -565,6 +655,30 @@ pub struct RigConfig {
     /// The real rig's EtherCAT segment (used when `deployment.io` is `"ethercat:IFACE"`).
     #[serde(default)]
     pub ethercat: crate::ethercat::EthercatConfig,
+    /// The payloads the rig is made to carry (issue 28).
+    #[serde(default)]
+    pub payload: PayloadConfig,
+}
+
+/// The payloads the rig is made to carry: a move made before the payload has been identified
+/// is shaped for all of them (`ShaperKind::Si` over their first modes, docs/model.md §13).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct PayloadConfig {
+    /// The lightest and the heaviest payload (g, at `truth.added_mass_position`).
+    pub range_g: [f64; 2],
+    /// The damping ratio of the first mode that shaper is made for (the bare beam's is 4.5 %,
+    /// 200 g's 3.4 %).
+    pub damping_ratio: f64,
+}
+
+impl Default for PayloadConfig {
+    fn default() -> Self {
+        PayloadConfig {
+            range_g: [0.0, 200.0],
+            damping_ratio: 0.035,
+        }
+    }
 }
 
 impl Default for RigConfig {
@@ -615,6 +729,9 @@ impl RigConfig {
                 coulomb_friction_nm: 1.0 * 1.2e-3 * g,
                 stribeck_velocity_rad_s: 0.05,
                 friction_smoothing_rad_s: 0.01,
+                friction_model: FrictionModel::Lugre,
+                bristle_stiffness_nm_per_rad: default_bristle_stiffness(),
+                bristle_damping_nm_s_per_rad: default_bristle_damping(),
                 gravity: false,
                 start_angle_deg: 0.0,
                 integration_step_s: 5e-4,
@@ -638,6 +755,12 @@ impl RigConfig {
                 velocity_filter_hz: 50.0,
                 move_angle_deg: 40.0,
                 move_duration_s: 0.3,
+                torque_feedback_rad_per_nm_s: default_torque_feedback(),
+                torque_feedback_leak_hz: default_torque_feedback_leak(),
+                torque_feedback_filter_hz: default_torque_feedback_filter(),
+                torque_feedback_dead_nm: default_torque_feedback_dead(),
+                hold_friction_dead_rad: default_hold_friction_dead(),
+                hold_friction_scale_rad: default_hold_friction_scale(),
             },
             damping: DampingConfig {
                 friction_compensation_motor_v: 0.5,
@@ -677,6 +800,7 @@ impl RigConfig {
                 io: RigIoKind::Sim,
             },
             ethercat: crate::ethercat::EthercatConfig::default(),
+            payload: PayloadConfig::default(),
         }
     }
 
@@ -890,6 +1014,16 @@ impl RigConfig {
             t.friction_smoothing_rad_s,
             "a finite speed > 0 rad/s",
         )?;
+        positive(
+            "truth.bristle_stiffness_nm_per_rad",
+            t.bristle_stiffness_nm_per_rad,
+            "a finite stiffness > 0 N·m/rad",
+        )?;
+        non_negative(
+            "truth.bristle_damping_nm_s_per_rad",
+            t.bristle_damping_nm_s_per_rad,
+            "a finite damping ≥ 0 N·m·s/rad",
+        )?;
         within(
             "truth.start_angle_deg",
             t.start_angle_deg,
@@ -987,6 +1121,57 @@ impl RigConfig {
             self.damping.friction_deadband_rad_s,
             "a finite speed ≥ 0 rad/s",
         )?;
+        let p = &self.payload;
+        non_negative("payload.range_g[0]", p.range_g[0], "a finite mass ≥ 0 g")?;
+        if !(p.range_g[1].is_finite() && p.range_g[1] >= p.range_g[0] && p.range_g[1] <= 2000.0) {
+            return Err(invalid(
+                "payload.range_g[1]",
+                p.range_g[1],
+                "a mass from payload.range_g[0] to 2000 g",
+            ));
+        }
+        within(
+            "payload.damping_ratio",
+            p.damping_ratio,
+            0.0,
+            0.5,
+            "a damping ratio from 0 to 0.5",
+        )?;
+        within(
+            "pd.torque_feedback_rad_per_nm_s",
+            pd.torque_feedback_rad_per_nm_s,
+            0.0,
+            100.0,
+            "a gain from 0 to 100 rad/(N·m·s)",
+        )?;
+        within(
+            "pd.torque_feedback_leak_hz",
+            pd.torque_feedback_leak_hz,
+            0.0,
+            0.25 * md.sample_rate_hz,
+            "a corner from 0 Hz to a quarter of model.sample_rate_hz",
+        )?;
+        positive(
+            "pd.torque_feedback_filter_hz",
+            pd.torque_feedback_filter_hz,
+            "a finite corner > 0 Hz",
+        )?;
+        non_negative(
+            "pd.torque_feedback_dead_nm",
+            pd.torque_feedback_dead_nm,
+            "a finite torque ≥ 0 N·m",
+        )?;
+        non_negative(
+            "pd.hold_friction_dead_rad",
+            pd.hold_friction_dead_rad,
+            "a finite angle ≥ 0 rad",
+        )?;
+        positive(
+            "pd.hold_friction_scale_rad",
+            pd.hold_friction_scale_rad,
+            "a finite angle > 0 rad",
+        )?;
+
         within(
             "damping.bumpless_tau_s",
             self.damping.bumpless_tau_s,

@@ -28,6 +28,8 @@ pub fn residual_swing(v: &[f64], n: usize) -> f64 {
 
 /// The tip's way to rest, measured from the move's start (issue 17): what a user of a flexible
 /// payload waits for, where the paper's settling time (75 % attenuation) is near its floor.
+/// And what the rig does once at rest (issue 28): the tip's and the joint's swing, the joint's
+/// distance from its setpoint and the voltage, from [`AT_REST_FROM_S`] to the record's end.
 #[derive(Debug, Clone, Copy, Default, PartialEq, Serialize, serde::Deserialize)]
 pub struct TipRest {
     /// From then on the tip stays within ±[`REST_BAND_M`] of its final position (the mean over
@@ -36,10 +38,32 @@ pub struct TipRest {
     pub rest_s: Option<f64>,
     /// The same within ±1 mm.
     pub rest_1mm_s: Option<f64>,
+    /// The same within ±0.5 mm.
+    #[serde(default)]
+    pub rest_half_mm_s: Option<f64>,
     /// The largest |tip deflection| until the move (shaped or not) ends (m).
     pub peak_tip_move_m: f64,
     /// The largest |tip deflection| after it (m).
     pub peak_tip_after_m: f64,
+    /// The tip's peak-to-peak from [`AT_REST_FROM_S`] to the record's end (m).
+    #[serde(default)]
+    pub tip_p2p_at_rest_m: Option<f64>,
+    /// The tip's largest distance from its final position over the same stretch (m).
+    #[serde(default)]
+    pub tip_dev_at_rest_m: Option<f64>,
+    /// The joint's (encoder's) peak-to-peak over the same stretch (rad).
+    #[serde(default)]
+    pub joint_p2p_at_rest_rad: Option<f64>,
+    /// The joint's largest distance from its setpoint (the move's end) over it (rad).
+    #[serde(default)]
+    pub joint_dev_at_rest_rad: Option<f64>,
+    /// The applied voltage's RMS over it (V), and its RMS about its own mean there (V): the
+    /// chatter, without the steady voltage that holds the joint against a bias.
+    #[serde(default)]
+    pub voltage_rms_at_rest_v: Option<f64>,
+    /// The chatter: the applied voltage's RMS about its own mean at rest (V).
+    #[serde(default)]
+    pub voltage_ac_rms_at_rest_v: Option<f64>,
 }
 
 /// The band of [`TipRest::rest_s`] (m).
@@ -47,9 +71,13 @@ pub const REST_BAND_M: f64 = 2e-3;
 /// How long a record must show the tip within its band after a rest time for it to count
 /// (s): a limit cycle passing through the band at the record's end is not at rest.
 pub const REST_HOLD_S: f64 = 1.0;
+/// From this long after a move's start the rig counts as at rest for [`TipRest`]'s figures
+/// at rest (s): issue 28's window, "from 1.5 s after the move's start to the end of the record".
+pub const AT_REST_FROM_S: f64 = 1.5;
 
 impl TipRest {
-    /// Measured on a trace whose move ends at `move_end_s` (from the move's start).
+    /// Measured on a trace whose move ends at `move_end_s` (from the move's start): the tip's
+    /// figures only (the joint and the voltage: [`TipRest::of_trace`]).
     pub fn of(t_s: &[f64], tip_m: &[f64], move_end_s: f64) -> Self {
         let n = t_s.len().min(tip_m.len());
         let (t_s, tip_m) = (&t_s[..n], &tip_m[..n]);
@@ -75,13 +103,65 @@ impl TipRest {
                 .filter(|(t, _)| keep(**t))
                 .fold(0.0_f64, |m, (_, x)| m.max(x.abs()))
         };
+        let at_rest: Vec<f64> = t_s
+            .iter()
+            .zip(tip_m)
+            .filter(|(t, _)| **t >= AT_REST_FROM_S)
+            .map(|(_, x)| *x)
+            .collect();
         TipRest {
             rest_s: rest(REST_BAND_M),
             rest_1mm_s: rest(1e-3),
+            rest_half_mm_s: rest(0.5e-3),
             peak_tip_move_m: peak(&|t| t <= move_end_s),
             peak_tip_after_m: peak(&|t| t > move_end_s),
+            tip_p2p_at_rest_m: peak_to_peak(&at_rest),
+            tip_dev_at_rest_m: max_deviation(&at_rest, final_m),
+            ..TipRest::default()
         }
     }
+
+    /// [`TipRest::of`], and the joint's and the voltage's figures at rest, on a trace whose
+    /// move ends at `move_end_s` at the setpoint `setpoint_rad`.
+    pub fn of_trace(trace: &Trace, move_end_s: f64, setpoint_rad: f64) -> Self {
+        let mut r = TipRest::of(&trace.t_s, &trace.tip_deflection_m, move_end_s);
+        let from = trace.t_s.partition_point(|t| *t < AT_REST_FROM_S);
+        let joint = trace.joint_angle_rad.get(from..).unwrap_or(&[]);
+        // A live recording may miss an actuator status: a sample without its voltage.
+        let volts: Vec<f64> = trace
+            .voltage_v
+            .get(from..)
+            .unwrap_or(&[])
+            .iter()
+            .copied()
+            .filter(|v| v.is_finite())
+            .collect();
+        r.joint_p2p_at_rest_rad = peak_to_peak(joint);
+        r.joint_dev_at_rest_rad = max_deviation(joint, setpoint_rad);
+        if !volts.is_empty() {
+            let n = volts.len() as f64;
+            let mean = volts.iter().sum::<f64>() / n;
+            r.voltage_rms_at_rest_v = Some((volts.iter().map(|v| v * v).sum::<f64>() / n).sqrt());
+            r.voltage_ac_rms_at_rest_v =
+                Some((volts.iter().map(|v| (v - mean).powi(2)).sum::<f64>() / n).sqrt());
+        }
+        r
+    }
+}
+
+/// max − min of `v`; None when empty.
+fn peak_to_peak(v: &[f64]) -> Option<f64> {
+    let (lo, hi) = v
+        .iter()
+        .fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), &x| {
+            (a.min(x), b.max(x))
+        });
+    (lo <= hi).then_some(hi - lo)
+}
+
+/// The largest |v − about|; None when empty.
+fn max_deviation(v: &[f64], about: f64) -> Option<f64> {
+    (!v.is_empty()).then(|| v.iter().fold(0.0_f64, |m, x| m.max((x - about).abs())))
 }
 
 pub use flexdamp_control::shaping::ShaperKind;
@@ -95,6 +175,11 @@ pub struct MoveShaping {
     pub mode_hz: f64,
     /// Damping ratio of that mode.
     pub damping_ratio: f64,
+    /// The band's top for [`ShaperKind::Si`] (Hz; `mode_hz` its bottom), 0 otherwise.
+    #[serde(skip_serializing_if = "is_zero")]
+    pub mode_hz_high: f64,
+    /// How PD holds the move's end (PD as it is, or with torque feedback).
+    pub hold: flexdamp_msg::HoldLaw,
     /// Damping (with a design) acts from the move's start, following the move's reference
     /// ([`flexdamp_control::DampingController::command_tracking`]), instead of from its end.
     pub damping_during_move: bool,
@@ -104,10 +189,35 @@ pub struct MoveShaping {
     pub base_duration_s: Option<f64>,
 }
 
+fn is_zero(v: &f64) -> bool {
+    *v == 0.0
+}
+
 impl MoveShaping {
+    /// A move shaped by `shaper`, the configuration's base, damping (if any) after it.
+    pub fn of(shaper: &flexdamp_msg::MoveShaper) -> Self {
+        MoveShaping {
+            kind: shaper.kind,
+            mode_hz: shaper.hz,
+            damping_ratio: shaper.zeta,
+            mode_hz_high: shaper.hz_high,
+            ..MoveShaping::default()
+        }
+    }
+
+    /// The shaper it names.
+    pub fn spec(&self) -> flexdamp_msg::MoveShaper {
+        flexdamp_msg::MoveShaper {
+            kind: self.kind,
+            hz: self.mode_hz,
+            zeta: self.damping_ratio,
+            hz_high: self.mode_hz_high,
+        }
+    }
+
     /// The time the shaper adds to the move (s).
     pub fn duration_s(&self) -> f64 {
-        flexdamp_msg::shaper_duration_s(self.kind, self.mode_hz, self.damping_ratio)
+        flexdamp_msg::shaper_duration_s(&self.spec())
     }
 
     /// The base move's duration (s) in `cfg`.
@@ -219,7 +329,8 @@ pub fn run_shaped(
     let scaling = IoScaling::from_config(cfg);
     let instance = 1;
     let mut plan = flexdamp_control::pipeline::LocalPlan::experiment(cfg, design.is_some());
-    plan.shaper = (shaping.kind, shaping.mode_hz, shaping.damping_ratio);
+    plan.shaper = shaping.spec();
+    plan.hold = shaping.hold;
     plan.move_duration_s = shaping.base_s(cfg);
     plan.damping_during = shaping.damping_during_move && design.is_some();
     let mut lp = Loop::new(
@@ -259,6 +370,7 @@ pub fn run_shaped(
         trace,
         saturated,
         shaping,
+        cfg.pd.move_angle_deg.to_radians(),
     ))
 }
 
@@ -270,6 +382,7 @@ fn run_result(
     trace: Trace,
     saturated: usize,
     shaping: MoveShaping,
+    setpoint_rad: f64,
 ) -> RunResult {
     let ts = 1.0 / cfg.model.sample_rate_hz;
     let torque_final = tail_mean(&trace.wrist_torque_nm, 0.5 / ts);
@@ -290,7 +403,7 @@ fn run_result(
             &trace.tip_deflection_m,
             (RESIDUAL_WINDOW_S / ts).round() as usize,
         ),
-        rest: TipRest::of(&trace.t_s, &trace.tip_deflection_m, shaping.move_end_s(cfg)),
+        rest: TipRest::of_trace(&trace, shaping.move_end_s(cfg), setpoint_rad),
         shaping,
         trace,
     }
@@ -312,9 +425,10 @@ pub struct AdaptiveSwap {
 }
 
 /// An adaptive run, as `rig up --adaptive` then `rig payload --add-g G` and two moves live:
-/// the paper's move on the bare beam (unshaped: nothing is known yet), which identifies it;
-/// the payload put on; a move back (shaped for the bare beam), which identifies the payload;
-/// the paper's move again, made for it.
+/// the start's move on the bare beam (nothing is known yet: the payload band's SI shaper),
+/// which identifies it; the payload put on, the rig told it changed; a move back (the band's
+/// SI again: the payload is unknown), which identifies the payload; the paper's move again,
+/// made for it (ZVD). Every move's end held with PD's torque feedback.
 #[derive(Debug, Clone, Serialize)]
 pub struct AdaptiveRun {
     /// The payload put on before the second move (g).
@@ -343,8 +457,8 @@ pub const PAYLOAD_LEAD_S: f64 = 1.5;
 /// deployment's `swap_ready_samples`.
 pub const ADAPTIVE_SHADOW_SAMPLES: usize = 20;
 
-/// The adaptive rig offline (issue 17), with the code the supervisor runs live: the online
-/// identifier ([`crate::ident`]) fed every sample, the adaptive policy
+/// The adaptive rig offline (issues 17, 28), with the code the supervisor runs live: the online
+/// identifiers ([`crate::ident`], [`crate::bank`]) fed every sample, the adaptive policy
 /// ([`crate::adaptive`]) planning each move and scheduling the damping design for the
 /// identified payload, and the scheduled design started as a shadow instance (its estimator
 /// fed the live samples and statuses) that takes over at a sample boundary, bumplessly,
@@ -369,7 +483,12 @@ pub fn run_adaptive(
     let ident_cfg = IdentConfig::for_rig(cfg.model.sample_rate_hz, cfg.torque_sensor.noise_std_nm);
     let map = flexdamp_model::payload::PayloadMap::new(cfg, cfg.truth.modes, 1000.0, 5.0)?;
     let mut ident = PayloadIdentifier::new(ident_cfg, map);
-    let mut adaptive = Adaptive::new(AdaptiveConfig::for_rig(&ident_cfg), 0.0, design.is_some());
+    let mut bank = crate::bank::PayloadBank::new(cfg, crate::bank::BankConfig::for_rig(cfg))?;
+    let mut adaptive = Adaptive::new(
+        AdaptiveConfig::for_payloads(&ident_cfg, cfg)?,
+        0.0,
+        design.is_some(),
+    );
     let mut lp = Loop::new(
         SensorStage::new(cfg),
         EstimatorStage::new(cfg, design.as_ref(), 1)?,
@@ -406,6 +525,9 @@ pub fn run_adaptive(
                 flexdamp_msg::SimCommandKind::AddedMass,
                 added_mass_g * 1e-3,
             ))?;
+            // The rig knows it took another payload, not what it weighs.
+            adaptive.payload_changed();
+            bank.reset();
         }
         let move_k = (n >= hold && (n - hold).is_multiple_of(per_move))
             .then(|| (n - hold) / per_move)
@@ -419,9 +541,11 @@ pub fn run_adaptive(
                     identified = adaptive.estimate().copied();
                 }
                 shapings[k] = MoveShaping {
-                    kind: plan.shaper.0,
-                    mode_hz: plan.shaper.1,
-                    damping_ratio: plan.shaper.2,
+                    kind: plan.shaper.kind,
+                    mode_hz: plan.shaper.hz,
+                    damping_ratio: plan.shaper.zeta,
+                    mode_hz_high: plan.shaper.hz_high,
+                    hold: flexdamp_msg::HoldLaw::TorqueFeedback,
                     damping_during_move: false,
                     base_duration_s: Some(plan.duration_s),
                 };
@@ -431,11 +555,8 @@ pub fn run_adaptive(
                 state.move_to_rad = to;
                 state.move_t0_ns = now;
                 state.move_duration_s = plan.duration_s;
-                (
-                    state.move_shaper,
-                    state.move_shaper_hz,
-                    state.move_shaper_zeta,
-                ) = (plan.shaper.0 as u32, plan.shaper.1, plan.shaper.2);
+                state.set_move_shaper(&plan.shaper);
+                state.move_hold = flexdamp_msg::HoldLaw::TorqueFeedback as u32;
                 state.mode = RigMode::Pd as u32;
                 state.next_mode = RigMode::Pd as u32;
                 state.mode_switch_ns = 0;
@@ -473,8 +594,15 @@ pub fn run_adaptive(
                 .flags
                 .contains(flexdamp_msg::SampleFlags::TORQUE_SATURATED),
         );
-        // The newest fit, then the free-decay fit when it is due (or that it found none).
-        let mut steps = [None, None];
+        // As the supervisor feeds it: the angle and the tared torque, a clipped one not counted.
+        bank.push(
+            rec.sample.angle_rad,
+            torque,
+            flexdamp_control::pipeline::usable(&rec.sample),
+        );
+        // The newest fit, then the free-decay fit when it is due (or that it found none),
+        // then the bank's estimate when one is awaited.
+        let mut steps = [None, None, None];
         if let Some(est) = ident.take_latest() {
             estimates.push((t, est));
             steps[0] = Some(adaptive.on_estimate(now, &est));
@@ -485,6 +613,15 @@ pub fn run_adaptive(
                 estimates.push((t, est));
             }
             steps[1] = Some(adaptive.on_decay(now, decay.as_ref()));
+        }
+        if adaptive.bank_due(now) {
+            if let Some(est) = bank.estimate(now) {
+                let step = adaptive.on_bank(now, &est);
+                if adaptive.estimate().is_some_and(|e| e.t_ns == now) {
+                    estimates.push((t, est));
+                }
+                steps[2] = Some(step);
+            }
         }
         for step in steps.into_iter().flatten() {
             if step.damp {
@@ -539,7 +676,15 @@ pub fn run_adaptive(
     let [bare, first, second] = traces;
     Ok(AdaptiveRun {
         added_mass_g,
-        bare: run_result(cfg, name.clone(), 0.0, bare, saturated[0], shapings[0]),
+        bare: run_result(
+            cfg,
+            name.clone(),
+            0.0,
+            bare,
+            saturated[0],
+            shapings[0],
+            angle,
+        ),
         first: run_result(
             cfg,
             name.clone(),
@@ -547,8 +692,17 @@ pub fn run_adaptive(
             first,
             saturated[1],
             shapings[1],
+            0.0,
         ),
-        second: run_result(cfg, name, added_mass_g, second, saturated[2], shapings[2]),
+        second: run_result(
+            cfg,
+            name,
+            added_mass_g,
+            second,
+            saturated[2],
+            shapings[2],
+            angle,
+        ),
         identified,
         damping_from_s,
         swaps,
@@ -646,7 +800,21 @@ pub fn run_grid(
     seed: u64,
     progress: impl FnMut(usize, usize),
 ) -> Result<ExperimentReport, Box<dyn std::error::Error + Send + Sync>> {
-    run_grid_shaped(cfg, extra, seed, ShaperKind::None, false, progress)
+    run_grid_shaped(cfg, extra, seed, GridOptions::default(), progress)
+}
+
+/// What [`run_grid_shaped`] runs beside the paper's rows.
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct GridOptions {
+    /// Every controller again with its move shaped for the mode identified from the PD-alone
+    /// decay: rows `<controller>+<shaper>`.
+    pub shaper: ShaperKind,
+    /// Every design with damping during the move: rows `<controller>+during`.
+    pub during: bool,
+    /// PD with its torque-feedback hold (issue 28): the move shaped for the whole payload
+    /// band (row `pd+si+hold`), and with a shaper for the identified mode
+    /// (`pd+<shaper>+hold`).
+    pub hold: bool,
 }
 
 /// [`run_grid`], and with a `shaper` each controller again, its move shaped for the first
@@ -658,10 +826,18 @@ pub fn run_grid_shaped(
     cfg: &RigConfig,
     extra: &[ControllerDesign],
     seed: u64,
-    shaper: ShaperKind,
-    during: bool,
+    options: GridOptions,
     mut progress: impl FnMut(usize, usize),
 ) -> Result<ExperimentReport, Box<dyn std::error::Error + Send + Sync>> {
+    let GridOptions {
+        shaper,
+        during,
+        hold,
+    } = options;
+    let band = {
+        let (lo, hi) = flexdamp_model::payload::payload_band_hz(cfg)?;
+        flexdamp_msg::MoveShaper::band(lo, hi, cfg.payload.damping_ratio)
+    };
     let mut designs = Vec::new();
     for p in PRESETS {
         designs.push(preset_design(cfg, p)?);
@@ -669,7 +845,9 @@ pub fn run_grid_shaped(
     designs.extend(extra.iter().cloned());
     let masses = &cfg.experiment.added_masses_g;
     let variants = if shaper == ShaperKind::None { 1 } else { 2 };
-    let per_mass = (1 + designs.len()) * variants + usize::from(during) * designs.len() * variants;
+    let per_mass = (1 + designs.len()) * variants
+        + usize::from(during) * designs.len() * variants
+        + usize::from(hold) * variants;
     let total = masses.len() * per_mass;
     let mut settling = Vec::new();
     let mut frequencies = Vec::new();
@@ -704,6 +882,18 @@ pub fn run_grid_shaped(
                 progress(i, total);
             }
         }
+        if hold {
+            // The move a payload not yet identified gets: the band's SI, its base no longer
+            // than the unknown-payload budget allows (the adaptive rig's plan).
+            let mut s = MoveShaping::of(&band);
+            s.hold = flexdamp_msg::HoldLaw::TorqueFeedback;
+            s.base_duration_s = Some(unknown_base_s(cfg, &band));
+            let mut r = run_shaped(cfg, None, m, seed.wrapping_add(i as u64), s)?;
+            r.controller = "pd+si+hold".into();
+            settling.push(r);
+            i += 1;
+            progress(i, total);
+        }
         if shaper == ShaperKind::None {
             continue;
         }
@@ -719,12 +909,22 @@ pub fn run_grid_shaped(
             // The decay gives the damped frequency; a shaper is designed on the natural one.
             mode_hz: fd.frequency_hz / (1.0 - zeta * zeta).sqrt(),
             damping_ratio: zeta,
-            damping_during_move: false,
-            base_duration_s: None,
+            ..MoveShaping::default()
         };
         for d in std::iter::once(None).chain(designs.iter().map(Some)) {
             let mut r = run_shaped(cfg, d, m, seed.wrapping_add(i as u64), shaping)?;
             r.controller = format!("{}+{}", r.controller, shaper.name());
+            settling.push(r);
+            i += 1;
+            progress(i, total);
+        }
+        if hold {
+            let s = MoveShaping {
+                hold: flexdamp_msg::HoldLaw::TorqueFeedback,
+                ..shaping
+            };
+            let mut r = run_shaped(cfg, None, m, seed.wrapping_add(i as u64), s)?;
+            r.controller = format!("pd+{}+hold", shaper.name());
             settling.push(r);
             i += 1;
             progress(i, total);
@@ -747,6 +947,24 @@ pub fn run_grid_shaped(
         settling,
         frequencies,
     })
+}
+
+/// The base move the adaptive rig plans for a move with no payload identified (s): the
+/// configuration's, shortened to end within [`crate::adaptive::UNKNOWN_BUDGET_S`], no faster
+/// than it ([`crate::adaptive::Adaptive::plan_move`]).
+fn unknown_base_s(cfg: &RigConfig, band: &flexdamp_msg::MoveShaper) -> f64 {
+    let ident = crate::ident::IdentConfig::for_rig(
+        cfg.model.sample_rate_hz,
+        cfg.torque_sensor.noise_std_nm,
+    );
+    let a = crate::adaptive::AdaptiveConfig {
+        unknown: *band,
+        unknown_budget_s: Some(crate::adaptive::UNKNOWN_BUDGET_S),
+        ..crate::adaptive::AdaptiveConfig::for_rig(&ident)
+    };
+    crate::adaptive::Adaptive::new(a, 0.0, false)
+        .plan_move(cfg.pd.move_duration_s)
+        .duration_s
 }
 
 /// One point of the robustness map ([`sweep_mass`]).

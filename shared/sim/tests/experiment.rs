@@ -208,6 +208,63 @@ fn the_rest_time_is_where_the_tip_stays_within_its_band_for_good() {
     assert_eq!((r.rest_s, r.rest_1mm_s), (None, None));
 }
 
+/// Issue 28: the figures at rest, from 1.5 s after the move's start: the tip's and the joint's
+/// swing, the joint's distance from its setpoint, the voltage's RMS and its chatter about its
+/// mean, on a synthetic trace with known answers.
+#[test]
+fn the_figures_at_rest_are_taken_from_one_and_a_half_seconds_on() {
+    use flexdamp_sim::experiment::{TipRest, Trace, AT_REST_FROM_S};
+    let t: Vec<f64> = (0..1200).map(|i| i as f64 * 5e-3).collect();
+    let setpoint = 0.7;
+    let mut tr = Trace::default();
+    for &t in &t {
+        let rest = t >= AT_REST_FROM_S;
+        tr.t_s.push(t);
+        // Before the window: big; in it a 0.3 mm square wave on the tip, the joint 2 mrad
+        // off its setpoint with 0.5 mrad of swing, the voltage 0.1 V ± 0.05 V.
+        let square = if (t * 4.0).floor() as i64 % 2 == 0 {
+            1.0
+        } else {
+            -1.0
+        };
+        tr.tip_deflection_m
+            .push(if rest { 0.15e-3 * square } else { 0.05 });
+        tr.joint_angle_rad.push(if rest {
+            setpoint + 2e-3 + 0.25e-3 * square
+        } else {
+            0.0
+        });
+        tr.voltage_v
+            .push(if rest { 0.1 + 0.05 * square } else { 5.0 });
+        tr.damping.push(true);
+    }
+    let r = TipRest::of_trace(&tr, 0.3, setpoint);
+    let near = |a: Option<f64>, b: f64| a.is_some_and(|a| (a - b).abs() < 1e-9);
+    assert!(near(r.tip_p2p_at_rest_m, 0.3e-3), "{r:?}");
+    assert!(near(r.joint_p2p_at_rest_rad, 0.5e-3), "{r:?}");
+    assert!(near(r.joint_dev_at_rest_rad, 2.25e-3), "{r:?}");
+    assert!(
+        near(
+            r.voltage_rms_at_rest_v,
+            (0.15f64.powi(2) / 2.0 + 0.05f64.powi(2) / 2.0).sqrt()
+        ),
+        "{r:?}"
+    );
+    assert!(
+        r.voltage_ac_rms_at_rest_v
+            .is_some_and(|v| (v - 0.05).abs() < 1e-4),
+        "{r:?}"
+    );
+    // At rest within ±0.5 mm from the window's start, within ±2 mm too.
+    assert!(near(r.rest_half_mm_s, AT_REST_FROM_S), "{r:?}");
+    assert_eq!(r.rest_s, r.rest_half_mm_s);
+    // The tip alone knows nothing of the joint and the voltage.
+    let tip_only = TipRest::of(&tr.t_s, &tr.tip_deflection_m, 0.3);
+    assert_eq!(tip_only.joint_dev_at_rest_rad, None);
+    assert_eq!(tip_only.voltage_rms_at_rest_v, None);
+    assert_eq!(tip_only.tip_p2p_at_rest_m, r.tip_p2p_at_rest_m);
+}
+
 /// Issue 17: a move shaped (ZVD) for the first mode identified from the wrist torque's free
 /// decay after a PD-alone move brings the tip to rest sooner than the best damping preset,
 /// with half its swing or less during the move, within the voltage limit.
@@ -234,8 +291,7 @@ fn a_move_shaped_for_the_mode_identified_from_the_wrist_torque_rests_sooner() {
             kind: ShaperKind::Zvd,
             mode_hz: tau.frequency_hz / (1.0 - zeta * zeta).sqrt(),
             damping_ratio: zeta,
-            damping_during_move: false,
-            base_duration_s: None,
+            ..MoveShaping::default()
         };
         let shaped = run_shaped(&cfg, None, m, 1, shaping).unwrap();
         let damped = run(&cfg, Some(&h2), m, 1).unwrap();
@@ -301,4 +357,120 @@ fn damping_during_the_move_follows_it_and_swings_the_tip_less() {
         miss(&during)
     );
     assert!(miss(&during) < 1.0 && miss(&during) < 2.0 * miss(&after) + 0.1);
+}
+
+/// Issue 28: the torque-feedback hold's friction compensation on the sticking (LuGre) joint.
+/// A move of 0.2° is smaller than PD's stuck band (its voltage at 3.5 mrad, 0.21 V, is below
+/// the static friction's 0.23 V): PD alone leaves the joint where the friction holds it, the
+/// hold's smooth Coulomb compensation on PD's error takes it into its dead band, and then
+/// the voltage holds still (no chatter, no hunting).
+#[test]
+fn the_hold_takes_a_sticking_joint_onto_its_setpoint_and_holds_still() {
+    use flexdamp_sim::experiment::{run_shaped, MoveShaping};
+    let mut cfg = RigConfig::paper();
+    assert_eq!(
+        cfg.truth.friction_model,
+        flexdamp_model::config::FrictionModel::Lugre
+    );
+    cfg.pd.move_angle_deg = 0.2;
+    cfg.experiment.duration_s = 3.0;
+    let setpoint = cfg.pd.move_angle_deg.to_radians();
+    let off = |hold| {
+        let r = run_shaped(
+            &cfg,
+            None,
+            0.0,
+            1,
+            MoveShaping {
+                hold,
+                ..MoveShaping::default()
+            },
+        )
+        .unwrap();
+        (
+            r.rest,
+            (r.trace.joint_angle_rad.last().unwrap() - setpoint).abs(),
+        )
+    };
+    let (pd, pd_off) = off(flexdamp_msg::HoldLaw::Pd);
+    let (held, held_off) = off(flexdamp_msg::HoldLaw::TorqueFeedback);
+    eprintln!("PD: {pd_off} rad {pd:?}\nhold: {held_off} rad {held:?}");
+    assert!(
+        pd_off > 1e-3,
+        "PD alone is held short by the friction: {pd_off}"
+    );
+    // The dead band (0.2 mrad) and an encoder count or two.
+    assert!(held_off < 0.3e-3, "the hold: {held_off}");
+    assert!(
+        held.joint_dev_at_rest_rad.is_some_and(|d| d < 0.3e-3),
+        "{held:?}"
+    );
+    assert!(
+        held.voltage_ac_rms_at_rest_v.is_some_and(|v| v < 5e-3),
+        "the voltage at rest chatters: {held:?}"
+    );
+}
+
+/// Issue 28: a strike at rest (`rig impulse`'s default 0.02 N·s, 3 s after a ZVD move for
+/// the payload) under the torque-feedback hold: from 1.5 s after it the tip is within
+/// ±0.5 mm and the joint within ±1 mrad, where PD alone still rings at 4 mm (measured
+/// 0.08–0.41 mm and 0.14–0.63 mrad from 0 to 300 g; docs/benchmarks.md). `-- --nocapture`
+/// prints every payload's figures.
+#[test]
+fn a_strike_at_rest_is_damped_by_the_hold_and_the_joint_comes_back() {
+    use flexdamp_control::pipeline::{ActuatorStage, EstimatorStage, LocalPlan, Loop, SensorStage};
+    use flexdamp_sim::experiment::{TipRest, Trace};
+    use flexdamp_sim::rig::SimRig;
+    let cfg = RigConfig::paper();
+    let map = flexdamp_model::payload::PayloadMap::new(&cfg, cfg.truth.modes, 1000.0, 5.0).unwrap();
+    let setpoint = cfg.pd.move_angle_deg.to_radians();
+    let after = |m: f64, hold: flexdamp_msg::HoldLaw| {
+        let period_ns = (1e9 / cfg.model.sample_rate_hz) as u64;
+        let t_ns = |n: usize| (n as u64 + 1) * period_ns;
+        let mut rig = SimRig::new(&cfg, m * 1e-3, 3, t_ns(0)).unwrap();
+        let mut plan = LocalPlan::experiment(&cfg, false);
+        plan.shaper =
+            flexdamp_msg::MoveShaper::mode(flexdamp_msg::ShaperKind::Zvd, map.mode_hz(m), 0.03);
+        plan.hold = hold;
+        let mut lp = Loop::new(
+            SensorStage::new(&cfg),
+            EstimatorStage::standalone_with_plan(&cfg, None, 1, plan).unwrap(),
+            ActuatorStage::standalone(&cfg, 1),
+        );
+        let (strike_n, samples) = (640, 1240);
+        let mut tr = Trace::default();
+        for n in 0..samples {
+            if n == strike_n {
+                rig.on_command(&flexdamp_msg::SimCommand::new(
+                    flexdamp_msg::SimCommandKind::Strike,
+                    0.02,
+                ))
+                .unwrap();
+            }
+            let rec = lp.run_sample(&mut rig, n as u64 + 1, t_ns(n), None);
+            if n >= strike_n {
+                tr.t_s
+                    .push((n - strike_n) as f64 / cfg.model.sample_rate_hz);
+                tr.joint_angle_rad.push(rec.sample.angle_rad);
+                tr.tip_deflection_m.push(rig.plant().tip_deflection_m());
+                tr.voltage_v.push(rec.answer.unwrap().applied_v);
+            }
+        }
+        TipRest::of_trace(&tr, 0.0, setpoint)
+    };
+    for m in [0.0, 150.0, 300.0] {
+        let r = after(m, flexdamp_msg::HoldLaw::TorqueFeedback);
+        eprintln!("{m} g, the hold: {r:?}");
+        assert!(
+            r.tip_dev_at_rest_m.is_some_and(|d| d <= 0.5e-3),
+            "{m} g: {r:?}"
+        );
+        assert!(
+            r.joint_dev_at_rest_rad.is_some_and(|d| d <= 1e-3),
+            "{m} g: {r:?}"
+        );
+    }
+    let pd = after(150.0, flexdamp_msg::HoldLaw::Pd);
+    eprintln!("150 g, PD: {pd:?}");
+    assert!(pd.tip_dev_at_rest_m.is_some_and(|d| d > 2e-3), "{pd:?}");
 }
