@@ -692,159 +692,161 @@ pub fn run(o: &ReplayOptions) -> Result<()> {
 fn plot(r: &ReplayReport, png: &Path) -> Result<()> {
     use plotters::prelude::*;
     crate::plots::register_font()?;
-    let root = BitMapBackend::new(png, (1400, 1100)).into_drawing_area();
-    root.fill(&WHITE).map_err(|e| anyhow::anyhow!("{e}"))?;
-    let panels = root.split_evenly((4, 1));
-    let t_end = r.trace.last().map_or(1.0, |p| p.t_s).max(1.0);
-    let k = &r.thresholds;
-    type Series<'a> = Vec<(&'a str, RGBColor, Box<dyn Fn(&TracePoint) -> f64 + 'a>)>;
-    let growth_total = match r.growth_test {
-        GrowthTest::Decay => k.decay_growth_total,
-        GrowthTest::WindowTrend => k.trend_growth_total,
-    };
-    let specs: Vec<(&str, Series, Option<f64>)> = vec![
-        (
-            "wrist torque (N·m)",
-            vec![("torque", BLUE, Box::new(|p: &TracePoint| p.torque_nm))],
-            None,
-        ),
-        (
-            "vibration growth (×) vs its threshold",
-            vec![(
-                "growth",
-                RED,
-                Box::new(move |p: &TracePoint| match r.growth_test {
-                    GrowthTest::Decay => p.stats.decay_growth,
-                    GrowthTest::WindowTrend => p.stats.trend_growth,
-                }),
-            )],
-            Some(growth_total),
-        ),
-        (
-            "window RMS / persistent floor; persistence ratio",
-            vec![
-                (
-                    "RMS / floor",
-                    BLUE,
-                    Box::new(|p: &TracePoint| p.stats.window_rms_nm / k.persist_floor_nm),
-                ),
-                (
-                    "persist ratio",
-                    MAGENTA,
-                    Box::new(|p: &TracePoint| p.stats.persist_ratio),
-                ),
-            ],
-            Some(1.0),
-        ),
-        (
-            "saturated fraction / threshold; |offset| / threshold; innovations / threshold",
-            vec![
-                (
-                    "saturation",
+    crate::plots::figure(png, (1400, 1100), |root| {
+        root.fill(&WHITE).map_err(|e| anyhow::anyhow!("{e}"))?;
+        let panels = root.split_evenly((4, 1));
+        let t_end = r.trace.last().map_or(1.0, |p| p.t_s).max(1.0);
+        let k = &r.thresholds;
+        type Series<'a> = Vec<(&'a str, RGBColor, Box<dyn Fn(&TracePoint) -> f64 + 'a>)>;
+        let growth_total = match r.growth_test {
+            GrowthTest::Decay => k.decay_growth_total,
+            GrowthTest::WindowTrend => k.trend_growth_total,
+        };
+        let specs: Vec<(&str, Series, Option<f64>)> = vec![
+            (
+                "wrist torque (N·m)",
+                vec![("torque", BLUE, Box::new(|p: &TracePoint| p.torque_nm))],
+                None,
+            ),
+            (
+                "vibration growth (×) vs its threshold",
+                vec![(
+                    "growth",
                     RED,
-                    Box::new(|p: &TracePoint| p.stats.saturated_fraction / k.saturation_fraction),
-                ),
-                (
-                    "offset",
-                    GREEN,
-                    Box::new(|p: &TracePoint| {
-                        if k.offset_nm.is_finite() {
-                            p.stats.offset_nm.abs() / k.offset_nm
-                        } else {
-                            0.0
-                        }
+                    Box::new(move |p: &TracePoint| match r.growth_test {
+                        GrowthTest::Decay => p.stats.decay_growth,
+                        GrowthTest::WindowTrend => p.stats.trend_growth,
                     }),
-                ),
-                (
-                    "innovation",
-                    BLACK,
-                    Box::new(|p: &TracePoint| {
-                        f64::from(p.stats.innovation_high) / f64::from(k.innovation_samples)
-                    }),
-                ),
-            ],
-            Some(1.0),
-        ),
-    ];
-    for (area, (title, series, threshold)) in panels.iter().zip(specs) {
-        let mut lo = f64::INFINITY;
-        let mut hi = f64::NEG_INFINITY;
-        for (_, _, f) in &series {
-            for p in &r.trace {
-                let v = f(p);
-                if v.is_finite() {
-                    lo = lo.min(v);
-                    hi = hi.max(v);
+                )],
+                Some(growth_total),
+            ),
+            (
+                "window RMS / persistent floor; persistence ratio",
+                vec![
+                    (
+                        "RMS / floor",
+                        BLUE,
+                        Box::new(|p: &TracePoint| p.stats.window_rms_nm / k.persist_floor_nm),
+                    ),
+                    (
+                        "persist ratio",
+                        MAGENTA,
+                        Box::new(|p: &TracePoint| p.stats.persist_ratio),
+                    ),
+                ],
+                Some(1.0),
+            ),
+            (
+                "saturated fraction / threshold; |offset| / threshold; innovations / threshold",
+                vec![
+                    (
+                        "saturation",
+                        RED,
+                        Box::new(|p: &TracePoint| {
+                            p.stats.saturated_fraction / k.saturation_fraction
+                        }),
+                    ),
+                    (
+                        "offset",
+                        GREEN,
+                        Box::new(|p: &TracePoint| {
+                            if k.offset_nm.is_finite() {
+                                p.stats.offset_nm.abs() / k.offset_nm
+                            } else {
+                                0.0
+                            }
+                        }),
+                    ),
+                    (
+                        "innovation",
+                        BLACK,
+                        Box::new(|p: &TracePoint| {
+                            f64::from(p.stats.innovation_high) / f64::from(k.innovation_samples)
+                        }),
+                    ),
+                ],
+                Some(1.0),
+            ),
+        ];
+        for (area, (title, series, threshold)) in panels.iter().zip(specs) {
+            let mut lo = f64::INFINITY;
+            let mut hi = f64::NEG_INFINITY;
+            for (_, _, f) in &series {
+                for p in &r.trace {
+                    let v = f(p);
+                    if v.is_finite() {
+                        lo = lo.min(v);
+                        hi = hi.max(v);
+                    }
                 }
             }
-        }
-        if let Some(t) = threshold {
-            lo = lo.min(t);
-            hi = hi.max(t);
-        }
-        if !(lo.is_finite() && hi.is_finite()) || hi <= lo {
-            (lo, hi) = (0.0, 1.0);
-        }
-        let pad = 0.05 * (hi - lo);
-        let mut chart = ChartBuilder::on(area)
-            .caption(title, ("sans-serif", 18))
-            .margin(8)
-            .x_label_area_size(28)
-            .y_label_area_size(60)
-            .build_cartesian_2d(0.0..t_end, (lo - pad)..(hi + pad))
-            .map_err(|e| anyhow::anyhow!("{e}"))?;
-        chart
-            .configure_mesh()
-            .x_desc("t (s)")
-            .label_style(("sans-serif", 13))
-            .draw()
-            .map_err(|e| anyhow::anyhow!("{e}"))?;
-        for (name, color, f) in &series {
+            if let Some(t) = threshold {
+                lo = lo.min(t);
+                hi = hi.max(t);
+            }
+            if !(lo.is_finite() && hi.is_finite()) || hi <= lo {
+                (lo, hi) = (0.0, 1.0);
+            }
+            let pad = 0.05 * (hi - lo);
+            let mut chart = ChartBuilder::on(area)
+                .caption(title, ("sans-serif", 18))
+                .margin(8)
+                .x_label_area_size(28)
+                .y_label_area_size(60)
+                .build_cartesian_2d(0.0..t_end, (lo - pad)..(hi + pad))
+                .map_err(|e| anyhow::anyhow!("{e}"))?;
             chart
-                .draw_series(LineSeries::new(
-                    r.trace.iter().map(|p| (p.t_s, f(p))),
-                    color,
-                ))
-                .map_err(|e| anyhow::anyhow!("{e}"))?
-                .label(*name)
-                .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 16, y)], color));
-        }
-        if let Some(t) = threshold {
+                .configure_mesh()
+                .x_desc("t (s)")
+                .label_style(("sans-serif", 13))
+                .draw()
+                .map_err(|e| anyhow::anyhow!("{e}"))?;
+            for (name, color, f) in &series {
+                chart
+                    .draw_series(LineSeries::new(
+                        r.trace.iter().map(|p| (p.t_s, f(p))),
+                        color,
+                    ))
+                    .map_err(|e| anyhow::anyhow!("{e}"))?
+                    .label(*name)
+                    .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 16, y)], color));
+            }
+            if let Some(t) = threshold {
+                chart
+                    .draw_series(LineSeries::new(
+                        [(0.0, t), (t_end, t)],
+                        ShapeStyle::from(&BLACK.mix(0.5)).stroke_width(1),
+                    ))
+                    .map_err(|e| anyhow::anyhow!("{e}"))?
+                    .label("threshold")
+                    .legend(|(x, y)| PathElement::new(vec![(x, y), (x + 16, y)], BLACK.mix(0.5)));
+            }
+            for t in &r.trips {
+                chart
+                    .draw_series(LineSeries::new(
+                        [(t.t_s, lo - pad), (t.t_s, hi + pad)],
+                        ShapeStyle::from(&RED).stroke_width(2),
+                    ))
+                    .map_err(|e| anyhow::anyhow!("{e}"))?;
+            }
+            for f in &r.live_fallbacks {
+                chart
+                    .draw_series(LineSeries::new(
+                        [(f.t_s, lo - pad), (f.t_s, hi + pad)],
+                        ShapeStyle::from(&CYAN).stroke_width(2),
+                    ))
+                    .map_err(|e| anyhow::anyhow!("{e}"))?;
+            }
             chart
-                .draw_series(LineSeries::new(
-                    [(0.0, t), (t_end, t)],
-                    ShapeStyle::from(&BLACK.mix(0.5)).stroke_width(1),
-                ))
-                .map_err(|e| anyhow::anyhow!("{e}"))?
-                .label("threshold")
-                .legend(|(x, y)| PathElement::new(vec![(x, y), (x + 16, y)], BLACK.mix(0.5)));
-        }
-        for t in &r.trips {
-            chart
-                .draw_series(LineSeries::new(
-                    [(t.t_s, lo - pad), (t.t_s, hi + pad)],
-                    ShapeStyle::from(&RED).stroke_width(2),
-                ))
+                .configure_series_labels()
+                .background_style(WHITE.mix(0.8))
+                .border_style(BLACK)
+                .label_font(("sans-serif", 13))
+                .draw()
                 .map_err(|e| anyhow::anyhow!("{e}"))?;
         }
-        for f in &r.live_fallbacks {
-            chart
-                .draw_series(LineSeries::new(
-                    [(f.t_s, lo - pad), (f.t_s, hi + pad)],
-                    ShapeStyle::from(&CYAN).stroke_width(2),
-                ))
-                .map_err(|e| anyhow::anyhow!("{e}"))?;
-        }
-        chart
-            .configure_series_labels()
-            .background_style(WHITE.mix(0.8))
-            .border_style(BLACK)
-            .label_font(("sans-serif", 13))
-            .draw()
-            .map_err(|e| anyhow::anyhow!("{e}"))?;
-    }
-    root.present().map_err(|e| anyhow::anyhow!("{e}"))?;
-    Ok(())
+        Ok(())
+    })
 }
 
 #[cfg(test)]

@@ -112,49 +112,48 @@ fn last_millimetres(path: &Path, runs: &[&RunResult], mass_g: f64) -> Result<()>
     }
     let cols = 3;
     let rows = runs.len().div_ceil(cols);
-    let root = BitMapBackend::new(path, (1500, 60 + 230 * rows as u32)).into_drawing_area();
-    root.fill(&WHITE).map_err(|e| anyhow!("plot: {e}"))?;
-    let root = root
-        .titled(
-            &format!(
-                "the last 2 mm, {mass_g} g added: the tip (mm), every controller on the same \
-                 zoomed axis; rest within ±2 / ±1 / ±0.5 mm (s)"
-            ),
-            ("sans-serif", 20),
-        )
-        .map_err(|e| anyhow!("plot: {e}"))?;
-    let cells = root.split_evenly((rows, cols));
-    let o = |v: Option<f64>| v.map_or("-".to_string(), |v| format!("{v:.2}"));
-    for (cell, r) in cells.iter().zip(runs) {
-        let tip: Vec<f64> = r.trace.tip_deflection_m.iter().map(|x| x * 1e3).collect();
-        let label = format!(
-            "{}: {} / {} / {}",
-            r.controller,
-            o(r.rest.rest_s),
-            o(r.rest.rest_1mm_s),
-            o(r.rest.rest_half_mm_s)
-        );
-        let cell = cell
-            .titled(&label, ("sans-serif", 15))
+    figure(path, (1500, 60 + 230 * rows as u32), |root| {
+        root.fill(&WHITE).map_err(|e| anyhow!("plot: {e}"))?;
+        let root = root
+            .titled(
+                &format!(
+                    "the last 2 mm, {mass_g} g added: the tip (mm), every controller on the same \
+                     zoomed axis; rest within ±2 / ±1 / ±0.5 mm (s)"
+                ),
+                ("sans-serif", 20),
+            )
             .map_err(|e| anyhow!("plot: {e}"))?;
-        panel(
-            &cell,
-            &[(&r.controller, &r.trace.t_s, &tip)],
-            &PanelSpec {
-                ylabel: "tip (mm)",
-                y: (-2.5, 2.5),
-                bounds: Some((2.0, "±2 mm")),
-                marks: &[],
-                colors: &[1],
-                legend_px: 0,
-                gaps: &[],
-                gap_labels: false,
-            },
-        )?;
-    }
-    root.present()
-        .map_err(|e| anyhow!("writing {}: {e}", path.display()))?;
-    Ok(())
+        let cells = root.split_evenly((rows, cols));
+        let o = |v: Option<f64>| v.map_or("-".to_string(), |v| format!("{v:.2}"));
+        for (cell, r) in cells.iter().zip(runs) {
+            let tip: Vec<f64> = r.trace.tip_deflection_m.iter().map(|x| x * 1e3).collect();
+            let label = format!(
+                "{}: {} / {} / {}",
+                r.controller,
+                o(r.rest.rest_s),
+                o(r.rest.rest_1mm_s),
+                o(r.rest.rest_half_mm_s)
+            );
+            let cell = cell
+                .titled(&label, ("sans-serif", 15))
+                .map_err(|e| anyhow!("plot: {e}"))?;
+            panel(
+                &cell,
+                &[(&r.controller, &r.trace.t_s, &tip)],
+                &PanelSpec {
+                    ylabel: "tip (mm)",
+                    y: (-2.5, 2.5),
+                    bounds: Some((2.0, "±2 mm")),
+                    marks: &[],
+                    colors: &[1],
+                    legend_px: 0,
+                    gaps: &[],
+                    gap_labels: false,
+                },
+            )?;
+        }
+        Ok(())
+    })
 }
 
 fn range(series: &[&[f64]]) -> (f64, f64) {
@@ -396,91 +395,90 @@ fn comparison_with(
     frame: &FigureFrame,
     gaps: &[Gap],
 ) -> Result<()> {
-    let root = BitMapBackend::new(path, (1100, 1150)).into_drawing_area();
-    root.fill(&WHITE).map_err(|e| anyhow!("plot: {e}"))?;
-    let title = format!(
-        "{} vs PD alone, {} g added  (settling: {} {}, PD {})",
-        d.controller,
-        d.added_mass_g,
-        d.controller,
-        fmt(d),
-        fmt(pd)
-    );
-    let root = root
-        .titled(&title, ("sans-serif", 20))
-        .map_err(|e| anyhow!("plot: {e}"))?;
-    let areas = root.split_evenly((4, 1));
-    let mm = |v: &[f64]| v.iter().map(|x| x * 1e3).collect::<Vec<_>>();
-    let (tip_pd, tip_d) = (
-        mm(&pd.trace.tip_deflection_m),
-        mm(&d.trace.tip_deflection_m),
-    );
-    let marks = marks(d, frame);
-    let colors = [0, 1];
-    let v_label = format!("±{:.2} V DAC limit", frame.voltage_limit_v);
-    let tau_label = format!("±{:.2} N·m sensor range", frame.torque_range_nm);
-    let name = d.controller.as_str();
-    let (t_pd, t_d) = (pd.trace.t_s.as_slice(), d.trace.t_s.as_slice());
-    let spec = |ylabel, y, bounds, first| PanelSpec {
-        ylabel,
-        y,
-        bounds,
-        marks: &marks,
-        colors: &colors,
-        legend_px: 190,
-        gaps,
-        gap_labels: first,
-    };
-    panel(
-        &areas[0],
-        &[("PD alone", t_pd, &tip_pd), (name, t_d, &tip_d)],
-        &spec("tip displacement (mm)", frame.tip_mm, None, true),
-    )?;
-    // A recording made before the accelerometer was simulated has none: the panel stays
-    // empty rather than the figure failing.
-    let acc = |r: &RunResult| -> Vec<f64> {
-        let a = &r.trace.tip_acceleration_m_s2;
-        if a.len() >= r.trace.t_s.len() {
-            a[..r.trace.t_s.len()].to_vec()
-        } else {
-            Vec::new()
-        }
-    };
-    let (acc_pd, acc_d) = (acc(pd), acc(d));
-    panel(
-        &areas[1],
-        &[("PD alone", t_pd, &acc_pd), (name, t_d, &acc_d)],
-        &spec("tip acceleration (m/s²)", frame.tip_acc_m_s2, None, false),
-    )?;
-    panel(
-        &areas[2],
-        &[
-            ("PD alone", t_pd, &pd.trace.wrist_torque_nm),
-            (name, t_d, &d.trace.wrist_torque_nm),
-        ],
-        &spec(
-            "wrist torque (N·m)",
-            frame.torque_nm,
-            Some((frame.torque_range_nm, tau_label.as_str())),
-            false,
-        ),
-    )?;
-    panel(
-        &areas[3],
-        &[
-            ("PD alone", t_pd, &pd.trace.voltage_v),
-            (name, t_d, &d.trace.voltage_v),
-        ],
-        &spec(
-            "voltage (V)",
-            frame.voltage_v,
-            Some((frame.voltage_limit_v, v_label.as_str())),
-            false,
-        ),
-    )?;
-    root.present()
-        .map_err(|e| anyhow!("writing {}: {e}", path.display()))?;
-    Ok(())
+    figure(path, (1100, 1150), |root| {
+        root.fill(&WHITE).map_err(|e| anyhow!("plot: {e}"))?;
+        let title = format!(
+            "{} vs PD alone, {} g added  (settling: {} {}, PD {})",
+            d.controller,
+            d.added_mass_g,
+            d.controller,
+            fmt(d),
+            fmt(pd)
+        );
+        let root = root
+            .titled(&title, ("sans-serif", 20))
+            .map_err(|e| anyhow!("plot: {e}"))?;
+        let areas = root.split_evenly((4, 1));
+        let mm = |v: &[f64]| v.iter().map(|x| x * 1e3).collect::<Vec<_>>();
+        let (tip_pd, tip_d) = (
+            mm(&pd.trace.tip_deflection_m),
+            mm(&d.trace.tip_deflection_m),
+        );
+        let marks = marks(d, frame);
+        let colors = [0, 1];
+        let v_label = format!("±{:.2} V DAC limit", frame.voltage_limit_v);
+        let tau_label = format!("±{:.2} N·m sensor range", frame.torque_range_nm);
+        let name = d.controller.as_str();
+        let (t_pd, t_d) = (pd.trace.t_s.as_slice(), d.trace.t_s.as_slice());
+        let spec = |ylabel, y, bounds, first| PanelSpec {
+            ylabel,
+            y,
+            bounds,
+            marks: &marks,
+            colors: &colors,
+            legend_px: 190,
+            gaps,
+            gap_labels: first,
+        };
+        panel(
+            &areas[0],
+            &[("PD alone", t_pd, &tip_pd), (name, t_d, &tip_d)],
+            &spec("tip displacement (mm)", frame.tip_mm, None, true),
+        )?;
+        // A recording made before the accelerometer was simulated has none: the panel stays
+        // empty rather than the figure failing.
+        let acc = |r: &RunResult| -> Vec<f64> {
+            let a = &r.trace.tip_acceleration_m_s2;
+            if a.len() >= r.trace.t_s.len() {
+                a[..r.trace.t_s.len()].to_vec()
+            } else {
+                Vec::new()
+            }
+        };
+        let (acc_pd, acc_d) = (acc(pd), acc(d));
+        panel(
+            &areas[1],
+            &[("PD alone", t_pd, &acc_pd), (name, t_d, &acc_d)],
+            &spec("tip acceleration (m/s²)", frame.tip_acc_m_s2, None, false),
+        )?;
+        panel(
+            &areas[2],
+            &[
+                ("PD alone", t_pd, &pd.trace.wrist_torque_nm),
+                (name, t_d, &d.trace.wrist_torque_nm),
+            ],
+            &spec(
+                "wrist torque (N·m)",
+                frame.torque_nm,
+                Some((frame.torque_range_nm, tau_label.as_str())),
+                false,
+            ),
+        )?;
+        panel(
+            &areas[3],
+            &[
+                ("PD alone", t_pd, &pd.trace.voltage_v),
+                (name, t_d, &d.trace.voltage_v),
+            ],
+            &spec(
+                "voltage (V)",
+                frame.voltage_v,
+                Some((frame.voltage_limit_v, v_label.as_str())),
+                false,
+            ),
+        )?;
+        Ok(())
+    })
 }
 
 /// Small multiples: one panel per controller, PD alone in grey behind it, all on one axis.
@@ -496,49 +494,48 @@ fn overview(
     }
     let cols = 2;
     let rows = runs.len().div_ceil(cols);
-    let root = BitMapBackend::new(path, (1100, 60 + 280 * rows as u32)).into_drawing_area();
-    root.fill(&WHITE).map_err(|e| anyhow!("plot: {e}"))?;
-    let root = root
-        .titled(
-            &format!(
-                "tip displacement, {mass_g} g added: each controller beside PD alone ({})",
-                fmt(pd)
-            ),
-            ("sans-serif", 20),
-        )
-        .map_err(|e| anyhow!("plot: {e}"))?;
-    let cells = root.split_evenly((rows, cols));
-    for (cell, r) in cells.iter().zip(runs) {
-        let n = pd.trace.t_s.len().min(r.trace.t_s.len());
-        let mm = |v: &[f64]| v[..n].iter().map(|x| x * 1e3).collect::<Vec<_>>();
-        let (tip_pd, tip_r) = (
-            mm(&pd.trace.tip_deflection_m),
-            mm(&r.trace.tip_deflection_m),
-        );
-        let label = format!("{} ({})", r.controller, fmt(r));
-        let marks = marks(r, frame);
-        let cell = cell
-            .titled(&label, ("sans-serif", 16))
+    figure(path, (1100, 60 + 280 * rows as u32), |root| {
+        root.fill(&WHITE).map_err(|e| anyhow!("plot: {e}"))?;
+        let root = root
+            .titled(
+                &format!(
+                    "tip displacement, {mass_g} g added: each controller beside PD alone ({})",
+                    fmt(pd)
+                ),
+                ("sans-serif", 20),
+            )
             .map_err(|e| anyhow!("plot: {e}"))?;
-        let t = &pd.trace.t_s[..n];
-        panel(
-            &cell,
-            &[("PD alone", t, &tip_pd), (&r.controller, t, &tip_r)],
-            &PanelSpec {
-                ylabel: "tip (mm)",
-                y: frame.tip_mm,
-                bounds: None,
-                marks: &marks,
-                colors: &[0, 1],
-                legend_px: 0,
-                gaps: &[],
-                gap_labels: false,
-            },
-        )?;
-    }
-    root.present()
-        .map_err(|e| anyhow!("writing {}: {e}", path.display()))?;
-    Ok(())
+        let cells = root.split_evenly((rows, cols));
+        for (cell, r) in cells.iter().zip(runs) {
+            let n = pd.trace.t_s.len().min(r.trace.t_s.len());
+            let mm = |v: &[f64]| v[..n].iter().map(|x| x * 1e3).collect::<Vec<_>>();
+            let (tip_pd, tip_r) = (
+                mm(&pd.trace.tip_deflection_m),
+                mm(&r.trace.tip_deflection_m),
+            );
+            let label = format!("{} ({})", r.controller, fmt(r));
+            let marks = marks(r, frame);
+            let cell = cell
+                .titled(&label, ("sans-serif", 16))
+                .map_err(|e| anyhow!("plot: {e}"))?;
+            let t = &pd.trace.t_s[..n];
+            panel(
+                &cell,
+                &[("PD alone", t, &tip_pd), (&r.controller, t, &tip_r)],
+                &PanelSpec {
+                    ylabel: "tip (mm)",
+                    y: frame.tip_mm,
+                    bounds: None,
+                    marks: &marks,
+                    colors: &[0, 1],
+                    legend_px: 0,
+                    gaps: &[],
+                    gap_labels: false,
+                },
+            )?;
+        }
+        Ok(())
+    })
 }
 
 fn fmt(r: &RunResult) -> String {
@@ -569,98 +566,124 @@ pub fn sweep_figure(
             .unwrap_or(1.0)
             .max(masses.first().copied().unwrap_or(0.0) + 1.0),
     );
-    let root = BitMapBackend::new(path, (1000, 800)).into_drawing_area();
-    root.fill(&WHITE).map_err(|x| e(&x))?;
-    let root = root
-        .titled(
-            "robustness to the payload: settling and stability",
-            ("sans-serif", 20),
-        )
-        .map_err(|x| e(&x))?;
-    let (top, bottom) = root.split_vertically(430);
-    let names: Vec<&str> = std::iter::once("pd").chain(PRESETS).collect();
-    let colors = COLORS;
-    let series = |name: &str, f: &dyn Fn(&flexdamp_sim::experiment::SweepPoint) -> Option<f64>| {
-        sweep
-            .points
-            .iter()
-            .filter(|p| p.controller == name)
-            .filter_map(|p| f(p).map(|y| (p.added_mass_g, y)))
-            .collect::<Vec<_>>()
-    };
-    let mut chart = ChartBuilder::on(&top)
-        .margin(8)
-        .x_label_area_size(32)
-        .y_label_area_size(64)
-        .build_cartesian_2d(m0..m1, 0.0..record_s * 1.05)
-        .map_err(|x| e(&x))?;
-    chart
-        .configure_mesh()
-        .x_desc("added mass (g)")
-        .y_desc("tip settling time (s)")
-        .label_style(("sans-serif", 14))
-        .draw()
-        .map_err(|x| e(&x))?;
-    for (i, name) in names.iter().enumerate() {
-        let c = colors[i % colors.len()];
-        let pts = series(name, &|p| Some(p.settling_s.unwrap_or(record_s)));
-        chart
-            .draw_series(LineSeries::new(pts.clone(), c.stroke_width(2)))
-            .map_err(|x| e(&x))?
-            .label(*name)
-            .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 18, y)], c.stroke_width(2)));
-        let unsettled = series(name, &|p| p.settling_s.is_none().then_some(record_s));
-        chart
-            .draw_series(
-                unsettled
-                    .into_iter()
-                    .map(|xy| Circle::new(xy, 4, c.stroke_width(2))),
+    figure(path, (1000, 800), |root| {
+        root.fill(&WHITE).map_err(|x| e(&x))?;
+        let root = root
+            .titled(
+                "robustness to the payload: settling and stability",
+                ("sans-serif", 20),
             )
             .map_err(|x| e(&x))?;
-    }
-    chart
-        .configure_series_labels()
-        .position(SeriesLabelPosition::UpperLeft)
-        .background_style(WHITE.mix(0.8))
-        .border_style(BLACK.mix(0.4))
-        .label_font(("sans-serif", 14))
-        .draw()
-        .map_err(|x| e(&x))?;
-
-    let rhos: Vec<f64> = sweep
-        .points
-        .iter()
-        .filter_map(|p| p.spectral_radius)
-        .collect();
-    let lo = rhos.iter().copied().fold(1.0_f64, f64::min);
-    let hi = rhos.iter().copied().fold(1.0_f64, f64::max);
-    let pad = 0.1 * (hi - lo).max(1e-3);
-    let mut chart = ChartBuilder::on(&bottom)
-        .margin(8)
-        .x_label_area_size(32)
-        .y_label_area_size(64)
-        .build_cartesian_2d(m0..m1, (lo - pad)..(hi + pad))
-        .map_err(|x| e(&x))?;
-    chart
-        .configure_mesh()
-        .x_desc("added mass (g)")
-        .y_desc("closed-loop spectral radius")
-        .label_style(("sans-serif", 14))
-        .draw()
-        .map_err(|x| e(&x))?;
-    chart
-        .draw_series(LineSeries::new([(m0, 1.0), (m1, 1.0)], BLACK.mix(0.5)))
-        .map_err(|x| e(&x))?;
-    for (i, name) in names.iter().enumerate().skip(1) {
-        let c = colors[i % colors.len()];
-        chart
-            .draw_series(LineSeries::new(
-                series(name, &|p| p.spectral_radius),
-                c.stroke_width(2),
-            ))
+        let (top, bottom) = root.split_vertically(430);
+        let names: Vec<&str> = std::iter::once("pd").chain(PRESETS).collect();
+        let colors = COLORS;
+        let series =
+            |name: &str, f: &dyn Fn(&flexdamp_sim::experiment::SweepPoint) -> Option<f64>| {
+                sweep
+                    .points
+                    .iter()
+                    .filter(|p| p.controller == name)
+                    .filter_map(|p| f(p).map(|y| (p.added_mass_g, y)))
+                    .collect::<Vec<_>>()
+            };
+        let mut chart = ChartBuilder::on(&top)
+            .margin(8)
+            .x_label_area_size(32)
+            .y_label_area_size(64)
+            .build_cartesian_2d(m0..m1, 0.0..record_s * 1.05)
             .map_err(|x| e(&x))?;
+        chart
+            .configure_mesh()
+            .x_desc("added mass (g)")
+            .y_desc("tip settling time (s)")
+            .label_style(("sans-serif", 14))
+            .draw()
+            .map_err(|x| e(&x))?;
+        for (i, name) in names.iter().enumerate() {
+            let c = colors[i % colors.len()];
+            let pts = series(name, &|p| Some(p.settling_s.unwrap_or(record_s)));
+            chart
+                .draw_series(LineSeries::new(pts.clone(), c.stroke_width(2)))
+                .map_err(|x| e(&x))?
+                .label(*name)
+                .legend(move |(x, y)| {
+                    PathElement::new(vec![(x, y), (x + 18, y)], c.stroke_width(2))
+                });
+            let unsettled = series(name, &|p| p.settling_s.is_none().then_some(record_s));
+            chart
+                .draw_series(
+                    unsettled
+                        .into_iter()
+                        .map(|xy| Circle::new(xy, 4, c.stroke_width(2))),
+                )
+                .map_err(|x| e(&x))?;
+        }
+        chart
+            .configure_series_labels()
+            .position(SeriesLabelPosition::UpperLeft)
+            .background_style(WHITE.mix(0.8))
+            .border_style(BLACK.mix(0.4))
+            .label_font(("sans-serif", 14))
+            .draw()
+            .map_err(|x| e(&x))?;
+
+        let rhos: Vec<f64> = sweep
+            .points
+            .iter()
+            .filter_map(|p| p.spectral_radius)
+            .collect();
+        let lo = rhos.iter().copied().fold(1.0_f64, f64::min);
+        let hi = rhos.iter().copied().fold(1.0_f64, f64::max);
+        let pad = 0.1 * (hi - lo).max(1e-3);
+        let mut chart = ChartBuilder::on(&bottom)
+            .margin(8)
+            .x_label_area_size(32)
+            .y_label_area_size(64)
+            .build_cartesian_2d(m0..m1, (lo - pad)..(hi + pad))
+            .map_err(|x| e(&x))?;
+        chart
+            .configure_mesh()
+            .x_desc("added mass (g)")
+            .y_desc("closed-loop spectral radius")
+            .label_style(("sans-serif", 14))
+            .draw()
+            .map_err(|x| e(&x))?;
+        chart
+            .draw_series(LineSeries::new([(m0, 1.0), (m1, 1.0)], BLACK.mix(0.5)))
+            .map_err(|x| e(&x))?;
+        for (i, name) in names.iter().enumerate().skip(1) {
+            let c = colors[i % colors.len()];
+            chart
+                .draw_series(LineSeries::new(
+                    series(name, &|p| p.spectral_radius),
+                    c.stroke_width(2),
+                ))
+                .map_err(|x| e(&x))?;
+        }
+        Ok(())
+    })
+}
+
+/// Draws a figure of `size` pixels into memory and writes it to `path` as a PNG. The
+/// encoding is the `png` crate's, not plotters' `image` encoder: the figures need nothing
+/// else of `image`, whose codecs were the largest part of this crate's build.
+pub(crate) fn figure(
+    path: &Path,
+    (w, h): (u32, u32),
+    draw: impl FnOnce(&DrawingArea<BitMapBackend, plotters::coord::Shift>) -> Result<()>,
+) -> Result<()> {
+    let mut rgb = vec![0u8; w as usize * h as usize * 3];
+    {
+        let root = BitMapBackend::with_buffer(&mut rgb, (w, h)).into_drawing_area();
+        draw(&root)?;
+        root.present().map_err(|e| anyhow!("plot: {e}"))?;
     }
-    root.present()
-        .map_err(|x| anyhow!("writing {}: {x}", path.display()))?;
-    Ok(())
+    let file =
+        std::fs::File::create(path).map_err(|e| anyhow!("writing {}: {e}", path.display()))?;
+    let mut png = png::Encoder::new(std::io::BufWriter::new(file), w, h);
+    png.set_color(png::ColorType::Rgb);
+    png.set_depth(png::BitDepth::Eight);
+    png.write_header()
+        .and_then(|mut w| w.write_image_data(&rgb))
+        .map_err(|e| anyhow!("writing {}: {e}", path.display()))
 }

@@ -218,63 +218,31 @@ pub fn wire_enums(title: &str) -> Vec<WireEnum> {
 /// The name of the MCAP metadata record that says what ran.
 pub const RUN_METADATA: &str = "run";
 
-/// What ran: written by the supervisor into the run folder (`run.json`), read by the recorder
-/// (`--run-info FILE`), recorded as the MCAP metadata record [`RUN_METADATA`] (each field as
-/// text, and the whole as JSON under `json`), and read back by [`Recording::read`]. The
-/// recording's log times are CLOCK_MONOTONIC; `started_unix_s` and `started_monotonic_ns`,
-/// taken together, anchor them to the wall clock.
-#[derive(Debug, Clone, PartialEq, Serialize, serde::Deserialize)]
-#[serde(deny_unknown_fields)]
-pub struct RunInfo {
-    /// The controller the deployment started with: `pd`, a preset, or a design file's name.
-    pub controller: String,
-    /// The estimator-proc instance that runs it (later instances: the recording's events).
-    pub instance: u64,
-    /// The simulated rig's added mass (g); 0 on a real rig.
-    pub added_mass_g: f64,
-    /// The deployment's `deployment.prefix`.
-    pub deployment_prefix: String,
-    /// The loop's rate, `model.sample_rate_hz` (Hz).
-    pub sample_rate_hz: f64,
-    /// The project version (`CARGO_PKG_VERSION`) of the supervisor that ran.
-    pub version: String,
-    /// Wall-clock time of the start (s since the Unix epoch, UTC).
-    pub started_unix_s: f64,
-    /// CLOCK_MONOTONIC at the same instant (ns): the log-time anchor.
-    pub started_monotonic_ns: u64,
-    /// Files attached to the recording (the run's rig.toml and deployment file).
-    pub attachments: Vec<String>,
-}
+pub use flexdamp_msg::run::RunInfo;
 
-impl RunInfo {
-    /// The wall-clock time (ns since the Unix epoch) of a CLOCK_MONOTONIC instant of the run.
-    pub fn wall_ns(&self, t_monotonic_ns: u64) -> u64 {
-        let wall0 = (self.started_unix_s * 1e9) as i128;
-        (wall0 + t_monotonic_ns as i128 - self.started_monotonic_ns as i128).max(0) as u64
-    }
-
-    fn to_metadata(&self) -> BTreeMap<String, String> {
-        let mut m = BTreeMap::new();
-        m.insert("controller".into(), self.controller.clone());
-        m.insert("instance".into(), self.instance.to_string());
-        m.insert("added_mass_g".into(), self.added_mass_g.to_string());
-        m.insert("deployment_prefix".into(), self.deployment_prefix.clone());
-        m.insert("sample_rate_hz".into(), self.sample_rate_hz.to_string());
-        m.insert("version".into(), self.version.clone());
-        m.insert(
-            "started_unix_s".into(),
-            format!("{:.6}", self.started_unix_s),
-        );
-        m.insert(
-            "started_monotonic_ns".into(),
-            self.started_monotonic_ns.to_string(),
-        );
-        m.insert(
-            "json".into(),
-            serde_json::to_string(self).unwrap_or_default(),
-        );
-        m
-    }
+/// [`RunInfo`] as the MCAP metadata record [`RUN_METADATA`]: each field as text, the whole
+/// as JSON under `json`.
+fn run_metadata(info: &RunInfo) -> BTreeMap<String, String> {
+    let mut m = BTreeMap::new();
+    m.insert("controller".into(), info.controller.clone());
+    m.insert("instance".into(), info.instance.to_string());
+    m.insert("added_mass_g".into(), info.added_mass_g.to_string());
+    m.insert("deployment_prefix".into(), info.deployment_prefix.clone());
+    m.insert("sample_rate_hz".into(), info.sample_rate_hz.to_string());
+    m.insert("version".into(), info.version.clone());
+    m.insert(
+        "started_unix_s".into(),
+        format!("{:.6}", info.started_unix_s),
+    );
+    m.insert(
+        "started_monotonic_ns".into(),
+        info.started_monotonic_ns.to_string(),
+    );
+    m.insert(
+        "json".into(),
+        serde_json::to_string(info).unwrap_or_default(),
+    );
+    m
 }
 
 /// How often the open chunk is closed and written out: a recorder killed loses at most what
@@ -393,7 +361,7 @@ impl RecordingWriter {
         self.writer
             .write_metadata(&mcap::records::Metadata {
                 name: RUN_METADATA.into(),
-                metadata: info.to_metadata(),
+                metadata: run_metadata(info),
             })
             .context("writing the run's metadata")
     }

@@ -40,56 +40,7 @@ const HANDSHAKE_TIMEOUT: Duration = Duration::from_secs(10);
 /// The largest upgrade request read (a browser's is under 2 KiB).
 const MAX_REQUEST: usize = 16 * 1024;
 
-/// A `HOST:PORT` to serve on, checked at the configuration boundary.
-#[derive(Debug, Clone, PartialEq, Eq)]
-pub struct LiveAddr {
-    /// The host or address to bind (`127.0.0.1`).
-    pub host: String,
-    /// The TCP port (0: any free one).
-    pub port: u16,
-}
-
-impl LiveAddr {
-    /// What an address must look like.
-    pub const EXPECTED: &'static str = "HOST:PORT, e.g. 127.0.0.1:8765 (port 0: any free port)";
-}
-
-impl LiveAddr {
-    /// The address, or what is wrong with it (without [`LiveAddr::EXPECTED`]).
-    pub fn parse_reason(s: &str) -> Result<Self, String> {
-        let Some((host, port)) = s.rsplit_once(':') else {
-            return Err("no port".into());
-        };
-        let host = host.trim_start_matches('[').trim_end_matches(']');
-        if host.is_empty() {
-            return Err("no host".into());
-        }
-        let port = port
-            .parse::<u16>()
-            .map_err(|_| format!("the port {port:?} is not 0–65535"))?;
-        Ok(LiveAddr {
-            host: host.to_string(),
-            port,
-        })
-    }
-}
-
-impl std::str::FromStr for LiveAddr {
-    type Err = String;
-    fn from_str(s: &str) -> Result<Self, String> {
-        Self::parse_reason(s).map_err(|why| format!("{why}; expected {}", Self::EXPECTED))
-    }
-}
-
-impl std::fmt::Display for LiveAddr {
-    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        if self.host.contains(':') {
-            write!(f, "[{}]:{}", self.host, self.port)
-        } else {
-            write!(f, "{}:{}", self.host, self.port)
-        }
-    }
-}
+pub use flexdamp_msg::run::LiveAddr;
 
 /// Which server a connection goes to.
 #[derive(Debug, Clone, PartialEq, Eq)]

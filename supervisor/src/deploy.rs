@@ -248,7 +248,7 @@ impl Deployment {
             ));
         }
         if !self.foxglove.is_empty() {
-            use recorder::live::LiveAddr;
+            use flexdamp_msg::run::LiveAddr;
             if let Err(why) = LiveAddr::parse_reason(&self.foxglove) {
                 return Err(invalid(
                     "foxglove",

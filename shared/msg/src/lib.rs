@@ -4,7 +4,7 @@
 //! (`…_v1`): a binary built against another layout gets `IncompatibleTypes` when it opens the
 //! service, instead of misreading shared memory. Bump the version with any field change.
 //!
-//! Owns the wire format only: no logic beyond decoding a field, no IPC port, no allocation in
+//! Owns the wire format only (and, in [`run`], the run folder's typed records): no logic beyond decoding a field, no IPC port, no allocation in
 //! anything a loop calls.
 
 #![warn(missing_docs)]
@@ -12,6 +12,7 @@
 use iceoryx2::prelude::ZeroCopySend;
 
 pub mod operator;
+pub mod run;
 
 /// The validity flags of a [`SensorSample`], a set of bits: a value whose flag is set is
 /// never to be used as data ([`SampleFlags::ANGLE_INVALID`] for the angle, and so on). On the

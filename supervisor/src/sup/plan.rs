@@ -35,7 +35,7 @@ pub struct UpOptions {
     /// The loop rate (Hz), overriding the deployment's.
     pub rate_hz: Option<f64>,
     /// The live view's address, overriding the deployment's `foxglove`.
-    pub foxglove: Option<recorder::live::LiveAddr>,
+    pub foxglove: Option<flexdamp_msg::run::LiveAddr>,
     /// The payload-aware rig for this run, whatever the deployment's `adaptive` says.
     pub adaptive: bool,
     /// Where the rig's I/O is, overriding the deployment's `io`.
@@ -326,8 +326,12 @@ impl RunPlan {
     }
 
     /// The recording's metadata (`run.json`), now that the run's start is known.
-    pub fn run_info(&self, active_instance: u64, started_monotonic_ns: u64) -> recorder::RunInfo {
-        recorder::RunInfo {
+    pub fn run_info(
+        &self,
+        active_instance: u64,
+        started_monotonic_ns: u64,
+    ) -> flexdamp_msg::run::RunInfo {
+        flexdamp_msg::run::RunInfo {
             controller: self.controller.name.clone(),
             instance: active_instance,
             added_mass_g: self.dep.added_mass_g,
@@ -348,7 +352,7 @@ impl RunPlan {
 
     /// Performs the plan's files: the run's folder, its configurations, the deployment, and
     /// the recording's metadata (`run_info`). Not real-time.
-    pub fn write(&self, run_info: &recorder::RunInfo) -> Result<()> {
+    pub fn write(&self, run_info: &flexdamp_msg::run::RunInfo) -> Result<()> {
         if matches!(self.bring_up, crate::sup::adopt::BringUp::Adopt(_)) {
             return Ok(());
         }
