@@ -4,7 +4,7 @@
 use anyhow::{bail, Context, Result};
 use flexdamp_design::{
     c2d_zoh, dare, dare_solve, dare_solve_with, dare_with, dlqr, spectral_radius, Kernels,
-    FAER_FROM_N,
+    FAER_BUILT, FAER_FROM_N,
 };
 use nalgebra::DMatrix;
 use rand::{Rng, SeedableRng};
@@ -143,7 +143,13 @@ pub fn design(as_json: bool, with_scipy: bool, seconds: f64, only: Option<&str>)
         let sol = dare_solve(&p.a, &p.b, &p.q, &p.r, None)?;
         // Both kernel sets on the same problem, in the same run: what chose FAER_FROM_N.
         let mut kernels = serde_json::Map::new();
-        for (name, k) in [("nalgebra", Kernels::Nalgebra), ("faer", Kernels::Faer)] {
+        // faer only in a build with it (flexdamp-design's `faer` feature).
+        let sets: &[(&str, Kernels)] = if FAER_BUILT {
+            &[("nalgebra", Kernels::Nalgebra), ("faer", Kernels::Faer)]
+        } else {
+            &[("nalgebra", Kernels::Nalgebra)]
+        };
+        for &(name, k) in sets {
             let (med, _, _) = time(seconds / 2.0, || {
                 dare_with(&p.a, &p.b, &p.q, &p.r, None, k)?;
                 Ok(())
@@ -171,7 +177,7 @@ pub fn design(as_json: bool, with_scipy: bool, seconds: f64, only: Option<&str>)
             "dare_calls": calls,
             "dare_rel_residual": sol.relative_residual,
             "dare_doubling_steps": sol.doubling_steps,
-            "dare_kernels": if p.a.nrows() >= FAER_FROM_N { "faer" } else { "nalgebra" },
+            "dare_kernels": if FAER_BUILT && p.a.nrows() >= FAER_FROM_N { "faer" } else { "nalgebra" },
             "dare_by_kernels": kernels,
             "dlqr_median_s": lqr_med,
             "c2d_zoh_median_s": c2d_med,
@@ -206,6 +212,7 @@ pub fn design(as_json: bool, with_scipy: bool, seconds: f64, only: Option<&str>)
         let out = json!({
             "cases": cases,
             "faer_from_n": FAER_FROM_N,
+            "faer_built": FAER_BUILT,
             "scipy_version": scipy.as_ref().map(|s| s["scipy_version"].clone()),
             "numpy_version": scipy.as_ref().map(|s| s["numpy_version"].clone()),
         });
@@ -261,6 +268,12 @@ pub fn design(as_json: bool, with_scipy: bool, seconds: f64, only: Option<&str>)
             kern(c, "faer", "rel_residual"),
         );
     }
-    println!("dare runs its doubling on faer from n = {FAER_FROM_N} (nalgebra below)");
+    if FAER_BUILT {
+        println!("dare runs its doubling on faer from n = {FAER_FROM_N} (nalgebra below)");
+    } else {
+        println!(
+            "dare runs its doubling on nalgebra at every n: this build has no faer (build with --features flexdamp-design/faer for faer from n = {FAER_FROM_N})"
+        );
+    }
     Ok(())
 }

@@ -40,6 +40,13 @@ pub enum DesignError {
         /// Its domain, in words ("a finite number > 0").
         expected: &'static str,
     },
+    /// Kernels asked for that this build does not have: [`crate::Kernels::Faer`] in a build
+    /// without flexdamp-design's `faer` feature.
+    #[error("the {kernels} kernels are not in this build: expected a build with flexdamp-design's `faer` feature (cargo build --release --features flexdamp-design/faer)")]
+    KernelsNotBuilt {
+        /// The kernel set asked for ("faer").
+        kernels: &'static str,
+    },
     /// A matrix that must be symmetric is not (relative asymmetry ‖M − Mᵀ‖/‖M‖ given).
     #[error("{name} must be symmetric, but its relative asymmetry is {asymmetry:e}")]
     NotSymmetric {

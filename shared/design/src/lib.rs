@@ -6,7 +6,7 @@
 //! it allocates freely and must never be called from a real-time loop. Every function checks
 //! its input and returns a [`DesignError`] rather than panicking or returning a wrong matrix.
 //!
-//! Depends on nalgebra, faer (the dense kernels of large doubling steps), thiserror and serde
+//! Depends on nalgebra, faer (the dense kernels of large doubling steps; the `faer` feature), thiserror and serde
 //! only: it must not pull in IPC, a command line, a
 //! logger or signal handling, so that a user who wants `dare` compiles the numerics alone.
 
@@ -39,6 +39,6 @@ pub use hinfsyn::{
 };
 pub use lyap::{dlyap, h2_norm};
 pub use riccati::{
-    dare, dare_solve, dare_solve_with, dare_with, dlqr, dlqry, DareSolution, Kernels, FAER_FROM_N,
-    UNIT_CIRCLE_MARGIN,
+    dare, dare_solve, dare_solve_with, dare_with, dlqr, dlqry, DareSolution, Kernels, FAER_BUILT,
+    FAER_FROM_N, UNIT_CIRCLE_MARGIN,
 };

@@ -86,13 +86,21 @@ pub fn dare_solve(
 /// (the same iteration, the same checks); the time is not.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum Kernels {
-    /// nalgebra below [`FAER_FROM_N`], faer from it.
+    /// nalgebra below [`FAER_FROM_N`], faer from it (in a build with faer, [`FAER_BUILT`]).
     Auto,
     /// nalgebra (matrixmultiply products, its LU): the cheaper set-up for small matrices.
     Nalgebra,
-    /// faer (its blocked LU and SIMD products), sequential: faster on large matrices.
+    /// faer (its blocked LU and SIMD products), sequential: faster on large matrices. Only
+    /// in a build with the `faer` feature ([`FAER_BUILT`]); otherwise
+    /// [`DesignError::KernelsNotBuilt`].
     Faer,
 }
+
+/// Whether this build has faer's kernels: flexdamp-design's `faer` feature, off by default.
+/// The rig's models are of order 4–10, below [`FAER_FROM_N`], where nalgebra is the faster
+/// set; faer and its kernels for four scalar types were a sixth of a fresh clone's build
+/// (docs/benchmarks.md, "The build a newcomer waits for"), for designs of order 16 and up.
+pub const FAER_BUILT: bool = cfg!(feature = "faer");
 
 /// The order from which [`Kernels::Auto`] runs the doubling on faer: where faer's faster
 /// products and LU outweigh its set-up and the copies in and out (measured by
@@ -198,13 +206,22 @@ fn dare_core(
     let g0 = z.transpose() * &z;
 
     let on_faer = match kernels {
-        Kernels::Auto => n >= FAER_FROM_N,
+        Kernels::Auto => FAER_BUILT && n >= FAER_FROM_N,
         Kernels::Nalgebra => false,
+        Kernels::Faer if !FAER_BUILT => {
+            return Err(DesignError::KernelsNotBuilt { kernels: "faer" })
+        }
         Kernels::Faer => true,
     };
+    #[cfg(feature = "faer")]
     let sda = if on_faer {
         sda_faer(&a_hat, &g0, &q_hat)
     } else {
+        sda(a_hat, g0, q_hat)
+    };
+    #[cfg(not(feature = "faer"))]
+    let sda = {
+        debug_assert!(!on_faer);
         sda(a_hat, g0, q_hat)
     };
     let (mut x, doubling_steps) = match sda {
@@ -508,6 +525,7 @@ fn newton_polish(
 }
 
 /// [`sda`] on faer's kernels: the same steps, the same stopping rule.
+#[cfg(feature = "faer")]
 fn sda_faer(
     a0: &DMatrix<f64>,
     g0: &DMatrix<f64>,

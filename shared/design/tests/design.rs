@@ -426,6 +426,7 @@ fn error_no_unique_solution_and_unstable() {
 /// The doubling on faer's kernels and on nalgebra's is the same iteration: the same X to
 /// rounding, the same number of steps, on either side of FAER_FROM_N, unstable plants with
 /// cross terms included.
+#[cfg(feature = "faer")]
 #[test]
 fn dare_on_faer_and_on_nalgebra_agree() {
     let mut g = rng(20261217);
@@ -450,4 +451,27 @@ fn dare_on_faer_and_on_nalgebra_agree() {
         let want = if n >= FAER_FROM_N { &x_f.x } else { &x_n.x };
         assert!((&auto - want).norm() <= 1e-14 * want.norm(), "n = {n}");
     }
+}
+
+/// Without the `faer` feature, the faer kernels are refused by name and every order runs on
+/// nalgebra (the answer is the same iteration's).
+#[cfg(not(feature = "faer"))]
+#[test]
+fn without_faer_the_faer_kernels_are_refused_and_auto_runs_on_nalgebra() {
+    const { assert!(!FAER_BUILT) };
+    let mut g = rng(20261221);
+    let n = FAER_FROM_N + 4;
+    let a = with_radius(&mut g, n, 1.05);
+    let b = randn(&mut g, n, 2);
+    let q = spd(&mut g, n, 1e-2);
+    let r = spd(&mut g, 2, 1e-1);
+    let e = dare_solve_with(&a, &b, &q, &r, None, Kernels::Faer).unwrap_err();
+    assert_eq!(e, DesignError::KernelsNotBuilt { kernels: "faer" });
+    assert!(
+        e.to_string().contains("--features flexdamp-design/faer"),
+        "{e}"
+    );
+    let auto = dare(&a, &b, &q, &r, None).unwrap();
+    let on_nalgebra = dare_solve_with(&a, &b, &q, &r, None, Kernels::Nalgebra).unwrap();
+    assert_eq!(auto, on_nalgebra.x);
 }
