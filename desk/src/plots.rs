@@ -684,6 +684,10 @@ pub(crate) fn figure(
     png.set_color(png::ColorType::Rgb);
     png.set_depth(png::BitDepth::Eight);
     png.write_header()
-        .and_then(|mut w| w.write_image_data(&rgb))
+        .and_then(|mut w| {
+            w.write_image_data(&rgb)?;
+            // The closing chunk and the flush, whose errors a drop would swallow.
+            w.finish()
+        })
         .map_err(|e| anyhow!("writing {}: {e}", path.display()))
 }

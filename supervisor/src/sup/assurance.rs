@@ -511,8 +511,6 @@ pub struct Assurance {
     /// The newest actuator status's sample, and whether the loop was open there.
     last_status_seq: Option<u64>,
     loop_open: bool,
-    /// Statuses in a row that were the actuator's own action, not the applied command.
-    own_actions: u64,
     /// The decay test (when `growth_test` is `decay`).
     decay: crate::sup::decay::DecayTest,
     /// The decay test's newest excitation that the window monitors have taken into account.
@@ -582,7 +580,6 @@ impl Assurance {
             innov_last: 0.0,
             last_status_seq: None,
             loop_open: false,
-            own_actions: 0,
             decay: crate::sup::decay::DecayTest::new(k.decay),
             excitation_seen_ns: None,
         }
@@ -633,15 +630,14 @@ impl Assurance {
         // restarts, the DAC is at 0 V and the estimator, predicting with its own commands,
         // drifts from the rig (an innovation of 1.33 after 0.5 s, `rig faults --seed 3` in
         // issue 30's campaign). Its innovation says nothing about its model until the loop
-        // is closed again and the grace has passed. Such commands are not judged; the grace
-        // starts over when the statuses confirm it ([`Assurance::on_status`]: a gap in
-        // them). Statuses merely behind (this supervisor late between reading the statuses
-        // and the commands) leave no gap and cost nothing but the commands skipped.
+        // is closed again and the grace has passed.
         if self
             .last_status_seq
             .is_some_and(|last| c.seq > last + OPEN_LOOP_SAMPLES)
         {
             self.loop_open = true;
+            self.innov_seen = 0;
+            self.innov_bits = 0;
             return None;
         }
         self.innov_seen = self.innov_seen.saturating_add(1);
@@ -737,14 +733,6 @@ impl Assurance {
     /// starts its grace over, as after a takeover (a hang of actuator-proc, 0.4 s at 0 V,
     /// left an innovation of 1.85 that a 0.25 s grace from the takeover did not cover: the
     /// false alarm of `rig faults --seed 41`, trial 32, in the issue-30 campaign).
-    ///
-    /// One missed deadline is not an open loop: actuator-proc holds for a period (its safe
-    /// action) and the next command is applied again. The estimator predicted one period with
-    /// a voltage the rig did not get, which moves its innovation by far less than the limit,
-    /// and restarting the grace on every such period kept a sign-flipped channel from being
-    /// judged on a loaded machine (detected at 1.67 and 2.92 s instead of 0.2 s, the tip
-    /// 0.46 m out, in the issue-30 campaign): only [`OPEN_LOOP_SAMPLES`] own actions in a row
-    /// open it, as missing statuses do.
     pub fn on_status(&mut self, seq: u64, applied_v: f64, commanded: bool) {
         self.on_applied(applied_v);
         let gap = self
@@ -753,8 +741,7 @@ impl Assurance {
         if self.last_status_seq.is_none_or(|last| seq > last) {
             self.last_status_seq = Some(seq);
         }
-        self.own_actions = if commanded { 0 } else { self.own_actions + 1 };
-        self.loop_open = gap || self.own_actions >= OPEN_LOOP_SAMPLES;
+        self.loop_open = gap || !commanded;
         if self.loop_open {
             self.innov_seen = 0;
             self.innov_bits = 0;
@@ -1301,34 +1288,6 @@ mod tests {
             m.on_status(n, 0.3, n < 90);
         }
         assert_eq!(innovations(&mut m, 60, &[3.0; 41], 7), None);
-    }
-
-    #[test]
-    fn a_lone_missed_deadline_does_not_restart_the_grace() {
-        // A loaded machine: estimator-proc misses a deadline every 30 samples, and
-        // actuator-proc holds for that period. The loop is closed around it, and a
-        // sign-flipped channel's innovations are judged as on a quiet machine.
-        let flip = [0.3, 0.2, 0.8, 1.6, 0.7, 2.5, 0.9, 1.6, 4.6, 1.5, 5.1];
-        let run = |missed_every: u64, own_in_a_row: u64| {
-            let mut m = Assurance::new(k());
-            let mut values = vec![0.01; 300];
-            values.extend(flip);
-            for (i, &v) in values.iter().enumerate() {
-                let n = 1 + i as u64;
-                let own = n % missed_every < own_in_a_row;
-                m.on_status(n, 0.3, !own);
-                if let Some((_, at)) = innovations(&mut m, n, &[v], 7) {
-                    return Some(at);
-                }
-            }
-            None
-        };
-        let quiet = run(u64::MAX, 0).expect("a trip on a quiet machine");
-        assert_eq!(quiet, 309);
-        assert_eq!(run(30, 1), Some(quiet), "one missed deadline in 30");
-        // Four of the actuator's own actions in a row open the loop: the grace starts over
-        // each time, and this flip is not judged within the record.
-        assert_eq!(run(30, 4), None);
     }
 
     /// The paper's experiment in the offline loop (the plant, the controller and the
