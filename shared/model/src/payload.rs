@@ -16,11 +16,8 @@ pub fn clamped_first_mode_hz(
     added_mass_g: f64,
 ) -> Result<f64, ConfigError> {
     let m = PhysicalModel::with_payload(cfg, modes, added_mass_g * 1e-3)?;
-    let n = m.modes;
-    // The beam's rows and columns: q with θ held.
-    let mqq = m.mass.view((1, 1), (n, n)).clone_owned();
-    let kqq = m.stiffness.view((1, 1), (n, n)).clone_owned();
-    first_mode_hz(mqq, &kqq, added_mass_g)
+    let b = m.joint_held();
+    first_mode_hz(b.mass, &b.stiffness, added_mass_g)
 }
 
 /// The band of first modes (Hz, lowest first) of the payloads the rig carries

@@ -396,14 +396,34 @@ impl PhysicalModel {
         StateSpace { a, b, c, d, c_tip }
     }
 
+    /// The beam's rows and columns of M, D and K: its modal coordinates q with the joint
+    /// held (θ fixed), the beam on its clamp with the tip mass.
+    pub fn joint_held(&self) -> JointHeld {
+        let n = self.modes;
+        JointHeld {
+            mass: self.mass.view((1, 1), (n, n)).into_owned(),
+            damping: self.damping.view((1, 1), (n, n)).into_owned(),
+            stiffness: self.stiffness.view((1, 1), (n, n)).into_owned(),
+        }
+    }
+
     /// Natural frequencies of the coupled rig with the joint locked (θ = 0), Hz, lowest first:
     /// the beam on its clamp with the tip mass, what the free-decay test measures after a move.
     pub fn locked_joint_frequencies_hz(&self) -> Vec<f64> {
-        let n = self.modes;
-        let m = self.mass.view((1, 1), (n, n)).into_owned();
-        let k = self.stiffness.view((1, 1), (n, n)).into_owned();
-        generalized_frequencies_hz(&m, &k)
+        let b = self.joint_held();
+        generalized_frequencies_hz(&b.mass, &b.stiffness)
     }
+}
+
+/// The beam's block of a [`PhysicalModel`] with the joint held ([`PhysicalModel::joint_held`]).
+#[derive(Debug, Clone, PartialEq)]
+pub struct JointHeld {
+    /// The mass matrix's beam block M_qq, n × n.
+    pub mass: DMatrix<f64>,
+    /// The damping matrix's beam block D_qq, n × n.
+    pub damping: DMatrix<f64>,
+    /// The stiffness matrix's beam block K_qq, n × n.
+    pub stiffness: DMatrix<f64>,
 }
 
 /// √eig(M⁻¹K)/(2π) for symmetric positive definite M and symmetric K, via M = LLᵀ.

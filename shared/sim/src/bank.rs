@@ -363,9 +363,8 @@ fn candidate(
 ) -> Result<Candidate, ConfigError> {
     let m = PhysicalModel::with_payload(rig, modes, mass_g * 1e-3)?;
     let n = m.modes;
-    let mqq = m.mass.view((1, 1), (n, n)).clone_owned();
-    let kqq = m.stiffness.view((1, 1), (n, n)).clone_owned();
-    let dqq = m.damping.view((1, 1), (n, n)).clone_owned();
+    let held = m.joint_held();
+    let (mqq, kqq, dqq) = (held.mass, held.stiffness, held.damping);
     let a_c = m.coupling.clone();
     let singular = || {
         flexdamp_model::config::invalid(

@@ -57,11 +57,11 @@ pub struct TipRest {
     /// The joint's largest distance from its setpoint (the move's end) over it (rad).
     #[serde(default)]
     pub joint_dev_at_rest_rad: Option<f64>,
-    /// The applied voltage's RMS over it (V), and its RMS about its own mean there (V): the
-    /// chatter, without the steady voltage that holds the joint against a bias.
+    /// The applied voltage's RMS over it (V), the steady voltage that holds the joint against
+    /// a bias included.
     #[serde(default)]
     pub voltage_rms_at_rest_v: Option<f64>,
-    /// The chatter: the applied voltage's RMS about its own mean at rest (V).
+    /// The chatter: the applied voltage's RMS about its own mean over it (V).
     #[serde(default)]
     pub voltage_ac_rms_at_rest_v: Option<f64>,
 }
