@@ -177,7 +177,27 @@ pub struct EstimatorStage {
     /// An orphaned stage found its damping unhealthy: PD holds the setpoint until a
     /// supervisor speaks again (latched, so that a marginal estimate cannot chatter the law).
     damping_unhealthy: bool,
+    /// Whether the newest status for a sample the state gave us says our command was the one
+    /// applied (optimistic until a status says otherwise: a planned takeover is trusted).
+    status_ours: bool,
+    /// Consecutive samples, while the state says our commands drive the DAC, for which
+    /// actuator-proc applied something else or reported nothing.
+    unfollowed_run: u32,
+    /// The state says our commands drive the DAC but actuator-proc has not applied them for
+    /// [`ACTUATOR_UNFOLLOWED_SAMPLES`] samples (it hung, died, or holds safe): our command
+    /// tracks the voltage on the DAC, and the estimator is fed that voltage, so that the
+    /// actuator's return applies no step and finds no wound-up estimate.
+    tracking: bool,
+    /// An actuator reports to us: under a supervisor always, on a local schedule once a
+    /// status came (a stage fed no statuses is an open-loop test, never tracking).
+    expects_status: bool,
 }
+
+/// Samples (20 ms at 200 Hz, the amplifier's DAC watchdog) without actuator-proc applying
+/// the commands the state gives it before the estimator stops believing its commands drive
+/// the rig. A missed deadline or two is the actuator's momentary safe action, already fed to
+/// the estimator by its status; a run this long is an actuator that hung, died or holds safe.
+pub const ACTUATOR_UNFOLLOWED_SAMPLES: u32 = 4;
 
 /// Consecutive unhealthy samples (25 ms at 200 Hz) before an orphaned stage gives up its
 /// damping: one wild innovation after a strike is a disturbance, a run of them is a broken
@@ -227,6 +247,10 @@ impl EstimatorStage {
             orphaned: false,
             unhealthy_run: 0,
             damping_unhealthy: false,
+            status_ours: true,
+            unfollowed_run: 0,
+            tracking: false,
+            expects_status: true,
         })
     }
 
@@ -260,6 +284,7 @@ impl EstimatorStage {
         st.plan = Some(plan);
         // It drives the DAC from its first sample: there is no predecessor to take over from.
         st.was_applied = true;
+        st.expects_status = false;
         Ok(st)
     }
 
@@ -347,19 +372,84 @@ impl EstimatorStage {
             self.applied_v = st.applied_v;
             self.input_v = estimator_input_v(st.applied_v, st.compensation_v);
             self.status_seq = Some(st.seq);
+            self.expects_status = true;
+            // Only a sample the state gave us tells whether the actuator follows us; before
+            // a takeover the statuses are the predecessor's.
+            let ours_planned = self.state.is_some_and(|s| {
+                s.instance_at(st.seq) == self.instance_id
+                    && s.mode_at(st.t_sample_ns).applies_commands()
+            });
+            if ours_planned {
+                self.status_ours =
+                    st.source == Source::Controller as u32 && st.instance_id == self.instance_id;
+            }
+        }
+    }
+
+    /// Whether the state gives our commands the DAC but actuator-proc does not apply them
+    /// (see [`ACTUATOR_UNFOLLOWED_SAMPLES`]): our command then tracks the DAC's voltage.
+    pub fn tracking(&self) -> bool {
+        self.tracking
+    }
+
+    /// Whether actuator-proc applies our commands, from its statuses: a run of
+    /// [`ACTUATOR_UNFOLLOWED_SAMPLES`] samples without (statuses late that long count, so a
+    /// silent actuator is one) starts tracking, and so does taking over from a silent
+    /// actuator; a status that our command was applied again ends it.
+    fn follow_actuator(&mut self, seq: u64, planned_applied: bool) {
+        if !self.expects_status || !planned_applied {
+            self.tracking = false;
+            self.unfollowed_run = 0;
+            return;
+        }
+        let reported = self.last_seq.is_some() && self.status_seq == self.last_seq;
+        if self.was_applied || self.tracking {
+            self.unfollowed_run = if reported && self.status_ours {
+                0
+            } else {
+                self.unfollowed_run.saturating_add(1)
+            };
+        } else {
+            self.unfollowed_run = 0;
+        }
+        if self.tracking && reported && self.status_ours {
+            // The actuator applied our tracking command: the takeover starts from it.
+            self.tracking = false;
+        } else if self.unfollowed_run >= ACTUATOR_UNFOLLOWED_SAMPLES || self.actuator_silent(seq) {
+            if !self.tracking {
+                // Our recent commands are not what the rig got: feed the estimator the DAC.
+                self.was_applied = false;
+            }
+            self.tracking = true;
+        }
+    }
+
+    /// actuator-proc has reported nothing for longer than the amplifier's watchdog.
+    fn actuator_silent(&self, seq: u64) -> bool {
+        self.status_seq
+            .is_none_or(|q| seq.saturating_sub(q) > u64::from(ACTUATOR_UNFOLLOWED_SAMPLES))
+    }
+
+    /// The voltage on the DAC as far as the reports tell: the newest report, or 0 V once
+    /// actuator-proc has reported nothing for longer than the amplifier's watchdog.
+    fn dac_now(&self, seq: u64) -> (f64, f64) {
+        if self.actuator_silent(seq) {
+            (0.0, 0.0)
+        } else {
+            (self.applied_v, self.input_v)
         }
     }
 
     /// The estimator input since our previous sample (the applied voltage less its friction
     /// compensation): actuator-proc's report for it if it came, else what the actuator law
     /// makes of our own command for it.
-    fn input_since_last(&self) -> f64 {
+    fn input_since_last(&self, seq: u64) -> f64 {
         match (self.last_seq, self.status_seq) {
             (Some(last), Some(st)) if st == last => self.input_v,
             // Our own command drove the DAC: the law's answer to it. Someone else's (a shadow
-            // instance, a safe hold): the newest report is all there is.
+            // instance, a safe hold): the newest report, or 0 V from a silent actuator.
             (Some(_), _) if self.was_applied => self.predicted_input_v,
-            _ => self.input_v,
+            _ => self.dac_now(seq).1,
         }
     }
 
@@ -437,15 +527,22 @@ impl EstimatorStage {
         } else {
             1
         };
-        let u_prev = self.input_since_last();
-        let y = usable(s).then_some([self.last_angle, self.last_torque]);
-        let angle = angle_usable(s).then_some(s.angle_rad);
-        let mut out: ControlOutput = self.ctl.step_measured(t, angle, y, u_prev, periods);
-        let applied_now = self.mode.applies_commands()
+        let planned_applied = self.mode.applies_commands()
             && self
                 .state
                 .is_some_and(|st| st.instance_at(s.seq) == self.instance_id);
-        if applied_now && !self.was_applied {
+        self.follow_actuator(s.seq, planned_applied);
+        let u_prev = self.input_since_last(s.seq);
+        let y = usable(s).then_some([self.last_angle, self.last_torque]);
+        let angle = angle_usable(s).then_some(s.angle_rad);
+        let mut out: ControlOutput = self.ctl.step_measured(t, angle, y, u_prev, periods);
+        let applied_now = planned_applied && !self.tracking;
+        if self.tracking {
+            // Ask for what the DAC outputs now: when actuator-proc applies us again, nothing
+            // steps, and the offset fades from there as after a takeover.
+            let offset = self.dac_now(s.seq).0 - self.law.apply(&out).applied_v;
+            self.bumpless_offset = if offset.is_finite() { offset } else { 0.0 };
+        } else if applied_now && !self.was_applied {
             // Taking over (swap, recovery, end of a hold): start from the voltage that
             // was applied, not from a jump to our own command.
             let offset = self.applied_v - self.law.apply(&out).applied_v;

@@ -177,17 +177,20 @@ fn estimator_is_fed_the_applied_voltage_less_the_compensation() {
         }
         with.on_status(&ActuatorStatus {
             seq,
+            instance_id: 1,
             applied_v: 1.0,
             compensation_v: 0.116,
             ..Default::default()
         });
         without.on_status(&ActuatorStatus {
             seq,
+            instance_id: 1,
             applied_v: 1.0 - 0.116,
             ..Default::default()
         });
         plain.on_status(&ActuatorStatus {
             seq,
+            instance_id: 1,
             applied_v: 1.0,
             ..Default::default()
         });
@@ -315,4 +318,87 @@ fn a_state_without_an_orphan_hold_never_orphans() {
     };
     assert!(!st.orphaned_at(1_500));
     assert!(st.orphaned_at(1_501));
+}
+
+/// Issue 30's seed-12 trial, in miniature: a fresh estimator instance starts while
+/// actuator-proc hangs (nothing reports, the amplifier's watchdog holds 0 V), and the joint
+/// stands 3° from its setpoint. The stage must not wind up on commands nobody applies: it
+/// tracks the DAC (0 V), and when a restarted actuator-proc applies its commands again, the
+/// first one is the voltage on the DAC, not a step.
+#[test]
+fn a_fresh_instance_during_an_actuator_hang_tracks_the_dac_and_takes_over_bumplessly() {
+    let cfg = RigConfig::paper();
+    let design = preset_design(&cfg, "lqr-tuned").unwrap();
+    let mut est = EstimatorStage::new(&cfg, Some(&design), 5).unwrap();
+    let setpoint = 10f64.to_radians();
+    let joint = 7f64.to_radians();
+    est.on_state(&SupervisorState {
+        mode: RigMode::Damping as u32,
+        next_mode: RigMode::Damping as u32,
+        active_instance: 5,
+        next_instance: 5,
+        move_id: 3,
+        move_from_rad: setpoint,
+        move_to_rad: setpoint,
+        move_duration_s: 0.5,
+        ..Default::default()
+    });
+    // 0.3 s of hang: no status at all.
+    let mut worst = 0f64;
+    for seq in 1..60u64 {
+        let c = est.on_sample(&sample(seq, joint), seq * PERIOD);
+        worst = worst.max(c.u_request_v.abs());
+        assert!(est.tracking(), "sample {seq}: nobody applies our commands");
+    }
+    assert!(
+        worst < 0.05,
+        "the command tracks the 0 V on the DAC, got {worst} V"
+    );
+    // actuator-proc restarts: first 0 V of its own, then our commands.
+    let status = |seq: u64, v: f64, source: Source| ActuatorStatus {
+        seq,
+        instance_id: if source == Source::Controller { 5 } else { 0 },
+        t_sample_ns: seq * PERIOD,
+        applied_v: v,
+        source: source as u32,
+        ..Default::default()
+    };
+    for seq in 60..80u64 {
+        let c = est.on_sample(&sample(seq, joint), seq * PERIOD);
+        assert!(
+            c.u_request_v.abs() < 0.05,
+            "sample {seq}: {}",
+            c.u_request_v
+        );
+        est.on_status(&status(seq, 0.0, Source::Zero));
+    }
+    let law = flexdamp_control::ActuatorLaw::new(&cfg);
+    let mut applied_prev = 0.0;
+    let mut biggest_step = 0f64;
+    for seq in 80..200u64 {
+        let c = est.on_sample(&sample(seq, joint), seq * PERIOD);
+        let a = law.apply(&flexdamp_control::ControlOutput {
+            u_request_v: c.u_request_v,
+            estimated_speed_rad_s: c.estimated_speed_rad_s,
+            law: flexdamp_control::ControlLaw::Damping,
+        });
+        biggest_step = biggest_step.max((a.applied_v - applied_prev).abs());
+        applied_prev = a.applied_v;
+        est.on_status(&ActuatorStatus {
+            compensation_v: a.compensation_v,
+            ..status(seq, a.applied_v, Source::Controller)
+        });
+        if seq == 80 {
+            assert!(
+                a.applied_v.abs() < 0.15,
+                "the first command applied: {} V",
+                a.applied_v
+            );
+        }
+    }
+    assert!(!est.tracking());
+    assert!(
+        biggest_step < 0.6,
+        "the takeover after the hang steps the DAC by {biggest_step} V"
+    );
 }
