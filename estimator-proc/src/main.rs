@@ -210,6 +210,10 @@ fn main() -> Result<()> {
         }
         let mut newest: Option<ControlCommand> = None;
         while let Ok(Some(s)) = samples.receive() {
+            if !stage.is_new(&s) {
+                // A repeat or a sample from the past on the bus: no command answers it.
+                continue;
+            }
             newest = Some(stage.on_sample(&s, now_ns()));
             expected = Some(s.t_sample_ns.saturating_add(period_ns));
         }

@@ -119,6 +119,14 @@ pub fn usable(s: &SensorSample) -> bool {
         && s.torque_nm.abs() <= TORQUE_LIMIT_NM
 }
 
+/// Whether `s` comes after `newest` (the newest sample a consumer took), by its sequence
+/// number and by its conversion instant. Anything else on the sensor bus (a repeat, a sample
+/// from the past, a rogue publisher's copy with the next number: the campaign's "corrupt
+/// sensor data") is no sample for any consumer. Real-time: yes.
+pub fn is_newer(s: &SensorSample, newest: Option<(u64, u64)>) -> bool {
+    newest.is_none_or(|(seq, t_ns)| s.seq > seq && s.t_sample_ns > t_ns)
+}
+
 /// The flags that make a sample's joint angle unusable, whatever its torque.
 const ANGLE_UNUSABLE: SampleFlags = SampleFlags::ANGLE_INVALID
     .union(SampleFlags::FROZEN)
@@ -459,8 +467,19 @@ impl EstimatorStage {
         self.bumpless_offset
     }
 
+    /// Whether `s` is a sample this stage has not run yet: later than the newest it ran, by
+    /// its sequence number and by its conversion instant. Anything else on the sensor bus (a
+    /// repeat, a sample from the past, a rogue publisher's copy with the next number, the
+    /// campaign's "corrupt sensor data") is no sample: stepping the estimator on it twice
+    /// per period wound it up to ±5 V and 106 mm at the tip (issue 30, `rig faults --seed
+    /// 12`, trial 19). Real-time: yes.
+    pub fn is_new(&self, s: &SensorSample) -> bool {
+        is_newer(s, self.last_seq.map(|q| (q, self.last_t_ns)))
+    }
+
     /// One sample → one command. An unusable sample (flagged) is not used as data: the
-    /// controller runs on the last good values. Real-time: yes.
+    /// controller runs on the last good values. The caller runs only new samples
+    /// ([`EstimatorStage::is_new`]). Real-time: yes.
     pub fn on_sample(&mut self, s: &SensorSample, t_received_ns: u64) -> ControlCommand {
         if let Some(plan) = self.plan.take() {
             self.on_state(&plan.state(s.t_sample_ns, self.instance_id));
@@ -836,6 +855,10 @@ impl ActuatorStage {
     /// longer be (its command would be stale): it gets the safe action now, returned here.
     /// Real-time: yes.
     pub fn on_sample(&mut self, s: &SensorSample, rx_ns: u64) -> Option<Decision> {
+        if !is_newer(s, self.newest.map(|n| (n.seq, n.t_sample_ns))) {
+            // Not a new sample (see `EstimatorStage::is_new`): nothing to answer.
+            return None;
+        }
         let pending = self.pending_decision(rx_ns);
         if usable(s) {
             if let Some((a, t)) = self.last_angle {

@@ -402,3 +402,68 @@ fn a_fresh_instance_during_an_actuator_hang_tracks_the_dac_and_takes_over_bumple
         "the takeover after the hang steps the DAC by {biggest_step} V"
     );
 }
+
+/// The campaign's "corrupt sensor data" on the bus: a rogue publisher's copies of the newest
+/// sample with the next sequence number (an angle of 1e9, NaN, a frozen repeat, time going
+/// backwards). No stage runs them: the estimator is not stepped twice in a period, and
+/// actuator-proc does not take a command for the rogue's number as the answer to a sample.
+#[test]
+fn a_rogue_copy_with_the_next_number_is_no_sample() {
+    let cfg = RigConfig::paper();
+    let design = preset_design(&cfg, "lqr-tuned").unwrap();
+    let mut est = EstimatorStage::standalone(&cfg, Some(&design), 1).unwrap();
+    let mut act = ActuatorStage::standalone(&cfg, 1);
+    for seq in 1..50u64 {
+        let s = sample(seq, 0.2);
+        assert!(est.is_new(&s));
+        act.on_sample(&s, s.t_sample_ns);
+        let c = est.on_sample(&s, s.t_sample_ns);
+        act.on_command(&c);
+    }
+    let real = sample(49, 0.2);
+    let rogues = [
+        SensorSample {
+            seq: 50,
+            angle_rad: 1e9,
+            ..real
+        },
+        SensorSample {
+            seq: 50,
+            angle_rad: f64::NAN,
+            ..real
+        },
+        SensorSample { seq: 50, ..real },
+        SensorSample {
+            seq: 50,
+            t_sample_ns: real.t_sample_ns.saturating_sub(1_000_000_000),
+            ..real
+        },
+        // After the real sample 50: the same number again.
+        SensorSample {
+            seq: 50,
+            t_sample_ns: 50 * PERIOD - 1,
+            ..real
+        },
+    ];
+    for (i, r) in rogues.iter().enumerate().take(4) {
+        assert!(!est.is_new(r), "rogue {i}");
+        assert!(act.on_sample(r, r.t_sample_ns + 100).is_none(), "rogue {i}");
+        let c = flexdamp_msg::ControlCommand {
+            instance_id: 1,
+            seq: 50,
+            u_request_v: 4.0,
+            ..Default::default()
+        };
+        assert!(
+            act.on_command(&c).is_none(),
+            "rogue {i}: a command for it is refused"
+        );
+    }
+    let s = sample(50, 0.2);
+    assert!(est.is_new(&s), "the real sample 50");
+    act.on_sample(&s, s.t_sample_ns);
+    let c = est.on_sample(&s, s.t_sample_ns);
+    assert!(act.on_command(&c).is_some(), "its command is applied");
+    assert!(!est.is_new(&rogues[4]));
+    assert!(act.on_sample(&rogues[4], 50 * PERIOD + 10).is_none());
+}

@@ -387,6 +387,15 @@ impl<H: Host> Supervisor<H> {
         self.drain_heartbeats();
         let mut samples = Vec::new();
         self.host.samples(&mut samples);
+        // Only new samples count, as in the loop's stages (a rogue copy is none).
+        let mut newest = self.view.last_sample.map(|s| (s.seq, s.t_sample_ns));
+        samples.retain(|s| {
+            let new = flexdamp_control::pipeline::is_newer(s, newest);
+            if new {
+                newest = Some((s.seq, s.t_sample_ns));
+            }
+            new
+        });
         self.identify(&samples);
         if let Some(s) = samples.last() {
             self.view.last_sample = Some(*s);
