@@ -217,7 +217,7 @@ impl Default for AssuranceConfig {
             offset_windows: 4,
             nonfinite_beats: 2,
             innovation_range_fraction: 0.25,
-            innovation_samples: 4,
+            innovation_samples: 3,
             innovation_window: 10,
             innovation_grace_s: 0.25,
             growth_test: GrowthTest::Decay,
@@ -1252,8 +1252,8 @@ mod tests {
             (trip.monitor, trip.reaction),
             ("innovation", Reaction::Rollback)
         );
-        assert_eq!(n, 308);
-        assert_eq!(trip.detect_ms, 25.0);
+        assert_eq!(n, 307);
+        assert_eq!(trip.detect_ms, 20.0);
         // Right after a takeover the grace holds: a converging estimator is not judged.
         let mut m = Assurance::new(k());
         assert_eq!(innovations(&mut m, 1, &[3.0; 50], 7), None);
