@@ -119,12 +119,16 @@ pub fn usable(s: &SensorSample) -> bool {
         && s.torque_nm.abs() <= TORQUE_LIMIT_NM
 }
 
-/// Whether `s` comes after `newest` (the newest sample a consumer took), by its sequence
-/// number and by its conversion instant. Anything else on the sensor bus (a repeat, a sample
-/// from the past, a rogue publisher's copy with the next number: the campaign's "corrupt
-/// sensor data") is no sample for any consumer. Real-time: yes.
+/// Whether `s` comes after `newest` (the newest sample a consumer took): a later sequence
+/// number, and a later conversion instant unless the sample says its instant is not one
+/// ([`SampleFlags::TIME_INVALID`]: sensor-proc's stale read, stamped with the instant its
+/// registers belong to, which must still be answered). Anything else on the sensor bus (a
+/// repeat, a sample from the past, a rogue publisher's copy with the next number: the
+/// campaign's "corrupt sensor data") is no sample for any consumer. Real-time: yes.
 pub fn is_newer(s: &SensorSample, newest: Option<(u64, u64)>) -> bool {
-    newest.is_none_or(|(seq, t_ns)| s.seq > seq && s.t_sample_ns > t_ns)
+    newest.is_none_or(|(seq, t_ns)| {
+        s.seq > seq && (s.t_sample_ns > t_ns || s.flags.contains(SampleFlags::TIME_INVALID))
+    })
 }
 
 /// The flags that make a sample's joint angle unusable, whatever its torque.

@@ -467,3 +467,23 @@ fn a_rogue_copy_with_the_next_number_is_no_sample() {
     assert!(!est.is_new(&rogues[4]));
     assert!(act.on_sample(&rogues[4], 50 * PERIOD + 10).is_none());
 }
+
+/// sensor-proc's stale read (the DAQ missed a conversion) repeats the previous instant,
+/// flagged: it is a sample, answered, where an unflagged repeat is a rogue's copy.
+#[test]
+fn a_flagged_stale_read_is_a_sample_an_unflagged_repeat_is_not() {
+    use flexdamp_control::pipeline::is_newer;
+    let prev = sample(49, 0.2);
+    let newest = Some((prev.seq, prev.t_sample_ns));
+    let stale = SensorSample {
+        seq: 50,
+        flags: flexdamp_msg::SampleFlags::TIME_INVALID,
+        ..prev
+    };
+    assert!(is_newer(&stale, newest));
+    assert!(!is_newer(&SensorSample { seq: 50, ..prev }, newest));
+    assert!(
+        !is_newer(&SensorSample { seq: 49, ..stale }, newest),
+        "the same number"
+    );
+}
