@@ -496,6 +496,9 @@ pub struct Assurance {
     tare: Option<f64>,
     offset_streak: u32,
     offset_t0_ns: u64,
+    /// The sign of the streak's offsets (a bias has one; a slow hunt of the joint swings the
+    /// window means from one side to the other).
+    offset_sign: f64,
     /// The newest window's offset from the tare (N·m) and saturated fraction, for the trace.
     last_offset_nm: f64,
     last_saturated_fraction: f64,
@@ -570,6 +573,7 @@ impl Assurance {
             tare: None,
             offset_streak: 0,
             offset_t0_ns: 0,
+            offset_sign: 0.0,
             last_offset_nm: 0.0,
             last_saturated_fraction: 0.0,
             nonfinite: (0, 0),
@@ -863,8 +867,14 @@ impl Assurance {
             Some(tare)
                 if (w.mean() - tare).abs() > self.k.offset_nm && (w.mean() - tare).abs() > rms =>
             {
-                if self.offset_streak == 0 {
+                let sign = (w.mean() - tare).signum();
+                // Windows in a row on the same side: lqr-tuned hunting ±5° about its setpoint
+                // (a 2.5 s cycle) put four window means beyond the threshold in a row, two
+                // on each side, and tripped as a bias (`rig faults --seed 13`, trial 58).
+                if self.offset_streak == 0 || sign != self.offset_sign {
+                    self.offset_streak = 0;
                     self.offset_t0_ns = w.t0_ns;
+                    self.offset_sign = sign;
                 }
                 self.offset_streak += 1;
                 if self.offset_streak >= self.k.offset_windows {
@@ -1180,6 +1190,10 @@ mod tests {
             0.3 + e + a * (2.0 * std::f64::consts::PI * 2.9 * (t - 2.0)).sin()
         };
         assert_eq!(run_torque(strike, 10.0), None);
+        // A joint hunting about its setpoint: the rigid-body torque of a 2.5 s cycle, 0.1 N·m,
+        // swings the window means beyond the threshold on either side, never four on one.
+        let hunt = |t: f64, e: f64| 0.3 + e + 0.1 * (2.0 * std::f64::consts::PI * t / 2.5).sin();
+        assert_eq!(run_torque(hunt, 20.0), None);
         // Off when the deployment says so (a rig moving against gravity).
         let c = AssuranceConfig {
             offset_floor_noise: 0.0,
