@@ -81,6 +81,9 @@ pub struct World {
     pub ringing: Option<(f64, f64)>,
     /// Its amplitude (N·m).
     pub ringing_nm: f64,
+    /// The supervisor is descheduled this long (ns) at its next read of the samples, within
+    /// a tick, after its heartbeats were read (a SIGSTOP landing mid-tick).
+    pub stall_in_samples_ns: u64,
     /// Samples made so far (the next seq is this + 1).
     next_sample_ns: u64,
     pending_heartbeats: Vec<Heartbeat>,
@@ -432,6 +435,8 @@ impl Host for FakeHost {
 
     fn samples(&mut self, out: &mut Vec<SensorSample>) {
         let mut w = self.world.borrow_mut();
+        let stall = std::mem::take(&mut w.stall_in_samples_ns);
+        w.now_ns += stall;
         w.advance();
         out.append(&mut w.pending_samples);
     }

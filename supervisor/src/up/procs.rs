@@ -214,6 +214,12 @@ impl<H: Host> Supervisor<H> {
 
     pub(super) fn check_hangs(&mut self, stalled: bool) {
         let now = self.host.now_ns();
+        // Descheduled within this tick, after its heartbeats were read (a SIGSTOP landing
+        // mid-tick): every process looks as silent as after a stall between ticks. Judged
+        // at the tick's start only, that killed all five (`rig faults --seed 1`, trial 47).
+        let stalled = stalled
+            || now.saturating_sub(self.view.last_tick_ns) as f64
+                > self.plan.heartbeat_timeout_ns as f64 * crate::sup::plan::STALL_FRACTION;
         if stalled {
             self.table.forgive_stall(now);
             return;

@@ -274,6 +274,21 @@ fn a_stalled_supervisor_forgives_the_heartbeats_it_could_not_see() {
 }
 
 #[test]
+fn a_supervisor_stopped_within_a_tick_forgives_the_heartbeats_it_could_not_see() {
+    let mut r = rig();
+    r.up();
+    // SIGSTOP for 4 s after this tick has read its heartbeats, before it judges them.
+    r.world.borrow_mut().stall_in_samples_ns = 4_000_000_000;
+    r.sup.tick().unwrap();
+    r.run_ms(50);
+    assert!(
+        !r.world.borrow().said("made no progress"),
+        "{:?}",
+        r.events()
+    );
+}
+
+#[test]
 fn a_swap_runs_in_shadow_switches_bumplessly_and_keeps_the_old_instance_on_probation() {
     let mut r = rig();
     r.after_the_move();
