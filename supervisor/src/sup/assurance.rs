@@ -30,7 +30,7 @@
 //!   measurement: the sensor is suspect, not the design, so the loop falls back to the
 //!   encoder-only PD (the Simplex baseline), whichever instance is on probation.
 //! - **Torque offset**: the wrist torque's mean, over `offset_windows` windows in a row under
-//!   damping, further than `offset_nm` from the tare. The paper's beam moves in the
+//!   damping, further than `offset_nm` from the tare, on the same side of it. The paper's beam moves in the
 //!   horizontal plane, so at rest under damping its root torque is the tare; a vibration's
 //!   window mean is a fraction of its amplitude and below its RMS (a window spans more
 //!   than a cycle), so only a mean beyond the window's RMS counts. A bias step (a sensor or its amplifier drifting) shifts the mean for good: PD.
