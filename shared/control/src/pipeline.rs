@@ -471,11 +471,8 @@ impl EstimatorStage {
         self.bumpless_offset
     }
 
-    /// Whether `s` is a sample this stage has not run yet: later than the newest it ran, by
-    /// its sequence number and by its conversion instant. Anything else on the sensor bus (a
-    /// repeat, a sample from the past, a rogue publisher's copy with the next number, the
-    /// campaign's "corrupt sensor data") is no sample: stepping the estimator on it twice
-    /// per period wound it up to ±5 V and 106 mm at the tip (issue 30, `rig faults --seed
+    /// Whether `s` is newer ([`is_newer`]) than the newest sample this stage ran: stepping
+    /// the estimator on a rogue's copies wound it up to ±5 V (issue 30, `rig faults --seed
     /// 12`, trial 19). Real-time: yes.
     pub fn is_new(&self, s: &SensorSample) -> bool {
         is_newer(s, self.last_seq.map(|q| (q, self.last_t_ns)))
@@ -560,15 +557,16 @@ impl EstimatorStage {
         let angle = angle_usable(s).then_some(s.angle_rad);
         let mut out: ControlOutput = self.ctl.step_measured(t, angle, y, u_prev, periods);
         let applied_now = planned_applied && !self.tracking;
-        if self.tracking {
-            // Ask for what the DAC outputs now: when actuator-proc applies us again, nothing
-            // steps, and the offset fades from there as after a takeover.
-            let offset = self.dac_now(s.seq).0 - self.law.apply(&out).applied_v;
-            self.bumpless_offset = if offset.is_finite() { offset } else { 0.0 };
-        } else if applied_now && !self.was_applied {
-            // Taking over (swap, recovery, end of a hold): start from the voltage that
-            // was applied, not from a jump to our own command.
-            let offset = self.applied_v - self.law.apply(&out).applied_v;
+        if self.tracking || (applied_now && !self.was_applied) {
+            // Taking over (swap, recovery, end of a hold) starts from the voltage that was
+            // applied, not from a jump to our own command; tracking asks for what the DAC
+            // outputs now, so that actuator-proc's return steps nothing either.
+            let from = if self.tracking {
+                self.dac_now(s.seq).0
+            } else {
+                self.applied_v
+            };
+            let offset = from - self.law.apply(&out).applied_v;
             self.bumpless_offset = if offset.is_finite() { offset } else { 0.0 };
         } else if applied_now {
             self.bumpless_offset *= self.bumpless_decay;

@@ -258,12 +258,12 @@ fn a_hung_process_is_killed_at_its_heartbeat_deadline_and_restarted() {
     assert!(r.world.borrow().said("actuator-proc restarted (restart 1)"));
 }
 
-#[test]
-fn a_stalled_supervisor_forgives_the_heartbeats_it_could_not_see() {
+/// A supervisor descheduled by `stall` (on the world) kills no process for the heartbeats it
+/// could not see.
+fn assert_stall_forgiven(stall: impl FnOnce(&mut World)) {
     let mut r = rig();
     r.up();
-    // The supervisor itself is descheduled for 1 s: every process looks silent.
-    r.world.borrow_mut().now_ns += 1_000_000_000;
+    stall(&mut r.world.borrow_mut());
     r.sup.tick().unwrap();
     r.run_ms(50);
     assert!(
@@ -274,18 +274,15 @@ fn a_stalled_supervisor_forgives_the_heartbeats_it_could_not_see() {
 }
 
 #[test]
+fn a_stalled_supervisor_forgives_the_heartbeats_it_could_not_see() {
+    // The supervisor itself is descheduled for 1 s: every process looks silent.
+    assert_stall_forgiven(|w| w.now_ns += 1_000_000_000);
+}
+
+#[test]
 fn a_supervisor_stopped_within_a_tick_forgives_the_heartbeats_it_could_not_see() {
-    let mut r = rig();
-    r.up();
     // SIGSTOP for 4 s after this tick has read its heartbeats, before it judges them.
-    r.world.borrow_mut().stall_in_samples_ns = 4_000_000_000;
-    r.sup.tick().unwrap();
-    r.run_ms(50);
-    assert!(
-        !r.world.borrow().said("made no progress"),
-        "{:?}",
-        r.events()
-    );
+    assert_stall_forgiven(|w| w.stall_in_samples_ns = 4_000_000_000);
 }
 
 #[test]
