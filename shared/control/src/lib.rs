@@ -551,6 +551,12 @@ impl JointController {
         self.feed_forward.start(shaper.mode(), motion.t0_s);
     }
 
+    /// The move goes on with `shaper` in place of its own (a re-plan mid-move: the same base,
+    /// PD's feed-forward as it was). Real-time: yes.
+    pub fn replace_shaper(&mut self, shaper: shaping::Shaper) {
+        self.shaper = shaper;
+    }
+
     /// The torque-feedback hold (its state: the reference shift, the integral).
     pub fn torque_feedback_hold(&self) -> &TorqueFeedbackHold {
         &self.hold

@@ -13,12 +13,16 @@
 //! Pure and allocation-free: a [`Shaper`] is a fixed array of impulses, built in bounded time
 //! (square roots, exponentials, a convolution of three pairs) and evaluated on the loop.
 
-use flexdamp_msg::{shaper_half_period_s, si_frequencies_hz, SupervisorState};
+use flexdamp_msg::{
+    replan_span_s, replan_valid, shaper_half_period_s, si_frequencies_hz, SupervisorState,
+    REPLAN_IMPULSES,
+};
 pub use flexdamp_msg::{MoveShaper, ShaperKind};
 use std::f64::consts::PI;
 
-/// The most impulses a shaper has (SI: 2³).
-pub const MAX_IMPULSES: usize = 8;
+/// The most impulses a shaper has: SI's 2³, or those of a re-planned one (the impulses it
+/// had issued, at most 2³ − 1, and [`REPLAN_IMPULSES`]).
+pub const MAX_IMPULSES: usize = 16;
 
 /// Impulses (amplitude, time from the first) whose amplitudes sum to 1.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -141,9 +145,75 @@ impl Shaper {
     }
 
     /// The shaper a supervisor state asks for its move (none when its mode is not one a
-    /// shaper can be built for). Real-time: yes.
+    /// shaper can be built for), re-planned if the state says so
+    /// ([`SupervisorState::move_replan`]). Real-time: yes.
     pub fn of_state(st: &SupervisorState) -> Self {
-        Shaper::of(&st.move_shaper()).unwrap_or_else(Shaper::none)
+        let planned = Shaper::of(&st.move_shaper()).unwrap_or_else(Shaper::none);
+        match st.move_replan() {
+            Some((switch_s, hz, zeta)) => planned.replanned(switch_s, hz, zeta).unwrap_or(planned),
+            None => planned,
+        }
+    }
+
+    /// This shaper re-planned at `switch_s` (from the base move's start) for a mode now
+    /// identified, of natural frequency `f_hz` and damping `zeta`: the impulses issued by then
+    /// (times ≤ `switch_s`) are kept, the others replaced by [`REPLAN_IMPULSES`] evenly spread
+    /// from `switch_s` over [`replan_span_s`], whose amplitudes are the least-norm solution of
+    /// a ZV's conditions on the whole shaper: the amplitudes sum to 1 (the move's end is kept)
+    /// and the mode's residual vibration is zero (Σ Aᵢ e^{p tᵢ} = 0, p = ζω + jω_d). A
+    /// sub-move starts from rest, so the reference is continuous through the re-plan and it
+    /// can be taken mid-move.
+    ///
+    /// Why: a move made for a whole payload band (SI) leaves up to 0.9 % of its vibration
+    /// somewhere in the band, and none needs to be left once the payload bank has identified
+    /// the payload from the move's first sub-moves (0.2–0.35 s into it, within 2 g:
+    /// docs/model.md §13.9). A ZV is not robust to the frequency, but the bank's estimate is
+    /// within 0.5 % of it. None for an instant or a mode [`replan_valid`] refuses, or a
+    /// singular system. Real-time: yes (a 3 × 3 solve).
+    pub fn replanned(&self, switch_s: f64, f_hz: f64, zeta: f64) -> Option<Shaper> {
+        if !replan_valid(switch_s, self.duration_s(), f_hz, zeta) {
+            return None;
+        }
+        let span = replan_span_s(f_hz, zeta)?;
+        let w = 2.0 * PI * f_hz;
+        let (sigma, wd) = (zeta * w, w * (1.0 - zeta * zeta).sqrt());
+        // Times relative to the switch keep the exponentials near 1.
+        let phasor = |u: f64| {
+            let m = (sigma * u).exp();
+            [1.0, m * (wd * u).cos(), m * (wd * u).sin()]
+        };
+        let mut out = Shaper {
+            n: 0,
+            amplitude: [0.0; MAX_IMPULSES],
+            time_s: [0.0; MAX_IMPULSES],
+            mode: (f_hz, zeta),
+        };
+        // What the kept impulses leave to the tail: the sum, the residual's two parts.
+        let mut rhs = [1.0, 0.0, 0.0];
+        for (a, t) in self.impulses().filter(|&(_, t)| t <= switch_s) {
+            for (r, p) in rhs.iter_mut().zip(phasor(t - switch_s)) {
+                *r -= a * p;
+            }
+            out.amplitude[out.n] = a;
+            out.time_s[out.n] = t;
+            out.n += 1;
+        }
+        // The tail's conditions M b = rhs (M 3 × REPLAN_IMPULSES), least norm:
+        // b = Mᵀ (M Mᵀ)⁻¹ rhs.
+        let tail_s = |j: usize| span * j as f64 / (REPLAN_IMPULSES - 1) as f64;
+        let m: [[f64; 3]; REPLAN_IMPULSES] = std::array::from_fn(|j| phasor(tail_s(j)));
+        let g: [[f64; 3]; 3] =
+            std::array::from_fn(|i| std::array::from_fn(|k| m.iter().map(|c| c[i] * c[k]).sum()));
+        let y = solve3(g, rhs)?;
+        for (j, c) in m.iter().enumerate() {
+            out.amplitude[out.n] = c.iter().zip(y).map(|(c, y)| c * y).sum();
+            out.time_s[out.n] = switch_s + tail_s(j);
+            out.n += 1;
+        }
+        out.amplitude[..out.n]
+            .iter()
+            .all(|a| a.is_finite())
+            .then_some(out)
     }
 
     /// The reference of `base` convolved with the impulses: angle and speed at `t_s`.
@@ -263,6 +333,36 @@ impl Shaper {
         }
         (c * c + s * s).sqrt()
     }
+}
+
+/// Solves the 3 × 3 system `a x = b` by Gaussian elimination with partial pivoting; None if
+/// it is singular. Real-time: yes.
+fn solve3(mut a: [[f64; 3]; 3], mut b: [f64; 3]) -> Option<[f64; 3]> {
+    let scale = a.iter().flatten().fold(0.0_f64, |m, v| m.max(v.abs()));
+    if !(scale > 0.0 && scale.is_finite()) {
+        return None;
+    }
+    for col in 0..3 {
+        let piv = (col..3).max_by(|&i, &k| a[i][col].abs().total_cmp(&a[k][col].abs()))?;
+        if !(a[piv][col].abs() > 1e-12 * scale) {
+            return None;
+        }
+        a.swap(col, piv);
+        b.swap(col, piv);
+        for row in col + 1..3 {
+            let f = a[row][col] / a[col][col];
+            for k in col..3 {
+                a[row][k] -= f * a[col][k];
+            }
+            b[row] -= f * b[col];
+        }
+    }
+    let mut x = [0.0; 3];
+    for row in (0..3).rev() {
+        let s: f64 = (row + 1..3).map(|k| a[row][k] * x[k]).sum();
+        x[row] = (b[row] - s) / a[row][row];
+    }
+    Some(x)
 }
 
 #[cfg(test)]

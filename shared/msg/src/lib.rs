@@ -643,7 +643,7 @@ impl TryFrom<u32> for RigMode {
     Debug, Clone, Copy, Default, PartialEq, ZeroCopySend, serde::Serialize, serde::Deserialize,
 )]
 #[repr(C)]
-#[type_name("rig_SupervisorState_v4")]
+#[type_name("rig_SupervisorState_v5")]
 pub struct SupervisorState {
     /// +1 per change.
     pub revision: u64,
@@ -703,6 +703,19 @@ pub struct SupervisorState {
     /// innovation norm stays above this (0 or ∞: only a non-finite estimate is unhealthy).
     #[serde(default)]
     pub orphan_innovation_limit: f64,
+    /// The move's shaper re-planned mid-move for an identified mode (issue 28): from this
+    /// sample time on (ns; 0 = not re-planned) the impulses the shaper has not yet issued are
+    /// replaced by [`REPLAN_IMPULSES`] that cancel the vibration of the mode of
+    /// `move_replan_hz` and damping `move_replan_zeta` left by those it has (the payload
+    /// identified during a move made for a whole band). See [`replan_valid`].
+    #[serde(default)]
+    pub move_replan_ns: u64,
+    /// The identified mode's natural frequency (Hz).
+    #[serde(default)]
+    pub move_replan_hz: f64,
+    /// Its damping ratio.
+    #[serde(default)]
+    pub move_replan_zeta: f64,
 }
 
 /// How PD holds a move's end (issue 28).
@@ -814,6 +827,35 @@ pub fn shaper_half_period_s(f_hz: f64, zeta: f64) -> Option<f64> {
     ok.then(|| 0.5 / (f_hz * (1.0 - zeta * zeta).sqrt()))
 }
 
+/// How many impulses replace the rest of a move's shaper when it is re-planned for an
+/// identified mode ([`SupervisorState::move_replan_ns`]): the least-norm amplitudes that keep
+/// the move's end and zero the mode's residual vibration (a ZV's conditions), given the
+/// impulses already issued. Measured (docs/model.md §13.9): 4 over half a period rests the
+/// first move soonest; 3 left 1.4 mm at 300 g, 5 and 6 no better; the ZVD's conditions
+/// (robust to the frequency) need a period or more and rest 0.2–0.35 s later.
+pub const REPLAN_IMPULSES: usize = 4;
+
+/// The span of a re-planned tail, in damped periods of the identified mode, from the
+/// re-plan's instant to its last impulse: a ZV's half period.
+pub const REPLAN_SPAN_PERIODS: f64 = 0.5;
+
+/// The span of a re-planned tail for a mode of `f_hz` and `zeta` (s); None for a mode no
+/// shaper can be built for. Real-time: yes.
+pub fn replan_span_s(f_hz: f64, zeta: f64) -> Option<f64> {
+    shaper_half_period_s(f_hz, zeta).map(|h| 2.0 * REPLAN_SPAN_PERIODS * h)
+}
+
+/// Whether a re-plan at `switch_s` from the base move's start, for a mode of `f_hz` and
+/// `zeta`, applies to a shaper of `shaper_s`: the mode one a shaper can be built for, the
+/// instant within the shaper (an impulse left to replace), not before the move's start.
+/// Every process decides this the same way, so they agree on the move's end. Real-time: yes.
+pub fn replan_valid(switch_s: f64, shaper_s: f64, f_hz: f64, zeta: f64) -> bool {
+    switch_s.is_finite()
+        && switch_s >= 0.0
+        && switch_s < shaper_s
+        && replan_span_s(f_hz, zeta).is_some()
+}
+
 /// Where [`ShaperKind::Si`] puts its three ZV shapers in its band [f_lo, f_hi], as fractions
 /// of the band on a log scale: fᵢ = f_lo·(f_hi/f_lo)^xᵢ. A grid search for the least worst
 /// residual over the band (ζ = 3.5 %) found the same fractions, to ±0.025, for bands of
@@ -918,8 +960,9 @@ impl SupervisorState {
         HoldLaw::from_wire(self.move_hold)
     }
 
-    /// Sets the move's shaper. Real-time: yes.
+    /// Sets the move's shaper (a new plan: any re-plan is cleared). Real-time: yes.
     pub fn set_move_shaper(&mut self, s: &MoveShaper) {
+        self.clear_replan();
         self.move_shaper = s.kind as u32;
         self.move_shaper_hz = s.hz;
         self.move_shaper_zeta = s.zeta;
@@ -928,8 +971,41 @@ impl SupervisorState {
 
     /// When the move, shaped, reaches its end (ns). Real-time: yes.
     pub fn move_end_ns(&self) -> u64 {
-        let d = self.move_duration_s + shaper_duration_s(&self.move_shaper());
+        let d = self.move_duration_s + self.shaping_s();
         self.move_t0_ns + (d.max(0.0) * 1e9).round() as u64
+    }
+
+    /// The time the move's shaper adds to it (s), re-planned or not. Real-time: yes.
+    pub fn shaping_s(&self) -> f64 {
+        let planned = shaper_duration_s(&self.move_shaper());
+        match self.move_replan() {
+            Some((switch_s, hz, zeta)) => switch_s + replan_span_s(hz, zeta).unwrap_or(0.0),
+            None => planned,
+        }
+    }
+
+    /// The move's re-plan, if it has a valid one: (its instant from the base move's start (s),
+    /// the mode's frequency (Hz), its damping ratio). Real-time: yes.
+    pub fn move_replan(&self) -> Option<(f64, f64, f64)> {
+        if self.move_replan_ns == 0 || self.move_replan_ns < self.move_t0_ns {
+            return None;
+        }
+        let switch_s = (self.move_replan_ns - self.move_t0_ns) as f64 * 1e-9;
+        let planned = shaper_duration_s(&self.move_shaper());
+        replan_valid(
+            switch_s,
+            planned,
+            self.move_replan_hz,
+            self.move_replan_zeta,
+        )
+        .then_some((switch_s, self.move_replan_hz, self.move_replan_zeta))
+    }
+
+    /// Clears the move's re-plan (a new move, a new shaper). Real-time: yes.
+    pub fn clear_replan(&mut self) {
+        self.move_replan_ns = 0;
+        self.move_replan_hz = 0.0;
+        self.move_replan_zeta = 0.0;
     }
 
     /// Whether a loop that has heard nothing newer by sample time `t_sample_ns` is orphaned:
@@ -1602,7 +1678,7 @@ mod tests {
             BusStatus => "rig_BusStatus_v1", 104, 8;
             SimTruth => "rig_SimTruth_v2", 72, 8;
             SimCommand => "rig_SimCommand_v1", 16, 8;
-            SupervisorState => "rig_SupervisorState_v4", 168, 8;
+            SupervisorState => "rig_SupervisorState_v5", 192, 8;
             Heartbeat => "rig_Heartbeat_v3", 136, 8;
             SupervisorEvent => "rig_SupervisorEvent_v1", 176, 8;
             OperatorRequest => "rig_OperatorRequest_v2", 516, 4;

@@ -229,7 +229,34 @@ pub struct Step {
     pub damp: bool,
     /// Swap to the damping design for this payload (g), with reason "payload".
     pub schedule_g: Option<f64>,
+    /// Re-plan the moving move's shaper for the mode identified during it
+    /// ([`flexdamp_msg::SupervisorState::move_replan_ns`]).
+    pub replan: Option<Replan>,
 }
+
+/// A move's shaper re-planned mid-move for the mode the payload bank identified during it.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Replan {
+    /// From this sample time on (ns).
+    pub switch_ns: u64,
+    /// The identified first mode (Hz) and its damping ratio.
+    pub hz: f64,
+    /// Its damping ratio.
+    pub zeta: f64,
+    /// The payload the bank identified (g), for the event.
+    pub added_mass_g: f64,
+}
+
+/// How sure the payload bank must be, during a move made for the whole payload band, for the
+/// move's shaper to be re-planned for its estimate. Measured (docs/model.md §13.9): the
+/// bank's estimates 0.2–0.35 s into the SI move at 90 % are within 2 g at 45 and 300 g; at
+/// 85 % one read 45 g as 55 g.
+pub const REPLAN_CONFIDENCE: f64 = 0.9;
+
+/// The re-plan takes effect this long after the estimate asking for it (ns): the state it
+/// is published in reaches every loop process before then (the supervisor publishes at
+/// once; the estimator reads the state every sample).
+pub const REPLAN_LEAD_NS: u64 = 20_000_000;
 
 /// Whether an estimate can be acted on at all: sure enough, its mass valid, finite.
 fn usable(est: &PayloadEstimate) -> bool {
@@ -277,6 +304,9 @@ pub struct Adaptive {
     /// The watched move's end: the payload bank's first confident estimate from then on is
     /// the move's identification ([`Adaptive::on_bank`]).
     bank_from_ns: Option<u64>,
+    /// A move made for the whole payload band is under way, from its start to its end (ns):
+    /// the bank's first estimate sure enough ([`REPLAN_CONFIDENCE`]) re-plans it.
+    replan_window: Option<(u64, u64)>,
 }
 
 impl Adaptive {
@@ -296,6 +326,7 @@ impl Adaptive {
             candidate: None,
             has_design,
             bank_from_ns: None,
+            replan_window: None,
         }
     }
 
@@ -359,20 +390,56 @@ impl Adaptive {
         self.decay_from_ns = Some(end_ns);
         self.candidate = None;
         self.bank_from_ns = Some(end_ns);
+        // Planned with no estimate: made for the band, to be re-planned once the bank knows.
+        self.replan_window = (self.estimate.is_none() && self.cfg.unknown.kind == ShaperKind::Si)
+            .then_some((start_ns, end_ns));
     }
 
     /// Whether an estimate of the payload bank ([`crate::bank`]) is awaited at sample time
-    /// `t_ns`: the watched move has ended and nothing has been taken for it yet.
+    /// `t_ns`: the watched move has ended and nothing has been taken for it yet, or a move
+    /// made for the band is under way and not yet re-planned.
     pub fn bank_due(&self, t_ns: u64) -> bool {
         self.bank_from_ns.is_some_and(|from| t_ns >= from)
+            || self
+                .replan_window
+                .is_some_and(|(from, to)| t_ns >= from && t_ns < to)
     }
 
     /// The payload bank's estimate at `now_ns` (issue 28): the first sure one from the watched
     /// move's end on is the move's identification, taken as [`Adaptive::on_estimate`] takes an
     /// ARX fit. The bank identifies the payload from the move itself, whatever holds it
     /// (torque feedback, damping), where the ARX fit needs the beam left ringing under PD.
+    ///
+    /// During a move made for the whole band, the first estimate at [`REPLAN_CONFIDENCE`]
+    /// re-plans the move's shaper for the mode it holds ([`Step::replan`], from
+    /// [`REPLAN_LEAD_NS`] on); it is not the move's identification (the move is not over).
     pub fn on_bank(&mut self, now_ns: u64, est: &PayloadEstimate) -> Step {
-        if !self.bank_due(est.t_ns) || !usable(est) || est.confidence < self.cfg.take_confidence {
+        if let Some((from, to)) = self.replan_window {
+            if est.t_ns >= from && est.t_ns < to {
+                if usable(est) && est.confidence >= REPLAN_CONFIDENCE {
+                    self.replan_window = None;
+                    return Step {
+                        replan: Some(Replan {
+                            switch_ns: now_ns.max(est.t_ns) + REPLAN_LEAD_NS,
+                            hz: est.first_mode_hz,
+                            // The bank fits the mass, not the damping: the band's.
+                            zeta: if est.damping_ratio > 0.0 {
+                                est.damping_ratio.clamp(0.0, 0.5)
+                            } else {
+                                self.cfg.unknown.zeta
+                            },
+                            added_mass_g: est.added_mass_g,
+                        }),
+                        ..Step::default()
+                    };
+                }
+                return Step::default();
+            }
+        }
+        if !self.bank_from_ns.is_some_and(|from| est.t_ns >= from)
+            || !usable(est)
+            || est.confidence < self.cfg.take_confidence
+        {
             return Step::default();
         }
         self.take(now_ns, est)
@@ -419,6 +486,7 @@ impl Adaptive {
         self.decay_from_ns = None;
         self.candidate = None;
         self.bank_from_ns = None;
+        self.replan_window = None;
     }
 
     /// The free-decay fit asked for by [`Adaptive::decay_fit_due`] at `now_ns`, or None

@@ -624,6 +624,12 @@ pub fn run_adaptive(
             }
         }
         for step in steps.into_iter().flatten() {
+            if let Some(r) = step.replan {
+                state.move_replan_ns = r.switch_ns;
+                state.move_replan_hz = r.hz;
+                state.move_replan_zeta = r.zeta;
+                publish = true;
+            }
             if step.damp {
                 state.mode = RigMode::Damping as u32;
                 state.next_mode = RigMode::Damping as u32;
