@@ -384,6 +384,45 @@ mod tests {
         assert!(Shaper::design(ShaperKind::Zvd, f64::NAN, 0.0).is_none());
     }
 
+    /// A re-planned SI shaper keeps the impulses it had issued, so the reference is the same
+    /// up to the re-plan and continuous through it; its amplitudes still sum to 1; the mode
+    /// it was re-planned for (outside the band, where the SI leaves several percent) is
+    /// cancelled; it ends the tail's span after the re-plan. An instant past the shaper's
+    /// end, before its start, or a mode no shaper is built for is refused.
+    #[test]
+    fn a_replanned_shaper_keeps_what_it_issued_and_cancels_the_identified_mode() {
+        let si = Shaper::band(1.64, 2.56, 0.035).unwrap();
+        let base = crate::CubicMove {
+            start_rad: 0.0,
+            end_rad: 1.0,
+            t0_s: 0.0,
+            duration_s: 0.12,
+        };
+        for (switch, f) in [(0.25, 2.24), (0.3, 1.45), (0.35, 1.64), (0.4, 2.56)] {
+            let r = si.replanned(switch, f, 0.035).unwrap();
+            let sum: f64 = r.impulses().map(|(a, _)| a).sum();
+            assert!((sum - 1.0).abs() < 1e-12, "{sum}");
+            assert!(r.residual_vibration(f, 0.035) < 1e-9, "{f} Hz");
+            assert!((r.duration_s() - switch - replan_span_s(f, 0.035).unwrap()).abs() < 1e-12);
+            let kept: Vec<_> = si.impulses().filter(|&(_, t)| t <= switch).collect();
+            assert_eq!(r.impulses().take(kept.len()).collect::<Vec<_>>(), kept);
+            assert_eq!(r.impulses().count(), kept.len() + REPLAN_IMPULSES);
+            for k in 0..=100 {
+                let t = switch * k as f64 / 100.0 + 1e-9;
+                assert!((r.reference(&base, t).0 - si.reference(&base, t).0).abs() < 1e-12);
+            }
+            let end = r.duration_s() + base.duration_s;
+            assert!((r.reference(&base, end).0 - 1.0).abs() < 1e-12);
+            assert!(r.reference(&base, end).1.abs() < 1e-12);
+        }
+        // Where the SI leaves most (300 g's 1.45 Hz, below the band), the re-plan leaves none.
+        assert!(si.residual_vibration(1.45, 0.035) > 0.03);
+        assert!(si.replanned(si.duration_s(), 2.0, 0.035).is_none());
+        assert!(si.replanned(-0.01, 2.0, 0.035).is_none());
+        assert!(si.replanned(0.3, f64::NAN, 0.035).is_none());
+        assert!(si.replanned(0.3, 2.0, 1.0).is_none());
+    }
+
     /// The peak speed of a shaped cubic move, sampled finely (rad/s per rad of move).
     fn shaped_peak_speed(s: &Shaper, base_s: f64) -> f64 {
         let m = crate::CubicMove {

@@ -646,6 +646,47 @@ mod tests {
         a.on_estimate(t_ns, &est(t_ns + 2 * S, g, confidence))
     }
 
+    /// A move made for the whole band is re-planned once, by the bank's first estimate during
+    /// it at [`REPLAN_CONFIDENCE`], from [`REPLAN_LEAD_NS`] later, for the mode it holds (the
+    /// band's damping where the bank fits none); the move's identification is still the first
+    /// sure estimate after its end. A move made for a known payload is not re-planned.
+    #[test]
+    fn a_band_move_is_replanned_once_by_the_first_sure_estimate_during_it() {
+        let rig = flexdamp_model::config::RigConfig::paper();
+        let ident = IdentConfig::for_rig(200.0, 0.002);
+        let mut a = Adaptive::new(AdaptiveConfig::for_payloads(&ident, &rig).unwrap(), 0.0, false);
+        let band = a.plan_move(0.3);
+        assert_eq!(band.shaper.kind, ShaperKind::Si);
+        let (start, end) = (10 * S, 10 * S + 860_000_000);
+        a.move_started(start, end);
+        assert!(!a.bank_due(start - 1));
+        assert!(a.bank_due(start + S / 5), "the bank is heard during the move");
+        let during = start + 300_000_000;
+        let unsure = est(during, 45.0, 0.85);
+        assert_eq!(a.on_bank(during, &unsure), Step::default());
+        let mut sure = est(during + 5_000_000, 45.0, 0.95);
+        sure.damping_ratio = 0.0;
+        let step = a.on_bank(during + 7_000_000, &sure);
+        let r = step.replan.expect("re-planned");
+        assert_eq!(r.switch_ns, during + 7_000_000 + REPLAN_LEAD_NS);
+        assert_eq!(r.hz, sure.first_mode_hz);
+        assert_eq!(r.zeta, rig.payload.damping_ratio);
+        assert!(!step.damp && step.schedule_g.is_none());
+        assert!(a.estimate().is_none(), "not the move's identification");
+        let again = est(during + 50_000_000, 45.0, 0.99);
+        assert!(a.on_bank(during + 50_000_000, &again).replan.is_none(), "once");
+        // After its end: the identification, as before, and the next move is made for it.
+        let after = est(end + 10_000_000, 44.0, 0.96);
+        let step = a.on_bank(end + 10_000_000, &after);
+        assert!(step.replan.is_none());
+        assert_eq!(a.estimate().map(|e| e.added_mass_g), Some(44.0));
+        let known = a.plan_move(0.3);
+        assert_eq!(known.shaper.kind, ShaperKind::Zvd);
+        a.move_started(20 * S, 20 * S + 750_000_000);
+        let later = est(20 * S + 300_000_000, 44.0, 0.99);
+        assert!(a.on_bank(20 * S + 300_000_000, &later).replan.is_none());
+    }
+
     /// With the rig's settings, an ARX fit of a mode the free decay can fit is held until
     /// the free decay is due: the free decay is taken where it comes, the first held ARX fit
     /// where it does not; a mode too low for the free decay is taken at once.

@@ -7,7 +7,7 @@
 use flexdamp_model::config::RigConfig;
 use flexdamp_msg::operator::{Refusal, SwapReason};
 use flexdamp_msg::{PayloadEstimate, SampleFlags, SensorSample, ShaperKind, SupervisorState};
-use flexdamp_sim::adaptive::{Adaptive, AdaptiveConfig, MoveShaper, Step, SwapOutcome};
+use flexdamp_sim::adaptive::{Adaptive, AdaptiveConfig, MoveShaper, Replan, Step, SwapOutcome};
 use flexdamp_sim::bank::{BankConfig, PayloadBank};
 use flexdamp_sim::ident::{IdentConfig, PayloadIdentifier};
 
@@ -21,6 +21,8 @@ pub enum PayloadAction {
         /// Why, for the event.
         why: String,
     },
+    /// Re-plan the moving move's shaper for the mode identified during it.
+    Replan(Replan),
     /// Swap to the deployment's preset designed for `g` grams (reason `payload`).
     ScheduleDesign {
         /// The payload the design is made for (g).
@@ -297,6 +299,9 @@ impl PayloadMachine {
 }
 
 fn act(out: &mut Vec<PayloadAction>, step: Step, e: &PayloadEstimate) {
+    if let Some(r) = step.replan {
+        out.push(PayloadAction::Replan(r));
+    }
     if step.damp {
         out.push(PayloadAction::Damp {
             why: format!(

@@ -603,6 +603,46 @@ impl Schedule {
         Ok(())
     }
 
+    /// The moving move's shaper re-planned for the mode identified during it, from
+    /// `switch_ns` on (the adaptive rig's [`flexdamp_sim::adaptive::Replan`]): published if
+    /// the move is still shaping and the re-plan applies to it
+    /// ([`SupervisorState::move_replan`]), its end (and a mode switch planned there) moved.
+    /// Returns whether it was taken.
+    pub fn replan_move(
+        &mut self,
+        (switch_ns, hz, zeta): (u64, f64, f64),
+        why: &str,
+        now_ns: u64,
+        out: &mut Vec<Action>,
+    ) -> bool {
+        if self.state.move_id == 0 || self.state.move_replan_ns != 0 || switch_ns <= now_ns {
+            return false;
+        }
+        let mut next = self.state;
+        next.move_replan_ns = switch_ns;
+        next.move_replan_hz = hz;
+        next.move_replan_zeta = zeta;
+        if next.move_replan().is_none() {
+            return false;
+        }
+        let planned_end = self.state.move_end_ns();
+        self.state = next;
+        if self.state.mode_switch_ns == planned_end && self.state.mode_switch_ns != 0 {
+            self.state.mode_switch_ns = self.state.move_end_ns();
+        }
+        self.publish(now_ns, out);
+        out.push(Action::Event(
+            EventKind::Move,
+            format!(
+                "move {} re-planned from {:.3} s for {hz:.3} Hz, ζ {zeta:.3} ({why}): it ends {:.3} s after its start",
+                self.state.move_id,
+                (switch_ns - self.state.move_t0_ns) as f64 * 1e-9,
+                (self.state.move_end_ns() - self.state.move_t0_ns) as f64 * 1e-9,
+            ),
+        ));
+        true
+    }
+
     /// A move (a re-homing one included) is still running.
     pub fn moving(&self, now_ns: u64) -> bool {
         self.state.move_id != 0 && now_ns < self.state.move_end_ns()

@@ -188,6 +188,15 @@ impl<H: Host> Supervisor<H> {
                         });
                     }
                 }
+                PayloadAction::Replan(r) => {
+                    let why = format!(
+                        "payload identified during the move: {:.0} g",
+                        r.added_mass_g
+                    );
+                    self.with_schedule(|s, _, _, now, out| {
+                        s.replan_move((r.switch_ns, r.hz, r.zeta), &why, now, out)
+                    });
+                }
                 PayloadAction::ScheduleDesign { g, estimate } => {
                     if let Err(why) = self.schedule_payload_design(g, &estimate) {
                         self.event(
