@@ -107,6 +107,12 @@ fn the_adaptive_rig_identifies_a_new_payload_and_swaps_to_its_design() {
         let (st, live) = live_rest(id);
         assert_eq!(st.shaper(), kind, "move {id}: {st:?}");
         assert_eq!(st.hold(), flexdamp_msg::HoldLaw::TorqueFeedback);
+        // A move made for the band is re-planned for the payload the bank reads during it.
+        assert_eq!(
+            st.move_replan().is_some(),
+            kind == flexdamp_msg::ShaperKind::Si,
+            "move {id}: {st:?}"
+        );
         eprintln!("move {id} live: {live:?}\n  offline: {:?}", off.rest);
         let (l, o) = (
             live.rest_s.expect("rests live"),

@@ -436,7 +436,7 @@ impl Adaptive {
                 return Step::default();
             }
         }
-        if !self.bank_from_ns.is_some_and(|from| est.t_ns >= from)
+        if self.bank_from_ns.is_none_or(|from| est.t_ns < from)
             || !usable(est)
             || est.confidence < self.cfg.take_confidence
         {
@@ -654,13 +654,20 @@ mod tests {
     fn a_band_move_is_replanned_once_by_the_first_sure_estimate_during_it() {
         let rig = flexdamp_model::config::RigConfig::paper();
         let ident = IdentConfig::for_rig(200.0, 0.002);
-        let mut a = Adaptive::new(AdaptiveConfig::for_payloads(&ident, &rig).unwrap(), 0.0, false);
+        let mut a = Adaptive::new(
+            AdaptiveConfig::for_payloads(&ident, &rig).unwrap(),
+            0.0,
+            false,
+        );
         let band = a.plan_move(0.3);
         assert_eq!(band.shaper.kind, ShaperKind::Si);
         let (start, end) = (10 * S, 10 * S + 860_000_000);
         a.move_started(start, end);
         assert!(!a.bank_due(start - 1));
-        assert!(a.bank_due(start + S / 5), "the bank is heard during the move");
+        assert!(
+            a.bank_due(start + S / 5),
+            "the bank is heard during the move"
+        );
         let during = start + 300_000_000;
         let unsure = est(during, 45.0, 0.85);
         assert_eq!(a.on_bank(during, &unsure), Step::default());
@@ -674,7 +681,10 @@ mod tests {
         assert!(!step.damp && step.schedule_g.is_none());
         assert!(a.estimate().is_none(), "not the move's identification");
         let again = est(during + 50_000_000, 45.0, 0.99);
-        assert!(a.on_bank(during + 50_000_000, &again).replan.is_none(), "once");
+        assert!(
+            a.on_bank(during + 50_000_000, &again).replan.is_none(),
+            "once"
+        );
         // After its end: the identification, as before, and the next move is made for it.
         let after = est(end + 10_000_000, 44.0, 0.96);
         let step = a.on_bank(end + 10_000_000, &after);
