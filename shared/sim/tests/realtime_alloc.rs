@@ -212,8 +212,9 @@ fn supervised_steps_and_heartbeats_allocate_nothing() {
 }
 
 /// Issue 28: a move shaped for the payload band (the SI shaper, designed from the state on
-/// the loop), its end held with PD's torque feedback, a strike at rest, and a second move
-/// that a new state starts mid-hold: no allocation either.
+/// the loop), re-planned mid-move for an identified mode, its end held with PD's torque
+/// feedback, a strike at rest, and a second move that a new state starts mid-hold: no
+/// allocation either.
 #[test]
 fn the_band_shaped_move_and_the_torque_feedback_hold_allocate_nothing() {
     let _turn = TURN.lock().unwrap_or_else(|e| e.into_inner());
@@ -244,9 +245,22 @@ fn the_band_shaped_move_and_the_torque_feedback_hold_allocate_nothing() {
         ..Default::default()
     };
     let mut shifted = 0u64;
+    let mut replanned = false;
     ARMED.with(|a| a.set(true));
     for n in 1..2000u64 {
+        if n == 160 {
+            // The payload identified 0.3 s into the first move: its shaper re-planned on the
+            // loop ([`flexdamp_control::shaping::Shaper::replanned`]).
+            st.move_replan_ns = (n + 4) * PERIOD;
+            st.move_replan_hz = 1.45;
+            st.move_replan_zeta = 0.035;
+            st.revision += 1;
+        }
+        if n == 200 {
+            replanned = lp.estimator.controller().shaper().mode().0 == 1.45;
+        }
         if n == 1200 {
+            st.clear_replan();
             st.move_id = 2;
             st.move_from_rad = 0.7;
             st.move_to_rad = 0.0;
@@ -261,6 +275,7 @@ fn the_band_shaped_move_and_the_torque_feedback_hold_allocate_nothing() {
     }
     ARMED.with(|a| a.set(false));
     assert!(lp.estimator.controller().shaper().is_shaped());
+    assert!(replanned, "the first move was re-planned");
     assert!(shifted > 500, "the hold's feedback ran: {shifted}");
     assert_eq!(
         ALLOCATIONS.load(Ordering::SeqCst),
