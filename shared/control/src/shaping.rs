@@ -13,9 +13,9 @@
 //! Pure and allocation-free: a [`Shaper`] is a fixed array of impulses, built in bounded time
 //! (square roots, exponentials, a convolution of three pairs) and evaluated on the loop.
 
+pub use flexdamp_msg::replan_span_s;
 use flexdamp_msg::{
-    replan_span_s, replan_valid, shaper_half_period_s, si_frequencies_hz, SupervisorState,
-    REPLAN_IMPULSES,
+    replan_valid, shaper_half_period_s, si_frequencies_hz, SupervisorState, REPLAN_IMPULSES,
 };
 pub use flexdamp_msg::{MoveShaper, ShaperKind};
 use std::f64::consts::PI;
@@ -150,7 +150,9 @@ impl Shaper {
     pub fn of_state(st: &SupervisorState) -> Self {
         let planned = Shaper::of(&st.move_shaper()).unwrap_or_else(Shaper::none);
         match st.move_replan() {
-            Some((switch_s, hz, zeta)) => planned.replanned(switch_s, hz, zeta).unwrap_or(planned),
+            Some(r) => planned
+                .replanned(r.switch_s, r.hz, r.zeta, r.span_s)
+                .unwrap_or(planned),
             None => planned,
         }
     }
@@ -158,7 +160,7 @@ impl Shaper {
     /// This shaper re-planned at `switch_s` (from the base move's start) for a mode now
     /// identified, of natural frequency `f_hz` and damping `zeta`: the impulses issued by then
     /// (times ≤ `switch_s`) are kept, the others replaced by [`REPLAN_IMPULSES`] evenly spread
-    /// from `switch_s` over [`replan_span_s`], whose amplitudes are the least-norm solution of
+    /// from `switch_s` over `span_s` (at least [`replan_span_s`]), whose amplitudes are the least-norm solution of
     /// a ZV's conditions on the whole shaper: the amplitudes sum to 1 (the move's end is kept)
     /// and the mode's residual vibration is zero (Σ Aᵢ e^{p tᵢ} = 0, p = ζω + jω_d). A
     /// sub-move starts from rest, so the reference is continuous through the re-plan and it
@@ -170,11 +172,11 @@ impl Shaper {
     /// docs/model.md §13.9). A ZV is not robust to the frequency, but the bank's estimate is
     /// within 0.5 % of it. None for an instant or a mode [`replan_valid`] refuses, or a
     /// singular system. Real-time: yes (a 3 × 3 solve).
-    pub fn replanned(&self, switch_s: f64, f_hz: f64, zeta: f64) -> Option<Shaper> {
-        if !replan_valid(switch_s, self.duration_s(), f_hz, zeta) {
+    pub fn replanned(&self, switch_s: f64, f_hz: f64, zeta: f64, span_s: f64) -> Option<Shaper> {
+        if !replan_valid(switch_s, self.duration_s(), f_hz, zeta, span_s) {
             return None;
         }
-        let span = replan_span_s(f_hz, zeta)?;
+        let span = span_s;
         let w = 2.0 * PI * f_hz;
         let (sigma, wd) = (zeta * w, w * (1.0 - zeta * zeta).sqrt());
         // Times relative to the switch keep the exponentials near 1.
@@ -278,26 +280,7 @@ impl Shaper {
         if self.n < 2 || !(requested_s.is_finite() && requested_s > 0.0) {
             return requested_s;
         }
-        // The cubic's speed profile (unit move): 6 s (1 − s) / T at s = t / T, peak 1.5 / T.
-        let peak_shaped = |base: f64| -> f64 {
-            let span = self.duration_s() + base;
-            let points = 2000;
-            (0..=points)
-                .map(|k| {
-                    let t = span * k as f64 / points as f64;
-                    self.impulses()
-                        .map(|(a, ti)| {
-                            let s = (t - ti) / base;
-                            if s > 0.0 && s < 1.0 {
-                                a * 6.0 * s * (1.0 - s) / base
-                            } else {
-                                0.0
-                            }
-                        })
-                        .sum::<f64>()
-                })
-                .fold(0.0, f64::max)
-        };
+        let peak_shaped = |base: f64| self.peak_speed(base);
         let limit = 1.5 / requested_s;
         let largest = self.amplitude[..self.n].iter().copied().fold(0.0, f64::max);
         // The shaped peak is at least the largest impulse's share of the base's, so the base is
@@ -316,6 +299,31 @@ impl Shaper {
             }
         }
         hi
+    }
+
+    /// The largest |speed| of a unit cubic move of `base_s` convolved with the impulses
+    /// (rad/s per rad of move), sampled at 2000 points; the cubic's own is 1.5 / `base_s`.
+    /// Not real-time.
+    pub fn peak_speed(&self, base_s: f64) -> f64 {
+        // The cubic's speed profile (unit move): 6 s (1 − s) / T at s = t / T, peak 1.5 / T.
+        let span = self.duration_s() + base_s;
+        let points = 2000;
+        (0..=points)
+            .map(|k| {
+                let t = span * k as f64 / points as f64;
+                self.impulses()
+                    .map(|(a, ti)| {
+                        let s = (t - ti) / base_s;
+                        if s > 0.0 && s < 1.0 {
+                            a * 6.0 * s * (1.0 - s) / base_s
+                        } else {
+                            0.0
+                        }
+                    })
+                    .sum::<f64>()
+                    .abs()
+            })
+            .fold(0.0, f64::max)
     }
 
     /// The residual vibration a shaped impulse leaves in a mode of natural frequency `f_hz`
@@ -400,11 +408,12 @@ mod tests {
             duration_s: 0.12,
         };
         for (switch, f) in [(0.25, 2.24), (0.3, 1.45), (0.35, 1.64), (0.4, 2.56)] {
-            let r = si.replanned(switch, f, 0.035).unwrap();
+            let span = replan_span_s(f, 0.035).unwrap();
+            let r = si.replanned(switch, f, 0.035, span).unwrap();
             let sum: f64 = r.impulses().map(|(a, _)| a).sum();
             assert!((sum - 1.0).abs() < 1e-12, "{sum}");
             assert!(r.residual_vibration(f, 0.035) < 1e-9, "{f} Hz");
-            assert!((r.duration_s() - switch - replan_span_s(f, 0.035).unwrap()).abs() < 1e-12);
+            assert!((r.duration_s() - switch - span).abs() < 1e-12);
             let kept: Vec<_> = si.impulses().filter(|&(_, t)| t <= switch).collect();
             assert_eq!(r.impulses().take(kept.len()).collect::<Vec<_>>(), kept);
             assert_eq!(r.impulses().count(), kept.len() + REPLAN_IMPULSES);
@@ -418,10 +427,19 @@ mod tests {
         }
         // Where the SI leaves most (300 g's 1.45 Hz, below the band), the re-plan leaves none.
         assert!(si.residual_vibration(1.45, 0.035) > 0.03);
-        assert!(si.replanned(si.duration_s(), 2.0, 0.035).is_none());
-        assert!(si.replanned(-0.01, 2.0, 0.035).is_none());
-        assert!(si.replanned(0.3, f64::NAN, 0.035).is_none());
-        assert!(si.replanned(0.3, 2.0, 1.0).is_none());
+        let min = replan_span_s(2.0, 0.035).unwrap();
+        assert!(si.replanned(si.duration_s(), 2.0, 0.035, min).is_none());
+        assert!(si.replanned(-0.01, 2.0, 0.035, min).is_none());
+        assert!(si.replanned(0.3, f64::NAN, 0.035, min).is_none());
+        assert!(si.replanned(0.3, 2.0, 1.0, min).is_none());
+        assert!(
+            si.replanned(0.3, 2.0, 0.035, 0.9 * min).is_none(),
+            "shorter than a ZV"
+        );
+        assert!(si.replanned(0.3, 2.0, 0.035, f64::INFINITY).is_none());
+        // A longer tail cancels the mode as well.
+        let long = si.replanned(0.3, 2.0, 0.035, 1.5 * min).unwrap();
+        assert!(long.residual_vibration(2.0, 0.035) < 1e-9);
     }
 
     /// The peak speed of a shaped cubic move, sampled finely (rad/s per rad of move).

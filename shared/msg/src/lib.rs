@@ -716,6 +716,23 @@ pub struct SupervisorState {
     /// Its damping ratio.
     #[serde(default)]
     pub move_replan_zeta: f64,
+    /// The re-planned tail's span, from `move_replan_ns` to its last impulse (s): at least
+    /// [`replan_span_s`], longer where the move would otherwise outrun its planned peak speed.
+    #[serde(default)]
+    pub move_replan_span_s: f64,
+}
+
+/// A move's shaper re-planned mid-move ([`SupervisorState::move_replan`]).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct MoveReplan {
+    /// The re-plan's instant from the base move's start (s).
+    pub switch_s: f64,
+    /// The identified mode's natural frequency (Hz).
+    pub hz: f64,
+    /// Its damping ratio.
+    pub zeta: f64,
+    /// The tail's span from the instant to its last impulse (s).
+    pub span_s: f64,
 }
 
 /// How PD holds a move's end (issue 28).
@@ -835,25 +852,27 @@ pub fn shaper_half_period_s(f_hz: f64, zeta: f64) -> Option<f64> {
 /// (robust to the frequency) need a period or more and rest 0.2–0.35 s later.
 pub const REPLAN_IMPULSES: usize = 4;
 
-/// The span of a re-planned tail, in damped periods of the identified mode, from the
-/// re-plan's instant to its last impulse: a ZV's half period.
+/// The shortest span of a re-planned tail, in damped periods of the identified mode, from
+/// the re-plan's instant to its last impulse: a ZV's half period.
 pub const REPLAN_SPAN_PERIODS: f64 = 0.5;
 
-/// The span of a re-planned tail for a mode of `f_hz` and `zeta` (s); None for a mode no
-/// shaper can be built for. Real-time: yes.
+/// The shortest span of a re-planned tail for a mode of `f_hz` and `zeta` (s); None for a
+/// mode no shaper can be built for. Real-time: yes.
 pub fn replan_span_s(f_hz: f64, zeta: f64) -> Option<f64> {
     shaper_half_period_s(f_hz, zeta).map(|h| 2.0 * REPLAN_SPAN_PERIODS * h)
 }
 
 /// Whether a re-plan at `switch_s` from the base move's start, for a mode of `f_hz` and
-/// `zeta`, applies to a shaper of `shaper_s`: the mode one a shaper can be built for, the
+/// `zeta`, with a tail spanning `span_s`, applies to a shaper of `shaper_s`: the mode one a
+/// shaper can be built for, the span no shorter than [`replan_span_s`] (and finite), the
 /// instant within the shaper (an impulse left to replace), not before the move's start.
 /// Every process decides this the same way, so they agree on the move's end. Real-time: yes.
-pub fn replan_valid(switch_s: f64, shaper_s: f64, f_hz: f64, zeta: f64) -> bool {
+pub fn replan_valid(switch_s: f64, shaper_s: f64, f_hz: f64, zeta: f64, span_s: f64) -> bool {
     switch_s.is_finite()
         && switch_s >= 0.0
         && switch_s < shaper_s
-        && replan_span_s(f_hz, zeta).is_some()
+        && span_s.is_finite()
+        && replan_span_s(f_hz, zeta).is_some_and(|min| span_s >= min * (1.0 - 1e-9))
 }
 
 /// Where [`ShaperKind::Si`] puts its three ZV shapers in its band [f_lo, f_hi], as fractions
@@ -979,26 +998,24 @@ impl SupervisorState {
     pub fn shaping_s(&self) -> f64 {
         let planned = shaper_duration_s(&self.move_shaper());
         match self.move_replan() {
-            Some((switch_s, hz, zeta)) => switch_s + replan_span_s(hz, zeta).unwrap_or(0.0),
+            Some(r) => r.switch_s + r.span_s,
             None => planned,
         }
     }
 
-    /// The move's re-plan, if it has a valid one: (its instant from the base move's start (s),
-    /// the mode's frequency (Hz), its damping ratio). Real-time: yes.
-    pub fn move_replan(&self) -> Option<(f64, f64, f64)> {
+    /// The move's re-plan, if it has a valid one ([`replan_valid`]). Real-time: yes.
+    pub fn move_replan(&self) -> Option<MoveReplan> {
         if self.move_replan_ns == 0 || self.move_replan_ns < self.move_t0_ns {
             return None;
         }
-        let switch_s = (self.move_replan_ns - self.move_t0_ns) as f64 * 1e-9;
+        let r = MoveReplan {
+            switch_s: (self.move_replan_ns - self.move_t0_ns) as f64 * 1e-9,
+            hz: self.move_replan_hz,
+            zeta: self.move_replan_zeta,
+            span_s: self.move_replan_span_s,
+        };
         let planned = shaper_duration_s(&self.move_shaper());
-        replan_valid(
-            switch_s,
-            planned,
-            self.move_replan_hz,
-            self.move_replan_zeta,
-        )
-        .then_some((switch_s, self.move_replan_hz, self.move_replan_zeta))
+        replan_valid(r.switch_s, planned, r.hz, r.zeta, r.span_s).then_some(r)
     }
 
     /// Clears the move's re-plan (a new move, a new shaper). Real-time: yes.
@@ -1006,6 +1023,7 @@ impl SupervisorState {
         self.move_replan_ns = 0;
         self.move_replan_hz = 0.0;
         self.move_replan_zeta = 0.0;
+        self.move_replan_span_s = 0.0;
     }
 
     /// Whether a loop that has heard nothing newer by sample time `t_sample_ns` is orphaned:
@@ -1678,7 +1696,7 @@ mod tests {
             BusStatus => "rig_BusStatus_v1", 104, 8;
             SimTruth => "rig_SimTruth_v2", 72, 8;
             SimCommand => "rig_SimCommand_v1", 16, 8;
-            SupervisorState => "rig_SupervisorState_v5", 192, 8;
+            SupervisorState => "rig_SupervisorState_v5", 200, 8;
             Heartbeat => "rig_Heartbeat_v3", 136, 8;
             SupervisorEvent => "rig_SupervisorEvent_v1", 176, 8;
             OperatorRequest => "rig_OperatorRequest_v2", 516, 4;

@@ -243,6 +243,8 @@ pub struct Replan {
     pub hz: f64,
     /// Its damping ratio.
     pub zeta: f64,
+    /// The tail's span (s): the shortest that keeps the move within its planned peak speed.
+    pub span_s: f64,
     /// The payload the bank identified (g), for the event.
     pub added_mass_g: f64,
 }
@@ -252,6 +254,14 @@ pub struct Replan {
 /// bank's estimates 0.2–0.35 s into the SI move at 90 % are within 2 g at 45 and 300 g; at
 /// 85 % one read 45 g as 55 g.
 pub const REPLAN_CONFIDENCE: f64 = 0.9;
+
+/// How much faster than the band move was planned (its peak speed, the requested one) a
+/// re-planned move may run: the tail puts what the band move had left of the move into half
+/// a period of the identified mode. Measured (docs/model.md §13.9, seeds 1–6, 0–300 g): with
+/// 1.0 no tail is short enough at 25 and 45 g (1.03 s, as without re-plan) and the heavier
+/// payloads' tails stretch (up to 1.18 s); 1.25: 0.88 s at worst; 1.5: 0.80 s, the first
+/// moves' peak voltage ≤ 3.7 V (the later moves' 3.8 V); unbounded: 0.745 s and 5.07 V.
+pub const REPLAN_SPEED_MARGIN: f64 = 1.5;
 
 /// The re-plan takes effect this long after the estimate asking for it (ns): the state it
 /// is published in reaches every loop process before then (the supervisor publishes at
@@ -307,6 +317,8 @@ pub struct Adaptive {
     /// A move made for the whole payload band is under way, from its start to its end (ns):
     /// the bank's first estimate sure enough ([`REPLAN_CONFIDENCE`]) re-plans it.
     replan_window: Option<(u64, u64)>,
+    /// That move's shaper and base (s), for the re-planned tail's span.
+    replan_move: Option<(MoveShaper, f64)>,
 }
 
 impl Adaptive {
@@ -327,6 +339,7 @@ impl Adaptive {
             has_design,
             bank_from_ns: None,
             replan_window: None,
+            replan_move: None,
         }
     }
 
@@ -384,15 +397,53 @@ impl Adaptive {
     /// without the second condition: a window holding the damped rest before the move read
     /// 150 g as 208 g.
     pub fn move_started(&mut self, start_ns: u64, end_ns: u64) {
+        self.move_started_shaped(start_ns, end_ns, MoveShaper::NONE, 0.0);
+    }
+
+    /// [`Adaptive::move_started`] for a move shaped by `shaper` on a base of `base_s`: one
+    /// made for the whole payload band with no estimate (the SI) is re-planned once the bank
+    /// identifies the payload during it ([`Adaptive::on_bank`]). Returns whether the payload
+    /// bank starts afresh (then its window holds this move only: measured, with the rest
+    /// before it in its window the bank was sure 0.6 s into the move, without it 0.25–0.4 s).
+    pub fn move_started_shaped(
+        &mut self,
+        start_ns: u64,
+        end_ns: u64,
+        shaper: MoveShaper,
+        base_s: f64,
+    ) -> bool {
         let ringing = end_ns + (self.cfg.ringing_after_s * 1e9) as u64;
         let clean = start_ns + (self.cfg.window_s * 1e9) as u64;
         self.watch_after_ns = Some(ringing.max(clean));
         self.decay_from_ns = Some(end_ns);
         self.candidate = None;
         self.bank_from_ns = Some(end_ns);
-        // Planned with no estimate: made for the band, to be re-planned once the bank knows.
-        self.replan_window = (self.estimate.is_none() && self.cfg.unknown.kind == ShaperKind::Si)
-            .then_some((start_ns, end_ns));
+        let band = self.estimate.is_none()
+            && shaper.kind == ShaperKind::Si
+            && Shaper::of(&shaper).is_some()
+            && base_s.is_finite()
+            && base_s > 0.0;
+        self.replan_window = band.then_some((start_ns, end_ns));
+        self.replan_move = band.then_some((shaper, base_s));
+        band
+    }
+
+    /// The re-planned tail's span for the moving band move re-planned `switch_s` into it for
+    /// a mode of `hz`, `zeta`: the shortest, from a ZV's half period up in steps of a tenth of
+    /// it, whose shaped move is within [`REPLAN_SPEED_MARGIN`] of the band move's planned peak
+    /// speed; None if none within three half periods is.
+    fn replan_span(&self, switch_s: f64, hz: f64, zeta: f64) -> Option<f64> {
+        let (shaper, base_s) = self.replan_move?;
+        let planned = Shaper::of(&shaper)?;
+        let limit = planned.peak_speed(base_s) * REPLAN_SPEED_MARGIN;
+        let min = flexdamp_control::shaping::replan_span_s(hz, zeta)?;
+        (0..=20)
+            .map(|k| min * (1.0 + 0.1 * f64::from(k)))
+            .find(|&span| {
+                planned
+                    .replanned(switch_s, hz, zeta, span)
+                    .is_some_and(|r| r.peak_speed(base_s) <= limit)
+            })
     }
 
     /// Whether an estimate of the payload bank ([`crate::bank`]) is awaited at sample time
@@ -418,18 +469,24 @@ impl Adaptive {
             if est.t_ns >= from && est.t_ns < to {
                 if usable(est) && est.confidence >= REPLAN_CONFIDENCE {
                     self.replan_window = None;
+                    let switch_ns = now_ns.max(est.t_ns) + REPLAN_LEAD_NS;
+                    let hz = est.first_mode_hz;
+                    // The bank fits the mass, not the damping: the band's.
+                    let zeta = if est.damping_ratio > 0.0 {
+                        est.damping_ratio.clamp(0.0, 0.5)
+                    } else {
+                        self.cfg.unknown.zeta
+                    };
+                    let switch_s = switch_ns.saturating_sub(from) as f64 * 1e-9;
+                    let replan = self.replan_span(switch_s, hz, zeta).map(|span_s| Replan {
+                        switch_ns,
+                        hz,
+                        zeta,
+                        span_s,
+                        added_mass_g: est.added_mass_g,
+                    });
                     return Step {
-                        replan: Some(Replan {
-                            switch_ns: now_ns.max(est.t_ns) + REPLAN_LEAD_NS,
-                            hz: est.first_mode_hz,
-                            // The bank fits the mass, not the damping: the band's.
-                            zeta: if est.damping_ratio > 0.0 {
-                                est.damping_ratio.clamp(0.0, 0.5)
-                            } else {
-                                self.cfg.unknown.zeta
-                            },
-                            added_mass_g: est.added_mass_g,
-                        }),
+                        replan,
                         ..Step::default()
                     };
                 }
@@ -487,6 +544,7 @@ impl Adaptive {
         self.candidate = None;
         self.bank_from_ns = None;
         self.replan_window = None;
+        self.replan_move = None;
     }
 
     /// The free-decay fit asked for by [`Adaptive::decay_fit_due`] at `now_ns`, or None
@@ -662,7 +720,10 @@ mod tests {
         let band = a.plan_move(0.3);
         assert_eq!(band.shaper.kind, ShaperKind::Si);
         let (start, end) = (10 * S, 10 * S + 860_000_000);
-        a.move_started(start, end);
+        assert!(
+            a.move_started_shaped(start, end, band.shaper, band.duration_s),
+            "bank afresh"
+        );
         assert!(!a.bank_due(start - 1));
         assert!(
             a.bank_due(start + S / 5),
@@ -678,6 +739,13 @@ mod tests {
         assert_eq!(r.switch_ns, during + 7_000_000 + REPLAN_LEAD_NS);
         assert_eq!(r.hz, sure.first_mode_hz);
         assert_eq!(r.zeta, rig.payload.damping_ratio);
+        // The tail within the margin of the band move's planned speed, no shorter than a ZV.
+        let si = Shaper::of(&band.shaper).unwrap();
+        let switch_s = (r.switch_ns - start) as f64 * 1e-9;
+        let tail = si.replanned(switch_s, r.hz, r.zeta, r.span_s).unwrap();
+        let peak = si.peak_speed(band.duration_s);
+        assert!(tail.peak_speed(band.duration_s) <= peak * REPLAN_SPEED_MARGIN);
+        assert!(r.span_s >= flexdamp_control::shaping::replan_span_s(r.hz, r.zeta).unwrap());
         assert!(!step.damp && step.schedule_g.is_none());
         assert!(a.estimate().is_none(), "not the move's identification");
         let again = est(during + 50_000_000, 45.0, 0.99);
@@ -692,7 +760,8 @@ mod tests {
         assert_eq!(a.estimate().map(|e| e.added_mass_g), Some(44.0));
         let known = a.plan_move(0.3);
         assert_eq!(known.shaper.kind, ShaperKind::Zvd);
-        a.move_started(20 * S, 20 * S + 750_000_000);
+        let t = 20 * S;
+        assert!(!a.move_started_shaped(t, t + 750_000_000, known.shaper, known.duration_s));
         let later = est(20 * S + 300_000_000, 44.0, 0.99);
         assert!(a.on_bank(20 * S + 300_000_000, &later).replan.is_none());
     }

@@ -565,7 +565,14 @@ pub fn run_adaptive(
                     state.torque_tare_nm = tare;
                     state.tare_valid = 1;
                 }
-                adaptive.move_started(now, state.move_end_ns());
+                if adaptive.move_started_shaped(
+                    now,
+                    state.move_end_ns(),
+                    plan.shaper,
+                    plan.duration_s,
+                ) {
+                    bank.reset();
+                }
                 publish = true;
             }
         }
@@ -628,6 +635,7 @@ pub fn run_adaptive(
                 state.move_replan_ns = r.switch_ns;
                 state.move_replan_hz = r.hz;
                 state.move_replan_zeta = r.zeta;
+                state.move_replan_span_s = r.span_s;
                 publish = true;
             }
             if step.damp {

@@ -254,6 +254,7 @@ fn the_band_shaped_move_and_the_torque_feedback_hold_allocate_nothing() {
             st.move_replan_ns = (n + 4) * PERIOD;
             st.move_replan_hz = 1.45;
             st.move_replan_zeta = 0.035;
+            st.move_replan_span_s = 1.2 * flexdamp_msg::replan_span_s(1.45, 0.035).unwrap();
             st.revision += 1;
         }
         if n == 200 {

@@ -132,7 +132,15 @@ impl PayloadMachine {
         }
         self.move_id = st.move_id;
         if let Some(a) = self.adaptive.as_mut() {
-            a.move_started(st.move_t0_ns, st.move_end_ns());
+            let afresh = a.move_started_shaped(
+                st.move_t0_ns,
+                st.move_end_ns(),
+                st.move_shaper(),
+                st.move_duration_s,
+            );
+            if let (true, Some(b)) = (afresh, self.bank.as_mut()) {
+                b.reset();
+            }
         }
     }
 

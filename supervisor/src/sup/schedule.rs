@@ -610,7 +610,7 @@ impl Schedule {
     /// Returns whether it was taken.
     pub fn replan_move(
         &mut self,
-        (switch_ns, hz, zeta): (u64, f64, f64),
+        (switch_ns, hz, zeta, span_s): (u64, f64, f64, f64),
         why: &str,
         now_ns: u64,
         out: &mut Vec<Action>,
@@ -622,6 +622,7 @@ impl Schedule {
         next.move_replan_ns = switch_ns;
         next.move_replan_hz = hz;
         next.move_replan_zeta = zeta;
+        next.move_replan_span_s = span_s;
         if next.move_replan().is_none() {
             return false;
         }

@@ -194,7 +194,7 @@ impl<H: Host> Supervisor<H> {
                         r.added_mass_g
                     );
                     self.with_schedule(|s, _, _, now, out| {
-                        s.replan_move((r.switch_ns, r.hz, r.zeta), &why, now, out)
+                        s.replan_move((r.switch_ns, r.hz, r.zeta, r.span_s), &why, now, out)
                     });
                 }
                 PayloadAction::ScheduleDesign { g, estimate } => {
