@@ -848,6 +848,46 @@ mod tests {
         (s, v, out)
     }
 
+    /// A move shaped for the payload band is re-planned once (the payload identified during
+    /// it): published, its end and the PD → DAMPING switch planned there moved with it. A
+    /// re-plan whose instant is not ahead, whose tail is shorter than a ZV's, or a second
+    /// one is refused and publishes nothing.
+    #[test]
+    fn a_band_move_is_replanned_once_and_its_end_and_switch_move_with_it() {
+        let mut p = plan();
+        p.shaper = flexdamp_msg::MoveShaper::band(1.64, 2.56, 0.035);
+        let mut s = Schedule::new(42, 1, true, p);
+        let v = view_ready(1);
+        let mut out = Vec::new();
+        s.tick(10 * S, Some(&sample(10 * S, 0.1)), &v, &mut out);
+        let planned = *s.state();
+        assert!(planned.move_id > 0);
+        assert_eq!(planned.mode_switch_ns, planned.move_end_ns());
+        let t0 = planned.move_t0_ns;
+        let span = flexdamp_msg::replan_span_s(2.0, 0.035).unwrap();
+        let at = t0 + S / 4;
+        out.clear();
+        assert!(
+            !s.replan_move((at, 2.0, 0.035, span), "test", at, &mut out),
+            "not ahead"
+        );
+        assert!(!s.replan_move((at, 2.0, 0.035, 0.5 * span), "test", at - 1, &mut out));
+        assert!(out.is_empty());
+        assert!(s.replan_move((at, 2.0, 0.035, span), "identified", at - S / 50, &mut out));
+        let st = published(&out);
+        assert_eq!(st.len(), 1);
+        let end = t0 + ((planned.move_duration_s + 0.25 + span) * 1e9).round() as u64;
+        assert_eq!(st[0].move_end_ns(), end);
+        assert!(end < planned.move_end_ns());
+        assert_eq!(st[0].mode_switch_ns, end, "damping at the re-planned end");
+        assert!(out
+            .iter()
+            .any(|a| matches!(a, Action::Event(EventKind::Move, _))));
+        out.clear();
+        assert!(!s.replan_move((at + S / 10, 2.0, 0.035, span), "again", at, &mut out));
+        assert!(out.is_empty());
+    }
+
     #[test]
     fn nothing_starts_before_a_sample_and_a_ready_estimator() {
         let mut s = Schedule::new(42, 1, true, plan());
