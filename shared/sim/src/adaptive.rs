@@ -7,7 +7,10 @@
 //! SI shaper over the rig's payload band, every move's end is held with PD's torque feedback
 //! (`flexdamp_msg::HoldLaw::TorqueFeedback`, set by the caller), the bank of payload models
 //! identifies the payload from the move itself ([`Adaptive::on_bank`]), and no damping design
-//! takes over at rest. [`AdaptiveConfig::for_rig`] alone is the issue-17 policy below.
+//! takes over at rest. The band move does not wait for its end to use what the bank learns:
+//! the bank starts afresh with it, and its first sure estimate during the move re-plans the
+//! move's remaining impulses for the identified mode ([`Step::replan`], docs/model.md §13.9).
+//! [`AdaptiveConfig::for_rig`] alone is the issue-17 policy below.
 //!
 //! Pure: estimates, moves and swap outcomes in, decisions out, the time handed in. The
 //! supervisor runs it live (its shell performs the decisions: a state, a swap); the offline
@@ -239,11 +242,12 @@ pub struct Step {
 pub struct Replan {
     /// From this sample time on (ns).
     pub switch_ns: u64,
-    /// The identified first mode (Hz) and its damping ratio.
+    /// The identified first mode (Hz).
     pub hz: f64,
     /// Its damping ratio.
     pub zeta: f64,
-    /// The tail's span (s): the shortest that keeps the move within its planned peak speed.
+    /// The tail's span (s): the shortest that keeps the move within [`REPLAN_SPEED_MARGIN`]
+    /// of its planned peak speed.
     pub span_s: f64,
     /// The payload the bank identified (g), for the event.
     pub added_mass_g: f64,
