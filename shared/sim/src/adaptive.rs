@@ -259,6 +259,14 @@ pub struct Replan {
 /// 85 % one read 45 g as 55 g.
 pub const REPLAN_CONFIDENCE: f64 = 0.9;
 
+/// A re-plan needs two sure estimates at least this far apart (ns) that agree within
+/// [`REPLAN_AGREE_G`]. Measured (seeds 1–6, 0–300 g): the worst first move 0.800 → 0.765 s
+/// (the bare beam's and 25 g's 0.79–0.80 → 0.715–0.72 s; 100 and 300 g 20–40 ms later).
+pub const REPLAN_AGREE_NS: u64 = 25_000_000;
+
+/// How far apart (g) the two estimates of [`REPLAN_AGREE_NS`] may be.
+pub const REPLAN_AGREE_G: f64 = 5.0;
+
 /// How much faster than the band move was planned (its peak speed, the requested one) a
 /// re-planned move may run: the tail puts what the band move had left of the move into half
 /// a period of the identified mode. Measured (docs/model.md §13.9, seeds 1–6, 0–300 g): with
@@ -323,6 +331,8 @@ pub struct Adaptive {
     replan_window: Option<(u64, u64)>,
     /// That move's shaper and base (s), for the re-planned tail's span.
     replan_move: Option<(MoveShaper, f64)>,
+    /// The first sure estimate during it, which a second must agree with.
+    replan_first: Option<PayloadEstimate>,
 }
 
 impl Adaptive {
@@ -344,6 +354,7 @@ impl Adaptive {
             bank_from_ns: None,
             replan_window: None,
             replan_move: None,
+            replan_first: None,
         }
     }
 
@@ -429,6 +440,7 @@ impl Adaptive {
             && base_s > 0.0;
         self.replan_window = band.then_some((start_ns, end_ns));
         self.replan_move = band.then_some((shaper, base_s));
+        self.replan_first = None;
         band
     }
 
@@ -466,12 +478,29 @@ impl Adaptive {
     /// (torque feedback, damping), where the ARX fit needs the beam left ringing under PD.
     ///
     /// During a move made for the whole band, the first estimate at [`REPLAN_CONFIDENCE`]
-    /// re-plans the move's shaper for the mode it holds ([`Step::replan`], from
-    /// [`REPLAN_LEAD_NS`] on); it is not the move's identification (the move is not over).
+    /// that agrees with one [`REPLAN_AGREE_NS`] before it re-plans the move's shaper for the
+    /// mode it holds ([`Step::replan`], from [`REPLAN_LEAD_NS`] on); it is not the move's
+    /// identification (the move is not over).
     pub fn on_bank(&mut self, now_ns: u64, est: &PayloadEstimate) -> Step {
         if let Some((from, to)) = self.replan_window {
             if est.t_ns >= from && est.t_ns < to {
                 if usable(est) && est.confidence >= REPLAN_CONFIDENCE {
+                    // Two sure estimates REPLAN_AGREE_NS apart must agree: a first one
+                    // alone read the bare beam as 11 g 0.18 s into the move (measured).
+                    match self.replan_first {
+                        Some(f) if est.t_ns >= f.t_ns + REPLAN_AGREE_NS => {
+                            if (est.added_mass_g - f.added_mass_g).abs() > REPLAN_AGREE_G {
+                                self.replan_first = Some(*est);
+                                return Step::default();
+                            }
+                        }
+                        Some(_) => return Step::default(),
+                        None => {
+                            self.replan_first = Some(*est);
+                            return Step::default();
+                        }
+                    }
+                    self.replan_first = None;
                     self.replan_window = None;
                     let switch_ns = now_ns.max(est.t_ns) + REPLAN_LEAD_NS;
                     let hz = est.first_mode_hz;
@@ -549,6 +578,7 @@ impl Adaptive {
         self.bank_from_ns = None;
         self.replan_window = None;
         self.replan_move = None;
+        self.replan_first = None;
     }
 
     /// The free-decay fit asked for by [`Adaptive::decay_fit_due`] at `now_ns`, or None
@@ -709,11 +739,12 @@ mod tests {
     }
 
     /// A move made for the whole band is re-planned once, by the bank's first estimate during
-    /// it at [`REPLAN_CONFIDENCE`], from [`REPLAN_LEAD_NS`] later, for the mode it holds (the
-    /// band's damping where the bank fits none); the move's identification is still the first
-    /// sure estimate after its end. A move made for a known payload is not re-planned.
+    /// it at [`REPLAN_CONFIDENCE`] that agrees with one [`REPLAN_AGREE_NS`] before it, from
+    /// [`REPLAN_LEAD_NS`] later, for the mode it holds (the band's damping where the bank fits
+    /// none); the move's identification is still the first sure estimate after its end. A
+    /// move made for a known payload is not re-planned.
     #[test]
-    fn a_band_move_is_replanned_once_by_the_first_sure_estimate_during_it() {
+    fn a_band_move_is_replanned_once_by_two_agreeing_sure_estimates_during_it() {
         let rig = flexdamp_model::config::RigConfig::paper();
         let ident = IdentConfig::for_rig(200.0, 0.002);
         let mut a = Adaptive::new(
@@ -736,11 +767,23 @@ mod tests {
         let during = start + 300_000_000;
         let unsure = est(during, 45.0, 0.85);
         assert_eq!(a.on_bank(during, &unsure), Step::default());
-        let mut sure = est(during + 5_000_000, 45.0, 0.95);
+        let mut first = est(during + 5_000_000, 60.0, 0.95);
+        assert_eq!(
+            a.on_bank(during + 5_000_000, &first),
+            Step::default(),
+            "one alone"
+        );
+        // Disagreeing (15 g apart): the newer one starts again; too soon: waits.
+        first = est(during + 30_000_000, 45.0, 0.95);
+        assert_eq!(a.on_bank(during + 30_000_000, &first), Step::default());
+        let soon = est(during + 40_000_000, 45.0, 0.95);
+        assert_eq!(a.on_bank(during + 40_000_000, &soon), Step::default());
+        let mut sure = est(during + 55_000_000, 46.0, 0.95);
         sure.damping_ratio = 0.0;
-        let step = a.on_bank(during + 7_000_000, &sure);
+        let step = a.on_bank(during + 57_000_000, &sure);
         let r = step.replan.expect("re-planned");
-        assert_eq!(r.switch_ns, during + 7_000_000 + REPLAN_LEAD_NS);
+        assert_eq!(r.switch_ns, during + 57_000_000 + REPLAN_LEAD_NS);
+        assert_eq!(r.added_mass_g, 46.0);
         assert_eq!(r.hz, sure.first_mode_hz);
         assert_eq!(r.zeta, rig.payload.damping_ratio);
         // The tail within the margin of the band move's planned speed, no shorter than a ZV.
