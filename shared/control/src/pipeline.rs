@@ -173,8 +173,6 @@ pub struct EstimatorStage {
     plan: Option<LocalPlan>,
     state: Option<SupervisorState>,
     move_id: u64,
-    /// The move's re-plan followed (`SupervisorState::move_replan_ns`; 0: none).
-    replan_ns: u64,
     /// No more tare samples (the first move began).
     tare_locked: bool,
     mode: RigMode,
@@ -253,7 +251,6 @@ impl EstimatorStage {
             plan: None,
             state: None,
             move_id: 0,
-            replan_ns: 0,
             tare_locked: false,
             mode: RigMode::Off,
             was_applied: false,
@@ -319,13 +316,14 @@ impl EstimatorStage {
                     .set_shaped_motion(motion, crate::shaping::Shaper::of_state(st));
                 self.setpoint_rad = motion.end_rad;
             }
-        } else if st.move_id == self.move_id && st.move_replan_ns != self.replan_ns {
+        } else if st.move_id == self.move_id
+            && st.move_replan_ns != self.state.map_or(0, |prev| prev.move_replan_ns)
+        {
             // The same move, its shaper re-planned for the payload identified during it: the
             // reference goes on continuously ([`crate::shaping::Shaper::replanned`]).
             self.ctl
                 .replace_shaper(crate::shaping::Shaper::of_state(st));
         }
-        self.replan_ns = st.move_replan_ns;
         self.ctl.set_hold_law(st.hold());
         if st.tare_valid != 0 && st.torque_tare_nm.is_finite() {
             self.tare_sum = st.torque_tare_nm;

@@ -160,9 +160,10 @@ impl Shaper {
     /// This shaper re-planned at `switch_s` (from the base move's start) for a mode now
     /// identified, of natural frequency `f_hz` and damping `zeta`: the impulses issued by then
     /// (times ≤ `switch_s`) are kept, the others replaced by [`REPLAN_IMPULSES`] evenly spread
-    /// from `switch_s` over `span_s` (at least [`replan_span_s`]), whose amplitudes are the least-norm solution of
-    /// a ZV's conditions on the whole shaper: the amplitudes sum to 1 (the move's end is kept)
-    /// and the mode's residual vibration is zero (Σ Aᵢ e^{p tᵢ} = 0, p = ζω + jω_d). A
+    /// from `switch_s` over `span_s` (at least [`replan_span_s`]), whose amplitudes are the
+    /// least-norm solution of a ZV's conditions on the whole shaper: the amplitudes sum to 1
+    /// (the move's end is kept) and the mode's residual vibration is zero
+    /// (Σ Aᵢ e^{p tᵢ} = 0, p = ζω + jω_d). A
     /// sub-move starts from rest, so the reference is continuous through the re-plan and it
     /// can be taken mid-move.
     ///
@@ -176,7 +177,6 @@ impl Shaper {
         if !replan_valid(switch_s, self.duration_s(), f_hz, zeta, span_s) {
             return None;
         }
-        let span = span_s;
         let w = 2.0 * PI * f_hz;
         let (sigma, wd) = (zeta * w, w * (1.0 - zeta * zeta).sqrt());
         // Times relative to the switch keep the exponentials near 1.
@@ -202,7 +202,7 @@ impl Shaper {
         }
         // The tail's conditions M b = rhs (M 3 × REPLAN_IMPULSES), least norm:
         // b = Mᵀ (M Mᵀ)⁻¹ rhs.
-        let tail_s = |j: usize| span * j as f64 / (REPLAN_IMPULSES - 1) as f64;
+        let tail_s = |j: usize| span_s * j as f64 / (REPLAN_IMPULSES - 1) as f64;
         let m: [[f64; 3]; REPLAN_IMPULSES] = std::array::from_fn(|j| phasor(tail_s(j)));
         let g: [[f64; 3]; 3] =
             std::array::from_fn(|i| std::array::from_fn(|k| m.iter().map(|c| c[i] * c[k]).sum()));

@@ -1018,12 +1018,19 @@ impl SupervisorState {
         replan_valid(r.switch_s, planned, r.hz, r.zeta, r.span_s).then_some(r)
     }
 
+    /// Re-plans the move from sample time `switch_ns` for a mode of `hz` and `zeta` with a
+    /// tail of `span_s` ([`SupervisorState::move_replan`] says whether it applies).
+    /// Real-time: yes.
+    pub fn set_move_replan(&mut self, switch_ns: u64, hz: f64, zeta: f64, span_s: f64) {
+        self.move_replan_ns = switch_ns;
+        self.move_replan_hz = hz;
+        self.move_replan_zeta = zeta;
+        self.move_replan_span_s = span_s;
+    }
+
     /// Clears the move's re-plan (a new move, a new shaper). Real-time: yes.
     pub fn clear_replan(&mut self) {
-        self.move_replan_ns = 0;
-        self.move_replan_hz = 0.0;
-        self.move_replan_zeta = 0.0;
-        self.move_replan_span_s = 0.0;
+        self.set_move_replan(0, 0.0, 0.0, 0.0);
     }
 
     /// Whether a loop that has heard nothing newer by sample time `t_sample_ns` is orphaned:

@@ -444,6 +444,47 @@ impl Adaptive {
         band
     }
 
+    /// The re-plan an estimate during the band move that began at `from_ns` asks for, if any:
+    /// a sure one that agrees with one [`REPLAN_AGREE_NS`] before it (a first one alone read
+    /// the bare beam as 11 g 0.18 s into the move, measured), for its mode and the band's
+    /// damping (the bank fits the mass, not the damping). Once per move.
+    fn replan_for(&mut self, now_ns: u64, est: &PayloadEstimate, from_ns: u64) -> Option<Replan> {
+        if !usable(est) || est.confidence < REPLAN_CONFIDENCE {
+            return None;
+        }
+        let agreed = self.replan_first.is_some_and(|f| {
+            est.t_ns >= f.t_ns + REPLAN_AGREE_NS
+                && (est.added_mass_g - f.added_mass_g).abs() <= REPLAN_AGREE_G
+        });
+        if !agreed {
+            // Too soon after the first keeps the first; a disagreeing one starts again.
+            if self
+                .replan_first
+                .is_none_or(|f| est.t_ns >= f.t_ns + REPLAN_AGREE_NS)
+            {
+                self.replan_first = Some(*est);
+            }
+            return None;
+        }
+        self.replan_first = None;
+        self.replan_window = None;
+        let switch_ns = now_ns.max(est.t_ns) + REPLAN_LEAD_NS;
+        let hz = est.first_mode_hz;
+        let zeta = if est.damping_ratio > 0.0 {
+            est.damping_ratio.clamp(0.0, 0.5)
+        } else {
+            self.cfg.unknown.zeta
+        };
+        let switch_s = switch_ns.saturating_sub(from_ns) as f64 * 1e-9;
+        self.replan_span(switch_s, hz, zeta).map(|span_s| Replan {
+            switch_ns,
+            hz,
+            zeta,
+            span_s,
+            added_mass_g: est.added_mass_g,
+        })
+    }
+
     /// The re-planned tail's span for the moving band move re-planned `switch_s` into it for
     /// a mode of `hz`, `zeta`: the shortest, from a ZV's half period up in steps of a tenth of
     /// it, whose shaped move is within [`REPLAN_SPEED_MARGIN`] of the band move's planned peak
@@ -484,46 +525,10 @@ impl Adaptive {
     pub fn on_bank(&mut self, now_ns: u64, est: &PayloadEstimate) -> Step {
         if let Some((from, to)) = self.replan_window {
             if est.t_ns >= from && est.t_ns < to {
-                if usable(est) && est.confidence >= REPLAN_CONFIDENCE {
-                    // Two sure estimates REPLAN_AGREE_NS apart must agree: a first one
-                    // alone read the bare beam as 11 g 0.18 s into the move (measured).
-                    match self.replan_first {
-                        Some(f) if est.t_ns >= f.t_ns + REPLAN_AGREE_NS => {
-                            if (est.added_mass_g - f.added_mass_g).abs() > REPLAN_AGREE_G {
-                                self.replan_first = Some(*est);
-                                return Step::default();
-                            }
-                        }
-                        Some(_) => return Step::default(),
-                        None => {
-                            self.replan_first = Some(*est);
-                            return Step::default();
-                        }
-                    }
-                    self.replan_first = None;
-                    self.replan_window = None;
-                    let switch_ns = now_ns.max(est.t_ns) + REPLAN_LEAD_NS;
-                    let hz = est.first_mode_hz;
-                    // The bank fits the mass, not the damping: the band's.
-                    let zeta = if est.damping_ratio > 0.0 {
-                        est.damping_ratio.clamp(0.0, 0.5)
-                    } else {
-                        self.cfg.unknown.zeta
-                    };
-                    let switch_s = switch_ns.saturating_sub(from) as f64 * 1e-9;
-                    let replan = self.replan_span(switch_s, hz, zeta).map(|span_s| Replan {
-                        switch_ns,
-                        hz,
-                        zeta,
-                        span_s,
-                        added_mass_g: est.added_mass_g,
-                    });
-                    return Step {
-                        replan,
-                        ..Step::default()
-                    };
-                }
-                return Step::default();
+                return Step {
+                    replan: self.replan_for(now_ns, est, from),
+                    ..Step::default()
+                };
             }
         }
         if self.bank_from_ns.is_none_or(|from| est.t_ns < from)

@@ -632,10 +632,7 @@ pub fn run_adaptive(
         }
         for step in steps.into_iter().flatten() {
             if let Some(r) = step.replan {
-                state.move_replan_ns = r.switch_ns;
-                state.move_replan_hz = r.hz;
-                state.move_replan_zeta = r.zeta;
-                state.move_replan_span_s = r.span_s;
+                state.set_move_replan(r.switch_ns, r.hz, r.zeta, r.span_s);
                 publish = true;
             }
             if step.damp {

@@ -619,10 +619,7 @@ impl Schedule {
             return false;
         }
         let mut next = self.state;
-        next.move_replan_ns = switch_ns;
-        next.move_replan_hz = hz;
-        next.move_replan_zeta = zeta;
-        next.move_replan_span_s = span_s;
+        next.set_move_replan(switch_ns, hz, zeta, span_s);
         if next.move_replan().is_none() {
             return false;
         }
